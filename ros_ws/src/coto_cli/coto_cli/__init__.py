@@ -1,0 +1,1 @@
+"""The `coto` command line: in-process training, evaluation and reporting for CoTO-PPO."""
