@@ -1,0 +1,204 @@
+"""The trajectory optimizer's solution is feasible for the paper's model, drives toward the goal, warm-starts
+correctly and never leaves the caller without an action."""
+
+import math
+
+import numpy as np
+import pytest
+
+from coto_planner.car_model import backward_euler_step_numpy, nonholonomic_residuals
+from coto_planner.config import PlannerConfig
+from coto_planner.trajectory_optimizer import TrajectoryOptimizer
+
+SOLVERS = ('fatrop', 'ipopt')
+# A spread of situations: goal ahead, beside, behind, far, near, with the wheels already turned.
+CASES = [
+    ([0.0, 0.0, 0.0, 0.0], [3.0, 0.0]),
+    ([0.0, 0.0, 0.0, 0.0], [0.5, 2.0]),
+    ([1.0, -2.0, 2.5, 0.3], [-4.0, 4.0]),
+    ([0.0, 0.0, math.pi / 2, -0.6], [0.0, -3.0]),
+    ([2.0, 2.0, -3.1, 0.0], [2.3, 1.9]),
+    ([-4.0, 3.0, 0.7, 0.7], [5.0, -5.0]),
+]
+
+
+@pytest.fixture(scope='module', params=SOLVERS)
+def optimizer(request):
+    return TrajectoryOptimizer(PlannerConfig(solver=request.param))
+
+
+def _continuous_derivative(q, u, config):
+    """Independent NumPy transcription of the bicycle ODE, for checking the collocation residual."""
+    v, omega = u
+    theta_dot = v * math.tan(q[3]) / config.wheelbase_m
+    a = config.rear_axle_to_com_m
+    return np.array([v * math.cos(q[2]) - a * theta_dot * math.sin(q[2]),
+                     v * math.sin(q[2]) + a * theta_dot * math.cos(q[2]), theta_dot, omega])
+
+
+@pytest.mark.parametrize('state, goal', CASES)
+def test_solution_respects_bounds_pin_and_collocation(optimizer, state, goal):
+    config = optimizer.config
+    plan = optimizer.solve(state, goal, cold_start=True)
+    assert plan.success and not plan.degraded, plan.status
+    n = config.horizon_steps
+    assert plan.states.shape == (n + 1, 4) and plan.controls.shape == (n, 2)
+    np.testing.assert_allclose(plan.states[0], state, atol=1e-9)
+    tolerance = 1e-7
+    assert np.all(np.abs(plan.controls[:, 0]) <= config.max_velocity_mps + tolerance)
+    assert np.all(np.abs(plan.controls[:, 1]) <= config.max_steering_rate_radps + tolerance)
+    assert np.all(np.abs(plan.states[1:, 3]) <= config.max_steering_rad + tolerance)
+    h = config.step_s
+    for k in range(n):
+        q, q_next, u = plan.states[k], plan.states[k + 1], plan.controls[k]
+        # Backward Euler, written implicitly: q_{k+1} - q_k - h f(q_{k+1}, u_k) = 0.
+        collocation = q_next - q - h * _continuous_derivative(q_next, u, config)
+        assert np.max(np.abs(collocation)) < config.tolerance, (k, collocation)
+        # The paper's wheel constraints with the collocation velocity (q_{k+1} - q_k) / h at q_{k+1}:
+        # velocities, so a position residual below the tolerance shows up divided by h.
+        wheels = nonholonomic_residuals(q_next, (q_next - q) / h, u[0], config.wheelbase_m,
+                                        config.rear_axle_to_com_m)
+        assert np.max(np.abs(wheels)) < 2 * config.tolerance / h, (k, wheels)
+    action = plan.action
+    assert action.shape == (2,)
+    assert action[0] == pytest.approx(plan.controls[0, 0])
+    assert action[1] == pytest.approx(plan.states[1, 3])
+    assert plan.solve_time_s > 0 and plan.iterations > 0
+    assert math.isfinite(plan.time_to_goal_s) and plan.time_to_goal_s >= 0
+
+
+def test_goal_ahead_drives_straight_toward_it(optimizer):
+    # Facing the goal 3 m ahead: full speed forward, wheels straight, and one step gets closer.
+    state = np.array([1.0, 1.0, math.pi / 4, 0.0])
+    goal = state[:2] + 3.0 * np.array([math.cos(math.pi / 4), math.sin(math.pi / 4)])
+    plan = optimizer.solve(state, goal, cold_start=True)
+    v, delta = plan.action
+    assert v > 0.9 * optimizer.config.max_velocity_mps
+    assert abs(delta) < 0.02
+    after = backward_euler_step_numpy(state, plan.controls[0], optimizer.config.step_s,
+                                      optimizer.config.wheelbase_m, optimizer.config.rear_axle_to_com_m)
+    assert np.hypot(*(goal - after[:2])) < np.hypot(*(goal - state[:2])) - 0.1
+
+
+def test_goal_ahead_left_steers_left_and_ahead_right_steers_right(optimizer):
+    left = optimizer.solve([0, 0, 0, 0], [2.0, 1.5], cold_start=True)
+    right = optimizer.solve([0, 0, 0, 0], [2.0, -1.5], cold_start=True)
+    assert left.action[0] > 0 and left.action[1] > 0.05
+    assert right.action[0] > 0 and right.action[1] < -0.05
+
+
+@pytest.mark.parametrize('solver', SOLVERS)
+def test_warm_start_reaches_the_cold_solution_in_fewer_iterations(solver):
+    config = PlannerConfig(solver=solver)
+    warm_optimizer = TrajectoryOptimizer(config)
+    cold_optimizer = TrajectoryOptimizer(config)
+    state = np.array([0.0, 0.0, 0.3, 0.1])
+    goal = np.array([2.5, 2.0])
+    warm_iterations, cold_iterations = [], []
+    for _ in range(8):
+        warm = warm_optimizer.solve(state, goal)
+        cold = cold_optimizer.solve(state, goal, cold_start=True)
+        assert warm.success and cold.success
+        # The regulariser makes the valley of near-optimal plans shallow: 1 mm and 1 cm/s are within the
+        # solver tolerance there, the cost must agree much more tightly.
+        np.testing.assert_allclose(warm.states, cold.states, atol=1e-3)
+        np.testing.assert_allclose(warm.controls, cold.controls, atol=1e-2)
+        assert warm.cost == pytest.approx(cold.cost, rel=1e-5, abs=1e-7)
+        if not warm.cold_start:
+            warm_iterations.append(warm.iterations)
+            cold_iterations.append(cold.iterations)
+        # Follow the plan, as the closed loop would.
+        state = backward_euler_step_numpy(state, warm.controls[0], config.step_s, config.wheelbase_m,
+                                          config.rear_axle_to_com_m)
+    assert len(warm_iterations) == 7
+    assert sum(warm_iterations) < sum(cold_iterations)
+    assert all(w < c for w, c in zip(warm_iterations, cold_iterations)), (warm_iterations, cold_iterations)
+
+
+def test_solve_after_reset_is_cold_and_yaw_wrap_does_not_disturb_the_warm_start():
+    optimizer = TrajectoryOptimizer(PlannerConfig())
+    first = optimizer.solve([0.0, 0.0, math.pi - 0.01, 0.0], [-3.0, 0.2])
+    assert first.cold_start
+    # The same pose with its yaw reported on the other branch of [-pi, pi].
+    state = first.states[1].copy()
+    state[2] = math.remainder(state[2], 2 * math.pi)
+    second = optimizer.solve(state, [-3.0, 0.2])
+    assert not second.cold_start and second.success
+    np.testing.assert_allclose(second.states[0], state, atol=1e-9)
+    assert np.all(np.abs(np.diff(second.states[:, 2])) < 0.5)
+    optimizer.reset()
+    assert optimizer.solve(state, [-3.0, 0.2]).cold_start
+
+
+class _FailingSolver:
+    """Stands in for a CasADi nlpsol Function whose solve did not converge."""
+
+    def __init__(self, real):
+        self.real = real
+
+    def __call__(self, **arguments):
+        solution = self.real(**arguments)
+        self._stats = dict(self.real.stats(), success=False, return_status='Maximum_Iterations_Exceeded')
+        return solution
+
+    def stats(self):
+        return self._stats
+
+
+def test_solver_failure_returns_previous_plan_shifted_and_flagged_degraded():
+    optimizer = TrajectoryOptimizer(PlannerConfig())
+    goal = [3.0, 1.0]
+    good = optimizer.solve([0.0, 0.0, 0.0, 0.0], goal)
+    assert good.success and not good.degraded
+    optimizer._warm_solver = _FailingSolver(optimizer._warm_solver)
+    failed = optimizer.solve(good.states[1], goal)
+    assert failed.degraded and not failed.success
+    assert 'Maximum_Iterations_Exceeded' in failed.status
+    np.testing.assert_allclose(failed.states[:-1], good.states[1:])
+    np.testing.assert_allclose(failed.controls[:-1], good.controls[1:])
+    np.testing.assert_allclose(failed.action, [good.controls[1, 0], good.states[2, 3]])
+    # A second failure in a row shifts once more: the caller always has an action.
+    again = optimizer.solve(failed.states[1], goal)
+    assert again.degraded
+    np.testing.assert_allclose(again.states[:-2], good.states[2:])
+
+
+def test_time_budget_overrun_is_degraded_and_without_history_stops_the_car():
+    optimizer = TrajectoryOptimizer(PlannerConfig(time_budget_s=1e-9))
+    result = optimizer.solve([0.0, 0.0, 0.0, 0.2], [3.0, 1.0])
+    assert result.degraded and not result.success
+    assert 'time budget' in result.status
+    np.testing.assert_allclose(result.action, [0.0, 0.2])
+    assert result.states.shape == (optimizer.config.horizon_steps + 1, 4)
+    # The late solution still seeds the next step; the returned plan is the previous (stop) plan, shifted.
+    second = optimizer.solve([0.0, 0.0, 0.0, 0.2], [3.0, 1.0])
+    assert second.degraded and not second.cold_start
+
+
+@pytest.mark.parametrize('state, goal', [
+    ([0.0, 0.0, float('nan'), 0.0], [1.0, 1.0]),
+    ([0.0, 0.0, 0.0], [1.0, 1.0]),
+    ([0.0, 0.0, 0.0, 0.0], [float('inf'), 1.0]),
+    ([0.0, 0.0, 0.0, 0.0], [1.0]),
+])
+def test_malformed_input_raises_value_error(optimizer, state, goal):
+    with pytest.raises(ValueError):
+        optimizer.solve(state, goal)
+
+
+def test_steering_measured_past_the_limit_stays_feasible(optimizer):
+    plan = optimizer.solve([0.0, 0.0, 0.0, 0.74], [2.0, -2.0], cold_start=True)
+    assert plan.success
+    assert np.all(np.abs(plan.states[1:, 3]) <= optimizer.config.max_steering_rad + 1e-7)
+
+
+def test_config_rejects_bad_values_and_unknown_keys():
+    with pytest.raises(ValueError, match='horizon_steps'):
+        PlannerConfig(horizon_steps=0)
+    with pytest.raises(ValueError, match='solver'):
+        PlannerConfig(solver='snopt')
+    with pytest.raises(ValueError, match='max_velocity_mps'):
+        PlannerConfig(max_velocity_mps=float('nan'))
+    with pytest.raises(ValueError, match='unknown planner option'):
+        PlannerConfig.from_dict({'horizon': 10})
+    assert PlannerConfig.from_dict({'weight_x': 2}).weight_x == 2.0
