@@ -1,0 +1,164 @@
+"""Checkpoints (exact resume) and policy files (deployment), loaded with ``torch.load(weights_only=True)``.
+
+Both are ``torch.save`` archives of plain containers and tensors only, so loading never runs code from the file.
+
+* checkpoint (``kind='checkpoint'``): policy spec + weights + normaliser, optimisers, counters, RNG states,
+  config and trainer state — everything needed to continue a run bit-for-bit.
+* policy file (``kind='policy'``): policy spec + weights + normaliser + action bounds + policy version and
+  metadata; a few tens of KB.
+
+Anything that is not one of these (missing, truncated, corrupt, foreign, malicious) raises
+:class:`CheckpointError` with a one-line message.
+"""
+
+from __future__ import annotations
+
+import os
+import random
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from .policy import BetaPolicy
+
+FORMAT = 'coto_learner'
+FORMAT_VERSION = 1
+CHECKPOINT_NAME = 'checkpoint.pt'
+POLICY_NAME = 'policy.pt'
+
+
+class CheckpointError(Exception):
+    """A file is not a usable coto_learner checkpoint or policy file. The message is one line."""
+
+
+def _one_line(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    first = text[0] if text else type(exc).__name__
+    return first if len(first) <= 200 else first[:197] + '...'
+
+
+def atomic_torch_save(obj: Any, path: str | Path) -> None:
+    """torch.save to a temporary file in the same directory, fsync, then rename over ``path``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=path.name + '.', suffix='.tmp', dir=path.parent)
+    try:
+        with os.fdopen(fd, 'wb') as f:
+            torch.save(obj, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+
+
+def read_archive(path: str | Path, kinds: tuple[str, ...] = ('checkpoint', 'policy')) -> dict[str, Any]:
+    """Load and validate a coto_learner archive; raise :class:`CheckpointError` on anything else."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f'{path}: no such file')
+    try:
+        data = torch.load(path, map_location='cpu', weights_only=True)
+    except Exception as exc:  # torch raises UnpicklingError, RuntimeError, EOFError, ValueError, ... here
+        raise CheckpointError(f'{path}: cannot be read as a coto_learner file ({type(exc).__name__}: '
+                              f'{_one_line(exc)})') from None
+    if not isinstance(data, dict) or data.get('format') != FORMAT:
+        raise CheckpointError(f'{path}: not a coto_learner file (foreign content)')
+    if data.get('format_version') != FORMAT_VERSION:
+        raise CheckpointError(f'{path}: format version {data.get("format_version")!r} is not supported '
+                              f'(this code reads {FORMAT_VERSION})')
+    if data.get('kind') not in kinds:
+        raise CheckpointError(f'{path}: is a {data.get("kind")!r} file, expected {" or ".join(kinds)}')
+    for key in ('policy_spec', 'policy_state'):
+        if key not in data:
+            raise CheckpointError(f'{path}: incomplete file (no {key})')
+    return data
+
+
+def policy_from_archive(data: dict[str, Any], path: str | Path = '<memory>') -> BetaPolicy:
+    try:
+        policy = BetaPolicy.from_spec(data['policy_spec'])
+        policy.load_state_dict(data['policy_state'])
+    except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+        raise CheckpointError(f'{path}: policy does not match its description ({_one_line(exc)})') from None
+    return policy.eval()
+
+
+def load_policy(path: str | Path) -> tuple[BetaPolicy, dict[str, Any]]:
+    """A policy (eval mode) from a policy file or a checkpoint, and the archive's other fields."""
+    data = read_archive(path)
+    return policy_from_archive(data, path), {k: v for k, v in data.items() if k != 'policy_state'}
+
+
+def save_policy_file(path: str | Path, policy: BetaPolicy, version: int = 0,
+                     metadata: dict[str, Any] | None = None) -> None:
+    atomic_torch_save({
+        'format': FORMAT, 'format_version': FORMAT_VERSION, 'kind': 'policy',
+        'policy_spec': policy.spec(), 'policy_state': policy.state_dict(), 'policy_version': int(version),
+        'metadata': dict(metadata or {}),
+    }, path)
+
+
+# --- RNG state ---------------------------------------------------------------------------------------------
+def capture_rng() -> dict[str, Any]:
+    """Global torch, numpy (legacy MT19937) and Python RNG states as weights-only-loadable containers."""
+    _, key, pos, has_gauss, cached = np.random.get_state(legacy=True)
+    return {'torch': torch.get_rng_state(),
+            'numpy': {'key': torch.from_numpy(key.astype(np.int64)), 'pos': int(pos),
+                      'has_gauss': int(has_gauss), 'cached_gaussian': float(cached)},
+            'python': random.getstate()}
+
+
+def restore_rng(state: dict[str, Any]) -> None:
+    torch.set_rng_state(state['torch'])
+    n = state['numpy']
+    np.random.set_state(('MT19937', n['key'].numpy().astype(np.uint32), n['pos'], n['has_gauss'],
+                         n['cached_gaussian']))
+    py = state['python']
+    random.setstate((py[0], tuple(py[1]), py[2]))
+
+
+class Checkpointer:
+    """Writes ``checkpoint.pt`` (full state) and ``policy.pt`` (deployment) into a run directory, atomically.
+
+    ``save`` takes the training objects and a free-form ``trainer`` dict (plain containers, numbers, arrays as
+    lists or tensors); ``load`` returns the validated archive. The CoTO trainer reuses it unchanged.
+    """
+
+    def __init__(self, run_dir: str | Path) -> None:
+        self.run_dir = Path(run_dir)
+
+    @property
+    def checkpoint_path(self) -> Path:
+        return self.run_dir / CHECKPOINT_NAME
+
+    @property
+    def policy_path(self) -> Path:
+        return self.run_dir / POLICY_NAME
+
+    def exists(self) -> bool:
+        return self.checkpoint_path.is_file()
+
+    def save(self, policy: BetaPolicy, algorithm: Any, config: Any, trainer: dict[str, Any],
+             policy_version: int, metadata: dict[str, Any] | None = None) -> None:
+        atomic_torch_save({
+            'format': FORMAT, 'format_version': FORMAT_VERSION, 'kind': 'checkpoint',
+            'policy_spec': policy.spec(), 'policy_state': policy.state_dict(), 'policy_version': int(policy_version),
+            'algorithm': algorithm.state_dict(), 'config': config.to_dict(), 'trainer': trainer,
+            'rng': capture_rng(), 'metadata': dict(metadata or {}),
+        }, self.checkpoint_path)
+        save_policy_file(self.policy_path, policy, policy_version, metadata)
+
+    def load(self) -> dict[str, Any]:
+        data = read_archive(self.checkpoint_path, kinds=('checkpoint',))
+        for key in ('algorithm', 'config', 'trainer', 'rng'):
+            if key not in data:
+                raise CheckpointError(f'{self.checkpoint_path}: incomplete checkpoint (no {key})')
+        return data

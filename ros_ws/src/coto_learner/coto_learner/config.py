@@ -1,0 +1,167 @@
+"""Typed configuration of the learner: OpenAI Baselines PPO2 ``mujoco`` defaults plus behavioural cloning.
+
+Every default below is the Baselines value (``baselines/ppo2/defaults.py: mujoco()`` and ``ppo2.learn``) unless
+the comment says otherwise. Override from YAML (:func:`load_yaml_overrides`) or ``key=value`` strings.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Mapping
+
+import yaml
+
+
+@dataclass
+class PPOConfig:
+    # --- rollout / GAE ---------------------------------------------------------------------------------------
+    n_steps: int = 2048                 # environment steps per update (all environments together)
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    # --- optimisation ----------------------------------------------------------------------------------------
+    n_epochs: int = 10
+    n_minibatches: int = 32
+    learning_rate: float = 3e-4
+    anneal_lr: bool = True              # lr * (1 - steps_done / total_steps), as Baselines' linear schedule
+    total_steps: int = 1_000_000        # horizon of the annealing schedule (the trainer sets it to --steps)
+    adam_eps: float = 1e-5
+    max_grad_norm: float = 0.5
+    clip_range: float = 0.2
+    clip_value: bool = True             # Baselines clips the value prediction with the same range
+    ent_coef: float = 0.0
+    vf_coef: float = 0.5
+    normalize_advantage: bool = True    # per minibatch, as Baselines
+    # --- observation normalisation (Baselines VecNormalize: eps 1e-8, clip 10) -----------------------------
+    normalize_observation: bool = True
+    obs_clip: float = 10.0
+    # --- networks (Baselines mlp: 2 x 64 tanh, orthogonal init; value_network='copy' -> separate nets) -------
+    hidden_sizes: tuple[int, ...] = (64, 64)
+    action_eps: float = 1e-6            # Beta samples are clamped to [eps, 1 - eps] (not a Baselines setting)
+    # --- behavioural cloning (paper eq. 3), on (state, TO action) pairs --------------------------------------
+    bc_epochs: int = 10
+    bc_minibatches: int = 32
+    bc_learning_rate: float = 3e-4      # own Adam on the actor parameters, annealed like learning_rate
+    # --- compute ---------------------------------------------------------------------------------------------
+    torch_threads: int = 1              # measured: the 2x64 nets do not gain from more threads (see README)
+
+    def __post_init__(self) -> None:
+        self.hidden_sizes = tuple(int(h) for h in self.hidden_sizes)
+        self.validate()
+
+    def validate(self) -> None:
+        def check(cond: bool, msg: str) -> None:
+            if not cond:
+                raise ValueError(f'PPOConfig: {msg}')
+
+        check(self.n_steps >= 1, f'n_steps must be >= 1, got {self.n_steps}')
+        check(0.0 <= self.gamma <= 1.0, f'gamma must be in [0, 1], got {self.gamma}')
+        check(0.0 <= self.gae_lambda <= 1.0, f'gae_lambda must be in [0, 1], got {self.gae_lambda}')
+        check(self.n_epochs >= 0, f'n_epochs must be >= 0, got {self.n_epochs}')
+        check(1 <= self.n_minibatches <= self.n_steps,
+              f'n_minibatches must be in [1, n_steps={self.n_steps}], got {self.n_minibatches}')
+        check(self.learning_rate > 0, f'learning_rate must be > 0, got {self.learning_rate}')
+        check(self.total_steps >= 1, f'total_steps must be >= 1, got {self.total_steps}')
+        check(self.adam_eps > 0, f'adam_eps must be > 0, got {self.adam_eps}')
+        check(self.max_grad_norm > 0, f'max_grad_norm must be > 0, got {self.max_grad_norm}')
+        check(0 < self.clip_range < 1, f'clip_range must be in (0, 1), got {self.clip_range}')
+        check(self.ent_coef >= 0, f'ent_coef must be >= 0, got {self.ent_coef}')
+        check(self.vf_coef >= 0, f'vf_coef must be >= 0, got {self.vf_coef}')
+        check(self.obs_clip > 0, f'obs_clip must be > 0, got {self.obs_clip}')
+        check(len(self.hidden_sizes) >= 1 and all(h >= 1 for h in self.hidden_sizes),
+              f'hidden_sizes must be positive layer widths, got {self.hidden_sizes}')
+        check(0 < self.action_eps < 0.5, f'action_eps must be in (0, 0.5), got {self.action_eps}')
+        check(self.bc_epochs >= 0, f'bc_epochs must be >= 0, got {self.bc_epochs}')
+        check(self.bc_minibatches >= 1, f'bc_minibatches must be >= 1, got {self.bc_minibatches}')
+        check(self.bc_learning_rate > 0, f'bc_learning_rate must be > 0, got {self.bc_learning_rate}')
+        check(self.torch_threads >= 1, f'torch_threads must be >= 1, got {self.torch_threads}')
+
+    # --- (de)serialisation -----------------------------------------------------------------------------------
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d['hidden_sizes'] = list(self.hidden_sizes)
+        return d
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], base: 'PPOConfig | None' = None) -> 'PPOConfig':
+        """A config from ``base`` (defaults if None) with the keys of ``data`` replaced, type-checked."""
+        values = (base or cls()).to_dict()
+        types = {f.name: f for f in dataclasses.fields(cls)}
+        for key, raw in data.items():
+            if key not in types:
+                raise ValueError(f'PPOConfig: unknown key {key!r} (known: {", ".join(sorted(types))})')
+            values[key] = _coerce(key, raw, type(values[key]) if key != 'hidden_sizes' else tuple)
+        return cls(**values)
+
+    def replace(self, **changes: Any) -> 'PPOConfig':
+        return PPOConfig.from_dict(changes, base=self)
+
+
+def _coerce(key: str, raw: Any, kind: type) -> Any:
+    try:
+        if kind is bool:
+            if isinstance(raw, bool):
+                return raw
+            if isinstance(raw, str) and raw.lower() in ('true', 'false', '1', '0', 'yes', 'no'):
+                return raw.lower() in ('true', '1', 'yes')
+            raise TypeError
+        if kind is int:
+            if isinstance(raw, bool) or (isinstance(raw, float) and not raw.is_integer()):
+                raise TypeError
+            return int(float(raw)) if isinstance(raw, str) else int(raw)
+        if kind is float:
+            if isinstance(raw, bool):
+                raise TypeError
+            return float(raw)
+        if kind is tuple:
+            if isinstance(raw, str):
+                raw = [p for p in raw.replace('[', '').replace(']', '').split(',') if p.strip()]
+            return tuple(int(x) for x in raw)
+    except (TypeError, ValueError):
+        pass
+    else:
+        return raw
+    raise ValueError(f'PPOConfig: {key}={raw!r} is not a valid {kind.__name__}')
+
+
+def load_yaml_overrides(path: str | Path) -> dict[str, Any]:
+    """Read a YAML file of config overrides.
+
+    Accepts either a flat mapping of :class:`PPOConfig` keys or a ROS 2 parameter file
+    (``node_name: {ros__parameters: {...}}``), in which case only the keys that are PPOConfig fields are taken.
+    """
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text())
+    except OSError as exc:
+        raise ValueError(f'cannot read config file {path}: {exc.strerror}') from None
+    except yaml.YAMLError as exc:
+        raise ValueError(f'config file {path} is not valid YAML: {exc}') from None
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise ValueError(f'config file {path} must hold a mapping, got {type(data).__name__}')
+    # ROS 2 parameter file layout: {node: {ros__parameters: {...}}}
+    nested = [v['ros__parameters'] for v in data.values() if isinstance(v, dict) and 'ros__parameters' in v]
+    if nested:
+        names = {f.name for f in dataclasses.fields(PPOConfig)}
+        merged: dict[str, Any] = {}
+        for params in nested:
+            merged.update({k: v for k, v in params.items() if k in names})
+        return merged
+    return data
+
+
+def parse_overrides(items: list[str] | None) -> dict[str, Any]:
+    """``['lr=1e-3', 'n_steps=64']`` -> dict (values are parsed as YAML scalars)."""
+    out: dict[str, Any] = {}
+    for item in items or []:
+        if '=' not in item:
+            raise ValueError(f'override {item!r} is not of the form key=value')
+        key, value = item.split('=', 1)
+        out[key.strip()] = yaml.safe_load(value)
+    return out
+
+
+__all__ = ['PPOConfig', 'load_yaml_overrides', 'parse_overrides']
