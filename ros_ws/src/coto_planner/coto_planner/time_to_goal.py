@@ -7,8 +7,9 @@ some time. We bound that time *under the planning model* (no-slip/no-skid bicycl
 1. If the plan itself brings the centre of mass within the goal radius at stage k, the bound is k*dt.
 2. Otherwise follow the plan for its whole horizon (N*dt), then, from the terminal state q_N, a
    *turn-then-straight* manoeuvre: stop, steer to full lock (|delta0 - s*delta_max| / omega_max), drive
-   the full-lock arc until the heading line passes through the goal (arc length R*phi at v_max), stop,
-   straighten (delta_max / omega_max), and drive straight (forward or backward) to within the goal radius.
+   the full-lock arc (forward or in reverse) until the heading line passes through the goal (arc length
+   R*phi at v_max), stop, straighten (delta_max / omega_max), and drive straight (forward or backward) to
+   within the goal radius. The fastest of the 2 sides x 2 arc directions x 2 line crossings is used.
 3. The same manoeuvre from the current state (ignoring the plan) is also an upper bound.
 
 The estimate is the smallest of these, so it is a valid upper bound for the model, and it is tight when
@@ -59,16 +60,20 @@ def turn_then_straight_time(state: Sequence[float], goal_xy: Sequence[float], *,
         distance = float(np.hypot(*to_goal))
         if distance < radius:
             continue  # goal inside this turning circle: no tangent line from this side
-        # Heading theta_t with cross(e(theta_t), goal - centre) = -side*R and the tangent point ahead of
-        # the goal direction: theta_t = psi + side*asin(R/D), psi the bearing of the goal from the centre.
+        # The heading line passes through the goal when cross(e(theta_t), goal - centre) = -side*R: at
+        # theta_t = psi + side*asin(R/D) the goal is ahead (drive forward sqrt(D^2-R^2) - a after the arc),
+        # at theta_t = psi + pi - side*asin(R/D) it is behind (back up sqrt(D^2-R^2) + a).
         bearing = math.atan2(to_goal[1], to_goal[0])
-        tangent_heading = bearing + side * math.asin(radius / distance)
-        turn_angle = (side * (tangent_heading - theta)) % (2.0 * math.pi)  # always turning forward
-        # Distance along the heading line from the centre of mass to the goal: D cos(.) - a.
-        straight = math.sqrt(max(distance * distance - radius * radius, 0.0)) - rear_axle_to_com
+        offset = math.asin(radius / distance)
+        tangent_length = math.sqrt(max(distance * distance - radius * radius, 0.0))
+        roots = ((bearing + side * offset, tangent_length - rear_axle_to_com),
+                 (bearing + math.pi - side * offset, tangent_length + rear_axle_to_com))
         steering_time = (abs(side * max_steering - delta) + max_steering) / max_steering_rate
-        driving_time = (radius * turn_angle + max(abs(straight) - goal_radius, 0.0)) / max_velocity
-        best = min(best, steering_time + driving_time)
+        for tangent_heading, straight in roots:
+            for direction in (1.0, -1.0):  # the arc may be driven forward or in reverse
+                turn_angle = (side * direction * (tangent_heading - theta)) % (2.0 * math.pi)
+                driving_time = (radius * turn_angle + max(abs(straight) - goal_radius, 0.0)) / max_velocity
+                best = min(best, steering_time + driving_time)
     return best
 
 
