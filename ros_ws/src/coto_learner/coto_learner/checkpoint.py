@@ -1,6 +1,8 @@
 """Checkpoints (exact resume) and policy files (deployment), loaded with ``torch.load(weights_only=True)``.
 
 Both are ``torch.save`` archives of plain containers and tensors only, so loading never runs code from the file.
+The payload is itself a ``torch.save`` archive stored as a byte tensor next to its SHA-256, so corruption inside
+tensor data (which the zip reader does not detect) is caught too.
 
 * checkpoint (``kind='checkpoint'``): policy spec + weights + normaliser, optimisers, counters, RNG states,
   config and trainer state — everything needed to continue a run bit-for-bit.
@@ -13,9 +15,13 @@ Anything that is not one of these (missing, truncated, corrupt, foreign, malicio
 
 from __future__ import annotations
 
+import hashlib
+import io
 import os
+import pickle
 import random
 import tempfile
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -40,14 +46,26 @@ def _one_line(exc: BaseException) -> str:
     return first if len(first) <= 200 else first[:197] + '...'
 
 
-def atomic_torch_save(obj: Any, path: str | Path) -> None:
-    """torch.save to a temporary file in the same directory, fsync, then rename over ``path``."""
+def _encode(obj: dict[str, Any]) -> dict[str, Any]:
+    """Wrap a payload with its SHA-256, so that flipped bits inside tensor data (which the zip reader does not
+    check) are detected on load."""
+    buf = io.BytesIO()
+    torch.save(obj, buf)
+    raw = buf.getvalue()
+    return {'format': FORMAT, 'format_version': FORMAT_VERSION, 'kind': obj['kind'],
+            'sha256': hashlib.sha256(raw).hexdigest(),
+            'payload': torch.frombuffer(bytearray(raw), dtype=torch.uint8)}
+
+
+def atomic_torch_save(obj: dict[str, Any], path: str | Path) -> None:
+    """Save a coto_learner archive: to a temporary file in the same directory, fsync, then rename."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    wrapped = _encode(obj)
     fd, tmp = tempfile.mkstemp(prefix=path.name + '.', suffix='.tmp', dir=path.parent)
     try:
         with os.fdopen(fd, 'wb') as f:
-            torch.save(obj, f)
+            torch.save(wrapped, f)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
@@ -59,21 +77,45 @@ def atomic_torch_save(obj: Any, path: str | Path) -> None:
         raise
 
 
+def _safe_load(source: Any, path: Path) -> Any:
+    try:
+        with warnings.catch_warnings():  # torch warns about foreign pickle protocols before refusing them
+            warnings.simplefilter('ignore', UserWarning)
+            return torch.load(source, map_location='cpu', weights_only=True)
+    except pickle.UnpicklingError:
+        reason = ('refused: not plain tensors and containers (the file is corrupt, or holds objects whose '
+                  'loading could run code)')
+    except EOFError:
+        reason = 'empty or truncated file'
+    except RuntimeError as exc:
+        reason = ('corrupt or truncated archive' if 'zip' in str(exc) or 'archive' in str(exc)
+                  else f'unreadable ({_one_line(exc)})')
+    except Exception as exc:  # torch.load can raise KeyError, ValueError, ... on arbitrary bytes
+        reason = f'unreadable ({type(exc).__name__}: {_one_line(exc)})'
+    raise CheckpointError(f'{path}: not a coto_learner file: {reason}')
+
+
 def read_archive(path: str | Path, kinds: tuple[str, ...] = ('checkpoint', 'policy')) -> dict[str, Any]:
     """Load and validate a coto_learner archive; raise :class:`CheckpointError` on anything else."""
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f'{path}: no such file')
-    try:
-        data = torch.load(path, map_location='cpu', weights_only=True)
-    except Exception as exc:  # torch raises UnpicklingError, RuntimeError, EOFError, ValueError, ... here
-        raise CheckpointError(f'{path}: cannot be read as a coto_learner file ({type(exc).__name__}: '
-                              f'{_one_line(exc)})') from None
-    if not isinstance(data, dict) or data.get('format') != FORMAT:
+    outer = _safe_load(path, path)
+    if not isinstance(outer, dict) or outer.get('format') != FORMAT:
         raise CheckpointError(f'{path}: not a coto_learner file (foreign content)')
-    if data.get('format_version') != FORMAT_VERSION:
-        raise CheckpointError(f'{path}: format version {data.get("format_version")!r} is not supported '
+    if outer.get('format_version') != FORMAT_VERSION:
+        raise CheckpointError(f'{path}: format version {outer.get("format_version")!r} is not supported '
                               f'(this code reads {FORMAT_VERSION})')
+    payload = outer.get('payload')
+    if not isinstance(payload, torch.Tensor) or payload.dtype != torch.uint8 or not isinstance(
+            outer.get('sha256'), str):
+        raise CheckpointError(f'{path}: incomplete coto_learner file (no payload)')
+    raw = payload.numpy().tobytes()
+    if hashlib.sha256(raw).hexdigest() != outer['sha256']:
+        raise CheckpointError(f'{path}: corrupt file (checksum mismatch)')
+    data = _safe_load(io.BytesIO(raw), path)
+    if not isinstance(data, dict) or data.get('format') != FORMAT:
+        raise CheckpointError(f'{path}: not a coto_learner file (foreign payload)')
     if data.get('kind') not in kinds:
         raise CheckpointError(f'{path}: is a {data.get("kind")!r} file, expected {" or ".join(kinds)}')
     for key in ('policy_spec', 'policy_state'):
