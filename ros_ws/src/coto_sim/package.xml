@@ -15,6 +15,7 @@
   <depend>rosgraph_msgs</depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-tqdm</exec_depend>
   <!-- pybullet and gymnasium have no rosdep keys on every distro; they come from pip (requirements.txt). -->
   <exec_depend>python3-pybullet-pip</exec_depend>
   <exec_depend>python3-gymnasium-pip</exec_depend>
