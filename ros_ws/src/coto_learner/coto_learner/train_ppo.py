@@ -1,0 +1,383 @@
+"""Pure-PPO trainer (the paper's baseline) on CarFlagRun, resumable bit for bit.
+
+    train(PPOConfig(), 'runs/ppo-s0', steps=1_000_000, seed=0)
+    train(PPOConfig(), 'runs/ppo-s0', steps=1_000_000, seed=0, resume=True)   # continues where it stopped
+
+Per update: ``n_steps`` environment steps (split over ``num_envs`` environments stepped in lock step), PPO on
+them, a CSV row + TensorBoard scalars, then a checkpoint (``checkpoint.pt``) and a policy file (``policy.pt``).
+At the end, ``learning_curve.png``.
+
+Exact resume. The checkpoint holds the weights, normaliser, optimiser, counters and RNG states, and for each
+environment the seed of its current episode and the actions taken in it so far. Resuming resets each
+environment with that seed and replays those actions: since an episode is a deterministic function of its seed
+and actions, the environment is back in the very state it was in (checked against the saved observation), so
+the resumed run produces the same numbers as an uninterrupted one.
+
+Pieces the CoTO-PPO trainer reuses: :class:`EnvRunner` (lock-step environments with replayable episodes),
+:class:`EpisodeTracker`, :class:`~coto_learner.training_log.TrainingLogger`,
+:class:`~coto_learner.checkpoint.Checkpointer`.
+"""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing as mp
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+import torch
+
+from .algorithm import PPOAlgorithm
+from .buffer import RolloutBuffer
+from .checkpoint import CheckpointError, Checkpointer, restore_rng
+from .config import PPOConfig
+from .policy import BetaPolicy
+from .training_log import PNG_NAME, TrainingLogger, plot_learning_curve
+
+log = logging.getLogger(__name__)
+
+EnvFactory = Callable[..., Any]
+
+
+def make_carflagrun(**env_config: Any):
+    """CarFlagRun with ``CarFlagRunConfig`` fields from ``env_config`` (module-level: picklable for workers)."""
+    from coto_sim.car_flag_run import CarFlagRunConfig, CarFlagRunEnv
+    from coto_sim.config import load_dataclass
+    return CarFlagRunEnv(load_dataclass(CarFlagRunConfig, dict(env_config)))
+
+
+def episode_seed(train_seed: int, episode_index: int) -> int:
+    from coto_sim.rollout import training_episode_seed
+    return training_episode_seed(train_seed, episode_index)
+
+
+# --- environments in lock step ---------------------------------------------------------------------------------
+def _env_worker(conn, factory: EnvFactory, env_kwargs: dict[str, Any]) -> None:
+    torch.set_num_threads(1)
+    env = factory(**env_kwargs)
+    try:
+        while True:
+            cmd, args = conn.recv()
+            if cmd == 'close':
+                break
+            conn.send(_env_command(env, cmd, args))
+    except (EOFError, KeyboardInterrupt):
+        pass
+    finally:
+        env.close()
+        conn.close()
+
+
+def _env_command(env: Any, cmd: str, args: tuple) -> Any:
+    if cmd == 'reset':
+        obs, _ = env.reset(seed=int(args[0]))
+        return np.asarray(obs, dtype=np.float64)
+    if cmd == 'step':
+        obs, reward, terminated, truncated, info = env.step(args[0])
+        return (np.asarray(obs, dtype=np.float64), float(reward), bool(terminated), bool(truncated),
+                int(info.get('goals_reached', 0)))
+    if cmd == 'replay':
+        obs, _ = env.reset(seed=int(args[0]))
+        for a in args[1]:
+            obs, _, terminated, truncated, _ = env.step(a)
+            if terminated or truncated:
+                raise RuntimeError('replayed actions end the episode early')
+        return np.asarray(obs, dtype=np.float64)
+    if cmd == 'spaces':
+        return env.observation_space, env.action_space
+    raise ValueError(f'unknown env command {cmd!r}')
+
+
+@dataclass
+class EnvSlot:
+    """The episode an environment is in: enough to rebuild it exactly (seed + actions so far)."""
+
+    episode_index: int
+    seed: int
+    obs: np.ndarray
+    actions: list[np.ndarray] = field(default_factory=list)
+    episode_return: float = 0.0
+
+    def state(self) -> dict[str, Any]:
+        acts = np.stack(self.actions) if self.actions else np.zeros((0, 0))
+        return {'episode_index': self.episode_index, 'seed': self.seed, 'obs': torch.from_numpy(self.obs.copy()),
+                'actions': torch.from_numpy(acts), 'episode_return': self.episode_return}
+
+
+class EnvRunner:
+    """``num_envs`` environments stepped in lock step: in this process (1) or one worker process each (>1).
+
+    Episode ``k`` of the run (counted over all environments, assigned in environment order as episodes end)
+    uses seed ``seed_fn(k)``, so the sequence of episodes does not depend on process timing.
+    """
+
+    def __init__(self, factory: EnvFactory, env_kwargs: dict[str, Any] | None, num_envs: int,
+                 seed_fn: Callable[[int], int]) -> None:
+        if num_envs < 1:
+            raise ValueError(f'num_envs must be >= 1, got {num_envs}')
+        self.num_envs = num_envs
+        self.seed_fn = seed_fn
+        self._env_kwargs = dict(env_kwargs or {})
+        self._local = None
+        self._conns: list[Any] = []
+        self._procs: list[Any] = []
+        if num_envs == 1:
+            self._local = factory(**self._env_kwargs)
+        else:
+            ctx = mp.get_context('spawn')  # no fork of a process holding torch threads and PyBullet
+            for _ in range(num_envs):
+                parent, child = ctx.Pipe()
+                proc = ctx.Process(target=_env_worker, args=(child, factory, self._env_kwargs), daemon=True)
+                proc.start()
+                child.close()
+                self._conns.append(parent)
+                self._procs.append(proc)
+        self.observation_space, self.action_space = self._call_one(0, 'spaces')
+        self.slots: list[EnvSlot] = []
+        self.next_episode = 0
+
+    # -- plumbing
+    def _call_one(self, i: int, cmd: str, *args: Any) -> Any:
+        if self._local is not None:
+            return _env_command(self._local, cmd, args)
+        self._conns[i].send((cmd, args))
+        return self._conns[i].recv()
+
+    def _call_all(self, cmd: str, per_env_args: Sequence[tuple]) -> list[Any]:
+        if self._local is not None:
+            return [_env_command(self._local, cmd, per_env_args[0])]
+        for conn, args in zip(self._conns, per_env_args):
+            conn.send((cmd, args))
+        return [conn.recv() for conn in self._conns]
+
+    # -- episodes
+    def start(self) -> None:
+        """Fresh run: environment i starts episode i."""
+        self.slots = []
+        for i in range(self.num_envs):
+            seed = self.seed_fn(i)
+            self.slots.append(EnvSlot(i, seed, self._call_one(i, 'reset', seed)))
+        self.next_episode = self.num_envs
+
+    def restore(self, state: dict[str, Any]) -> None:
+        """Rebuild every environment's current episode by replaying its actions from its seed."""
+        slots = state['slots']
+        if len(slots) != self.num_envs:
+            raise ValueError(f'checkpoint has {len(slots)} environments, this run {self.num_envs}')
+        results = self._call_all('replay', [(s['seed'], [a for a in s['actions'].numpy()]) for s in slots])
+        self.slots = []
+        for s, obs in zip(slots, results):
+            saved = s['obs'].numpy()
+            if not np.array_equal(obs, saved):
+                log.warning('environment replay of episode %d differs from the checkpoint (max |diff| %.3g): '
+                            'the environment is not deterministic, so this resume is not exact',
+                            s['episode_index'], float(np.max(np.abs(obs - saved))))
+            self.slots.append(EnvSlot(int(s['episode_index']), int(s['seed']), obs,
+                                      [a for a in s['actions'].numpy()], float(s['episode_return'])))
+        self.next_episode = int(state['next_episode'])
+
+    def state(self) -> dict[str, Any]:
+        return {'slots': [s.state() for s in self.slots], 'next_episode': self.next_episode}
+
+    @property
+    def observations(self) -> np.ndarray:
+        return np.stack([s.obs for s in self.slots])
+
+    def step(self, actions: np.ndarray) -> list[tuple[np.ndarray, float, bool, bool, dict[str, Any]]]:
+        """Step every environment; finished episodes are reset (next seeds). Returns per environment
+        (next_obs, reward, terminated, truncated, info) where next_obs is the step's own observation (the last
+        one of the episode if it ended) and info has 'episode' = {'return', 'goals', 'length'} when it ended."""
+        actions = np.asarray(actions, dtype=np.float64).reshape(self.num_envs, -1)
+        results = self._call_all('step', [(a,) for a in actions])
+        out = []
+        for i, (slot, a, (obs, reward, terminated, truncated, goals)) in enumerate(zip(self.slots, actions,
+                                                                                         results)):
+            slot.actions.append(a.copy())
+            slot.episode_return += reward
+            info: dict[str, Any] = {}
+            if terminated or truncated:
+                info['episode'] = {'return': slot.episode_return, 'goals': goals, 'length': len(slot.actions),
+                                   'index': slot.episode_index}
+                k = self.next_episode
+                self.next_episode += 1
+                seed = self.seed_fn(k)
+                self.slots[i] = EnvSlot(k, seed, self._call_one(i, 'reset', seed))
+            else:
+                slot.obs = obs
+            out.append((obs, reward, terminated, truncated, info))
+        return out
+
+    def close(self) -> None:
+        if self._local is not None:
+            self._local.close()
+            self._local = None
+        for conn in self._conns:
+            try:
+                conn.send(('close', ()))
+            except (BrokenPipeError, OSError):
+                pass
+        for proc in self._procs:
+            proc.join(timeout=5)
+            if proc.is_alive():
+                proc.terminate()
+        self._conns, self._procs = [], []
+
+
+class EpisodeTracker:
+    """Finished-episode statistics: those of the current update and a Baselines-style last-100 window."""
+
+    def __init__(self, window: int = 100) -> None:
+        self.recent_returns: deque[float] = deque(maxlen=window)
+        self.recent_goals: deque[float] = deque(maxlen=window)
+        self.update_returns: list[float] = []
+        self.update_goals: list[float] = []
+        self.episodes = 0
+
+    def add(self, episode: dict[str, Any]) -> None:
+        self.recent_returns.append(float(episode['return']))
+        self.recent_goals.append(float(episode['goals']))
+        self.update_returns.append(float(episode['return']))
+        self.update_goals.append(float(episode['goals']))
+        self.episodes += 1
+
+    def row(self) -> dict[str, float]:
+        """Statistics for the log row of this update; then starts a new update."""
+        nan = float('nan')
+        row = {
+            'episodes': self.episodes,
+            'ep_reward_mean': float(np.mean(self.update_returns)) if self.update_returns else nan,
+            'ep_reward_mean_100': float(np.mean(self.recent_returns)) if self.recent_returns else nan,
+            'ep_goals_mean': float(np.mean(self.update_goals)) if self.update_goals else nan,
+        }
+        self.update_returns, self.update_goals = [], []
+        return row
+
+    def state(self) -> dict[str, Any]:
+        return {'recent_returns': list(self.recent_returns), 'recent_goals': list(self.recent_goals),
+                'update_returns': list(self.update_returns), 'update_goals': list(self.update_goals),
+                'episodes': self.episodes}
+
+    def load_state(self, state: dict[str, Any]) -> None:
+        self.recent_returns.extend(state['recent_returns'])
+        self.recent_goals.extend(state['recent_goals'])
+        self.update_returns = list(state['update_returns'])
+        self.update_goals = list(state['update_goals'])
+        self.episodes = int(state['episodes'])
+
+
+# --- the trainer ---------------------------------------------------------------------------------------------
+def train(config: PPOConfig, out_dir: str | Path, steps: int, seed: int = 0, resume: bool = False,
+          num_envs: int = 1, env_factory: EnvFactory = make_carflagrun, env_kwargs: dict[str, Any] | None = None,
+          seed_fn: Callable[[int, int], int] = episode_seed, progress: bool = True, tensorboard: bool = True,
+          plot: bool = True, stop_after_updates: int | None = None) -> dict[str, Any]:
+    """Train pure PPO for ``steps`` environment steps in total (rounded up to whole updates) into ``out_dir``.
+
+    ``resume=True`` continues the run saved in ``out_dir``; its seed, config, number of environments and
+    environment settings come from the checkpoint (``steps`` may extend it; the lr schedule then follows
+    the new total, which makes the continuation differ from a run started with that total).
+    ``stop_after_updates`` stops early after that many updates of this call (tests; interrupted runs).
+    Returns a summary (steps, updates, last statistics, paths).
+    """
+    out_dir = Path(out_dir)
+    checkpointer = Checkpointer(out_dir)
+    state = None
+    if resume:
+        if not checkpointer.exists():
+            raise CheckpointError(f'{checkpointer.checkpoint_path}: no such file (nothing to resume)')
+        state = checkpointer.load()
+        trainer_state = state['trainer']
+        config = PPOConfig.from_dict(state['config'])
+        seed = int(trainer_state['seed'])
+        num_envs = int(trainer_state['num_envs'])
+        env_kwargs = dict(trainer_state['env_kwargs'])
+        if int(steps) != config.total_steps:
+            log.warning('resuming with --steps %d instead of %d: the lr schedule changes', steps, config.total_steps)
+    elif checkpointer.exists():
+        raise ValueError(f'{out_dir} already holds a run (checkpoint.pt): pass resume=True (--resume) or '
+                         'choose another output directory')
+    if steps < 1:
+        raise ValueError(f'steps must be >= 1, got {steps}')
+    if config.n_steps % num_envs:
+        raise ValueError(f'n_steps={config.n_steps} is not divisible by num_envs={num_envs}')
+    config = config.replace(total_steps=int(steps))
+    env_kwargs = dict(env_kwargs or {})
+    torch.set_num_threads(config.torch_threads)
+
+    runner = EnvRunner(env_factory, env_kwargs, num_envs, lambda k: seed_fn(seed, k))
+    try:
+        obs_space, act_space = runner.observation_space, runner.action_space
+        if state is None:
+            torch.manual_seed(seed)
+            policy = BetaPolicy(int(np.prod(obs_space.shape)), act_space.low, act_space.high,
+                                hidden_sizes=config.hidden_sizes, obs_clip=config.obs_clip,
+                                action_eps=config.action_eps, normalize_observation=config.normalize_observation)
+            algo = PPOAlgorithm(policy, config, seed=seed)
+            tracker = EpisodeTracker()
+            runner.start()
+            wall_before = 0.0
+        else:
+            policy = BetaPolicy.from_spec(state['policy_spec'])
+            policy.load_state_dict(state['policy_state'])
+            algo = PPOAlgorithm(policy, config, seed=seed)
+            algo.load_state_dict(state['algorithm'])
+            tracker = EpisodeTracker()
+            tracker.load_state(state['trainer']['episodes'])
+            runner.restore(state['trainer']['envs'])
+            wall_before = float(state['trainer']['wall_time'])
+            restore_rng(state['rng'])  # last: building the policy above consumed random numbers
+        policy.eval()
+        logger = TrainingLogger(out_dir, resume_update=algo.ppo_updates if state is not None else None,
+                                tensorboard=tensorboard)
+        steps_per_env = config.n_steps // num_envs
+        total_updates = -(-int(steps) // config.n_steps)
+        metadata = {'algo': 'ppo', 'env': getattr(env_factory, '__qualname__', str(env_factory)),
+                    'env_kwargs': env_kwargs, 'seed': seed}
+        started = time.perf_counter()
+        done_now = 0
+        stats: dict[str, float] = {}
+        from tqdm.auto import tqdm
+        with tqdm(total=total_updates * config.n_steps, initial=algo.env_steps, disable=not progress,
+                  unit='step', desc='ppo', smoothing=0.05) as bar:
+            while algo.ppo_updates < total_updates:
+                if stop_after_updates is not None and done_now >= stop_after_updates:
+                    break
+                t0 = time.perf_counter()
+                buffer = RolloutBuffer()
+                for _ in range(steps_per_env):
+                    obs = runner.observations
+                    res = policy.act(obs)
+                    for i, (next_obs, reward, terminated, truncated, info) in enumerate(runner.step(res.action)):
+                        buffer.add(obs[i], res.action[i], res.log_prob[i], res.value[i], reward, next_obs,
+                                   terminated, truncated, stream=i)
+                        if 'episode' in info:
+                            tracker.add(info['episode'])
+                    bar.update(num_envs)
+                t1 = time.perf_counter()
+                stats = algo.update(buffer)
+                t2 = time.perf_counter()
+                done_now += 1
+                wall = wall_before + (t2 - started)
+                row = {'update': algo.ppo_updates, 'env_steps': algo.env_steps, **tracker.row()}
+                row.update({k: stats[k] for k in ('policy_loss', 'value_loss', 'entropy', 'approx_kl',
+                                                  'clip_fraction', 'explained_variance', 'learning_rate')})
+                row.update({'time_elapsed': wall, 'fps': config.n_steps / (t2 - t0),
+                            'rollout_seconds': t1 - t0, 'update_seconds': t2 - t1})
+                logger.log(algo.env_steps, row)
+                checkpointer.save(policy, algo, config, trainer={
+                    'seed': seed, 'num_envs': num_envs, 'env_kwargs': env_kwargs, 'wall_time': wall,
+                    'envs': runner.state(), 'episodes': tracker.state()}, policy_version=algo.ppo_updates,
+                    metadata=metadata)
+                bar.set_postfix(ep_rew_100=f"{row['ep_reward_mean_100']:.2f}", kl=f"{row['approx_kl']:.4f}")
+        logger.close()
+    finally:
+        runner.close()
+    png = None
+    if plot and (out_dir / 'progress.csv').exists() and algo.ppo_updates > 0:
+        png = plot_learning_curve(out_dir / 'progress.csv', out_dir / PNG_NAME)
+    return {'env_steps': algo.env_steps, 'updates': algo.ppo_updates, 'finished': algo.ppo_updates >= total_updates,
+            'last': stats, 'checkpoint': str(checkpointer.checkpoint_path), 'policy': str(checkpointer.policy_path),
+            'learning_curve': str(png) if png else None, 'episodes': tracker.episodes}

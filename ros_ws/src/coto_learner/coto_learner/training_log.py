@@ -1,0 +1,146 @@
+"""Training logs shared by the pure-PPO and the CoTO-PPO trainers: CSV + TensorBoard, resume-safe, and the
+learning-curve PNG.
+
+One row per update. On resume, rows (and TensorBoard events) written after the checkpoint being resumed are
+dropped first, so a run that died between its last log write and its checkpoint leaves no duplicate.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+from pathlib import Path
+from typing import Any, Iterable, Mapping
+
+CSV_NAME = 'progress.csv'
+TB_DIR = 'tb'
+PNG_NAME = 'learning_curve.png'
+
+# Columns that measure the machine, not the algorithm: excluded when comparing runs for exact resume.
+TIMING_COLUMNS = ('time_elapsed', 'fps', 'update_seconds', 'rollout_seconds')
+
+# TensorBoard tag per column (Baselines-like groups); columns not listed go under 'train/'.
+_TB_TAGS = {
+    'ep_reward_mean': 'rollout/ep_reward_mean', 'ep_reward_mean_100': 'rollout/ep_reward_mean_100',
+    'ep_goals_mean': 'rollout/ep_goals_mean', 'episodes': 'rollout/episodes',
+    'fps': 'time/fps', 'time_elapsed': 'time/elapsed', 'update_seconds': 'time/update_seconds',
+    'rollout_seconds': 'time/rollout_seconds',
+}
+
+
+class TrainingLogger:
+    """``log(step, row)`` appends a CSV row and TensorBoard scalars (x axis: environment steps)."""
+
+    def __init__(self, run_dir: str | Path, resume_update: int | None = None, tensorboard: bool = True) -> None:
+        self.run_dir = Path(run_dir)
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        self.csv_path = self.run_dir / CSV_NAME
+        self._columns: list[str] | None = None
+        purge_step = None
+        if resume_update is not None and self.csv_path.exists():
+            purge_step = self._truncate_csv(resume_update)
+        elif resume_update is None and self.csv_path.exists():
+            self.csv_path.unlink()
+        self._writer = None
+        if tensorboard:
+            from torch.utils.tensorboard import SummaryWriter
+            self._writer = SummaryWriter(str(self.run_dir / TB_DIR), purge_step=purge_step)
+
+    def _truncate_csv(self, keep_updates: int) -> int | None:
+        """Keep the rows of updates <= keep_updates; return the first environment step to purge in TB."""
+        with self.csv_path.open(newline='') as f:
+            reader = csv.DictReader(f)
+            columns = reader.fieldnames
+            rows = list(reader)
+        if not columns:
+            self.csv_path.unlink()
+            return None
+        kept = [r for r in rows if int(float(r['update'])) <= keep_updates]
+        self._columns = list(columns)
+        tmp = self.csv_path.with_suffix('.csv.tmp')
+        with tmp.open('w', newline='') as f:
+            w = csv.DictWriter(f, fieldnames=columns)
+            w.writeheader()
+            w.writerows(kept)
+        os.replace(tmp, self.csv_path)
+        return int(float(kept[-1]['env_steps'])) + 1 if kept else 0
+
+    def log(self, step: int, row: Mapping[str, Any]) -> None:
+        row = dict(row)
+        if self._columns is None:
+            self._columns = list(row)
+            with self.csv_path.open('w', newline='') as f:
+                csv.DictWriter(f, fieldnames=self._columns).writeheader()
+        unknown = set(row) - set(self._columns)
+        if unknown:
+            raise ValueError(f'log row has columns not in {self.csv_path}: {sorted(unknown)}')
+        with self.csv_path.open('a', newline='') as f:
+            csv.DictWriter(f, fieldnames=self._columns).writerow({k: _fmt(row.get(k, '')) for k in self._columns})
+        if self._writer is not None:
+            for key, value in row.items():
+                if key in ('update', 'env_steps') or not isinstance(value, (int, float)) or isinstance(value, bool):
+                    continue
+                if math.isfinite(value):
+                    self._writer.add_scalar(_TB_TAGS.get(key, f'train/{key}'), value, step)
+            self._writer.flush()
+
+    def close(self) -> None:
+        if self._writer is not None:
+            self._writer.close()
+            self._writer = None
+
+
+def _fmt(value: Any) -> Any:
+    if isinstance(value, float):
+        return repr(value)  # shortest repr that round-trips: exact comparison of resumed runs
+    return value
+
+
+def read_csv(path: str | Path) -> list[dict[str, str]]:
+    with Path(path).open(newline='') as f:
+        return list(csv.DictReader(f))
+
+
+def plot_learning_curve(csv_path: str | Path, png_path: str | Path, title: str = 'pure PPO on CarFlagRun',
+                        references: Iterable[tuple[str, float]] = ()) -> Path:
+    """Episode reward mean (per update and over the last 100 episodes) vs environment steps, plus losses."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    rows = read_csv(csv_path)
+    if not rows:
+        raise ValueError(f'{csv_path} has no rows to plot')
+
+    def col(name: str) -> list[float]:
+        return [float(r[name]) if r.get(name, '') not in ('', None) else math.nan for r in rows]
+
+    steps = col('env_steps')
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
+    ax = axes[0]
+    ax.plot(steps, col('ep_reward_mean'), color='tab:blue', alpha=0.35, lw=1, label='episodes of the update')
+    ax.plot(steps, col('ep_reward_mean_100'), color='tab:blue', lw=2, label='last 100 episodes')
+    for label, value in references:
+        ax.axhline(value, ls='--', lw=1, color='grey')
+        ax.annotate(label, (steps[0], value), textcoords='offset points', xytext=(2, 3), fontsize=8, color='grey')
+    ax.set_xlabel('environment steps')
+    ax.set_ylabel('episode reward mean')
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(loc='lower right')
+    ax = axes[1]
+    for name, colour in (('value_loss', 'tab:orange'), ('entropy', 'tab:green'), ('approx_kl', 'tab:red'),
+                         ('clip_fraction', 'tab:purple'), ('explained_variance', 'tab:brown')):
+        if name in rows[0]:
+            ax.plot(steps, col(name), label=name, color=colour, lw=1.2)
+    ax.set_yscale('symlog', linthresh=1e-2)
+    ax.set_xlabel('environment steps')
+    ax.set_title('update statistics')
+    ax.grid(alpha=0.3)
+    ax.legend(loc='best', fontsize=8)
+    fig.tight_layout()
+    png_path = Path(png_path)
+    fig.savefig(png_path, dpi=110)
+    plt.close(fig)
+    return png_path
