@@ -42,9 +42,21 @@ the same process. Hence, per CoTO step with K candidates:
 So a two-candidate CoTO step costs 1 save + 2 control steps + 1 restore (+1 control step only when the
 first candidate wins): ~1.5-2 control steps above the floor of two, versus 2 saves + 3 control steps +
 2 restores for the naive save/step/restore per candidate. Order candidates so that the likelier winner
-comes last. ``bench/sim.py`` measures all of this side by side. Correctness: with
-``deterministicOverlappingPairs=1`` a restored world continues bit for bit, so simulate-then-step gives
-exactly the state of step alone (tested on the full PyBullet state).
+comes last. ``bench/sim.py`` measures all of this side by side (one run here: plain 0.79 ms, best
+3.2-3.8 ms, naive 5.2 ms, snapshotting every end state 6.3 ms per executed step).
+
+Tricks tried and rejected (measured here):
+
+* capturing the state by hand (base pose/twist + every joint's q, qdot) and putting it back with the
+  ``reset*`` calls costs ~0.1 ms instead of a save, but the contact manifolds are not part of it: the
+  continuation differs by 1e-11 after one control step and by metres after 30. Not exact, not used.
+* a leaner copy of the URDF (no collision shapes on the internal gear and sensor links, fixed links
+  merged) cuts saveState only to ~0.9 ms, and departs from the specified model. Not used.
+* the one remaining save cannot run concurrently with the planner or policy in the same process
+  (PyBullet keeps the GIL); a multi-process trainer can overlap it.
+
+Correctness: with ``deterministicOverlappingPairs=1`` a restored world continues bit for bit, so
+simulate-then-step gives exactly the state of step alone (tested on the full PyBullet state).
 """
 
 from __future__ import annotations
