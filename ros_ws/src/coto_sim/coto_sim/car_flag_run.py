@@ -265,7 +265,13 @@ class CarFlagRunEnv(gymnasium.Env):
 
     @property
     def distance_to_goal(self) -> float:
+        """Distance from the car's COM to the current flag, m."""
         return self._distance
+
+    @property
+    def episode_active(self) -> bool:
+        """True between ``reset`` and the truncating step: ``step``/``simulate`` are allowed."""
+        return self._episode_running
 
     @property
     def world(self) -> RacecarWorld:

@@ -1,0 +1,392 @@
+"""The ``sim`` node: CarFlagRun on the ROS 2 graph (SPEC §5). A thin layer over :mod:`coto_sim.car_flag_run`.
+
+Modes (parameter ``real_time``, read-only):
+
+* lock-step (default): the simulation advances only through the ``step`` service, one control step
+  (0.05 s) per call; ``/clock`` carries the simulated time (monotonic across episodes) and every stamp
+  the node writes is simulated time.
+* real-time: a timer steps the simulation every control period (20 Hz) with the latest ``cmd``;
+  when no command has arrived for ``watchdog_timeout`` seconds (default 0.2) it brakes (v = 0, steering
+  held) and reports the command as ``SOURCE_FALLBACK``. Finished episodes restart automatically
+  (``auto_reset``). The ``step`` service answers with an error in this mode.
+
+Interface (names relative, so a namespace groups one sim with its planner and arbiter):
+
+* publishes ``odom`` (nav_msgs/Odometry, ``odom`` -> ``base_link``; twist in ``base_link``),
+  ``goal`` (geometry_msgs/PointStamped, transient local), ``observation``, ``car_state``,
+  ``step_feedback`` (reward, return, goals, flags, executed command), ``/clock`` (lock-step only);
+* subscribes ``cmd`` (coto_interfaces/CarCommand, real-time mode);
+* serves ``reset`` (Reset), ``step`` (Step), ``simulate`` (Simulate; shadow simulation from the current
+  state, whose result ``step`` reuses for a bitwise-equal command).
+
+A bad request (NaN, wrong episode state, ...) gets ``success=False`` and a message; the node never
+dies of a request. Parameters are declared with descriptions and ranges and load from YAML
+(``config/sim.yaml``): ``ros2 run coto_sim sim --ros-args --params-file config/sim.yaml``.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from dataclasses import dataclass, fields
+from typing import Any, Callable, Optional
+
+import numpy as np
+import rclpy
+from builtin_interfaces.msg import Time as TimeMsg
+from coto_interfaces.msg import CarCommand, CarState as CarStateMsg, Observation, SimulatedOutcome, StepFeedback
+from coto_interfaces.srv import Reset, Simulate, Step
+from geometry_msgs.msg import PointStamped
+from nav_msgs.msg import Odometry
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+from std_msgs.msg import Header
+
+from .car_flag_run import CarFlagRunConfig, CarFlagRunEnv, CarState, ShadowOutcome
+
+__all__ = ['SimNode', 'main', 'ENV_PARAMETERS']
+
+
+@dataclass(frozen=True)
+class _EnvParameter:
+    description: str
+    low: Optional[float] = None   # numeric range (inclusive); None for strings
+    high: Optional[float] = None
+    choices: tuple[str, ...] = ()
+
+
+#: Every CarFlagRunConfig field, exposed read-only as parameter ``env.<field>``.
+ENV_PARAMETERS: dict[str, _EnvParameter] = {
+    'physics_dt': _EnvParameter('PyBullet time step [s]', 0.001, 0.05),
+    'physics_steps_per_control': _EnvParameter('physics steps per control step', 1, 100),
+    'episode_steps': _EnvParameter('control steps per episode, then truncated', 1, 1_000_000),
+    'max_velocity': _EnvParameter('bound of the commanded body velocity |v| [m/s]', 0.1, 10.0),
+    'max_steering': _EnvParameter('bound of the commanded steering angle |delta| [rad]', 0.05, 1.0),
+    'wheel_radius': _EnvParameter('wheel radius mapping v to the ring speed [m]', 0.01, 0.5),
+    'goal_radius': _EnvParameter('the flag is reached within this distance of the COM [m]', 0.01, 100.0),
+    'goal_region': _EnvParameter("where flags are drawn: 'square' or 'ring' around the start",
+                                 choices=('square', 'ring')),
+    'goal_square_size': _EnvParameter('side of the square goal region [m]', 0.1, 1000.0),
+    'goal_ring_min_distance': _EnvParameter('inner radius of the ring goal region [m]', 0.0, 1000.0),
+    'goal_ring_max_distance': _EnvParameter('outer radius of the ring goal region [m]', 0.01, 1000.0),
+    'reward_gamma': _EnvParameter('gamma_s of the reward gamma_s * Phi(s\') - Phi(s)', 0.01, 1.0),
+    'action_out_of_range': _EnvParameter("out-of-range commands: 'clip' to the bounds or 'error'",
+                                         choices=('clip', 'error')),
+    'drive_motor_max_torque': _EnvParameter('maximum torque of each differential ring motor [N m]', 0.1, 1000.0),
+    'steering_motor_max_torque': _EnvParameter('maximum torque of each steering hinge motor [N m]', 0.1, 1000.0),
+    'steering_position_gain': _EnvParameter('steering POSITION_CONTROL position gain', 0.001, 10.0),
+    'steering_velocity_gain': _EnvParameter('steering POSITION_CONTROL velocity gain', 0.0, 10.0),
+    'gear_constraint_erp': _EnvParameter('error reduction of the differential gear constraints', 0.01, 1.0),
+    'solver_iterations': _EnvParameter('Bullet constraint solver iterations', 1, 1000),
+    'settle_duration': _EnvParameter('time the car rests before the start snapshot [s]', 0.0, 10.0),
+}
+
+
+def _descriptor(description: str, low: Optional[float] = None, high: Optional[float] = None, integer: bool = False,
+                read_only: bool = False) -> ParameterDescriptor:
+    descriptor = ParameterDescriptor(description=description, read_only=read_only)
+    if low is not None and high is not None:
+        if integer:
+            descriptor.integer_range = [IntegerRange(from_value=int(low), to_value=int(high), step=1)]
+        else:
+            descriptor.floating_point_range = [FloatingPointRange(from_value=float(low), to_value=float(high),
+                                                                  step=0.0)]
+    return descriptor
+
+
+def _stamp(seconds: float) -> TimeMsg:
+    sec, nanosec = divmod(round(seconds * 1e9), 1_000_000_000)
+    return TimeMsg(sec=int(sec), nanosec=int(nanosec))
+
+
+# ---------------------------------------------------------------------- message conversions
+def car_state_msg(state: CarState, header: Header) -> CarStateMsg:
+    return CarStateMsg(header=header, x=state.x, y=state.y, yaw=state.yaw, steering_angle=state.steering_angle,
+                       vx=state.vx, vy=state.vy, yaw_rate=state.yaw_rate, steering_rate=state.steering_rate)
+
+
+def observation_msg(observation: np.ndarray, header: Header, episode: int, step: int) -> Observation:
+    values = [float(v) for v in observation]
+    return Observation(header=header, episode=episode, step=step, distance_to_goal=values[0],
+                       heading_error=values[1], steering_angle=values[2], vx=values[3], vy=values[4],
+                       yaw_rate=values[5], steering_rate=values[6])
+
+
+def odometry_msg(state: CarState, header: Header, child_frame: str) -> Odometry:
+    """Ground-truth odometry: planar pose in ``odom``, twist in the car's frame (REP 105)."""
+    odometry = Odometry(header=header, child_frame_id=child_frame)
+    odometry.pose.pose.position.x = state.x
+    odometry.pose.pose.position.y = state.y
+    odometry.pose.pose.orientation.z = math.sin(0.5 * state.yaw)
+    odometry.pose.pose.orientation.w = math.cos(0.5 * state.yaw)
+    odometry.twist.twist.linear.x = state.forward_speed
+    odometry.twist.twist.linear.y = state.lateral_speed
+    odometry.twist.twist.angular.z = state.yaw_rate
+    return odometry
+
+
+def goal_msg(goal: np.ndarray, header: Header) -> PointStamped:
+    point = PointStamped(header=header)
+    point.point.x, point.point.y = float(goal[0]), float(goal[1])
+    return point
+
+
+class SimNode(Node):
+    """Owns one :class:`CarFlagRunEnv` and maps its API onto topics and services."""
+
+    def __init__(self, node_name: str = 'sim', **node_kwargs: Any) -> None:
+        super().__init__(node_name, **node_kwargs)
+        self._declare_parameters()
+        self.real_time: bool = self.get_parameter('real_time').value
+        self.odom_frame: str = self.get_parameter('odom_frame').value
+        self.base_frame: str = self.get_parameter('base_frame').value
+        self.watchdog_timeout: float = self.get_parameter('watchdog_timeout').value
+        self.auto_reset: bool = self.get_parameter('auto_reset').value
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+
+        config = self._env_config_from_parameters()
+        self.env = CarFlagRunEnv(config)
+        self.control_period = config.control_dt
+
+        # One exclusive group: services, timer and command callbacks never touch the env concurrently,
+        # even under a MultiThreadedExecutor.
+        self._group = MutuallyExclusiveCallbackGroup()
+        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.odom_pub = self.create_publisher(Odometry, 'odom', 10)
+        self.goal_pub = self.create_publisher(PointStamped, 'goal', latched)
+        self.observation_pub = self.create_publisher(Observation, 'observation', 10)
+        self.state_pub = self.create_publisher(CarStateMsg, 'car_state', 10)
+        self.feedback_pub = self.create_publisher(StepFeedback, 'step_feedback', 10)
+        self.clock_pub = None if self.real_time else self.create_publisher(Clock, '/clock', 10)
+
+        self.create_service(Reset, 'reset', self._handle_reset, callback_group=self._group)
+        self.create_service(Step, 'step', self._handle_step, callback_group=self._group)
+        self.create_service(Simulate, 'simulate', self._handle_simulate, callback_group=self._group)
+
+        self.episode = 0
+        self.episode_return = 0.0
+        self.control_steps_taken = 0  # over all episodes: simulated time never runs backwards at a reset
+        self._latest_command: Optional[CarCommand] = None
+        self._latest_command_time: Optional[float] = None  # node-clock seconds of its arrival
+        self._watchdog_tripped = False  # set when commands stopped after having flowed
+        if self.real_time:
+            self.create_subscription(CarCommand, 'cmd', self._on_command, 10, callback_group=self._group)
+            self.timer = self.create_timer(self.control_period, self._on_timer, callback_group=self._group)
+
+        seed = self.get_parameter('seed').value
+        self._reset(seed if seed >= 0 else None)
+        self.get_logger().info(
+            f'CarFlagRun ready ({"real-time 20 Hz" if self.real_time else "lock-step"} mode, '
+            f'control period {self.control_period:.3f} s, goals in a {config.goal_region})')
+
+    # ------------------------------------------------------------------ parameters
+    def _declare_parameters(self) -> None:
+        self.declare_parameter('real_time', False, _descriptor(
+            'step at the control rate on a timer with the latest cmd (true) or only through the step service',
+            read_only=True))
+        self.declare_parameter('watchdog_timeout', 0.2, _descriptor(
+            'real-time mode: brake (v = 0) when no cmd arrived for this long [s]', 0.01, 10.0))
+        self.declare_parameter('auto_reset', True, _descriptor(
+            'real-time mode: start a new (unseeded) episode when one is truncated'))
+        self.declare_parameter('seed', 0, _descriptor(
+            'seed of the first episode, reset at start-up (-1: unseeded)', -1, 2**62, integer=True, read_only=True))
+        self.declare_parameter('odom_frame', 'odom', _descriptor('frame of odometry poses and goals',
+                                                                 read_only=True))
+        self.declare_parameter('base_frame', 'base_link', _descriptor('child frame of the odometry',
+                                                                      read_only=True))
+        defaults = CarFlagRunConfig()
+        for name, spec in ENV_PARAMETERS.items():
+            default = getattr(defaults, name)
+            integer = isinstance(default, int) and not isinstance(default, bool)
+            description = f'CarFlagRun: {spec.description}' + (
+                f" (one of: {', '.join(spec.choices)})" if spec.choices else '')
+            self.declare_parameter(f'env.{name}', default, _descriptor(description, spec.low, spec.high,
+                                                                      integer=integer, read_only=True))
+
+    def _env_config_from_parameters(self) -> CarFlagRunConfig:
+        values = {f.name: self.get_parameter(f'env.{f.name}').value for f in fields(CarFlagRunConfig)}
+        try:
+            return CarFlagRunConfig.from_dict(values)
+        except ValueError as error:
+            raise ValueError(f'invalid env.* parameters: {error}') from error
+
+    def _on_set_parameters(self, parameters) -> SetParametersResult:
+        for parameter in parameters:
+            if parameter.name == 'watchdog_timeout':
+                self.watchdog_timeout = float(parameter.value)
+            elif parameter.name == 'auto_reset':
+                self.auto_reset = bool(parameter.value)
+        return SetParametersResult(successful=True)
+
+    # ------------------------------------------------------------------ stamps and publishing
+    @property
+    def sim_time(self) -> float:
+        """Simulated seconds since the node started (an integer count of steps: no drift)."""
+        return self.control_steps_taken * self.control_period
+
+    def _now_stamp(self) -> TimeMsg:
+        if self.real_time:
+            return self.get_clock().now().to_msg()
+        return _stamp(self.sim_time)
+
+    def _header(self, frame: Optional[str] = None) -> Header:
+        return Header(stamp=self._now_stamp(), frame_id=frame if frame is not None else self.odom_frame)
+
+    def _publish_state(self, observation: np.ndarray) -> tuple[Observation, CarStateMsg, PointStamped]:
+        header = self._header()
+        state = self.env.car_state()
+        observation_message = observation_msg(observation, header, self.episode, self.env.episode_step)
+        state_message = car_state_msg(state, header)
+        goal_message = goal_msg(self.env.goal, header)
+        self.odom_pub.publish(odometry_msg(state, header, self.base_frame))
+        self.state_pub.publish(state_message)
+        self.observation_pub.publish(observation_message)
+        self.goal_pub.publish(goal_message)
+        if self.clock_pub is not None:
+            self.clock_pub.publish(Clock(clock=header.stamp))
+        return observation_message, state_message, goal_message
+
+    # ------------------------------------------------------------------ core operations
+    def _reset(self, seed: Optional[int]):
+        observation, _ = self.env.reset(seed=seed)
+        self.episode += 1
+        self.episode_return = 0.0
+        return self._publish_state(observation)
+
+    def _step(self, command: CarCommand) -> tuple[StepFeedback, tuple[Observation, CarStateMsg, PointStamped]]:
+        """Execute one control step (raises ValueError / RuntimeError from the core on bad input)."""
+        action = self.env.validate_action([command.velocity, command.steering_angle])
+        observation, reward, terminated, truncated, info = self.env.step(action)
+        self.control_steps_taken += 1
+        self.episode_return += reward
+        published = self._publish_state(observation)
+        executed = CarCommand(header=command.header, velocity=float(action[0]), steering_angle=float(action[1]),
+                              source=command.source)
+        feedback = StepFeedback(header=published[0].header, episode=self.episode, step=info['step'],
+                                reward=float(reward), episode_return=float(self.episode_return),
+                                goals_reached=info['goals_reached'], goal_reached=bool(info['goal_reached']),
+                                terminated=bool(terminated), truncated=bool(truncated), command=executed)
+        self.feedback_pub.publish(feedback)
+        return feedback, published
+
+    # ------------------------------------------------------------------ services
+    def _guarded(self, response, operation: Callable[[], None], what: str):
+        """Run ``operation`` filling ``response``; any failure becomes success=False, never a crash."""
+        try:
+            operation()
+            response.success = True
+        except (ValueError, RuntimeError) as error:
+            response.success = False
+            response.message = f'{what} rejected: {error}'
+            self.get_logger().warning(response.message, throttle_duration_sec=1.0)
+        except Exception as error:  # noqa: BLE001 - a request must never kill the simulator
+            response.success = False
+            response.message = f'{what} failed: {type(error).__name__}: {error}'
+            self.get_logger().error(response.message)
+        return response
+
+    def _handle_reset(self, request: Reset.Request, response: Reset.Response) -> Reset.Response:
+        def operation():
+            observation, state, goal = self._reset(request.seed if request.seed >= 0 else None)
+            response.observation, response.state, response.goal = observation, state, goal
+            response.message = f'episode {self.episode} started' + (
+                f' with seed {request.seed}' if request.seed >= 0 else ' (unseeded)')
+        return self._guarded(response, operation, 'reset')
+
+    def _handle_step(self, request: Step.Request, response: Step.Response) -> Step.Response:
+        def operation():
+            if self.real_time:
+                raise RuntimeError('the step service is served in lock-step mode only (real_time is true); '
+                                   'publish on cmd instead')
+            feedback, (observation, state, goal) = self._step(request.command)
+            response.feedback, response.observation, response.state, response.goal = feedback, observation, state, goal
+        return self._guarded(response, operation, 'step')
+
+    def _handle_simulate(self, request: Simulate.Request, response: Simulate.Response) -> Simulate.Response:
+        def operation():
+            actions = [[c.velocity, c.steering_angle] for c in request.candidates]
+            outcomes = self.env.simulate(actions)
+            response.episode = self.episode
+            response.step = self.env.episode_step
+            header = Header(stamp=_stamp((self.control_steps_taken + 1) * self.control_period) if not self.real_time
+                            else self._now_stamp(), frame_id=self.odom_frame)
+            response.outcomes = [self._outcome_msg(outcome, header) for outcome in outcomes]
+        return self._guarded(response, operation, 'simulate')
+
+    def _outcome_msg(self, outcome: ShadowOutcome, header: Header) -> SimulatedOutcome:
+        return SimulatedOutcome(reward=outcome.reward, goal_reached=outcome.goal_reached,
+                                observation=observation_msg(outcome.observation, header, self.episode,
+                                                            self.env.episode_step + 1),
+                                state=car_state_msg(outcome.state, header))
+
+    # ------------------------------------------------------------------ real-time mode
+    def _on_command(self, command: CarCommand) -> None:
+        self._latest_command = command
+        self._latest_command_time = self.get_clock().now().nanoseconds * 1e-9
+
+    def _on_timer(self) -> None:
+        if not self.env.episode_active:
+            return  # truncated with auto_reset off: the car stays where it stopped until a reset request
+        now = self.get_clock().now().nanoseconds * 1e-9
+        fresh = (self._latest_command is not None and self._latest_command_time is not None
+                 and now - self._latest_command_time <= self.watchdog_timeout)
+        if fresh:
+            command = self._latest_command
+            if self._watchdog_tripped:
+                self.get_logger().info('cmd is back: watchdog released')
+            self._watchdog_tripped = False
+        else:
+            # Brake; hold the last steering angle (snapping the wheels straight would be a new command).
+            held_steering = self._latest_command.steering_angle if self._latest_command is not None else 0.0
+            command = CarCommand(header=Header(stamp=self._now_stamp(), frame_id=self.base_frame), velocity=0.0,
+                                 steering_angle=held_steering, source=CarCommand.SOURCE_FALLBACK)
+            if not self._watchdog_tripped and self._latest_command is not None:
+                self.get_logger().warning(f'no cmd for {self.watchdog_timeout:.2f} s: braking')
+                self._watchdog_tripped = True
+        try:
+            feedback, _ = self._step(command)
+        except (ValueError, RuntimeError) as error:
+            # A bad command (e.g. NaN) must not stop the car's clock: brake this period instead.
+            self.get_logger().warning(f'cmd rejected ({error}); braking', throttle_duration_sec=1.0)
+            self._latest_command = None
+            feedback, _ = self._step(CarCommand(velocity=0.0, steering_angle=0.0, source=CarCommand.SOURCE_FALLBACK))
+        if feedback.truncated and self.auto_reset:
+            self._reset(None)
+
+    def destroy_node(self) -> None:
+        self.env.close()
+        super().destroy_node()
+
+
+def main(args: Optional[list[str]] = None) -> int:
+    rclpy.init(args=args)
+    node = None
+    try:
+        try:
+            node = SimNode()
+        except (ValueError, ParameterException) as error:
+            # A bad configuration is the user's to fix: one clear line, not a traceback.
+            print(f'sim: invalid configuration: {error}', file=sys.stderr)
+            return 2
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        # spin_once in a loop, not rclpy.spin(): spin can hang on SIGINT/SIGTERM under load (SPEC §5).
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
