@@ -36,8 +36,10 @@ CHECKPOINT_NAME = 'checkpoint.pt'
 POLICY_NAME = 'policy.pt'
 
 
-class CheckpointError(Exception):
-    """A file is not a usable coto_learner checkpoint or policy file. The message is one line."""
+class CheckpointError(ValueError):
+    """A file is not a usable coto_learner checkpoint or policy file. The message is one line.
+
+    A ``ValueError``, so callers that report bad input (``except ValueError``) report it too."""
 
 
 def _one_line(exc: BaseException) -> str:

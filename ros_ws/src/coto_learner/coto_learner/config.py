@@ -142,14 +142,19 @@ def load_yaml_overrides(path: str | Path) -> dict[str, Any]:
         return {}
     if not isinstance(data, dict):
         raise ValueError(f'config file {path} must hold a mapping, got {type(data).__name__}')
-    # ROS 2 parameter file layout: {node: {ros__parameters: {...}}}
+    # ROS 2 parameter file layout: {node: {ros__parameters: {ppo: {...}}}} (or dotted 'ppo.<field>' keys)
     nested = [v['ros__parameters'] for v in data.values() if isinstance(v, dict) and 'ros__parameters' in v]
     if nested:
-        names = {f.name for f in dataclasses.fields(PPOConfig)}
         merged: dict[str, Any] = {}
         for params in nested:
-            merged.update({k: v for k, v in params.items() if k in names})
+            block = params.get('ppo', {})
+            if not isinstance(block, dict):
+                raise ValueError(f'config file {path}: ppo must be a mapping of PPOConfig fields')
+            merged.update(block)
+            merged.update({k[4:]: v for k, v in params.items() if k.startswith('ppo.')})
         return merged
+    if isinstance(data.get('ppo'), dict):
+        return dict(data['ppo'])
     return data
 
 

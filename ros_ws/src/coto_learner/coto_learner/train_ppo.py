@@ -64,8 +64,11 @@ def _env_worker(conn, factory: EnvFactory, env_kwargs: dict[str, Any]) -> None:
             cmd, args = conn.recv()
             if cmd == 'close':
                 break
-            conn.send(_env_command(env, cmd, args))
-    except (EOFError, KeyboardInterrupt):
+            try:
+                conn.send(('ok', _env_command(env, cmd, args)))
+            except Exception as exc:  # reported to the trainer, which raises it
+                conn.send(('error', f'{type(exc).__name__}: {exc}'))
+    except (EOFError, KeyboardInterrupt, BrokenPipeError):
         pass
     finally:
         env.close()
@@ -144,15 +147,36 @@ class EnvRunner:
     def _call_one(self, i: int, cmd: str, *args: Any) -> Any:
         if self._local is not None:
             return _env_command(self._local, cmd, args)
-        self._conns[i].send((cmd, args))
-        return self._conns[i].recv()
+        self._send(i, (cmd, args))
+        return self._recv(i)
 
     def _call_all(self, cmd: str, per_env_args: Sequence[tuple]) -> list[Any]:
         if self._local is not None:
             return [_env_command(self._local, cmd, per_env_args[0])]
-        for conn, args in zip(self._conns, per_env_args):
-            conn.send((cmd, args))
-        return [conn.recv() for conn in self._conns]
+        for i, args in enumerate(per_env_args):
+            self._send(i, (cmd, args))
+        return [self._recv(i) for i in range(self.num_envs)]
+
+    def _send(self, i: int, message: tuple) -> None:
+        try:
+            self._conns[i].send(message)
+        except (BrokenPipeError, ConnectionError, EOFError):
+            self._worker_died(i)
+
+    def _recv(self, i: int) -> Any:
+        try:
+            status, value = self._conns[i].recv()
+        except (BrokenPipeError, ConnectionError, EOFError):
+            self._worker_died(i)
+        if status == 'error':
+            raise RuntimeError(f'environment worker {i}: {value}')
+        return value
+
+    def _worker_died(self, i: int) -> None:
+        proc = self._procs[i]
+        proc.join(timeout=1)
+        raise RuntimeError(f'environment worker {i} died (exit code {proc.exitcode}); when a script starts '
+                           "workers, its main code must be under `if __name__ == '__main__':`")
 
     # -- episodes
     def start(self) -> None:

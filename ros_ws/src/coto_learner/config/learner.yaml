@@ -1,0 +1,40 @@
+# Parameters of the `learner` node (ros2 run coto_learner learner --ros-args --params-file config/learner.yaml).
+# The ppo.* block is also read by `coto train --config config/learner.yaml` (PPOConfig fields).
+# Defaults: OpenAI Baselines PPO2 `mujoco` (SPEC §3) plus behavioural cloning (paper eq. 3).
+learner:
+  ros__parameters:
+    policy_file: ""            # policy file or checkpoint to serve; empty = fresh policy from `seed`
+    training: false            # true: learn from `transition` (RL steps -> PPO, TO steps -> BC)
+    out_dir: runs/learner      # training: checkpoint.pt + policy.pt after every update
+    resume: true               # training: continue from out_dir/checkpoint.pt if it exists
+    update_every: 2048         # transitions (RL + TO) between updates
+    bc_capacity: 0             # 0: BC dataset cleared after every update
+    seed: 0
+    status_period: 1.0         # s
+    obs_dim: 7                 # fresh policy only: CarFlagRun observation / action bounds
+    action_low: [-3.0, -0.7]
+    action_high: [3.0, 0.7]
+    ppo:
+      n_steps: 2048
+      gamma: 0.99
+      gae_lambda: 0.95
+      n_epochs: 10
+      n_minibatches: 32
+      learning_rate: 0.0003
+      anneal_lr: true
+      total_steps: 1000000
+      adam_eps: 0.00001
+      max_grad_norm: 0.5
+      clip_range: 0.2
+      clip_value: true
+      ent_coef: 0.0
+      vf_coef: 0.5
+      normalize_advantage: true
+      normalize_observation: true
+      obs_clip: 10.0
+      hidden_sizes: [64, 64]
+      action_eps: 0.000001
+      bc_epochs: 10
+      bc_minibatches: 32
+      bc_learning_rate: 0.0003
+      torch_threads: 1

@@ -1,0 +1,121 @@
+"""Hooks for the ``coto`` command (coto_cli dispatches to them).
+
+    coto train --algo ppo --steps 1000000 --seed 0 --out runs/ppo-s0 [--config FILE] [--set key=value ...]
+    coto train --algo ppo --resume runs/ppo-s0                  # continue exactly where it stopped
+    coto evaluate --mode ppo --policy results/ppo/policy.pt --trials 100 [--deterministic]
+
+``add_train_arguments`` defines the options shared by ``--algo ppo`` and ``--algo coto-ppo``;
+:func:`resolve_train_args` turns them into (config, out_dir, steps, seed, resume), which both trainers use.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from pathlib import Path
+from typing import Any
+
+from .checkpoint import CheckpointError
+from .config import PPOConfig, load_yaml_overrides, parse_overrides
+from .controller import make_policy_controller
+
+DEFAULT_STEPS = 1_000_000  # the paper's training budget
+
+__all__ = ['add_train_arguments', 'resolve_train_args', 'run_train', 'make_policy_controller', 'DEFAULT_STEPS']
+
+
+def add_train_arguments(parser: argparse.ArgumentParser) -> None:
+    g = parser.add_argument_group('training (coto_learner)')
+    g.add_argument('--steps', type=int, default=None,
+                   help=f'total environment steps (default {DEFAULT_STEPS:,}; on --resume: the run\'s own total)')
+    g.add_argument('--seed', type=int, default=0, help='run seed: weights, sampling and episode seeds (default 0)')
+    g.add_argument('--out', type=Path, default=None, help='run directory (logs, checkpoint.pt, policy.pt)')
+    g.add_argument('--resume', type=Path, default=None, metavar='DIR',
+                   help='continue the run saved in DIR exactly where it stopped (seed and config from it)')
+    g.add_argument('--config', type=Path, default=None, metavar='FILE',
+                   help='YAML with PPOConfig overrides (flat, or a ROS parameter file such as config/learner.yaml)')
+    g.add_argument('--set', dest='overrides', action='append', default=[], metavar='KEY=VALUE',
+                   help='override one PPOConfig field, e.g. --set n_steps=1024 (repeatable; after --config)')
+    g.add_argument('--num-envs', type=int, default=1,
+                   help='environments stepped in lock step, one worker process each when > 1 (default 1)')
+    g.add_argument('--train-env-config', type=Path, default=None, metavar='FILE',
+                   help='YAML with CarFlagRunConfig overrides for training')
+    g.add_argument('--no-progress', dest='progress', action='store_false', help='no progress bar')
+    g.add_argument('--no-tensorboard', dest='tensorboard', action='store_false', help='CSV log only')
+
+
+def resolve_train_args(args: argparse.Namespace) -> dict[str, Any]:
+    """Validate the training options; raise ValueError with a user-facing message."""
+    if args.resume is not None:
+        if args.out is not None and Path(args.out).resolve() != Path(args.resume).resolve():
+            raise ValueError('--out and --resume name different directories (a resumed run stays in its own)')
+        if args.config is not None or args.overrides:
+            raise ValueError('--config/--set cannot change a resumed run (its config comes from its checkpoint)')
+        out, resume = Path(args.resume), True
+    else:
+        if args.out is None:
+            raise ValueError('--out DIR is required (or --resume DIR)')
+        out, resume = Path(args.out), False
+    config = PPOConfig()
+    if args.config is not None:
+        config = PPOConfig.from_dict(load_yaml_overrides(args.config), base=config)
+    config = PPOConfig.from_dict(parse_overrides(args.overrides), base=config)
+    steps = args.steps
+    if steps is not None and steps < 1:
+        raise ValueError(f'--steps must be >= 1, got {steps}')
+    if args.num_envs < 1:
+        raise ValueError(f'--num-envs must be >= 1, got {args.num_envs}')
+    env_kwargs: dict[str, Any] = {}
+    if getattr(args, 'train_env_config', None) is not None:
+        import yaml
+        try:
+            env_kwargs = yaml.safe_load(Path(args.train_env_config).read_text()) or {}
+        except (OSError, yaml.YAMLError) as exc:
+            raise ValueError(f'cannot read {args.train_env_config}: {exc}') from None
+        if not isinstance(env_kwargs, dict):
+            raise ValueError(f'{args.train_env_config} must hold a mapping of CarFlagRunConfig fields')
+        from coto_sim.car_flag_run import CarFlagRunConfig
+        from coto_sim.config import load_dataclass
+        load_dataclass(CarFlagRunConfig, env_kwargs)  # validate now, not in a worker process
+    return {'config': config, 'out_dir': out, 'steps': steps, 'seed': args.seed, 'resume': resume,
+            'num_envs': args.num_envs, 'env_kwargs': env_kwargs}
+
+
+def run_train(args: argparse.Namespace) -> int:
+    """``coto train --algo ppo``: returns a process exit code; prints one JSON summary line at the end."""
+    from .train_ppo import train
+    logging.basicConfig(level=logging.WARNING, format='%(levelname)s %(name)s: %(message)s')
+    try:
+        opts = resolve_train_args(args)
+        steps = opts['steps']
+        if steps is None:
+            if opts['resume']:
+                from .checkpoint import Checkpointer
+                steps = int(Checkpointer(opts['out_dir']).load()['config']['total_steps'])
+            else:
+                steps = DEFAULT_STEPS
+        summary = train(opts['config'], opts['out_dir'], steps=steps, seed=opts['seed'], resume=opts['resume'],
+                        num_envs=opts['num_envs'], env_kwargs=opts['env_kwargs'],
+                        progress=getattr(args, 'progress', True), tensorboard=getattr(args, 'tensorboard', True))
+    except (ValueError, CheckpointError) as exc:
+        print(f'coto train: {exc}', file=sys.stderr)
+        return 2
+    last = summary.pop('last')
+    summary.update({k: last[k] for k in ('policy_loss', 'value_loss', 'approx_kl', 'explained_variance')
+                    if k in last})
+    print(json.dumps({'algo': 'ppo', **summary}))
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m coto_learner.cli [train options]``: the pure-PPO trainer without the ``coto`` front end."""
+    parser = argparse.ArgumentParser(prog='python -m coto_learner.cli',
+                                     description='Train pure PPO on CarFlagRun (same options as coto train --algo ppo).')
+    add_train_arguments(parser)
+    return run_train(parser.parse_args(argv))
+
+
+if __name__ == '__main__':
+    sys.exit(main())

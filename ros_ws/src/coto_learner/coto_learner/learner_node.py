@@ -1,0 +1,259 @@
+"""The ``learner`` node: serves the policy (``act``) and, in training mode, learns from executed transitions.
+
+    ros2 run coto_learner learner --ros-args -p policy_file:=results/ppo/policy.pt
+    ros2 run coto_learner learner --ros-args --params-file config/learner.yaml -p training:=true
+
+Interface (relative names, see CONTRIBUTING.md):
+
+* serves ``act`` (coto_interfaces/Act): observation (the 7 raw numbers), deterministic -> action (physical
+  units), log-prob (of the unit-box action), value, policy_version. A malformed observation gets
+  ``success=False`` and a message.
+* subscribes ``transition`` (coto_interfaces/Transition, training mode): ``SOURCE_RL`` steps go to the PPO
+  buffer, ``SOURCE_TO`` steps to the BC dataset, per ``stream_id`` (several arbiters can feed one learner).
+  Every ``update_every`` transitions, one PPO + BC update runs in a background thread; ``act`` keeps being
+  served meanwhile and the new weights are swapped in atomically.
+* publishes ``learner_status`` (coto_interfaces/LearnerStatus, transient local): on every policy change and
+  every ``status_period`` seconds.
+
+Parameters are declared with descriptions and ranges (``ppo.*`` mirrors :class:`PPOConfig`) and load from
+YAML (``config/learner.yaml``). The core is :class:`coto_learner.online.OnlineLearner`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+from pathlib import Path
+from typing import Any, Optional
+
+import rclpy
+import torch
+from coto_interfaces.msg import CarCommand, LearnerStatus, Transition
+from coto_interfaces.srv import Act
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from .checkpoint import CheckpointError, Checkpointer, read_archive, policy_from_archive
+from .config import PPOConfig
+from .online import OnlineLearner
+from .policy import BetaPolicy
+
+__all__ = ['LearnerNode', 'main', 'PPO_PARAMETERS']
+
+# name -> (description, low, high) for every PPOConfig field (exposed read-only as ``ppo.<name>``).
+PPO_PARAMETERS: dict[str, tuple[str, Optional[float], Optional[float]]] = {
+    'n_steps': ('environment steps per update in the in-process trainer (the node uses update_every)', 1, 10**8),
+    'gamma': ('discount factor', 0.0, 1.0),
+    'gae_lambda': ('GAE lambda', 0.0, 1.0),
+    'n_epochs': ('PPO epochs per update', 0, 1000),
+    'n_minibatches': ('PPO minibatches per epoch', 1, 10**6),
+    'learning_rate': ('Adam learning rate of PPO (annealed linearly when anneal_lr)', 1e-8, 1.0),
+    'anneal_lr': ('anneal both learning rates linearly to 0 over total_steps', None, None),
+    'total_steps': ('environment steps of the annealing schedule', 1, 10**12),
+    'adam_eps': ('Adam epsilon', 1e-12, 1.0),
+    'max_grad_norm': ('global gradient-norm clip', 1e-6, 1e6),
+    'clip_range': ('PPO ratio clip (and value clip) range', 1e-4, 0.999),
+    'clip_value': ('clip the value prediction like Baselines PPO2', None, None),
+    'ent_coef': ('entropy bonus coefficient', 0.0, 100.0),
+    'vf_coef': ('value loss coefficient', 0.0, 100.0),
+    'normalize_advantage': ('normalise advantages per minibatch', None, None),
+    'normalize_observation': ('running mean/std observation normalisation (fresh policies only)', None, None),
+    'obs_clip': ('clip of normalised observations (fresh policies only)', 1e-3, 1e6),
+    'hidden_sizes': ('hidden layer widths of both MLPs (fresh policies only)', None, None),
+    'action_eps': ('Beta samples are clamped to [eps, 1 - eps] (fresh policies only)', 1e-9, 0.49),
+    'bc_epochs': ('behavioural-cloning epochs per update', 0, 1000),
+    'bc_minibatches': ('behavioural-cloning minibatches per epoch', 1, 10**6),
+    'bc_learning_rate': ('Adam learning rate of behavioural cloning (actor only)', 1e-8, 1.0),
+    'torch_threads': ('torch intra-op threads', 1, 256),
+}
+
+
+def _descriptor(description: str, low: Optional[float] = None, high: Optional[float] = None,
+                integer: bool = False, read_only: bool = True) -> ParameterDescriptor:
+    d = ParameterDescriptor(description=description, read_only=read_only)
+    if low is not None and high is not None:
+        if integer:
+            d.integer_range = [IntegerRange(from_value=int(low), to_value=int(high), step=1)]
+        else:
+            d.floating_point_range = [FloatingPointRange(from_value=float(low), to_value=float(high), step=0.0)]
+    return d
+
+
+class LearnerNode(Node):
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__('learner', **kwargs)
+        self._declare_parameters()
+        p = self.get_parameter
+        config = self._config_from_parameters()
+        torch.set_num_threads(config.torch_threads)
+        training = bool(p('training').value)
+        out_dir = str(p('out_dir').value)
+        checkpointer = Checkpointer(out_dir) if training and out_dir else None
+        policy, algo_state, version = self._initial_policy(config, checkpointer)
+        self.core = OnlineLearner(policy, config, training=training, update_every=int(p('update_every').value),
+                                  checkpointer=checkpointer, seed=int(p('seed').value),
+                                  bc_capacity=int(p('bc_capacity').value), policy_version=version,
+                                  algorithm_state=algo_state, on_update=self._on_update)
+        self._rejected = 0
+        self._ignored = 0
+        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self._status_pub = self.create_publisher(LearnerStatus, 'learner_status', latched)
+        self._act_srv = self.create_service(Act, 'act', self._on_act)
+        if training:
+            # Deep reliable queue: an arbiter publishes one transition per control step, bursts must not drop.
+            qos = QoSProfile(depth=10000, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE)
+            self._transition_sub = self.create_subscription(Transition, 'transition', self._on_transition, qos)
+        self._timer = self.create_timer(float(p('status_period').value), self.publish_status)
+        self.publish_status()
+        self.get_logger().info(
+            f'serving policy version {version} ({policy.obs_dim} observations, {policy.act_dim} actions)'
+            + (f'; training, update every {self.core.update_every} transitions, checkpoints in {out_dir}'
+               if training else ''))
+
+    # --- parameters ------------------------------------------------------------------------------------------
+    def _declare_parameters(self) -> None:
+        self.declare_parameter('policy_file', '', _descriptor(
+            'policy file or checkpoint to serve (empty: a freshly initialised policy, from seed)'))
+        self.declare_parameter('training', False, _descriptor(
+            'collect transitions and update the policy (PPO on RL steps, BC on TO steps)'))
+        self.declare_parameter('out_dir', 'runs/learner', _descriptor(
+            'training mode: directory of checkpoint.pt and policy.pt (written after every update)'))
+        self.declare_parameter('resume', True, _descriptor(
+            'training mode: continue from out_dir/checkpoint.pt when it exists (instead of policy_file)'))
+        self.declare_parameter('update_every', 2048, _descriptor(
+            'training mode: transitions (RL + TO) between updates', 1, 10**8, integer=True))
+        self.declare_parameter('bc_capacity', 0, _descriptor(
+            'training mode: BC pairs kept across updates (0: the dataset is cleared after every update)',
+            0, 10**8, integer=True))
+        self.declare_parameter('seed', 0, _descriptor(
+            'seed of a fresh policy and of minibatch shuffling', 0, 2**62, integer=True))
+        self.declare_parameter('status_period', 1.0, _descriptor(
+            'period of learner_status [s]', 0.01, 3600.0))
+        self.declare_parameter('obs_dim', 7, _descriptor('fresh policy: observation size', 1, 10**6, integer=True))
+        self.declare_parameter('action_low', [-3.0, -0.7], _descriptor(
+            'fresh policy: lower action bounds (CarFlagRun: v [m/s], steering [rad])'))
+        self.declare_parameter('action_high', [3.0, 0.7], _descriptor('fresh policy: upper action bounds'))
+        defaults = PPOConfig()
+        for name, (description, low, high) in PPO_PARAMETERS.items():
+            default = getattr(defaults, name)
+            if isinstance(default, tuple):
+                default = list(default)
+            integer = isinstance(default, int) and not isinstance(default, bool)
+            self.declare_parameter(f'ppo.{name}', default, _descriptor(description, low, high, integer=integer))
+
+    def _config_from_parameters(self) -> PPOConfig:
+        values = {name: self.get_parameter(f'ppo.{name}').value for name in PPO_PARAMETERS}
+        missing = {f.name for f in dataclasses.fields(PPOConfig)} - set(values)
+        assert not missing, missing
+        return PPOConfig.from_dict(values)
+
+    def _initial_policy(self, config: PPOConfig, checkpointer: Optional[Checkpointer]
+                        ) -> tuple[BetaPolicy, Optional[dict[str, Any]], int]:
+        p = self.get_parameter
+        path = str(p('policy_file').value)
+        if checkpointer is not None and bool(p('resume').value) and checkpointer.exists():
+            path = str(checkpointer.checkpoint_path)
+        if path:
+            data = read_archive(Path(path))
+            policy = policy_from_archive(data, path)
+            algo_state = data.get('algorithm') if data['kind'] == 'checkpoint' else None
+            self.get_logger().info(f'loaded {data["kind"]} {path}')
+            return policy, algo_state, int(data.get('policy_version', 0))
+        torch.manual_seed(int(p('seed').value))
+        policy = BetaPolicy(int(p('obs_dim').value), list(p('action_low').value), list(p('action_high').value),
+                            hidden_sizes=config.hidden_sizes, obs_clip=config.obs_clip,
+                            action_eps=config.action_eps, normalize_observation=config.normalize_observation)
+        return policy, None, 0
+
+    # --- callbacks -------------------------------------------------------------------------------------------
+    def _on_act(self, request: Act.Request, response: Act.Response) -> Act.Response:
+        try:
+            result, version = self.core.act(list(request.observation), bool(request.deterministic))
+        except ValueError as exc:
+            response.success = False
+            response.message = f'rejected: {exc}'
+            response.policy_version = self.core.policy_version
+            return response
+        response.success = True
+        response.message = ''
+        response.action = [float(a) for a in result.action]
+        response.log_prob = float(result.log_prob)
+        response.value = float(result.value)
+        response.policy_version = int(version)
+        return response
+
+    def _on_transition(self, msg: Transition) -> None:
+        if msg.source not in (CarCommand.SOURCE_RL, CarCommand.SOURCE_TO):
+            self._ignored += 1  # fallback / external commands are not learned from
+            return
+        try:
+            self.core.add_transition(
+                stream=msg.stream_id, chosen_by_rl=msg.source == CarCommand.SOURCE_RL,
+                observation=list(msg.observation), action=list(msg.action), reward=float(msg.reward),
+                next_observation=list(msg.next_observation), terminated=bool(msg.terminated),
+                truncated=bool(msg.truncated), log_prob=float(msg.log_prob), value=float(msg.value),
+                episode=int(msg.episode), step=int(msg.step))
+        except ValueError as exc:
+            self._rejected += 1
+            self.get_logger().warning(f'transition from stream {msg.stream_id!r} rejected: {exc}',
+                                      throttle_duration_sec=5.0)
+
+    def _on_update(self, version: int, stats: dict[str, float]) -> None:
+        self.get_logger().info(
+            f'policy version {version}: ppo {int(stats.get("ppo_samples", 0))} samples, '
+            f'bc {int(stats.get("bc_samples", 0))} pairs, rl share {stats.get("rl_share", math.nan):.2f}, '
+            f'approx_kl {stats.get("approx_kl", math.nan):.4f}, bc_loss {stats.get("bc_loss", math.nan):.4f}')
+        self.publish_status()
+
+    def publish_status(self) -> None:
+        s = self.core.status()
+        msg = LearnerStatus()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.policy_version = s.policy_version
+        msg.training = s.training
+        msg.transitions_received = s.transitions_received
+        msg.ppo_buffer_size = s.ppo_buffer_size
+        msg.bc_buffer_size = s.bc_buffer_size
+        msg.updates = s.updates
+        msg.last_update_duration = float(s.last_update_duration)
+        msg.rl_share = float(s.rl_share)
+        msg.episode_return_mean = float(s.episode_return_mean)
+        msg.checkpoint_path = s.checkpoint_path
+        self._status_pub.publish(msg)
+
+    def destroy_node(self) -> None:
+        if not self.core.wait_for_update(timeout=60.0):
+            self.get_logger().warning('an update was still running at shutdown; its checkpoint may be missing')
+        super().destroy_node()
+
+
+def main(args: Optional[list[str]] = None) -> int:
+    rclpy.init(args=args)
+    node = None
+    try:
+        try:
+            node = LearnerNode()
+        except (ValueError, CheckpointError, ParameterException) as error:
+            print(f'learner: invalid configuration: {error}', file=sys.stderr)
+            return 2
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        # spin_once in a loop, not rclpy.spin(): spin can hang on SIGINT/SIGTERM under load (SPEC §5).
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

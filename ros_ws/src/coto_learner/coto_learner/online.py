@@ -1,0 +1,217 @@
+"""Online learner: the training-mode core of the ``learner`` node (no rclpy).
+
+It serves ``act`` from an immutable snapshot (:class:`PolicyServer`) while updates run in a background thread
+on the training copy, and routes executed transitions (from one or several arbiters, keyed by stream id):
+
+* policy-chosen (RL) -> PPO buffer, in the stream's stretch;
+* TO-chosen -> BC dataset as (observation, TO action), and the stream's stretch is cut there.
+
+A stretch is also cut when a stream's transitions are not consecutive steps of one episode (a lost or
+reordered message, or a new episode). After ``update_every`` transitions (RL + TO) the buffers are swapped
+for empty ones and one update (PPO, then BC, then the normaliser) runs in the background; the new weights are
+published atomically with ``policy_version + 1`` and a checkpoint is written.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any, Callable, Hashable
+
+import numpy as np
+
+from .algorithm import PPOAlgorithm
+from .buffer import BCDataset, RolloutBuffer
+from .checkpoint import Checkpointer
+from .config import PPOConfig
+from .policy import ActResult, BetaPolicy, PolicyServer
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class LearnerStatusData:
+    policy_version: int
+    training: bool
+    transitions_received: int
+    ppo_buffer_size: int
+    bc_buffer_size: int
+    updates: int
+    last_update_duration: float
+    rl_share: float
+    episode_return_mean: float
+    checkpoint_path: str
+    update_running: bool
+    last_stats: dict[str, float]
+
+
+class OnlineLearner:
+    def __init__(self, policy: BetaPolicy, config: PPOConfig, *, training: bool = False, update_every: int = 2048,
+                 checkpointer: Checkpointer | None = None, seed: int = 0, bc_capacity: int = 0,
+                 policy_version: int = 0, algorithm_state: dict[str, Any] | None = None,
+                 on_update: Callable[[int, dict[str, float]], None] | None = None) -> None:
+        if update_every < 1:
+            raise ValueError(f'update_every must be >= 1, got {update_every}')
+        if bc_capacity < 0:
+            raise ValueError(f'bc_capacity must be >= 0 (0: cleared after every update), got {bc_capacity}')
+        self.policy = policy.eval()
+        self.config = config
+        self.training = bool(training)
+        self.update_every = int(update_every)
+        self.checkpointer = checkpointer
+        self.bc_capacity = int(bc_capacity)
+        self.algorithm = PPOAlgorithm(policy, config, seed=seed)
+        if algorithm_state is not None:
+            self.algorithm.load_state_dict(algorithm_state)
+        self.server = PolicyServer(policy, version=policy_version)
+        self.on_update = on_update
+        self._lock = threading.Lock()
+        self._buffer = RolloutBuffer()
+        self._dataset = BCDataset(capacity=bc_capacity or None)
+        self._new_obs: list[np.ndarray] = []         # observations of this rollout (for the normaliser)
+        self._pending = 0                            # transitions since the last update started
+        self._rl_pending = 0
+        self._last_step: dict[Hashable, tuple[int, int]] = {}
+        self._episode_returns: dict[Hashable, float] = {}
+        self._finished_returns: list[float] = []
+        self._thread: threading.Thread | None = None
+        self.transitions_received = 0
+        self.rejected = 0
+        self.last_update_duration = math.nan
+        self.last_rl_share = math.nan
+        self.last_episode_return_mean = math.nan
+        self.last_stats: dict[str, float] = {}
+        self.last_error = ''
+        self.checkpoint_path = ''
+
+    # --- acting ----------------------------------------------------------------------------------------------
+    def act(self, observation: Any, deterministic: bool = False) -> tuple[ActResult, int]:
+        """Thread-safe; raises ValueError for a malformed observation. Never waits for an update."""
+        return self.server.act(observation, deterministic)
+
+    @property
+    def policy_version(self) -> int:
+        return self.server.version
+
+    # --- transitions -----------------------------------------------------------------------------------------
+    def add_transition(self, stream: Hashable, chosen_by_rl: bool, observation: Any, action: Any, reward: float,
+                       next_observation: Any, terminated: bool, truncated: bool, log_prob: float = math.nan,
+                       value: float = math.nan, episode: int | None = None, step: int | None = None) -> bool:
+        """Route one executed transition. Returns True when it started an update. Raises ValueError on a
+        malformed transition (wrong sizes, non-finite numbers, an RL step without log-prob/value)."""
+        if not self.training:
+            raise ValueError('the learner is not in training mode (parameter training:=true)')
+        obs = self.policy.check_observation(observation)
+        next_obs = self.policy.check_observation(next_observation)
+        act = np.asarray(action, dtype=np.float64).reshape(-1)
+        if obs.ndim != 1 or next_obs.ndim != 1:
+            raise ValueError('a transition carries one observation, not a batch')
+        if act.shape != (self.policy.act_dim,) or not np.all(np.isfinite(act)):
+            raise ValueError(f'action must be {self.policy.act_dim} finite numbers, got {act.tolist()}')
+        if not math.isfinite(reward):
+            raise ValueError(f'reward is not finite: {reward}')
+        if chosen_by_rl and not (math.isfinite(log_prob) and math.isfinite(value)):
+            raise ValueError('an RL-chosen transition needs the finite log_prob and value of its policy')
+        started = False
+        with self._lock:
+            if episode is not None and step is not None:
+                prev = self._last_step.get(stream)
+                if prev is None or prev != (episode, step - 1):
+                    self._buffer.cut(stream)       # not the next step of the same episode: the stretch ended
+                    if prev is None or prev[0] != episode:
+                        self._episode_returns[stream] = 0.0
+                self._last_step[stream] = (episode, step)
+            if chosen_by_rl:
+                self._buffer.add(obs, act, log_prob, value, reward, next_obs, terminated, truncated, stream=stream)
+                self._rl_pending += 1
+            else:
+                self._buffer.cut(stream)
+                self._dataset.add(obs, act)
+            self._new_obs.append(obs)
+            self._episode_returns[stream] = self._episode_returns.get(stream, 0.0) + float(reward)
+            if terminated or truncated:
+                self._finished_returns.append(self._episode_returns.pop(stream))
+                self._last_step.pop(stream, None)
+            self._pending += 1
+            self.transitions_received += 1
+            if self._pending >= self.update_every and self._thread is None:
+                self._start_update_locked()
+                started = True
+        return started
+
+    @property
+    def update_running(self) -> bool:
+        return self._thread is not None
+
+    def _start_update_locked(self) -> None:
+        """Swap the collected data for empty containers and start one update thread (lock held)."""
+        buffer, self._buffer = self._buffer, RolloutBuffer()
+        if self.bc_capacity:
+            dataset = BCDataset()                 # the persistent dataset keeps growing: train on a copy
+            for o, a in zip(self._dataset.obs, self._dataset.actions):
+                dataset.add(o, a)
+        else:
+            dataset, self._dataset = self._dataset, BCDataset()
+        new_obs, self._new_obs = self._new_obs, []
+        n, rl = self._pending, self._rl_pending
+        self._pending = self._rl_pending = 0
+        returns, self._finished_returns = self._finished_returns, []
+        self.last_rl_share = rl / n if n else math.nan
+        self.last_episode_return_mean = float(np.mean(returns)) if returns else math.nan
+        self._thread = threading.Thread(target=self._run_update, args=(buffer, dataset, np.stack(new_obs), n),
+                                        name='learner-update', daemon=True)
+        self._thread.start()
+
+    def _run_update(self, buffer: RolloutBuffer, dataset: BCDataset, new_obs: np.ndarray, n: int) -> None:
+        t0 = time.perf_counter()
+        done: tuple[int, dict[str, float]] | None = None
+        try:
+            stats = self.algorithm.update(buffer, dataset if len(dataset) else None, env_steps=n,
+                                          observations=new_obs)
+            version = self.server.version + 1
+            self.server.publish(self.policy, version)   # atomic swap: act() sees old or new weights, never a mix
+            stats['rl_share'] = self.last_rl_share
+            self.last_stats = stats
+            if self.checkpointer is not None:
+                self.checkpointer.save(self.policy, self.algorithm, self.config,
+                                       trainer={'transitions_received': self.transitions_received},
+                                       policy_version=version, metadata={'algo': 'online', 'node': 'learner'})
+                self.checkpoint_path = str(self.checkpointer.checkpoint_path)
+            self.last_error = ''
+            done = (version, stats)
+        except Exception as exc:  # an update must never take the node down; it is reported in the status
+            log.exception('learner update failed')
+            self.last_error = f'{type(exc).__name__}: {exc}'
+        finally:
+            self.last_update_duration = time.perf_counter() - t0
+            if done is not None and self.on_update is not None:
+                self.on_update(*done)
+            with self._lock:  # transitions kept arriving meanwhile: the next update may be due already
+                self._thread = None
+                if self._pending >= self.update_every:
+                    self._start_update_locked()
+
+    def wait_for_update(self, timeout: float | None = None) -> bool:
+        """Block until no update is running (tests, shutdown). Returns False on timeout."""
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            thread = self._thread
+            if thread is None:
+                return True
+            remaining = None if deadline is None else max(0.0, deadline - time.monotonic())
+            thread.join(remaining)
+            if deadline is not None and time.monotonic() >= deadline and thread.is_alive():
+                return False
+
+    def status(self) -> LearnerStatusData:
+        with self._lock:
+            return LearnerStatusData(
+                policy_version=self.server.version, training=self.training,
+                transitions_received=self.transitions_received, ppo_buffer_size=len(self._buffer),
+                bc_buffer_size=len(self._dataset), updates=self.algorithm.ppo_updates,
+                last_update_duration=self.last_update_duration, rl_share=self.last_rl_share,
+                episode_return_mean=self.last_episode_return_mean, checkpoint_path=self.checkpoint_path,
+                update_running=self.update_running, last_stats=dict(self.last_stats))

@@ -1,0 +1,123 @@
+"""OnlineLearner (the node's core): routing RL/TO transitions per stream, background updates, atomic swaps."""
+import math
+import threading
+import time
+
+import numpy as np
+import pytest
+import torch
+
+from coto_learner.checkpoint import Checkpointer, load_policy
+from coto_learner.config import PPOConfig, load_yaml_overrides
+from coto_learner.online import OnlineLearner
+from coto_learner.policy import BetaPolicy
+
+CFG = PPOConfig(n_epochs=2, n_minibatches=4, bc_epochs=2, bc_minibatches=4)
+
+
+def make(tmp_path=None, **kw):
+    torch.manual_seed(0)
+    policy = BetaPolicy(3, [-1.0, -1.0], [1.0, 1.0])
+    ck = Checkpointer(tmp_path) if tmp_path is not None else None
+    return OnlineLearner(policy, CFG, training=True, checkpointer=ck, **kw)
+
+
+def feed(learner, stream, n, rl_every=2, episode=0, start=0, rng=None):
+    """n consecutive steps of one episode; every rl_every-th step chosen by the policy, the others by 'TO'."""
+    rng = rng or np.random.default_rng(0)
+    obs = rng.normal(size=3)
+    started = 0
+    for t in range(start, start + n):
+        nxt = rng.normal(size=3)
+        if t % rl_every == 0:
+            res, _ = learner.act(obs)
+            started += learner.add_transition(stream, True, obs, res.action, float(rng.normal()), nxt, False, False,
+                                              res.log_prob, res.value, episode=episode, step=t)
+        else:
+            started += learner.add_transition(stream, False, obs, [0.5, -0.5], float(rng.normal()), nxt, False,
+                                              False, episode=episode, step=t)
+        obs = nxt
+    return started
+
+
+def test_routing_cuts_and_update(tmp_path):
+    learner = make(tmp_path, update_every=64)
+    assert feed(learner, 'a', 30) == 0
+    st = learner.status()
+    assert (st.ppo_buffer_size, st.bc_buffer_size, st.policy_version) == (15, 15, 0)
+    # Every RL step here is followed by a TO step: each stretch has length 1 and is cut.
+    batch = learner._buffer.as_batch()
+    assert batch.ends.all()
+    before = learner.act(np.ones(3), deterministic=True)[0].action
+    assert feed(learner, 'b', 34, rl_every=1) == 1    # the 64th transition starts an update
+    assert learner.wait_for_update(timeout=60)
+    st = learner.status()
+    assert st.policy_version == 1 and st.updates == 1 and st.ppo_buffer_size == 0 and st.bc_buffer_size == 0
+    assert st.rl_share == pytest.approx((15 + 34) / 64)
+    assert st.last_stats['ppo_samples'] == 49 and st.last_stats['bc_samples'] == 15
+    after, version = learner.act(np.ones(3), deterministic=True)
+    assert version == 1 and not np.allclose(after.action, before)
+    policy, info = load_policy(tmp_path / 'policy.pt')
+    assert info['policy_version'] == 1
+    np.testing.assert_allclose(policy.act(np.ones(3), True).action, after.action)
+    assert Checkpointer(tmp_path).load()['algorithm']['env_steps'] == 64
+
+
+def test_gap_in_steps_cuts_the_stretch():
+    learner = make(update_every=10**6)
+    rng = np.random.default_rng(1)
+    obs = [rng.normal(size=3) for _ in range(6)]
+    for t in (0, 1, 3, 4):   # step 2 lost: consecutive observations, but the stretch must end at step 1
+        res, _ = learner.act(obs[t])
+        learner.add_transition('s', True, obs[t], res.action, 1.0, obs[t + 1], False, False, res.log_prob,
+                               res.value, episode=0, step=t)
+    np.testing.assert_array_equal(learner._buffer.as_batch().ends, [False, True, False, True])
+
+
+def test_act_is_served_during_an_update_and_never_sees_mixed_weights():
+    learner = make(update_every=256)
+    obs = np.ones(3)
+    seen = {}
+    stop = threading.Event()
+
+    def hammer():
+        while not stop.is_set():
+            res, version = learner.act(obs, deterministic=True)
+            seen.setdefault(version, set()).add(tuple(res.action))
+
+    t = threading.Thread(target=hammer)
+    t.start()
+    try:
+        feed(learner, 'a', 256, rl_every=1)
+        assert learner.update_running or learner.policy_version == 1
+        assert learner.wait_for_update(timeout=60)
+        deadline = time.monotonic() + 30
+        while 1 not in seen and time.monotonic() < deadline:
+            time.sleep(0.001)  # let the hammer thread observe the new version
+    finally:
+        stop.set()
+        t.join()
+    # One action per version: the served weights were switched in one step.
+    assert len(seen[0]) == 1 and len(seen[1]) == 1 and seen[0] != seen[1]
+
+
+def test_rejects_malformed_transitions_and_training_off():
+    learner = make(update_every=100)
+    with pytest.raises(ValueError):
+        learner.add_transition('a', True, [1.0, 2.0], [0.0, 0.0], 0.0, [1.0, 2.0, 3.0], False, False, 0.0, 0.0)
+    with pytest.raises(ValueError):
+        learner.add_transition('a', True, np.zeros(3), [0.0, 0.0], 0.0, np.zeros(3), False, False)  # no log-prob
+    with pytest.raises(ValueError):
+        learner.add_transition('a', False, np.zeros(3), [0.0], 0.0, np.zeros(3), False, False)
+    with pytest.raises(ValueError):
+        learner.add_transition('a', False, np.zeros(3), [0.0, 0.0], math.nan, np.zeros(3), False, False)
+    assert learner.status().transitions_received == 0
+    serving = OnlineLearner(BetaPolicy(3, [-1, -1], [1, 1]), CFG, training=False)
+    with pytest.raises(ValueError, match='training'):
+        serving.add_transition('a', False, np.zeros(3), [0.0, 0.0], 0.0, np.zeros(3), False, False)
+
+
+def test_shipped_yaml_holds_the_defaults():
+    from pathlib import Path
+    path = Path(__file__).resolve().parents[1] / 'config' / 'learner.yaml'
+    assert PPOConfig.from_dict(load_yaml_overrides(path)) == PPOConfig()
