@@ -1,0 +1,146 @@
+"""The decision of Algorithm 1, shared by the in-process trainer and the arbiter node.
+
+At each control step the trajectory optimizer (TO) proposes ``a_TO`` and the policy proposes ``a_RL``; both
+are simulated one control step ahead from the same state, and the one with the larger one-step reward is
+executed. Ties go to the TO: it is the side whose behaviour we can bound (the paper's time-to-goal bound).
+
+This module knows nothing of environments, planners, torch or ROS: it turns what was proposed and what the
+shadow simulation returned into who wins, and says why when a part was missing. Every degraded path
+(planner late or failed, learner absent, simulation unavailable) is decided here, once, so the node and the
+trainer cannot disagree about it.
+"""
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass, field
+from typing import Optional, Sequence
+
+import numpy as np
+
+
+class Source(enum.IntEnum):
+    """Who produced an executed command (values equal coto_interfaces/CarCommand SOURCE_*)."""
+
+    UNKNOWN = 0
+    RL = 1
+    TO = 2
+    FALLBACK = 3
+    EXTERNAL = 4
+
+
+class Mode(enum.IntEnum):
+    """Arbiter modes (values equal coto_interfaces/Decision MODE_*)."""
+
+    COTO = 0          # both candidates simulated, the better one executed
+    TO_ONLY = 1       # the trajectory optimizer alone (the paper's "Trajectory Optimization" row)
+    POLICY_ONLY = 2   # the policy alone ("pure PPO" and "CoTO-PPO, policy only" rows)
+
+    @classmethod
+    def parse(cls, text: str) -> 'Mode':
+        names = {'coto': cls.COTO, 'to-only': cls.TO_ONLY, 'to': cls.TO_ONLY,
+                 'policy-only': cls.POLICY_ONLY, 'ppo': cls.POLICY_ONLY}
+        try:
+            return names[text.strip().lower()]
+        except KeyError:
+            raise ValueError(f"unknown arbiter mode {text!r}; expected one of 'coto', 'to-only', 'policy-only'") \
+                from None
+
+    @property
+    def label(self) -> str:
+        return {Mode.COTO: 'coto', Mode.TO_ONLY: 'to-only', Mode.POLICY_ONLY: 'policy-only'}[self]
+
+    @property
+    def needs_planner(self) -> bool:
+        return self is not Mode.POLICY_ONLY
+
+    @property
+    def needs_policy(self) -> bool:
+        return self is not Mode.TO_ONLY
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """One proposed action and what is known about it."""
+
+    action: np.ndarray          # [v, delta], physical units
+    source: Source
+    degraded: bool = False      # e.g. the planner's previous plan shifted by one step
+    log_prob: float = math.nan  # policy candidates only
+    value: float = math.nan
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """What to execute, and why."""
+
+    winner: Source                       # RL, TO, or FALLBACK when nothing usable was proposed
+    action: np.ndarray                   # the command to execute
+    to_reward: float = math.nan          # simulated one-step rewards (NaN: not simulated)
+    rl_reward: float = math.nan
+    reasons: tuple[str, ...] = field(default_factory=tuple)
+
+    @property
+    def degraded_reason(self) -> str:
+        return '; '.join(self.reasons)
+
+
+BRAKE = np.zeros(2)  # v = 0 with the wheels straight: the car's own motors hold it
+
+
+def rl_wins(to_reward: float, rl_reward: float) -> bool:
+    """Strictly larger simulated reward wins; ties, and any non-finite reward on the RL side, go to the TO."""
+    if not math.isfinite(rl_reward):
+        return False
+    if not math.isfinite(to_reward):
+        return True
+    return rl_reward > to_reward
+
+
+def needs_simulation(mode: Mode, to: Optional[Candidate], rl: Optional[Candidate]) -> bool:
+    """Shadow simulation only pays when there is a choice to make."""
+    return mode is Mode.COTO and to is not None and rl is not None
+
+
+def decide(mode: Mode, to: Optional[Candidate], rl: Optional[Candidate],
+           simulated_rewards: Optional[Sequence[float]] = None,
+           missing_reasons: Sequence[str] = ()) -> Verdict:
+    """Pick the command to execute.
+
+    ``simulated_rewards`` are the one-step rewards of ``[to, rl]`` (in that order) when both were simulated,
+    ``None`` when the simulation was not run or failed (then the TO, the bounded side, is executed).
+    ``missing_reasons`` are carried into the verdict (e.g. "planner: no answer within 0.02 s").
+    """
+    reasons = list(missing_reasons)
+    if to is not None and to.degraded:
+        reasons.append('planner degraded: previous plan shifted by one step')
+
+    if mode is Mode.TO_ONLY:
+        if to is None:
+            return Verdict(Source.FALLBACK, BRAKE.copy(), reasons=tuple(reasons + ['no TO action: braking']))
+        return Verdict(Source.TO, to.action, reasons=tuple(reasons))
+
+    if mode is Mode.POLICY_ONLY:
+        if rl is None:
+            if to is not None:
+                return Verdict(Source.TO, to.action, reasons=tuple(reasons + ['no policy action: TO instead']))
+            return Verdict(Source.FALLBACK, BRAKE.copy(), reasons=tuple(reasons + ['no policy action: braking']))
+        return Verdict(Source.RL, rl.action, reasons=tuple(reasons))
+
+    # CoTO
+    if to is None and rl is None:
+        return Verdict(Source.FALLBACK, BRAKE.copy(), reasons=tuple(reasons + ['no candidate: braking']))
+    if rl is None:
+        return Verdict(Source.TO, to.action, reasons=tuple(reasons + ['no policy action: TO only']))
+    if to is None:
+        # Without the planner there is nothing to bound the policy against; it still drives (its own mode
+        # is what the user asked to learn), and the record says so.
+        return Verdict(Source.RL, rl.action, reasons=tuple(reasons + ['no TO action: policy only']))
+    if simulated_rewards is None:
+        return Verdict(Source.TO, to.action, reasons=tuple(reasons + ['shadow simulation unavailable: TO']))
+    if len(simulated_rewards) != 2:
+        raise ValueError(f'expected the simulated rewards of [TO, RL], got {len(simulated_rewards)} values')
+    to_reward, rl_reward = (float(r) for r in simulated_rewards)
+    if rl_wins(to_reward, rl_reward):
+        return Verdict(Source.RL, rl.action, to_reward, rl_reward, tuple(reasons))
+    return Verdict(Source.TO, to.action, to_reward, rl_reward, tuple(reasons))

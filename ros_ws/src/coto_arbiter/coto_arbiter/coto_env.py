@@ -1,0 +1,70 @@
+"""CarFlagRun seen through Algorithm 1: a Gymnasium wrapper whose ``step`` takes the policy's action.
+
+``CoTOEnv.step(a_RL)`` asks the trajectory optimizer for ``a_TO``, shadow-simulates both, executes the one
+with the larger one-step reward (ties to the TO) and returns what the executed step gave, with ``info['coto']``
+saying who won and what the TO proposed. To a PPO trainer this is an ordinary environment whose steps are
+sometimes "taken over" by another controller: those steps are cut out of the PPO stretches and become
+behavioural-cloning pairs ``(s, a_TO)`` (SPEC §4), which is exactly what ``coto_learner``'s trainer does with
+``info['coto']``.
+
+Because each arbitration is a deterministic function of the state, the policy's action and the planner's
+warm start, an episode is still a deterministic function of its seed and the sequence of policy actions, so
+the trainer's resume-by-replay stays exact.
+"""
+from __future__ import annotations
+
+from typing import Any, Optional
+
+import gymnasium
+import numpy as np
+
+from coto_arbiter.arbitration import Candidate, Mode, Source, decide
+
+
+class CoTOEnv(gymnasium.Wrapper):
+    """Wraps a CarFlagRun environment and a TO controller into the arbitrated environment of Algorithm 1."""
+
+    def __init__(self, env: gymnasium.Env, planner: Any) -> None:
+        super().__init__(env)
+        self.planner = planner
+        self._observation: Optional[np.ndarray] = None
+
+    def reset(self, *, seed: Optional[int] = None, options: Optional[dict[str, Any]] = None):
+        observation, info = self.env.reset(seed=seed, options=options)
+        self.planner.reset(self.env.unwrapped)
+        self._observation = observation
+        return observation, info
+
+    def step(self, rl_action):
+        base = self.env.unwrapped
+        rl_action = base.validate_action(rl_action)
+        to_action, planner_info = self.planner.act(base, self._observation)
+        to_action = base.validate_action(to_action)
+        to = Candidate(to_action, Source.TO, degraded=bool(planner_info.get('to_degraded', False)))
+        rl = Candidate(rl_action, Source.RL)
+        outcomes = base.simulate([to.action, rl.action])
+        verdict = decide(Mode.COTO, to, rl, [outcomes[0].reward, outcomes[1].reward])
+        observation, reward, terminated, truncated, info = self.env.step(verdict.action)
+        self._observation = observation
+        info = dict(info)
+        info['coto'] = {
+            'chose_rl': verdict.winner is Source.RL,
+            'to_action': to.action,
+            'executed_action': np.asarray(verdict.action, dtype=np.float64),
+            'to_reward': float(verdict.to_reward),
+            'rl_reward': float(verdict.rl_reward),
+            'planner_degraded': to.degraded,
+        }
+        return observation, reward, terminated, truncated, info
+
+
+def make_coto_carflagrun(planner_config: Optional[dict[str, Any]] = None, **env_config: Any) -> CoTOEnv:
+    """CarFlagRun + TO controller + arbitration (module level: picklable for the trainer's worker processes)."""
+    from coto_planner.config import PlannerConfig
+    from coto_planner.to_controller import TOController
+    from coto_sim.car_flag_run import CarFlagRunConfig, CarFlagRunEnv
+    from coto_sim.config import load_dataclass
+
+    env = CarFlagRunEnv(load_dataclass(CarFlagRunConfig, dict(env_config)))
+    planner = TOController(load_dataclass(PlannerConfig, dict(planner_config or {})))
+    return CoTOEnv(env, planner)

@@ -1,0 +1,190 @@
+"""Turn a graph YAML into the `ros2 run` command lines that start it (used by scripts/launch_graph.sh).
+
+ROS 2 from wheels has no `launch`; this keeps what a launch file would hold in one small, testable place and
+lets a plain shell script start, watch and stop the processes. The YAML is a ROS 2 parameter file per node
+type plus one `graph:` section::
+
+    graph:
+      groups: 1           # K namespaced groups /g0 .. /g{K-1}, each sim + planner + arbiter
+      lock_step: true     # arbiters drive their sims through step services; false: 20 Hz real time
+      episodes: 3         # lock-step: each arbiter runs this many episodes, then the graph stops
+      first_seed: 0       # group g's episode i uses seed first_seed + 100000 g + i
+      policy_file: results/coto-ppo/policy.pt
+      train: false        # the learner collects transitions and updates the policy online
+      record: true        # start the recorder (every topic to MCAP)
+    sim:      {ros__parameters: {...}}
+    planner:  {ros__parameters: {...}}
+    learner:  {ros__parameters: {...}}
+    arbiter:  {ros__parameters: {...}}
+    recorder: {ros__parameters: {...}}
+
+One learner in the root namespace serves every group: each arbiter's `act` and `transition` are remapped to
+`/act` and `/transition`. Run ``python -m coto_arbiter.graph CONFIG [--groups K] ... --params-dir DIR`` to
+print one process per line: ``<name>\\t<command>``.
+"""
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any, Optional
+
+import yaml
+
+NODE_TYPES = ('recorder', 'learner', 'sim', 'planner', 'arbiter')
+EXECUTABLES = {
+    'sim': ('coto_sim', 'sim'),
+    'planner': ('coto_planner', 'planner'),
+    'learner': ('coto_learner', 'learner'),
+    'arbiter': ('coto_arbiter', 'arbiter'),
+    'recorder': ('coto_bag', 'recorder'),
+}
+SEEDS_PER_GROUP = 100_000
+
+
+@dataclass
+class GraphConfig:
+    groups: int = 1
+    lock_step: bool = True
+    episodes: int = 3
+    first_seed: int = 0
+    policy_file: str = ''
+    train: bool = False
+    record: bool = True
+    record_dir: str = 'runs/graph'
+
+    def validate(self) -> None:
+        if self.groups < 1:
+            raise ValueError(f'graph.groups must be >= 1, got {self.groups}')
+        if self.episodes < 0:
+            raise ValueError(f'graph.episodes must be >= 0, got {self.episodes}')
+
+
+@dataclass
+class Process:
+    name: str                      # unique, e.g. "g0/sim"
+    package: str
+    executable: str
+    namespace: str = '/'
+    params_file: Optional[Path] = None
+    parameters: dict[str, Any] = field(default_factory=dict)
+    remaps: dict[str, str] = field(default_factory=dict)
+
+    def command(self) -> list[str]:
+        argv = ['ros2', 'run', self.package, self.executable, '--ros-args']
+        if self.namespace != '/':
+            argv += ['-r', f'__ns:={self.namespace}']
+        for source, target in self.remaps.items():
+            argv += ['-r', f'{source}:={target}']
+        if self.params_file is not None:
+            argv += ['--params-file', str(self.params_file)]
+        for key, value in self.parameters.items():
+            argv += ['-p', f'{key}:={_ros_value(value)}']
+        return argv
+
+
+def _ros_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return 'true' if value else 'false'
+    return str(value)
+
+
+def load(path: Path, overrides: Optional[dict[str, Any]] = None) -> tuple[GraphConfig, dict[str, dict]]:
+    """The graph section and each node type's ros__parameters from ``path``, with ``overrides`` applied."""
+    try:
+        data = yaml.safe_load(Path(path).read_text()) or {}
+    except FileNotFoundError:
+        raise ValueError(f'graph config not found: {path}') from None
+    except yaml.YAMLError as error:
+        raise ValueError(f'graph config {path} is not valid YAML: {error}') from None
+    if not isinstance(data, dict):
+        raise ValueError(f'graph config {path} must be a mapping')
+    unknown = set(data) - set(NODE_TYPES) - {'graph'}
+    if unknown:
+        raise ValueError(f'graph config {path}: unknown sections {sorted(unknown)}; '
+                         f"expected 'graph' and node types {list(NODE_TYPES)}")
+    graph_data = dict(data.get('graph') or {})
+    names = {f.name for f in fields(GraphConfig)}
+    bad = set(graph_data) - names
+    if bad:
+        raise ValueError(f'graph config {path}: unknown graph keys {sorted(bad)}; known: {sorted(names)}')
+    graph_data.update({k: v for k, v in (overrides or {}).items() if v is not None})
+    graph = GraphConfig(**graph_data)
+    graph.validate()
+    node_parameters = {}
+    for node_type in NODE_TYPES:
+        section = data.get(node_type) or {}
+        node_parameters[node_type] = dict(section.get('ros__parameters') or {})
+    return graph, node_parameters
+
+
+def plan(graph: GraphConfig, node_parameters: dict[str, dict], params_dir: Path, repo_root: Path) -> list[Process]:
+    """The processes of the graph, in start order; writes one ROS parameter file per node type."""
+    params_dir.mkdir(parents=True, exist_ok=True)
+    params_files = {}
+    for node_type, parameters in node_parameters.items():
+        params_file = params_dir / f'{node_type}.yaml'
+        # '/**' applies the file to the node in whatever namespace it runs.
+        params_file.write_text(yaml.safe_dump({'/**': {'ros__parameters': parameters}}, sort_keys=False))
+        params_files[node_type] = params_file
+
+    def make(name: str, node_type: str, namespace: str = '/', **kw: Any) -> Process:
+        package, executable = EXECUTABLES[node_type]
+        return Process(name, package, executable, namespace, params_files[node_type], **kw)
+
+    policy_file = ''
+    if graph.policy_file:
+        policy = Path(graph.policy_file)
+        policy_file = str(policy if policy.is_absolute() else repo_root / policy)
+
+    processes: list[Process] = []
+    if graph.record:
+        processes.append(make('recorder', 'recorder', parameters={'output_dir': str(repo_root / graph.record_dir)
+                                                                  if not Path(graph.record_dir).is_absolute()
+                                                                  else graph.record_dir}))
+    learner_parameters: dict[str, Any] = {'training': graph.train}
+    if policy_file:
+        learner_parameters['policy_file'] = policy_file
+    processes.append(make('learner', 'learner', parameters=learner_parameters))
+    for group in range(graph.groups):
+        namespace = f'/g{group}'
+        processes.append(make(f'g{group}/sim', 'sim', namespace, parameters={'real_time': not graph.lock_step}))
+        processes.append(make(f'g{group}/planner', 'planner', namespace))
+        processes.append(make(
+            f'g{group}/arbiter', 'arbiter', namespace,
+            parameters={'lock_step': graph.lock_step, 'episodes': graph.episodes if graph.lock_step else 0,
+                        'first_seed': graph.first_seed + SEEDS_PER_GROUP * group},
+            remaps={'act': '/act', 'transition': '/transition'}))
+    return processes
+
+
+def main(argv: Optional[list[str]] = None) -> int:
+    parser = argparse.ArgumentParser(description='print the processes of a coto graph, one per line')
+    parser.add_argument('config', type=Path)
+    parser.add_argument('--params-dir', type=Path, required=True, help='where to write the parameter files')
+    parser.add_argument('--repo-root', type=Path, default=Path.cwd())
+    parser.add_argument('--groups', type=int)
+    parser.add_argument('--episodes', type=int)
+    parser.add_argument('--policy-file')
+    parser.add_argument('--record-dir')
+    parser.add_argument('--real-time', dest='lock_step', action='store_false', default=None)
+    parser.add_argument('--lock-step', dest='lock_step', action='store_true', default=None)
+    parser.add_argument('--train', action='store_true', default=None)
+    parser.add_argument('--no-record', dest='record', action='store_false', default=None)
+    args = parser.parse_args(argv)
+    overrides = {key: getattr(args, key) for key in ('groups', 'episodes', 'policy_file', 'record_dir',
+                                                     'lock_step', 'train', 'record')}
+    try:
+        graph, node_parameters = load(args.config, overrides)
+    except ValueError as error:
+        print(f'graph: {error}', file=sys.stderr)
+        return 2
+    for process in plan(graph, node_parameters, args.params_dir, args.repo_root.resolve()):
+        print(f'{process.name}\t{shlex.join(process.command())}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

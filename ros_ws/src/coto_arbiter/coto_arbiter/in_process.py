@@ -1,0 +1,113 @@
+"""Algorithm 1's inner step on an in-process environment, planner and policy (no middleware).
+
+``CoTOController`` follows ``coto_sim.rollout.Controller``, so the evaluation loop, the trainer and the
+benchmarks run the same code. One step:
+
+1. the planner (a TO ``Controller``) proposes ``a_TO`` from the real state;
+2. the policy proposes ``a_RL ~ pi(.|s)`` (or its mode when deterministic);
+3. ``env.simulate([a_TO, a_RL])`` gives both one-step rewards from the same state, leaving it untouched;
+4. :func:`coto_arbiter.arbitration.decide` picks the larger reward (ties to the TO).
+
+The caller then executes the returned action with ``env.step``; since it is bitwise one of the simulated
+candidates, CarFlagRun commits the shadow result instead of simulating it a third time, so a CoTO step costs
+two control-step simulations, one solve and one policy forward: the floor of SPEC §6.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any, Optional
+
+import numpy as np
+
+from coto_arbiter.arbitration import Candidate, Mode, Source, Verdict, decide, needs_simulation
+
+
+@dataclass
+class StepTimings:
+    """Wall time of each part of the last step [s]; NaN for a part that did not run."""
+
+    planner_s: float = float('nan')
+    policy_s: float = float('nan')
+    simulate_s: float = float('nan')
+
+
+@dataclass
+class CoTOStep:
+    """Everything one arbitrated step produced, for the trainer (datasets) and the records."""
+
+    verdict: Verdict
+    to: Optional[Candidate]
+    rl: Optional[Candidate]
+    planner_info: dict[str, Any] = field(default_factory=dict)
+    timings: StepTimings = field(default_factory=StepTimings)
+
+    @property
+    def chose_rl(self) -> bool:
+        return self.verdict.winner is Source.RL
+
+
+class CoTOController:
+    """CoTO-PPO's per-step arbitration between a TO controller and a policy, as a rollout ``Controller``.
+
+    ``policy`` is anything with ``act(observation, deterministic) -> result`` where ``result`` has
+    ``action``, ``log_prob`` and ``value`` (``coto_learner.policy.BetaPolicy``). ``planner`` is a rollout
+    ``Controller`` whose per-step info may carry ``to_degraded`` and ``to_solve_time_s``
+    (``coto_planner.to_controller.TOController``).
+    """
+
+    def __init__(self, planner: Any, policy: Any, mode: Mode = Mode.COTO, deterministic: bool = False) -> None:
+        if mode.needs_planner and planner is None:
+            raise ValueError(f'mode {mode.label} needs a planner')
+        if mode.needs_policy and policy is None:
+            raise ValueError(f'mode {mode.label} needs a policy')
+        self.planner = planner
+        self.policy = policy
+        self.mode = mode
+        self.deterministic = deterministic
+        self.last_step: Optional[CoTOStep] = None
+
+    def reset(self, env: Any) -> None:
+        if self.planner is not None:
+            self.planner.reset(env)
+        self.last_step = None
+
+    def decide(self, env: Any, observation: np.ndarray) -> CoTOStep:
+        """Propose, shadow-simulate and choose; the real environment is left as it was."""
+        timings = StepTimings()
+        to = rl = None
+        planner_info: dict[str, Any] = {}
+        if self.mode.needs_planner:
+            started = time.perf_counter()
+            to_action, planner_info = self.planner.act(env, observation)
+            timings.planner_s = time.perf_counter() - started
+            to = Candidate(np.asarray(to_action, dtype=np.float64), Source.TO,
+                           degraded=bool(planner_info.get('to_degraded', False)))
+        if self.mode.needs_policy:
+            started = time.perf_counter()
+            result = self.policy.act(observation, deterministic=self.deterministic)
+            timings.policy_s = time.perf_counter() - started
+            rl = Candidate(np.asarray(result.action, dtype=np.float64), Source.RL,
+                           log_prob=float(result.log_prob), value=float(result.value))
+        rewards = None
+        if needs_simulation(self.mode, to, rl):
+            started = time.perf_counter()
+            outcomes = env.simulate([to.action, rl.action])
+            timings.simulate_s = time.perf_counter() - started
+            rewards = [outcomes[0].reward, outcomes[1].reward]
+        verdict = decide(self.mode, to, rl, rewards)
+        step = CoTOStep(verdict, to, rl, planner_info, timings)
+        self.last_step = step
+        return step
+
+    def act(self, env: Any, observation: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
+        step = self.decide(env, observation)
+        info: dict[str, Any] = {'to_reward': step.verdict.to_reward, 'rl_reward': step.verdict.rl_reward}
+        if self.mode is Mode.COTO:
+            # Averaged per episode by run_episodes: the share of executed actions that came from the policy.
+            info['rl_share'] = step.chose_rl
+        if 'to_solve_time_s' in step.planner_info:
+            info['planner_solve_time_s'] = float(step.planner_info['to_solve_time_s'])
+        if step.to is not None:
+            info['planner_degraded'] = step.to.degraded
+        return step.verdict.action, info

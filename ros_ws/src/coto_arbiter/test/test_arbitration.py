@@ -1,0 +1,80 @@
+"""The decision of Algorithm 1 and its degraded paths (pure logic, no environment)."""
+import math
+
+import numpy as np
+import pytest
+
+from coto_arbiter.arbitration import BRAKE, Candidate, Mode, Source, decide, needs_simulation, rl_wins
+
+TO = Candidate(np.array([1.0, 0.1]), Source.TO)
+RL = Candidate(np.array([2.5, -0.3]), Source.RL, log_prob=-1.2, value=0.4)
+
+
+@pytest.mark.parametrize('to_reward, rl_reward, expected', [
+    (0.10, 0.11, Source.RL),     # strictly better policy wins
+    (0.10, 0.10, Source.TO),     # ties go to the TO
+    (0.10, 0.09, Source.TO),
+    (0.10, math.nan, Source.TO),  # a broken simulation of the policy action never wins
+    (math.nan, 0.05, Source.RL),
+    (-0.2, -0.1, Source.RL),
+])
+def test_larger_one_step_reward_wins_ties_to_to(to_reward, rl_reward, expected):
+    verdict = decide(Mode.COTO, TO, RL, [to_reward, rl_reward])
+    assert verdict.winner is expected
+    np.testing.assert_array_equal(verdict.action, TO.action if expected is Source.TO else RL.action)
+    assert rl_wins(to_reward, rl_reward) == (expected is Source.RL)
+
+
+def test_simulation_only_when_there_is_a_choice():
+    assert needs_simulation(Mode.COTO, TO, RL)
+    assert not needs_simulation(Mode.COTO, None, RL)
+    assert not needs_simulation(Mode.COTO, TO, None)
+    assert not needs_simulation(Mode.TO_ONLY, TO, RL)
+    assert not needs_simulation(Mode.POLICY_ONLY, TO, RL)
+
+
+def test_absent_learner_means_to_only_and_says_so():
+    verdict = decide(Mode.COTO, TO, None, None, ['act: service absent'])
+    assert verdict.winner is Source.TO
+    assert 'act: service absent' in verdict.degraded_reason
+    assert 'TO only' in verdict.degraded_reason
+
+
+def test_unavailable_simulation_falls_back_to_the_bounded_side():
+    verdict = decide(Mode.COTO, TO, RL, None, ['simulate: no answer within 30.0 ms'])
+    assert verdict.winner is Source.TO
+    assert 'simulate' in verdict.degraded_reason
+
+
+def test_degraded_planner_is_reported():
+    shifted = Candidate(np.array([1.0, 0.0]), Source.TO, degraded=True)
+    verdict = decide(Mode.COTO, shifted, RL, [0.2, 0.1])
+    assert verdict.winner is Source.TO
+    assert 'previous plan shifted' in verdict.degraded_reason
+
+
+def test_nothing_proposed_brakes():
+    for mode in Mode:
+        verdict = decide(mode, None, None)
+        assert verdict.winner is Source.FALLBACK
+        np.testing.assert_array_equal(verdict.action, BRAKE)
+        assert verdict.degraded_reason
+
+
+def test_single_modes_ignore_the_other_side():
+    assert decide(Mode.TO_ONLY, TO, RL).winner is Source.TO
+    assert decide(Mode.POLICY_ONLY, TO, RL).winner is Source.RL
+    assert decide(Mode.POLICY_ONLY, TO, None).winner is Source.TO
+
+
+def test_wrong_number_of_rewards_is_an_error():
+    with pytest.raises(ValueError, match='simulated rewards'):
+        decide(Mode.COTO, TO, RL, [0.1])
+
+
+def test_mode_parsing():
+    assert Mode.parse('coto') is Mode.COTO
+    assert Mode.parse('TO-only') is Mode.TO_ONLY
+    assert Mode.parse('policy-only') is Mode.POLICY_ONLY
+    with pytest.raises(ValueError, match="unknown arbiter mode 'greedy'"):
+        Mode.parse('greedy')
