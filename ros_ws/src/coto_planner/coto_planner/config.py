@@ -1,10 +1,15 @@
-"""Typed configuration of the trajectory optimizer (defaults from SPEC.md section 2)."""
+"""Typed configuration of the trajectory optimizer and of the plan-to-command mapping.
+
+One dataclass, :class:`PlannerConfig`, with SPEC.md section 2's defaults. Each field carries its description,
+unit and valid range as metadata, so the command line (``coto_planner.evaluation``), the ROS parameters
+(``coto_planner.planner_node``) and validation all read the same numbers.
+"""
 
 from __future__ import annotations
 
 import dataclasses
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -13,108 +18,110 @@ from coto_planner.car_model import RACECAR_REAR_AXLE_TO_COM_M, RACECAR_WHEELBASE
 #: Solvers the optimizer can be built with. 'fatrop' exploits the stage structure (fastest);
 #: 'ipopt' is the paper's solver, warm-started with primal and dual variables.
 SOLVERS = ('fatrop', 'ipopt')
+#: Ways to turn the planned steering angle into the hinge's position target (see to_controller).
+STEERING_COMMANDS = ('planned', 'end_lag_compensated', 'mean_lag_compensated')
+
+
+def _option(default: Any, description: str, low: float | None = None, high: float | None = None,
+            choices: tuple[str, ...] | None = None) -> Any:
+    """A dataclass field with the metadata the CLI, the ROS parameters and validation share."""
+    return field(default=default, metadata={'description': description, 'range': (low, high),
+                                            'choices': choices})
 
 
 @dataclass
 class PlannerConfig:
-    """Everything that defines the trajectory optimization problem and how it is solved.
+    """Everything that defines the trajectory optimization, how it is solved, and how a plan becomes a command.
 
     Units are SI: metres, seconds, radians. The cost is the paper's terminal cost
     ``alpha*dx^2 + beta*dy^2 + gamma*dtheta^2`` plus a small quadratic regulariser on the inputs, which
     picks one trajectory among the many that end at the same point and keeps the NLP well posed.
     """
 
-    horizon_steps: int = 20
-    """N: number of collocation intervals."""
-    step_s: float = 0.05
-    """dt: length of one interval [s]; equal to CarFlagRun's control step so stage 1 is the next step."""
+    # --- problem ---------------------------------------------------------------------------------
+    horizon_steps: int = _option(20, 'N: number of collocation intervals of the plan', 1, 200)
+    step_s: float = _option(0.05, 'dt: length of one collocation interval [s] (CarFlagRun control step)',
+                            0.005, 1.0)
+    wheelbase_m: float = _option(RACECAR_WHEELBASE_M, 'rear axle to steering hinges [m]', 0.05, 5.0)
+    rear_axle_to_com_m: float = _option(RACECAR_REAR_AXLE_TO_COM_M,
+                                        'rear axle to the tracked point, the chassis centre of mass [m]',
+                                        0.0, 5.0)
+    max_velocity_mps: float = _option(3.0, '|v| bound [m/s] (CarFlagRun action bound)', 0.01, 20.0)
+    max_steering_rad: float = _option(0.7, '|delta| bound [rad] (CarFlagRun action bound)', 0.01, 1.5)
+    max_steering_rate_radps: float = _option(
+        8.0, '|delta_dot| bound [rad/s]; the racecar hinge covers 0.58 of a 0.7 rad step in one '
+             '0.05 s control step (about 12 rad/s on average, a first-order lag of 0.028 s), so 8 rad/s '
+             'keeps the planned steering motion within what the hinge can follow', 0.01, 100.0)
+    weight_x: float = _option(1.0, 'alpha: terminal weight on the x error [1/m^2]', 0.0, 1e6)
+    weight_y: float = _option(1.0, 'beta: terminal weight on the y error [1/m^2]', 0.0, 1e6)
+    weight_heading: float = _option(0.0, 'gamma: terminal weight on the heading error [1/rad^2] '
+                                         '(0: a flag has no heading)', 0.0, 1e6)
+    velocity_regularisation: float = _option(1e-3, 'weight of sum(v_k^2) [s^2/m^2]', 0.0, 10.0)
+    steering_rate_regularisation: float = _option(1e-3, 'weight of sum(omega_k^2) [s^2/rad^2]', 0.0, 10.0)
+    goal_radius_m: float = _option(0.2, 'a goal counts as reached within this distance [m] (time-to-goal)',
+                                   0.01, 10.0)
 
-    wheelbase_m: float = RACECAR_WHEELBASE_M
-    rear_axle_to_com_m: float = RACECAR_REAR_AXLE_TO_COM_M
-    """Distance from the driven rear axle to the point the state tracks (the chassis centre of mass)."""
+    # --- solver ----------------------------------------------------------------------------------
+    solver: str = _option('fatrop', 'NLP solver: fatrop (structure-exploiting) or ipopt', choices=SOLVERS)
+    time_budget_s: float = _option(
+        0.025, 'a solve longer than this is late: the previous plan, shifted, is returned (degraded) [s]; '
+               'half the 0.05 s control period, leaving the rest for simulation and messaging', 1e-6, 10.0)
+    warm_start: bool = _option(True, 'start each solve from the previous solution shifted by one stage')
+    tolerance: float = _option(1e-6, 'solver convergence tolerance (KKT error and constraint violation)',
+                               1e-12, 1e-1)
+    max_iterations_cold: int = _option(200, 'iteration limit of a cold solve', 1, 10000)
+    max_iterations_warm: int = _option(50, 'iteration limit of a warm solve', 1, 10000)
+    barrier_init_cold: float = _option(0.1, 'initial barrier parameter of a cold solve (solver default)',
+                                       1e-12, 1e3)
+    barrier_init_warm: float = _option(
+        1e-3, 'initial barrier parameter of a warm solve: the guess is near-optimal, a large barrier '
+              'would push it back into the interior and waste iterations', 1e-12, 1e3)
+    bound_push_warm: float = _option(1e-6, 'how far a warm guess is pushed inside its bounds '
+                                           '(a cold start uses the solvers\' 1e-2)', 1e-12, 0.5)
 
-    max_velocity_mps: float = 3.0
-    """|v| bound; CarFlagRun's action bound."""
-    max_steering_rad: float = 0.7
-    """|delta| bound; CarFlagRun's action bound."""
-    max_steering_rate_radps: float = 6.0
-    """|delta_dot| bound. Measured on CarFlagRun: the steering hinge reaches about 6 rad/s in the
-    middle of a full-lock step (see test_planner_sim_agreement / the report), so the plan never asks
-    for a faster steering motion than the car can do."""
-
-    weight_x: float = 1.0
-    """alpha: terminal weight on the x error [1/m^2]."""
-    weight_y: float = 1.0
-    """beta: terminal weight on the y error [1/m^2]."""
-    weight_heading: float = 0.0
-    """gamma: terminal weight on the heading error [1/rad^2]; 0 because a flag has no heading."""
-    velocity_regularisation: float = 1e-3
-    """Weight of sum(v_k^2) [s^2/m^2]."""
-    steering_rate_regularisation: float = 1e-3
-    """Weight of sum(omega_k^2) [s^2/rad^2]."""
-
-    goal_radius_m: float = 0.2
-    """A goal counts as reached within this distance (CarFlagRun's flag radius); used by time_to_goal."""
-
-    solver: str = 'fatrop'
-    time_budget_s: float = 0.025
-    """A solve longer than this is treated as late: the previous plan, shifted, is returned (degraded).
-    Half of the 0.05 s control period, leaving the other half for simulation and messaging."""
-
-    warm_start: bool = True
-    """Start each solve from the previous solution shifted by one stage; False = always cold."""
-    tolerance: float = 1e-6
-    """Solver convergence tolerance (scaled KKT error)."""
-    max_iterations_cold: int = 200
-    max_iterations_warm: int = 50
-    barrier_init_cold: float = 0.1
-    """Initial barrier parameter of a cold solve (the interior-point solvers' default)."""
-    barrier_init_warm: float = 1e-3
-    """Initial barrier parameter of a warm solve: the guess is already near-optimal, so starting with a
-    large barrier would push it back into the interior and waste iterations."""
-    bound_push_warm: float = 1e-6
-    """How far the warm guess is pushed inside its bounds (a cold start uses the solvers' 1e-2)."""
+    # --- plan -> command (see coto_planner.to_controller) -----------------------------------------
+    steering_command: str = _option(
+        'mean_lag_compensated', 'how the planned steering becomes the steering target: planned (delta_1 '
+        'as is), end_lag_compensated (the hinge reaches delta_1 at the end of the step) or '
+        'mean_lag_compensated (its mean angle over the step is delta_1, as backward Euler assumes)',
+        choices=STEERING_COMMANDS)
+    steering_lag_s: float = _option(
+        0.028, 'time constant of the steering hinge as a first-order lag [s] (measured on CarFlagRun)',
+        0.0, 1.0)
+    velocity_command_stage: int = _option(
+        0, 'plan stage whose velocity is commanded (0: this step; k > 0 looks ahead k steps)', 0, 199)
+    cold_start_on_new_goal: bool = _option(
+        True, 'TO controller: start cold when the goal moves (a new flag): the shifted plan aims at the '
+              'old flag, and a cold start with the cold options has the shorter tail')
 
     def __post_init__(self) -> None:
         self.validate()
 
     def validate(self) -> None:
-        """Raise ``ValueError`` naming the first field that is out of range."""
-        def positive(name: str) -> None:
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise ValueError(f'PlannerConfig.{name} must be a finite number > 0, got {value!r}')
-
-        def non_negative(name: str) -> None:
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
-                raise ValueError(f'PlannerConfig.{name} must be a finite number >= 0, got {value!r}')
-
-        if not isinstance(self.horizon_steps, int) or isinstance(self.horizon_steps, bool) \
-                or not 1 <= self.horizon_steps <= 500:
-            raise ValueError(f'PlannerConfig.horizon_steps must be an int in [1, 500], got {self.horizon_steps!r}')
-        for name in ('step_s', 'wheelbase_m', 'max_velocity_mps', 'max_steering_rad',
-                     'max_steering_rate_radps', 'goal_radius_m', 'time_budget_s', 'tolerance',
-                     'barrier_init_cold', 'barrier_init_warm', 'bound_push_warm'):
-            positive(name)
-        for name in ('rear_axle_to_com_m', 'weight_x', 'weight_y', 'weight_heading',
-                     'velocity_regularisation', 'steering_rate_regularisation'):
-            non_negative(name)
+        """Raise ``ValueError`` naming the first field that is out of range or of the wrong type."""
+        for spec in dataclasses.fields(self):
+            value = getattr(self, spec.name)
+            expected = type(spec.default)
+            if expected is float and isinstance(value, int) and not isinstance(value, bool):
+                value = float(value)
+                setattr(self, spec.name, value)
+            if type(value) is not expected:
+                raise ValueError(f'PlannerConfig.{spec.name} must be {expected.__name__}, got {value!r}')
+            if expected in (int, float):
+                low, high = spec.metadata['range']
+                if not math.isfinite(value) or value < low or value > high:
+                    raise ValueError(f'PlannerConfig.{spec.name} must be in [{low}, {high}], got {value!r}')
+            choices = spec.metadata['choices']
+            if choices is not None and value not in choices:
+                raise ValueError(f'PlannerConfig.{spec.name} must be one of {choices}, got {value!r}')
         if self.rear_axle_to_com_m > self.wheelbase_m:
             raise ValueError('PlannerConfig.rear_axle_to_com_m must not exceed wheelbase_m '
                              f'({self.rear_axle_to_com_m} > {self.wheelbase_m})')
-        if self.max_steering_rad >= math.pi / 2:
-            raise ValueError(f'PlannerConfig.max_steering_rad must be < pi/2, got {self.max_steering_rad}')
+        if self.velocity_command_stage >= self.horizon_steps:
+            raise ValueError(f'PlannerConfig.velocity_command_stage ({self.velocity_command_stage}) must be '
+                             f'< horizon_steps ({self.horizon_steps})')
         if self.weight_x + self.weight_y == 0:
             raise ValueError('PlannerConfig.weight_x and weight_y cannot both be 0: the goal would not matter')
-        for name in ('max_iterations_cold', 'max_iterations_warm'):
-            value = getattr(self, name)
-            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-                raise ValueError(f'PlannerConfig.{name} must be an int >= 1, got {value!r}')
-        if self.solver not in SOLVERS:
-            raise ValueError(f'PlannerConfig.solver must be one of {SOLVERS}, got {self.solver!r}')
-        if not isinstance(self.warm_start, bool):
-            raise ValueError(f'PlannerConfig.warm_start must be a bool, got {self.warm_start!r}')
 
     @property
     def horizon_s(self) -> float:
@@ -128,23 +135,17 @@ class PlannerConfig:
     @classmethod
     def from_dict(cls, values: Mapping[str, Any]) -> 'PlannerConfig':
         """Build from a mapping of field names; unknown keys are an error (a typo must not pass silently)."""
-        known = {f.name: f for f in dataclasses.fields(cls)}
-        unknown = sorted(set(values) - set(known))
+        known = {spec.name for spec in dataclasses.fields(cls)}
+        unknown = sorted(set(values) - known)
         if unknown:
             raise ValueError(f'unknown planner option(s) {unknown}; known: {sorted(known)}')
-        converted = {}
-        for name, value in values.items():
-            default = known[name].default
-            # YAML writes 1 for 1.0 and ROS parameters may arrive as ints: coerce to the field's type.
-            if isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool):
-                value = float(value)
-            converted[name] = value
-        return cls(**converted)
+        return cls(**dict(values))
 
     @classmethod
     def from_yaml(cls, path: str | Path) -> 'PlannerConfig':
-        """Load from a YAML file: either a flat mapping, or the ROS layout
-        ``<node>: {ros__parameters: {...}}`` of ``config/planner.yaml``."""
+        """Load from a YAML file: a flat mapping, or the ROS layout ``<node or /**>: {ros__parameters: {...}}``
+        of ``config/planner.yaml``. Only planner fields are read from the ROS layout (node-only parameters
+        such as the frame name are skipped)."""
         import yaml
 
         with open(path, encoding='utf-8') as stream:
@@ -153,9 +154,14 @@ class PlannerConfig:
             raise ValueError(f'{path}: expected a mapping at the top level')
         for value in document.values():
             if isinstance(value, dict) and 'ros__parameters' in value:
-                document = value['ros__parameters']
-                break
+                known = {spec.name for spec in dataclasses.fields(cls)}
+                return cls.from_dict({k: v for k, v in value['ros__parameters'].items() if k in known})
         return cls.from_dict(document)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
+
+
+def option_specs() -> list[dataclasses.Field]:
+    """The fields of :class:`PlannerConfig` with their metadata (description, range, choices)."""
+    return list(dataclasses.fields(PlannerConfig))

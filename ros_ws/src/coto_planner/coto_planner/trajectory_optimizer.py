@@ -74,6 +74,8 @@ class PlanResult:
     """Upper bound on the time to reach the goal under the planning model [s] (see ``time_to_goal``)."""
     cold_start: bool
     """This solve started cold (no usable previous solution)."""
+    converged: bool = True
+    """The solver converged, in time or not: ``converged and not success`` means over the time budget."""
     step_s: float = field(repr=False, default=0.05)
 
     @property
@@ -275,11 +277,11 @@ class TrajectoryOptimizer:
             # A failed solve's iterate is no better guess than the shifted previous plan.
             self._shift_warm_start_in_place()
             return self._degraded(q0, goal_vector, solve_time, iterations,
-                                  f'solver failed: {status}', cold_start=not warm)
+                                  f'solver failed: {status}', cold_start=not warm, converged=False)
         if solve_time > c.time_budget_s:
             return self._degraded(q0, goal_vector, solve_time, iterations,
                                   f'over time budget ({solve_time * 1e3:.2f} ms > {c.time_budget_s * 1e3:.2f} ms)',
-                                  cold_start=not warm)
+                                  cold_start=not warm, converged=True)
 
         states = primal[self._state_index]
         controls = primal[self._control_index]
@@ -349,7 +351,7 @@ class TrajectoryOptimizer:
             self._warm_bound_duals = self._shift_stages(bounds, self._control_index)
 
     def _degraded(self, q0: np.ndarray, goal: np.ndarray, solve_time: float, iterations: int,
-                  reason: str, cold_start: bool) -> PlanResult:
+                  reason: str, cold_start: bool, converged: bool) -> PlanResult:
         """The previous plan shifted by one step; with no previous plan, a stop command."""
         c = self.config
         previous = self._previous
@@ -369,6 +371,6 @@ class TrajectoryOptimizer:
         result = PlanResult(action=action, states=states, controls=controls, cost=cost, solve_time_s=solve_time,
                             success=False, degraded=True, iterations=iterations, status=status,
                             time_to_goal_s=self.time_to_goal(states, goal), cold_start=cold_start,
-                            step_s=c.step_s)
+                            converged=converged, step_s=c.step_s)
         self._previous = result
         return result

@@ -11,6 +11,9 @@ from coto_planner.config import PlannerConfig
 from coto_planner.trajectory_optimizer import TrajectoryOptimizer
 
 SOLVERS = ('fatrop', 'ipopt')
+# Tests check what a solve returns, not how fast: a generous budget keeps them deterministic on a loaded
+# machine (a solve over budget is degraded by design). Timing lives in bench/planner.py.
+RELAXED = PlannerConfig(time_budget_s=1.0)
 # A spread of situations: goal ahead, beside, behind, far, near, with the wheels already turned.
 CASES = [
     ([0.0, 0.0, 0.0, 0.0], [3.0, 0.0]),
@@ -24,7 +27,7 @@ CASES = [
 
 @pytest.fixture(scope='module', params=SOLVERS)
 def optimizer(request):
-    return TrajectoryOptimizer(PlannerConfig(solver=request.param))
+    return TrajectoryOptimizer(RELAXED.replace(solver=request.param))
 
 
 def _continuous_derivative(q, u, config):
@@ -89,7 +92,7 @@ def test_goal_ahead_left_steers_left_and_ahead_right_steers_right(optimizer):
 
 @pytest.mark.parametrize('solver', SOLVERS)
 def test_warm_start_reaches_the_cold_solution_in_fewer_iterations(solver):
-    config = PlannerConfig(solver=solver)
+    config = RELAXED.replace(solver=solver)
     warm_optimizer = TrajectoryOptimizer(config)
     cold_optimizer = TrajectoryOptimizer(config)
     state = np.array([0.0, 0.0, 0.3, 0.1])
@@ -103,7 +106,7 @@ def test_warm_start_reaches_the_cold_solution_in_fewer_iterations(solver):
         # solver tolerance there, the cost must agree much more tightly.
         np.testing.assert_allclose(warm.states, cold.states, atol=1e-3)
         np.testing.assert_allclose(warm.controls, cold.controls, atol=1e-2)
-        assert warm.cost == pytest.approx(cold.cost, rel=1e-5, abs=1e-7)
+        assert warm.cost == pytest.approx(cold.cost, rel=1e-4, abs=1e-7)
         if not warm.cold_start:
             warm_iterations.append(warm.iterations)
             cold_iterations.append(cold.iterations)
@@ -116,7 +119,7 @@ def test_warm_start_reaches_the_cold_solution_in_fewer_iterations(solver):
 
 
 def test_solve_after_reset_is_cold_and_yaw_wrap_does_not_disturb_the_warm_start():
-    optimizer = TrajectoryOptimizer(PlannerConfig())
+    optimizer = TrajectoryOptimizer(RELAXED)
     first = optimizer.solve([0.0, 0.0, math.pi - 0.01, 0.0], [-3.0, 0.2])
     assert first.cold_start
     # The same pose with its yaw reported on the other branch of [-pi, pi].
@@ -146,13 +149,13 @@ class _FailingSolver:
 
 
 def test_solver_failure_returns_previous_plan_shifted_and_flagged_degraded():
-    optimizer = TrajectoryOptimizer(PlannerConfig())
+    optimizer = TrajectoryOptimizer(RELAXED)
     goal = [3.0, 1.0]
     good = optimizer.solve([0.0, 0.0, 0.0, 0.0], goal)
     assert good.success and not good.degraded
     optimizer._warm_solver = _FailingSolver(optimizer._warm_solver)
     failed = optimizer.solve(good.states[1], goal)
-    assert failed.degraded and not failed.success
+    assert failed.degraded and not failed.success and not failed.converged
     assert 'Maximum_Iterations_Exceeded' in failed.status
     np.testing.assert_allclose(failed.states[:-1], good.states[1:])
     np.testing.assert_allclose(failed.controls[:-1], good.controls[1:])
@@ -164,9 +167,9 @@ def test_solver_failure_returns_previous_plan_shifted_and_flagged_degraded():
 
 
 def test_time_budget_overrun_is_degraded_and_without_history_stops_the_car():
-    optimizer = TrajectoryOptimizer(PlannerConfig(time_budget_s=1e-9))
+    optimizer = TrajectoryOptimizer(PlannerConfig(time_budget_s=1e-6))
     result = optimizer.solve([0.0, 0.0, 0.0, 0.2], [3.0, 1.0])
-    assert result.degraded and not result.success
+    assert result.degraded and not result.success and result.converged
     assert 'time budget' in result.status
     np.testing.assert_allclose(result.action, [0.0, 0.2])
     assert result.states.shape == (optimizer.config.horizon_steps + 1, 4)

@@ -9,7 +9,7 @@ from coto_planner.config import PlannerConfig
 from coto_planner.time_to_goal import plan_arrival_time, turn_then_straight_time
 from coto_planner.trajectory_optimizer import TrajectoryOptimizer
 
-CONFIG = PlannerConfig()
+CONFIG = PlannerConfig(time_budget_s=1.0)  # generous: these tests are about results, not speed
 MANOEUVRE = dict(wheelbase=CONFIG.wheelbase_m, rear_axle_to_com=CONFIG.rear_axle_to_com_m,
                  max_velocity=CONFIG.max_velocity_mps, max_steering=CONFIG.max_steering_rad,
                  max_steering_rate=CONFIG.max_steering_rate_radps, goal_radius=CONFIG.goal_radius_m)

@@ -1,0 +1,71 @@
+# Parameters of the coto_planner `planner` node: the PlannerConfig fields (SI units; SPEC.md section 2).
+#   ros2 run coto_planner planner --ros-args --params-file <this file>
+# Also read by PlannerConfig.from_yaml, so `coto evaluate --mode to --planner-config <this file>` uses it.
+# Floats keep a decimal point (1.0e-06, not 1e-06): ROS rejects an integer for a double parameter
+# and YAML 1.1 reads 1e-06 as a string.
+/**:
+  ros__parameters:
+    # fixed frame of states, goals and planned paths (REP 105)
+    frame_id: odom
+    # N: number of collocation intervals of the plan (range [1, 200])
+    horizon_steps: 20
+    # dt: length of one collocation interval [s] (CarFlagRun control step) (range [0.005, 1.0])
+    step_s: 0.05
+    # rear axle to steering hinges [m] (range [0.05, 5.0])
+    wheelbase_m: 0.325
+    # rear axle to the tracked point, the chassis centre of mass [m] (range [0.0, 5.0])
+    rear_axle_to_com_m: 0.2
+    # |v| bound [m/s] (CarFlagRun action bound) (range [0.01, 20.0])
+    max_velocity_mps: 3.0
+    # |delta| bound [rad] (CarFlagRun action bound) (range [0.01, 1.5])
+    max_steering_rad: 0.7
+    # |delta_dot| bound [rad/s]; the racecar hinge covers 0.58 of a 0.7 rad step in one 0.05 s control
+    # step (about 12 rad/s on average, a first-order lag of 0.028 s), so 8 rad/s keeps the planned
+    # steering motion within what the hinge can follow (range [0.01, 100.0])
+    max_steering_rate_radps: 8.0
+    # alpha: terminal weight on the x error [1/m^2] (range [0.0, 1000000.0])
+    weight_x: 1.0
+    # beta: terminal weight on the y error [1/m^2] (range [0.0, 1000000.0])
+    weight_y: 1.0
+    # gamma: terminal weight on the heading error [1/rad^2] (0: a flag has no heading) (range [0.0,
+    # 1000000.0])
+    weight_heading: 0.0
+    # weight of sum(v_k^2) [s^2/m^2] (range [0.0, 10.0])
+    velocity_regularisation: 0.001
+    # weight of sum(omega_k^2) [s^2/rad^2] (range [0.0, 10.0])
+    steering_rate_regularisation: 0.001
+    # a goal counts as reached within this distance [m] (time-to-goal) (range [0.01, 10.0])
+    goal_radius_m: 0.2
+    # NLP solver: fatrop (structure-exploiting) or ipopt
+    solver: fatrop
+    # a solve longer than this is late: the previous plan, shifted, is returned (degraded) [s]; half the
+    # 0.05 s control period, leaving the rest for simulation and messaging (range [1e-06, 10.0])
+    time_budget_s: 0.025
+    # start each solve from the previous solution shifted by one stage
+    warm_start: true
+    # solver convergence tolerance (KKT error and constraint violation) (range [1e-12, 0.1])
+    tolerance: 1.0e-06
+    # iteration limit of a cold solve (range [1, 10000])
+    max_iterations_cold: 200
+    # iteration limit of a warm solve (range [1, 10000])
+    max_iterations_warm: 50
+    # initial barrier parameter of a cold solve (solver default) (range [1e-12, 1000.0])
+    barrier_init_cold: 0.1
+    # initial barrier parameter of a warm solve: the guess is near-optimal, a large barrier would push it
+    # back into the interior and waste iterations (range [1e-12, 1000.0])
+    barrier_init_warm: 0.001
+    # how far a warm guess is pushed inside its bounds (a cold start uses the solvers' 1e-2) (range
+    # [1e-12, 0.5])
+    bound_push_warm: 1.0e-06
+    # how the planned steering becomes the steering target: planned (delta_1 as is), end_lag_compensated
+    # (the hinge reaches delta_1 at the end of the step) or mean_lag_compensated (its mean angle over the
+    # step is delta_1, as backward Euler assumes)
+    steering_command: mean_lag_compensated
+    # time constant of the steering hinge as a first-order lag [s] (measured on CarFlagRun) (range [0.0,
+    # 1.0])
+    steering_lag_s: 0.028
+    # plan stage whose velocity is commanded (0: this step; k > 0 looks ahead k steps) (range [0, 199])
+    velocity_command_stage: 0
+    # TO controller: start cold when the goal moves (a new flag): the shifted plan aims at the old flag,
+    # and a cold start with the cold options has the shorter tail
+    cold_start_on_new_goal: true

@@ -1,0 +1,113 @@
+"""Command-line hooks of the planner: options for any argparse parser, and the TO-only controller.
+
+Used by ``coto evaluate --mode to`` (package coto_cli) and by ``coto train`` / the CoTO arbiter::
+
+    parser = argparse.ArgumentParser()
+    add_planner_arguments(parser)                 # --planner-config, --planner-solver, ...
+    args = parser.parse_args()
+    controller = make_to_controller(args)         # a coto_sim.rollout.Controller
+    results = run_episodes(env, controller, evaluation_seeds(100))
+
+Precedence: PlannerConfig defaults < ``--planner-config`` YAML < individual ``--planner-*`` options.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+from pathlib import Path
+from typing import Any, Mapping, Optional, Union
+
+from coto_planner.config import PlannerConfig, option_specs
+from coto_planner.to_controller import TOController
+
+#: PlannerConfig fields with a command-line option of their own: (field, flag, metavar).
+#: The rest are reachable through --planner-config YAML.
+_FLAGS = (
+    ('solver', '--planner-solver', None),
+    ('horizon_steps', '--planner-horizon', 'N'),
+    ('step_s', '--planner-dt', 'SECONDS'),
+    ('time_budget_s', '--planner-time-budget', 'SECONDS'),
+    ('weight_x', '--planner-alpha', 'WEIGHT'),
+    ('weight_y', '--planner-beta', 'WEIGHT'),
+    ('weight_heading', '--planner-gamma', 'WEIGHT'),
+    ('max_steering_rate_radps', '--planner-max-steering-rate', 'RAD_PER_S'),
+    ('steering_command', '--planner-steering-command', None),
+)
+
+
+def _dest(field_name: str) -> str:
+    return f'planner_{field_name}'
+
+
+def add_planner_arguments(parser: Union[argparse.ArgumentParser, Any]) -> None:
+    """Add the planner options to ``parser`` (an ArgumentParser or an argument group)."""
+    specs = {spec.name: spec for spec in option_specs()}
+    parser.add_argument('--planner-config', dest='planner_config', type=Path, metavar='YAML',
+                        help='trajectory optimizer settings (PlannerConfig fields, flat or ROS '
+                             'ros__parameters layout, e.g. coto_planner/config/planner.yaml)')
+    for name, flag, metavar in _FLAGS:
+        spec = specs[name]
+        default = spec.default
+        low, high = spec.metadata['range']
+        help_text = spec.metadata['description']
+        if spec.metadata['choices'] is not None:
+            parser.add_argument(flag, dest=_dest(name), choices=spec.metadata['choices'], default=None,
+                                help=f'{help_text} (default: {default})')
+        else:
+            parser.add_argument(flag, dest=_dest(name), type=type(default), default=None, metavar=metavar,
+                                help=f'{help_text}; in [{low}, {high}] (default: {default})')
+    parser.add_argument('--planner-cold-start-only', dest=_dest('cold_only'), action='store_true',
+                        help='start every solve cold (no warm start), to measure what warm-starting buys')
+
+
+def planner_config_from_args(args: Union[argparse.Namespace, Mapping[str, Any], None]) -> PlannerConfig:
+    """The PlannerConfig an argparse namespace (from :func:`add_planner_arguments`) describes.
+
+    Raises ``ValueError`` with a user-facing message for a bad file or value.
+    """
+    if args is None:
+        return PlannerConfig()
+    values = vars(args) if isinstance(args, argparse.Namespace) else dict(args)
+    path = values.get('planner_config')
+    try:
+        config = PlannerConfig.from_yaml(path) if path else PlannerConfig()
+    except OSError as error:
+        raise ValueError(f'cannot read planner config {path}: {error}') from error
+    changes = {name: values[_dest(name)] for name, _, _ in _FLAGS if values.get(_dest(name)) is not None}
+    if values.get(_dest('cold_only')):
+        changes['warm_start'] = False
+    return dataclasses.replace(config, **changes) if changes else config
+
+
+def make_to_controller(args_or_config: Union[PlannerConfig, argparse.Namespace, Mapping[str, Any], None] = None
+                       ) -> TOController:
+    """The TO-only controller for ``coto evaluate --mode to`` (or the TO half of the CoTO arbiter).
+
+    Accepts a :class:`PlannerConfig`, an argparse namespace from :func:`add_planner_arguments`, a mapping of
+    the same ``planner_*`` keys, or None for the defaults. The solver is built here, once.
+    """
+    config = args_or_config if isinstance(args_or_config, PlannerConfig) else planner_config_from_args(args_or_config)
+    return TOController(config)
+
+
+def planner_summary(results: list, config: Optional[PlannerConfig] = None) -> dict[str, Any]:
+    """Planner figures pooled over episodes run with a :class:`TOController` (for a JSON summary)."""
+    import numpy as np
+
+    def pooled(key: str) -> float:
+        values = [r.info[key] for r in results if key in r.info]
+        return float(np.mean(values)) if values else float('nan')
+
+    summary = {
+        'to_solve_time_mean_s': pooled('to_solve_time_s'),
+        'to_solve_time_max_s': float(max((r.info.get('to_solve_time_max_s', 0.0) for r in results), default=0.0)),
+        'to_success_share': pooled('to_success'),
+        'to_degraded_share': pooled('to_degraded'),
+        'path_error_1step_m': pooled('path_error_1step_m'),
+        'path_error_horizon_mean_m': pooled('path_error_horizon_mean_m'),
+    }
+    if config is not None:
+        summary['planner'] = {'solver': config.solver, 'horizon_steps': config.horizon_steps,
+                              'step_s': config.step_s, 'steering_command': config.steering_command}
+    return summary

@@ -1,0 +1,211 @@
+"""From a plan to CarFlagRun's action, and the TO-only controller (the paper's "Trajectory Optimization" row).
+
+Plan -> command mapping (:func:`plan_to_action`), chosen by measuring planned against executed paths on
+CarFlagRun (30 evaluation seeds, 6000 steps per variant, same seeds for all; ``python -m
+coto_planner.tracking`` reproduces the figures):
+
+* velocity: the plan's stage-0 input ``v_0``. The env turns it into a wheel-speed target that the drive
+  motor reaches at its torque limit (0 -> 3 m/s takes ~0.6 s); the plan mostly asks for +-3 m/s, so a
+  lookahead stage (``v_1``) changes nothing when saturated and brakes late otherwise (measured worse:
+  12.9 vs 13.2 return, horizon error 23.8 vs 21.3 cm over 10 seeds).
+* steering: the hinge follows its position target as a first-order lag with time constant
+  ``tau = 0.028 s`` (measured: a 0.7 rad step reaches 0.582 rad after one 0.05 s control step and
+  0.680 after two, ratio e^(-0.05/tau) = 0.169 both times). The backward-Euler model applies the stage's
+  end angle ``delta_1`` over the whole step, so the command is chosen to make the *mean* angle over the
+  step equal ``delta_1``: ``delta_cmd = (delta_1 - kappa*delta_0) / (1 - kappa)`` with
+  ``kappa = (tau/h)(1 - e^(-h/tau))`` = 0.467, clipped to the steering bound.
+
+Measured on CarFlagRun, 30 evaluation seeds (return = metres of progress per 10 s episode):
+
+==============================  ===========  ====================  ========================
+steering command                return       one-step path error   mean error over horizon
+==============================  ===========  ====================  ========================
+``delta_1`` as is               13.05        2.0 cm                21.9 cm
+end-of-step lag compensation    13.14        2.0 cm                21.5 cm
+mean-over-step compensation     13.21        2.0 cm                21.3 cm
+==============================  ===========  ====================  ========================
+
+The one-step error (where the plan put the car one step ahead vs where it went) is small; the error over
+the 1 s horizon is dominated by what no mapping can fix - the model's speed changes instantly while the
+car accelerates at ~5 m/s^2 - and by tyre slip in fast turns that the no-slip model excludes.
+
+Warm start across goals: when the flag moves, the shifted plan aims at the old flag; starting cold with
+the cold options is cheaper in the tail (measured p99 1.5 ms vs ~5 ms, max 4.2 vs 13-28 ms) with the same
+return, so :class:`TOController` starts cold on a new goal by default (``cold_start_on_new_goal``).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Optional
+
+import numpy as np
+
+from coto_planner.car_model import DELTA, VELOCITY
+from coto_planner.config import PlannerConfig
+from coto_planner.trajectory_optimizer import PlanResult, TrajectoryOptimizer
+
+
+def steering_lag_factor(step_s: float, lag_s: float, command: str) -> float:
+    """Share of the current angle in the quantity the command matches, for a first-order-lag hinge.
+
+    After one step of length ``h`` towards target ``c`` from ``delta_0``, the lag gives
+    ``delta(h) = c + (delta_0 - c) e^(-h/tau)`` and a mean over the step of ``c + (delta_0 - c) kappa``
+    with ``kappa = (tau/h)(1 - e^(-h/tau))``. Returns ``e^(-h/tau)`` (end-matching), ``kappa``
+    (mean-matching) or 0 (no compensation).
+    """
+    if command == 'planned' or lag_s <= 0.0:
+        return 0.0
+    decay = math.exp(-step_s / lag_s)
+    if command == 'end_lag_compensated':
+        return decay
+    if command == 'mean_lag_compensated':
+        return (lag_s / step_s) * (1.0 - decay)
+    raise ValueError(f'unknown steering_command {command!r}')
+
+
+def plan_to_action(plan: PlanResult, measured_steering: float, config: PlannerConfig) -> np.ndarray:
+    """CarFlagRun action ``[v, delta]`` that makes the car follow ``plan`` over the next control step.
+
+    ``measured_steering`` is the steering angle now [rad] (the lag compensation starts from it).
+    """
+    stage = min(config.velocity_command_stage, plan.controls.shape[0] - 1)
+    velocity = float(plan.controls[stage, VELOCITY])
+    planned = float(plan.states[1, DELTA])
+    share = steering_lag_factor(config.step_s, config.steering_lag_s, config.steering_command)
+    # Solve "matched quantity = planned" for the target: target + (measured - target) * share = planned.
+    steering = (planned - share * float(measured_steering)) / (1.0 - share)
+    return np.array([float(np.clip(velocity, -config.max_velocity_mps, config.max_velocity_mps)),
+                     float(np.clip(steering, -config.max_steering_rad, config.max_steering_rad))])
+
+
+class PathTracking:
+    """Planned vs executed path: where each plan put the car k steps ahead vs where the car went.
+
+    ``record(plan, position)`` once per control step with the plan made from the car's position then;
+    ``finish_episode(final_position)`` after the last step. Errors are Euclidean distances [m].
+    """
+
+    def __init__(self, horizon_steps: int) -> None:
+        self.horizon_steps = horizon_steps
+        self._sum = np.zeros(horizon_steps + 1)
+        self._count = np.zeros(horizon_steps + 1, dtype=np.int64)
+        self._episode_sum = np.zeros(horizon_steps + 1)
+        self._episode_count = np.zeros(horizon_steps + 1, dtype=np.int64)
+        self._plans: list[np.ndarray] = []
+        self._positions: list[np.ndarray] = []
+
+    def start_episode(self) -> None:
+        self._plans, self._positions = [], []
+        self._episode_sum[:] = 0.0
+        self._episode_count[:] = 0
+
+    def record(self, plan: PlanResult, position: np.ndarray) -> None:
+        self._plans.append(plan.path_xy.copy())
+        self._positions.append(np.asarray(position, dtype=float).copy())
+
+    def finish_episode(self, final_position: np.ndarray) -> None:
+        executed = np.vstack([*self._positions, np.asarray(final_position, dtype=float)]) \
+            if self._positions else np.empty((0, 2))
+        for t, planned in enumerate(self._plans):
+            ahead = min(planned.shape[0] - 1, executed.shape[0] - 1 - t, self.horizon_steps)
+            if ahead < 1:
+                continue
+            errors = np.hypot(*(planned[1:ahead + 1] - executed[t + 1:t + ahead + 1]).T)
+            self._episode_sum[1:ahead + 1] += errors
+            self._episode_count[1:ahead + 1] += 1
+        self._sum += self._episode_sum
+        self._count += self._episode_count
+        self._plans, self._positions = [], []
+
+    @staticmethod
+    def _summary(sums: np.ndarray, counts: np.ndarray) -> dict[str, float]:
+        with np.errstate(invalid='ignore', divide='ignore'):
+            mean_by_step = sums[1:] / counts[1:]
+        valid = counts[1:] > 0
+        return {
+            'path_error_1step_m': float(mean_by_step[0]) if valid[0] else math.nan,
+            'path_error_horizon_mean_m': float(sums[1:].sum() / counts[1:].sum()) if valid.any() else math.nan,
+            'path_error_horizon_end_m': float(mean_by_step[valid][-1]) if valid.any() else math.nan,
+        }
+
+    def episode_summary(self) -> dict[str, float]:
+        """Errors of the last finished episode: one step ahead, mean over the horizon, at its end."""
+        return self._summary(self._episode_sum, self._episode_count)
+
+    def summary(self) -> dict[str, float]:
+        """The same over every episode recorded so far (each (plan, k) pair weighs the same)."""
+        return self._summary(self._sum, self._count)
+
+    def error_by_step(self) -> np.ndarray:
+        """Mean error k steps ahead, k = 1..N, over every episode so far [m]."""
+        with np.errstate(invalid='ignore', divide='ignore'):
+            return self._sum[1:] / self._count[1:]
+
+
+class TOController:
+    """CarFlagRun controller that executes the trajectory optimizer's plan (implements
+    ``coto_sim.rollout.Controller``). Deterministic: the TO has no distribution to sample.
+
+    Each step: read ``env.car_state()`` and ``env.goal``, solve (warm, or cold at an episode start and,
+    by default, when the flag has moved), map the plan to ``[v, delta]`` with :func:`plan_to_action`.
+    The per-step info carries the solve statistics; ``episode_info()`` adds the planned-vs-executed path
+    errors and the episode's worst solve time.
+    """
+
+    def __init__(self, config: Optional[PlannerConfig] = None,
+                 optimizer: Optional[TrajectoryOptimizer] = None) -> None:
+        if optimizer is not None and config is not None and optimizer.config != config:
+            raise ValueError('TOController: config and optimizer.config differ; pass one of them')
+        self.optimizer = optimizer if optimizer is not None else TrajectoryOptimizer(config or PlannerConfig())
+        self.config = self.optimizer.config
+        self.tracking = PathTracking(self.config.horizon_steps)
+        self.last_plan: Optional[PlanResult] = None
+        self._env: Any = None
+        self._goal: Optional[np.ndarray] = None
+        self._episode_solve_times: list[float] = []
+
+    def reset(self, env: Any) -> None:
+        self._env = env
+        self.optimizer.reset()
+        self.tracking.start_episode()
+        self._goal = None
+        self._episode_solve_times = []
+        self.last_plan = None
+
+    def plan(self, state: Any, goal: np.ndarray) -> PlanResult:
+        """Solve for ``state`` (a CarState) and ``goal``, cold when the goal moved and so configured."""
+        goal = np.asarray(goal, dtype=float)
+        new_goal = self._goal is not None and not np.array_equal(goal, self._goal)
+        self._goal = goal.copy()
+        plan = self.optimizer.solve(state, goal, cold_start=new_goal and self.config.cold_start_on_new_goal)
+        self.last_plan = plan
+        return plan
+
+    def act(self, env: Any, observation: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
+        state = env.car_state()
+        plan = self.plan(state, env.goal)
+        action = plan_to_action(plan, state.steering_angle, self.config)
+        self.tracking.record(plan, np.array([state.x, state.y]))
+        self._episode_solve_times.append(plan.solve_time_s)
+        info = {
+            'to_solve_time_s': plan.solve_time_s,
+            'to_iterations': plan.iterations,
+            'to_success': plan.success,
+            'to_degraded': plan.degraded,
+            'to_over_budget': plan.converged and not plan.success,
+            'to_cold_start': plan.cold_start,
+            'to_cost': plan.cost,
+            'to_time_to_goal_s': plan.time_to_goal_s,
+        }
+        return action, info
+
+    def episode_info(self) -> dict[str, float]:
+        """Merged into ``EpisodeResult.info`` by ``run_episodes`` after each episode."""
+        if self._env is not None:
+            final = self._env.car_state()
+            self.tracking.finish_episode(np.array([final.x, final.y]))
+        info = self.tracking.episode_summary()
+        if self._episode_solve_times:
+            info['to_solve_time_max_s'] = float(max(self._episode_solve_times))
+        return info

@@ -1,0 +1,133 @@
+"""Plan -> command mapping, the TO controller on CarFlagRun, and the command-line hooks."""
+
+import argparse
+import math
+
+import numpy as np
+import pytest
+
+from coto_planner.config import PlannerConfig
+from coto_planner.evaluation import add_planner_arguments, make_to_controller, planner_config_from_args
+from coto_planner.to_controller import PathTracking, TOController, plan_to_action, steering_lag_factor
+from coto_planner.trajectory_optimizer import PlanResult
+
+
+def _plan(v0=1.0, v1=2.0, delta1=0.3, n=3):
+    states = np.zeros((n + 1, 4))
+    states[1:, 3] = delta1
+    controls = np.zeros((n, 2))
+    controls[0, 0], controls[1:, 0] = v0, v1
+    return PlanResult(action=np.array([v0, delta1]), states=states, controls=controls, cost=0.0,
+                      solve_time_s=1e-3, success=True, degraded=False, iterations=3, status='ok',
+                      time_to_goal_s=1.0, cold_start=False)
+
+
+def _first_order_lag(start, target, lag_s, step_s, substeps=20000):
+    """Exact response of a first-order lag over one step, sampled finely: (mean, end)."""
+    t = np.linspace(0.0, step_s, substeps + 1)
+    angle = target + (start - target) * np.exp(-t / lag_s)
+    return float(np.trapezoid(angle, t) / step_s), float(angle[-1])
+
+
+@pytest.mark.parametrize('command, index', [('mean_lag_compensated', 0), ('end_lag_compensated', 1)])
+def test_lag_compensated_steering_makes_the_lagging_hinge_match_the_plan(command, index):
+    config = PlannerConfig(steering_command=command)
+    measured, planned = 0.1, 0.3
+    action = plan_to_action(_plan(delta1=planned), measured, config)
+    assert abs(action[1]) < config.max_steering_rad  # not clipped, so the match must be exact
+    achieved = _first_order_lag(measured, action[1], config.steering_lag_s, config.step_s)[index]
+    assert achieved == pytest.approx(planned, abs=1e-6)
+    # Commanding the planned angle as is falls short of it by the lag.
+    uncompensated = _first_order_lag(measured, planned, config.steering_lag_s, config.step_s)[index]
+    assert uncompensated < planned - 0.01
+
+
+def test_mapping_velocity_stage_clipping_and_no_compensation():
+    planned = PlannerConfig(steering_command='planned')
+    np.testing.assert_allclose(plan_to_action(_plan(), 0.0, planned), [1.0, 0.3])
+    np.testing.assert_allclose(plan_to_action(_plan(), 0.0, planned.replace(velocity_command_stage=1)), [2.0, 0.3])
+    # A large correction saturates at the steering bound rather than asking for more than the car has.
+    assert plan_to_action(_plan(delta1=0.69), -0.7, PlannerConfig())[1] == pytest.approx(0.7)
+    assert steering_lag_factor(0.05, 0.0, 'mean_lag_compensated') == 0.0
+    assert steering_lag_factor(0.05, 0.028, 'end_lag_compensated') == pytest.approx(math.exp(-0.05 / 0.028))
+
+
+def test_path_tracking_compares_each_plan_with_the_positions_that_followed():
+    tracking = PathTracking(horizon_steps=2)
+    tracking.start_episode()
+    for t in range(3):
+        plan = _plan(n=2)
+        plan.states[:, 0] = [t, t + 1.0, t + 2.0]  # predicts 1 m per step along x
+        tracking.record(plan, np.array([float(t), 0.0]))
+    tracking.finish_episode(np.array([3.5, 0.0]))  # last step went 0.5 m further than predicted
+    summary = tracking.episode_summary()
+    # One-step errors: 0, 0, 0.5; two-step errors: 0 (t=0), 0.5 (t=1).
+    assert summary['path_error_1step_m'] == pytest.approx(0.5 / 3)
+    assert summary['path_error_horizon_mean_m'] == pytest.approx(1.0 / 5)
+    assert summary['path_error_horizon_end_m'] == pytest.approx(0.25)
+
+
+def test_planner_arguments_precedence_yaml_then_flags(tmp_path):
+    yaml_file = tmp_path / 'planner.yaml'
+    yaml_file.write_text('planner:\n  ros__parameters:\n    frame_id: odom\n    horizon_steps: 12\n'
+                         '    solver: ipopt\n    weight_x: 2.0\n')
+    parser = argparse.ArgumentParser()
+    add_planner_arguments(parser.add_argument_group('planner'))
+    config = planner_config_from_args(parser.parse_args(
+        ['--planner-config', str(yaml_file), '--planner-solver', 'fatrop', '--planner-dt', '0.1']))
+    assert (config.horizon_steps, config.solver, config.weight_x, config.step_s) == (12, 'fatrop', 2.0, 0.1)
+    assert planner_config_from_args(parser.parse_args([])) == PlannerConfig()
+    assert not planner_config_from_args(parser.parse_args(['--planner-cold-start-only'])).warm_start
+    with pytest.raises(ValueError, match='horizon_steps'):
+        planner_config_from_args(parser.parse_args(['--planner-horizon', '0']))
+    with pytest.raises(ValueError, match='cannot read'):
+        planner_config_from_args(parser.parse_args(['--planner-config', str(tmp_path / 'missing.yaml')]))
+    assert isinstance(make_to_controller(parser.parse_args(['--planner-horizon', '8'])), TOController)
+    assert make_to_controller(PlannerConfig(horizon_steps=9)).config.horizon_steps == 9
+
+
+@pytest.fixture(scope='module')
+def env():
+    from coto_sim.car_flag_run import CarFlagRunEnv
+
+    environment = CarFlagRunEnv()
+    yield environment
+    environment.close()
+
+
+# Results, not speed, are tested here: a generous time budget keeps a loaded machine from degrading solves.
+RELAXED = PlannerConfig(time_budget_s=1.0)
+
+
+def test_facing_the_goal_the_car_drives_toward_it(env):
+    controller = TOController(RELAXED)
+    env.reset(seed=7, options={'goal': (3.0, 0.0)})  # the car starts at the origin facing +x
+    controller.reset(env)
+    start = env.distance_to_goal
+    action, info = controller.act(env, None)
+    assert info['to_success'] and info['to_cold_start']
+    assert action[0] > 2.0 and abs(action[1]) < 0.05
+    distances = [start]
+    for _ in range(10):
+        env.step(action)
+        distances.append(env.distance_to_goal)
+        action, info = controller.act(env, None)
+        assert info['to_success'] and not info['to_cold_start']
+    # Every step gets closer; from standstill the car accelerates at ~5 m/s^2, so 0.5 s cover ~0.6 m.
+    assert np.all(np.diff(distances) < 0)
+    assert distances[-1] < start - 0.5
+
+
+def test_to_controller_runs_an_episode_and_reports_tracking(env):
+    from coto_sim.rollout import evaluation_seeds, run_episodes
+
+    controller = make_to_controller(RELAXED)
+    (result,) = run_episodes(env, controller, evaluation_seeds(1), progress=False)
+    assert result.steps == env.config.episode_steps
+    assert result.episode_return > 3.0 and result.goals_reached >= 1
+    assert result.info['to_success'] == 1.0 and result.info['to_degraded'] == 0.0
+    # Cold at the start and at every new flag, warm otherwise.
+    assert result.info['to_cold_start'] == pytest.approx((1 + result.goals_reached) / result.steps)
+    assert 0.0 < result.info['path_error_1step_m'] < 0.05
+    assert result.info['path_error_1step_m'] < result.info['path_error_horizon_mean_m']
+    assert 0.0 < result.info['to_solve_time_max_s'] < 1.0

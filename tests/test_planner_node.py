@@ -1,0 +1,164 @@
+"""The planner node answers plan requests, rejects malformed ones and keeps serving, and exits cleanly."""
+
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+rclpy = pytest.importorskip('rclpy')
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+
+from coto_interfaces.msg import CarCommand  # noqa: E402
+from coto_interfaces.srv import Plan  # noqa: E402
+from nav_msgs.msg import Path as PathMsg  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
+
+from coto_planner.planner_node import PlannerNode  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+PLANNER_YAML = REPO / 'ros_ws' / 'src' / 'coto_planner' / 'config' / 'planner.yaml'
+TIMEOUT_S = 20.0
+
+
+@pytest.fixture
+def graph():
+    """A private context with the planner node, a client node and one executor spinning both."""
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    # A generous time budget: these tests are about the service, not speed (a late solve is degraded).
+    planner = PlannerNode(context=context, parameter_overrides=[Parameter('time_budget_s', value=1.0)])
+    client_node = rclpy.create_node('planner_test_client', context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(planner)
+    executor.add_node(client_node)
+    client = client_node.create_client(Plan, 'plan')
+    try:
+        yield planner, client_node, client, executor
+    finally:
+        executor.shutdown()
+        client_node.destroy_node()
+        planner.destroy_node()
+        rclpy.shutdown(context=context)
+
+
+def _request(x=0.0, y=0.0, yaw=0.0, steering=0.0, goal=(3.0, 1.0), frame='odom', cold_start=False):
+    request = Plan.Request()
+    request.state.header.frame_id = frame
+    request.state.x, request.state.y, request.state.yaw = x, y, yaw
+    request.state.steering_angle = steering
+    request.goal.x, request.goal.y = goal
+    request.cold_start = cold_start
+    return request
+
+
+def _call(executor, client, request):
+    assert client.wait_for_service(timeout_sec=TIMEOUT_S), 'plan service did not appear'
+    future = client.call_async(request)
+    executor.spin_until_future_complete(future, timeout_sec=TIMEOUT_S)
+    assert future.done(), 'plan service did not answer in time'
+    return future.result()
+
+
+def test_plan_request_is_answered_with_command_and_path(graph):
+    planner, client_node, client, executor = graph
+    received = []
+    client_node.create_subscription(PathMsg, 'planned_path', received.append, 10)
+    response = _call(executor, client, _request(goal=(3.0, 1.0)))
+    assert response.success, response.message
+    assert response.solver_success and not response.degraded
+    assert response.command.source == CarCommand.SOURCE_TO
+    assert response.command.velocity > 1.0          # goal ahead-left: drive forward...
+    assert 0.0 < response.command.steering_angle <= 0.7  # ...turning left
+    n = planner.config.horizon_steps
+    assert len(response.path.poses) == n + 1
+    assert response.path.header.frame_id == 'odom'
+    first, last = response.path.poses[0].pose.position, response.path.poses[-1].pose.position
+    assert (first.x, first.y) == pytest.approx((0.0, 0.0), abs=1e-9)
+    assert math.hypot(last.x - 3.0, last.y - 1.0) < math.hypot(3.0, 1.0) - 1.0
+    assert 0.0 < response.solve_time < 1.0
+    assert 0.0 < response.time_to_goal < 10.0 and math.isfinite(response.cost)
+    assert response.iterations > 0
+    # The same plan is published for viewers.
+    deadline = time.monotonic() + TIMEOUT_S
+    while not received and time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.1)
+    assert received and len(received[0].poses) == n + 1
+
+
+@pytest.mark.parametrize('request_kwargs, complaint', [
+    (dict(yaw=float('nan')), 'yaw'),
+    (dict(x=float('inf')), 'x'),
+    (dict(goal=(float('nan'), 1.0)), 'goal'),
+    (dict(frame='map'), 'frame'),
+])
+def test_malformed_request_is_rejected_and_the_node_keeps_serving(graph, request_kwargs, complaint):
+    _, _, client, executor = graph
+    rejected = _call(executor, client, _request(**request_kwargs))
+    assert not rejected.success
+    assert complaint in rejected.message
+    assert len(rejected.path.poses) == 0
+    served = _call(executor, client, _request())
+    assert served.success and served.solver_success
+
+
+def test_parameter_change_rebuilds_the_optimizer_and_invalid_ones_are_refused(graph):
+    planner, _, client, executor = graph
+    result = planner.set_parameters([Parameter('horizon_steps', value=10)])[0]
+    assert result.successful, result.reason
+    assert len(_call(executor, client, _request(cold_start=True)).path.poses) == 11
+    # Outside the declared range, and a valid value that makes the set inconsistent: both refused.
+    assert not planner.set_parameters([Parameter('horizon_steps', value=0)])[0].successful
+    assert not planner.set_parameters([Parameter('velocity_command_stage', value=10)])[0].successful
+    assert not planner.set_parameters([Parameter('solver', value='snopt')])[0].successful
+    assert planner.config.horizon_steps == 10
+    assert _call(executor, client, _request()).success
+
+
+def _node_environment():
+    env = dict(os.environ)
+    src = REPO / 'ros_ws' / 'src'
+    env['PYTHONPATH'] = os.pathsep.join([str(src / 'coto_planner'), str(src / 'coto_sim'),
+                                         env.get('PYTHONPATH', '')])
+    return env
+
+
+def test_planner_executable_loads_yaml_serves_and_exits_cleanly_on_sigint():
+    process = subprocess.Popen(
+        [sys.executable, '-m', 'coto_planner.planner_node', '--ros-args', '--params-file', str(PLANNER_YAML),
+         '-p', 'horizon_steps:=15', '-p', 'time_budget_s:=1.0'],
+        env=_node_environment(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node('planner_subprocess_client', context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    try:
+        client = node.create_client(Plan, 'plan')
+        response = _call(executor, client, _request(goal=(-2.0, 2.0)))
+        assert response.success and len(response.path.poses) == 16
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.shutdown(context=context)
+        process.send_signal(signal.SIGINT)
+        try:
+            output, _ = process.communicate(timeout=TIMEOUT_S)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            output, _ = process.communicate()
+            pytest.fail(f'planner did not exit within {TIMEOUT_S} s of SIGINT:\n{output}')
+    assert process.returncode == 0, output
+    assert 'planner ready' in output
+
+
+def test_planner_executable_refuses_an_out_of_range_parameter():
+    completed = subprocess.run(
+        [sys.executable, '-m', 'coto_planner.planner_node', '--ros-args', '-p', 'horizon_steps:=0'],
+        env=_node_environment(), capture_output=True, text=True, timeout=TIMEOUT_S)
+    assert completed.returncode == 2
+    assert 'horizon_steps' in completed.stderr
