@@ -19,6 +19,7 @@ import gymnasium
 import numpy as np
 
 from coto_arbiter.arbitration import Candidate, Mode, Source, decide
+from coto_arbiter.in_process import simulate_pair
 
 
 class CoTOEnv(gymnasium.Wrapper):
@@ -28,10 +29,12 @@ class CoTOEnv(gymnasium.Wrapper):
         super().__init__(env)
         self.planner = planner
         self._observation: Optional[np.ndarray] = None
+        self._last_winner = Source.TO
 
     def reset(self, *, seed: Optional[int] = None, options: Optional[dict[str, Any]] = None):
         observation, info = self.env.reset(seed=seed, options=options)
         self.planner.reset(self.env.unwrapped)
+        self._last_winner = Source.TO
         self._observation = observation
         return observation, info
 
@@ -42,8 +45,8 @@ class CoTOEnv(gymnasium.Wrapper):
         to_action = base.validate_action(to_action)
         to = Candidate(to_action, Source.TO, degraded=bool(planner_info.get('to_degraded', False)))
         rl = Candidate(rl_action, Source.RL)
-        outcomes = base.simulate([to.action, rl.action])
-        verdict = decide(Mode.COTO, to, rl, [outcomes[0].reward, outcomes[1].reward])
+        verdict = decide(Mode.COTO, to, rl, simulate_pair(base, to.action, rl.action, self._last_winner))
+        self._last_winner = verdict.winner
         observation, reward, terminated, truncated, info = self.env.step(verdict.action)
         self._observation = observation
         info = dict(info)

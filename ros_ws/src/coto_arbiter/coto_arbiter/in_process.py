@@ -47,6 +47,20 @@ class CoTOStep:
         return self.verdict.winner is Source.RL
 
 
+def simulate_pair(env: Any, to_action: np.ndarray, rl_action: np.ndarray, likely_winner: Source) -> list[float]:
+    """One-step rewards ``[r_TO, r_RL]`` of both candidates from the current state.
+
+    CarFlagRun leaves the world holding the last simulated candidate's end state, so executing that one
+    afterwards costs nothing, while executing the other one re-simulates it. Winners come in runs (the TO
+    early in training, the policy later), so the side that won the previous step is simulated last.
+    """
+    if likely_winner is Source.RL:
+        outcomes = env.simulate([to_action, rl_action])
+        return [outcomes[0].reward, outcomes[1].reward]
+    outcomes = env.simulate([rl_action, to_action])
+    return [outcomes[1].reward, outcomes[0].reward]
+
+
 class CoTOController:
     """CoTO-PPO's per-step arbitration between a TO controller and a policy, as a rollout ``Controller``.
 
@@ -66,11 +80,13 @@ class CoTOController:
         self.mode = mode
         self.deterministic = deterministic
         self.last_step: Optional[CoTOStep] = None
+        self._last_winner = Source.TO
 
     def reset(self, env: Any) -> None:
         if self.planner is not None:
             self.planner.reset(env)
         self.last_step = None
+        self._last_winner = Source.TO
 
     def decide(self, env: Any, observation: np.ndarray) -> CoTOStep:
         """Propose, shadow-simulate and choose; the real environment is left as it was."""
@@ -92,10 +108,10 @@ class CoTOController:
         rewards = None
         if needs_simulation(self.mode, to, rl):
             started = time.perf_counter()
-            outcomes = env.simulate([to.action, rl.action])
+            rewards = simulate_pair(env, to.action, rl.action, self._last_winner)
             timings.simulate_s = time.perf_counter() - started
-            rewards = [outcomes[0].reward, outcomes[1].reward]
         verdict = decide(self.mode, to, rl, rewards)
+        self._last_winner = verdict.winner
         step = CoTOStep(verdict, to, rl, planner_info, timings)
         self.last_step = step
         return step
