@@ -128,7 +128,8 @@ def read_archive(path: str | Path, kinds: tuple[str, ...] = ('checkpoint', 'poli
 
 def policy_from_archive(data: dict[str, Any], path: str | Path = '<memory>') -> BetaPolicy:
     try:
-        policy = BetaPolicy.from_spec(data['policy_spec'])
+        with torch.random.fork_rng(devices=[]):  # the initialisation is overwritten: leave the global RNG alone
+            policy = BetaPolicy.from_spec(data['policy_spec'])
         policy.load_state_dict(data['policy_state'])
     except (KeyError, TypeError, ValueError, RuntimeError) as exc:
         raise CheckpointError(f'{path}: policy does not match its description ({_one_line(exc)})') from None
