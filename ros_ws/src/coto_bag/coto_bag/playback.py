@@ -132,6 +132,7 @@ class ReplaySummary:
     duration_s: float
     max_lateness_s: float
     topics_without_subscribers: List[str]
+    subscriber_wait_s: float = 0.0
 
     @property
     def total(self) -> int:
@@ -140,7 +141,8 @@ class ReplaySummary:
     def as_dict(self) -> dict:
         return {'published': dict(sorted(self.published.items())), 'total': self.total, 'passes': self.passes,
                 'duration_s': round(self.duration_s, 6), 'max_lateness_s': round(self.max_lateness_s, 6),
-                'topics_without_subscribers': self.topics_without_subscribers}
+                'topics_without_subscribers': self.topics_without_subscribers,
+                'subscriber_wait_s': round(self.subscriber_wait_s, 6)}
 
     def lines(self) -> Sequence[str]:
         out = [f'replayed {self.total} messages on {len(self.published)} topics in {self.duration_s:.2f} s '

@@ -1,0 +1,213 @@
+"""``ros2 run coto_bag recorder``: records every topic of the graph to MCAP, as rosbag2 would.
+
+    ros2 run coto_bag recorder --ros-args -p output:=logs/run1.mcap -p exclude_regex:='/rosout'
+
+The graph is polled every ``topic_polling_interval``; a topic is subscribed as soon as it has a publisher
+(whose QoS decides the subscription's: reliable/transient-local only if every publisher offers it, like
+rosbag2). Subscriptions are raw: the CDR bytes are written as received, never decoded. Receive time is the
+middleware's reception timestamp (the node's clock with ``use_sim_time``), publish time the source timestamp.
+
+Ctrl-C (SIGINT) and SIGTERM both end the recording cleanly: messages already delivered are taken, the file
+gets its summary and index, and the message counts per topic are logged (and written to ``counts_file`` if set). After a SIGKILL the file is
+readable up to its last complete chunk, which is at most ``flush_interval`` old.
+"""
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+import time
+from dataclasses import fields
+from typing import Dict, List, Optional, Set
+
+import rclpy
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
+from rclpy.exceptions import ParameterException
+from rclpy.event_handler import QoSMessageLostInfo, SubscriptionEventCallbacks
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
+from rclpy.subscription import Subscription
+
+from coto_bag.rclpy_conversions import (common_type_hash, import_message_type, qos_profile_from_record,
+                                        qos_record_from_rclpy)
+from coto_bag.recording import RecorderConfig, RecordingSession
+
+_DESCRIPTIONS = {
+    'output': "Where to write: a path ending in .mcap is that one file; any other path is a rosbag2 bag "
+              "directory (<dir>/<dir>_0.mcap + metadata.yaml), which must not exist yet; '' creates "
+              "rosbag2_<date>-<time>/ in the working directory.",
+    'include_regex': 'Record topics whose full name matches this regular expression (Python re, full match).',
+    'exclude_regex': "Never record topics whose full name matches this regular expression ('' = none).",
+    'include_hidden_topics': "Also record hidden topics (a name component starting with '_').",
+    'topic_polling_interval': 'Period of graph polling [s]: new topics are subscribed within this time.',
+    'qos_depth': 'Queue depth (keep-last) of each subscription; QoS reliability and durability follow the '
+                 'publishers (reliable / transient_local only if every publisher offers it).',
+    'chunk_size': 'MCAP chunk size [bytes]: a chunk is written out when it grows past this.',
+    'compression': 'Chunk compression: none (rosbag2 default), lz4 or zstd.',
+    'flush_interval': 'The open chunk is written out at least this often [s] (0 = only when full); bounds '
+                      'what a SIGKILL can lose.',
+    'fsync': 'fsync the file on each periodic flush (also survives power loss; costs a disk sync).',
+    'counts_file': "Write a JSON summary (messages per topic, path, duration) here at the end ('' = none).",
+}
+_INTEGER_RANGES = {'qos_depth': (1, 100000), 'chunk_size': (1024, 1 << 30)}
+_FLOAT_RANGES = {'topic_polling_interval': (0.01, 60.0), 'flush_interval': (0.0, 3600.0)}
+
+
+def _descriptor(name: str, default) -> ParameterDescriptor:
+    descriptor = ParameterDescriptor(name=name, description=_DESCRIPTIONS[name], read_only=True)
+    if isinstance(default, bool):
+        descriptor.type = ParameterType.PARAMETER_BOOL
+    elif isinstance(default, int):
+        descriptor.type = ParameterType.PARAMETER_INTEGER
+        low, high = _INTEGER_RANGES[name]
+        descriptor.integer_range = [IntegerRange(from_value=low, to_value=high, step=1)]
+    elif isinstance(default, float):
+        descriptor.type = ParameterType.PARAMETER_DOUBLE
+        low, high = _FLOAT_RANGES[name]
+        descriptor.floating_point_range = [FloatingPointRange(from_value=low, to_value=high, step=0.0)]
+    else:
+        descriptor.type = ParameterType.PARAMETER_STRING
+    if name == 'compression':
+        descriptor.additional_constraints = 'one of: none, lz4, zstd'
+    return descriptor
+
+
+class RecorderNode(Node):
+    """Discovers topics, subscribes raw, hands bytes to a :class:`RecordingSession`."""
+
+    def __init__(self, node_name: str = 'recorder', **kwargs):
+        super().__init__(node_name, **kwargs)
+        self.config = self._declare_config()
+        self._use_sim_time = bool(self.get_parameter('use_sim_time').value)
+        self._recorded_topics: Dict[str, Subscription] = {}
+        self._unrecordable: Set[str] = set()
+        self._warned_multiple_types: Set[str] = set()
+        self.session = RecordingSession(self.config, warn=self.get_logger().warning)
+        try:
+            self.get_logger().info(f'recording to {self.session.mcap_path}')
+            self._discovery_timer = self.create_timer(self.config.topic_polling_interval, self.discover_topics)
+            self._flush_timer = (self.create_timer(self.config.flush_interval, self.session.flush)
+                                 if self.config.flush_interval > 0 else None)
+            self.discover_topics()
+        except BaseException:
+            self.session.close()   # never leave a file without its summary behind
+            raise
+
+    def _declare_config(self) -> RecorderConfig:
+        values = {}
+        for spec in fields(RecorderConfig):
+            default = spec.default
+            values[spec.name] = self.declare_parameter(spec.name, default, _descriptor(spec.name, default)).value
+        return RecorderConfig(**values)   # raises ValueError on a bad value, with what was wrong
+
+    @property
+    def subscribed_topics(self) -> List[str]:
+        return sorted(self._recorded_topics)
+
+    def discover_topics(self) -> None:
+        """Subscribe to every selected topic that has appeared on the graph (with at least one publisher)."""
+        for name, types in self.get_topic_names_and_types():
+            if name in self._recorded_topics or name in self._unrecordable or not self.session.select(name):
+                continue
+            publishers = self.get_publishers_info_by_topic(name)
+            if not publishers:
+                continue   # only subscribers so far: the first publisher's QoS will decide ours
+            if len(types) > 1 and name not in self._warned_multiple_types:
+                self._warned_multiple_types.add(name)
+                self.get_logger().warning(f'topic {name} is published with several types {types}; '
+                                          f'recording {types[0]}')
+            self._subscribe(name, types[0], publishers)
+
+    def _subscribe(self, name: str, type_name: str, publishers) -> None:
+        try:
+            message_type = import_message_type(type_name)
+        except (ImportError, ValueError) as error:
+            self._unrecordable.add(name)
+            self.get_logger().warning(f'not recording {name}: type {type_name} is not available here ({error})')
+            return
+        offers = [qos_record_from_rclpy(info.qos_profile) for info in publishers]
+        request = self.session.add_topic(name, type_name, offers,
+                                         common_type_hash(info.topic_type_hash for info in publishers))
+        events = SubscriptionEventCallbacks(
+            message_lost=lambda info, topic=name: self._on_messages_lost(topic, info))
+
+        def on_message(data: bytes, info: dict, topic: str = name) -> None:
+            self._on_message(topic, data, info)
+
+        self._recorded_topics[name] = self.create_subscription(
+            message_type, name, on_message, qos_profile_from_record(request), raw=True, event_callbacks=events)
+        self.get_logger().info(f'subscribed to {name} [{type_name}] ({request.reliability}, '
+                               f'{request.durability})')
+
+    def _on_message(self, topic: str, data: bytes, info: dict) -> None:
+        if self._use_sim_time:
+            receive_ns = self.get_clock().now().nanoseconds
+        else:
+            receive_ns = info.get('received_timestamp') or time.time_ns()
+        publish_ns = info.get('source_timestamp') or receive_ns
+        self.session.record(topic, data, receive_ns, publish_ns)
+
+    def drain(self, executor: SingleThreadedExecutor, quiet_s: float = 0.1, limit_s: float = 2.0) -> int:
+        """Before finalising: stop discovering, then take the messages already delivered to our subscriptions
+        until none arrived for ``quiet_s`` (at most ``limit_s``). Returns how many were taken."""
+        for timer in (self._discovery_timer, self._flush_timer):
+            if timer is not None:
+                timer.cancel()
+        taken_before = total = sum(self.session.message_counts.values())
+        deadline = time.monotonic() + limit_s
+        quiet_since = time.monotonic()
+        while time.monotonic() < deadline and time.monotonic() - quiet_since < quiet_s:
+            executor.spin_once(timeout_sec=quiet_s / 4)
+            now_total = sum(self.session.message_counts.values())
+            if now_total != total:
+                total, quiet_since = now_total, time.monotonic()
+        return total - taken_before
+
+    def _on_messages_lost(self, topic: str, info: QoSMessageLostInfo) -> None:
+        self.session.note_lost(topic, info.total_count_change)
+        self.get_logger().warning(f'{info.total_count_change} messages lost on {topic} before reaching the '
+                                  f'recorder ({info.total_count} in total)')
+
+
+def main(args: Optional[List[str]] = None) -> int:
+    # SIGINT (Ctrl-C, launch) and SIGTERM (docker stop, systemd, kill) only set a flag, checked between two
+    # spin_once calls: a signal can never interrupt a write, and the context stays up long enough to take the
+    # messages already delivered to our subscriptions before the file is finalised.
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop_requested = threading.Event()
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda _signum, _frame: stop_requested.set())
+    try:
+        node = RecorderNode()
+    except (ValueError, ParameterException) as error:
+        print(f'recorder: cannot start: {error}', file=sys.stderr)
+        rclpy.try_shutdown()
+        return 2
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    exit_code = 0
+    try:
+        while rclpy.ok() and not stop_requested.is_set():
+            executor.spin_once(timeout_sec=0.1)
+        if rclpy.ok():
+            node.drain(executor)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass   # the context was shut down from outside: nothing more to take, finalise what we have
+    except Exception as error:  # noqa: BLE001 - whatever failed, the file must still be finalised below
+        exit_code = 1
+        print(f'recorder: stopping after an error: {error!r}', file=sys.stderr)
+    finally:
+        summary = node.session.close()
+        if rclpy.ok():
+            node.get_logger().info(summary.log_line())
+        else:  # the context is gone and the logger could not reach /rosout: print the line
+            print(f'[INFO] [{node.get_name()}]: {summary.log_line()}', file=sys.stderr, flush=True)
+        executor.remove_node(node)
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return exit_code
+
+
+if __name__ == '__main__':
+    sys.exit(main())
