@@ -1,0 +1,241 @@
+"""Tests of ``coto_bag.report`` (the core of ``coto report LOG.mcap``) on synthetic logs written with coto_bag's
+own writer: two namespaced groups laid out differently, numbers known in advance, a deliberately wrong
+arbitration, an unfinished episode, a distractor point topic, and a log cut as a crash would leave it."""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Dict, List
+
+import numpy as np
+import pytest
+
+serialization = pytest.importorskip('rclpy.serialization')
+from coto_interfaces.msg import CarCommand, Decision, EpisodeSummary, StepFeedback  # noqa: E402
+from geometry_msgs.msg import PointStamped  # noqa: E402
+from nav_msgs.msg import Odometry  # noqa: E402
+from std_msgs.msg import String  # noqa: E402
+
+from coto_bag.message_definitions import MessageDefinitionSource  # noqa: E402
+from coto_bag.report import add_report_arguments, group_topics, report, run_report  # noqa: E402
+from coto_bag.rosbag2_mcap import (McapStorageOptions, Rosbag2McapReader, Rosbag2McapWriter,  # noqa: E402
+                                   TopicMetadata)
+
+DT_NS = 50_000_000
+T0_NS = 1_700_000_000_000_000_000
+PNG_MAGIC = b'\x89PNG\r\n\x1a\n'
+
+
+@dataclass
+class Expected:
+    returns: Dict[str, List[float]] = field(default_factory=dict)
+    ppo_share: Dict[str, List[float]] = field(default_factory=dict)
+    solve_times_s: Dict[str, List[float]] = field(default_factory=dict)
+    latencies_s: Dict[str, List[float]] = field(default_factory=dict)
+    flags: Dict[str, set] = field(default_factory=dict)
+
+
+class LogBuilder:
+    def __init__(self, path: Path, chunk_size: int = 256 * 1024):
+        self.writer = Rosbag2McapWriter(path, McapStorageOptions(chunk_size=chunk_size))
+        self.definitions = MessageDefinitionSource()
+        self.time_ns = T0_NS
+
+    def topic(self, name: str, type_name: str) -> None:
+        self.writer.create_topic(TopicMetadata(name, type_name), self.definitions.get(type_name))
+
+    def write(self, name: str, message) -> None:
+        self.writer.write(name, serialization.serialize_message(message), self.time_ns, self.time_ns)
+        self.time_ns += 1_000   # keep every receive time distinct and ordered
+
+
+def _odometry(x: float, y: float) -> Odometry:
+    message = Odometry()
+    message.pose.pose.position.x, message.pose.pose.position.y = x, y
+    return message
+
+
+def _point(x: float, y: float) -> PointStamped:
+    message = PointStamped()
+    message.point.x, message.point.y = x, y
+    return message
+
+
+def write_episode(log: LogBuilder, topics: Dict[str, str], episode: int, steps: int, expected: Expected,
+                  group: str, done: bool, summary: bool, wrong_pick_at: int = -1,
+                  flags: tuple = ((2.0, 1.0),)) -> None:
+    episode_return, goals, rl_picks = 0.0, 0, 0
+    for k in range(1, steps + 1):
+        to_reward = 0.10 + 0.01 * k
+        rl_reward = to_reward + (0.02 if k % 3 == 0 else -0.02) + 0.001 * episode
+        winner = CarCommand.SOURCE_RL if rl_reward > to_reward else CarCommand.SOURCE_TO
+        if k == wrong_pick_at:
+            winner = CarCommand.SOURCE_TO if winner == CarCommand.SOURCE_RL else CarCommand.SOURCE_RL
+        executed_reward = rl_reward if winner == CarCommand.SOURCE_RL else to_reward
+        rl_picks += winner == CarCommand.SOURCE_RL
+        solve_time, latency = 0.0005 * k + 0.0001 * episode, 0.002 + 0.0003 * k
+        expected.solve_times_s.setdefault(group, []).append(solve_time)
+        expected.latencies_s.setdefault(group, []).append(latency)
+        flag = flags[min(len(flags) - 1, (k - 1) * len(flags) // steps)]
+        expected.flags.setdefault(group, set()).add(flag)
+        log.write(topics['goal'], _point(*flag))
+        decision = Decision(stream_id=group, episode=episode, step=k, mode=Decision.MODE_COTO, to_reward=to_reward,
+                            rl_reward=rl_reward, to_available=True, rl_available=True, winner=winner,
+                            planner_success=True, planner_solve_time=solve_time, decision_latency=latency,
+                            planner_latency=solve_time + 0.0002, learner_latency=0.0004, simulate_latency=0.003)
+        decision.executed.source = winner
+        log.write(topics['decision'], decision)
+        episode_return += executed_reward
+        goal_reached = episode == 0 and k == 5
+        goals += goal_reached
+        feedback = StepFeedback(episode=episode, step=k, reward=executed_reward, episode_return=episode_return,
+                                goals_reached=goals, goal_reached=goal_reached, truncated=done and k == steps)
+        feedback.command.source = winner
+        log.write(topics['step_feedback'], feedback)
+        log.write(topics['odometry'], _odometry(0.15 * k, 0.05 * episode))
+        log.time_ns += DT_NS
+    if summary:
+        log.write(topics['episode_summary'], EpisodeSummary(stream_id=group, episode=episode,
+                                                            episode_return=episode_return, goals_reached=goals,
+                                                            steps=steps, rl_share=rl_picks / steps))
+    expected.returns.setdefault(group, []).append(episode_return)
+    expected.ppo_share.setdefault(group, []).append(rl_picks / steps)
+
+
+G1 = {'step_feedback': '/g1/sim/step_feedback', 'odometry': '/g1/sim/odom', 'goal': '/g1/sim/goal',
+      'decision': '/g1/arbiter/decision', 'episode_summary': '/g1/arbiter/episode_summary'}
+G2 = {'step_feedback': '/g2/step_feedback', 'odometry': '/g2/odom', 'goal': '/g2/goal', 'decision': '/g2/decision'}
+TYPES = {'step_feedback': 'coto_interfaces/msg/StepFeedback', 'odometry': 'nav_msgs/msg/Odometry',
+         'goal': 'geometry_msgs/msg/PointStamped', 'decision': 'coto_interfaces/msg/Decision',
+         'episode_summary': 'coto_interfaces/msg/EpisodeSummary'}
+
+
+def build_two_group_log(path: Path, chunk_size: int = 256 * 1024) -> Expected:
+    log = LogBuilder(path, chunk_size)
+    for topics in (G1, G2):
+        for role, name in topics.items():
+            log.topic(name, TYPES[role])
+    log.topic('/g1/sim/clicked_point', 'geometry_msgs/msg/PointStamped')   # same type as the goal: a distractor
+    log.topic('/chatter', 'std_msgs/msg/String')
+    log.write('/g1/sim/clicked_point', _point(50.0, 50.0))
+    log.write('/chatter', String(data='not part of the report'))
+    expected = Expected()
+    write_episode(log, G1, 0, 10, expected, '/g1', done=True, summary=True, flags=((2.0, 1.0), (-1.0, 3.0)))
+    write_episode(log, G1, 1, 10, expected, '/g1', done=True, summary=True, flags=((0.0, -2.0),))
+    write_episode(log, G2, 0, 8, expected, '/g2', done=False, summary=False, wrong_pick_at=4)
+    log.writer.close()
+    return expected
+
+
+@pytest.fixture(scope='module')
+def two_group_log(tmp_path_factory):
+    root = tmp_path_factory.mktemp('report')
+    expected = build_two_group_log(root / 'run.mcap')
+    figures = report(root / 'run.mcap', root / 'plots')
+    return root, expected, figures
+
+
+def _percentiles_ms(values_s):
+    values = np.asarray(values_s) * 1e3
+    p50, p90, p99 = np.percentile(values, [50, 90, 99])
+    return {'count': len(values), 'p50': p50, 'p90': p90, 'p99': p99, 'max': values.max()}
+
+
+def _close(actual: dict, expected: dict) -> bool:
+    return all(math.isclose(actual[k], expected[k], rel_tol=1e-9, abs_tol=1e-12) for k in expected)
+
+
+def test_topics_are_grouped_by_namespace_and_type(two_group_log):
+    root, _expected, figures = two_group_log
+    assert set(figures['groups']) == {'/g1', '/g2'}
+    assert figures['groups']['/g1']['topics'] == dict(sorted(G1.items()))
+    assert figures['groups']['/g2']['topics'] == dict(sorted(G2.items()))
+    # One group at the root when nothing is namespaced.
+    channels = Rosbag2McapReader(root / 'run.mcap').channels().values()
+    flat = [c for c in channels if c.topic.startswith('/g2/')]
+    assert list(group_topics(flat)) == ['/g2']
+
+
+def test_per_episode_reward_and_ppo_share(two_group_log):
+    _root, expected, figures = two_group_log
+    g1, g2 = figures['groups']['/g1'], figures['groups']['/g2']
+    assert [e['episode'] for e in g1['episodes']] == [0, 1]
+    for got, want in zip(g1['episodes'], expected.returns['/g1']):
+        assert math.isclose(got['return'], want, rel_tol=1e-12)
+    assert [e['ppo_share'] for e in g1['episodes']] == pytest.approx(expected.ppo_share['/g1'])
+    assert [e['goals_reached'] for e in g1['episodes']] == [1, 0]
+    assert [e['steps'] for e in g1['episodes']] == [10, 10]
+    assert all(e['complete'] for e in g1['episodes'])
+    (unfinished,) = g2['episodes']
+    assert not unfinished['complete'] and unfinished['steps'] == 8
+    assert math.isclose(unfinished['return'], expected.returns['/g2'][0], rel_tol=1e-12)
+    assert figures['episodes'] == 3 and figures['complete_episodes'] == 2
+    assert math.isclose(figures['mean_return'], float(np.mean(expected.returns['/g1'])), rel_tol=1e-12)
+    all_shares = [3 / 10, 3 / 10, (2 + 1) / 8]   # k = 3, 6 picked PPO in g2, plus the flipped step 4
+    assert expected.ppo_share['/g1'] + expected.ppo_share['/g2'] == pytest.approx(all_shares)
+    assert figures['ppo_share'] == pytest.approx((3 + 3 + 3) / 28)
+
+
+def test_timing_percentiles(two_group_log):
+    _root, expected, figures = two_group_log
+    g1 = figures['groups']['/g1']
+    assert _close(g1['planner_solve_time_ms'], _percentiles_ms(expected.solve_times_s['/g1']))
+    assert _close(g1['decision_latency_ms'], _percentiles_ms(expected.latencies_s['/g1']))
+    everything = expected.latencies_s['/g1'] + expected.latencies_s['/g2']
+    assert _close(figures['decision_latency_ms'], _percentiles_ms(everything))
+    assert figures['planner_solve_time_ms']['count'] == 28
+
+
+def test_wrong_arbitration_is_counted(two_group_log):
+    _root, _expected, figures = two_group_log
+    assert figures['groups']['/g1']['arbitration_violations'] == 0
+    assert figures['groups']['/g2']['arbitration_violations'] == 1
+    assert figures['arbitration_violations'] == 1
+
+
+def test_plots_are_written(two_group_log):
+    root, _expected, figures = two_group_log
+    assert set(figures['plots']) == {'path', 'reward', 'choices'}
+    for kind, target in figures['plots'].items():
+        data = Path(target).read_bytes()
+        assert Path(target).parent == root / 'plots' and Path(target).name == f'{kind}.png'
+        assert data[:8] == PNG_MAGIC and len(data) > 10_000, kind
+
+
+def test_run_report_prints_lines_then_one_json_object(two_group_log, tmp_path, capsys):
+    root, _expected, figures = two_group_log
+    parser = argparse.ArgumentParser()
+    add_report_arguments(parser)
+    assert run_report(parser.parse_args([str(root / 'run.mcap'), '--out', str(tmp_path)])) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    printed = json.loads(lines[-1])
+    assert printed['groups'] == json.loads(json.dumps(figures['groups']))
+    assert any(line.startswith('group /g1:') for line in lines)
+    assert any('WARNING: 1 steps executed the worse candidate' in line for line in lines)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ['choices.png', 'path.png', 'reward.png']
+
+
+def test_run_report_exit_codes(tmp_path, capsys):
+    parser = argparse.ArgumentParser()
+    add_report_arguments(parser)
+    log = LogBuilder(tmp_path / 'chatter.mcap')
+    log.topic('/chatter', 'std_msgs/msg/String')
+    log.write('/chatter', String(data='hi'))
+    log.writer.close()
+    assert run_report(parser.parse_args([str(tmp_path / 'chatter.mcap'), '--no-plots'])) == 1
+    assert 'no coto topics' in capsys.readouterr().out
+    assert run_report(parser.parse_args([str(tmp_path / 'missing.mcap')])) == 2
+
+
+def test_report_on_a_log_cut_by_a_crash(tmp_path):
+    build_two_group_log(tmp_path / 'full.mcap', chunk_size=2048)
+    data = (tmp_path / 'full.mcap').read_bytes()
+    (tmp_path / 'cut.mcap').write_bytes(data[:len(data) // 2])
+    figures = report(tmp_path / 'cut.mcap', tmp_path / 'plots')
+    assert not figures['finalized'] and figures['truncated']
+    g1 = figures['groups']['/g1']
+    assert 0 < g1['steps'] < 20
+    assert set(figures['plots']) == {'path', 'reward', 'choices'}
