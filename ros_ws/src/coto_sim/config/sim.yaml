@@ -31,3 +31,4 @@
       gear_constraint_erp: 0.8
       solver_iterations: 50
       settle_duration: 0.5
+      shadow_checkpoint_interval: 2   # simulate(): save every 2nd step, replay 1 step otherwise

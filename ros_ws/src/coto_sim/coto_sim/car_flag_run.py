@@ -23,27 +23,34 @@ API summary (everything in SI units, world frame = odom frame, start of every ep
   construction, and goals come only from the seeded ``np_random`` (``simulate`` never draws).
 
 Shadow simulation -- what it costs and why it is done this way. Measured on this machine (2 cores,
-pybullet 3.2.7, this car, 100 Hz physics): one control step (5 physics steps) ~1.0-1.2 ms;
-``saveState`` ~1.4-2.0 ms (it serialises the whole world, including contact manifolds, and parses the
-result back: more than a control step, and not reducible from Python); ``restoreState`` ~0.02-0.06 ms;
-``removeState`` ~0.03 ms; PyBullet holds the GIL throughout, so a save cannot hide behind other work in
-the same process. Hence, per CoTO step with K candidates:
+pybullet 3.2.7, this car, 100 Hz physics): one control step (5 physics steps) ~0.7-1.0 ms;
+``saveState`` ~1.4-2.0 ms (it serialises the whole world, contact manifolds included, and parses the
+result back: more than a control step, and not reducible from Python); ``restoreState`` ~0.03 ms;
+``removeState`` ~0.01 ms; PyBullet holds the GIL throughout, so a save cannot hide behind other work in
+the same process. Saves are therefore what to avoid, and the strategy is:
 
-1. ``simulate`` saves the real state once (lazily: a plain ``step`` never saves), runs each candidate
-   for one control step, restoring that snapshot *before* every candidate but the first, and leaves
-   the world holding the LAST candidate's end state -- no restore after it.
-2. ``step(a)`` with ``a`` bitwise equal to a simulated candidate commits that candidate's cached
-   outcome. If it is the last one simulated (the world already holds it; its motor targets are
-   already set), nothing is simulated at all. Otherwise the world is restored and the candidate is
-   simulated again: re-simulating (~1 ms) is cheaper than saving every candidate's end state
-   speculatively (~1.7 ms each, wasted whenever that candidate loses).
-3. ``step`` with any other action restores the real state and simulates it.
+1. ``simulate`` needs a way back to the real state before its second candidate. It keeps a
+   *checkpoint*: a snapshot of a recent real state plus the actions committed since. Going back =
+   restore + replay those actions (deterministic, so bit-exact). A new snapshot is taken only when
+   the checkpoint is ``shadow_checkpoint_interval`` (default 2) or more steps old, so with the default
+   every other CoTO step saves and the others replay one control step (0.7 ms < 1.5 ms). After a
+   reset the start snapshot is the checkpoint: the first step saves nothing. Plain ``step`` calls
+   never save. (Optimal interval ~ sqrt(2 * save / (returns per step * control step)): 2 here; use 1
+   when a control step costs more than a save, e.g. with 240 Hz physics.)
+2. Each candidate runs for one control step; the world is sent back before every candidate but the
+   first, and is left holding the LAST candidate's end state.
+3. ``step(a)`` with ``a`` bitwise equal to a simulated candidate commits that candidate's cached
+   outcome. The last one simulated is committed for free (the world holds it, its motor targets are
+   set). An earlier one is re-simulated from the real state: cheaper than snapshotting every
+   candidate's end state speculatively (a save each, wasted whenever that candidate loses).
+4. ``step`` with any other action sends the world back and simulates it.
 
-So a two-candidate CoTO step costs 1 save + 2 control steps + 1 restore (+1 control step only when the
-first candidate wins): ~1.5-2 control steps above the floor of two, versus 2 saves + 3 control steps +
-2 restores for the naive save/step/restore per candidate. Order candidates so that the likelier winner
-comes last. ``bench/sim.py`` measures all of this side by side (one run here: plain 0.79 ms, best
-3.2-3.8 ms, naive 5.2 ms, snapshotting every end state 6.3 ms per executed step).
+Per two-candidate CoTO step: 2 control steps + 0.5 save + 0.5 replayed control step on average (+1
+return and 1 control step only when the first candidate wins), versus 2 saves + 3 control steps for
+the naive save/step/restore per candidate. Order candidates so that the likelier winner comes last.
+``bench/sim.py`` measures it side by side; one run here (ms per executed step): plain 0.83, best 4.30
+(last candidate wins: 3.46), the same saving every step 4.83, naive 6.31, snapshotting every end state
+7.39.
 
 Tricks tried and rejected (measured here):
 
@@ -52,8 +59,8 @@ Tricks tried and rejected (measured here):
   continuation differs by 1e-11 after one control step and by metres after 30. Not exact, not used.
 * a leaner copy of the URDF (no collision shapes on the internal gear and sensor links, fixed links
   merged) cuts saveState only to ~0.9 ms, and departs from the specified model. Not used.
-* the one remaining save cannot run concurrently with the planner or policy in the same process
-  (PyBullet keeps the GIL); a multi-process trainer can overlap it.
+* the remaining saves cannot run concurrently with the planner or policy in the same process
+  (PyBullet keeps the GIL); a multi-process trainer can overlap them.
 
 Correctness: with ``deterministicOverlappingPairs=1`` a restored world continues bit for bit, so
 simulate-then-step gives exactly the state of step alone (tested on the full PyBullet state).
@@ -108,6 +115,8 @@ class CarFlagRunConfig:
     gear_constraint_erp: float = 0.8         # stiffness of the differential gears (see racecar.py)
     solver_iterations: int = 50              # Bullet's default
     settle_duration: float = 0.5             # s the car rests before the start snapshot is taken
+    shadow_checkpoint_interval: int = 2      # simulate() snapshots the real state at most every this many
+                                             # steps and replays the steps since (see the module docstring)
 
     def __post_init__(self) -> None:
         positive = ('physics_dt', 'max_velocity', 'max_steering', 'wheel_radius', 'goal_radius',
@@ -117,7 +126,8 @@ class CarFlagRunConfig:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ValueError(f'{name} must be a positive finite number, got {value!r}')
-        for name in ('physics_steps_per_control', 'episode_steps', 'solver_iterations'):
+        for name in ('physics_steps_per_control', 'episode_steps', 'solver_iterations',
+                     'shadow_checkpoint_interval'):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f'{name} must be a positive integer, got {value!r}')
@@ -183,10 +193,21 @@ def observation_from_state(state: CarState, goal: Sequence[float]) -> np.ndarray
 
 
 @dataclass
-class _ShadowCache:
-    """Candidates simulated from one real state (the one ``origin_snapshot`` holds)."""
+class _Checkpoint:
+    """A snapshot of an earlier real state and the actions committed since: the way back to the real state.
 
-    origin_snapshot: int
+    Restoring ``snapshot`` and re-running ``replay`` reproduces the current real state bit for bit.
+    """
+
+    snapshot: int
+    owned: bool                      # False for the start snapshot, which every reset reuses
+    replay: list[np.ndarray] = field(default_factory=list)
+
+
+@dataclass
+class _ShadowCache:
+    """Candidates simulated from the current real state."""
+
     outcomes: dict[bytes, ShadowOutcome] = field(default_factory=dict)
     # Which candidate's end state the PyBullet world holds now; None = it holds the real state.
     world_holds: Optional[bytes] = None
@@ -235,6 +256,7 @@ class CarFlagRunEnv(gymnasium.Env):
             self._start_snapshot = self._world.save()
 
         self._shadow: Optional[_ShadowCache] = None
+        self._checkpoint: Optional[_Checkpoint] = None
         self._episode_running = False
         self._step = 0
         self._goals_reached = 0
@@ -292,7 +314,10 @@ class CarFlagRunEnv(gymnasium.Env):
                     raise ValueError(f"reset option 'goal' must be two finite numbers, got {options['goal']!r}")
         super().reset(seed=seed)
         self._discard_shadow()
+        self._discard_checkpoint()
         self._world.restore(self._start_snapshot)
+        # The start snapshot is the first checkpoint: the first shadow step of an episode saves nothing.
+        self._checkpoint = _Checkpoint(snapshot=self._start_snapshot, owned=False)
         self._world.apply_command(0.0, 0.0)
         self._state = self._start_state
         self._goal = first_goal.copy() if first_goal is not None else self._draw_goal()
@@ -314,14 +339,14 @@ class CarFlagRunEnv(gymnasium.Env):
             if shadow.world_holds != key:
                 # Not the last simulated candidate: run it again from the real state (cheaper than
                 # having saved its end state, see the module docstring). Same inputs, same bits.
-                self._world.restore(shadow.origin_snapshot)
+                self._return_to_real_state()
                 self._world.control_step(action[0], action[1])
         else:
             if shadow is not None and shadow.world_holds is not None:
-                self._world.restore(shadow.origin_snapshot)
+                self._return_to_real_state()
             self._world.control_step(action[0], action[1])
             outcome = self._evaluate()
-        self._commit(outcome)
+        self._commit(outcome, action)
         truncated = self._step >= self.config.episode_steps
         if truncated:
             self._episode_running = False
@@ -337,6 +362,7 @@ class CarFlagRunEnv(gymnasium.Env):
         world = getattr(self, '_world', None)
         if world is not None:
             self._discard_shadow()
+            self._discard_checkpoint()
             world.close()
 
     # ------------------------------------------------------------------ shadow simulation
@@ -356,7 +382,12 @@ class CarFlagRunEnv(gymnasium.Env):
         if not validated:
             return []
         if self._shadow is None:
-            self._shadow = _ShadowCache(origin_snapshot=self._world.save())
+            # The world holds the real state here. Keep a way back to it: a checkpoint young enough to
+            # replay, or else a snapshot of this very state.
+            if self._checkpoint is None or len(self._checkpoint.replay) >= self.config.shadow_checkpoint_interval:
+                self._discard_checkpoint()
+                self._checkpoint = _Checkpoint(snapshot=self._world.save(), owned=True)
+            self._shadow = _ShadowCache()
         shadow = self._shadow
         results = []
         for action in validated:
@@ -364,7 +395,7 @@ class CarFlagRunEnv(gymnasium.Env):
             outcome = shadow.outcomes.get(key)
             if outcome is None:
                 if shadow.world_holds is not None:
-                    self._world.restore(shadow.origin_snapshot)
+                    self._return_to_real_state()
                 self._world.control_step(action[0], action[1])
                 shadow.world_holds = key
                 outcome = self._evaluate()
@@ -411,8 +442,15 @@ class CarFlagRunEnv(gymnasium.Env):
         observation.flags.writeable = False
         return ShadowOutcome(reward=float(reward), observation=observation, state=state, goal_reached=goal_reached)
 
-    def _commit(self, outcome: ShadowOutcome) -> None:
-        self._discard_shadow()
+    def _commit(self, outcome: ShadowOutcome, action: np.ndarray) -> None:
+        self._shadow = None
+        checkpoint = self._checkpoint
+        if checkpoint is not None:
+            checkpoint.replay.append(action)
+            if len(checkpoint.replay) >= self.config.shadow_checkpoint_interval:
+                # Too old to replay: the next simulate() saves afresh. Free it now (no growth over the
+                # plain steps of a long episode).
+                self._discard_checkpoint()
         self._state = outcome.state
         if outcome.goal_reached:
             self._goal = self._next_goal
@@ -424,9 +462,19 @@ class CarFlagRunEnv(gymnasium.Env):
 
     def _discard_shadow(self) -> None:
         # The world may hold a candidate's end state; callers restore or overwrite as they need.
-        if self._shadow is not None:
-            self._world.remove(self._shadow.origin_snapshot)
-            self._shadow = None
+        self._shadow = None
+
+    def _discard_checkpoint(self) -> None:
+        if self._checkpoint is not None and self._checkpoint.owned:
+            self._world.remove(self._checkpoint.snapshot)
+        self._checkpoint = None
+
+    def _return_to_real_state(self) -> None:
+        """Put the world back in the real state: restore the checkpoint, replay what followed it."""
+        checkpoint = self._checkpoint
+        self._world.restore(checkpoint.snapshot)
+        for action in checkpoint.replay:
+            self._world.control_step(action[0], action[1])
 
     def _draw_goal(self) -> np.ndarray:
         start = np.array([self._start_state.x, self._start_state.y])

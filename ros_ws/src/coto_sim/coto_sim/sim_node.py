@@ -84,6 +84,8 @@ ENV_PARAMETERS: dict[str, _EnvParameter] = {
     'gear_constraint_erp': _EnvParameter('error reduction of the differential gear constraints', 0.01, 1.0),
     'solver_iterations': _EnvParameter('Bullet constraint solver iterations', 1, 1000),
     'settle_duration': _EnvParameter('time the car rests before the start snapshot [s]', 0.0, 10.0),
+    'shadow_checkpoint_interval': _EnvParameter(
+        'simulate: snapshot the real state at most every this many steps, replay the steps since', 1, 100),
 }
 
 

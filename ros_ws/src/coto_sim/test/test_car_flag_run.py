@@ -92,15 +92,23 @@ def test_different_seeds_give_different_goals(env):
     assert not np.array_equal(info_a['goal'], info_b['goal'])
 
 
-def test_simulate_then_step_equals_step_alone_bit_for_bit(twin_envs):
-    """Covers every commit path: last candidate, earlier candidate, an unsimulated action, repeats."""
-    shadowed, plain = twin_envs
+@pytest.mark.parametrize('checkpoint_interval', [1, 2, 3])
+def test_simulate_then_step_equals_step_alone_bit_for_bit(checkpoint_interval):
+    """Covers every commit path: last candidate, earlier candidate, an unsimulated action, repeats,
+    plain steps between shadow steps, with the checkpoint replayed or freshly saved."""
+    shadowed = CarFlagRunEnv(shadow_checkpoint_interval=checkpoint_interval)
+    plain = CarFlagRunEnv()
     shadowed.reset(seed=11)
     plain.reset(seed=11)
     rng = np.random.default_rng(3)
     for step in range(80):
         candidates = list(random_actions(1000 + step, 3 if step % 5 == 0 else 2))
-        pattern = step % 4
+        pattern = step % 5
+        if pattern == 4:                                 # a plain step: the checkpoint ages unused
+            result_s, result_p = shadowed.step(candidates[0]), plain.step(candidates[0])
+            assert_snapshots_equal(snapshot(shadowed, result_s[0], result_s[1], result_s[4]),
+                                   snapshot(plain, result_p[0], result_p[1], result_p[4]), f'at step {step}')
+            continue
         if pattern == 0:
             chosen = candidates[-1]                      # the world already holds it
         elif pattern == 1:
@@ -118,6 +126,26 @@ def test_simulate_then_step_equals_step_alone_bit_for_bit(twin_envs):
         assert_snapshots_equal(snapshot(shadowed, result_s[0], result_s[1], result_s[4]),
                                snapshot(plain, result_p[0], result_p[1], result_p[4]),
                                f'at step {step} (pattern {pattern})')
+    shadowed.close()
+    plain.close()
+
+
+@pytest.mark.parametrize('checkpoint_interval,expected_saves', [(1, 19), (2, 9), (3, 6)])
+def test_shadow_steps_save_only_every_checkpoint_interval(monkeypatch, checkpoint_interval, expected_saves):
+    env = CarFlagRunEnv(shadow_checkpoint_interval=checkpoint_interval)
+    env.reset(seed=0)
+    saves = []
+    original_save = env.world.save
+    monkeypatch.setattr(env.world, 'save', lambda: saves.append(1) or original_save())
+    for step in range(20):  # the first step uses the start snapshot: no save
+        candidates = random_actions(step, 2)
+        env.simulate(candidates)
+        env.step(candidates[-1])
+    assert len(saves) == expected_saves
+    for _ in range(30):  # plain steps never save, and drop the aged checkpoint instead of growing it
+        env.step([1.0, 0.0])
+    assert len(saves) == expected_saves and env._checkpoint is None
+    env.close()
 
 
 def test_executed_candidate_matches_its_shadow_prediction(env):
