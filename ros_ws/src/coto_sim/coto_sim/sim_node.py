@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import math
 import sys
+import threading
 from dataclasses import dataclass, fields
 from typing import Any, Callable, Optional
 
@@ -151,6 +152,8 @@ class SimNode(Node):
         self.auto_reset: bool = self.get_parameter('auto_reset').value
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
+        self._env_lock = threading.Lock()
+        self._closing = False
         config = self._env_config_from_parameters()
         self.env = CarFlagRunEnv(config)
         self.control_period = config.control_dt
@@ -280,6 +283,14 @@ class SimNode(Node):
     # ------------------------------------------------------------------ services
     def _guarded(self, response, operation: Callable[[], None], what: str):
         """Run ``operation`` filling ``response``; any failure becomes success=False, never a crash."""
+        with self._env_lock:
+            if self._closing:
+                response.success = False
+                response.message = f'{what} rejected: the sim node is shutting down'
+                return response
+            return self._run_guarded(response, operation, what)
+
+    def _run_guarded(self, response, operation: Callable[[], None], what: str):
         try:
             operation()
             response.success = True
@@ -333,6 +344,11 @@ class SimNode(Node):
         self._latest_command_time = self.get_clock().now().nanoseconds * 1e-9
 
     def _on_timer(self) -> None:
+        with self._env_lock:
+            if not self._closing:
+                self._real_time_step()
+
+    def _real_time_step(self) -> None:
         if not self.env.episode_active:
             return  # truncated with auto_reset off: the car stays where it stopped until a reset request
         now = self.get_clock().now().nanoseconds * 1e-9
@@ -362,8 +378,13 @@ class SimNode(Node):
             self._reset(None)
 
     def destroy_node(self) -> None:
-        self.env.close()
+        # Under a multi-threaded executor a callback may still be running: let it finish, refuse the
+        # rest, and only then close the physics client.
+        with self._env_lock:
+            self._closing = True
         super().destroy_node()
+        with self._env_lock:
+            self.env.close()
 
 
 def main(args: Optional[list[str]] = None) -> int:
