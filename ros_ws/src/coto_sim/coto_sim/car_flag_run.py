@@ -412,7 +412,8 @@ class CarFlagRunEnv(gymnasium.Env):
         try:
             array = np.array(action, dtype=np.float64)
         except (TypeError, ValueError) as error:
-            raise ValueError(f'action must be two numbers [velocity m/s, steering angle rad], got {action!r}') from error
+            raise ValueError('action must be two numbers [velocity m/s, steering angle rad], '
+                             f'got {action!r}') from error
         if array.shape != (2,):
             raise ValueError('action must have shape (2,) = [velocity m/s, steering angle rad], '
                              f'got shape {array.shape}')
@@ -420,8 +421,8 @@ class CarFlagRunEnv(gymnasium.Env):
             raise ValueError(f'action must be finite, got {array.tolist()}')
         if np.any(array < self._action_low) or np.any(array > self._action_high):
             if self.config.action_out_of_range == 'error':
-                raise ValueError(f'action {array.tolist()} is outside the bounds |v| <= {self.config.max_velocity} m/s, '
-                                 f'|delta| <= {self.config.max_steering} rad')
+                raise ValueError(f'action {array.tolist()} is outside the bounds '
+                                 f'|v| <= {self.config.max_velocity} m/s, |delta| <= {self.config.max_steering} rad')
             np.clip(array, self._action_low, self._action_high, out=array)
         return array
 
