@@ -23,34 +23,36 @@ def evaluate(policy, env, episodes=64, deterministic=True, seed0=10_000):
 
 
 def test_ppo_learns_point_goal():
+    """16 updates of 512 steps from 8 environments (one stream each, acted on as a batch)."""
     torch.manual_seed(0)
-    env = PointGoalEnv()
-    cfg = PPOConfig(n_steps=512, n_minibatches=8, n_epochs=10, learning_rate=3e-3, total_steps=24 * 512)
-    policy = BetaPolicy(2, env.action_space.low, env.action_space.high)
+    envs = [PointGoalEnv() for _ in range(8)]
+    cfg = PPOConfig(n_steps=512, n_minibatches=4, n_epochs=10, learning_rate=3e-3, total_steps=16 * 512)
+    policy = BetaPolicy(2, envs[0].action_space.low, envs[0].action_space.high)
     algo = PPOAlgorithm(policy, cfg, seed=0)
-    before = evaluate(policy, env)
-    o, _ = env.reset(seed=0)
-    episode = 0
-    for _ in range(24):
+    before = evaluate(policy, envs[0])
+    obs = np.stack([env.reset(seed=i)[0] for i, env in enumerate(envs)])
+    episode = len(envs)
+    for _ in range(16):
         buf = RolloutBuffer()
-        for _ in range(cfg.n_steps):
-            r = policy.act(o)
-            o2, rew, term, trunc, _ = env.step(r.action)
-            buf.add(o, r.action, r.log_prob, r.value, rew, o2, term, trunc)
-            o = o2
-            if term or trunc:
-                episode += 1
-                o, _ = env.reset(seed=episode)
+        for _ in range(cfg.n_steps // len(envs)):
+            r = policy.act(obs)
+            for i, env in enumerate(envs):
+                o2, rew, term, trunc, _ = env.step(r.action[i])
+                buf.add(obs[i], r.action[i], r.log_prob[i], r.value[i], rew, o2, term, trunc, stream=i)
+                if term or trunc:
+                    o2, _ = env.reset(seed=episode)
+                    episode += 1
+                obs[i] = o2
         stats = algo.update(buf)
         assert np.isfinite([stats[k] for k in ('policy_loss', 'value_loss', 'entropy', 'approx_kl')]).all()
-    after = evaluate(policy, env)
+    after = evaluate(policy, envs[0])
     # Optimum 0.5 (E|g|); the initial policy is centred and gets ~0. 0.35 needs a policy that drives to the
-    # goal at (nearly) full speed and stops there (measured here: 0.41 after these 12k steps).
+    # goal at (nearly) full speed and stops there (measured here: 0.42 after these 8k steps).
     assert before < 0.1
     assert after > 0.35, (before, after)
     assert stats['explained_variance'] > 0.5
-    assert algo.env_steps == 24 * 512 and algo.ppo_updates == 24
-    assert stats['learning_rate'] == pytest.approx(3e-3 / 24)
+    assert algo.env_steps == 16 * 512 and algo.ppo_updates == 16
+    assert stats['learning_rate'] == pytest.approx(3e-3 / 16)
 
 
 def test_first_minibatch_ratio_is_one():
