@@ -26,6 +26,8 @@ from nav_msgs.msg import Odometry  # noqa: E402
 from rclpy.context import Context  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.qos import QoSDurabilityPolicy, QoSProfile, QoSReliabilityPolicy  # noqa: E402
+from rclpy.serialization import deserialize_message  # noqa: E402
+from rosgraph_msgs.msg import Clock  # noqa: E402
 from std_msgs.msg import String  # noqa: E402
 
 from coto_bag.message_definitions import DELIMITER_LINE, MessageDefinitionSource  # noqa: E402
@@ -55,9 +57,10 @@ def subprocess_env(**extra: str) -> Dict[str, str]:
     return env
 
 
-def start_recorder(output: Path, *parameters: str, env: Dict[str, str] | None = None) -> subprocess.Popen:
+def start_recorder(output: Path, *parameters: str, env: Dict[str, str] | None = None,
+                   include_regex: str = '/bag_test/.*') -> subprocess.Popen:
     command = [sys.executable, '-m', 'coto_bag.recorder_node', '--ros-args', '-p', f'output:={output}',
-               '-p', 'include_regex:=/bag_test/.*']
+               '-p', f'include_regex:={include_regex}']
     for parameter in parameters:
         command += ['-p', parameter]
     return subprocess.Popen(command, env=env or subprocess_env(), stdout=subprocess.PIPE,
@@ -340,3 +343,41 @@ def test_sigkill_leaves_a_file_readable_up_to_its_last_complete_chunk(tmp_path):
         except Exception:  # noqa: BLE001 - the library raises at the cut tail; what came before counts
             pass
         assert library_count >= 40
+
+
+def test_with_sim_time_receive_times_come_from_clock(tmp_path):
+    """As rosbag2: with use_sim_time the log time is the node's /clock time (publish time stays the sender's)."""
+    graph = Publishers('bag_test_clock_publisher')
+    graph.add(Clock, '/clock', 10)
+    graph.add(String, '/bag_test/sim_chatter', 20)
+    sim_start_ns = 1_000 * 1_000_000_000
+    ticks = [0]
+
+    def tick() -> None:   # the sim's 10 ms clock, published while we wait
+        ticks[0] += 1
+        stamp = sim_start_ns + ticks[0] * 10_000_000
+        graph.publishers['/clock'].publish(Clock(clock=rclpy.time.Time(nanoseconds=stamp).to_msg()))
+        graph.spin()
+
+    recorder = start_recorder(tmp_path / 'sim.mcap', 'use_sim_time:=true',
+                              include_regex='/bag_test/.*|/clock')
+    try:
+        chatter = graph.publishers['/bag_test/sim_chatter']
+        assert wait_until(lambda: chatter.get_subscription_count() > 0, DISCOVERY_TIMEOUT, tick)
+        for i in range(5):
+            chatter.publish(String(data=f'sim {i}'))
+            tick()
+        graph.wait_for_acks()
+        output = stop(recorder, signal.SIGINT)
+    finally:
+        if recorder.poll() is None:
+            recorder.kill()
+            recorder.communicate()
+        graph.close()
+    assert recorder.returncode == 0, output
+    messages = list(Rosbag2McapReader(tmp_path / 'sim.mcap').messages(lambda topic: topic == '/bag_test/sim_chatter'))
+    # Compare decoded: the middleware pads CDR payloads to 4 bytes, and the recorder keeps the bytes as received.
+    assert [deserialize_message(m.data, String).data for m in messages] == [f'sim {i}' for i in range(5)]
+    last_tick_ns = sim_start_ns + ticks[0] * 10_000_000
+    assert all(sim_start_ns < m.log_time_ns <= last_tick_ns for m in messages)
+    assert all(m.publish_time_ns > 1_600_000_000 * 1_000_000_000 for m in messages)   # wall clock
