@@ -23,7 +23,7 @@ from coto_bag.qos_profiles import (DURATION_INFINITE_NS, QosProfileRecord, adapt
                                    serialize_offered_qos_profiles)
 from coto_bag.recording import RecorderConfig, TopicSelector
 from coto_bag.rosbag2_mcap import (McapStorageOptions, Rosbag2McapReader, Rosbag2McapWriter, TopicMetadata,
-                                   resolve_output)
+                                   recover, resolve_output)
 
 serialization = pytest.importorskip('rclpy.serialization')
 from coto_interfaces.msg import CarCommand, Decision  # noqa: E402
@@ -287,6 +287,24 @@ def test_a_killed_writer_leaves_a_prefix_readable_up_to_its_last_complete_chunk(
         got = [(m.channel.topic, m.data) for m in reader.messages()]
         complete = sum(n for (end, _), n in zip(chunk_ends, per_chunk) if end <= cut)
         assert got == all_messages[:complete], f'cut at byte {cut}'
+
+
+def test_recover_finalises_the_readable_prefix(tmp_path):
+    _write_sample_bag(tmp_path / 'full.mcap', McapStorageOptions(chunk_size=1024), count=30)
+    full = (tmp_path / 'full.mcap').read_bytes()
+    (tmp_path / 'cut.mcap').write_bytes(full[:len(full) * 2 // 3])
+    cut = Rosbag2McapReader(tmp_path / 'cut.mcap')
+    prefix = [(m.channel.topic, m.data, m.log_time_ns, m.publish_time_ns) for m in cut.messages()]
+    counts = recover(tmp_path / 'cut.mcap', tmp_path / 'recovered.mcap')
+    assert sum(counts.values()) == len(prefix) > 0
+    with open(tmp_path / 'recovered.mcap', 'rb') as stream:   # indexed again, decodable by the library
+        reader = make_reader(stream, decoder_factories=[DecoderFactory()])
+        assert reader.get_summary().chunk_indexes
+        assert sum(1 for _ in reader.iter_decoded_messages()) == len(prefix)
+    recovered = Rosbag2McapReader(tmp_path / 'recovered.mcap')
+    assert [(m.channel.topic, m.data, m.log_time_ns, m.publish_time_ns) for m in recovered.messages()] == prefix
+    assert {t: ch.metadata for t, ch in recovered.topics().items()} == \
+        {t: ch.metadata for t, ch in Rosbag2McapReader(tmp_path / 'full.mcap').topics().items()}
 
 
 def test_a_file_killed_before_its_first_chunk_reads_as_empty(tmp_path):

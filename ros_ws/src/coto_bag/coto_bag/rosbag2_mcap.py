@@ -523,6 +523,26 @@ class Rosbag2McapReader:
                 yield message, decode(message.data)
 
 
+def recover(source: Union[str, Path], output: Union[BagPaths, str, Path],
+            options: McapStorageOptions = McapStorageOptions()) -> Dict[str, int]:
+    """Rewrite the readable part of a log whose writer was killed into a finalised file (summary, index,
+    ``rosbag2`` metadata), for tools that need the index (``ros2 bag play``, seeking in Foxglove). Schemas,
+    channel metadata, timestamps and bytes are kept; sequence numbers restart at 1 per channel, which for a
+    prefix written by :class:`Rosbag2McapWriter` is what they were. Returns the messages written per topic."""
+    reader = Rosbag2McapReader(source)
+    with Rosbag2McapWriter(output, options) as writer:
+        for channel in sorted(reader.channels().values(), key=lambda ch: ch.id):
+            writer.create_topic(
+                TopicMetadata(name=channel.topic, type=channel.schema_name,
+                              serialization_format=channel.message_encoding,
+                              offered_qos_profiles=tuple(channel.offered_qos_profiles),
+                              type_description_hash=channel.type_description_hash),
+                MessageDefinition(channel.schema_name, channel.schema_encoding, channel.schema_text))
+        for message in reader.messages():
+            writer.write(message.channel.topic, message.data, message.log_time_ns, message.publish_time_ns)
+    return writer.message_counts
+
+
 def _recorded_channel(channel: Channel, schema: Optional[Schema]) -> RecordedChannel:
     return RecordedChannel(
         id=channel.id, topic=channel.topic, message_encoding=channel.message_encoding,
@@ -541,5 +561,5 @@ def _recorded_message(channel: RecordedChannel, message: Message) -> RecordedMes
 __all__ = [
     'BAG_METADATA_RECORD', 'BagPaths', 'LIBRARY', 'McapStorageOptions', 'PROFILE', 'RecordedChannel',
     'RecordedMessage', 'Rosbag2McapReader', 'Rosbag2McapWriter', 'SERIALIZATION_FORMAT', 'TopicMetadata',
-    'build_bag_metadata', 'find_mcap_file', 'resolve_output',
+    'build_bag_metadata', 'find_mcap_file', 'recover', 'resolve_output',
 ]
