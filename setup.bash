@@ -7,6 +7,8 @@ if [ ! -x "$COTO_ROOT/.venv/bin/python" ] || [ ! -f "$COTO_ROOT/ros_ws/install/s
   return 1 2>/dev/null || exit 1
 fi
 
+# The venv's and colcon's scripts read unset variables: never let a caller's `set -u` break them.
+case $- in *u*) _coto_nounset=1; set +u ;; *) _coto_nounset=0 ;; esac
 # shellcheck disable=SC1091
 source "$COTO_ROOT/.venv/bin/activate"
 
@@ -24,6 +26,8 @@ case ":${LD_LIBRARY_PATH:-}:" in *":$COTO_ROOT/.venv/lib:"*) ;; *)
   export LD_LIBRARY_PATH="$COTO_ROOT/.venv/lib${LD_LIBRARY_PATH:+:$LD_LIBRARY_PATH}" ;; esac
 # shellcheck disable=SC1091
 source "$COTO_ROOT/ros_ws/install/setup.bash"
+[ "$_coto_nounset" = 1 ] && set -u
+unset _coto_nounset
 
 # ros2cli has no wheel: provide the few verbs coto needs, only where a real `ros2` is absent.
 if ! command -v ros2 >/dev/null 2>&1 || [ "$(command -v ros2)" = "$COTO_ROOT/scripts/ros2-shim/ros2" ]; then

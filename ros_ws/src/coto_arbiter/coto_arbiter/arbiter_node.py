@@ -389,7 +389,8 @@ class ArbiterNode(Node):
                     throttle_duration_sec=5.0)
                 self._wait_for_service(self._reset)
                 continue
-            self._run_episode(episode, seed, reset.response)
+            # Records carry the sim's episode number, so the sim's and the arbiter's topics agree in a log.
+            self._run_episode(int(reset.response.observation.episode), seed, reset.response)
             episode += 1
             self.episodes_done = episode
         if self.episodes and episode >= self.episodes:

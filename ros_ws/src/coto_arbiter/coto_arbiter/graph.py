@@ -141,9 +141,10 @@ def plan(graph: GraphConfig, node_parameters: dict[str, dict], params_dir: Path,
 
     processes: list[Process] = []
     if graph.record:
-        processes.append(make('recorder', 'recorder', parameters={'output_dir': str(repo_root / graph.record_dir)
-                                                                  if not Path(graph.record_dir).is_absolute()
-                                                                  else graph.record_dir}))
+        record_dir = Path(graph.record_dir)
+        record_dir = record_dir if record_dir.is_absolute() else repo_root / record_dir
+        processes.append(make('recorder', 'recorder', parameters={
+            'output': str(record_dir / 'graph.mcap'), 'counts_file': str(record_dir / 'counts.json')}))
     learner_parameters: dict[str, Any] = {'training': graph.train}
     if policy_file:
         learner_parameters['policy_file'] = policy_file

@@ -1,0 +1,29 @@
+#!/usr/bin/env bash
+# The main job (`make demo`): the node graph (sim, planner, learner, arbiter, recorder) drives CarFlagRun in
+# lock-step for a few episodes with the shipped CoTO-PPO policy, records every topic to MCAP, then prints
+# the report of that log (per-episode reward, share of policy actions, solve times, latencies; PNG plots).
+#   scripts/demo.sh [--episodes N] [--groups K] [--policy-file F] [--out DIR]
+set -euo pipefail
+repo=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
+# shellcheck disable=SC1091
+source "$repo/setup.bash"
+export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
+
+episodes=3; groups=1; policy="results/coto-ppo/policy.pt"; out="$repo/runs/demo"
+while [ $# -gt 0 ]; do
+  case "$1" in
+    --episodes) episodes=$2; shift 2 ;;
+    --groups) groups=$2; shift 2 ;;
+    --policy-file) policy=$2; shift 2 ;;
+    --out) out=$2; shift 2 ;;
+    *) echo "demo: unknown argument $1" >&2; exit 2 ;;
+  esac
+done
+rm -rf "$out"; mkdir -p "$out"
+echo "== coto demo: $groups group(s) x $episodes episode(s), policy $policy, output $out"
+"$repo/scripts/launch_graph.sh" --episodes "$episodes" --groups "$groups" --policy-file "$policy" \
+  --record-dir "$out/mcap"
+log="$out/mcap/graph.mcap"
+if [ ! -s "$log" ]; then echo "demo: no MCAP file was written under $out/mcap" >&2; exit 1; fi
+echo "== report of $log"
+coto report "$log" --out "$out/report"

@@ -1,0 +1,110 @@
+#!/usr/bin/env bash
+# Start the whole coto graph (recorder, learner, K x {sim, planner, arbiter}) from a YAML config; stop it
+# cleanly on Ctrl-C / SIGTERM, or when every arbiter has finished its episodes (lock-step).
+#
+#   scripts/launch_graph.sh [CONFIG.yaml] [--groups K] [--episodes N] [--policy-file F] [--real-time]
+#                           [--train] [--no-record] [--record-dir DIR] [--duration SECONDS]
+#
+# Default config: ros_ws/src/coto_arbiter/config/graph.yaml. Each process logs to RUN_DIR/logs/<name>.log.
+# Nothing is left behind: processes get SIGINT (arbiters first, recorder last), then SIGKILL after a grace
+# period, and Fast DDS shared-memory files that no live process holds are removed.
+set -uo pipefail
+
+repo=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
+# shellcheck disable=SC1091
+source "$repo/setup.bash" || exit 1
+export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
+
+config="$repo/ros_ws/src/coto_arbiter/config/graph.yaml"
+if [ $# -gt 0 ] && [ "${1#--}" = "$1" ]; then config=$1; shift; fi
+plan_args=()
+duration=0
+record_dir=""
+while [ $# -gt 0 ]; do
+  case "$1" in
+    --duration) duration=$2; shift 2 ;;
+    --record-dir) record_dir=$2; plan_args+=("$1" "$2"); shift 2 ;;
+    --groups|--episodes|--policy-file) plan_args+=("$1" "$2"); shift 2 ;;
+    --real-time|--lock-step|--train|--no-record) plan_args+=("$1"); shift ;;
+    -h|--help) sed -n '2,11p' "$0"; exit 0 ;;
+    *) echo "launch_graph: unknown argument $1" >&2; exit 2 ;;
+  esac
+done
+
+run_dir=$(mktemp -d "${TMPDIR:-/tmp}/coto-graph.XXXXXX")
+mkdir -p "$run_dir/logs"
+shm_before="$run_dir/shm-before"
+ls -1 /dev/shm 2>/dev/null | sort > "$shm_before"
+
+if ! plan=$(python -m coto_arbiter.graph "$config" --params-dir "$run_dir/params" --repo-root "$repo" \
+              "${plan_args[@]}"); then
+  exit 2
+fi
+
+set -m  # each process in its own process group: Ctrl-C reaches this script only, which stops them in order
+names=(); pids=()
+while IFS=$'\t' read -r name command; do
+  [ -n "$name" ] || continue
+  log="$run_dir/logs/${name//\//_}.log"
+  bash -c "exec $command" > "$log" 2>&1 &
+  names+=("$name"); pids+=($!)
+  echo "[launch] $name (pid $!): $command"
+done <<< "$plan"
+
+alive() { [ "$1" != 0 ] && kill -0 "$1" 2>/dev/null; }
+
+stop_all() {
+  trap '' INT TERM
+  echo "[launch] stopping the graph"
+  # Arbiters first (no new commands), then the rest, the recorder last so it records everything.
+  local order=() i
+  for i in "${!names[@]}"; do [[ ${names[$i]} == */arbiter ]] && order+=("$i"); done
+  for i in "${!names[@]}"; do [[ ${names[$i]} != */arbiter && ${names[$i]} != recorder ]] && order+=("$i"); done
+  for i in "${!names[@]}"; do [[ ${names[$i]} == recorder ]] && order+=("$i"); done
+  for i in "${order[@]}"; do
+    alive "${pids[$i]}" || continue
+    kill -INT "${pids[$i]}" 2>/dev/null
+    for _ in $(seq 100); do alive "${pids[$i]}" || break; sleep 0.1; done
+    if alive "${pids[$i]}"; then
+      echo "[launch] ${names[$i]} ignored SIGINT for 10 s: SIGKILL" >&2
+      kill -KILL "${pids[$i]}" 2>/dev/null
+    fi
+    wait "${pids[$i]}" 2>/dev/null
+  done
+  # Fast DDS leaves shared-memory segments behind when a participant is killed; remove ours no one holds.
+  local held f
+  held=$(cat /proc/[0-9]*/maps 2>/dev/null | grep -o '/dev/shm/[^ ]*' | sort -u)
+  comm -13 "$shm_before" <(ls -1 /dev/shm 2>/dev/null | sort) | while read -r f; do
+    case "$f" in fastrtps_*|fast_datasharing*|sem.fastrtps_*)
+      grep -qxF "/dev/shm/$f" <<< "$held" || rm -f "/dev/shm/$f" ;;
+    esac
+  done
+  echo "[launch] logs: $run_dir/logs"
+}
+trap 'stop_all; exit 130' INT TERM
+
+status=0
+started=$SECONDS
+while true; do
+  arbiters_left=0
+  for i in "${!names[@]}"; do
+    if ! alive "${pids[$i]}"; then
+      if [[ ${names[$i]} == */arbiter ]]; then
+        wait "${pids[$i]}"; rc=$?
+        [ "$rc" -ne 0 ] && { echo "[launch] ${names[$i]} exited with $rc" >&2; status=1; }
+        pids[$i]=0
+      elif [ "${pids[$i]}" != 0 ]; then
+        echo "[launch] ${names[$i]} died; last lines of its log:" >&2
+        tail -n 20 "$run_dir/logs/${names[$i]//\//_}.log" >&2
+        pids[$i]=0; status=1
+      fi
+    fi
+    [[ ${names[$i]} == */arbiter ]] && [ "${pids[$i]}" != 0 ] && arbiters_left=$((arbiters_left + 1))
+  done
+  [ "$arbiters_left" -eq 0 ] && break
+  [ "$status" -ne 0 ] && break
+  if [ "$duration" != 0 ] && [ $((SECONDS - started)) -ge "${duration%.*}" ]; then break; fi
+  sleep 0.2
+done
+stop_all
+exit $status
