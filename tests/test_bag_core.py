@@ -385,3 +385,20 @@ def test_reader_rejects_what_is_not_mcap(tmp_path):
         Rosbag2McapReader(tmp_path / 'x.mcap')
     with pytest.raises(FileNotFoundError):
         Rosbag2McapReader(tmp_path / 'missing.mcap')
+
+
+def test_rclpy_qos_conversions_round_trip_and_tolerate_unknown_policies():
+    from rclpy.duration import Infinite
+    from rclpy.qos import QoSPresetProfiles, QoSProfile
+
+    from coto_bag.rclpy_conversions import qos_profile_from_record, qos_record_from_rclpy
+
+    for preset in (QoSProfile(depth=5), QoSPresetProfiles.SENSOR_DATA.value,
+                   QoSProfile(depth=1, durability=1, deadline=Infinite)):
+        record = qos_record_from_rclpy(preset)
+        assert qos_profile_from_record(record) == preset
+    discovered = QoSProfile(history=3, depth=0, reliability=1, durability=2)   # what discovery reports
+    record = qos_record_from_rclpy(discovered)
+    assert (record.history, record.depth) == ('unknown', 0)
+    requestable = qos_profile_from_record(record)
+    assert requestable.history == 0   # 'unknown' cannot be requested: system default instead

@@ -18,13 +18,13 @@ from coto_bag.qos_profiles import DURATION_INFINITE_NS, QosProfileRecord
 def qos_record_from_rclpy(profile: QoSProfile) -> QosProfileRecord:
     """rclpy's profile -> the record rosbag2 would write (policy names are the rmw strings = enum names)."""
     return QosProfileRecord(
-        history=QoSHistoryPolicy(profile.history).name.lower(),
+        history=_policy_name(QoSHistoryPolicy, profile.history),
         depth=int(profile.depth),
-        reliability=QoSReliabilityPolicy(profile.reliability).name.lower(),
-        durability=QoSDurabilityPolicy(profile.durability).name.lower(),
+        reliability=_policy_name(QoSReliabilityPolicy, profile.reliability),
+        durability=_policy_name(QoSDurabilityPolicy, profile.durability),
         deadline_ns=_clamped_ns(profile.deadline),
         lifespan_ns=_clamped_ns(profile.lifespan),
-        liveliness=QoSLivelinessPolicy(profile.liveliness).name.lower(),
+        liveliness=_policy_name(QoSLivelinessPolicy, profile.liveliness),
         liveliness_lease_duration_ns=_clamped_ns(profile.liveliness_lease_duration),
         avoid_ros_namespace_conventions=bool(profile.avoid_ros_namespace_conventions),
     )
@@ -49,6 +49,19 @@ def qos_profile_from_record(record: QosProfileRecord) -> QoSProfile:
         liveliness_lease_duration=Duration(nanoseconds=record.liveliness_lease_duration_ns),
         avoid_ros_namespace_conventions=record.avoid_ros_namespace_conventions,
     )
+
+
+def _policy_name(enum, value) -> str:
+    """The rmw string of a policy; 'unknown' for a value this rclpy does not know (e.g. a deprecated one)."""
+    try:
+        name = enum(value).name.lower()
+    except ValueError:
+        return 'unknown'
+    return name if name in _RECORDABLE_NAMES else 'unknown'
+
+
+_RECORDABLE_NAMES = {'system_default', 'keep_last', 'keep_all', 'reliable', 'best_effort', 'best_available',
+                     'transient_local', 'volatile', 'automatic', 'manual_by_topic', 'unknown'}
 
 
 def _clamped_ns(duration: Duration) -> int:

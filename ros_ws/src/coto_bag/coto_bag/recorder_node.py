@@ -22,8 +22,9 @@ from typing import Dict, List, Optional, Set
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
-from rclpy.exceptions import ParameterException
+from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import QoSMessageLostInfo, SubscriptionEventCallbacks
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
@@ -87,8 +88,12 @@ class RecorderNode(Node):
         self.session = RecordingSession(self.config, warn=self.get_logger().warning)
         try:
             self.get_logger().info(f'recording to {self.session.mcap_path}')
-            self._discovery_timer = self.create_timer(self.config.topic_polling_interval, self.discover_topics)
-            self._flush_timer = (self.create_timer(self.config.flush_interval, self.session.flush)
+            # Polling and flushing run on the steady clock: with use_sim_time a paused or slowed /clock must
+            # neither stop discovery nor stretch what a crash can lose.
+            steady = Clock(clock_type=ClockType.STEADY_TIME)
+            self._discovery_timer = self.create_timer(self.config.topic_polling_interval, self.discover_topics,
+                                                      clock=steady)
+            self._flush_timer = (self.create_timer(self.config.flush_interval, self.session.flush, clock=steady)
                                  if self.config.flush_interval > 0 else None)
             self.discover_topics()
         except BaseException:
@@ -101,10 +106,6 @@ class RecorderNode(Node):
             default = spec.default
             values[spec.name] = self.declare_parameter(spec.name, default, _descriptor(spec.name, default)).value
         return RecorderConfig(**values)   # raises ValueError on a bad value, with what was wrong
-
-    @property
-    def subscribed_topics(self) -> List[str]:
-        return sorted(self._recorded_topics)
 
     def discover_topics(self) -> None:
         """Subscribe to every selected topic that has appeared on the graph (with at least one publisher)."""
@@ -124,7 +125,11 @@ class RecorderNode(Node):
                 self._warned_multiple_types.add(name)
                 self.get_logger().warning(f'topic {name} is published with several types {types}; '
                                           f'recording {types[0]}')
-            self._subscribe(name, types[0], publishers)
+            try:
+                self._subscribe(name, types[0], publishers)
+            except Exception as error:  # noqa: BLE001 - one odd topic must not stop the recording of the rest
+                self._unrecordable.add(name)
+                self.get_logger().error(f'not recording {name} [{types[0]}]: {error!r}')
 
     def _subscribe(self, name: str, type_name: str, publishers) -> None:
         try:
