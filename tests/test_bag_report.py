@@ -239,3 +239,21 @@ def test_report_on_a_log_cut_by_a_crash(tmp_path):
     g1 = figures['groups']['/g1']
     assert 0 < g1['steps'] < 20
     assert set(figures['plots']) == {'path', 'reward', 'choices'}
+
+
+def test_a_log_with_an_older_message_layout_is_refused_with_a_reason(tmp_path, capsys):
+    import struct
+
+    from coto_bag.message_definitions import MessageDefinition
+
+    writer = Rosbag2McapWriter(tmp_path / 'old.mcap')
+    old_layout = 'uint32 episode\nfloat64 reward\n'   # a StepFeedback without most of today's fields
+    writer.create_topic(TopicMetadata('/step_feedback', 'coto_interfaces/msg/StepFeedback'),
+                        MessageDefinition('coto_interfaces/msg/StepFeedback', 'ros2msg', old_layout))
+    cdr = b'\x00\x01\x00\x00' + struct.pack('<I', 3) + b'\x00' * 4 + struct.pack('<d', 0.5)
+    writer.write('/step_feedback', cdr, T0_NS, T0_NS)
+    writer.close()
+    parser = argparse.ArgumentParser()
+    add_report_arguments(parser)
+    assert run_report(parser.parse_args([str(tmp_path / 'old.mcap'), '--no-plots'])) == 2
+    assert 'another coto_interfaces' in capsys.readouterr().err

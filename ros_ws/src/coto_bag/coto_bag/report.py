@@ -178,27 +178,35 @@ def _load(reader: Rosbag2McapReader, groups: Mapping[str, Mapping[str, str]]) ->
     origin = reader.start_time_ns() or 0
     for message, msg in reader.decoded_messages(topic_filter=lambda topic: topic in where):
         name, role = where[message.channel.topic]
-        group, t = data[name], _stamp(message.log_time_ns, origin)
-        if role == 'step_feedback':
-            group.steps.append(_Step(t, int(msg.episode), int(msg.step), float(msg.reward),
-                                     float(msg.episode_return), int(msg.goals_reached),
-                                     bool(msg.terminated or msg.truncated), int(msg.command.source)))
-        elif role == 'decision':
-            group.decisions.append(_Decision(
-                t, int(msg.episode), int(msg.step), int(msg.mode), int(msg.winner), float(msg.to_reward),
-                float(msg.rl_reward), bool(msg.to_available), bool(msg.rl_available),
-                bool(msg.planner_degraded), str(msg.degraded_reason),
-                {name_: float(getattr(msg, name_)) for name_ in _TIMING_FIELDS}))
-        elif role == 'episode_summary':
-            group.summaries[int(msg.episode)] = {
-                'return': float(msg.episode_return), 'goals_reached': int(msg.goals_reached),
-                'steps': int(msg.steps), 'rl_share': float(msg.rl_share)}
-        elif role == 'odometry':
-            position = msg.pose.pose.position
-            group.odometry.append((t, float(position.x), float(position.y)))
-        elif role == 'goal':
-            group.goals.append((t, float(msg.point.x), float(msg.point.y)))
+        try:
+            _collect(data[name], role, _stamp(message.log_time_ns, origin), msg)
+        except AttributeError as error:
+            raise ValueError(f'{message.channel.topic} [{message.channel.schema_name}] lacks a field the report '
+                             f'needs ({error}): the log was recorded with another coto_interfaces') from None
     return data
+
+
+def _collect(group: _Group, role: str, t: float, msg) -> None:
+    """Append one decoded message to its group's series (``t``: seconds since the log started)."""
+    if role == 'step_feedback':
+        group.steps.append(_Step(t, int(msg.episode), int(msg.step), float(msg.reward),
+                                 float(msg.episode_return), int(msg.goals_reached),
+                                 bool(msg.terminated or msg.truncated), int(msg.command.source)))
+    elif role == 'decision':
+        group.decisions.append(_Decision(
+            t, int(msg.episode), int(msg.step), int(msg.mode), int(msg.winner), float(msg.to_reward),
+            float(msg.rl_reward), bool(msg.to_available), bool(msg.rl_available),
+            bool(msg.planner_degraded), str(msg.degraded_reason),
+            {name_: float(getattr(msg, name_)) for name_ in _TIMING_FIELDS}))
+    elif role == 'episode_summary':
+        group.summaries[int(msg.episode)] = {
+            'return': float(msg.episode_return), 'goals_reached': int(msg.goals_reached),
+            'steps': int(msg.steps), 'rl_share': float(msg.rl_share)}
+    elif role == 'odometry':
+        position = msg.pose.pose.position
+        group.odometry.append((t, float(position.x), float(position.y)))
+    elif role == 'goal':
+        group.goals.append((t, float(msg.point.x), float(msg.point.y)))
 
 
 def _share(numerator: int, denominator: int) -> Optional[float]:
