@@ -402,3 +402,27 @@ def test_rclpy_qos_conversions_round_trip_and_tolerate_unknown_policies():
     assert (record.history, record.depth) == ('unknown', 0)
     requestable = qos_profile_from_record(record)
     assert requestable.history == 0   # 'unknown' cannot be requested: system default instead
+
+
+def test_coto_bag_is_a_standard_ament_python_package():
+    """What `ros2 run coto_bag recorder|replay` on a real Jazzy install needs from the package files."""
+    import configparser
+    import re
+
+    from catkin_pkg.package import parse_package
+
+    root = Path(__file__).resolve().parents[1] / 'ros_ws' / 'src' / 'coto_bag'
+    package = parse_package(root / 'package.xml')
+    assert package.package_format == 3 and package.name == 'coto_bag'
+    assert [e.content for e in package.exports if e.tagname == 'build_type'] == ['ament_python']
+    assert {'rclpy', 'coto_interfaces', 'std_msgs', 'nav_msgs', 'geometry_msgs', 'rosgraph_msgs'} <= \
+        {d.name for d in package.build_depends + package.exec_depends}
+    assert (root / 'resource' / 'coto_bag').is_file()
+    setup_cfg = configparser.ConfigParser()
+    setup_cfg.read(root / 'setup.cfg')
+    assert setup_cfg['install']['install_scripts'] == '$base/lib/coto_bag'
+    entry_points = re.findall(r"'(\w+) = (coto_bag\.\w+):(\w+)'", (root / 'setup.py').read_text())
+    assert entry_points == [('recorder', 'coto_bag.recorder_node', 'main'), ('replay', 'coto_bag.replay_node', 'main')]
+    import importlib
+    for _name, module, function in entry_points:
+        assert callable(getattr(importlib.import_module(module), function))

@@ -13,8 +13,7 @@
   <depend>nav_msgs</depend>
   <depend>geometry_msgs</depend>
   <depend>rosgraph_msgs</depend>
-  <!-- Message definitions are read from the share/ directories of the ament index, as rosbag2 does. -->
-  <exec_depend>ament_index_python</exec_depend>
+  <!-- Message definitions are read from share/<pkg>/msg of the AMENT_PREFIX_PATH prefixes, as rosbag2 does. -->
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
