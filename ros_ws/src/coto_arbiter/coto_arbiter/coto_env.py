@@ -1,11 +1,11 @@
 """CarFlagRun seen through Algorithm 1: a Gymnasium wrapper whose ``step`` takes the policy's action.
 
 ``CoTOEnv.step(a_RL)`` asks the trajectory optimizer for ``a_TO``, shadow-simulates both, executes the one
-with the larger one-step reward (ties to the TO) and returns what the executed step gave, with ``info['coto']``
-saying who won and what the TO proposed. To a PPO trainer this is an ordinary environment whose steps are
+with the larger one-step reward (ties to the TO) and returns what the executed step gave, with
+``info['arbitration']`` saying who won and what the TO proposed. To a PPO trainer this is an ordinary environment whose steps are
 sometimes "taken over" by another controller: those steps are cut out of the PPO stretches and become
 behavioural-cloning pairs ``(s, a_TO)`` (SPEC §4), which is exactly what ``coto_learner``'s trainer does with
-``info['coto']``.
+``info['arbitration']``.
 
 Because each arbitration is a deterministic function of the state, the policy's action and the planner's
 warm start, an episode is still a deterministic function of its seed and the sequence of policy actions, so
@@ -50,10 +50,10 @@ class CoTOEnv(gymnasium.Wrapper):
         observation, reward, terminated, truncated, info = self.env.step(verdict.action)
         self._observation = observation
         info = dict(info)
-        info['coto'] = {
-            'chose_rl': verdict.winner is Source.RL,
-            'to_action': to.action,
-            'executed_action': np.asarray(verdict.action, dtype=np.float64),
+        # The key and its two required fields are coto_learner.envs.ARBITRATION_KEY's protocol.
+        info['arbitration'] = {
+            'chose_policy': verdict.winner is Source.RL,
+            'other_action': to.action,
             'to_reward': float(verdict.to_reward),
             'rl_reward': float(verdict.rl_reward),
             'planner_degraded': to.degraded,
@@ -61,7 +61,7 @@ class CoTOEnv(gymnasium.Wrapper):
         return observation, reward, terminated, truncated, info
 
 
-def make_coto_carflagrun(planner_config: Optional[dict[str, Any]] = None, **env_config: Any) -> CoTOEnv:
+def make_coto_carflagrun(planner: Optional[dict[str, Any]] = None, **env_config: Any) -> CoTOEnv:
     """CarFlagRun + TO controller + arbitration (module level: picklable for the trainer's worker processes)."""
     from coto_planner.config import PlannerConfig
     from coto_planner.to_controller import TOController
@@ -69,5 +69,4 @@ def make_coto_carflagrun(planner_config: Optional[dict[str, Any]] = None, **env_
     from coto_sim.config import load_dataclass
 
     env = CarFlagRunEnv(load_dataclass(CarFlagRunConfig, dict(env_config)))
-    planner = TOController(load_dataclass(PlannerConfig, dict(planner_config or {})))
-    return CoTOEnv(env, planner)
+    return CoTOEnv(env, TOController(load_dataclass(PlannerConfig, dict(planner or {}))))

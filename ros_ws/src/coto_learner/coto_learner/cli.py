@@ -83,12 +83,24 @@ def resolve_train_args(args: argparse.Namespace) -> dict[str, Any]:
             'num_envs': args.num_envs, 'env_kwargs': env_kwargs}
 
 
-def run_train(args: argparse.Namespace) -> int:
-    """``coto train --algo ppo``: returns a process exit code; prints one JSON summary line at the end."""
+def run_train(args: argparse.Namespace, algo_name: str = 'ppo', env_factory: Any = None,
+              extra_env_kwargs: dict[str, Any] | None = None) -> int:
+    """``coto train --algo ppo``: returns a process exit code; prints one JSON summary line at the end.
+
+    ``coto train --algo coto-ppo`` comes through here too, with its arbitrated environment factory
+    (``coto_arbiter.coto_env``) and the planner settings in ``extra_env_kwargs``: one training loop for both.
+    """
+    from .envs import make_carflagrun
     from .train_ppo import train
     logging.basicConfig(level=logging.WARNING, format='%(levelname)s %(name)s: %(message)s')
     try:
         opts = resolve_train_args(args)
+        if opts['resume']:
+            from .checkpoint import Checkpointer
+            saved_algo = Checkpointer(opts['out_dir']).load().get('metadata', {}).get('algo', 'ppo')
+            if saved_algo != algo_name:
+                raise ValueError(f"{opts['out_dir']} holds a {saved_algo} run; resume it with --algo {saved_algo}")
+        opts['env_kwargs'].update(extra_env_kwargs or {})
         steps = opts['steps']
         if steps is None:
             if opts['resume']:
@@ -98,6 +110,7 @@ def run_train(args: argparse.Namespace) -> int:
                 steps = DEFAULT_STEPS
         summary = train(opts['config'], opts['out_dir'], steps=steps, seed=opts['seed'], resume=opts['resume'],
                         num_envs=opts['num_envs'], env_kwargs=opts['env_kwargs'],
+                        env_factory=env_factory or make_carflagrun, algo_name=algo_name,
                         progress=getattr(args, 'progress', True), tensorboard=getattr(args, 'tensorboard', True))
     except (ValueError, CheckpointError) as exc:
         print(f'coto train: {exc}', file=sys.stderr)
@@ -105,7 +118,7 @@ def run_train(args: argparse.Namespace) -> int:
     last = summary.pop('last')
     summary.update({k: last[k] for k in ('policy_loss', 'value_loss', 'approx_kl', 'explained_variance')
                     if k in last})
-    print(json.dumps({'algo': 'ppo', **summary}))
+    print(json.dumps({'algo': algo_name, **summary}))
     return 0
 
 

@@ -16,6 +16,11 @@ log = logging.getLogger(__name__)
 
 EnvFactory = Callable[..., Any]
 
+#: An environment whose steps another controller may take over (CoTO-PPO's arbitration, SPEC §4) reports each
+#: step in ``info[ARBITRATION_KEY]``: ``{'chose_policy': bool, 'other_action': array, ...}``. The trainer puts
+#: policy-chosen steps in the PPO buffer and turns taken-over steps into cuts plus BC pairs (s, other_action).
+ARBITRATION_KEY = 'arbitration'
+
 
 def make_carflagrun(**env_config: Any):
     """CarFlagRun with ``CarFlagRunConfig`` fields from ``env_config`` (module-level: picklable for workers)."""
@@ -49,7 +54,7 @@ def _env_command(env: Any, cmd: str, args: tuple) -> Any:
     if cmd == 'step':
         obs, reward, terminated, truncated, info = env.step(args[0])
         return (np.asarray(obs, dtype=np.float64), float(reward), bool(terminated), bool(truncated),
-                int(info.get('goals_reached', 0)))
+                int(info.get('goals_reached', 0)), info.get(ARBITRATION_KEY))
     if cmd == 'replay':
         obs, _ = env.reset(seed=int(args[0]))
         for a in args[1]:
@@ -182,15 +187,16 @@ class EnvRunner:
     def step(self, actions: np.ndarray) -> list[tuple[np.ndarray, float, bool, bool, dict[str, Any]]]:
         """Step every environment; finished episodes are reset (next seeds). Returns per environment
         (next_obs, reward, terminated, truncated, info) where next_obs is the step's own observation (the last
-        one of the episode if it ended) and info has 'episode' = {'return', 'goals', 'length'} when it ended."""
+        one of the episode if it ended) and info has 'episode' = {'return', 'goals', 'length'} when it ended, and
+        ARBITRATION_KEY when the environment reports one."""
         actions = np.asarray(actions, dtype=np.float64).reshape(self.num_envs, -1)
         results = self._call_all('step', [(a,) for a in actions])
         out = []
-        for i, (slot, a, (obs, reward, terminated, truncated, goals)) in enumerate(zip(self.slots, actions,
-                                                                                         results)):
+        for i, (slot, a, (obs, reward, terminated, truncated, goals, arbitration)) in enumerate(
+                zip(self.slots, actions, results)):
             slot.actions.append(a.copy())
             slot.episode_return += reward
-            info: dict[str, Any] = {}
+            info: dict[str, Any] = {} if arbitration is None else {ARBITRATION_KEY: arbitration}
             if terminated or truncated:
                 info['episode'] = {'return': slot.episode_return, 'goals': goals, 'length': len(slot.actions),
                                    'index': slot.episode_index}

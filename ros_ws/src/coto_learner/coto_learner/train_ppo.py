@@ -30,10 +30,10 @@ import numpy as np
 import torch
 
 from .algorithm import PPOAlgorithm
-from .buffer import RolloutBuffer
+from .buffer import BCDataset, RolloutBuffer
 from .checkpoint import CheckpointError, Checkpointer, restore_rng
 from .config import PPOConfig
-from .envs import EnvFactory, EnvRunner, EnvSlot, make_carflagrun  # noqa: F401 (re-exported for the CoTO trainer)
+from .envs import ARBITRATION_KEY, EnvFactory, EnvRunner, EnvSlot, make_carflagrun  # noqa: F401 (re-exported for the CoTO trainer)
 from .policy import BetaPolicy
 from .training_log import PNG_NAME, TrainingLogger, plot_learning_curve
 
@@ -91,7 +91,7 @@ class EpisodeTracker:
 def train(config: PPOConfig, out_dir: str | Path, steps: int, seed: int = 0, resume: bool = False,
           num_envs: int = 1, env_factory: EnvFactory = make_carflagrun, env_kwargs: dict[str, Any] | None = None,
           seed_fn: Callable[[int, int], int] = episode_seed, progress: bool = True, tensorboard: bool = True,
-          plot: bool = True, stop_after_updates: int | None = None) -> dict[str, Any]:
+          plot: bool = True, stop_after_updates: int | None = None, algo_name: str = 'ppo') -> dict[str, Any]:
     """Train pure PPO for ``steps`` environment steps in total (rounded up to whole updates) into ``out_dir``.
 
     ``resume=True`` continues the run saved in ``out_dir``; its seed, config, number of environments and
@@ -99,6 +99,11 @@ def train(config: PPOConfig, out_dir: str | Path, steps: int, seed: int = 0, res
     the new total, which makes the continuation differ from a run started with that total).
     ``stop_after_updates`` stops early after that many updates of this call (tests; interrupted runs).
     Returns a summary (steps, updates, last statistics, paths).
+
+    CoTO-PPO (Algorithm 1) runs through this same loop: its environment (``coto_arbiter.coto_env``) reports
+    in ``info['arbitration']`` whether the policy's action was executed. Policy-chosen steps go to the PPO
+    buffer; a taken-over step cuts the policy's stretch (bootstrapped with the value of the state after the
+    cut) and becomes a BC pair ``(s, a_TO)``; each update is PPO on the buffer, then BC on those pairs.
     """
     out_dir = Path(out_dir)
     checkpointer = Checkpointer(out_dir)
@@ -152,36 +157,52 @@ def train(config: PPOConfig, out_dir: str | Path, steps: int, seed: int = 0, res
                                 tensorboard=tensorboard)
         steps_per_env = config.n_steps // num_envs
         total_updates = -(-int(steps) // config.n_steps)
-        metadata = {'algo': 'ppo', 'env': getattr(env_factory, '__qualname__', str(env_factory)),
+        metadata = {'algo': algo_name, 'env': getattr(env_factory, '__qualname__', str(env_factory)),
                     'env_kwargs': env_kwargs, 'seed': seed}
         started = time.perf_counter()
         done_now = 0
         stats: dict[str, float] = {}
         from tqdm.auto import tqdm
         with tqdm(total=total_updates * config.n_steps, initial=algo.env_steps, disable=not progress,
-                  unit='step', desc='ppo', smoothing=0.05) as bar:
+                  unit='step', desc=algo_name, smoothing=0.05) as bar:
             while algo.ppo_updates < total_updates:
                 if stop_after_updates is not None and done_now >= stop_after_updates:
                     break
                 t0 = time.perf_counter()
                 buffer = RolloutBuffer()
+                bc_pairs = BCDataset()
+                policy_steps = arbitrated_steps = 0
                 for _ in range(steps_per_env):
                     obs = runner.observations
                     res = policy.act(obs)
                     for i, (next_obs, reward, terminated, truncated, info) in enumerate(runner.step(res.action)):
-                        buffer.add(obs[i], res.action[i], res.log_prob[i], res.value[i], reward, next_obs,
-                                   terminated, truncated, stream=i)
+                        arbitration = info.get(ARBITRATION_KEY)
+                        if arbitration is None or arbitration['chose_policy']:
+                            buffer.add(obs[i], res.action[i], res.log_prob[i], res.value[i], reward, next_obs,
+                                       terminated, truncated, stream=i)
+                        else:
+                            buffer.cut(stream=i)
+                            bc_pairs.add(obs[i], arbitration['other_action'])
+                        if arbitration is not None:
+                            arbitrated_steps += 1
+                            policy_steps += bool(arbitration['chose_policy'])
                         if 'episode' in info:
                             tracker.add(info['episode'])
                     bar.update(num_envs)
                 t1 = time.perf_counter()
-                stats = algo.update(buffer)
+                stats = algo.update(buffer, bc_pairs if arbitrated_steps else None,
+                                    env_steps=steps_per_env * num_envs)
                 t2 = time.perf_counter()
                 done_now += 1
                 wall = wall_before + (t2 - started)
                 row = {'update': algo.ppo_updates, 'env_steps': algo.env_steps, **tracker.row()}
-                row.update({k: stats[k] for k in ('policy_loss', 'value_loss', 'entropy', 'approx_kl',
-                                                  'clip_fraction', 'explained_variance', 'learning_rate')})
+                # A rollout the TO took over entirely has no PPO statistics: NaN, not a crash.
+                row.update({k: stats.get(k, float('nan')) for k in ('policy_loss', 'value_loss', 'entropy',
+                                                                     'approx_kl', 'clip_fraction',
+                                                                     'explained_variance', 'learning_rate')})
+                if arbitrated_steps:
+                    row.update({'policy_share': policy_steps / arbitrated_steps, 'ppo_samples': len(buffer),
+                                'bc_samples': len(bc_pairs), 'bc_loss': stats.get('bc_loss', float('nan'))})
                 row.update({'time_elapsed': wall, 'fps': config.n_steps / (t2 - t0),
                             'rollout_seconds': t1 - t0, 'update_seconds': t2 - t1})
                 logger.log(algo.env_steps, row)
@@ -189,7 +210,10 @@ def train(config: PPOConfig, out_dir: str | Path, steps: int, seed: int = 0, res
                     'seed': seed, 'num_envs': num_envs, 'env_kwargs': env_kwargs, 'wall_time': wall,
                     'envs': runner.state(), 'episodes': tracker.state()}, policy_version=algo.ppo_updates,
                     metadata=metadata)
-                bar.set_postfix(ep_rew_100=f"{row['ep_reward_mean_100']:.2f}", kl=f"{row['approx_kl']:.4f}")
+                postfix = {'ep_rew_100': f"{row['ep_reward_mean_100']:.2f}", 'kl': f"{row['approx_kl']:.4f}"}
+                if 'policy_share' in row:
+                    postfix['policy'] = f"{row['policy_share']:.0%}"
+                bar.set_postfix(postfix)
         logger.close()
     finally:
         runner.close()

@@ -1,0 +1,28 @@
+"""`coto train --algo coto-ppo`: Algorithm 1 trained in process.
+
+The training loop is coto_learner's (progress, CSV/TensorBoard logs, a checkpoint per update, exact resume,
+worker processes with --num-envs); what makes it CoTO-PPO is the environment it steps: CarFlagRun wrapped
+with the trajectory optimizer and the arbitration (coto_arbiter.coto_env), one planner per worker process.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+
+
+def planner_settings(args: argparse.Namespace) -> dict:
+    """PlannerConfig fields from the command line, as plain values for the (pickled) worker factory."""
+    from coto_planner.evaluation import planner_config_from_args
+
+    config = planner_config_from_args(args)
+    return {field.name: getattr(config, field.name) for field in dataclasses.fields(config)}
+
+
+def run_train(args: argparse.Namespace) -> int:
+    from coto_learner.cli import run_train as run_learner_train
+
+    from coto_arbiter.coto_env import make_coto_carflagrun
+
+    # On --resume the planner settings come from the checkpoint like every other setting.
+    extra = None if args.resume is not None else {'planner': planner_settings(args)}
+    return run_learner_train(args, algo_name='coto-ppo', env_factory=make_coto_carflagrun, extra_env_kwargs=extra)

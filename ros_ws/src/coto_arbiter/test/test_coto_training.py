@@ -1,0 +1,75 @@
+"""CoTO-PPO training (Algorithm 1) through coto_learner's loop: the D_PPO / D_SL split, logs, exact resume."""
+import gymnasium
+import numpy as np
+import pytest
+import torch
+
+from coto_learner.checkpoint import read_archive
+from coto_learner.config import PPOConfig
+from coto_learner.toy_env import PointGoalEnv
+from coto_learner.train_ppo import train
+from coto_learner.training_log import TIMING_COLUMNS, read_csv
+
+from coto_arbiter.coto_env import make_coto_carflagrun
+
+SMALL = PPOConfig(n_steps=64, n_minibatches=4, n_epochs=3)
+
+
+class TakeoverEveryThirdStep(gymnasium.Wrapper):
+    """A toy arbitrated env: every third step "the TO" executes 0 instead of the policy's action."""
+
+    def __init__(self, env):
+        super().__init__(env)
+        self.count = 0
+
+    def step(self, action):
+        self.count += 1
+        taken_over = self.count % 3 == 0
+        other = np.zeros_like(np.asarray(action, dtype=np.float64))
+        observation, reward, terminated, truncated, info = self.env.step(other if taken_over else action)
+        info = dict(info, arbitration={'chose_policy': not taken_over, 'other_action': other})
+        return observation, reward, terminated, truncated, info
+
+
+def toy_arbitrated_env(**kwargs):
+    return TakeoverEveryThirdStep(PointGoalEnv(**kwargs))
+
+
+def toy_seed(train_seed, k):
+    return 1000 * train_seed + k
+
+
+def test_taken_over_steps_become_bc_pairs_and_cut_the_ppo_stretches(tmp_path):
+    train(SMALL, tmp_path / 'run', steps=2 * 64, seed=0, env_factory=toy_arbitrated_env, seed_fn=toy_seed,
+          progress=False, tensorboard=False, plot=False, algo_name='coto-ppo')
+    rows = read_csv(tmp_path / 'run' / 'progress.csv')
+    assert len(rows) == 2
+    for row in rows:
+        ppo, bc = int(row['ppo_samples']), int(row['bc_samples'])
+        assert ppo + bc == 64
+        assert bc in (21, 22)  # every third of 64 steps
+        assert float(row['policy_share']) == pytest.approx(ppo / 64)
+        assert np.isfinite(float(row['bc_loss']))
+    assert read_archive(tmp_path / 'run' / 'policy.pt')['metadata']['algo'] == 'coto-ppo'
+
+
+def algorithmic(rows):
+    return [{k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in rows]
+
+
+@pytest.mark.slow
+def test_coto_training_on_carflagrun_resumes_to_the_same_numbers(tmp_path):
+    # Short episodes so that both the cut and the resume fall inside episodes and across their ends.
+    kw = dict(steps=3 * 64, seed=1, env_factory=make_coto_carflagrun, env_kwargs={'episode_steps': 50},
+              progress=False, tensorboard=False, plot=False, algo_name='coto-ppo')
+    train(SMALL, tmp_path / 'full', **kw)
+    train(SMALL, tmp_path / 'cut', stop_after_updates=1, **kw)
+    train(SMALL, tmp_path / 'cut', resume=True, **kw)
+    full, cut = read_csv(tmp_path / 'full' / 'progress.csv'), read_csv(tmp_path / 'cut' / 'progress.csv')
+    assert len(full) == 3
+    assert algorithmic(full) == algorithmic(cut)
+    shares = [float(r['policy_share']) for r in full]
+    assert all(0.0 < s < 1.0 for s in shares)  # both sides win some steps
+    a, b = read_archive(tmp_path / 'full' / 'checkpoint.pt'), read_archive(tmp_path / 'cut' / 'checkpoint.pt')
+    for key, value in a['policy_state'].items():
+        assert torch.equal(value, b['policy_state'][key]), key
