@@ -248,13 +248,20 @@ def test_bag_directory_layout_has_rosbag2_metadata_yaml(tmp_path):
         resolve_output(bag)
 
 
-@pytest.mark.parametrize('compression', ['lz4', 'zstd'])
-def test_compressed_chunks_decode(tmp_path, compression):
-    _write_sample_bag(tmp_path / 'c.mcap', McapStorageOptions(chunk_size=2048, compression=compression), count=40)
+@pytest.mark.parametrize('compression, chunk_crcs', [('lz4', True), ('zstd', True), ('none', False)])
+def test_compressed_chunks_decode(tmp_path, compression, chunk_crcs):
+    # ('none', no chunk CRCs) is rosbag2's default layout: our reader must take such files too, cut or not.
+    options = McapStorageOptions(chunk_size=2048, compression=compression, chunk_crcs=chunk_crcs)
+    _write_sample_bag(tmp_path / 'c.mcap', options, count=40)
     with open(tmp_path / 'c.mcap', 'rb') as stream:
         reader = make_reader(stream, decoder_factories=[DecoderFactory()])
-        assert {c.compression for c in reader.get_summary().chunk_indexes} == {compression}
+        assert {c.compression for c in reader.get_summary().chunk_indexes} == {'' if compression == 'none'
+                                                                                else compression}
         assert sum(1 for _ in reader.iter_decoded_messages()) == 120
+        last_chunk = max(reader.get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset)
+    data = (tmp_path / 'c.mcap').read_bytes()
+    (tmp_path / 'cut.mcap').write_bytes(data[:last_chunk.chunk_start_offset + last_chunk.chunk_length // 2])
+    assert 0 < len(list(Rosbag2McapReader(tmp_path / 'cut.mcap').messages())) < 120
 
 
 def test_a_killed_writer_leaves_a_prefix_readable_up_to_its_last_complete_chunk(tmp_path):
