@@ -6,6 +6,7 @@ with coto_bag's reader, so the format claims do not rest on our own code.
 """
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 
@@ -21,7 +22,7 @@ from coto_bag.playback import PlaybackPlan, ReplayConfig
 from coto_bag.qos_profiles import (DURATION_INFINITE_NS, QosProfileRecord, adapt_offer_to_recorded_offers,
                                    adapt_request_to_offers, parse_offered_qos_profiles,
                                    serialize_offered_qos_profiles)
-from coto_bag.recording import RecorderConfig, TopicSelector
+from coto_bag.recording import RecorderConfig, RecordingSession, TopicSelector
 from coto_bag.rosbag2_mcap import (McapStorageOptions, Rosbag2McapReader, Rosbag2McapWriter, TopicMetadata,
                                    recover, resolve_output)
 
@@ -433,3 +434,21 @@ def test_coto_bag_is_a_standard_ament_python_package():
     import importlib
     for _name, module, function in entry_points:
         assert callable(getattr(importlib.import_module(module), function))
+
+
+def test_recording_session_counts_and_writes_its_sidecar(tmp_path):
+    config = RecorderConfig(output=str(tmp_path / 'bag'), counts_file=str(tmp_path / 'counts.json'), qos_depth=7)
+    session = RecordingSession(config)
+    request = session.add_topic('/chatter', 'std_msgs/msg/String', [DISCOVERED_OFFER, QosProfileRecord(
+        reliability='best_effort')])
+    assert (request.reliability, request.depth) == ('best_effort', 7)
+    for i in range(3):
+        session.record('/chatter', serialization.serialize_message(String(data=str(i))), 10 + i, 9 + i)
+    session.note_lost('/chatter', 2)
+    session.flush()
+    summary = session.close()
+    assert session.close() is summary   # idempotent: a second signal cannot break the file
+    sidecar = json.loads((tmp_path / "counts.json").read_text())
+    assert sidecar['message_counts'] == {'/chatter': 3} and sidecar['messages_lost'] == {'/chatter': 2}
+    assert sidecar['bag_dir'] == str(tmp_path / 'bag') and sidecar['total_messages'] == 3
+    assert 'recorded 3 messages on 1 topics' in summary.log_line() and '2 reported lost' in summary.log_line()

@@ -127,9 +127,6 @@ class RecordingSession:
     def bag_dir(self) -> Optional[Path]:
         return self._writer.paths.bag_dir
 
-    def is_recorded(self, topic_name: str) -> bool:
-        return self._writer.has_topic(topic_name)
-
     def add_topic(self, name: str, type_name: str, offers: Sequence[QosProfileRecord],
                   type_description_hash: str = '') -> QosProfileRecord:
         """Create the topic's schema and channel; returns the QoS to subscribe with (adapted to the offers)."""
