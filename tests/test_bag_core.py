@@ -448,7 +448,7 @@ def test_recording_session_counts_and_writes_its_sidecar(tmp_path):
     session.flush()
     summary = session.close()
     assert session.close() is summary   # idempotent: a second signal cannot break the file
-    sidecar = json.loads((tmp_path / "counts.json").read_text())
+    sidecar = json.loads((tmp_path / 'counts.json').read_text())
     assert sidecar['message_counts'] == {'/chatter': 3} and sidecar['messages_lost'] == {'/chatter': 2}
     assert sidecar['bag_dir'] == str(tmp_path / 'bag') and sidecar['total_messages'] == 3
     assert 'recorded 3 messages on 1 topics' in summary.log_line() and '2 reported lost' in summary.log_line()
