@@ -56,6 +56,9 @@ class PlannerConfig:
     weight_y: float = _option(1.0, 'beta: terminal weight on the y error [1/m^2]', 0.0, 1e6)
     weight_heading: float = _option(0.0, 'gamma: terminal weight on the heading error [1/rad^2] '
                                          '(0: a flag has no heading)', 0.0, 1e6)
+    stage_distance_weight: float = _option(
+        0.0, 'weight of the running cost dt * sum_k |p_k - g|^2 [1/(m^2 s)]; 0 = the paper\'s terminal-only '
+             'cost, with which a reachable goal is planned for the end of the horizon', 0.0, 1e6)
     velocity_regularisation: float = _option(1e-3, 'weight of sum(v_k^2) [s^2/m^2]', 0.0, 10.0)
     steering_rate_regularisation: float = _option(1e-3, 'weight of sum(omega_k^2) [s^2/rad^2]', 0.0, 10.0)
     goal_radius_m: float = _option(0.2, 'a goal counts as reached within this distance [m] (time-to-goal)',
@@ -78,6 +81,14 @@ class PlannerConfig:
               'would push it back into the interior and waste iterations', 1e-12, 1e3)
     bound_push_warm: float = _option(1e-6, 'how far a warm guess is pushed inside its bounds '
                                            '(a cold start uses the solvers\' 1e-2)', 1e-12, 0.5)
+
+    escape_attempts: int = _option(
+        2, 'when a solve fails or its plan closes less than stall_progress_ratio of the distance the '
+           'horizon allows (a saddle or poor local minimum, e.g. creeping with the goal abeam), retry cold '
+           'from this many constant-input rollouts and keep the cheapest plan (0: never)', 0, 6)
+    stall_progress_ratio: float = _option(
+        0.5, 'a plan is stalled when it closes less than this share of min(distance - goal radius, '
+             'v_max * N * dt)', 0.0, 1.0)
 
     # --- plan -> command (see coto_planner.to_controller) -----------------------------------------
     steering_command: str = _option(

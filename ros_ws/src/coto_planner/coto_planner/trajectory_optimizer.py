@@ -18,14 +18,27 @@ solves the identical NLP.
 Warm start: after a solve, the solution is shifted by one stage (stage k+1 becomes stage k, the last
 stage is extrapolated with the last input held) for primal variables, constraint multipliers and bound
 multipliers, and the next solve starts from it with warm-start options (small initial barrier, small
-bound push). IPOPT uses all of it. CasADi's fatrop interface reads the primal initial guess only (its
-``get_initial_xk/uk`` callbacks; fatrop initialises equality multipliers by least squares and bound
-multipliers at the barrier), so for fatrop the dual part is passed but has no effect - measured, and
-fatrop still converges in a few iterations from the shifted primal guess.
+bound push). IPOPT uses all of it (measured on one warm step: 6 iterations with the shifted multipliers,
+9 with zero ones). CasADi's fatrop interface reads the primal initial guess only (its
+``get_initial_xk/uk`` callbacks; fatrop initialises the multipliers itself), so for fatrop the dual part
+is passed but has no effect - measured: bit-identical iterates with shifted, zero or random multipliers.
+
+Cold starts (episode start, ``reset()``, and by default a new flag in the TO controller) begin from
+standing still at the measured state with the cold options (solver-default barrier and bound push).
+Standstill is a stationary point of the terminal cost when the goal is abeam, and a warm start can stay
+in such a saddle or a poor local minimum (measured: the car creeping at 0.1 m/s, 1.9 m beside a flag).
+So a solve whose plan closes less than half of the distance the horizon could close, or that fails, is
+retried cold from the best ``escape_attempts`` constant-input rollouts (full speed forward/reverse x
+steering full left/straight/right, ranked by how close they end to the goal), keeping the cheapest plan.
 
 A solve that fails, or finishes later than ``time_budget_s``, does not leave the caller without an
 action: the previous plan shifted by one step is returned, flagged ``degraded``. The late or failed
 solution is not used for the action; a converged-but-late one still seeds the next warm start.
+
+The cost is the paper's. ``stage_distance_weight > 0`` adds a running cost on the squared distance
+(not in the paper, off by default); measured on 30 CarFlagRun evaluation episodes it raises the TO-only
+return from 13.2 to 19.0 (weight 1) because the terminal-only cost plans a reachable goal for the end of
+the horizon, so the car approaches every flag at a speed that decays with the remaining distance.
 """
 
 from __future__ import annotations
@@ -76,12 +89,28 @@ class PlanResult:
     """This solve started cold (no usable previous solution)."""
     converged: bool = True
     """The solver converged, in time or not: ``converged and not success`` means over the time budget."""
+    attempts: int = 1
+    """Solver calls this step: 1, or more when a stalled or failed solve was retried from rollouts."""
     step_s: float = field(repr=False, default=0.05)
 
     @property
     def path_xy(self) -> np.ndarray:
         """Planned centre-of-mass positions, shape (N+1, 2)."""
         return self.states[:, :2]
+
+
+@dataclass
+class _Attempt:
+    """One solver call's outcome."""
+
+    ok: bool
+    primal: np.ndarray
+    constraint_duals: np.ndarray
+    bound_duals: np.ndarray
+    cost: float
+    solve_time_s: float
+    iterations: int
+    status: str
 
 
 def _as_finite_vector(value: Sequence[float], sizes: tuple[int, ...], name: str) -> np.ndarray:
@@ -155,6 +184,11 @@ class TrajectoryOptimizer:
         terminal = states[n]
         cost = (c.weight_x * (terminal[X] - goal[0]) ** 2 + c.weight_y * (terminal[Y] - goal[1]) ** 2
                 + c.weight_heading * (terminal[THETA] - goal[2]) ** 2 + regulariser)
+        if c.stage_distance_weight > 0:
+            # Optional running cost (not in the paper): the time integral of the squared distance, which
+            # rewards arriving early instead of exactly at the end of the horizon.
+            cost += c.stage_distance_weight * c.step_s * sum(
+                (states[k][X] - goal[0]) ** 2 + (states[k][Y] - goal[1]) ** 2 for k in range(1, n + 1))
         return {'x': w, 'p': p, 'f': cost, 'g': ca.vertcat(*constraints)}
 
     def _solver_options(self, warm: bool) -> dict[str, Any]:
@@ -251,47 +285,116 @@ class TrajectoryOptimizer:
             offset = 2.0 * math.pi * round((q0[THETA] - initial_guess[theta_columns[0]]) / (2.0 * math.pi))
             initial_guess[theta_columns] += offset
             initial_guess[self._state_index[0]] = q0
-            solver = self._warm_solver
-            arguments = {'x0': initial_guess, 'lam_g0': self._warm_constraint_duals,
-                         'lam_x0': self._warm_bound_duals}
+            best = self._attempt(self._warm_solver, parameters, {
+                'x0': initial_guess, 'lam_g0': self._warm_constraint_duals, 'lam_x0': self._warm_bound_duals})
         else:
-            solver = self._cold_solver
-            arguments = {'x0': self._cold_guess(q0)}
+            # Cold: standing still at the measured state. Measured on recorded CarFlagRun states, this
+            # converges in fewer iterations (median 6 vs 17) to plans no worse on average than starting
+            # from the closest constant-input rollout; the rollouts serve as escape starts below.
+            best = self._attempt(self._cold_solver, parameters, {'x0': self._standstill_guess(q0)})
+        solve_time, iterations, attempts = best.solve_time_s, best.iterations, 1
+        # A failed solve, or a plan that gives up most of the progress the horizon allows (a saddle or
+        # poor local minimum: e.g. creeping with the goal abeam), is retried cold from other rollouts.
+        if c.escape_attempts > 0 and (not best.ok or self._stalled(q0, goal_vector, best.primal)):
+            for guess in self._rollout_guesses(q0, goal_vector)[:c.escape_attempts]:
+                candidate = self._attempt(self._cold_solver, parameters, {'x0': guess})
+                solve_time += candidate.solve_time_s
+                iterations += max(candidate.iterations, 0)
+                attempts += 1
+                if candidate.ok and (not best.ok or candidate.cost < best.cost):
+                    best = candidate
+        status = best.status if attempts == 1 else f'{best.status} (best of {attempts} starts)'
 
-        start = time.perf_counter()
-        solution = solver(p=parameters, lbx=self._lbw, ubx=self._ubw, lbg=self._lbg, ubg=self._ubg,
-                          **arguments)
-        solve_time = time.perf_counter() - start
-        stats = solver.stats()
-        converged = bool(stats.get('success', False))
-        iterations = int(stats.get('iter_count', -1))
-        status = str(stats.get('return_status', 'unknown'))
-
-        primal = np.asarray(solution['x']).reshape(-1)
-        finite = bool(np.all(np.isfinite(primal)))
-        if converged and finite:
+        if best.ok:
             # Even a late solution is a good guess for the next step.
-            self._store_warm_start(primal, np.asarray(solution['lam_g']).reshape(-1),
-                                   np.asarray(solution['lam_x']).reshape(-1))
-        if not (converged and finite):
+            self._store_warm_start(best.primal, best.constraint_duals, best.bound_duals)
+        else:
             # A failed solve's iterate is no better guess than the shifted previous plan.
             self._shift_warm_start_in_place()
-            return self._degraded(q0, goal_vector, solve_time, iterations,
-                                  f'solver failed: {status}', cold_start=not warm, converged=False)
+            return self._degraded(q0, goal_vector, solve_time, iterations, f'solver failed: {status}',
+                                  cold_start=not warm, converged=False, attempts=attempts)
         if solve_time > c.time_budget_s:
             return self._degraded(q0, goal_vector, solve_time, iterations,
                                   f'over time budget ({solve_time * 1e3:.2f} ms > {c.time_budget_s * 1e3:.2f} ms)',
-                                  cold_start=not warm, converged=True)
+                                  cold_start=not warm, converged=True, attempts=attempts)
 
-        states = primal[self._state_index]
-        controls = primal[self._control_index]
+        states = best.primal[self._state_index]
+        controls = best.primal[self._control_index]
         result = PlanResult(
             action=np.array([controls[0, VELOCITY], states[1, DELTA]]),
-            states=states, controls=controls, cost=float(solution['f']), solve_time_s=solve_time,
+            states=states, controls=controls, cost=best.cost, solve_time_s=solve_time,
             success=True, degraded=False, iterations=iterations, status=status,
-            time_to_goal_s=self.time_to_goal(states, goal_vector), cold_start=not warm, step_s=c.step_s)
+            time_to_goal_s=self.time_to_goal(states, goal_vector), cold_start=not warm, attempts=attempts,
+            step_s=c.step_s)
         self._previous = result
         return result
+
+    def _attempt(self, solver: ca.Function, parameters: np.ndarray, guess: dict[str, Any]) -> '_Attempt':
+        """One solver call, timed; converged and finite is ``ok``."""
+        start = time.perf_counter()
+        solution = solver(p=parameters, lbx=self._lbw, ubx=self._ubw, lbg=self._lbg, ubg=self._ubg, **guess)
+        elapsed = time.perf_counter() - start
+        stats = solver.stats()
+        primal = np.asarray(solution['x']).reshape(-1)
+        cost = float(solution['f'])
+        ok = bool(stats.get('success', False)) and bool(np.all(np.isfinite(primal))) and math.isfinite(cost)
+        return _Attempt(ok=ok, primal=primal, constraint_duals=np.asarray(solution['lam_g']).reshape(-1),
+                        bound_duals=np.asarray(solution['lam_x']).reshape(-1), cost=cost, solve_time_s=elapsed,
+                        iterations=int(stats.get('iter_count', -1)), status=str(stats.get('return_status', 'unknown')))
+
+    def _standstill_guess(self, q0: np.ndarray) -> np.ndarray:
+        """Every state at the measured one, inputs zero: feasible (with the steering clamped to its bound)."""
+        guess = np.zeros(self._variable_count)
+        guess[self._state_index] = q0
+        guess[self._state_index[1:, DELTA]] = np.clip(q0[DELTA], -self.config.max_steering_rad,
+                                                      self.config.max_steering_rad)
+        return guess
+
+    def _stalled(self, q0: np.ndarray, goal: np.ndarray, primal: np.ndarray) -> bool:
+        """The plan closes less than ``stall_progress_ratio`` of the distance the horizon could close."""
+        c = self.config
+        distance = math.hypot(goal[0] - q0[X], goal[1] - q0[Y])
+        possible = min(distance - c.goal_radius_m, c.max_velocity_mps * c.horizon_s)
+        if possible <= 0.0:
+            return False
+        terminal = primal[self._state_index[-1]]
+        progress = distance - math.hypot(goal[0] - terminal[X], goal[1] - terminal[Y])
+        return progress < c.stall_progress_ratio * possible
+
+    def _rollout_guesses(self, q0: np.ndarray, goal: np.ndarray) -> list[np.ndarray]:
+        """Primal guesses from the model driven with constant inputs: full speed forward or reverse, the
+        wheels steered (at the rate limit) to full left, straight or full right. Feasible by construction;
+        sorted by how close each ends to the goal."""
+        c = self.config
+        n, h = c.horizon_steps, c.step_s
+        velocities = np.repeat([c.max_velocity_mps, -c.max_velocity_mps], 3)
+        targets = np.tile([c.max_steering_rad, 0.0, -c.max_steering_rad], 2)
+        count = velocities.size
+        states = np.zeros((count, n + 1, STATE_SIZE))
+        controls = np.zeros((count, n, CONTROL_SIZE))
+        states[:, 0] = q0
+        a = c.rear_axle_to_com_m
+        for k in range(n):
+            q = states[:, k]
+            omega = np.clip((targets - q[:, DELTA]) / h, -c.max_steering_rate_radps, c.max_steering_rate_radps)
+            delta = np.clip(q[:, DELTA] + h * omega, -c.max_steering_rad, c.max_steering_rad)
+            omega = (delta - q[:, DELTA]) / h
+            theta_dot = velocities * np.tan(delta) / c.wheelbase_m
+            theta = q[:, THETA] + h * theta_dot
+            states[:, k + 1, X] = q[:, X] + h * (velocities * np.cos(theta) - a * theta_dot * np.sin(theta))
+            states[:, k + 1, Y] = q[:, Y] + h * (velocities * np.sin(theta) + a * theta_dot * np.cos(theta))
+            states[:, k + 1, THETA] = theta
+            states[:, k + 1, DELTA] = delta
+            controls[:, k, VELOCITY] = velocities
+            controls[:, k, STEERING_RATE] = omega
+        miss = np.hypot(states[:, -1, X] - goal[0], states[:, -1, Y] - goal[1])
+        guesses = []
+        for index in np.argsort(miss, kind='stable'):
+            guess = np.zeros(self._variable_count)
+            guess[self._state_index] = states[index]
+            guess[self._control_index] = controls[index]
+            guesses.append(guess)
+        return guesses
 
     # ------------------------------------------------------------------ helpers
     def time_to_goal(self, states: np.ndarray, goal: Sequence[float]) -> float:
@@ -307,14 +410,6 @@ class TrajectoryOptimizer:
         after_plan = c.horizon_s + turn_then_straight_time(states[-1], goal_xy, **manoeuvre)
         from_now = turn_then_straight_time(states[0], goal_xy, **manoeuvre)
         return min(after_plan, from_now)
-
-    def _cold_guess(self, q0: np.ndarray) -> np.ndarray:
-        """Standing still at the measured state: feasible, and the solvers' cold options move it."""
-        guess = np.zeros(self._variable_count)
-        guess[self._state_index] = q0
-        guess[self._state_index[1:, DELTA]] = np.clip(q0[DELTA], -self.config.max_steering_rad,
-                                                      self.config.max_steering_rad)
-        return guess
 
     def _shift_stages(self, vector: np.ndarray, rows: np.ndarray) -> np.ndarray:
         """Move the blocks ``rows[k+1] -> rows[k]``; the last block keeps its value."""
@@ -351,7 +446,7 @@ class TrajectoryOptimizer:
             self._warm_bound_duals = self._shift_stages(bounds, self._control_index)
 
     def _degraded(self, q0: np.ndarray, goal: np.ndarray, solve_time: float, iterations: int,
-                  reason: str, cold_start: bool, converged: bool) -> PlanResult:
+                  reason: str, cold_start: bool, converged: bool, attempts: int) -> PlanResult:
         """The previous plan shifted by one step; with no previous plan, a stop command."""
         c = self.config
         previous = self._previous
@@ -371,6 +466,6 @@ class TrajectoryOptimizer:
         result = PlanResult(action=action, states=states, controls=controls, cost=cost, solve_time_s=solve_time,
                             success=False, degraded=True, iterations=iterations, status=status,
                             time_to_goal_s=self.time_to_goal(states, goal), cold_start=cold_start,
-                            converged=converged, step_s=c.step_s)
+                            converged=converged, attempts=attempts, step_s=c.step_s)
         self._previous = result
         return result

@@ -153,9 +153,12 @@ def test_solver_failure_returns_previous_plan_shifted_and_flagged_degraded():
     goal = [3.0, 1.0]
     good = optimizer.solve([0.0, 0.0, 0.0, 0.0], goal)
     assert good.success and not good.degraded
+    # Every solver call fails: the warm solve and the cold retries from rollouts.
     optimizer._warm_solver = _FailingSolver(optimizer._warm_solver)
+    optimizer._cold_solver = _FailingSolver(optimizer._cold_solver)
     failed = optimizer.solve(good.states[1], goal)
     assert failed.degraded and not failed.success and not failed.converged
+    assert failed.attempts == 1 + optimizer.config.escape_attempts
     assert 'Maximum_Iterations_Exceeded' in failed.status
     np.testing.assert_allclose(failed.states[:-1], good.states[1:])
     np.testing.assert_allclose(failed.controls[:-1], good.controls[1:])
@@ -164,6 +167,40 @@ def test_solver_failure_returns_previous_plan_shifted_and_flagged_degraded():
     again = optimizer.solve(failed.states[1], goal)
     assert again.degraded
     np.testing.assert_allclose(again.states[:-2], good.states[2:])
+
+
+def test_failed_warm_solve_is_rescued_by_a_cold_retry():
+    optimizer = TrajectoryOptimizer(RELAXED)
+    good = optimizer.solve([0.0, 0.0, 0.0, 0.0], [3.0, 1.0])
+    optimizer._warm_solver = _FailingSolver(optimizer._warm_solver)
+    rescued = optimizer.solve(good.states[1], [3.0, 1.0])
+    assert rescued.success and not rescued.degraded
+    assert rescued.attempts == 1 + optimizer.config.escape_attempts
+
+
+def _trap_in_standstill(optimizer, state):
+    """Make the warm start 'stand still at ``state``' (primal and dual), a stationary point of the cost
+    for a goal abeam - where a closed loop can get stuck creeping."""
+    optimizer.solve(state, [5.0, 0.0])
+    optimizer._warm_primal[:] = 0.0
+    optimizer._warm_primal[optimizer._state_index] = state
+    optimizer._warm_constraint_duals[:] = 0.0
+    optimizer._warm_bound_duals[:] = 0.0
+
+
+@pytest.mark.parametrize('solver', SOLVERS)
+def test_a_stalled_plan_is_retried_from_rollouts_and_escapes(solver):
+    state, abeam = np.zeros(4), [0.0, 1.9]
+    trapped = TrajectoryOptimizer(RELAXED.replace(solver=solver, escape_attempts=0))
+    _trap_in_standstill(trapped, state)
+    stuck = trapped.solve(state, abeam)
+    assert stuck.success and np.hypot(*(stuck.states[-1, :2] - abeam)) > 1.8  # converged, going nowhere
+    escaping = TrajectoryOptimizer(RELAXED.replace(solver=solver))
+    _trap_in_standstill(escaping, state)
+    escaped = escaping.solve(state, abeam)
+    assert escaped.success and escaped.attempts > 1 and 'best of' in escaped.status
+    assert np.hypot(*(escaped.states[-1, :2] - abeam)) < 0.2
+    assert escaped.cost < 0.1 * stuck.cost
 
 
 def test_time_budget_overrun_is_degraded_and_without_history_stops_the_car():
