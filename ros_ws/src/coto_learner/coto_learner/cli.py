@@ -95,8 +95,8 @@ def run_train(args: argparse.Namespace, algo_name: str = 'ppo', env_factory: Any
     logging.basicConfig(level=logging.WARNING, format='%(levelname)s %(name)s: %(message)s')
     try:
         opts = resolve_train_args(args)
-        if opts['resume']:
-            from .checkpoint import Checkpointer
+        from .checkpoint import Checkpointer
+        if opts['resume'] and Checkpointer(opts['out_dir']).exists():
             saved_algo = Checkpointer(opts['out_dir']).load().get('metadata', {}).get('algo', 'ppo')
             if saved_algo != algo_name:
                 raise ValueError(f"{opts['out_dir']} holds a {saved_algo} run; resume it with --algo {saved_algo}")
@@ -115,6 +115,10 @@ def run_train(args: argparse.Namespace, algo_name: str = 'ppo', env_factory: Any
     except (ValueError, CheckpointError) as exc:
         print(f'coto train: {exc}', file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print(f'coto train: interrupted; the last checkpoint is kept: coto train --resume {opts["out_dir"]}',
+              file=sys.stderr)
+        return 130
     last = summary.pop('last')
     summary.update({k: last[k] for k in ('policy_loss', 'value_loss', 'approx_kl', 'explained_variance')
                     if k in last})
