@@ -18,14 +18,26 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     from coto_learner.cli import add_train_arguments
     from coto_planner.evaluation import add_planner_arguments
 
-    parser.add_argument('--algo', choices=ALGORITHMS, default='ppo',
-                        help='ppo: pure PPO with a Beta policy; coto-ppo: Algorithm 1 (PPO + TO + BC)')
+    parser.add_argument('--algo', choices=ALGORITHMS, default=None,
+                        help='ppo: pure PPO with a Beta policy; coto-ppo: Algorithm 1 (PPO + TO + BC). '
+                             'Default ppo; with --resume, the algorithm of the resumed run')
     add_train_arguments(parser)
     planner = parser.add_argument_group('trajectory optimizer (coto-ppo only)')
     add_planner_arguments(planner)
 
 
+def _algorithm_of_run(run_dir) -> str:
+    from coto_learner.checkpoint import CheckpointError, Checkpointer
+
+    try:
+        return Checkpointer(run_dir).load().get('metadata', {}).get('algo', 'ppo')
+    except CheckpointError:
+        return 'ppo'  # the trainer reports the unreadable checkpoint with its own message
+
+
 def run(args: argparse.Namespace) -> int:
+    if args.algo is None:
+        args.algo = _algorithm_of_run(args.resume) if args.resume is not None else 'ppo'
     if args.algo == 'ppo':
         from coto_learner.cli import run_train
         return run_train(args)

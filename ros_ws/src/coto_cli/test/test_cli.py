@@ -1,0 +1,42 @@
+"""The `coto` front end: dispatch, error messages, and the evaluate JSON line."""
+import json
+
+import pytest
+
+from coto_cli.main import main
+
+
+def test_help_lists_every_subcommand(capsys):
+    assert main([]) == 2
+    out = capsys.readouterr().out
+    for name in ('evaluate', 'train', 'report'):
+        assert name in out
+
+
+def test_evaluate_needs_a_policy_for_policy_modes(capsys, tmp_path):
+    assert main(['evaluate', '--mode', 'ppo', '--trials', '1', '--out', str(tmp_path)]) == 2
+    assert '--mode ppo needs --policy FILE' in capsys.readouterr().err
+    assert main(['evaluate', '--mode', 'coto', '--policy', str(tmp_path / 'missing.pt'), '--trials', '1']) == 2
+    assert 'policy file not found' in capsys.readouterr().err
+
+
+def test_evaluate_rejects_bad_trial_counts(capsys):
+    assert main(['evaluate', '--mode', 'to', '--trials', '0']) == 2
+    assert '--trials must be at least 1' in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_evaluate_to_prints_its_json_summary_last(capsys, tmp_path):
+    assert main(['evaluate', '--mode', 'to', '--trials', '2', '--no-progress', '--out', str(tmp_path)]) == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert summary['mode'] == 'to' and summary['trials'] == 2 and summary['deterministic'] is True
+    for key in ('reward_mean', 'reward_std', 'goals_mean'):
+        assert isinstance(summary[key], float)
+    assert summary['reward_mean'] > 5.0  # the TO makes real progress towards the flags
+    rows = (tmp_path / 'episodes.csv').read_text().splitlines()
+    assert len(rows) == 3 and rows[0].startswith('episode,seed,episode_return')
+
+
+def test_train_resume_of_a_missing_run_is_a_clear_error(capsys, tmp_path):
+    assert main(['train', '--resume', str(tmp_path / 'nothing'), '--no-progress']) == 2
+    assert 'nothing to resume' in capsys.readouterr().err
