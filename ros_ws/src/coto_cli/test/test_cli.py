@@ -39,4 +39,4 @@ def test_evaluate_to_prints_its_json_summary_last(capsys, tmp_path):
 
 def test_train_resume_of_a_missing_run_is_a_clear_error(capsys, tmp_path):
     assert main(['train', '--resume', str(tmp_path / 'nothing'), '--no-progress']) == 2
-    assert 'nothing to resume' in capsys.readouterr().err
+    assert 'checkpoint.pt: no such file' in capsys.readouterr().err
