@@ -116,7 +116,8 @@ def run_train(args: argparse.Namespace, algo_name: str = 'ppo', env_factory: Any
         print(f'coto train: {exc}', file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print(f'coto train: interrupted; the last checkpoint is kept: coto train --resume {opts["out_dir"]}',
+        run_dir = args.resume if args.resume is not None else args.out
+        print(f'coto train: interrupted; the last checkpoint is kept: coto train --resume {run_dir}',
               file=sys.stderr)
         return 130
     last = summary.pop('last')
