@@ -86,3 +86,25 @@ def test_resume_after_crash_between_log_and_checkpoint_leaves_no_duplicate_row(t
     csv_path.write_text('\n'.join(lines + [lines[-1].replace(lines[-1].split(',')[0], '3', 1)]) + '\n')  # a row
     train(SMALL, tmp_path / 'cut', resume=True, tensorboard=False, **kw)  # of update 3 whose checkpoint was lost
     assert_same_run(tmp_path / 'full', tmp_path / 'cut')
+
+
+class FailingEnv(PointGoalEnv):
+    """Raises on a large action: the trainer must report the worker's error, not hang or crash obscurely."""
+
+    def step(self, action):
+        if float(np.asarray(action).reshape(-1)[0]) > 0.99:
+            raise ValueError('action too large for this test environment')
+        return super().step(action)
+
+
+@pytest.mark.parametrize('num_envs', [1, 2])
+def test_environment_errors_surface_with_their_message(num_envs):
+    from coto_learner.envs import EnvRunner
+    runner = EnvRunner(FailingEnv, {}, num_envs, lambda k: k)
+    try:
+        runner.start()
+        runner.step(np.zeros((num_envs, 1)))
+        with pytest.raises((RuntimeError, ValueError), match='action too large'):
+            runner.step(np.ones((num_envs, 1)))
+    finally:
+        runner.close()
