@@ -114,50 +114,66 @@ class NaiveRebuildEveryStep:
             return action, float(debug.value(cost)), False, int(opti.stats()['iter_count'])
 
 
-def replay(name: str, recording: Recording, config: PlannerConfig, reference: tuple | None = None):
+def replay(name: str, recording: Recording, config: PlannerConfig, reference: tuple | None = None,
+           passes: int = 1):
     """Solve every recorded step in order with one approach; returns its figures and (actions, costs).
 
     Wall and CPU time are taken around the whole per-step call (the optimizer's ``solve`` with its Python
-    work, or build + solve for ``naive``): what a controller waits for each step.
+    work, or build + solve for ``naive``): what a controller waits for each step. With ``passes > 1`` the
+    sequence is replayed again with a fresh optimizer (solves are deterministic: same iterations, same
+    plans) and the per-step minimum wall time over the passes is reported too: on a shared machine it
+    filters out the time this process spent descheduled.
     """
     steps = len(recording.states)
-    wall = np.zeros(steps)
-    cpu = np.zeros(steps)
+    wall = np.zeros((passes, steps))
+    cpu = np.zeros((passes, steps))
     iterations = np.zeros(steps, dtype=int)
     success = np.zeros(steps, dtype=bool)
     actions = np.zeros((steps, 2))
     costs = np.zeros(steps)
     solver_call = np.full(steps, np.nan)
-    if name == 'naive':
-        naive = NaiveRebuildEveryStep(config)
-        for t in range(steps):
-            start_wall, start_cpu = time.perf_counter(), time.process_time()
-            actions[t], costs[t], success[t], iterations[t] = naive.solve(recording.states[t], recording.goals[t])
-            wall[t], cpu[t] = time.perf_counter() - start_wall, time.process_time() - start_cpu
-    else:
+    for run in range(passes):
+        if name == 'naive':
+            naive = NaiveRebuildEveryStep(config)
+            for t in range(steps):
+                start_wall, start_cpu = time.perf_counter(), time.process_time()
+                actions[t], costs[t], success[t], iterations[t] = naive.solve(recording.states[t],
+                                                                              recording.goals[t])
+                wall[run, t], cpu[run, t] = time.perf_counter() - start_wall, time.process_time() - start_cpu
+            continue
         solver, mode = name.split('_')[0], name.split('_')[-1]
         optimizer = TrajectoryOptimizer(config.replace(solver=solver, warm_start=(mode == 'warm'),
                                                        time_budget_s=BENCH_BUDGET_S))
         for t in range(steps):
             start_wall, start_cpu = time.perf_counter(), time.process_time()
             plan = optimizer.solve(recording.states[t], recording.goals[t], cold_start=bool(recording.cold[t]))
-            wall[t], cpu[t] = time.perf_counter() - start_wall, time.process_time() - start_cpu
-            solver_call[t] = plan.solve_time_s
-            iterations[t], success[t], costs[t] = plan.iterations, plan.success, plan.cost
-            actions[t] = [plan.controls[0, 0], plan.states[1, 3]]
+            wall[run, t], cpu[run, t] = time.perf_counter() - start_wall, time.process_time() - start_cpu
+            if run == 0:
+                solver_call[t] = plan.solve_time_s
+                iterations[t], success[t], costs[t] = plan.iterations, plan.success, plan.cost
+                actions[t] = [plan.controls[0, 0], plan.states[1, 3]]
+            elif plan.iterations != iterations[t] or plan.cost != costs[t]:
+                raise RuntimeError(f'{name}: pass {run} differs from pass 0 at step {t} (not deterministic)')
+    first, best = wall[0], wall.min(axis=0)
     figures = {
         'solves': steps,
-        'median_ms': 1e3 * float(np.median(wall)),
-        'p90_ms': 1e3 * float(np.percentile(wall, 90)),
-        'p99_ms': 1e3 * float(np.percentile(wall, 99)),
-        'max_ms': 1e3 * float(wall.max()),
-        'cpu_median_ms': 1e3 * float(np.median(cpu)),
+        'median_ms': 1e3 * float(np.median(first)),
+        'p90_ms': 1e3 * float(np.percentile(first, 90)),
+        'p99_ms': 1e3 * float(np.percentile(first, 99)),
+        'max_ms': 1e3 * float(first.max()),
+        'cpu_median_ms': 1e3 * float(np.median(cpu[0])),
+        'cpu_p99_ms': 1e3 * float(np.percentile(cpu[0], 99)),
         'solver_call_median_ms': 1e3 * float(np.median(solver_call)) if name != 'naive' else math.nan,
         'iterations_median': float(np.median(iterations)),
         'iterations_max': int(iterations.max()),
         'success_rate': float(success.mean()),
-        'over_budget': int(np.sum(wall > config.time_budget_s)),
+        'over_budget': int(np.sum(first > config.time_budget_s)),
+        'passes': passes,
     }
+    if passes > 1:
+        figures.update({'min_of_passes_median_ms': 1e3 * float(np.median(best)),
+                        'min_of_passes_p99_ms': 1e3 * float(np.percentile(best, 99)),
+                        'min_of_passes_max_ms': 1e3 * float(best.max())})
     if reference is not None:
         reference_actions, reference_costs = reference
         same_action = np.abs(actions - reference_actions).max(axis=1) < 1e-2
@@ -174,6 +190,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--episodes', type=int, default=3, help='CarFlagRun episodes to record (200 steps each)')
     parser.add_argument('--horizon', type=int, default=20, help='N (default 20)')
     parser.add_argument('--skip-naive', action='store_true', help='leave out the slow rebuild-every-step row')
+    parser.add_argument('--passes', type=int, default=3,
+                        help='replays of the sequence per built-once approach (default 3; naive: 1)')
     args = parser.parse_args(argv)
     config = PlannerConfig(horizon_steps=args.horizon)
 
@@ -184,45 +202,50 @@ def main(argv: list[str] | None = None) -> int:
           f'(episode starts and new flags); load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs',
           flush=True)
 
-    ipopt, ipopt_solutions = replay('ipopt_once_warm', recording, config)
+    passes = max(args.passes, 1)
+    ipopt, ipopt_solutions = replay('ipopt_once_warm', recording, config, passes=passes)
     rows = {'ipopt_once_warm': ipopt}
-    rows['fatrop_once_warm'], _ = replay('fatrop_once_warm', recording, config, reference=ipopt_solutions)
-    rows['fatrop_once_cold'], _ = replay('fatrop_once_cold', recording, config, reference=ipopt_solutions)
+    rows['fatrop_once_warm'], _ = replay('fatrop_once_warm', recording, config, reference=ipopt_solutions,
+                                         passes=passes)
+    rows['fatrop_once_cold'], _ = replay('fatrop_once_cold', recording, config, reference=ipopt_solutions,
+                                         passes=passes)
     if not args.skip_naive:
         rows['naive'], _ = replay('naive', recording, config, reference=ipopt_solutions)
     order = [name for name in ('naive', 'ipopt_once_warm', 'fatrop_once_warm', 'fatrop_once_cold') if name in rows]
 
     print()
-    print(f'{"approach":18s} {"median":>8s} {"p90":>8s} {"p99":>8s} {"max":>8s} {"cpu med":>8s} '
-          f'{"iter med":>8s} {"iter max":>8s} {"success":>8s} {">budget":>7s} {"same a":>7s} {"cost<=":>7s}')
+    print(f'{"approach":18s} {"median":>8s} {"p90":>8s} {"p99":>8s} {"max":>8s} {"cpu med":>8s} {"cpu p99":>8s} '
+          f'{"min p99":>8s} {"iter med":>8s} {"iter max":>8s} {"success":>8s} {">budget":>7s} {"same a":>7s} '
+          f'{"cost<=":>7s}')
     for name in order:
         r = rows[name]
 
         def share(key):
             return '-' if key not in r else f'{100 * r[key]:5.1f}%'
 
+        min_p99 = f'{r["min_of_passes_p99_ms"]:6.2f}ms' if 'min_of_passes_p99_ms' in r else '-'
         print(f'{name:18s} {r["median_ms"]:6.2f}ms {r["p90_ms"]:6.2f}ms {r["p99_ms"]:6.2f}ms {r["max_ms"]:6.2f}ms '
-              f'{r["cpu_median_ms"]:6.2f}ms {r["iterations_median"]:8.0f} {r["iterations_max"]:8d} '
+              f'{r["cpu_median_ms"]:6.2f}ms {r["cpu_p99_ms"]:6.2f}ms {min_p99:>8s} '
+              f'{r["iterations_median"]:8.0f} {r["iterations_max"]:8d} '
               f'{100 * r["success_rate"]:7.2f}% {r["over_budget"]:7d} {share("same_action_as_ipopt_share"):>7s} '
               f'{share("cost_not_worse_than_ipopt_share"):>7s}')
-    print('(times per control step; "same a": action within 0.01 of IPOPT\'s; "cost<=": cost no worse than '
-          'IPOPT\'s on that state)')
+    print('(wall times per control step, first pass; "min p99": p99 of the per-step minimum over the passes; '
+          '"same a": action within 0.01 of IPOPT\'s; "cost<=": cost no worse than IPOPT\'s on that state)')
     fastest = min((name for name in order if rows[name]['success_rate'] == 1.0),
                   key=lambda name: rows[name]['median_ms'], default=None)
     print()
     if 'naive' in rows:
         print(f'speed-up of the median vs naive: ipopt_once_warm x{rows["naive"]["median_ms"] / ipopt["median_ms"]:.1f}, '
               f'fatrop_once_warm x{rows["naive"]["median_ms"] / rows["fatrop_once_warm"]["median_ms"]:.1f}')
-    targets = {'median_ms': 1.0, 'p99_ms': 5.0, 'success_rate': 1.0}
     best = rows['fatrop_once_warm']
-    met = best['median_ms'] <= targets['median_ms'] and best['p99_ms'] <= targets['p99_ms'] \
-        and best['success_rate'] >= targets['success_rate']
-    print(f'targets (N=20, closed loop: median <= 1 ms, p99 <= 5 ms, 100% success) for fatrop_once_warm: '
-          f'{"met" if met else "NOT met"}; production time budget {config.time_budget_s * 1e3:.0f} ms '
-          f'(">budget" column)')
+    met = best['median_ms'] <= 1.0 and best['p99_ms'] <= 5.0 and best['success_rate'] >= 1.0
+    load = os.getloadavg()[0]
+    print(f'targets (N=20, closed loop: median <= 1 ms, p99 <= 5 ms, 100% success) for fatrop_once_warm, '
+          f'first pass: {"met" if met else "NOT met"} (load average {load:.2f} on {os.cpu_count()} CPUs); '
+          f'production time budget {config.time_budget_s * 1e3:.0f} ms (">budget" column)')
     summary = {'benchmark': 'planner', 'horizon_steps': config.horizon_steps, 'step_s': config.step_s,
                'states': int(len(recording.states)), 'cold_starts': int(recording.cold.sum()),
-               'episodes': args.episodes, 'load_average_1min': round(os.getloadavg()[0], 2),
+               'episodes': args.episodes, 'passes': passes, 'load_average_1min': round(load, 2),
                'fastest_correct': fastest, 'targets_met_by_fatrop_once_warm': bool(met),
                'results': {name: {k: (round(v, 4) if isinstance(v, float) and math.isfinite(v) else v)
                                   for k, v in rows[name].items()} for name in order}}

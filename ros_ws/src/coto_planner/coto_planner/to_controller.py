@@ -1,37 +1,41 @@
 """From a plan to CarFlagRun's action, and the TO-only controller (the paper's "Trajectory Optimization" row).
 
-Plan -> command mapping (:func:`plan_to_action`), chosen by measuring planned against executed paths on
-CarFlagRun (30 evaluation seeds, 6000 steps per variant, same seeds for all; ``python -m
-coto_planner.tracking`` reproduces the figures):
+Plan -> command mapping (:func:`plan_to_action`), chosen by measuring planned against executed paths:
 
 * velocity: the plan's stage-0 input ``v_0``. The env turns it into a wheel-speed target that the drive
-  motor reaches at its torque limit (0 -> 3 m/s takes ~0.6 s); the plan mostly asks for +-3 m/s, so a
-  lookahead stage (``v_1``) changes nothing when saturated and brakes late otherwise (measured worse:
-  12.9 vs 13.2 return, horizon error 23.8 vs 21.3 cm over 10 seeds).
+  motor reaches at its torque limit (0 -> 3 m/s takes ~0.6 s, ~5 m/s^2); the plan mostly asks for
+  +-3 m/s, so commanding a later stage (``velocity_command_stage=1``) changes nothing measurable.
 * steering: the hinge follows its position target as a first-order lag with time constant
   ``tau = 0.028 s`` (measured: a 0.7 rad step reaches 0.582 rad after one 0.05 s control step and
-  0.680 after two, ratio e^(-0.05/tau) = 0.169 both times). The backward-Euler model applies the stage's
-  end angle ``delta_1`` over the whole step, so the command is chosen to make the *mean* angle over the
-  step equal ``delta_1``: ``delta_cmd = (delta_1 - kappa*delta_0) / (1 - kappa)`` with
-  ``kappa = (tau/h)(1 - e^(-h/tau))`` = 0.467, clipped to the steering bound.
+  0.680 after two, a residual ratio of e^(-0.05/tau) = 0.169 both times). Backward Euler applies the
+  stage's end angle ``delta_1`` over the whole step, so the default command makes the hinge's *mean*
+  angle over the step equal ``delta_1``: ``delta_cmd = (delta_1 - kappa*delta_0) / (1 - kappa)``,
+  ``kappa = (tau/h)(1 - e^(-h/tau)) = 0.467``, clipped to the steering bound.
 
-Measured on CarFlagRun, 30 evaluation seeds (return = metres of progress per 10 s episode):
+Planned vs executed path: each plan says where the car will be 1..N steps ahead; the tracker compares
+that with where it went. Measured with ``python -m coto_planner.tracking --episodes 50 --variants ...``
+(same 50 evaluation seeds for every row; return = metres of progress per 10 s episode, paper: 12.1)::
 
-==============================  ===========  ====================  ========================
-steering command                return       one-step path error   mean error over horizon
-==============================  ===========  ====================  ========================
-``delta_1`` as is               13.05        2.0 cm                21.9 cm
-end-of-step lag compensation    13.14        2.0 cm                21.5 cm
-mean-over-step compensation     13.21        2.0 cm                21.3 cm
-==============================  ===========  ====================  ========================
+    variant                                return          flags  1 step  horizon mean  at 1 s
+    steering_command=planned               12.91 +- 2.17   2.42   2.1 cm  22.7 cm       57.1 cm
+    steering_command=end_lag_compensated   12.98 +- 2.16   2.44   2.1 cm  22.4 cm       56.4 cm
+    steering_command=mean_lag_compensated  13.08 +- 2.12   2.44   2.1 cm  22.2 cm       56.1 cm  (default)
+    velocity_command_stage=1               13.09 +- 2.13   2.42   2.0 cm  22.1 cm       56.0 cm
+    cold_start_on_new_goal=false           13.09 +- 2.11   2.44   2.1 cm  22.2 cm       56.1 cm
+    warm_start=false                       13.05 +- 2.15   2.40   2.1 cm  22.4 cm       56.5 cm
+    escape_attempts=0                      13.04 +- 2.17   2.42   2.0 cm  22.1 cm       56.0 cm
+    stage_distance_weight=1 (not paper)    18.72 +- 2.84   3.72   5.9 cm  41.6 cm       65.3 cm
 
-The one-step error (where the plan put the car one step ahead vs where it went) is small; the error over
-the 1 s horizon is dominated by what no mapping can fix - the model's speed changes instantly while the
-car accelerates at ~5 m/s^2 - and by tyre slip in fast turns that the no-slip model excludes.
+The car lands within 2 cm of where the plan put it one step ahead; over the 1 s horizon the gap grows to
+~0.56 m, dominated by what no mapping can fix: the model changes speed instantly while the car
+accelerates at ~5 m/s^2, and the no-slip model excludes the tyre slip of fast turns. The mapping
+choices move the return by <1.5 % (mean-lag compensation is best on path error and return); the cost
+function matters far more (last row). ``coto evaluate --mode to --trials 100`` with the defaults:
+13.21 +- 2.21 per episode, 2.38 flags, one-step path error 2.0 cm, 21.9 cm over the horizon.
 
-Warm start across goals: when the flag moves, the shifted plan aims at the old flag; starting cold with
-the cold options is cheaper in the tail (measured p99 1.5 ms vs ~5 ms, max 4.2 vs 13-28 ms) with the same
-return, so :class:`TOController` starts cold on a new goal by default (``cold_start_on_new_goal``).
+Warm start across goals: when the flag moves, the shifted plan aims at the old flag; a cold start is as
+good for the return and shortens the solve-time tail (measured on 30 seeds: p99 1.5 ms vs ~5 ms), so
+:class:`TOController` starts cold on a new goal by default (``cold_start_on_new_goal``).
 """
 
 from __future__ import annotations

@@ -36,8 +36,8 @@ action: the previous plan shifted by one step is returned, flagged ``degraded``.
 solution is not used for the action; a converged-but-late one still seeds the next warm start.
 
 The cost is the paper's. ``stage_distance_weight > 0`` adds a running cost on the squared distance
-(not in the paper, off by default); measured on 30 CarFlagRun evaluation episodes it raises the TO-only
-return from 13.2 to 19.0 (weight 1) because the terminal-only cost plans a reachable goal for the end of
+(not in the paper, off by default); measured on 50 CarFlagRun evaluation episodes it raises the TO-only
+return from 13.1 to 18.7 (weight 1), because the terminal-only cost plans a reachable goal for the end of
 the horizon, so the car approaches every flag at a speed that decays with the remaining distance.
 """
 
@@ -65,17 +65,17 @@ class PlanResult:
     """What one call of :meth:`TrajectoryOptimizer.solve` returns. SI units throughout."""
 
     action: np.ndarray
-    """[v, delta] for this control step: rear-axle speed of stage 0 [m/s] and the planned steering
-    angle at the end of stage 0 [rad] (CarFlagRun's action layout; see ``to_controller`` for how the
-    TO controller maps a plan to the simulated car)."""
+    """[v, delta] for this control step as planned: rear-axle speed of stage 0 [m/s] and the steering
+    angle at the end of stage 0 [rad], in CarFlagRun's action layout. The TO controller and the plan
+    service command ``to_controller.plan_to_action(plan, ...)``, which also compensates the steering lag."""
     states: np.ndarray
     """Planned states, shape (N+1, 4): rows q_0..q_N = [x, y, theta, delta]; q_0 is the measured state."""
     controls: np.ndarray
     """Planned inputs, shape (N, 2): rows u_0..u_{N-1} = [v, omega]."""
     cost: float
-    """Objective value of the plan (terminal cost + regulariser)."""
+    """Objective value of the plan (terminal cost + input regulariser [+ optional running cost])."""
     solve_time_s: float
-    """Wall time of the solver call [s] (excludes building; includes CasADi's argument handling)."""
+    """Wall time of this step's solver call(s) [s], every attempt included (the NLP is never rebuilt)."""
     success: bool
     """The solver converged this time (and within the time budget)."""
     degraded: bool
@@ -105,8 +105,8 @@ class _Attempt:
 
     ok: bool
     primal: np.ndarray
-    constraint_duals: np.ndarray
-    bound_duals: np.ndarray
+    constraint_duals: np.ndarray | None  # None when the solver does not take initial multipliers
+    bound_duals: np.ndarray | None
     cost: float
     solve_time_s: float
     iterations: int
@@ -114,7 +114,10 @@ class _Attempt:
 
 
 def _as_finite_vector(value: Sequence[float], sizes: tuple[int, ...], name: str) -> np.ndarray:
-    array = np.asarray(value, dtype=float).reshape(-1)
+    try:
+        array = np.array(value, dtype=float).reshape(-1)
+    except (TypeError, ValueError) as error:
+        raise ValueError(f'{name} must be numbers, got {value!r}') from error
     if array.size not in sizes:
         raise ValueError(f'{name} must have {" or ".join(map(str, sizes))} elements, got {array.size}')
     if not np.all(np.isfinite(array)):
@@ -130,11 +133,12 @@ def _state_vector(state: Any) -> np.ndarray:
 
 
 class TrajectoryOptimizer:
-    """Kinematic-bicycle trajectory optimizer, built once, solved every control step.
+    """Kinematic-bicycle trajectory optimizer, built once, solved every control step::
 
-    >>> optimizer = TrajectoryOptimizer(PlannerConfig())
-    >>> plan = optimizer.solve([0, 0, 0, 0], [2.0, 1.0])
-    >>> plan.action      # [v, delta] for this control step
+        optimizer = TrajectoryOptimizer(PlannerConfig())      # builds the NLP and its solvers (~40 ms)
+        plan = optimizer.solve([x, y, yaw, steering], [gx, gy])  # ~0.6 ms warm with fatrop
+        plan.action, plan.states, plan.time_to_goal_s
+        optimizer.reset()                                     # next solve starts cold
     """
 
     def __init__(self, config: PlannerConfig | None = None) -> None:
@@ -144,6 +148,8 @@ class TrajectoryOptimizer:
         self._nlp = self._build_nlp()
         self._cold_solver = self._make_solver(warm=False)
         self._warm_solver = self._make_solver(warm=True) if self.config.warm_start else None
+        # fatrop ignores initial multipliers (see the module doc), so only IPOPT gets them shifted.
+        self._warm_starts_duals = self.config.solver == 'ipopt'
         self._lbw, self._ubw = self._variable_bounds()
         self._lbg = np.zeros(self._constraint_count)
         self._ubg = np.zeros(self._constraint_count)
@@ -285,8 +291,10 @@ class TrajectoryOptimizer:
             offset = 2.0 * math.pi * round((q0[THETA] - initial_guess[theta_columns[0]]) / (2.0 * math.pi))
             initial_guess[theta_columns] += offset
             initial_guess[self._state_index[0]] = q0
-            best = self._attempt(self._warm_solver, parameters, {
-                'x0': initial_guess, 'lam_g0': self._warm_constraint_duals, 'lam_x0': self._warm_bound_duals})
+            guess = {'x0': initial_guess}
+            if self._warm_starts_duals:
+                guess.update(lam_g0=self._warm_constraint_duals, lam_x0=self._warm_bound_duals)
+            best = self._attempt(self._warm_solver, parameters, guess)
         else:
             # Cold: standing still at the measured state. Measured on recorded CarFlagRun states, this
             # converges in fewer iterations (median 6 vs 17) to plans no worse on average than starting
@@ -338,8 +346,10 @@ class TrajectoryOptimizer:
         primal = np.asarray(solution['x']).reshape(-1)
         cost = float(solution['f'])
         ok = bool(stats.get('success', False)) and bool(np.all(np.isfinite(primal))) and math.isfinite(cost)
-        return _Attempt(ok=ok, primal=primal, constraint_duals=np.asarray(solution['lam_g']).reshape(-1),
-                        bound_duals=np.asarray(solution['lam_x']).reshape(-1), cost=cost, solve_time_s=elapsed,
+        duals = self._warm_starts_duals
+        return _Attempt(ok=ok, primal=primal, cost=cost, solve_time_s=elapsed,
+                        constraint_duals=np.asarray(solution['lam_g']).reshape(-1) if duals else None,
+                        bound_duals=np.asarray(solution['lam_x']).reshape(-1) if duals else None,
                         iterations=int(stats.get('iter_count', -1)), status=str(stats.get('return_status', 'unknown')))
 
     def _standstill_guess(self, q0: np.ndarray) -> np.ndarray:
@@ -428,9 +438,11 @@ class TrajectoryOptimizer:
             last_state, last_control, c.step_s, c.wheelbase_m, c.rear_axle_to_com_m)
         return shifted
 
-    def _store_warm_start(self, primal: np.ndarray, constraint_duals: np.ndarray,
-                          bound_duals: np.ndarray) -> None:
+    def _store_warm_start(self, primal: np.ndarray, constraint_duals: np.ndarray | None,
+                          bound_duals: np.ndarray | None) -> None:
         self._warm_primal = self._shift_primal(primal)
+        if constraint_duals is None or bound_duals is None:
+            return
         shifted_duals = self._shift_stages(constraint_duals, self._dynamics_rows)
         # The pin's multiplier equals the costate of q_0, i.e. the old dynamics_0 multiplier after shift.
         shifted_duals[self._pin_rows] = constraint_duals[self._dynamics_rows[0]]
@@ -441,6 +453,7 @@ class TrajectoryOptimizer:
     def _shift_warm_start_in_place(self) -> None:
         if self._warm_primal is not None:
             self._warm_primal = self._shift_primal(self._warm_primal)
+        if self._warm_constraint_duals is not None and self._warm_bound_duals is not None:
             self._warm_constraint_duals = self._shift_stages(self._warm_constraint_duals, self._dynamics_rows)
             bounds = self._shift_stages(self._warm_bound_duals, self._state_index)
             self._warm_bound_duals = self._shift_stages(bounds, self._control_index)

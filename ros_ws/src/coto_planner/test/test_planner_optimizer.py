@@ -184,8 +184,9 @@ def _trap_in_standstill(optimizer, state):
     optimizer.solve(state, [5.0, 0.0])
     optimizer._warm_primal[:] = 0.0
     optimizer._warm_primal[optimizer._state_index] = state
-    optimizer._warm_constraint_duals[:] = 0.0
-    optimizer._warm_bound_duals[:] = 0.0
+    if optimizer._warm_constraint_duals is not None:  # only IPOPT is given multipliers
+        optimizer._warm_constraint_duals[:] = 0.0
+        optimizer._warm_bound_duals[:] = 0.0
 
 
 @pytest.mark.parametrize('solver', SOLVERS)
