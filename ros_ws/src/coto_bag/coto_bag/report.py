@@ -433,7 +433,8 @@ def _plot_choices(groups: Sequence[_Group], path: Path, window: int = 20) -> Non
                         label=f'PPO share (last {width} steps)')
         share_axis.set_ylim(-0.05, 1.05)
         share_axis.set_ylabel('PPO share')
-        axis.legend(loc='upper left', fontsize='small')
+        if axis.get_legend_handles_labels()[0]:   # none when every step's source is 'unknown'
+            axis.legend(loc='upper left', fontsize='small')
         share_axis.legend(loc='upper right', fontsize='small')
     figure.savefig(path, dpi=110)
 
