@@ -235,8 +235,9 @@ def main(argv: list[str] | None = None) -> int:
                   key=lambda name: rows[name]['median_ms'], default=None)
     print()
     if 'naive' in rows:
-        print(f'speed-up of the median vs naive: ipopt_once_warm x{rows["naive"]["median_ms"] / ipopt["median_ms"]:.1f}, '
-              f'fatrop_once_warm x{rows["naive"]["median_ms"] / rows["fatrop_once_warm"]["median_ms"]:.1f}')
+        naive_median = rows['naive']['median_ms']
+        print(f'speed-up of the median vs naive: ipopt_once_warm x{naive_median / ipopt["median_ms"]:.1f}, '
+              f'fatrop_once_warm x{naive_median / rows["fatrop_once_warm"]["median_ms"]:.1f}')
     best = rows['fatrop_once_warm']
     met = best['median_ms'] <= 1.0 and best['p99_ms'] <= 5.0 and best['success_rate'] >= 1.0
     load = os.getloadavg()[0]

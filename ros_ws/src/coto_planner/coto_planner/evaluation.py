@@ -16,7 +16,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 from pathlib import Path
-from typing import Any, Mapping, Optional, Union
+from typing import Any, Mapping, Union
 
 from coto_planner.config import PlannerConfig, option_specs
 from coto_planner.to_controller import TOController
@@ -90,24 +90,3 @@ def make_to_controller(args_or_config: Union[PlannerConfig, argparse.Namespace, 
     config = args_or_config if isinstance(args_or_config, PlannerConfig) else planner_config_from_args(args_or_config)
     return TOController(config)
 
-
-def planner_summary(results: list, config: Optional[PlannerConfig] = None) -> dict[str, Any]:
-    """Planner figures pooled over episodes run with a :class:`TOController` (for a JSON summary)."""
-    import numpy as np
-
-    def pooled(key: str) -> float:
-        values = [r.info[key] for r in results if key in r.info]
-        return float(np.mean(values)) if values else float('nan')
-
-    summary = {
-        'to_solve_time_mean_s': pooled('to_solve_time_s'),
-        'to_solve_time_max_s': float(max((r.info.get('to_solve_time_max_s', 0.0) for r in results), default=0.0)),
-        'to_success_share': pooled('to_success'),
-        'to_degraded_share': pooled('to_degraded'),
-        'path_error_1step_m': pooled('path_error_1step_m'),
-        'path_error_horizon_mean_m': pooled('path_error_horizon_mean_m'),
-    }
-    if config is not None:
-        summary['planner'] = {'solver': config.solver, 'horizon_steps': config.horizon_steps,
-                              'step_s': config.step_s, 'steering_command': config.steering_command}
-    return summary

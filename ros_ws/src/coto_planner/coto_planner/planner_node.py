@@ -1,6 +1,7 @@
 """ROS 2 node ``planner``: serves ``plan`` (coto_interfaces/srv/Plan) and publishes ``planned_path``.
 
-    ros2 run coto_planner planner --ros-args --params-file $(ros2 pkg prefix coto_planner)/share/coto_planner/config/planner.yaml
+    ros2 run coto_planner planner --ros-args \
+        --params-file $(ros2 pkg prefix coto_planner)/share/coto_planner/config/planner.yaml
 
 * service ``plan``: car state + goal (+ cold_start) -> the command for this control step (source TO, the
   same plan -> command mapping as the in-process TO controller), the planned path (nav_msgs/Path in
