@@ -281,7 +281,8 @@ def test_replay_republishes_the_recorded_counts(recording):
 def test_sigterm_finalises_and_topics_appearing_later_are_recorded(tmp_path):
     graph = Publishers('bag_test_late_publisher')
     graph.add(String, '/bag_test/early', 20)
-    recorder = start_recorder(tmp_path / 'late.mcap', 'flush_interval:=0.2')
+    # A misspelt parameter (rclpy ignores undeclared overrides) must at least be reported.
+    recorder = start_recorder(tmp_path / 'late.mcap', 'flush_interval:=0.2', 'output_dir:=/nowhere')
     try:
         graph.wait_for_subscribers()
         graph.publishers['/bag_test/early'].publish(String(data='early'))
@@ -298,6 +299,7 @@ def test_sigterm_finalises_and_topics_appearing_later_are_recorded(tmp_path):
             recorder.communicate()
         graph.close()
     assert recorder.returncode == 0, output
+    assert "ignoring unknown parameters ['output_dir']" in output
     reader = Rosbag2McapReader(tmp_path / 'late.mcap')
     assert reader.finalized
     assert reader.message_counts() == {'/bag_test/early': 1, '/bag_test/late_odom': 5}

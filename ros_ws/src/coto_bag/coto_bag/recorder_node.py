@@ -105,6 +105,13 @@ class RecorderNode(Node):
         for spec in fields(RecorderConfig):
             default = spec.default
             values[spec.name] = self.declare_parameter(spec.name, default, _descriptor(spec.name, default)).value
+        # rclpy silently ignores overrides of undeclared parameters: a misspelt `-p output_dir:=...` would
+        # record to the default place. Say so (a warning, as shared params files legitimately carry more).
+        # rclpy keeps the overrides in Node._parameter_overrides (Foxy to Jazzy); no public accessor exists.
+        known = set(values) | {'use_sim_time', 'start_type_description_service'}
+        unknown = sorted(set(getattr(self, '_parameter_overrides', {})) - known)
+        if unknown:
+            self.get_logger().warning(f'ignoring unknown parameters {unknown}; the recorder has {sorted(values)}')
         return RecorderConfig(**values)   # raises ValueError on a bad value, with what was wrong
 
     def discover_topics(self) -> None:

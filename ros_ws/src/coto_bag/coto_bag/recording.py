@@ -113,8 +113,11 @@ class RecordingSession:
         self.config = config
         self.select = TopicSelector(config.include_regex, config.exclude_regex, config.include_hidden_topics)
         self._definitions = definitions or MessageDefinitionSource(warn=warn)
+        paths = resolve_output(config.output)
+        if paths.bag_dir is None and paths.mcap_path.exists():
+            warn(f'overwriting the existing log {paths.mcap_path}')
         self._writer = Rosbag2McapWriter(
-            resolve_output(config.output),
+            paths,
             McapStorageOptions(chunk_size=config.chunk_size, compression=config.compression))
         self._lost: Dict[str, int] = {}
         self._summary: Optional[RecordingSummary] = None
