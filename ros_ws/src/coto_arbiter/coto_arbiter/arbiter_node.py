@@ -4,23 +4,37 @@ Per control step it asks the planner (`plan`) and the learner (`act`) concurrent
 one `simulate` request to the sim, and executes the better one (ties to the TO) — through the sim's `step`
 service in lock-step mode, or by publishing `cmd` in real-time mode. Every step it publishes the executed
 command (`cmd`), a decision record (`decision`) and, where a reward is known, the transition for the learner
-(`transition`); once per episode an `episode_summary`.
+(`transition`); in lock-step mode an `episode_summary` after every complete episode.
 
 The choice itself is `coto_arbiter.arbitration.decide`, the same function the in-process trainer uses. This
-node only moves messages and enforces deadlines:
+node only moves messages and enforces deadlines (each measured from its own request):
 
 * planner late or failed -> the previous plan's next command (shifted by one step), flagged degraded;
+  with no previous plan left, no TO candidate (CoTO then executes the policy's and says so);
 * learner absent or late -> TO only;
-* simulation unavailable -> TO (the bounded side);
-* sim absent (no observation / step service) -> no command; the record says so.
+* simulation late, failed or stale (real time: answered from another step) -> TO (the bounded side);
+* sim absent -> no command, and a decision record (winner UNKNOWN) says so. Real time: no complete
+  observation for three control periods. Lock-step: a reset or step without an answer; the episode in
+  progress is abandoned (the sim's state is unknown) and restarted with the same seed once the sim is back.
 
-Calls run on a worker thread that waits on futures the executor completes, so a slow peer never blocks the
-executor, and shutdown (Ctrl-C, SIGTERM) stays prompt.
+Lock-step: an episode starts with `reset(first_seed + i)`; each step's response already carries the next
+observation, state and goal, so the next step's plan and act requests leave before this step's records are
+published (the planner solves while the arbiter publishes). The shadow simulation lists the previous step's
+winner last: the sim's world then already holds that candidate's end state and commits it without simulating
+it again when it wins again (winners come in runs), the same ordering as the in-process `CoTOController`.
+
+Real time: a decision starts when the sim's `observation`, `car_state` and `goal` of one control step (equal
+header stamps) have all arrived; an older step never waits for a newer one's messages.
+
+Threads: the decision loop runs on a worker thread that sends requests with `call_async` and blocks on a
+`threading.Event` set by each future's done callback; the executor (the C++ `EventsExecutor` of
+`rclpy.experimental` when available, parameter `executor`) delivers responses and subscriptions on the main
+thread. Nothing polls. Shutdown (Ctrl-C, SIGTERM: rclpy shuts the context down) wakes every wait at once.
 """
 from __future__ import annotations
 
 import math
-import signal
+import sys
 import threading
 import time
 from dataclasses import dataclass
@@ -30,11 +44,12 @@ import numpy as np
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.callback_groups import ReentrantCallbackGroup
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, ReliabilityPolicy, HistoryPolicy
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from coto_interfaces.msg import (CarCommand, CarState, Decision, EpisodeSummary, Observation, Transition)
+from coto_interfaces.msg import CarCommand, CarState, Decision, EpisodeSummary, Observation, Transition
 from coto_interfaces.srv import Act, Plan, Reset, Simulate, Step
 from geometry_msgs.msg import Point, PointStamped
 
@@ -42,6 +57,10 @@ from coto_arbiter.arbitration import Candidate, Mode, Source, Verdict, decide, n
 
 OBSERVATION_FIELDS = ('distance_to_goal', 'heading_error', 'steering_angle', 'vx', 'vy', 'yaw_rate',
                       'steering_rate')
+EXECUTORS = ('auto', 'events', 'single')
+#: Python's default GIL switch interval (5 ms) would let the worker hold the GIL that long while a response
+#: waits to be taken: this process is latency-bound, so threads hand over after at most this long.
+GIL_SWITCH_INTERVAL_S = 0.0005
 
 
 def observation_vector(msg: Observation) -> list[float]:
@@ -49,11 +68,26 @@ def observation_vector(msg: Observation) -> list[float]:
     return [float(getattr(msg, name)) for name in OBSERVATION_FIELDS]
 
 
+def _stamp_key(msg: Any) -> tuple[int, int]:
+    return msg.header.stamp.sec, msg.header.stamp.nanosec
+
+
 @dataclass
 class CallResult:
     response: Any = None
     latency_s: float = math.nan
     problem: str = ''          # empty when a response arrived in time
+
+
+@dataclass
+class PendingCall:
+    """A request in flight: its future, when it left, and the event its done callback sets."""
+
+    client: Any
+    future: Any
+    started: float
+    event: Optional[threading.Event]
+    problem: str = ''          # why nothing was sent (service absent)
 
 
 @dataclass
@@ -72,6 +106,17 @@ class PolicyAnswer:
     version: int = 0
     latency_s: float = math.nan
     problem: str = ''
+
+
+@dataclass
+class Arbitration:
+    """One decided control step, before its command is executed."""
+
+    verdict: Verdict
+    planner: PlannerAnswer
+    policy: PolicyAnswer
+    outcomes: Optional[list]          # SimulatedOutcome of [TO, RL], None when not simulated
+    simulate_latency_s: float
 
 
 def _descriptor(description: str, floating: Optional[tuple[float, float]] = None,
@@ -103,6 +148,9 @@ class ArbiterNode(Node):
         self.startup_timeout = float(p('startup_timeout').value)
         self.control_period = float(p('control_period').value)
         self.stream_id = str(p('stream_id').value) or self.get_namespace()
+        self.executor_kind = str(p('executor').value).strip().lower()
+        if self.executor_kind not in EXECUTORS:
+            raise ValueError(f"executor must be one of {', '.join(EXECUTORS)}, got {self.executor_kind!r}")
 
         group = ReentrantCallbackGroup()
         self._plan = self.create_client(Plan, 'plan', callback_group=group)
@@ -117,12 +165,12 @@ class ArbiterNode(Node):
         self._transition_pub = self.create_publisher(Transition, 'transition', reliable)
         self._episode_pub = self.create_publisher(EpisodeSummary, 'episode_summary', reliable)
 
-        # Real-time inputs: the latest of each; an observation triggers a decision.
-        self._latest_lock = threading.Lock()
+        # Real-time inputs: the latest of each, and the latest complete control step (equal stamps).
+        self._inputs = threading.Condition()
         self._latest_state: Optional[CarState] = None
         self._latest_goal: Optional[PointStamped] = None
-        self._latest_observation: Optional[tuple[Observation, float]] = None
-        self._observation_ready = threading.Event()
+        self._latest_observation: Optional[tuple[Observation, float]] = None   # (message, arrival time)
+        self._complete: Optional[tuple[Observation, float, CarState, PointStamped]] = None
         if not self.lock_step:
             self.create_subscription(CarState, 'car_state', self._on_state, 10, callback_group=group)
             self.create_subscription(PointStamped, 'goal', self._on_goal, 10, callback_group=group)
@@ -132,9 +180,13 @@ class ArbiterNode(Node):
         self._plan_commands: list[CarCommand] = []
         self._plan_index = 0
         self._last_goal_xy: Optional[tuple[float, float]] = None
+        self._last_winner = Source.TO
 
         self._stop = threading.Event()
+        self._waits_lock = threading.Lock()
+        self._waits: set[threading.Event] = set()
         self.finished = threading.Event()
+        self.failed = False            # the loop could not run (sim never appeared) or crashed
         self.episodes_done = 0
         self._worker = threading.Thread(target=self._run, name='arbiter-worker', daemon=True)
         self.get_logger().info(
@@ -148,7 +200,7 @@ class ArbiterNode(Node):
         d('deterministic', False, _descriptor("policy candidate is the Beta distribution's mode, not a sample"))
         d('lock_step', True, _descriptor('drive the sim through its reset/step services (true) or react to its '
                                          'observations at its own rate (false, real-time)'))
-        d('episodes', 0, _descriptor('lock-step: episodes to run before the node exits (0: run forever)',
+        d('episodes', 0, _descriptor('lock-step: complete episodes to run before the node exits (0: run forever)',
                                      integer=(0, 1_000_000_000)))
         d('first_seed', 0, _descriptor('lock-step: seed of the first episode, episode i uses first_seed + i '
                                        '(-1: unseeded)', integer=(-1, 2**62)))
@@ -158,94 +210,125 @@ class ArbiterNode(Node):
                                                floating=(0.0005, 10.0)))
         d('simulate_timeout', 0.03, _descriptor('deadline for the shadow simulation [s]; later -> TO',
                                                 floating=(0.0005, 10.0)))
-        d('step_timeout', 1.0, _descriptor('lock-step: deadline for a step or reset answer [s]',
-                                           floating=(0.001, 60.0)))
-        d('startup_timeout', 30.0, _descriptor('how long to wait for the sim (and, per mode, planner and '
-                                               'learner) at start [s]', floating=(0.0, 3600.0)))
+        d('step_timeout', 1.0, _descriptor('lock-step: deadline for a step or reset answer [s]; later -> sim '
+                                           'absent', floating=(0.001, 60.0)))
+        d('startup_timeout', 30.0, _descriptor('lock-step: how long to wait for the sim at start (and for planner '
+                                               'and learner, per mode, which may also join later) [s]',
+                                               floating=(0.0, 3600.0)))
         d('control_period', 0.05, _descriptor('real-time: the sim\'s control period [s]; three periods without '
                                               'an observation count as "sim absent"', floating=(0.001, 10.0)))
         d('stream_id', '', _descriptor('name of this arbiter\'s transition stream (default: its namespace)'))
+        d('executor', 'auto', _descriptor("executor of the node: 'events' (rclpy.experimental.EventsExecutor, "
+                                          "lowest latency), 'single' (SingleThreadedExecutor) or 'auto' (events "
+                                          "when this rclpy has it)", read_only=True))
 
     # ------------------------------------------------------------------ life cycle
     def start(self) -> None:
         self._worker.start()
 
     def stop(self) -> None:
+        """Ask the loop to stop, wake every wait, and join it."""
         self._stop.set()
-        self._observation_ready.set()
+        with self._waits_lock:
+            for event in self._waits:
+                event.set()
+        with self._inputs:
+            self._inputs.notify_all()
         if self._worker.is_alive():
             self._worker.join(timeout=5.0)
 
     def _run(self) -> None:
         try:
-            if not self._wait_for_peers():
-                return
             if self.lock_step:
-                self._run_lock_step()
+                if self._wait_for_peers():
+                    self._run_lock_step()
+                elif not self._stop.is_set():
+                    self.failed = True
             else:
                 self._run_real_time()
         except Exception as error:  # noqa: BLE001 - a crash of the loop must be reported, not silent
             if not self._stop.is_set() and self.context.ok():
+                self.failed = True
                 self.get_logger().fatal(f'arbiter loop failed: {error!r}')
                 raise
         finally:
             self.finished.set()
 
+    def _sleep(self, seconds: float) -> bool:
+        """Wait ``seconds`` unless stopped first; True when stopped."""
+        return self._stop.wait(seconds)
+
     def _wait_for_peers(self) -> bool:
-        """Wait (bounded) for the sim; planner and learner are optional at run time (degraded paths)."""
-        required = [self._simulate] + ([self._step, self._reset] if self.lock_step else [])
+        """Lock-step start: wait (bounded) for the sim, then give planner and learner the same deadline."""
+        required = [self._simulate, self._step, self._reset]
         deadline = time.monotonic() + self.startup_timeout
-        while not self._stop.is_set():
-            if all(client.service_is_ready() for client in required):
-                break
+        while not all(client.service_is_ready() for client in required):
             if time.monotonic() > deadline:
-                self.get_logger().error(f'sim services not available after {self.startup_timeout:.1f} s')
+                missing = [c.srv_name for c in required if not c.service_is_ready()]
+                self.get_logger().error(f'sim services {missing} not available after {self.startup_timeout:.1f} s')
                 return False
-            time.sleep(0.05)
-        # Give planner and learner the same chance to appear, without insisting.
+            if self._sleep(0.02):
+                return False
         optional = ([self._plan] if self.mode.needs_planner else []) + ([self._act] if self.mode.needs_policy else [])
-        while not self._stop.is_set() and time.monotonic() < deadline:
-            if all(client.service_is_ready() for client in optional):
-                break
-            time.sleep(0.05)
+        while not all(client.service_is_ready() for client in optional) and time.monotonic() < deadline:
+            if self._sleep(0.02):
+                return False
         missing = [c.srv_name for c in optional if not c.service_is_ready()]
         if missing:
             self.get_logger().warning(f'starting without {missing}: degraded until they appear')
         return not self._stop.is_set()
 
     # ------------------------------------------------------------------ calls with deadlines
-    def _send(self, client, request) -> tuple[Any, float, str]:
-        """Start a call; returns (future or None, start time, problem)."""
+    def _send(self, client, request) -> PendingCall:
+        """Start a call (never blocks)."""
+        started = time.perf_counter()
         if not client.service_is_ready():
-            return None, time.perf_counter(), f'{client.srv_name}: service absent'
-        return client.call_async(request), time.perf_counter(), ''
+            return PendingCall(client, None, started, None, f'{client.srv_name}: service absent')
+        event = threading.Event()
+        future = client.call_async(request)
+        future.add_done_callback(lambda _future: event.set())
+        return PendingCall(client, future, started, event)
 
-    def _await(self, client, future, started: float, problem: str, timeout: float) -> CallResult:
-        if future is None:
-            return CallResult(problem=problem)
-        done = threading.Event()
-        future.add_done_callback(lambda _f: done.set())
-        remaining = timeout - (time.perf_counter() - started)
-        if not done.wait(max(remaining, 0.0)) and not future.done():
-            client.remove_pending_request(future)
-            return CallResult(latency_s=time.perf_counter() - started,
-                              problem=f'{client.srv_name}: no answer within {timeout * 1e3:.1f} ms')
-        latency = time.perf_counter() - started
+    def _await(self, call: PendingCall, timeout: float) -> CallResult:
+        """The call's response if it arrives within ``timeout`` of its start; otherwise why not."""
+        if call.future is None:
+            return CallResult(problem=call.problem)
+        with self._waits_lock:
+            self._waits.add(call.event)
+        try:
+            if not self._stop.is_set():
+                call.event.wait(max(timeout - (time.perf_counter() - call.started), 0.0))
+        finally:
+            with self._waits_lock:
+                self._waits.discard(call.event)
+        latency = time.perf_counter() - call.started
+        future = call.future
+        if not future.done():
+            call.client.remove_pending_request(future)   # a late answer is dropped, never mistaken for the next
+            if self._stop.is_set():
+                return CallResult(latency_s=latency, problem=f'{call.client.srv_name}: arbiter stopping')
+            return CallResult(latency_s=latency,
+                              problem=f'{call.client.srv_name}: no answer within {timeout * 1e3:.1f} ms')
         if future.exception() is not None:
-            return CallResult(latency_s=latency, problem=f'{client.srv_name}: {future.exception()!r}')
+            return CallResult(latency_s=latency, problem=f'{call.client.srv_name}: {future.exception()!r}')
         return CallResult(future.result(), latency)
 
     def _call(self, client, request, timeout: float) -> CallResult:
-        future, started, problem = self._send(client, request)
-        return self._await(client, future, started, problem, timeout)
+        return self._await(self._send(client, request), timeout)
 
     # ------------------------------------------------------------------ one decision
-    def _plan_request(self, state: CarState, goal_xy: tuple[float, float]) -> Plan.Request:
-        request = Plan.Request()
-        request.state = state
-        request.goal = Point(x=goal_xy[0], y=goal_xy[1], z=0.0)
-        request.cold_start = self._last_goal_xy != goal_xy
-        return request
+    def _request_candidates(self, observation: list[float], state: CarState,
+                            goal_xy: tuple[float, float]) -> tuple[Optional[PendingCall], Optional[PendingCall]]:
+        """Send the plan and act requests of one control step (both in flight at once)."""
+        plan_call = act_call = None
+        if self.mode.needs_planner:
+            request = Plan.Request(state=state, goal=Point(x=goal_xy[0], y=goal_xy[1], z=0.0),
+                                   cold_start=self._last_goal_xy != goal_xy)
+            self._last_goal_xy = goal_xy
+            plan_call = self._send(self._plan, request)
+        if self.mode.needs_policy:
+            act_call = self._send(self._act, Act.Request(observation=observation, deterministic=self.deterministic))
+        return plan_call, act_call
 
     def _planner_answer(self, result: CallResult) -> PlannerAnswer:
         response = result.response
@@ -276,53 +359,61 @@ class ArbiterNode(Node):
         problem = result.problem or f'learner rejected the request: {getattr(response, "message", "")}'
         return PolicyAnswer(None, latency_s=result.latency_s, problem=problem)
 
-    def _command(self, action: np.ndarray, source: Source) -> CarCommand:
+    def _command(self, action: np.ndarray, source: Source, stamp=None) -> CarCommand:
         command = CarCommand()
-        command.header.stamp = self.get_clock().now().to_msg()
+        command.header.stamp = stamp if stamp is not None else self.get_clock().now().to_msg()
         command.header.frame_id = 'base_link'
         command.velocity = float(action[0])
         command.steering_angle = float(action[1])
         command.source = int(source)
         return command
 
-    def _decide(self, observation: list[float], state: CarState, goal_xy: tuple[float, float]):
-        """Ask, simulate, choose. Returns (verdict, planner answer, policy answer, outcomes, simulate latency)."""
-        plan_call = act_call = None
-        if self.mode.needs_planner:
-            plan_call = self._send(self._plan, self._plan_request(state, goal_xy))
-        if self.mode.needs_policy:
-            act_request = Act.Request(observation=observation, deterministic=self.deterministic)
-            act_call = self._send(self._act, act_request)
+    def _arbitrate(self, calls: tuple[Optional[PendingCall], Optional[PendingCall]],
+                   expected_step: Optional[tuple[int, int]] = None) -> Arbitration:
+        """Collect both candidates, shadow-simulate them, choose.
 
+        ``expected_step`` (episode, step): real time only, the control step the candidates are for; a
+        simulation answered from another step is stale and not used.
+        """
+        plan_call, act_call = calls
         planner = PlannerAnswer(None)
         policy = PolicyAnswer(None)
         if plan_call is not None:
-            planner = self._planner_answer(self._await(self._plan, *plan_call, self.planner_timeout))
-            self._last_goal_xy = goal_xy
+            planner = self._planner_answer(self._await(plan_call, self.planner_timeout))
         if act_call is not None:
-            policy = self._policy_answer(self._await(self._act, *act_call, self.learner_timeout))
+            policy = self._policy_answer(self._await(act_call, self.learner_timeout))
 
         reasons = [answer.problem for answer in (planner, policy) if answer.problem]
         outcomes = None
         simulate_latency = math.nan
         if needs_simulation(self.mode, planner.candidate, policy.candidate):
-            request = Simulate.Request(candidates=[self._command(planner.candidate.action, Source.TO),
-                                                   self._command(policy.candidate.action, Source.RL)])
-            result = self._call(self._simulate, request, self.simulate_timeout)
+            # The likely winner goes last: the sim's world then holds its end state and commits it for free.
+            rl_last = self._last_winner is Source.RL
+            pair = [self._command(planner.candidate.action, Source.TO),
+                    self._command(policy.candidate.action, Source.RL)]
+            result = self._call(self._simulate, Simulate.Request(candidates=pair if rl_last else pair[::-1]),
+                                self.simulate_timeout)
             simulate_latency = result.latency_s
-            if result.response is not None and result.response.success and len(result.response.outcomes) == 2:
-                outcomes = list(result.response.outcomes)
+            response = result.response
+            if response is None or not response.success or len(response.outcomes) != 2:
+                reasons.append(result.problem or f'simulate failed: {response.message}')
+            elif expected_step is not None and (response.episode, response.step) != expected_step:
+                reasons.append(f'simulate answered from episode {response.episode} step {response.step}, not '
+                               f'{expected_step[0]} step {expected_step[1]} (stale)')
             else:
-                reasons.append(result.problem or f'simulate failed: {result.response.message}')
+                outcomes = list(response.outcomes) if rl_last else list(response.outcomes)[::-1]
         rewards = None if outcomes is None else [outcomes[0].reward, outcomes[1].reward]
         verdict = decide(self.mode, planner.candidate, policy.candidate, rewards, reasons)
-        return verdict, planner, policy, outcomes, simulate_latency
+        if verdict.winner in (Source.TO, Source.RL):
+            self._last_winner = verdict.winner
+        return Arbitration(verdict, planner, policy, outcomes, simulate_latency)
 
-    def _decision_record(self, episode: int, step: int, verdict: Verdict, planner: PlannerAnswer,
-                         policy: PolicyAnswer, simulate_latency: float, executed: CarCommand,
-                         started: float) -> Decision:
+    def _decision_record(self, episode: int, step: int, arbitration: Arbitration, executed: CarCommand,
+                         latency_s: float) -> Decision:
+        verdict, planner, policy = arbitration.verdict, arbitration.planner, arbitration.policy
+        stamp = executed.header.stamp
         record = Decision()
-        record.header.stamp = executed.header.stamp
+        record.header.stamp = stamp
         record.header.frame_id = 'odom'
         record.stream_id = self.stream_id
         record.episode = episode
@@ -330,11 +421,13 @@ class ArbiterNode(Node):
         record.mode = int(self.mode)
         record.deterministic = self.deterministic
         if planner.candidate is not None:
-            record.to_command = self._command(planner.candidate.action, Source.TO)
+            record.to_command = self._command(planner.candidate.action, Source.TO, stamp)
         if policy.candidate is not None:
-            record.rl_command = self._command(policy.candidate.action, Source.RL)
+            record.rl_command = self._command(policy.candidate.action, Source.RL, stamp)
             record.rl_log_prob = policy.candidate.log_prob
             record.rl_value = policy.candidate.value
+        else:
+            record.rl_log_prob = record.rl_value = math.nan
         record.to_available = planner.candidate is not None
         record.rl_available = policy.candidate is not None
         record.to_reward = float(verdict.to_reward)
@@ -348,14 +441,14 @@ class ArbiterNode(Node):
         record.policy_version = policy.version
         record.planner_latency = float(planner.latency_s)
         record.learner_latency = float(policy.latency_s)
-        record.simulate_latency = float(simulate_latency)
-        record.decision_latency = time.perf_counter() - started
+        record.simulate_latency = float(arbitration.simulate_latency_s)
+        record.decision_latency = float(latency_s)
         record.degraded_reason = verdict.degraded_reason
         return record
 
-    def _transition(self, episode: int, step: int, observation: list[float], verdict: Verdict,
-                    policy: PolicyAnswer, reward: float, next_observation: list[float],
-                    terminated: bool, truncated: bool) -> Transition:
+    def _transition(self, episode: int, step: int, observation: list[float], arbitration: Arbitration,
+                    reward: float, next_observation: list[float], terminated: bool, truncated: bool) -> Transition:
+        verdict, policy = arbitration.verdict, arbitration.policy
         msg = Transition()
         msg.header.stamp = self.get_clock().now().to_msg()
         msg.stream_id = self.stream_id
@@ -377,75 +470,9 @@ class ArbiterNode(Node):
         msg.policy_version = policy.version
         return msg
 
-    # ------------------------------------------------------------------ lock-step
-    def _run_lock_step(self) -> None:
-        episode = 0
-        while not self._stop.is_set() and (self.episodes == 0 or episode < self.episodes):
-            seed = -1 if self.first_seed < 0 else self.first_seed + episode
-            reset = self._call(self._reset, Reset.Request(seed=seed), self.step_timeout)
-            if reset.response is None or not reset.response.success:
-                self.get_logger().warning(
-                    f'reset failed ({reset.problem or reset.response.message}); sim absent: no command, retrying',
-                    throttle_duration_sec=5.0)
-                self._wait_for_service(self._reset)
-                continue
-            # Records carry the sim's episode number, so the sim's and the arbiter's topics agree in a log.
-            self._run_episode(int(reset.response.observation.episode), seed, reset.response)
-            episode += 1
-            self.episodes_done = episode
-        if self.episodes and episode >= self.episodes:
-            self.get_logger().info(f'{episode} episodes done')
-
-    def _wait_for_service(self, client) -> None:
-        while not self._stop.is_set() and not client.wait_for_service(timeout_sec=0.5):
-            pass
-
-    def _run_episode(self, episode: int, seed: int, reset: Reset.Response) -> None:
-        observation_msg, state, goal = reset.observation, reset.state, reset.goal
-        episode_return, rl_steps, steps, goals = 0.0, 0, 0, 0
+    def _start_episode_memory(self) -> None:
         self._plan_commands, self._plan_index, self._last_goal_xy = [], 0, None
-        truncated = terminated = False
-        while not (truncated or terminated) and not self._stop.is_set():
-            started = time.perf_counter()
-            observation = observation_vector(observation_msg)
-            goal_xy = (float(goal.point.x), float(goal.point.y))
-            verdict, planner, policy, _outcomes, simulate_latency = self._decide(observation, state, goal_xy)
-            command = self._command(verdict.action, verdict.winner)
-            step_index = int(observation_msg.step)
-            result = self._call(self._step, Step.Request(command=command), self.step_timeout)
-            if result.response is None or not result.response.success:
-                problem = result.problem or result.response.message
-                self._publish_sim_absent(episode, step_index, f'step failed: {problem}; no command executed')
-                if result.response is None:
-                    self._wait_for_service(self._step)
-                continue
-            self._cmd_pub.publish(command)
-            self._decision_pub.publish(self._decision_record(episode, step_index, verdict, planner, policy,
-                                                             simulate_latency, command, started))
-            response = result.response
-            feedback = response.feedback
-            next_observation = observation_vector(response.observation)
-            terminated, truncated = bool(feedback.terminated), bool(feedback.truncated)
-            self._transition_pub.publish(self._transition(episode, step_index, observation, verdict, policy,
-                                                          feedback.reward, next_observation, terminated, truncated))
-            episode_return += float(feedback.reward)
-            goals = int(feedback.goals_reached)
-            steps += 1
-            rl_steps += verdict.winner is Source.RL
-            observation_msg, state, goal = response.observation, response.state, response.goal
-        if steps:
-            summary = EpisodeSummary()
-            summary.header.stamp = self.get_clock().now().to_msg()
-            summary.stream_id = self.stream_id
-            summary.episode = episode
-            summary.seed = seed
-            summary.episode_return = episode_return
-            summary.goals_reached = goals
-            summary.steps = steps
-            summary.rl_share = rl_steps / steps if self.mode is Mode.COTO else math.nan
-            self._episode_pub.publish(summary)
-            self.get_logger().info(f'episode {episode} (seed {seed}): return {episode_return:.2f}, '
-                                   f'{goals} flags, {100.0 * rl_steps / steps:.0f}% policy actions')
+        self._last_winner = Source.TO
 
     def _publish_sim_absent(self, episode: int, step: int, reason: str) -> None:
         record = Decision()
@@ -455,76 +482,214 @@ class ArbiterNode(Node):
         record.episode = episode
         record.step = step
         record.mode = int(self.mode)
+        record.deterministic = self.deterministic
         record.winner = int(Source.UNKNOWN)
         record.to_reward = record.rl_reward = math.nan
+        record.rl_log_prob = record.rl_value = math.nan
+        record.planner_solve_time = record.planner_latency = record.learner_latency = math.nan
+        record.simulate_latency = record.decision_latency = math.nan
+        record.time_to_goal = math.inf
         record.degraded_reason = reason
         self._decision_pub.publish(record)
         self.get_logger().warning(reason, throttle_duration_sec=2.0)
 
+    # ------------------------------------------------------------------ lock-step
+    def _run_lock_step(self) -> None:
+        episode_index = 0
+        last_episode = 0
+        while not self._stop.is_set() and (self.episodes == 0 or episode_index < self.episodes):
+            seed = -1 if self.first_seed < 0 else self.first_seed + episode_index
+            reset = self._call(self._reset, Reset.Request(seed=seed), self.step_timeout)
+            if reset.response is None or not reset.response.success:
+                problem = reset.problem or f'reset refused: {reset.response.message}'
+                if self._stop.is_set():
+                    break
+                self._publish_sim_absent(last_episode, 0, f'sim absent: {problem}; no command')
+                self._wait_for_service(self._reset)
+                continue
+            # Records carry the sim's episode number, so the sim's and the arbiter's topics agree in a log.
+            last_episode = int(reset.response.observation.episode)
+            if self._run_episode(last_episode, seed, reset.response):
+                episode_index += 1
+                self.episodes_done = episode_index
+        if self.episodes and episode_index >= self.episodes:
+            self.get_logger().info(f'{episode_index} episodes done')
+
+    def _wait_for_service(self, client) -> None:
+        while not self._stop.is_set() and not client.service_is_ready():
+            self._sleep(0.05)
+
+    def _run_episode(self, episode: int, seed: int, reset: Reset.Response) -> bool:
+        """One lock-step episode; False when it was abandoned (sim absent or refusing)."""
+        observation_msg, state, goal = reset.observation, reset.state, reset.goal
+        episode_return, rl_steps, steps, goals = 0.0, 0, 0, 0
+        self._start_episode_memory()
+        observation = observation_vector(observation_msg)
+        goal_xy = (float(goal.point.x), float(goal.point.y))
+        available = time.perf_counter()                  # this step's observation is known from here on
+        calls = self._request_candidates(observation, state, goal_xy)
+        truncated = terminated = False
+        while not (truncated or terminated):
+            if self._stop.is_set():
+                return False
+            arbitration = self._arbitrate(calls)
+            verdict = arbitration.verdict
+            step_index = int(observation_msg.step)
+            command = self._command(verdict.action, verdict.winner)
+            step_call = self._send(self._step, Step.Request(command=command))
+            latency = time.perf_counter() - available
+            result = self._await(step_call, self.step_timeout)
+            if result.response is None or not result.response.success:
+                if self._stop.is_set():
+                    return False
+                problem = result.problem or f'step refused: {result.response.message}'
+                self._publish_sim_absent(episode, step_index, f'sim absent: {problem}; no command executed, '
+                                                              'episode abandoned')
+                if result.response is None:
+                    self._wait_for_service(self._step)
+                return False
+            response = result.response
+            available = time.perf_counter()
+            feedback = response.feedback
+            terminated, truncated = bool(feedback.terminated), bool(feedback.truncated)
+            next_observation = observation_vector(response.observation)
+            if not (terminated or truncated):
+                # The next step's questions leave now; this step's records are published while they are answered.
+                next_goal_xy = (float(response.goal.point.x), float(response.goal.point.y))
+                calls = self._request_candidates(next_observation, response.state, next_goal_xy)
+            self._cmd_pub.publish(command)
+            self._decision_pub.publish(self._decision_record(episode, step_index, arbitration, command, latency))
+            self._transition_pub.publish(self._transition(episode, step_index, observation, arbitration,
+                                                          feedback.reward, next_observation, terminated, truncated))
+            episode_return += float(feedback.reward)
+            goals = int(feedback.goals_reached)
+            steps += 1
+            rl_steps += verdict.winner is Source.RL
+            observation_msg, observation = response.observation, next_observation
+        summary = EpisodeSummary()
+        summary.header.stamp = self.get_clock().now().to_msg()
+        summary.stream_id = self.stream_id
+        summary.episode = episode
+        summary.seed = seed
+        summary.episode_return = episode_return
+        summary.goals_reached = goals
+        summary.steps = steps
+        summary.rl_share = rl_steps / steps if self.mode is Mode.COTO and steps else math.nan
+        self._episode_pub.publish(summary)
+        self.get_logger().info(f'episode {episode} (seed {seed}): return {episode_return:.2f}, '
+                               f'{goals} flags, {100.0 * rl_steps / max(steps, 1):.0f}% policy actions')
+        return True
+
     # ------------------------------------------------------------------ real-time
     def _on_state(self, msg: CarState) -> None:
-        with self._latest_lock:
+        with self._inputs:
             self._latest_state = msg
+            self._match_inputs()
 
     def _on_goal(self, msg: PointStamped) -> None:
-        with self._latest_lock:
+        with self._inputs:
             self._latest_goal = msg
+            self._match_inputs()
 
     def _on_observation(self, msg: Observation) -> None:
-        with self._latest_lock:
+        with self._inputs:
             self._latest_observation = (msg, time.perf_counter())
-        self._observation_ready.set()
+            self._match_inputs()
+
+    def _match_inputs(self) -> None:
+        """(Under the lock.) When the latest observation, state and goal are of one control step, hand them over."""
+        if self._latest_observation is None or self._latest_state is None or self._latest_goal is None:
+            return
+        observation, received = self._latest_observation
+        key = _stamp_key(observation)
+        if _stamp_key(self._latest_state) == key and _stamp_key(self._latest_goal) == key:
+            self._complete = (observation, received, self._latest_state, self._latest_goal)
+            self._latest_observation = None       # each control step is decided once
+            self._inputs.notify()
+
+    def _next_inputs(self, timeout: float) -> Optional[tuple[Observation, float, CarState, PointStamped]]:
+        deadline = time.monotonic() + timeout
+        with self._inputs:
+            while self._complete is None and not self._stop.is_set():
+                remaining = deadline - time.monotonic()
+                if remaining <= 0.0:
+                    return None
+                self._inputs.wait(remaining)
+            complete, self._complete = self._complete, None
+            return complete
 
     def _run_real_time(self) -> None:
         absent_after = 3.0 * self.control_period
+        last_episode = 0
         while not self._stop.is_set():
-            if not self._observation_ready.wait(timeout=absent_after):
-                self._publish_sim_absent(0, 0, f'sim absent: no observation for {absent_after * 1e3:.0f} ms; '
-                                               'no command published')
+            inputs = self._next_inputs(absent_after)
+            if self._stop.is_set():
+                return
+            if inputs is None:
+                self._publish_sim_absent(last_episode, 0, f'sim absent: no observation for '
+                                                          f'{absent_after * 1e3:.0f} ms; no command published')
                 continue
-            self._observation_ready.clear()
-            with self._latest_lock:
-                if self._latest_observation is None or self._latest_state is None or self._latest_goal is None:
-                    continue
-                observation_msg, received = self._latest_observation
-                state, goal = self._latest_state, self._latest_goal
+            observation_msg, received, state, goal = inputs
+            episode, step = int(observation_msg.episode), int(observation_msg.step)
+            last_episode = episode
+            if step == 0:
+                self._start_episode_memory()
             observation = observation_vector(observation_msg)
             goal_xy = (float(goal.point.x), float(goal.point.y))
-            if int(observation_msg.step) == 0:
-                self._plan_commands, self._plan_index, self._last_goal_xy = [], 0, None
-            verdict, planner, policy, outcomes, simulate_latency = self._decide(observation, state, goal_xy)
+            arbitration = self._arbitrate(self._request_candidates(observation, state, goal_xy), (episode, step))
+            verdict = arbitration.verdict
             command = self._command(verdict.action, verdict.winner)
             self._cmd_pub.publish(command)
-            self._decision_pub.publish(self._decision_record(
-                int(observation_msg.episode), int(observation_msg.step), verdict, planner, policy,
-                simulate_latency, command, received))
-            # The executed candidate's shadow outcome is what the sim will do with it from this state.
-            if outcomes is not None and verdict.winner in (Source.TO, Source.RL):
-                outcome = outcomes[0] if verdict.winner is Source.TO else outcomes[1]
+            latency = time.perf_counter() - received
+            self._decision_pub.publish(self._decision_record(episode, step, arbitration, command, latency))
+            # The executed candidate's shadow outcome is what the sim does with it from this state.
+            if arbitration.outcomes is not None and verdict.winner in (Source.TO, Source.RL):
+                outcome = arbitration.outcomes[0] if verdict.winner is Source.TO else arbitration.outcomes[1]
                 self._transition_pub.publish(self._transition(
-                    int(observation_msg.episode), int(observation_msg.step), observation, verdict, policy,
-                    outcome.reward, observation_vector(outcome.observation), False, False))
+                    episode, step, observation, arbitration, outcome.reward,
+                    observation_vector(outcome.observation), False, False))
 
 
-def main(args: Optional[list[str]] = None) -> None:
+def make_executor(kind: str, context=None):
+    """The executor ``kind`` names ('auto', 'events', 'single'); returns (executor, name actually used)."""
+    if kind in ('auto', 'events'):
+        try:
+            from rclpy.experimental import EventsExecutor
+        except ImportError:
+            if kind == 'events':
+                raise ValueError('executor=events: this rclpy has no rclpy.experimental.EventsExecutor') from None
+        else:
+            return EventsExecutor(context=context), 'events'
+    return SingleThreadedExecutor(context=context), 'single'
+
+
+def main(args: Optional[list[str]] = None) -> int:
     rclpy.init(args=args)
-    node = ArbiterNode()
-    executor = SingleThreadedExecutor()
+    try:
+        node = ArbiterNode()
+        executor, executor_name = make_executor(node.executor_kind)
+    except (ValueError, ParameterException) as error:
+        print(f'arbiter: invalid configuration: {error}', file=sys.stderr)
+        rclpy.try_shutdown()
+        return 2
+    sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
+    node.get_logger().info(f'executor: {executor_name}')
     executor.add_node(node)
-    # SIGTERM (launchers, docker stop) takes the same clean path as Ctrl-C.
-    signal.signal(signal.SIGTERM, lambda *_: node._stop.set())
     node.start()
     try:
-        while rclpy.ok() and not node.finished.is_set() and not node._stop.is_set():
+        # spin_once in a loop, not rclpy.spin(): spin can hang on SIGINT/SIGTERM under load (SPEC §5).
+        while rclpy.ok() and not node.finished.is_set():
             executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
         node.stop()
         executor.remove_node(node)
+        executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown()
+    return 1 if node.failed else 0
 
 
 if __name__ == '__main__':
-    main()
+    sys.exit(main())

@@ -12,9 +12,9 @@ import dataclasses
 
 def planner_settings(args: argparse.Namespace) -> dict:
     """PlannerConfig fields from the command line, as plain values for the (pickled) worker factory."""
-    from coto_planner.evaluation import planner_config_from_args
+    from coto_arbiter.evaluation import in_process_planner_config
 
-    config = planner_config_from_args(args)
+    config = in_process_planner_config(args)
     return {field.name: getattr(config, field.name) for field in dataclasses.fields(config)}
 
 

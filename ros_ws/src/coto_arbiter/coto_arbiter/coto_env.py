@@ -30,18 +30,34 @@ class CoTOEnv(gymnasium.Wrapper):
         self.planner = planner
         self._observation: Optional[np.ndarray] = None
         self._last_winner = Source.TO
+        self._prepared: Optional[tuple[np.ndarray, dict[str, Any]]] = None
 
     def reset(self, *, seed: Optional[int] = None, options: Optional[dict[str, Any]] = None):
         observation, info = self.env.reset(seed=seed, options=options)
         self.planner.reset(self.env.unwrapped)
         self._last_winner = Source.TO
+        self._prepared = None
         self._observation = observation
         return observation, info
+
+    def prepare_next_step(self) -> None:
+        """Solve the trajectory optimization for the current state now, ahead of ``step``.
+
+        The trainer's worker processes call this right after answering a step, while the main process
+        evaluates the policy: the solve overlaps with it instead of adding to it. The result is the one
+        ``step`` would compute, so episodes are unchanged. A failure here is left for ``step`` to report.
+        """
+        if self._prepared is None and self._observation is not None:
+            try:
+                self._prepared = self.planner.act(self.env.unwrapped, self._observation)
+            except Exception:  # noqa: BLE001 - step() solves again and raises with the real context
+                self._prepared = None
 
     def step(self, rl_action):
         base = self.env.unwrapped
         rl_action = base.validate_action(rl_action)
-        to_action, planner_info = self.planner.act(base, self._observation)
+        prepared, self._prepared = self._prepared, None
+        to_action, planner_info = prepared if prepared is not None else self.planner.act(base, self._observation)
         to_action = base.validate_action(to_action)
         to = Candidate(to_action, Source.TO, degraded=bool(planner_info.get('to_degraded', False)))
         rl = Candidate(rl_action, Source.RL)
@@ -65,8 +81,12 @@ def make_coto_carflagrun(planner: Optional[dict[str, Any]] = None, **env_config:
     """CarFlagRun + TO controller + arbitration (module level: picklable for the trainer's worker processes)."""
     from coto_planner.config import PlannerConfig
     from coto_planner.to_controller import TOController
+
+    from coto_arbiter.evaluation import in_process_planner_config
     from coto_sim.car_flag_run import CarFlagRunConfig, CarFlagRunEnv
     from coto_sim.config import load_dataclass
 
     env = CarFlagRunEnv(load_dataclass(CarFlagRunConfig, dict(env_config)))
-    return CoTOEnv(env, TOController(load_dataclass(PlannerConfig, dict(planner or {}))))
+    # No planner settings: the in-process defaults (no wall-clock deadline, so runs depend on the seed only).
+    config = load_dataclass(PlannerConfig, dict(planner)) if planner else in_process_planner_config()
+    return CoTOEnv(env, TOController(config))

@@ -73,3 +73,21 @@ def test_coto_training_on_carflagrun_resumes_to_the_same_numbers(tmp_path):
     a, b = read_archive(tmp_path / 'full' / 'checkpoint.pt'), read_archive(tmp_path / 'cut' / 'checkpoint.pt')
     for key, value in a['policy_state'].items():
         assert torch.equal(value, b['policy_state'][key]), key
+
+
+def test_preparing_the_solve_ahead_changes_nothing():
+    rng = np.random.default_rng(0)
+    actions = rng.uniform([-3.0, -0.7], [3.0, 0.7], size=(40, 2))
+    runs = []
+    for prepare in (False, True):
+        env = make_coto_carflagrun(episode_steps=40)
+        observation, _ = env.reset(seed=7)
+        trace = [observation]
+        for action in actions:
+            if prepare:
+                env.prepare_next_step()
+            observation, reward, _, _, info = env.step(action)
+            trace.append(np.concatenate([observation, [reward, info['arbitration']['chose_policy']]]))
+        env.close()
+        runs.append(np.concatenate(trace))
+    np.testing.assert_array_equal(runs[0], runs[1])

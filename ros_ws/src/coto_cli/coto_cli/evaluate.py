@@ -51,8 +51,9 @@ def _fail(message: str) -> int:
 def build_controller(args: argparse.Namespace):
     """The controller for a mode; raises ValueError with a user-facing message on bad arguments."""
     if args.mode == 'to':
-        from coto_planner.evaluation import make_to_controller
-        return make_to_controller(args)
+        from coto_arbiter.evaluation import in_process_planner_config
+        from coto_planner.to_controller import TOController
+        return TOController(in_process_planner_config(args))
     if args.policy is None:
         raise ValueError(f'--mode {args.mode} needs --policy FILE')
     if not args.policy.is_file():

@@ -31,6 +31,7 @@ def make_carflagrun(**env_config: Any):
 
 def _env_worker(conn, factory: EnvFactory, env_kwargs: dict[str, Any]) -> None:
     env = factory(**env_kwargs)
+    prepare = getattr(env, 'prepare_next_step', None)
     try:
         while True:
             cmd, args = conn.recv()
@@ -40,6 +41,11 @@ def _env_worker(conn, factory: EnvFactory, env_kwargs: dict[str, Any]) -> None:
                 conn.send(('ok', _env_command(env, cmd, args)))
             except Exception as exc:  # reported to the trainer, which raises it
                 conn.send(('error', f'{type(exc).__name__}: {exc}'))
+                continue
+            if cmd in ('reset', 'step', 'replay') and prepare is not None:
+                # While the trainer evaluates the policy, do the part of the next step that does not need
+                # its action (CoTO: the trajectory optimizer's solve). Same result, just earlier.
+                prepare()
     except (EOFError, KeyboardInterrupt, BrokenPipeError):
         pass
     finally:
