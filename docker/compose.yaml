@@ -19,7 +19,7 @@ services:
   recorder:
     <<: *coto
     command: ["ros2", "run", "coto_bag", "recorder", "--ros-args", "--params-file", "/config/graph.yaml",
-              "-p", "output_dir:=/coto/runs/docker"]
+              "-p", "output:=/coto/runs/docker/graph.mcap"]
   learner:
     <<: *coto
     command: ["ros2", "run", "coto_learner", "learner", "--ros-args", "--params-file", "/config/graph.yaml"]
