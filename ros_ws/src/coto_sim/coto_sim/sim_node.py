@@ -174,7 +174,7 @@ class SimNode(Node):
         self.create_service(Step, 'step', self._handle_step, callback_group=self._group)
         self.create_service(Simulate, 'simulate', self._handle_simulate, callback_group=self._group)
 
-        self.episode = 0
+        self.episode = -1  # the start-up reset makes episode 0; the first requested episode is 1
         self.episode_return = 0.0
         self.control_steps_taken = 0  # over all episodes: simulated time never runs backwards at a reset
         self._latest_command: Optional[CarCommand] = None
