@@ -7,7 +7,8 @@ command (`cmd`), a decision record (`decision`) and, where a reward is known, th
 (`transition`); in lock-step mode an `episode_summary` after every complete episode.
 
 The choice itself is `coto_arbiter.arbitration.decide`, the same function the in-process trainer uses. This
-node only moves messages and enforces deadlines (each measured from its own request):
+node only moves messages and enforces deadlines (each from its request, or from its step's observation
+when the request was sent ahead):
 
 * planner late or failed -> the previous plan's next command (shifted by one step), flagged degraded;
   with no previous plan left, no TO candidate (CoTO then executes the policy's and says so);
@@ -17,19 +18,27 @@ node only moves messages and enforces deadlines (each measured from its own requ
   observation for three control periods. Lock-step: a reset or step without an answer; the episode in
   progress is abandoned (the sim's state is unknown) and restarted with the same seed once the sim is back.
 
-Lock-step: an episode starts with `reset(first_seed + i)`; each step's response already carries the next
-observation, state and goal, so the next step's plan and act requests leave before this step's records are
-published (the planner solves while the arbiter publishes). The shadow simulation lists the previous step's
-winner last: the sim's world then already holds that candidate's end state and commits it without simulating
-it again when it wins again (winners come in runs), the same ordering as the in-process `CoTOController`.
+Look-ahead (parameter `look_ahead`, default on): the executed candidate's shadow outcome is exactly the
+state the sim commits (CarFlagRun's shadow simulation is bit-exact), so as soon as a command is sent the next
+step's plan and act requests leave for that predicted state — in lock-step while the sim executes `step`, in
+real time during the rest of the control period. They are used only if the real next observation, state and
+goal equal the prediction bit for bit (otherwise they are dropped and asked again); never when the flag was
+reached (the new flag is not known before the step). The deadline of a request sent ahead runs from the moment
+its step's observation arrives.
+
+Lock-step: an episode starts with `reset(first_seed + i)`; each step's response carries the next observation,
+state and goal, and this step's records are published while the next step's questions are answered. The
+shadow simulation lists the previous step's winner last: the sim's world then already holds that candidate's
+end state and commits it without simulating it again when it wins again (winners come in runs), the same
+ordering as the in-process `CoTOController`.
 
 Real time: a decision starts when the sim's `observation`, `car_state` and `goal` of one control step (equal
-header stamps) have all arrived; an older step never waits for a newer one's messages.
+header stamps) have all arrived; each step is decided once.
 
 Threads: the decision loop runs on a worker thread that sends requests with `call_async` and blocks on a
 `threading.Event` set by each future's done callback; the executor (the C++ `EventsExecutor` of
 `rclpy.experimental` when available, parameter `executor`) delivers responses and subscriptions on the main
-thread. Nothing polls. Shutdown (Ctrl-C, SIGTERM: rclpy shuts the context down) wakes every wait at once.
+thread; waiting for an answer never polls. Shutdown (Ctrl-C, SIGTERM: rclpy shuts the context down) wakes every wait at once.
 """
 from __future__ import annotations
 
@@ -88,6 +97,7 @@ class PendingCall:
     started: float
     event: Optional[threading.Event]
     problem: str = ''          # why nothing was sent (service absent)
+    answered: float = math.nan  # perf_counter() when the answer was delivered
 
 
 @dataclass
@@ -117,6 +127,30 @@ class Arbitration:
     policy: PolicyAnswer
     outcomes: Optional[list]          # SimulatedOutcome of [TO, RL], None when not simulated
     simulate_latency_s: float
+
+    def executed_outcome(self):
+        """The shadow outcome of the executed candidate (None when not simulated or a fallback won)."""
+        if self.outcomes is None or self.verdict.winner not in (Source.TO, Source.RL):
+            return None
+        return self.outcomes[0] if self.verdict.winner is Source.TO else self.outcomes[1]
+
+
+@dataclass
+class Lookahead:
+    """Plan and act requests already sent for the predicted next control step."""
+
+    observation: list[float]
+    state: CarState
+    goal_xy: tuple[float, float]
+    calls: tuple[Optional[PendingCall], Optional[PendingCall]]
+
+
+STATE_FIELDS = ('x', 'y', 'yaw', 'steering_angle', 'vx', 'vy', 'yaw_rate', 'steering_rate')
+
+
+def same_state(a: CarState, b: CarState) -> bool:
+    """Bit-for-bit equal planar states (the header is not compared)."""
+    return all(getattr(a, name) == getattr(b, name) for name in STATE_FIELDS)
 
 
 def _descriptor(description: str, floating: Optional[tuple[float, float]] = None,
@@ -148,6 +182,7 @@ class ArbiterNode(Node):
         self.startup_timeout = float(p('startup_timeout').value)
         self.control_period = float(p('control_period').value)
         self.stream_id = str(p('stream_id').value) or self.get_namespace()
+        self.look_ahead = bool(p('look_ahead').value)
         self.executor_kind = str(p('executor').value).strip().lower()
         if self.executor_kind not in EXECUTORS:
             raise ValueError(f"executor must be one of {', '.join(EXECUTORS)}, got {self.executor_kind!r}")
@@ -181,6 +216,9 @@ class ArbiterNode(Node):
         self._plan_index = 0
         self._last_goal_xy: Optional[tuple[float, float]] = None
         self._last_winner = Source.TO
+        self._ahead: Optional[Lookahead] = None
+        self.lookahead_hits = 0
+        self.lookahead_misses = 0
 
         self._stop = threading.Event()
         self._waits_lock = threading.Lock()
@@ -218,6 +256,9 @@ class ArbiterNode(Node):
         d('control_period', 0.05, _descriptor('real-time: the sim\'s control period [s]; three periods without '
                                               'an observation count as "sim absent"', floating=(0.001, 10.0)))
         d('stream_id', '', _descriptor('name of this arbiter\'s transition stream (default: its namespace)'))
+        d('look_ahead', True, _descriptor('ask planner and learner about the next control step as soon as the '
+                                          'executed candidate\'s shadow outcome predicts it (used only when the '
+                                          'real next state equals the prediction bit for bit)'))
         d('executor', 'auto', _descriptor("executor of the node: 'events' (rclpy.experimental.EventsExecutor, "
                                           "lowest latency), 'single' (SingleThreadedExecutor) or 'auto' (events "
                                           "when this rclpy has it)", read_only=True))
@@ -284,31 +325,38 @@ class ArbiterNode(Node):
         started = time.perf_counter()
         if not client.service_is_ready():
             return PendingCall(client, None, started, None, f'{client.srv_name}: service absent')
-        event = threading.Event()
-        future = client.call_async(request)
-        future.add_done_callback(lambda _future: event.set())
-        return PendingCall(client, future, started, event)
+        call = PendingCall(client, client.call_async(request), started, threading.Event())
 
-    def _await(self, call: PendingCall, timeout: float) -> CallResult:
-        """The call's response if it arrives within ``timeout`` of its start; otherwise why not."""
+        def answered(_future) -> None:
+            call.answered = time.perf_counter()
+            call.event.set()
+        call.future.add_done_callback(answered)
+        return call
+
+    def _await(self, call: PendingCall, timeout: float, needed_from: float = -math.inf) -> CallResult:
+        """The call's response if it arrives within ``timeout`` of its start, or of ``needed_from`` when that is
+        later (a look-ahead request is early, its answer is due ``timeout`` after its step began); else why not."""
         if call.future is None:
             return CallResult(problem=call.problem)
+        deadline = max(call.started, needed_from) + timeout
         with self._waits_lock:
             self._waits.add(call.event)
         try:
             if not self._stop.is_set():
-                call.event.wait(max(timeout - (time.perf_counter() - call.started), 0.0))
+                call.event.wait(max(deadline - time.perf_counter(), 0.0))
         finally:
             with self._waits_lock:
                 self._waits.discard(call.event)
-        latency = time.perf_counter() - call.started
         future = call.future
         if not future.done():
+            latency = time.perf_counter() - call.started
             call.client.remove_pending_request(future)   # a late answer is dropped, never mistaken for the next
             if self._stop.is_set():
                 return CallResult(latency_s=latency, problem=f'{call.client.srv_name}: arbiter stopping')
             return CallResult(latency_s=latency,
                               problem=f'{call.client.srv_name}: no answer within {timeout * 1e3:.1f} ms')
+        # Request -> answer delivered (a look-ahead answer may have waited for its step since).
+        latency = (call.answered if math.isfinite(call.answered) else time.perf_counter()) - call.started
         if future.exception() is not None:
             return CallResult(latency_s=latency, problem=f'{call.client.srv_name}: {future.exception()!r}')
         return CallResult(future.result(), latency)
@@ -329,6 +377,38 @@ class ArbiterNode(Node):
         if self.mode.needs_policy:
             act_call = self._send(self._act, Act.Request(observation=observation, deterministic=self.deterministic))
         return plan_call, act_call
+
+    def _abandon(self, calls) -> None:
+        """Forget requests whose answers are no longer wanted (a late answer is then dropped on arrival)."""
+        for call in calls:
+            if call is not None and call.future is not None and not call.future.done():
+                call.client.remove_pending_request(call.future)
+
+    def _drop_lookahead(self) -> None:
+        if self._ahead is not None:
+            self._abandon(self._ahead.calls)
+            self._ahead = None
+
+    def _look_ahead(self, arbitration: Arbitration, goal_xy: tuple[float, float]) -> None:
+        """Send the next step's plan and act requests for the state the executed candidate's shadow outcome
+        predicts (exact: the sim commits that very outcome), unless the flag moves (the new one is unknown)."""
+        outcome = arbitration.executed_outcome() if self.look_ahead else None
+        if outcome is None or outcome.goal_reached:
+            return
+        observation = observation_vector(outcome.observation)
+        self._ahead = Lookahead(observation, outcome.state, goal_xy,
+                                self._request_candidates(observation, outcome.state, goal_xy))
+
+    def _candidates_for(self, observation: list[float], state: CarState, goal_xy: tuple[float, float]):
+        """The plan and act requests for this control step: the look-ahead's if it predicted exactly this."""
+        ahead, self._ahead = self._ahead, None
+        if ahead is not None:
+            if ahead.observation == observation and ahead.goal_xy == goal_xy and same_state(ahead.state, state):
+                self.lookahead_hits += 1
+                return ahead.calls
+            self._abandon(ahead.calls)
+            self.lookahead_misses += 1
+        return self._request_candidates(observation, state, goal_xy)
 
     def _planner_answer(self, result: CallResult) -> PlannerAnswer:
         response = result.response
@@ -368,20 +448,21 @@ class ArbiterNode(Node):
         command.source = int(source)
         return command
 
-    def _arbitrate(self, calls: tuple[Optional[PendingCall], Optional[PendingCall]],
+    def _arbitrate(self, calls: tuple[Optional[PendingCall], Optional[PendingCall]], available: float,
                    expected_step: Optional[tuple[int, int]] = None) -> Arbitration:
         """Collect both candidates, shadow-simulate them, choose.
 
-        ``expected_step`` (episode, step): real time only, the control step the candidates are for; a
-        simulation answered from another step is stale and not used.
+        ``available``: perf_counter() when this step's observation arrived. ``expected_step`` (episode, step):
+        real time only, the control step the candidates are for; a simulation answered from another step is
+        stale and not used.
         """
         plan_call, act_call = calls
         planner = PlannerAnswer(None)
         policy = PolicyAnswer(None)
         if plan_call is not None:
-            planner = self._planner_answer(self._await(plan_call, self.planner_timeout))
+            planner = self._planner_answer(self._await(plan_call, self.planner_timeout, available))
         if act_call is not None:
-            policy = self._policy_answer(self._await(act_call, self.learner_timeout))
+            policy = self._policy_answer(self._await(act_call, self.learner_timeout, available))
 
         reasons = [answer.problem for answer in (planner, policy) if answer.problem]
         outcomes = None
@@ -471,6 +552,7 @@ class ArbiterNode(Node):
         return msg
 
     def _start_episode_memory(self) -> None:
+        self._drop_lookahead()
         self._plan_commands, self._plan_index, self._last_goal_xy = [], 0, None
         self._last_winner = Source.TO
 
@@ -520,26 +602,30 @@ class ArbiterNode(Node):
             self._sleep(0.05)
 
     def _run_episode(self, episode: int, seed: int, reset: Reset.Response) -> bool:
-        """One lock-step episode; False when it was abandoned (sim absent or refusing)."""
-        observation_msg, state, goal = reset.observation, reset.state, reset.goal
-        episode_return, rl_steps, steps, goals = 0.0, 0, 0, 0
+        """One lock-step episode; False when it was abandoned (sim absent or refusing, or stopping)."""
         self._start_episode_memory()
+        observation_msg = reset.observation
         observation = observation_vector(observation_msg)
-        goal_xy = (float(goal.point.x), float(goal.point.y))
+        goal_xy = (float(reset.goal.point.x), float(reset.goal.point.y))
+        episode_return, rl_steps, steps, goals = 0.0, 0, 0, 0
         available = time.perf_counter()                  # this step's observation is known from here on
-        calls = self._request_candidates(observation, state, goal_xy)
+        calls = self._candidates_for(observation, reset.state, goal_xy)
         truncated = terminated = False
         while not (truncated or terminated):
             if self._stop.is_set():
+                self._abandon(calls)
                 return False
-            arbitration = self._arbitrate(calls)
+            arbitration = self._arbitrate(calls, available)
             verdict = arbitration.verdict
             step_index = int(observation_msg.step)
             command = self._command(verdict.action, verdict.winner)
             step_call = self._send(self._step, Step.Request(command=command))
             latency = time.perf_counter() - available
+            # While the sim commits, planner and learner already answer for the state it will commit.
+            self._look_ahead(arbitration, goal_xy)
             result = self._await(step_call, self.step_timeout)
             if result.response is None or not result.response.success:
+                self._drop_lookahead()
                 if self._stop.is_set():
                     return False
                 problem = result.problem or f'step refused: {result.response.message}'
@@ -553,10 +639,12 @@ class ArbiterNode(Node):
             feedback = response.feedback
             terminated, truncated = bool(feedback.terminated), bool(feedback.truncated)
             next_observation = observation_vector(response.observation)
-            if not (terminated or truncated):
-                # The next step's questions leave now; this step's records are published while they are answered.
-                next_goal_xy = (float(response.goal.point.x), float(response.goal.point.y))
-                calls = self._request_candidates(next_observation, response.state, next_goal_xy)
+            if terminated or truncated:
+                self._drop_lookahead()
+            else:
+                # The next step's questions leave (or have left) before this step's records are published.
+                goal_xy = (float(response.goal.point.x), float(response.goal.point.y))
+                calls = self._candidates_for(next_observation, response.state, goal_xy)
             self._cmd_pub.publish(command)
             self._decision_pub.publish(self._decision_record(episode, step_index, arbitration, command, latency))
             self._transition_pub.publish(self._transition(episode, step_index, observation, arbitration,
@@ -577,7 +665,8 @@ class ArbiterNode(Node):
         summary.rl_share = rl_steps / steps if self.mode is Mode.COTO and steps else math.nan
         self._episode_pub.publish(summary)
         self.get_logger().info(f'episode {episode} (seed {seed}): return {episode_return:.2f}, '
-                               f'{goals} flags, {100.0 * rl_steps / max(steps, 1):.0f}% policy actions')
+                               f'{goals} flags, {100.0 * rl_steps / max(steps, 1):.0f}% policy actions; '
+                               f'look-ahead used {self.lookahead_hits}, missed {self.lookahead_misses} so far')
         return True
 
     # ------------------------------------------------------------------ real-time
@@ -626,6 +715,7 @@ class ArbiterNode(Node):
             if self._stop.is_set():
                 return
             if inputs is None:
+                self._drop_lookahead()
                 self._publish_sim_absent(last_episode, 0, f'sim absent: no observation for '
                                                           f'{absent_after * 1e3:.0f} ms; no command published')
                 continue
@@ -636,15 +726,19 @@ class ArbiterNode(Node):
                 self._start_episode_memory()
             observation = observation_vector(observation_msg)
             goal_xy = (float(goal.point.x), float(goal.point.y))
-            arbitration = self._arbitrate(self._request_candidates(observation, state, goal_xy), (episode, step))
+            arbitration = self._arbitrate(self._candidates_for(observation, state, goal_xy), received,
+                                          (episode, step))
             verdict = arbitration.verdict
             command = self._command(verdict.action, verdict.winner)
             self._cmd_pub.publish(command)
             latency = time.perf_counter() - received
+            # The next observation is known now unless the command comes late: plan and act for it during the
+            # period instead of after it arrives.
+            self._look_ahead(arbitration, goal_xy)
             self._decision_pub.publish(self._decision_record(episode, step, arbitration, command, latency))
             # The executed candidate's shadow outcome is what the sim does with it from this state.
-            if arbitration.outcomes is not None and verdict.winner in (Source.TO, Source.RL):
-                outcome = arbitration.outcomes[0] if verdict.winner is Source.TO else arbitration.outcomes[1]
+            outcome = arbitration.executed_outcome()
+            if outcome is not None:
                 self._transition_pub.publish(self._transition(
                     episode, step, observation, arbitration, outcome.reward,
                     observation_vector(outcome.observation), False, False))

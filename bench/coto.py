@@ -1,0 +1,796 @@
+#!/usr/bin/env python3
+"""CoTO-PPO step costs, side by side in one run: in process vs its floor, the ROS graph vs in process, real time.
+
+Usage: ``.venv/bin/python bench/coto.py [--rounds 4] [--realtime-seconds 120] [--policy FILE]``
+(``--realtime-seconds 20`` for a smoke run; ``--graph-variants all`` adds the executor comparison).
+
+(a) **In process**, interleaved round after round on the same machine state:
+
+    * ``plain``: one ``env.step`` of a TO-like action (one control step: 5 physics steps at 100 Hz);
+    * ``coto``:  ``CoTOController.decide`` (TO solve, policy forward, ``env.simulate([a_TO, a_RL])``,
+      arbitration) + ``env.step(winner)``, on evaluation episodes;
+    * ``floor``: 2 x ``plain`` + the TO controller's ``act`` + the policy's ``act``, each timed inside the
+      ``coto`` loop of the same round (SPEC §6: two control-step simulations, one TO solve, one policy forward).
+
+    The ``coto`` step is broken down into planner, policy, simulate and commit (``env.step``) time, with the
+    share of steps whose winner had to be simulated again at commit (the sim's world holds the last simulated
+    candidate; the controller lists the previous winner last).
+
+(b) **ROS graph, lock-step**: ``sim``, ``planner``, ``learner`` and ``arbiter`` as ``ros2 run`` processes in
+    a domain of their own; steps/s over the episodes after a warm-up episode (times between the arbiter's
+    ``episode_summary`` messages), against the in-process ``coto`` rate of (a), same policy, same seeds.
+    Median plan / act / simulate round trips and solve time come from the arbiter's decision records.
+    ``--graph-variants all`` also runs the arbiter on the ``SingleThreadedExecutor`` and the three servers
+    on the ``EventsExecutor`` (their node classes spun by a small runner here) to show what executors cost.
+
+(c) **ROS graph, real time**: the sim steps at 20 Hz on its timer, the arbiter reacts to its observations.
+    Over ``--realtime-seconds``: obs -> command latency (sim's observation stamp to the arbiter's command
+    stamp, both system clock; and to the command's arrival at a subscriber in this process), and missed
+    periods: a control step the sim executed without the command decided for the step before (read from
+    the sim's ``step_feedback``, which echoes the executed command with its stamp).
+
+Every ROS process gets ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``, its own ``ROS_DOMAIN_ID`` and a temporary
+``ROS_LOG_DIR``, and is stopped with SIGINT. The machine is shared: only figures measured side by side mean
+anything. The last line of the output is one JSON object.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import re
+import shutil
+import signal
+import statistics
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Optional
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+for _package in ('coto_sim', 'coto_planner', 'coto_learner', 'coto_arbiter'):
+    sys.path.insert(0, str(REPO / 'ros_ws' / 'src' / _package))
+
+SPEC_FLOOR_RATIO = 1.15       # CoTO step within 15% of its floor
+SPEC_GRAPH_RATIO = 0.5        # ROS lock-step >= 0.5x in-process
+SPEC_REALTIME_P99_MS = 10.0
+PERCENTILES = (50, 90, 99)
+
+
+def reason_counts(decisions) -> dict[str, int]:
+    """How often each degraded reason occurred, numbers masked ('no answer within # ms')."""
+    counts: dict[str, int] = {}
+    for decision in decisions:
+        if decision.degraded_reason:
+            key = re.sub(r'[0-9]+(\.[0-9]+)?', '#', decision.degraded_reason)
+            counts[key] = counts.get(key, 0) + 1
+    return dict(sorted(counts.items(), key=lambda item: -item[1]))
+
+
+def percentiles_ms(values_s, extra_max: bool = True) -> dict[str, float]:
+    values = np.asarray([v for v in values_s if v is not None and math.isfinite(v)], dtype=float) * 1e3
+    if values.size == 0:
+        return {'count': 0}
+    out = {f'p{p}': round(float(np.percentile(values, p)), 3) for p in PERCENTILES}
+    if extra_max:
+        out['max'] = round(float(values.max()), 3)
+    out['count'] = int(values.size)
+    return out
+
+
+# ====================================================================== (a) in process
+def make_policy_file(path: Optional[str], directory: Path) -> tuple[Path, str]:
+    """The policy to benchmark: ``path``, the shipped CoTO-PPO policy, or a freshly initialised one."""
+    shipped = REPO / 'results' / 'coto-ppo' / 'policy.pt'
+    if path:
+        return Path(path).resolve(), f'{path}'
+    if shipped.exists():
+        return shipped, str(shipped.relative_to(REPO))
+    import torch
+    from coto_learner.checkpoint import save_policy_file
+    from coto_learner.policy import BetaPolicy
+    torch.manual_seed(0)
+    policy_file = directory / 'fresh-policy.pt'
+    save_policy_file(policy_file, BetaPolicy(7, [-3.0, -0.7], [3.0, 0.7]))
+    return policy_file, 'fresh (untrained, seed 0: no shipped results/coto-ppo/policy.pt)'
+
+
+@dataclass
+class InProcessRound:
+    plain_s: float = 0.0
+    plain_steps: int = 0
+    coto_s: float = 0.0
+    coto_steps: int = 0
+    planner_s: list = field(default_factory=list)
+    policy_s: list = field(default_factory=list)
+    simulate_s: list = field(default_factory=list)
+    commit_s: list = field(default_factory=list)
+    solve_s: list = field(default_factory=list)
+    resimulated: int = 0
+    rl_wins: int = 0
+
+
+class PlainLoop:
+    """``env.step`` of a TO-like action (steer at the flag, 2 m/s): one control-step simulation, nothing else."""
+
+    def __init__(self, seed: int) -> None:
+        from coto_sim.car_flag_run import CarFlagRunEnv
+        self.env = CarFlagRunEnv()
+        self.seed = seed
+        self.observation, _ = self.env.reset(seed=seed)
+
+    def run(self, steps: int) -> float:
+        elapsed = 0.0
+        for _ in range(steps):
+            action = np.array([2.0, float(np.clip(self.observation[1], -0.7, 0.7))])
+            started = time.perf_counter()
+            self.observation, _, terminated, truncated, _ = self.env.step(action)
+            elapsed += time.perf_counter() - started
+            if terminated or truncated:
+                self.seed += 1
+                self.observation, _ = self.env.reset(seed=self.seed)
+        return elapsed
+
+
+class CoTOLoop:
+    """Full evaluation episodes of ``CoTOController`` + ``env.step``, timed per step (resets excluded)."""
+
+    def __init__(self, policy_file: Path, deterministic: bool) -> None:
+        from coto_arbiter.in_process import CoTOController
+        from coto_learner.checkpoint import load_policy
+        from coto_planner.to_controller import TOController
+        from coto_sim.car_flag_run import CarFlagRunEnv
+        self.env = CarFlagRunEnv()
+        policy, _ = load_policy(policy_file)
+        self.controller = CoTOController(TOController(), policy, deterministic=deterministic)
+
+    def episode(self, seed: int, into: InProcessRound) -> None:
+        env, controller = self.env, self.controller
+        observation, _ = env.reset(seed=seed)
+        controller.reset(env)
+        done = False
+        while not done:
+            started = time.perf_counter()
+            step = controller.decide(env, observation)
+            action = step.verdict.action
+            shadow = env._shadow  # the benchmark looks inside on purpose: did the commit need a re-simulation?
+            resimulate = shadow is not None and shadow.world_holds != np.asarray(action, dtype=np.float64).tobytes()
+            committing = time.perf_counter()
+            observation, _, terminated, truncated, _ = env.step(action)
+            ended = time.perf_counter()
+            done = terminated or truncated
+            into.coto_s += ended - started
+            into.coto_steps += 1
+            into.commit_s.append(ended - committing)
+            into.planner_s.append(step.timings.planner_s)
+            into.policy_s.append(step.timings.policy_s)
+            into.simulate_s.append(step.timings.simulate_s)
+            into.solve_s.append(float(step.planner_info.get('to_solve_time_s', math.nan)))
+            into.resimulated += bool(resimulate)
+            into.rl_wins += step.chose_rl
+
+
+class InProcessBench:
+    """(a): a plain loop and a CoTO loop, one episode (and as many plain steps) per round."""
+
+    def __init__(self, policy_file: Path, deterministic: bool, first_seed: int) -> None:
+        import torch
+        torch.set_num_threads(1)
+        self.plain = PlainLoop(seed=first_seed)
+        self.coto = CoTOLoop(policy_file, deterministic)
+        self.first_seed = first_seed
+        self.coto.episode(first_seed, InProcessRound())   # warm-up: first contacts, solver caches, torch
+        self.plain.run(50)
+        self.rounds: list[dict[str, float]] = []
+
+    def round(self, index: int) -> None:
+        """Round ``index`` drives evaluation episode first_seed + 1 + index (the graph's rounds use it too)."""
+        r = InProcessRound()
+        self.coto.episode(self.first_seed + 1 + index, r)
+        r.plain_s = self.plain.run(r.coto_steps)
+        r.plain_steps = r.coto_steps
+
+        def mean_ms(values) -> float:
+            return 1e3 * float(np.nanmean(values))
+
+        plain_ms = 1e3 * r.plain_s / r.plain_steps
+        planner_ms, policy_ms = mean_ms(r.planner_s), mean_ms(r.policy_s)
+        self.rounds.append({
+            'plain_ms': plain_ms, 'coto_ms': 1e3 * r.coto_s / r.coto_steps, 'planner_ms': planner_ms,
+            'policy_ms': policy_ms, 'solve_ms': mean_ms(r.solve_s), 'simulate_ms': mean_ms(r.simulate_s),
+            'commit_ms': mean_ms(r.commit_s), 'floor_ms': 2.0 * plain_ms + planner_ms + policy_ms,
+            'resimulated_share': r.resimulated / r.coto_steps, 'rl_share': r.rl_wins / r.coto_steps,
+            'steps': r.coto_steps,
+        })
+
+    def close(self) -> None:
+        self.plain.env.close()
+        self.coto.env.close()
+
+    def summary(self) -> dict[str, Any]:
+        rows = self.rounds
+        # The median round of each figure (the machine is shared; a round is one 200-step episode of each).
+        figures: dict[str, Any] = {key: statistics.median(row[key] for row in rows) for key in rows[0]}
+        figures['other_ms'] = figures['coto_ms'] - (figures['planner_ms'] + figures['policy_ms'] +
+                                                    figures['simulate_ms'] + figures['commit_ms'])
+        figures['coto_vs_floor'] = statistics.median(row['coto_ms'] / row['floor_ms'] for row in rows)
+        figures['coto_vs_plain'] = statistics.median(row['coto_ms'] / row['plain_ms'] for row in rows)
+        figures['coto_steps_per_s'] = 1e3 / figures['coto_ms']
+        figures['coto_steps_per_s_by_round'] = [round(1e3 / row['coto_ms'], 2) for row in rows]
+        figures['rounds'] = len(rows)
+        return figures
+
+
+# ====================================================================== ROS process helpers
+PACKAGES = {'sim': 'coto_sim', 'planner': 'coto_planner', 'learner': 'coto_learner', 'arbiter': 'coto_arbiter'}
+
+
+class RosProcesses:
+    """Node processes in one namespace of a private domain; stopped with SIGINT (then SIGKILL) on close."""
+
+    def __init__(self, workdir: Path, domain_id: int, namespace: str) -> None:
+        self.workdir = workdir
+        self.namespace = namespace
+        self.env = dict(os.environ, ROS_DOMAIN_ID=str(domain_id), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
+                        ROS_LOG_DIR=str(workdir / 'roslog'), PYTHONUNBUFFERED='1')
+        self.processes: list[tuple[str, subprocess.Popen, Any]] = []
+
+    def start(self, name: str, parameters: dict[str, Any]) -> None:
+        ros_args = ['--ros-args', '-r', f'__ns:={self.namespace}']
+        for key, value in parameters.items():
+            text = ('true' if value else 'false') if isinstance(value, bool) else str(value)
+            ros_args += ['-p', f'{key}:={text}']
+        argv = ['ros2', 'run', PACKAGES[name], name, *ros_args]
+        log = open(self.workdir / f'{name}-{len(self.processes)}.log', 'w')
+        process = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, env=self.env, cwd=REPO,
+                                   start_new_session=True)
+        self.processes.append((name, process, log))
+
+    def check_alive(self) -> None:
+        for name, process, log in self.processes:
+            if process.poll() is not None and not (name == 'arbiter' and process.returncode == 0):
+                log.flush()
+                tail = Path(log.name).read_text()[-2000:]
+                raise RuntimeError(f'{name} exited with {process.returncode}:\n{tail}')
+
+    def close(self) -> None:
+        for name, process, _ in reversed(self.processes):
+            if process.poll() is None:
+                process.send_signal(signal.SIGINT)
+        for name, process, log in self.processes:
+            try:
+                process.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                print(f'  {name} ignored SIGINT for 15 s: SIGKILL', file=sys.stderr)
+                process.kill()
+                process.wait()
+            log.close()
+        self.processes = []
+
+
+class Observer:
+    """A node in this process recording topics raw (CDR bytes, decoded after the run: no decoding competes
+    with the graph while it is measured), with arrival times (monotonic, and ROS clock ns)."""
+
+    TOPICS = {'episode_summary': 'EpisodeSummary', 'decision': 'Decision', 'observation': 'Observation',
+              'step_feedback': 'StepFeedback', 'cmd': 'CarCommand'}
+
+    def __init__(self, namespace: str, topics: tuple[str, ...]) -> None:
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+        import coto_interfaces.msg as msgs
+        self.rclpy = rclpy
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.node = rclpy.create_node('coto_bench_observer', namespace=namespace, context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.condition = threading.Condition()
+        self.types = {topic: getattr(msgs, self.TOPICS[topic]) for topic in topics}
+        self.raw: dict[str, list[tuple[float, int, bytes]]] = {topic: [] for topic in topics}
+        qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+        for topic in topics:
+            self.node.create_subscription(self.types[topic], topic, self._store(self.raw[topic]), qos, raw=True)
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+
+    def _store(self, sink: list):
+        clock = self.node.get_clock()
+
+        def callback(data: bytes) -> None:
+            arrival = (time.monotonic(), clock.now().nanoseconds, data)
+            with self.condition:
+                sink.append(arrival)
+                self.condition.notify_all()
+        return callback
+
+    def wait_for_services(self, services: dict[str, Any], timeout: float, processes: RosProcesses) -> None:
+        """Wait until every service (relative name -> type) has a server (discovery: a graph query, no event)."""
+        clients = [self.node.create_client(srv, name) for name, srv in services.items()]
+        deadline = time.monotonic() + timeout
+        while not all(client.service_is_ready() for client in clients):
+            if time.monotonic() > deadline:
+                missing = [c.srv_name for c in clients if not c.service_is_ready()]
+                raise RuntimeError(f'services {missing} did not appear within {timeout:.0f} s')
+            processes.check_alive()
+            time.sleep(0.05)
+        for client in clients:
+            self.node.destroy_client(client)
+
+    def count(self, topic: str) -> int:
+        with self.condition:
+            return len(self.raw[topic])
+
+    def messages(self, topic: str, start: int = 0) -> list[tuple[float, int, Any]]:
+        """(monotonic arrival, ROS-clock arrival ns, decoded message) of ``topic`` from index ``start``."""
+        from rclpy.serialization import deserialize_message
+        with self.condition:
+            raw = list(self.raw[topic][start:])
+        return [(t, ns, deserialize_message(data, self.types[topic])) for t, ns, data in raw]
+
+    def _spin(self) -> None:
+        from rclpy.executors import ExternalShutdownException
+        while self.context.ok():
+            try:
+                self.executor.spin_once(timeout_sec=0.1)
+            except ExternalShutdownException:
+                return
+            except Exception:  # noqa: BLE001 - shutdown races while closing
+                if not self.context.ok():
+                    return
+                raise
+
+    def wait_for(self, predicate, timeout: float, processes: Optional[RosProcesses] = None) -> bool:
+        """Wait until ``predicate()`` (checked on every arrival) or ``timeout``; re-raises a process's death."""
+        deadline = time.monotonic() + timeout
+        with self.condition:
+            while not predicate():
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    return False
+                self.condition.wait(min(remaining, 1.0))
+                if processes is not None:
+                    processes.check_alive()
+        return True
+
+    def close(self) -> None:
+        self.executor.shutdown(timeout_sec=2.0)
+        self.node.destroy_node()
+        self.rclpy.try_shutdown(context=self.context)
+        self._thread.join(timeout=5.0)
+
+
+def _domain_id() -> int:
+    """A domain of this run's own (0 is everyone's default; Fast DDS allows 0..101 here)."""
+    return 1 + (os.getpid() + 37) % 100
+
+
+# ====================================================================== (b) lock-step graph
+#: Arbiter variants: (label, parameters). The first is the shipped configuration.
+GRAPH_VARIANTS = [
+    ('events executor, look-ahead', {'executor': 'auto', 'look_ahead': True}),
+    ('events executor, no look-ahead', {'executor': 'auto', 'look_ahead': False}),
+    ('single-threaded executor, look-ahead', {'executor': 'single', 'look_ahead': True}),
+]
+
+
+def bench_graph(policy_file: Path, deterministic: bool, rounds: int, first_seed: int, workdir: Path,
+                variants: list, before_round=None, timeout: float = 300.0) -> list[dict[str, Any]]:
+    """One sim, planner and learner; per round, one arbiter process per variant runs the same episode.
+
+    The variants of a round drive identical episodes (same seed, same deterministic policy), one after the
+    other on the same servers, so their rates compare pairwise; rounds use the seeds of (a)'s rounds, and
+    ``before_round(r)`` (the in-process round r) runs between them, so (a) and (b) see the same machine.
+    """
+    namespace = '/coto_bench'
+    processes = RosProcesses(workdir, _domain_id(), namespace)
+    os.environ['ROS_DOMAIN_ID'] = processes.env['ROS_DOMAIN_ID']
+    observer = Observer(namespace, ('episode_summary', 'decision'))
+    per_variant: dict[str, list] = {label: [] for label, _ in variants}
+    decisions_by_variant: dict[str, list] = {label: [] for label, _ in variants}
+
+    def run_arbiter(parameters: dict[str, Any], seed: int) -> tuple[int, float, list]:
+        first_summary, first_decision = observer.count('episode_summary'), observer.count('decision')
+        processes.start('arbiter', {'episodes': 1, 'first_seed': seed, 'deterministic': deterministic,
+                                    'planner_timeout': 0.05, 'learner_timeout': 0.05, 'simulate_timeout': 0.1,
+                                    **parameters})
+        name, arbiter, _ = processes.processes[-1]
+        if not observer.wait_for(lambda: len(observer.raw['episode_summary']) > first_summary, timeout, processes):
+            raise RuntimeError(f'an arbiter run did not finish its episode within {timeout:.0f} s')
+        try:
+            arbiter.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            raise RuntimeError('the arbiter did not exit after its episodes') from None
+        if arbiter.returncode != 0:
+            raise RuntimeError(f'the arbiter exited with {arbiter.returncode}')
+        received = observer.messages('decision', first_decision)
+        return len(received) - 1, received[-1][0] - received[0][0], [message for _, _, message in received]
+
+    try:
+        processes.start('sim', {})
+        processes.start('planner', {})
+        processes.start('learner', {'policy_file': str(policy_file)})
+        run_arbiter(variants[0][1], first_seed)                  # warm-up: servers up, first solves
+        for r in range(rounds):
+            if before_round is not None:
+                before_round(r)
+            for label, parameters in variants:
+                intervals, seconds, decisions = run_arbiter(parameters, first_seed + 1 + r)
+                per_variant[label].append((intervals, seconds))
+                decisions_by_variant[label] += decisions
+    finally:
+        processes.close()
+        observer.close()
+
+    results = []
+    for label, parameters in variants:
+        runs = per_variant[label]
+        decisions = decisions_by_variant[label]
+
+        def median_ms(name: str) -> float:
+            values = [getattr(d, name) for d in decisions if math.isfinite(getattr(d, name))]
+            return 1e3 * statistics.median(values) if values else math.nan
+
+        results.append({
+            'variant': label, **parameters,
+            'steps_per_s': sum(n for n, _ in runs) / sum(t for _, t in runs),
+            'steps_per_s_by_round': [round(n / t, 2) for n, t in runs],
+            'plan_rtt_ms': median_ms('planner_latency'), 'act_rtt_ms': median_ms('learner_latency'),
+            'simulate_rtt_ms': median_ms('simulate_latency'), 'solve_ms': median_ms('planner_solve_time'),
+            'decision_ms': median_ms('decision_latency'),
+            'degraded_steps': sum(bool(d.degraded_reason) for d in decisions),
+            'rl_share': float(np.mean([d.winner == 1 for d in decisions])) if decisions else math.nan,
+        })
+    return results
+
+
+# ====================================================================== (d) service round trips
+RTT_SERVER = r'''
+import sys, rclpy
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from coto_interfaces.msg import CarCommand
+from coto_interfaces.srv import Act, Plan
+from geometry_msgs.msg import PoseStamped
+kind = sys.argv[1]
+rclpy.init(args=sys.argv)
+node = rclpy.create_node('rtt_server_' + kind, namespace='/rtt_' + kind)
+plan = Plan.Response(success=True)
+plan.commands = [CarCommand(velocity=1.0, steering_angle=0.1) for _ in range(21)]
+plan.path.poses = [PoseStamped() for _ in range(21)]     # what the planner's answer carries (N = 20)
+def on_act(request, response):
+    response.success = True
+    response.action = [0.0, 0.0]
+    return response
+node.create_service(Act, 'act', on_act)
+node.create_service(Plan, 'plan', lambda request, response: plan)
+if kind == 'events':
+    from rclpy.experimental import EventsExecutor
+    executor = EventsExecutor()
+else:
+    executor = SingleThreadedExecutor()
+executor.add_node(node)
+try:
+    while rclpy.ok():
+        executor.spin_once(timeout_sec=0.1)
+except (KeyboardInterrupt, ExternalShutdownException):
+    pass
+finally:
+    executor.shutdown()
+    node.destroy_node()
+    rclpy.try_shutdown()
+'''
+RTT_CLIENTS = ('events executor thread, worker waits on the future',
+               'single-threaded executor thread, worker waits on the future',
+               'multi-threaded executor thread, client.call()',
+               'spin_until_future_complete (single-threaded)')
+
+
+class RttClient:
+    """One client way of waiting for an answer, in a context of its own."""
+
+    def __init__(self, mode: str, servers: tuple[str, ...]) -> None:
+        import rclpy
+        from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
+        from coto_interfaces.srv import Act, Plan
+        self.rclpy, self.mode = rclpy, mode
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.node = rclpy.create_node(f'rtt_client_{RTT_CLIENTS.index(mode)}', context=self.context)
+        if mode.startswith('events'):
+            from rclpy.experimental import EventsExecutor
+            self.executor = EventsExecutor(context=self.context)
+        elif mode.startswith('multi'):
+            self.executor = MultiThreadedExecutor(num_threads=2, context=self.context)
+        else:
+            self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.clients = {(server, name): self.node.create_client(srv, f'/rtt_{server}/{name}')
+                        for server in servers for name, srv in (('act', Act), ('plan', Plan))}
+        self.requests = {'act': Act.Request(observation=[0.0] * 7), 'plan': Plan.Request()}
+        self.thread = None
+        if not mode.startswith('spin_until'):
+            self.thread = threading.Thread(target=self._spin, daemon=True)
+            self.thread.start()
+
+    def _spin(self) -> None:
+        from rclpy.executors import ExternalShutdownException
+        while self.context.ok():
+            try:
+                self.executor.spin_once(timeout_sec=0.1)
+            except ExternalShutdownException:
+                return
+            except Exception:  # noqa: BLE001 - shutdown races while closing
+                if not self.context.ok():
+                    return
+                raise
+
+    def ready(self) -> bool:
+        return all(client.service_is_ready() for client in self.clients.values())
+
+    def call(self, server: str, name: str) -> float:
+        client, request = self.clients[(server, name)], self.requests[name]
+        started = time.perf_counter()
+        if self.mode.startswith('spin_until'):
+            future = client.call_async(request)
+            self.executor.spin_until_future_complete(future, timeout_sec=5.0)
+            ok = future.done()
+        elif self.mode.startswith('multi'):
+            ok = client.call(request, timeout_sec=5.0) is not None
+        else:
+            done = threading.Event()
+            future = client.call_async(request)
+            future.add_done_callback(lambda _f: done.set())
+            ok = done.wait(5.0)
+        if not ok:
+            raise RuntimeError(f'{client.srv_name}: no answer within 5 s')
+        return time.perf_counter() - started
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self.rclpy.try_shutdown(context=self.context)
+        if self.thread is not None:
+            self.thread.join(timeout=5.0)
+
+
+def bench_rtt(workdir: Path, rounds: int, calls: int) -> list[dict[str, Any]]:
+    """Round trips of a trivial Act and of a Plan-sized answer, per client waiting style and server executor,
+    interleaved round after round (the servers answer at once: this is the middleware + executor cost)."""
+    servers = ('single', 'events')
+    processes = RosProcesses(workdir, _domain_id(), '/')
+    os.environ['ROS_DOMAIN_ID'] = processes.env['ROS_DOMAIN_ID']
+    samples: dict[tuple[str, str, str], list[float]] = {}
+    clients: list[RttClient] = []
+    try:
+        for kind in servers:
+            log = open(workdir / f'rtt-server-{kind}.log', 'w')
+            processes.processes.append((f'rtt server {kind}', subprocess.Popen(
+                [sys.executable, '-c', RTT_SERVER, kind], stdout=log, stderr=subprocess.STDOUT, env=processes.env,
+                start_new_session=True), log))
+        clients = [RttClient(mode, servers) for mode in RTT_CLIENTS]
+        deadline = time.monotonic() + 60.0
+        while not all(client.ready() for client in clients):
+            if time.monotonic() > deadline:
+                raise RuntimeError('the round-trip servers did not appear within 60 s')
+            processes.check_alive()
+            time.sleep(0.05)            # discovery: a graph query, no event to wait on
+        for client in clients:           # first calls: matching completes, caches warm
+            for server in servers:
+                for name in ('act', 'plan'):
+                    for _ in range(20):
+                        client.call(server, name)
+        for _ in range(rounds):
+            for client in clients:
+                for server in servers:
+                    for name in ('act', 'plan'):
+                        samples.setdefault((client.mode, server, name), []).extend(
+                            client.call(server, name) for _ in range(calls))
+    finally:
+        for client in clients:
+            client.close()
+        processes.close()
+    return [{'client': mode, 'server_executor': server, 'service': name, **percentiles_ms(values)}
+            for (mode, server, name), values in samples.items()]
+
+
+# ====================================================================== (c) real time
+def bench_realtime(policy_file: Path, deterministic: bool, seconds: float, workdir: Path,
+                   warmup_s: float = 3.0) -> dict[str, Any]:
+    namespace = '/coto_bench_rt'
+    processes = RosProcesses(workdir, _domain_id(), namespace)
+    os.environ['ROS_DOMAIN_ID'] = processes.env['ROS_DOMAIN_ID']
+    observer = Observer(namespace, ('decision', 'observation', 'step_feedback', 'cmd'))
+    try:
+        processes.start('planner', {})
+        processes.start('learner', {'policy_file': str(policy_file)})
+        from coto_interfaces.srv import Act, Plan
+        observer.wait_for_services({'plan': Plan, 'act': Act}, 120.0, processes)
+        processes.start('arbiter', {'lock_step': False, 'deterministic': deterministic})
+        # The sim last: its clock starts when planner and learner are serving (no start-up periods counted).
+        processes.start('sim', {'real_time': True})
+        started = time.monotonic()
+        checked = 0
+        while True:                                    # until the first decision with a TO or RL winner
+            if not observer.wait_for(lambda: len(observer.raw['decision']) > checked, 120.0, processes) or \
+                    time.monotonic() - started > 120.0:
+                raise RuntimeError('no decision with a TO or RL winner within 120 s of start')
+            fresh = observer.messages('decision', checked)
+            checked += len(fresh)
+            if any(d.winner in (1, 2) for _, _, d in fresh):
+                break
+        start_index = observer.count('decision')
+        observer.wait_for(lambda: False, warmup_s + seconds, processes)   # run for the duration
+        decisions = [d for _, _, d in observer.messages('decision', start_index)]
+        observations = {(m.episode, m.step): m for _, _, m in observer.messages('observation')}
+        feedback = {(m.episode, m.step): m for _, _, m in observer.messages('step_feedback')}
+        commands = [(ns, m) for _, ns, m in observer.messages('cmd')]
+    finally:
+        processes.close()
+        observer.close()
+
+    def ns(stamp) -> int:
+        return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+    first_obs_ns = ns(decisions[0].executed.header.stamp) + int(warmup_s * 1e9) if decisions else 0
+    decisions = [d for d in decisions if d.winner == 0 or ns(d.executed.header.stamp) >= first_obs_ns]
+    decided = [d for d in decisions if d.winner != 0]
+    by_step = {(d.episode, d.step): d for d in decided}
+    arrival = {ns(m.header.stamp): t for t, m in commands}
+    decide_latency, delivery_latency = [], []
+    for key, d in by_step.items():
+        observation = observations.get(key)
+        if observation is None:
+            continue
+        obs_ns = ns(observation.header.stamp)
+        decide_latency.append((ns(d.executed.header.stamp) - obs_ns) * 1e-9)
+        if ns(d.executed.header.stamp) in arrival:
+            delivery_latency.append((arrival[ns(d.executed.header.stamp)] - obs_ns) * 1e-9)
+    # A period is missed when the sim's step (e, s+1) did not execute the command decided for (e, s).
+    steps = sorted(k for k in observations if observations[k].header.stamp and ns(observations[k].header.stamp)
+                   >= first_obs_ns and (k[0], k[1] + 1) in feedback)
+    missed, fallback = 0, 0
+    for episode, step in steps:
+        executed = feedback[(episode, step + 1)].command
+        decision = by_step.get((episode, step))
+        if decision is None or ns(executed.header.stamp) != ns(decision.executed.header.stamp):
+            missed += 1
+        fallback += executed.source == 3
+    periods = np.diff(sorted(ns(observations[k].header.stamp) for k in steps)) * 1e-9 if len(steps) > 1 else []
+    return {
+        'seconds': seconds, 'periods': len(steps), 'decisions': len(decided),
+        'obs_to_cmd_decided_ms': percentiles_ms(decide_latency),
+        'obs_to_cmd_delivered_ms': percentiles_ms(delivery_latency),
+        'arbiter_decision_latency_ms': percentiles_ms(d.decision_latency for d in decided),
+        'missed_periods': missed, 'watchdog_fallback_steps': fallback,
+        'sim_absent_records': sum(d.winner == 0 for d in decisions),
+        'degraded_steps': sum(bool(d.degraded_reason) for d in decided),
+        'degraded_reasons': reason_counts(decided),
+        'sim_period_ms': percentiles_ms(periods),
+        'plan_rtt_ms': percentiles_ms(d.planner_latency for d in decided),
+        'act_rtt_ms': percentiles_ms(d.learner_latency for d in decided),
+        'simulate_rtt_ms': percentiles_ms(d.simulate_latency for d in decided),
+        'rl_share': float(np.mean([d.winner == 1 for d in decided])) if decided else math.nan,
+    }
+
+
+# ====================================================================== main
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    parser.add_argument('--rounds', type=int, default=3,
+                        help='rounds of (a) and (b): one 200-step evaluation episode per variant each')
+    parser.add_argument('--realtime-seconds', type=float, default=120.0, help='real-time run length [s]')
+    parser.add_argument('--policy', help='policy file (default: results/coto-ppo/policy.pt, else a fresh one)')
+    parser.add_argument('--stochastic', action='store_true', help='sample the policy instead of its mode')
+    parser.add_argument('--graph-variants', choices=('default', 'all'), default='all',
+                        help="'all' (default): also the arbiter without look-ahead and on the SingleThreadedExecutor")
+    parser.add_argument('--skip', action='append', default=[], choices=('in-process', 'graph', 'rtt', 'realtime'))
+    args = parser.parse_args()
+    if args.rounds < 1 or args.realtime_seconds <= 0:
+        parser.error('--rounds must be >= 1 and --realtime-seconds > 0')
+
+    from coto_sim.rollout import EVALUATION_SEED_BASE
+    deterministic = not args.stochastic
+    workdir = Path(tempfile.mkdtemp(prefix='coto-bench-'))
+    result: dict[str, Any] = {'benchmark': 'coto', 'deterministic': deterministic}
+    try:
+        policy_file, policy_label = make_policy_file(args.policy, workdir)
+        result['policy'] = policy_label
+        print(f'coto benchmark: policy {policy_label}, {"deterministic" if deterministic else "stochastic"}, '
+              f'load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores')
+
+        inproc_bench = None if 'in-process' in args.skip else InProcessBench(policy_file, deterministic,
+                                                                            EVALUATION_SEED_BASE)
+        graph = None
+        if 'graph' not in args.skip:
+            variants = GRAPH_VARIANTS if args.graph_variants == 'all' else GRAPH_VARIANTS[:1]
+            graph = bench_graph(policy_file, deterministic, args.rounds, EVALUATION_SEED_BASE, workdir, variants,
+                                before_round=inproc_bench.round if inproc_bench is not None else None)
+        elif inproc_bench is not None:
+            for r in range(args.rounds):
+                inproc_bench.round(r)
+
+        inproc = None
+        if inproc_bench is not None:
+            inproc_bench.close()
+            inproc = inproc_bench.summary()
+            result['in_process'] = {k: round(v, 4) if isinstance(v, float) else v for k, v in inproc.items()}
+            print(f'\n(a) in process, median of {args.rounds} rounds x one 200-step episode [ms per executed step]')
+            rows = [('plain step (env.step)', inproc['plain_ms']),
+                    ('floor: 2 x plain + TO act + policy act', inproc['floor_ms']),
+                    ('CoTO step (decide + env.step)', inproc['coto_ms']),
+                    ('  TO controller act (solve %.3f)' % inproc['solve_ms'], inproc['planner_ms']),
+                    ('  policy act', inproc['policy_ms']),
+                    ('  env.simulate([a_TO, a_RL])', inproc['simulate_ms']),
+                    ('  env.step(winner): commit (re-simulated %.0f%% of steps)'
+                     % (100 * inproc['resimulated_share']), inproc['commit_ms']),
+                    ('  arbitration and the rest', inproc['other_ms'])]
+            for label, value in rows:
+                print(f'  {label:<58} {value:8.3f}')
+            print(f'  CoTO / floor {inproc["coto_vs_floor"]:.3f} (target <= {SPEC_FLOOR_RATIO}), '
+                  f'CoTO / plain {inproc["coto_vs_plain"]:.2f}, policy share {inproc["rl_share"]:.2f}')
+
+        if graph is not None:
+            print(f'\n(b) ROS graph lock-step (sim + planner + learner + arbiter processes), {args.rounds} rounds x '
+                  f'one episode per variant, same seeds as (a), interleaved with it')
+            print(f'  {"arbiter":<38} {"steps/s":>8} {"vs in-proc":>10} {"plan":>6} {"act":>6} {"sim":>6} '
+                  f'{"solve":>6} {"decide":>7}  [median ms]')
+            for row in graph:
+                if inproc is not None:
+                    row['vs_in_process'] = statistics.median(
+                        g / i for g, i in zip(row['steps_per_s_by_round'], inproc['coto_steps_per_s_by_round']))
+                print(f'  {row["variant"]:<38} {row["steps_per_s"]:8.1f} {row.get("vs_in_process", math.nan):10.2f} '
+                      f'{row["plan_rtt_ms"]:6.2f} {row["act_rtt_ms"]:6.2f} {row["simulate_rtt_ms"]:6.2f} '
+                      f'{row["solve_ms"]:6.2f} {row["decision_ms"]:7.2f}   degraded {row["degraded_steps"]}')
+            if inproc is not None:
+                print(f'  in process: {inproc["coto_steps_per_s"]:.1f} steps/s; "vs in-proc" is the median over rounds '
+                      f'of the ratio (target >= {SPEC_GRAPH_RATIO})')
+            result['graph'] = [{k: round(v, 4) if isinstance(v, float) else v for k, v in row.items()}
+                               for row in graph]
+
+        if 'rtt' not in args.skip:
+            rtt = bench_rtt(workdir, args.rounds, 100)
+            result['round_trip'] = rtt
+            print(f'\n(d) service round trips (answer immediately), {args.rounds} x 100 calls per cell, interleaved '
+                  f'[ms]')
+            print(f'  {"client (waiting style)":<60} {"server":<7} {"service":<8} {"p50":>6} {"p90":>6} {"p99":>6}')
+            for row in rtt:
+                print(f'  {row["client"]:<60} {row["server_executor"]:<7} {row["service"]:<8} {row["p50"]:6.3f} '
+                      f'{row["p90"]:6.3f} {row["p99"]:6.3f}')
+
+        if 'realtime' not in args.skip:
+            rt = bench_realtime(policy_file, deterministic, args.realtime_seconds, workdir)
+            result['realtime'] = rt
+            print(f'\n(c) ROS graph real time, 20 Hz, {args.realtime_seconds:.0f} s: {rt["periods"]} periods, '
+                  f'{rt["decisions"]} decisions')
+            for label, key in (('obs -> command decided', 'obs_to_cmd_decided_ms'),
+                               ('obs -> command at a subscriber', 'obs_to_cmd_delivered_ms'),
+                               ("arbiter's own decision latency", 'arbiter_decision_latency_ms'),
+                               ('  plan round trip (sent ahead)', 'plan_rtt_ms'),
+                               ('  act round trip (sent ahead)', 'act_rtt_ms'),
+                               ('  simulate round trip', 'simulate_rtt_ms'),
+                               ('sim control period', 'sim_period_ms')):
+                figures = rt[key]
+                print(f'  {label:<32} ' + '  '.join(f'{k} {v:.2f}' for k, v in figures.items() if k != 'count')
+                      + ' ms')
+            print(f'  missed periods {rt["missed_periods"]} (watchdog brakes {rt["watchdog_fallback_steps"]}), '
+                  f'degraded decisions {rt["degraded_steps"]}, sim-absent records {rt["sim_absent_records"]} '
+                  f'(target: p99 <= {SPEC_REALTIME_P99_MS} ms, no missed period)')
+            for reason, count in rt['degraded_reasons'].items():
+                print(f'    {count:5d} x {reason}')
+    finally:
+        shutil.rmtree(workdir, ignore_errors=True)
+    print(json.dumps(result, sort_keys=True, default=float))
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
