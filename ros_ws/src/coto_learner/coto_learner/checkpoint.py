@@ -66,6 +66,9 @@ def atomic_torch_save(obj: dict[str, Any], path: str | Path) -> None:
     wrapped = _encode(obj)
     fd, tmp = tempfile.mkstemp(prefix=path.name + '.', suffix='.tmp', dir=path.parent)
     try:
+        umask = os.umask(0)
+        os.umask(umask)
+        os.fchmod(fd, 0o666 & ~umask)  # mkstemp makes 0600; a policy file is meant to be shared
         with os.fdopen(fd, 'wb') as f:
             torch.save(wrapped, f)
             f.flush()

@@ -117,28 +117,39 @@ def plot_learning_curve(csv_path: str | Path, png_path: str | Path, title: str =
         return [float(r[name]) if r.get(name, '') not in ('', None) else math.nan for r in rows]
 
     steps = col('env_steps')
-    fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
-    ax = axes[0]
+    fig, axes = plt.subplots(2, 2, figsize=(12, 7.5))
+    ax = axes[0, 0]
     ax.plot(steps, col('ep_reward_mean'), color='tab:blue', alpha=0.35, lw=1, label='episodes of the update')
     ax.plot(steps, col('ep_reward_mean_100'), color='tab:blue', lw=2, label='last 100 episodes')
     for label, value in references:
         ax.axhline(value, ls='--', lw=1, color='grey')
         ax.annotate(label, (steps[0], value), textcoords='offset points', xytext=(2, 3), fontsize=8, color='grey')
-    ax.set_xlabel('environment steps')
     ax.set_ylabel('episode reward mean')
     ax.set_title(title)
-    ax.grid(alpha=0.3)
     ax.legend(loc='lower right')
-    ax = axes[1]
-    for name, colour in (('value_loss', 'tab:orange'), ('entropy', 'tab:green'), ('approx_kl', 'tab:red'),
-                         ('clip_fraction', 'tab:purple'), ('explained_variance', 'tab:brown')):
-        if name in rows[0]:
-            ax.plot(steps, col(name), label=name, color=colour, lw=1.2)
-    ax.set_yscale('symlog', linthresh=1e-2)
-    ax.set_xlabel('environment steps')
-    ax.set_title('update statistics')
-    ax.grid(alpha=0.3)
-    ax.legend(loc='best', fontsize=8)
+    panels = (
+        (axes[0, 1], 'losses', (('value_loss', 'tab:orange'), ('policy_loss', 'tab:red')), 'symlog'),
+        (axes[1, 0], 'policy change per update', (('approx_kl', 'tab:red'), ('clip_fraction', 'tab:purple')),
+         'log'),
+        (axes[1, 1], 'entropy and critic fit', (('entropy', 'tab:green'), ('explained_variance', 'tab:brown')),
+         'linear'),
+    )
+    for ax, panel_title, series, scale in panels:
+        for name, colour in series:
+            if name in rows[0]:
+                values = col(name)
+                if scale == 'log':  # zeros (e.g. no clipped ratio) cannot be drawn on a log axis
+                    values = [v if v > 0 else math.nan for v in values]
+                ax.plot(steps, values, label=name, color=colour, lw=1.2)
+        if scale == 'symlog':
+            ax.set_yscale('symlog', linthresh=1e-3)
+        elif scale == 'log':
+            ax.set_yscale('log')
+        ax.set_title(panel_title)
+        ax.legend(loc='best', fontsize=8)
+    for ax in axes.flat:
+        ax.set_xlabel('environment steps')
+        ax.grid(alpha=0.3)
     fig.tight_layout()
     png_path = Path(png_path)
     fig.savefig(png_path, dpi=110)
