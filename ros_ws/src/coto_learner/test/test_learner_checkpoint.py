@@ -63,6 +63,9 @@ def test_policy_file_is_small_and_loads(tmp_path):
     path = tmp_path / 'policy.pt'
     save_policy_file(path, policy, version=3, metadata={'env': 'CarFlagRun-v0'})
     assert path.stat().st_size < 100_000
+    umask = os.umask(0)
+    os.umask(umask)
+    assert path.stat().st_mode & 0o777 == 0o666 & ~umask   # not mkstemp's 0600
     loaded, info = load_policy(path)
     assert info['kind'] == 'policy' and info['policy_version'] == 3 and info['metadata']['env'] == 'CarFlagRun-v0'
     obs = np.random.default_rng(0).normal(size=(5, 7))
