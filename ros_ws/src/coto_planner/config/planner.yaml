@@ -23,6 +23,10 @@
     # step (about 12 rad/s on average, a first-order lag of 0.028 s), so 8 rad/s keeps the planned
     # steering motion within what the hinge can follow (range [0.01, 100.0])
     max_steering_rate_radps: 8.0
+    # a_max: bound on the planned speed change, |v_0 - v_measured| <= a_max*dt and |v_{k+1} - v_k| <=
+    # a_max*dt, with v_measured the car's signed forward speed (the racecar accelerates at ~5-6 m/s^2);
+    # 0 = off, the paper's kinematic model in which the speed changes instantly (range [0.0, 1000.0])
+    max_acceleration_mps2: 0.0
     # alpha: terminal weight on the x error [1/m^2] (range [0.0, 1000000.0])
     weight_x: 1.0
     # beta: terminal weight on the y error [1/m^2] (range [0.0, 1000000.0])
@@ -34,6 +38,9 @@
     velocity_regularisation: 0.001
     # weight of sum(omega_k^2) [s^2/rad^2] (range [0.0, 10.0])
     steering_rate_regularisation: 0.001
+    # weight of the running cost dt * sum_k |p_k - g|^2 [1/(m^2 s)]; 0 = the paper's terminal-only cost
+    # (not in the paper when > 0) (range [0.0, 1000000.0])
+    stage_distance_weight: 0.0
     # a goal counts as reached within this distance [m] (time-to-goal) (range [0.01, 10.0])
     goal_radius_m: 0.2
     # NLP solver: fatrop (structure-exploiting) or ipopt

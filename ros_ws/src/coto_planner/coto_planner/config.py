@@ -52,6 +52,11 @@ class PlannerConfig:
         8.0, '|delta_dot| bound [rad/s]; the racecar hinge covers 0.58 of a 0.7 rad step in one '
              '0.05 s control step (about 12 rad/s on average, a first-order lag of 0.028 s), so 8 rad/s '
              'keeps the planned steering motion within what the hinge can follow', 0.01, 100.0)
+    max_acceleration_mps2: float = _option(
+        0.0, 'a_max: bound on the planned speed change, |v_0 - v_measured| <= a_max*dt and '
+             '|v_{k+1} - v_k| <= a_max*dt, with v_measured the car\'s signed forward speed (the racecar '
+             'accelerates at ~5-6 m/s^2); 0 = off, the paper\'s kinematic model in which the speed '
+             'changes instantly', 0.0, 1000.0)
     weight_x: float = _option(1.0, 'alpha: terminal weight on the x error [1/m^2]', 0.0, 1e6)
     weight_y: float = _option(1.0, 'beta: terminal weight on the y error [1/m^2]', 0.0, 1e6)
     weight_heading: float = _option(0.0, 'gamma: terminal weight on the heading error [1/rad^2] '
@@ -133,6 +138,11 @@ class PlannerConfig:
                              f'< horizon_steps ({self.horizon_steps})')
         if self.weight_x + self.weight_y == 0:
             raise ValueError('PlannerConfig.weight_x and weight_y cannot both be 0: the goal would not matter')
+
+    @property
+    def acceleration_limited(self) -> bool:
+        """The plan's speed changes at most ``max_acceleration_mps2`` (off when it is 0)."""
+        return self.max_acceleration_mps2 > 0.0
 
     @property
     def horizon_s(self) -> float:

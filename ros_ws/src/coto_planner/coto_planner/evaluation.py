@@ -32,6 +32,8 @@ _FLAGS = (
     ('weight_y', '--planner-beta', 'WEIGHT'),
     ('weight_heading', '--planner-gamma', 'WEIGHT'),
     ('max_steering_rate_radps', '--planner-max-steering-rate', 'RAD_PER_S'),
+    ('max_acceleration_mps2', '--planner-max-acceleration', 'M_PER_S2'),
+    ('stage_distance_weight', '--planner-stage-distance-weight', 'WEIGHT'),
     ('steering_command', '--planner-steering-command', None),
 )
 

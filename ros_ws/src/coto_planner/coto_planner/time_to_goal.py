@@ -13,9 +13,15 @@ some time. We bound that time *under the planning model* (no-slip/no-skid bicycl
 3. The same manoeuvre from the current state (ignoring the plan) is also an upper bound.
 
 The estimate is the smallest of these, so it is a valid upper bound for the model, and it is tight when
-the plan arrives within its horizon. Stopping to steer is allowed because the model is kinematic (speed
+the plan arrives within its horizon. Stopping to steer is free in the paper's kinematic model (speed
 changes instantly); the real car adds acceleration and steering lag on top, which is why this is an
 estimate for the simulated car and a bound for the model.
+
+With an acceleration limit (``PlannerConfig.max_acceleration_mps2 = a > 0``) the model's speed changes by
+at most ``a*dt`` per step, so the manoeuvre first brakes from the speed it starts with (the plan's last
+speed, or the measured speed) to a stop, driving the model on with the steering held
+(:func:`stop_under_acceleration_limit`), and each drive segment of length d, from rest to rest, is timed
+``d / v_max + v_max / a`` (an upper bound of the trapezoidal and the triangular speed profile).
 
 Geometry of step 2: at full lock ``s`` (+1 left, -1 right) the rear axle circles the instantaneous centre
 ``c = r0 + s*R*n(theta0)`` (``R = L / tan(delta_max)``, ``n`` the left normal). The centre of mass lies on
@@ -33,15 +39,37 @@ from typing import Sequence
 
 import numpy as np
 
-from coto_planner.car_model import DELTA, THETA, X, Y, minimum_turning_radius
+from coto_planner.car_model import DELTA, THETA, X, Y, backward_euler_step_numpy, minimum_turning_radius
+
+
+def stop_under_acceleration_limit(state: Sequence[float], speed: float, *, max_acceleration: float, step_s: float,
+                                  wheelbase: float, rear_axle_to_com: float) -> tuple[np.ndarray, float]:
+    """Brake the model from ``speed`` to rest at ``max_acceleration``, steering held: (state at rest, time [s]).
+
+    The speed drops by ``max_acceleration * step_s`` per backward-Euler step (the planner's discrete model),
+    so the manoeuvre is feasible for the acceleration-limited plan; ``max_acceleration = inf`` stops at once.
+    """
+    q = np.asarray(state, dtype=float)[:4].copy()
+    if not math.isfinite(max_acceleration) or speed == 0.0:
+        return q, 0.0
+    decrement = max_acceleration * step_s
+    elapsed = 0.0
+    while abs(speed) > 1e-12:
+        speed = math.copysign(max(abs(speed) - decrement, 0.0), speed)
+        q = backward_euler_step_numpy(q, np.array([speed, 0.0]), step_s, wheelbase, rear_axle_to_com)
+        elapsed += step_s
+    return q, elapsed
 
 
 def turn_then_straight_time(state: Sequence[float], goal_xy: Sequence[float], *, wheelbase: float,
                             rear_axle_to_com: float, max_velocity: float, max_steering: float,
-                            max_steering_rate: float, goal_radius: float) -> float:
-    """Time [s] of the turn-then-straight manoeuvre from ``state`` = [x, y, theta, delta] to the goal.
+                            max_steering_rate: float, goal_radius: float,
+                            max_acceleration: float = math.inf) -> float:
+    """Time [s] of the turn-then-straight manoeuvre from ``state`` = [x, y, theta, delta] to the goal,
+    starting and ending at rest.
 
-    Returns 0 when the centre of mass is already within ``goal_radius``.
+    Returns 0 when the centre of mass is already within ``goal_radius``. With a finite
+    ``max_acceleration`` each drive segment adds ``max_velocity / max_acceleration`` (start and stop).
     """
     x, y, theta, delta = (float(state[X]), float(state[Y]), float(state[THETA]), float(state[DELTA]))
     gx, gy = float(goal_xy[0]), float(goal_xy[1])
@@ -72,7 +100,10 @@ def turn_then_straight_time(state: Sequence[float], goal_xy: Sequence[float], *,
         for tangent_heading, straight in roots:
             for direction in (1.0, -1.0):  # the arc may be driven forward or in reverse
                 turn_angle = (side * direction * (tangent_heading - theta)) % (2.0 * math.pi)
-                driving_time = (radius * turn_angle + max(abs(straight) - goal_radius, 0.0)) / max_velocity
+                arc, line = radius * turn_angle, max(abs(straight) - goal_radius, 0.0)
+                driving_time = (arc + line) / max_velocity
+                if math.isfinite(max_acceleration):
+                    driving_time += (int(arc > 1e-9) + int(line > 0.0)) * max_velocity / max_acceleration
                 best = min(best, steering_time + driving_time)
     return best
 

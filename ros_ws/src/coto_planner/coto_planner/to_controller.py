@@ -195,6 +195,7 @@ class TOController:
         info = {
             'to_solve_time_s': plan.solve_time_s,
             'to_iterations': plan.iterations,
+            'to_attempts': plan.attempts,
             'to_success': plan.success,
             'to_degraded': plan.degraded,
             'to_over_budget': plan.converged and not plan.success,

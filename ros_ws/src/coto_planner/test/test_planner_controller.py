@@ -131,3 +131,21 @@ def test_to_controller_runs_an_episode_and_reports_tracking(env):
     assert 0.0 < result.info['path_error_1step_m'] < 0.05
     assert result.info['path_error_1step_m'] < result.info['path_error_horizon_mean_m']
     assert 0.0 < result.info['to_solve_time_max_s'] < 1.0
+
+
+def test_acceleration_limited_to_controller_commands_speeds_the_car_can_reach(env):
+    config = RELAXED.replace(max_acceleration_mps2=5.0)
+    controller = TOController(config)
+    env.reset(seed=7, options={'goal': (-0.8, 1.85)})  # 2 m away, 113 deg to the left of the heading
+    controller.reset(env)
+    step = config.max_acceleration_mps2 * config.step_s
+    velocities = []
+    for _ in range(30):
+        measured = env.car_state().forward_speed
+        action, info = controller.act(env, None)
+        assert info['to_success'], info
+        assert abs(action[0] - measured) <= step + 1e-7, (action[0], measured)
+        velocities.append(action[0])
+        env.step(action)
+    # The plan is consistent with the motion it started: one direction, no forward/reverse flip-flopping.
+    assert np.count_nonzero(np.diff(np.sign(velocities)[1:])) <= 1, velocities

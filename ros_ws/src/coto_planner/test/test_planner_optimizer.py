@@ -243,3 +243,81 @@ def test_config_rejects_bad_values_and_unknown_keys():
     with pytest.raises(ValueError, match='unknown planner option'):
         PlannerConfig.from_dict({'horizon': 10})
     assert PlannerConfig.from_dict({'weight_x': 2}).weight_x == 2.0
+
+
+# --- acceleration limit (PlannerConfig.max_acceleration_mps2; off by default) ---------------------------------
+LIMITED = RELAXED.replace(max_acceleration_mps2=5.0)
+
+
+@pytest.fixture(scope='module', params=SOLVERS)
+def limited(request):
+    return TrajectoryOptimizer(LIMITED.replace(solver=request.param))
+
+
+def _assert_speed_changes_within_the_limit(plan, measured_speed, config):
+    step = config.max_acceleration_mps2 * config.step_s
+    start = np.clip(measured_speed, -config.max_velocity_mps - step, config.max_velocity_mps + step)
+    speeds = np.concatenate([[start], plan.controls[:, 0]])
+    assert np.max(np.abs(np.diff(speeds))) <= step + 1e-7, np.diff(speeds)
+    assert np.all(np.abs(plan.controls[:, 0]) <= config.max_velocity_mps + 1e-7)
+
+
+@pytest.mark.parametrize('speed', [0.0, -2.5, 3.4])
+@pytest.mark.parametrize('state, goal', CASES[:4])
+def test_acceleration_limit_holds_from_the_measured_speed_cold_and_warm(limited, state, goal, speed):
+    config = limited.config
+    plan = limited.solve(state, goal, cold_start=True, speed=speed)
+    assert plan.success and not plan.degraded, plan.status
+    np.testing.assert_allclose(plan.states[0], state, atol=1e-9)
+    _assert_speed_changes_within_the_limit(plan, speed, config)
+    h = config.step_s
+    for k in range(config.horizon_steps):  # the model is unchanged: backward Euler still holds
+        q, q_next, u = plan.states[k], plan.states[k + 1], plan.controls[k]
+        assert np.max(np.abs(q_next - q - h * _continuous_derivative(q_next, u, config))) < config.tolerance
+    # The closed loop: one step later, at the speed the plan commanded, warm.
+    follow = limited.solve(plan.states[1], goal, speed=plan.controls[0, 0])
+    assert follow.success and not follow.cold_start, follow.status
+    _assert_speed_changes_within_the_limit(follow, plan.controls[0, 0], config)
+    assert math.isfinite(follow.time_to_goal_s) and follow.time_to_goal_s >= 0
+
+
+def test_acceleration_limit_off_is_the_papers_problem_and_an_inactive_limit_changes_nothing(optimizer):
+    config = optimizer.config
+    n = config.horizon_steps
+    # Off (the default): the NLP of SPEC section 2, unchanged in size and parameters.
+    assert not config.acceleration_limited and PlannerConfig().max_acceleration_mps2 == 0.0
+    assert optimizer._variable_count == 6 * n + 4 and optimizer._constraint_count == 4 * n + 4
+    assert optimizer._nlp['p'].numel() == 7
+    # A limit that can never bind (a_max*dt = 50 m/s > 2 v_max) gives the same plans, cold and warm, to
+    # within the solver tolerance of the shallow valley of near-optimal plans (see the warm-start test).
+    loose = TrajectoryOptimizer(config.replace(max_acceleration_mps2=1000.0))
+    for state, goal in CASES:
+        reference = optimizer.solve(state, goal, cold_start=True)
+        candidate = loose.solve(state, goal, cold_start=True, speed=0.0)
+        for _ in range(2):
+            np.testing.assert_allclose(candidate.states, reference.states, atol=1e-3)
+            np.testing.assert_allclose(candidate.controls, reference.controls, atol=1e-2)
+            assert candidate.cost == pytest.approx(reference.cost, rel=1e-4, abs=1e-7)
+            after = reference.states[1]
+            reference = optimizer.solve(after, goal)
+            candidate = loose.solve(after, goal, speed=candidate.controls[0, 0])
+
+
+def test_acceleration_limited_plan_reads_the_speed_of_a_car_state_and_refuses_to_guess_it(limited):
+    from types import SimpleNamespace
+
+    with pytest.raises(ValueError, match='speed'):
+        limited.solve([0.0, 0.0, 0.0, 0.0], [2.0, 0.0])
+    with pytest.raises(ValueError, match='speed'):
+        limited.solve([0.0, 0.0, 0.0, 0.0], [2.0, 0.0], speed=float('nan'))
+    # The ROS CarState layout: world-frame vx, vy and yaw; the forward speed is their projection.
+    yaw = 0.8
+    message = SimpleNamespace(x=0.0, y=0.0, yaw=yaw, steering_angle=0.0,
+                              vx=-2.0 * math.cos(yaw), vy=-2.0 * math.sin(yaw))
+    plan = limited.solve(message, [2.0, 2.0], cold_start=True)
+    assert plan.success
+    _assert_speed_changes_within_the_limit(plan, -2.0, limited.config)
+    assert plan.controls[0, 0] < 0  # reversing at 2 m/s, it cannot be driving forward one step later
+    # An explicit speed wins over the state's.
+    explicit = limited.solve(message, [2.0, 2.0], cold_start=True, speed=1.0)
+    _assert_speed_changes_within_the_limit(explicit, 1.0, limited.config)

@@ -89,3 +89,32 @@ def test_plan_time_to_goal_is_the_plan_arrival_when_the_goal_is_within_the_horiz
     far = optimizer.solve([0, 0, 0, 0], [0.0, -8.0], cold_start=True)
     assert far.time_to_goal_s > 8.0 / CONFIG.max_velocity_mps
     assert far.time_to_goal_s <= turn_then_straight_time(far.states[0], (0.0, -8.0), **MANOEUVRE)
+
+
+def test_braking_and_drive_segments_cost_time_under_an_acceleration_limit():
+    from coto_planner.time_to_goal import stop_under_acceleration_limit
+
+    braking = dict(max_acceleration=5.0, step_s=0.05, wheelbase=CONFIG.wheelbase_m,
+                   rear_axle_to_com=CONFIG.rear_axle_to_com_m)
+    at_rest, stopping = stop_under_acceleration_limit([0.0, 0.0, 0.0, 0.0], 3.0, **braking)
+    # 3 m/s down by 0.25 m/s a step: 12 steps, covering 0.05 * (2.75 + 2.5 + ... + 0) = 0.825 m.
+    assert stopping == pytest.approx(0.6)
+    np.testing.assert_allclose(at_rest, [0.825, 0.0, 0.0, 0.0], atol=1e-12)
+    reversing, _ = stop_under_acceleration_limit([0.0, 0.0, 0.0, 0.0], -3.0, **braking)
+    assert reversing[0] == pytest.approx(-0.825)
+    unlimited = stop_under_acceleration_limit([1.0, 2.0, 0.0, 0.1], 3.0, **{**braking, 'max_acceleration': math.inf})
+    assert unlimited[1] == 0.0 and unlimited[0].tolist() == [1.0, 2.0, 0.0, 0.1]
+    # Straight ahead: one drive segment, from rest to rest, adds v_max / a_max.
+    straight = turn_then_straight_time([0, 0, 0, 0], [3.2, 0.0], **MANOEUVRE)
+    limited = turn_then_straight_time([0, 0, 0, 0], [3.2, 0.0], max_acceleration=5.0, **MANOEUVRE)
+    assert limited == pytest.approx(straight + CONFIG.max_velocity_mps / 5.0)
+
+
+def test_acceleration_limited_time_to_goal_is_no_shorter_than_the_instant_speed_one():
+    instant = TrajectoryOptimizer(CONFIG)
+    limited = TrajectoryOptimizer(CONFIG.replace(max_acceleration_mps2=5.0))
+    for goal in ([0.0, -8.0], [-6.0, 1.0], [1.5, 0.0]):
+        fast = instant.solve([0, 0, 0, 0], goal, cold_start=True)
+        slow = limited.solve([0, 0, 0, 0], goal, cold_start=True, speed=0.0)
+        assert slow.success and math.isfinite(slow.time_to_goal_s)
+        assert slow.time_to_goal_s >= fast.time_to_goal_s - 1e-9
