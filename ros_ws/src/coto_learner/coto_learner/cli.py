@@ -33,7 +33,8 @@ def add_train_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument('--seed', type=int, default=0, help='run seed: weights, sampling and episode seeds (default 0)')
     g.add_argument('--out', type=Path, default=None, help='run directory (logs, checkpoint.pt, policy.pt)')
     g.add_argument('--resume', type=Path, default=None, metavar='DIR',
-                   help='continue the run saved in DIR exactly where it stopped (seed and config from it)')
+                   help='continue the run saved in DIR exactly where it stopped (its seed, config, number of '
+                        'environments and environment settings come from its checkpoint)')
     g.add_argument('--config', type=Path, default=None, metavar='FILE',
                    help='YAML with PPOConfig overrides (flat, or a ROS parameter file such as config/learner.yaml)')
     g.add_argument('--set', dest='overrides', action='append', default=[], metavar='KEY=VALUE',

@@ -120,8 +120,8 @@ def train(config: PPOConfig, out_dir: str | Path, steps: int, seed: int = 0, res
         if int(steps) != config.total_steps:
             log.warning('resuming with --steps %d instead of %d: the lr schedule changes', steps, config.total_steps)
     elif checkpointer.exists():
-        raise ValueError(f'{out_dir} already holds a run (checkpoint.pt): pass resume=True (--resume) or '
-                         'choose another output directory')
+        raise ValueError(f'{out_dir} already holds a run (checkpoint.pt): resume it (coto train --resume '
+                         f'{out_dir}) or choose another output directory')
     if steps < 1:
         raise ValueError(f'steps must be >= 1, got {steps}')
     if config.n_steps % num_envs:
