@@ -70,6 +70,8 @@ def _env_command(env: Any, cmd: str, args: tuple) -> Any:
         return np.asarray(obs, dtype=np.float64)
     if cmd == 'spaces':
         return env.observation_space, env.action_space
+    if cmd == 'call':
+        return getattr(env, args[0])(*args[1])
     raise ValueError(f'unknown env command {cmd!r}')
 
 
@@ -156,6 +158,14 @@ class EnvRunner:
         proc.join(timeout=1)
         raise RuntimeError(f'environment worker {i} died (exit code {proc.exitcode}); when a script starts '
                            "workers, its main code must be under `if __name__ == '__main__':`")
+
+    def call(self, method: str, per_env_args: Sequence[tuple]) -> list[Any]:
+        """``env.<method>(*args)`` in every environment (in parallel across workers), e.g. CarFlagRun's
+        ``simulate`` for the CoTO trainer. The method must not change the real episode state: ``step`` keeps
+        the replay log that exact resume relies on."""
+        if len(per_env_args) != self.num_envs:
+            raise ValueError(f'need one argument tuple per environment ({self.num_envs}), got {len(per_env_args)}')
+        return self._call_all('call', [(method, tuple(args)) for args in per_env_args])
 
     # -- episodes
     def start(self) -> None:

@@ -108,3 +108,18 @@ def test_environment_errors_surface_with_their_message(num_envs):
             runner.step(np.ones((num_envs, 1)))
     finally:
         runner.close()
+
+
+@pytest.mark.parametrize('num_envs', [1, 2])
+def test_runner_call_reaches_every_environment(num_envs):
+    from coto_learner.envs import EnvRunner
+    runner = EnvRunner(PointGoalEnv, {}, num_envs, lambda k: 7 + k)
+    try:
+        runner.start()
+        runner.step(np.full((num_envs, 1), 0.5))
+        got = runner.call('_obs', [()] * num_envs)
+        np.testing.assert_array_equal(np.stack(got), runner.observations)
+        with pytest.raises(ValueError, match='one argument tuple per environment'):
+            runner.call('_obs', [()] * (num_envs + 1))
+    finally:
+        runner.close()
