@@ -53,6 +53,7 @@ import numpy as np
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.callback_groups import ReentrantCallbackGroup
+from rclpy.duration import Duration
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
@@ -277,6 +278,13 @@ class ArbiterNode(Node):
             self._inputs.notify_all()
         if self._worker.is_alive():
             self._worker.join(timeout=5.0)
+
+    def flush(self, timeout_s: float = 2.0) -> bool:
+        """Wait (bounded) until every subscriber acknowledged what this node published, e.g. before exiting:
+        a process that ends right after its last episode_summary must not take it with it."""
+        duration = Duration(seconds=timeout_s)
+        return all([publisher.wait_for_all_acked(duration) for publisher in
+                    (self._cmd_pub, self._decision_pub, self._transition_pub, self._episode_pub)])
 
     def _run(self) -> None:
         try:
@@ -778,6 +786,8 @@ def main(args: Optional[list[str]] = None) -> int:
         pass
     finally:
         node.stop()
+        if rclpy.ok() and not node.flush():
+            node.get_logger().warning('some subscribers did not acknowledge the last messages within 2 s')
         executor.remove_node(node)
         executor.shutdown()
         node.destroy_node()
