@@ -313,7 +313,7 @@ class ArbiterNode(Node):
         deadline = time.monotonic() + self.startup_timeout
         while not all(client.service_is_ready() for client in required):
             if time.monotonic() > deadline:
-                missing = [c.srv_name for c in required if not c.service_is_ready()]
+                missing = [c.service_name for c in required if not c.service_is_ready()]
                 self.get_logger().error(f'sim services {missing} not available after {self.startup_timeout:.1f} s')
                 return False
             if self._sleep(0.02):
@@ -322,7 +322,7 @@ class ArbiterNode(Node):
         while not all(client.service_is_ready() for client in optional) and time.monotonic() < deadline:
             if self._sleep(0.02):
                 return False
-        missing = [c.srv_name for c in optional if not c.service_is_ready()]
+        missing = [c.service_name for c in optional if not c.service_is_ready()]
         if missing:
             self.get_logger().warning(f'starting without {missing}: degraded until they appear')
         return not self._stop.is_set()
@@ -332,7 +332,7 @@ class ArbiterNode(Node):
         """Start a call (never blocks)."""
         started = time.perf_counter()
         if not client.service_is_ready():
-            return PendingCall(client, None, started, None, f'{client.srv_name}: service absent')
+            return PendingCall(client, None, started, None, f'{client.service_name}: service absent')
         call = PendingCall(client, client.call_async(request), started, threading.Event())
 
         def answered(_future) -> None:
@@ -360,13 +360,13 @@ class ArbiterNode(Node):
             latency = time.perf_counter() - call.started
             call.client.remove_pending_request(future)   # a late answer is dropped, never mistaken for the next
             if self._stop.is_set():
-                return CallResult(latency_s=latency, problem=f'{call.client.srv_name}: arbiter stopping')
+                return CallResult(latency_s=latency, problem=f'{call.client.service_name}: arbiter stopping')
             return CallResult(latency_s=latency,
-                              problem=f'{call.client.srv_name}: no answer within {timeout * 1e3:.1f} ms')
+                              problem=f'{call.client.service_name}: no answer within {timeout * 1e3:.1f} ms')
         # Request -> answer delivered (a look-ahead answer may have waited for its step since).
         latency = (call.answered if math.isfinite(call.answered) else time.perf_counter()) - call.started
         if future.exception() is not None:
-            return CallResult(latency_s=latency, problem=f'{call.client.srv_name}: {future.exception()!r}')
+            return CallResult(latency_s=latency, problem=f'{call.client.service_name}: {future.exception()!r}')
         return CallResult(future.result(), latency)
 
     def _call(self, client, request, timeout: float) -> CallResult:

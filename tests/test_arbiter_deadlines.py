@@ -1,0 +1,282 @@
+"""The arbiter node's deadline paths in lock-step, each against real peers and one misbehaving one.
+
+A sim, a planner and a learner run as ``ros2 run`` processes (shared by the tests of this module); the arbiter
+node runs in this process (its own context, the executor its ``main`` uses) so a test can start it only once
+the probe listens. The misbehaving peers are nodes of this process too:
+
+* a *late planner* answers every fourth step's request at once (a plan of 3 commands whose values name the
+  request) and holds the others until the arbiter has moved on (its next request proves that), so they are
+  late by construction, never by timing -> the previous plan shifted, flagged degraded, then no TO at all;
+* an *absent learner* (nothing serves ``act``) and a *late learner* (every answer held) -> TO only.
+
+The decision records must say which path was taken and why.
+"""
+from __future__ import annotations
+
+import math
+import threading
+from typing import Any, Optional
+
+import pytest
+
+from test_graph_support import (EVALUATION_SEED, START_TIMEOUT, NodeProcess, Probe, make_policy_file, stop_all)
+
+import rclpy  # noqa: E402
+from rclpy.callback_groups import ReentrantCallbackGroup  # noqa: E402
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
+
+from coto_arbiter.arbiter_node import ArbiterNode, make_executor  # noqa: E402
+from coto_interfaces.msg import CarCommand, Decision, Observation, StepFeedback, Transition  # noqa: E402
+from coto_interfaces.srv import Act, Plan, Reset, Simulate, Step  # noqa: E402
+
+NS = '/tdl'
+STEPS = 12
+SOURCE_RL, SOURCE_TO = CarCommand.SOURCE_RL, CarCommand.SOURCE_TO
+PROMPT_EVERY = 4
+PLAN_LENGTH = 3                      # commands per fake plan: shifts 1 and 2 exist, shift 3 does not
+PLANNER_TIMEOUT = 0.25
+RUN_TIMEOUT = 120.0
+
+
+@pytest.fixture(scope='module')
+def peers(tmp_path_factory):
+    out = tmp_path_factory.mktemp('arbiter_deadlines')
+    policy = make_policy_file(out / 'policy.pt')
+    probe = Probe('deadline_probe')
+    topics = {name: probe.subscribe(msg_type, f'{NS}/{name}') for name, msg_type in
+              (('decision', Decision), ('observation', Observation), ('step_feedback', StepFeedback),
+               ('transition', Transition))}
+    processes = [NodeProcess('sim', 'coto_sim', 'sim', out, namespace=NS, parameters={'env.episode_steps': STEPS}),
+                 NodeProcess('planner', 'coto_planner', 'planner', out, namespace=NS),
+                 NodeProcess('learner', 'coto_learner', 'learner', out, namespace=NS,
+                             parameters={'policy_file': str(policy)})]
+    try:
+        probe.wait_for_services({f'{NS}/{name}': srv for name, srv in
+                                 (('reset', Reset), ('step', Step), ('simulate', Simulate), ('plan', Plan),
+                                  ('act', Act))}, START_TIMEOUT, processes)
+        assert probe.wait_until(lambda: topics['observation'].subscription.get_publisher_count() > 0
+                                and topics['step_feedback'].subscription.get_publisher_count() > 0,
+                                START_TIMEOUT, processes)
+        yield {'probe': probe, 'topics': topics, 'processes': processes}
+        stop_all(processes)
+    finally:
+        for process in processes:
+            process.kill()
+        probe.close()
+
+
+class HeldAnswers:
+    """A fake service whose answers ``prompt(request)`` says are late: each is held until the next request
+    arrives (the arbiter asks again only after it gave up on the previous one) or the server closes."""
+
+    def __init__(self, srv_type, name: str, answer, prompt) -> None:
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.node = rclpy.create_node('held_' + name.strip('/').replace('/', '_'), context=self.context)
+        self.answer, self.prompt = answer, prompt
+        self.lock = threading.Condition()
+        self.held: list[threading.Event] = []
+        self.in_flight = 0
+        self.requests: list[tuple[Any, bool]] = []           # (request, answered at once?)
+        self.node.create_service(srv_type, name, self._on_request, callback_group=ReentrantCallbackGroup())
+        self.executor = MultiThreadedExecutor(num_threads=4, context=self.context)
+        self.executor.add_node(self.node)
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.thread.start()
+
+    def _spin(self) -> None:
+        while self.context.ok():
+            try:
+                self.executor.spin_once(timeout_sec=0.05)
+            except ExternalShutdownException:
+                return
+            except Exception:  # noqa: BLE001 - shutdown races
+                if not self.context.ok():
+                    return
+                raise
+
+    def _on_request(self, request, response):
+        prompt = self.prompt(request)
+        release = threading.Event()
+        with self.lock:
+            self.in_flight += 1
+            for event in self.held:
+                event.set()                # the arbiter has moved on: those answers are late now
+            self.held = [] if prompt else [release]
+            self.requests.append((request, prompt))
+        self.answer(request, response, len(self.requests) - 1)
+        if not prompt:
+            release.wait(timeout=60.0)
+        with self.lock:
+            self.in_flight -= 1
+            self.lock.notify_all()
+        return response
+
+    def close(self) -> None:
+        with self.lock:
+            for event in self.held:
+                event.set()
+            # Let the released callbacks send their (late) answers before the node goes away.
+            self.lock.wait_for(lambda: self.in_flight == 0, timeout=10.0)
+        self.executor.shutdown(timeout_sec=2.0)
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+        self.thread.join(timeout=5.0)
+
+
+def stamp_index(stamp) -> int:
+    """The sim's control-step count at a lock-step stamp (simulated time, 0.05 s per step)."""
+    return round((stamp.sec * 1_000_000_000 + stamp.nanosec) / 50_000_000)
+
+
+def plan_commands(request_number: int) -> list[CarCommand]:
+    """A plan whose commands say which request and which stage they are: v = 1 + 0.01 n + 0.3 k."""
+    return [CarCommand(velocity=1.0 + 0.01 * (request_number % 50) + 0.3 * k, steering_angle=0.05 * k - 0.1,
+                       source=SOURCE_TO) for k in range(PLAN_LENGTH)]
+
+
+def fill_plan(request, response, request_number: int) -> None:
+    response.success = True
+    response.commands = plan_commands(request_number)
+    response.command = response.commands[0]
+    response.solver_success = True
+    response.solve_time = 0.001
+    response.time_to_goal = 1.0
+
+
+def run_arbiter(probe: Probe, parameters: dict[str, Any], remaps: Optional[dict[str, str]] = None,
+                processes=()) -> ArbiterNode:
+    """Run an arbiter node in its own context until its episodes are done; the probe listens before it starts."""
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    cli_args = ['--ros-args'] + [arg for source, target in (remaps or {}).items() for arg in ('-r', f'{source}:={target}')]
+    node = ArbiterNode(namespace=NS, context=context, cli_args=cli_args,
+                       parameter_overrides=[Parameter(k, value=v) for k, v in parameters.items()])
+    executor, _ = make_executor(node.executor_kind, context)
+    executor.add_node(node)
+    spinning = threading.Event()
+
+    def spin() -> None:
+        while context.ok() and not spinning.is_set():
+            try:
+                executor.spin_once(timeout_sec=0.05)
+            except ExternalShutdownException:
+                return
+    thread = threading.Thread(target=spin, daemon=True)
+    thread.start()
+    try:
+        assert probe.wait_until(lambda: node._decision_pub.get_subscription_count() > 0, START_TIMEOUT), \
+            'the probe never matched the arbiter'
+        node.start()
+        assert probe.wait_until(node.finished.is_set, RUN_TIMEOUT, processes), 'the arbiter did not finish'
+        assert not node.failed
+        assert node.flush()
+    finally:
+        node.stop()
+        spinning.set()
+        thread.join(timeout=5.0)
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+    return node
+
+
+def new_records(topic, start: int, probe: Probe, count: int) -> list:
+    assert probe.wait_until(lambda: len(topic) >= start + count, 10.0), f'{len(topic) - start} of {count} arrived'
+    with probe.condition:
+        return list(topic.messages[start:])
+
+
+def test_late_planner_means_the_previous_plan_shifted_then_no_plan(peers):
+    probe, topics = peers['probe'], peers['topics']
+    planner = HeldAnswers(Plan, f'{NS}/late_plan', fill_plan,
+                          prompt=lambda request: stamp_index(request.state.header.stamp) % PROMPT_EVERY == 0)
+    start = {name: len(topic) for name, topic in topics.items()}
+    try:
+        run_arbiter(probe, {'episodes': 2, 'first_seed': EVALUATION_SEED, 'deterministic': True,
+                            'planner_timeout': PLANNER_TIMEOUT, 'learner_timeout': 5.0, 'simulate_timeout': 5.0,
+                            'startup_timeout': 30.0}, remaps={'plan': 'late_plan'}, processes=peers['processes'])
+    finally:
+        planner.close()
+    decisions = new_records(topics['decision'], start['decision'], probe, 2 * STEPS)
+    observations = new_records(topics['observation'], start['observation'], probe, 2 * (STEPS + 1))
+    index_of = {(o.episode, o.step): stamp_index(o.header.stamp) for o in observations}
+    # The request made for a control step: the last one from that step's state (a look-ahead for the step after
+    # an episode's end shares the next reset's stamp and comes first).
+    request_of = {}
+    for number, (request, prompt) in enumerate(planner.requests):
+        request_of[stamp_index(request.state.header.stamp)] = (number, prompt)
+    assert len(decisions) == 2 * STEPS
+    paths = {'prompt': 0, 'shifted': 0, 'none left': 0}
+    for d in decisions:
+        where = f'episode {d.episode} step {d.step}: {d.degraded_reason!r}'
+        index = index_of[(d.episode, d.step)]
+        number, prompt = request_of[index]
+        first_of_episode = index_of[(d.episode, 0)]
+        if prompt:
+            paths['prompt'] += 1
+            assert d.degraded_reason == '' and not d.planner_degraded and d.to_available, where
+            assert (d.to_command.velocity, d.to_command.steering_angle) == \
+                (plan_commands(number)[0].velocity, plan_commands(number)[0].steering_angle), where
+        else:
+            assert f'no answer within {PLANNER_TIMEOUT * 1e3:.1f} ms' in d.degraded_reason, where
+            last_prompt = index - index % PROMPT_EVERY
+            shift = index - last_prompt
+            if last_prompt >= first_of_episode and shift < PLAN_LENGTH:
+                paths['shifted'] += 1
+                previous_number = request_of[last_prompt][0]
+                expected = plan_commands(previous_number)[shift]
+                assert d.to_available and d.planner_degraded, where
+                assert 'previous plan shifted' in d.degraded_reason, where
+                assert (d.to_command.velocity, d.to_command.steering_angle) == \
+                    (expected.velocity, expected.steering_angle), where
+            else:
+                paths['none left'] += 1
+                assert not d.to_available and not d.planner_degraded, where
+                assert 'no previous plan left' in d.degraded_reason and 'policy only' in d.degraded_reason, where
+                assert d.winner == SOURCE_RL and math.isnan(d.to_reward), where
+        if d.to_available:          # both candidates were simulated and the better one executed
+            expected_winner = SOURCE_RL if d.rl_reward > d.to_reward else SOURCE_TO
+            assert d.winner == expected_winner, where
+        chosen = d.rl_command if d.winner == SOURCE_RL else d.to_command
+        assert (d.executed.velocity, d.executed.steering_angle) == (chosen.velocity, chosen.steering_angle), where
+    assert all(paths.values()), paths          # every path was taken at least once
+
+
+@pytest.mark.parametrize('learner', ['absent', 'late'])
+def test_absent_or_late_learner_means_to_only_and_the_record_says_so(peers, learner):
+    probe, topics = peers['probe'], peers['topics']
+    held = None
+    if learner == 'late':
+        def fill_act(request, response, _number):
+            response.success = True
+            response.action = [0.0, 0.0]
+        held = HeldAnswers(Act, f'{NS}/late_act', fill_act, prompt=lambda request: False)
+    start = {name: len(topic) for name, topic in topics.items()}
+    try:
+        node = run_arbiter(probe, {'episodes': 1, 'first_seed': EVALUATION_SEED + 7, 'learner_timeout': 0.05,
+                                   'planner_timeout': 5.0, 'startup_timeout': 2.0},
+                           remaps={'act': '/nobody/act' if learner == 'absent' else 'late_act'},
+                           processes=peers['processes'])
+    finally:
+        if held is not None:
+            held.close()
+    decisions = new_records(topics['decision'], start['decision'], probe, STEPS)
+    transitions = new_records(topics['transition'], start['transition'], probe, STEPS)
+    feedback = {(f.episode, f.step): f for f in new_records(topics['step_feedback'], start['step_feedback'],
+                                                            probe, STEPS)}
+    expected_problem = '/nobody/act: service absent' if learner == 'absent' else \
+        f'{NS}/late_act: no answer within 50.0 ms'
+    assert len(decisions) == STEPS
+    for d in decisions:
+        where = f'step {d.step}: {d.degraded_reason!r}'
+        assert d.winner == SOURCE_TO and d.to_available and not d.rl_available, where
+        assert expected_problem in d.degraded_reason and 'no policy action: TO only' in d.degraded_reason, where
+        assert math.isnan(d.simulate_latency) and math.isnan(d.to_reward), where    # nothing to compare: no shadow
+        assert (d.executed.velocity, d.executed.steering_angle) == (d.to_command.velocity, d.to_command.steering_angle)
+        assert feedback[(d.episode, d.step + 1)].command.velocity == d.executed.velocity, where
+    assert {t.source for t in transitions} == {SOURCE_TO}
+    if held is not None:
+        assert len(held.requests) >= STEPS      # it was asked every step, and every answer was late
+    assert node.episodes_done == 1
