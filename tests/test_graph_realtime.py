@@ -1,0 +1,150 @@
+"""The graph in real time: the sim steps at 20 Hz on its timer and the arbiter reacts to its observations.
+
+sim (``real_time:=true``), planner, learner and arbiter (``lock_step:=false``) run as ``ros2 run`` processes.
+The tests check that decisions (source RL or TO) follow the sim's observations and that the sim executes the
+commands (its StepFeedback echoes the command with its stamp), and that when the sim goes away the arbiter
+publishes no command and says why in its decision records, then resumes when a sim is back.
+"""
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from test_graph_support import START_TIMEOUT, NodeProcess, Probe, make_policy_file, stop_all
+
+from coto_interfaces.msg import CarCommand, Decision, Observation, StepFeedback  # noqa: E402
+from coto_interfaces.srv import Act, Plan  # noqa: E402
+
+NS = '/trt'
+STEPS = 30                   # short episodes: the sim resets on its own within the test
+SOURCE_RL, SOURCE_TO, SOURCE_FALLBACK = CarCommand.SOURCE_RL, CarCommand.SOURCE_TO, CarCommand.SOURCE_FALLBACK
+UNKNOWN = CarCommand.SOURCE_UNKNOWN
+WINDOW = 60                  # control steps observed (3 s at 20 Hz)
+
+
+def start_sim(out, number: int) -> NodeProcess:
+    return NodeProcess(f'sim{number}', 'coto_sim', 'sim', out, namespace=NS,
+                       parameters={'real_time': True, 'env.episode_steps': STEPS})
+
+
+@pytest.fixture(scope='module')
+def graph(tmp_path_factory):
+    out = tmp_path_factory.mktemp('graph_realtime')
+    probe = Probe('realtime_probe')
+    topics = {name: probe.subscribe(msg_type, f'{NS}/{name}') for name, msg_type in
+              (('decision', Decision), ('cmd', CarCommand), ('observation', Observation),
+               ('step_feedback', StepFeedback))}
+    processes = [NodeProcess('planner', 'coto_planner', 'planner', out, namespace=NS),
+                 NodeProcess('learner', 'coto_learner', 'learner', out, namespace=NS,
+                             parameters={'policy_file': str(make_policy_file(out / 'policy.pt'))}),
+                 NodeProcess('arbiter', 'coto_arbiter', 'arbiter', out, namespace=NS,
+                             parameters={'lock_step': False, 'deterministic': True})]
+    state = {'probe': probe, 'topics': topics, 'processes': processes, 'out': out, 'sims': 0}
+    try:
+        # The sim last: its 20 Hz clock starts once the others serve, so no start-up period is judged.
+        probe.wait_for_services({f'{NS}/plan': Plan, f'{NS}/act': Act}, START_TIMEOUT, processes)
+        assert probe.wait_until(lambda: topics['decision'].subscription.get_publisher_count() > 0, START_TIMEOUT,
+                                processes)
+        state['sim'] = start_sim(out, 0)
+        processes.append(state['sim'])
+        yield state
+        stop_all([p for p in processes if p.alive()])
+    finally:
+        for process in processes:
+            process.kill()
+        probe.close()
+
+
+def stamp_ns(stamp) -> int:
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def wait_for_flowing_decisions(graph, count: int) -> list:
+    """The next ``count`` decisions with a TO or RL winner, once the probe hears the sim and commands flow."""
+    probe, topics = graph['probe'], graph['topics']
+    decisions = topics['decision']
+    heard = (len(topics['observation']), len(topics['step_feedback']))
+    assert probe.wait_until(lambda: len(topics['observation']) > heard[0] and len(topics['step_feedback']) > heard[1],
+                            START_TIMEOUT, graph['processes']), 'the probe never heard the sim'
+    since = len(decisions)
+
+    def first():
+        return next((i for i in range(since, len(decisions))
+                     if decisions.messages[i].winner in (SOURCE_RL, SOURCE_TO)), None)
+
+    assert probe.wait_until(lambda: first() is not None, START_TIMEOUT, graph['processes']), \
+        'no decision with a TO or RL winner:\n' + graph['processes'][2].log()[-3000:]
+    start = first() + 1
+    assert probe.wait_until(lambda: len(decisions) >= start + count, 30.0, graph['processes']), \
+        f'{len(decisions) - start} of {count} decisions in 30 s'
+    with probe.condition:
+        window = list(decisions.messages[start:start + count])
+    graph['seen'] = start + count
+    return window
+
+
+def test_decisions_follow_the_20_hz_observations_and_the_sim_executes_them(graph):
+    probe, topics = graph['probe'], graph['topics']
+    window = wait_for_flowing_decisions(graph, WINDOW)
+    # Let the sim's feedback of the window's last step arrive.
+    last = window[-1]
+    assert probe.wait_until(lambda: any((f.episode, f.step) == (last.episode, last.step + 1) or f.episode > last.episode
+                                        for f in topics['step_feedback'].messages), 5.0)
+    with probe.condition:
+        observations = {(o.episode, o.step): o for o in topics['observation'].messages}
+        feedback = {(f.episode, f.step): f for f in topics['step_feedback'].messages}
+    assert {d.winner for d in window} <= {SOURCE_RL, SOURCE_TO}, [d.degraded_reason for d in window]
+    executed, fallback, episodes = 0, 0, set()
+    for d in window:
+        where = f'episode {d.episode} step {d.step}: {d.degraded_reason!r}'
+        assert (d.episode, d.step) in observations, where            # a decision answers an observation
+        assert math.isfinite(d.decision_latency) and d.decision_latency > 0.0, where
+        assert d.executed.source == d.winner, where
+        chosen = d.rl_command if d.winner == SOURCE_RL else d.to_command
+        assert (d.executed.velocity, d.executed.steering_angle) == (chosen.velocity, chosen.steering_angle), where
+        if d.to_available and d.rl_available and math.isfinite(d.to_reward):
+            assert d.winner == (SOURCE_RL if d.rl_reward > d.to_reward else SOURCE_TO), where
+        step = feedback.get((d.episode, d.step + 1))
+        if step is not None:
+            executed += stamp_ns(step.command.header.stamp) == stamp_ns(d.executed.header.stamp)
+            fallback += step.command.source == SOURCE_FALLBACK
+        episodes.add(d.episode)
+    # Decisions are made once per control step, in order, and the sim drives with them (a loaded machine may
+    # miss an odd period; the bench measures how many).
+    keys = [(d.episode, d.step) for d in window]
+    assert keys == sorted(set(keys))
+    assert executed >= 0.9 * len(window), f'the sim executed {executed} of {len(window)} decided commands'
+    assert fallback == 0, f'the watchdog braked on {fallback} steps'
+    assert len(episodes) >= 2, 'the window should cross an automatic reset'
+
+
+def test_absent_sim_means_no_command_and_the_record_says_so_then_commands_resume(graph):
+    probe, topics = graph['probe'], graph['topics']
+    wait_for_flowing_decisions(graph, 10)
+    graph['sim'].stop()
+    graph['processes'].remove(graph['sim'])
+    decisions, commands = topics['decision'], topics['cmd']
+
+    def absent_records() -> list[int]:
+        return [i for i, d in enumerate(decisions.messages) if d.winner == UNKNOWN and 'sim absent' in d.degraded_reason
+                and i >= graph['seen']]
+
+    assert probe.wait_until(lambda: len(absent_records()) >= 3, 10.0, graph['processes']), \
+        'the arbiter did not report the sim absent'
+    with probe.condition:
+        first_absent = absent_records()[0]
+        absent_since = decisions.arrivals[first_absent]
+        records = [decisions.messages[i] for i in absent_records()]
+        late_commands = [c for c, t in zip(commands.messages, commands.arrivals) if t >= absent_since]
+    assert late_commands == [], f'{len(late_commands)} commands published with the sim absent'
+    for record in records:
+        assert record.winner == UNKNOWN and not record.to_available and not record.rl_available
+        assert 'no command published' in record.degraded_reason
+        assert math.isnan(record.to_reward) and math.isnan(record.rl_reward)
+    # A sim comes back: the arbiter reacts to it without a restart.
+    graph['sims'] += 1
+    graph['sim'] = start_sim(graph['out'], graph['sims'])
+    graph['processes'].append(graph['sim'])
+    window = wait_for_flowing_decisions(graph, 10)
+    assert {d.winner for d in window} <= {SOURCE_RL, SOURCE_TO}
