@@ -1,0 +1,68 @@
+"""The arbiter executable on its own: refused configurations, no sim at start, and a prompt clean exit on
+SIGINT and SIGTERM while it waits for a sim (real time, where it reports the sim absent meanwhile)."""
+from __future__ import annotations
+
+import math
+import signal
+
+import pytest
+
+from test_graph_support import START_TIMEOUT, NodeProcess, Probe
+
+import rclpy  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
+
+from coto_arbiter.arbiter_node import ArbiterNode  # noqa: E402
+from coto_interfaces.msg import CarCommand, Decision  # noqa: E402
+
+EXIT_TIMEOUT = 15.0
+
+
+@pytest.mark.parametrize('name, value, message', [
+    ('executor', 'bogus', 'executor must be one of'),
+    ('mode', 'greedy', "unknown arbiter mode 'greedy'"),
+])
+def test_bad_parameters_are_refused_with_the_reason(name, value, message):
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    try:
+        with pytest.raises(ValueError, match=message):
+            ArbiterNode(context=context, parameter_overrides=[Parameter(name, value=value)])
+    finally:
+        rclpy.try_shutdown(context=context)
+
+
+def test_the_executable_exits_2_on_a_bad_configuration(tmp_path):
+    arbiter = NodeProcess('arbiter', 'coto_arbiter', 'arbiter', tmp_path, parameters={'mode': 'greedy'})
+    assert arbiter.wait(EXIT_TIMEOUT * 2) == 2
+    assert "arbiter: invalid configuration: unknown arbiter mode 'greedy'" in arbiter.log()
+
+
+def test_lock_step_without_a_sim_exits_1_after_the_startup_timeout(tmp_path):
+    arbiter = NodeProcess('arbiter', 'coto_arbiter', 'arbiter', tmp_path, namespace='/no_sim_here',
+                          parameters={'startup_timeout': 1.0})
+    assert arbiter.wait(EXIT_TIMEOUT * 2) == 1, arbiter.log()
+    assert 'not available after 1.0 s' in arbiter.log()
+
+
+@pytest.mark.parametrize('signum', [signal.SIGINT, signal.SIGTERM])
+def test_real_time_without_a_sim_says_so_and_exits_cleanly_on_a_signal(tmp_path, signum):
+    namespace = f'/lonely_{signum}'
+    probe = Probe('lonely_probe')
+    decisions = probe.subscribe(Decision, f'{namespace}/decision')
+    commands = probe.subscribe(CarCommand, f'{namespace}/cmd')
+    arbiter = NodeProcess('arbiter', 'coto_arbiter', 'arbiter', tmp_path, namespace=namespace,
+                          parameters={'lock_step': False})
+    try:
+        assert probe.wait_until(lambda: len(decisions) >= 2, START_TIMEOUT, [arbiter]), arbiter.log()
+        with probe.condition:
+            records = list(decisions.messages)
+        for record in records:
+            assert record.winner == CarCommand.SOURCE_UNKNOWN and 'sim absent' in record.degraded_reason
+            assert math.isnan(record.to_reward) and not record.to_available and not record.rl_available
+        assert len(commands) == 0
+        assert arbiter.stop(signum, timeout=EXIT_TIMEOUT) == 0, arbiter.log()
+        assert 'Traceback' not in arbiter.log()
+    finally:
+        arbiter.kill()
+        probe.close()
