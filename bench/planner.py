@@ -13,7 +13,11 @@
      the shifted primal and dual solution (tuned warm-start options);
    * ``fatrop_once_warm``: the same NLP, stage-ordered with the explicit backward-Euler step, solved by
      fatrop with its Riccati-based structure exploitation (the planner's default);
-   * ``fatrop_once_cold``: fatrop built once but cold every step, to show what the warm start buys.
+   * ``fatrop_once_cold``: fatrop built once but cold every step, to show what the warm start buys;
+   * ``fatrop_accel_once_warm`` (with ``--max-acceleration A > 0``, default 5 m/s^2): the default solver on
+     the same states with the optional acceleration limit (``max_acceleration_mps2``, fed the recorded
+     forward speeds): what its fifth stage state and extra path constraint cost. A different problem, so
+     its actions are not compared with IPOPT's.
 
 For each: median, p90, p99 and max wall time per solve, CPU time median (robust to the other processes on
 a shared machine), iterations, success rate (solver converged), solves over the production time budget,
@@ -52,6 +56,7 @@ BENCH_BUDGET_S = 1.0
 @dataclass
 class Recording:
     states: np.ndarray   # (T, 4) [x, y, yaw, steering]
+    speeds: np.ndarray   # (T,) signed forward speed [m/s] (used by the acceleration-limited row only)
     goals: np.ndarray    # (T, 2)
     cold: np.ndarray     # (T,) bool: the TO controller started cold here
 
@@ -60,13 +65,14 @@ def record(episodes: int, config: PlannerConfig) -> Recording:
     from coto_sim.car_flag_run import CarFlagRunEnv
     from coto_sim.rollout import evaluation_seeds, run_episodes
 
-    states, goals, cold = [], [], []
+    states, speeds, goals, cold = [], [], [], []
 
     class RecordingController(TOController):
         def act(self, env, observation):
             state = env.car_state()
             action, info = super().act(env, observation)
             states.append([state.x, state.y, state.yaw, state.steering_angle])
+            speeds.append(state.forward_speed)
             goals.append(env.goal)
             cold.append(info['to_cold_start'])
             return action, info
@@ -76,7 +82,7 @@ def record(episodes: int, config: PlannerConfig) -> Recording:
         run_episodes(env, RecordingController(config), evaluation_seeds(episodes), progress=False)
     finally:
         env.close()
-    return Recording(np.array(states), np.array(goals), np.array(cold, dtype=bool))
+    return Recording(np.array(states), np.array(speeds), np.array(goals), np.array(cold, dtype=bool))
 
 
 class NaiveRebuildEveryStep:
@@ -146,7 +152,8 @@ def replay(name: str, recording: Recording, config: PlannerConfig, reference: tu
                                                        time_budget_s=BENCH_BUDGET_S))
         for t in range(steps):
             start_wall, start_cpu = time.perf_counter(), time.process_time()
-            plan = optimizer.solve(recording.states[t], recording.goals[t], cold_start=bool(recording.cold[t]))
+            plan = optimizer.solve(recording.states[t], recording.goals[t], cold_start=bool(recording.cold[t]),
+                                   speed=recording.speeds[t])
             wall[run, t], cpu[run, t] = time.perf_counter() - start_wall, time.process_time() - start_cpu
             if run == 0:
                 solver_call[t] = plan.solve_time_s
@@ -192,6 +199,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--skip-naive', action='store_true', help='leave out the slow rebuild-every-step row')
     parser.add_argument('--passes', type=int, default=3,
                         help='replays of the sequence per built-once approach (default 3; naive: 1)')
+    parser.add_argument('--max-acceleration', type=float, default=5.0, metavar='M_PER_S2',
+                        help='a_max of the fatrop_accel_once_warm row (default 5.0; 0 leaves the row out)')
     args = parser.parse_args(argv)
     config = PlannerConfig(horizon_steps=args.horizon)
 
@@ -209,12 +218,17 @@ def main(argv: list[str] | None = None) -> int:
                                          passes=passes)
     rows['fatrop_once_cold'], _ = replay('fatrop_once_cold', recording, config, reference=ipopt_solutions,
                                          passes=passes)
+    if args.max_acceleration > 0:
+        rows['fatrop_accel_once_warm'], _ = replay(
+            'fatrop_accel_once_warm', recording, config.replace(max_acceleration_mps2=args.max_acceleration),
+            passes=passes)
     if not args.skip_naive:
         rows['naive'], _ = replay('naive', recording, config, reference=ipopt_solutions)
-    order = [name for name in ('naive', 'ipopt_once_warm', 'fatrop_once_warm', 'fatrop_once_cold') if name in rows]
+    order = [name for name in ('naive', 'ipopt_once_warm', 'fatrop_once_warm', 'fatrop_once_cold',
+                               'fatrop_accel_once_warm') if name in rows]
 
     print()
-    print(f'{"approach":18s} {"median":>8s} {"p90":>8s} {"p99":>8s} {"max":>8s} {"cpu med":>8s} {"cpu p99":>8s} '
+    print(f'{"approach":22s} {"median":>8s} {"p90":>8s} {"p99":>8s} {"max":>8s} {"cpu med":>8s} {"cpu p99":>8s} '
           f'{"min p99":>8s} {"iter med":>8s} {"iter max":>8s} {"success":>8s} {">budget":>7s} {"same a":>7s} '
           f'{"cost<=":>7s}')
     for name in order:
@@ -224,14 +238,14 @@ def main(argv: list[str] | None = None) -> int:
             return '-' if key not in r else f'{100 * r[key]:5.1f}%'
 
         min_p99 = f'{r["min_of_passes_p99_ms"]:6.2f}ms' if 'min_of_passes_p99_ms' in r else '-'
-        print(f'{name:18s} {r["median_ms"]:6.2f}ms {r["p90_ms"]:6.2f}ms {r["p99_ms"]:6.2f}ms {r["max_ms"]:6.2f}ms '
+        print(f'{name:22s} {r["median_ms"]:6.2f}ms {r["p90_ms"]:6.2f}ms {r["p99_ms"]:6.2f}ms {r["max_ms"]:6.2f}ms '
               f'{r["cpu_median_ms"]:6.2f}ms {r["cpu_p99_ms"]:6.2f}ms {min_p99:>8s} '
               f'{r["iterations_median"]:8.0f} {r["iterations_max"]:8d} '
               f'{100 * r["success_rate"]:7.2f}% {r["over_budget"]:7d} {share("same_action_as_ipopt_share"):>7s} '
               f'{share("cost_not_worse_than_ipopt_share"):>7s}')
     print('(wall times per control step, first pass; "min p99": p99 of the per-step minimum over the passes; '
           '"same a": action within 0.01 of IPOPT\'s; "cost<=": cost no worse than IPOPT\'s on that state)')
-    fastest = min((name for name in order if rows[name]['success_rate'] == 1.0),
+    fastest = min((name for name in order if rows[name]['success_rate'] == 1.0 and 'accel' not in name),
                   key=lambda name: rows[name]['median_ms'], default=None)
     print()
     if 'naive' in rows:

@@ -33,6 +33,45 @@ choices move the return by <1.5 % (mean-lag compensation is best on path error a
 function matters far more (last row). ``coto evaluate --mode to --trials 100`` with the defaults:
 13.21 +- 2.21 per episode, 2.38 flags, one-step path error 2.0 cm, 21.9 cm over the horizon.
 
+CoTO with an untrained policy (the paper: CoTO-PPO starts at the TO's level). Measured with
+``.venv/bin/python bench/planner_coto_study.py --episodes 30 --extra max_acceleration_mps2=5,velocity_command_stage=1``
+(same 30 evaluation seeds for every cell; policy ``torch.manual_seed(0); BetaPolicy(7, [-3, -0.7], [3, 0.7])``,
+stochastic; planner time budget 10 s, so nothing depends on the machine's load; "flips": share of steps
+whose TO velocity has the opposite sign of the previous step's)::
+
+    variant                      TO-only         flips | CoTO, untrained  policy  flips  CoTO - TO (paired)
+    default (SPEC section 2)     13.22 +- 2.04   1.1%  | 10.90 +- 5.34    33.2%   9.1%   -2.32 +- 0.93 s.e.
+    max_acceleration_mps2=5      11.61 +- 1.53   1.0%  | 11.56 +- 4.38    25.1%   2.8%   -0.05 +- 0.76
+    stage_distance_weight=1      18.97 +- 1.41   1.6%  | 15.39 +- 4.93    21.7%   5.4%   -3.58 +- 0.86
+    both                         15.24 +- 2.27   0.4%  | 13.76 +- 5.04    19.4%   2.8%   -1.48 +- 0.79
+    a_max=5, velocity stage 1    12.36 +- 1.77   1.0%  | 10.46 +- 4.82    31.6%   3.8%   -1.91 +- 0.89
+
+* The acceleration limit does what hypothesis 1 says: it stops the TO's forward/reverse flip-flopping
+  under CoTO (9.1% -> 2.8% of steps) and closes the gap between CoTO and its own TO-only row. But it
+  does not raise CoTO (+0.66 +- 0.96 over the default's CoTO, not significant) and it costs the TO 1.6
+  per episode (-1.61 +- 0.20, paired): a_max = 5 m/s^2 is below what the racecar does (5.5-7 m/s^2
+  measured, from rest and reversing), so the plan accelerates more slowly than the car could.
+  Commanding the next stage's speed does not help (last row). Solve time: +27% median (bench/planner.py,
+  ``fatrop_accel_once_warm`` 1.40 ms vs 1.10 ms on the same states, load 6.6 on 2 cores), 100% success.
+* The running cost (hypothesis 2) lifts both rows, but CoTO stays 3.6 below its TO: better flag
+  approaches do not stop the random picks from hurting. It changes the paper's cost, which SPEC fixes.
+* What breaks CoTO here is mostly the arbitration, not the plan: from one state, any two actions move
+  the car almost alike for one 0.05 s step (the speed changes by <= a*dt = 0.25 m/s), so the one-step
+  rewards differ by millimetres. With the goal abeam (heading error ~ +-90 deg) both are ~0 and the
+  comparison is a coin flip: in the stalled episode (seed 1000000001, CoTO return 1.8 with the
+  acceleration limit) the policy wins 38 of the first 80 steps by a median margin of 1.5 mm (at most
+  7.6 mm), its random signs keep the speed near 0, and the TO's reverse-and-turn never happens.
+  A diagnostic run (arbiter side, not a setting of this package; once, same seeds) in which the policy
+  wins only by more than 1 mm: CoTO 12.71 +- 4.44 (21.9% policy, like the paper's ~20% at the start;
+  -0.51 +- 0.85 vs TO-only) with the default planner, 12.30 +- 3.50 (17.8%; +0.70 +- 0.62 vs its
+  TO-only row) with the acceleration limit; 3 of 30 episodes still below 6 in both.
+
+Recommendation: keep ``max_acceleration_mps2 = 0`` as the default (SPEC section 2's problem; every
+figure above stays valid). The limit is a constraint, not a cost, so enabling it respects SPEC section
+2's fixed cost (and the paper pins q_dot_0 as well as q_0), but on these seeds it does not improve CoTO
+and it lowers the TO's fail-safe level; ``stage_distance_weight`` stays off because SPEC fixes the cost.
+The fix belongs to the arbiter (a tie margin, or a comparison over more than one step).
+
 Warm start across goals: when the flag moves, the shifted plan aims at the old flag; a cold start is as
 good for the return and shortens the solve-time tail (measured on 30 seeds: p99 1.5 ms vs ~5 ms), so
 :class:`TOController` starts cold on a new goal by default (``cold_start_on_new_goal``).

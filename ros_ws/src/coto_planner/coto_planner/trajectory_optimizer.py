@@ -26,7 +26,8 @@ carries the previous speed as a fifth state ``s_k`` (``s_0 = v_meas`` pinned, ``
 gap-closing dynamics) and bounds ``v_k - s_k`` within stage k: the problem keeps its OCP structure (nx = 5,
 one extra path constraint per stage) and the warm start shifts ``s`` with the rest. Off, the NLP is
 exactly the one above (bit-identical solutions). Cold guesses and escape rollouts then ramp the speed
-from ``v_meas`` at ``a_max``, and the time-to-goal manoeuvres brake to a stop first.
+from ``v_meas`` at ``a_max``, and the time-to-goal manoeuvres brake to a stop first. What it does to the
+TO-only and CoTO returns (bench/planner_coto_study.py) is tabled in ``coto_planner.to_controller``.
 
 Warm start: after a solve, the solution is shifted by one stage (stage k+1 becomes stage k, the last
 stage is extrapolated with the last input held) for primal variables, constraint multipliers and bound
