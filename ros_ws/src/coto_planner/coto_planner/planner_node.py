@@ -4,7 +4,9 @@
         --params-file $(ros2 pkg prefix coto_planner)/share/coto_planner/config/planner.yaml
 
 * service ``plan``: car state + goal (+ cold_start) -> the command for this control step (source TO, the
-  same plan -> command mapping as the in-process TO controller), the planned path (nav_msgs/Path in
+  same plan -> command mapping as the in-process TO controller), the planned command of every stage
+  (``commands``, ``commands[0] == command``: a caller whose next answer is late executes ``commands[1]``,
+  then ``commands[2]``, ...), the planned path (nav_msgs/Path in
   ``frame_id``, one pose per stage, stamped state time + k*dt), cost, solve time [s], solver success,
   degraded flag, time-to-goal upper bound [s], iterations and solver status.
   A malformed request (NaN/inf in the state or goal, a state in another frame) gets ``success=false`` and
@@ -40,7 +42,7 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile
 
 from coto_planner.config import PlannerConfig, option_specs
-from coto_planner.to_controller import TOController, plan_to_action
+from coto_planner.to_controller import TOController, plan_to_actions
 from coto_planner.trajectory_optimizer import PlanResult
 
 #: CarState fields that must be finite for a request to be planned.
@@ -149,18 +151,14 @@ class PlannerNode(Node):
             plan = controller.plan(state, goal)
         except ValueError as error:
             return self._reject(response, str(error))
-        action = plan_to_action(plan, state.steering_angle, controller.config)
+        actions = plan_to_actions(plan, state.steering_angle, controller.config)
 
         now = self.get_clock().now().to_msg()
         stamp = state.header.stamp if (state.header.stamp.sec or state.header.stamp.nanosec) else now
         response.success = True
         response.message = '' if not plan.degraded else plan.status
-        response.command = CarCommand()
-        response.command.header.stamp = now
-        response.command.header.frame_id = 'base_link'
-        response.command.velocity = float(action[0])
-        response.command.steering_angle = float(action[1])
-        response.command.source = CarCommand.SOURCE_TO
+        response.commands = [self._command(now, velocity, steering) for velocity, steering in actions]
+        response.command = response.commands[0]
         response.path = self._path_message(plan, stamp)
         response.cost = float(plan.cost)
         response.solve_time = float(plan.solve_time_s)
@@ -171,6 +169,16 @@ class PlannerNode(Node):
         response.status = plan.status
         self._path_publisher.publish(response.path)
         return response
+
+    @staticmethod
+    def _command(stamp: Time, velocity: float, steering: float) -> CarCommand:
+        command = CarCommand()
+        command.header.stamp = stamp
+        command.header.frame_id = 'base_link'
+        command.velocity = float(velocity)
+        command.steering_angle = float(steering)
+        command.source = CarCommand.SOURCE_TO
+        return command
 
     def _path_message(self, plan: PlanResult, stamp: Time) -> Path:
         path = Path()

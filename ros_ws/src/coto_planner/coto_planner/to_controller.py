@@ -107,19 +107,34 @@ def steering_lag_factor(step_s: float, lag_s: float, command: str) -> float:
     raise ValueError(f'unknown steering_command {command!r}')
 
 
+def _stage_action(plan: PlanResult, k: int, steering_now: float, config: PlannerConfig) -> np.ndarray:
+    """The command of the control step k steps from now, with the hinge at ``steering_now`` then."""
+    stage = min(k + config.velocity_command_stage, plan.controls.shape[0] - 1)
+    velocity = float(plan.controls[stage, VELOCITY])
+    planned = float(plan.states[k + 1, DELTA])
+    share = steering_lag_factor(config.step_s, config.steering_lag_s, config.steering_command)
+    # Solve "matched quantity = planned" for the target: target + (measured - target) * share = planned.
+    steering = (planned - share * float(steering_now)) / (1.0 - share)
+    return np.array([float(np.clip(velocity, -config.max_velocity_mps, config.max_velocity_mps)),
+                     float(np.clip(steering, -config.max_steering_rad, config.max_steering_rad))])
+
+
 def plan_to_action(plan: PlanResult, measured_steering: float, config: PlannerConfig) -> np.ndarray:
     """CarFlagRun action ``[v, delta]`` that makes the car follow ``plan`` over the next control step.
 
     ``measured_steering`` is the steering angle now [rad] (the lag compensation starts from it).
     """
-    stage = min(config.velocity_command_stage, plan.controls.shape[0] - 1)
-    velocity = float(plan.controls[stage, VELOCITY])
-    planned = float(plan.states[1, DELTA])
-    share = steering_lag_factor(config.step_s, config.steering_lag_s, config.steering_command)
-    # Solve "matched quantity = planned" for the target: target + (measured - target) * share = planned.
-    steering = (planned - share * float(measured_steering)) / (1.0 - share)
-    return np.array([float(np.clip(velocity, -config.max_velocity_mps, config.max_velocity_mps)),
-                     float(np.clip(steering, -config.max_steering_rad, config.max_steering_rad))])
+    return _stage_action(plan, 0, measured_steering, config)
+
+
+def plan_to_actions(plan: PlanResult, measured_steering: float, config: PlannerConfig) -> np.ndarray:
+    """The command of every stage, shape (N, 2): row k is the action for the control step k steps from
+    now if the car follows the plan (row 0 is :func:`plan_to_action`; later rows compensate the steering
+    lag from the plan's angle at that stage). A caller whose next plan is late executes row 1, then 2, ...
+    (the ``commands`` of the plan service)."""
+    rows = [_stage_action(plan, 0, measured_steering, config)]
+    rows += [_stage_action(plan, k, plan.states[k, DELTA], config) for k in range(1, plan.controls.shape[0])]
+    return np.array(rows)
 
 
 class PathTracking:

@@ -8,7 +8,8 @@ import pytest
 
 from coto_planner.config import PlannerConfig
 from coto_planner.evaluation import add_planner_arguments, make_to_controller, planner_config_from_args
-from coto_planner.to_controller import PathTracking, TOController, plan_to_action, steering_lag_factor
+from coto_planner.to_controller import (PathTracking, TOController, plan_to_action, plan_to_actions,
+                                       steering_lag_factor)
 from coto_planner.trajectory_optimizer import PlanResult
 
 
@@ -50,6 +51,22 @@ def test_mapping_velocity_stage_clipping_and_no_compensation():
     assert plan_to_action(_plan(delta1=0.69), -0.7, PlannerConfig())[1] == pytest.approx(0.7)
     assert steering_lag_factor(0.05, 0.0, 'mean_lag_compensated') == 0.0
     assert steering_lag_factor(0.05, 0.028, 'end_lag_compensated') == pytest.approx(math.exp(-0.05 / 0.028))
+
+
+def test_every_stage_gets_the_command_that_follows_the_plan_from_that_stage():
+    plan = _plan(v0=1.0, v1=2.0, delta1=0.3, n=3)
+    plan.states[2:, 3] = [0.4, 0.45]
+    config = PlannerConfig()
+    actions = plan_to_actions(plan, 0.1, config)
+    assert actions.shape == (3, 2)
+    np.testing.assert_array_equal(actions[0], plan_to_action(plan, 0.1, config))  # bitwise: commands[0] == command
+    np.testing.assert_allclose(actions[:, 0], [1.0, 2.0, 2.0])
+    # From stage k on, the hinge is where the plan put it: its lagging mean angle over the step is delta_{k+1}.
+    for k in (1, 2):
+        mean, _ = _first_order_lag(plan.states[k, 3], actions[k, 1], config.steering_lag_s, config.step_s)
+        assert mean == pytest.approx(plan.states[k + 1, 3], abs=1e-6)
+    ahead = plan_to_actions(plan, 0.1, config.replace(velocity_command_stage=1))
+    np.testing.assert_allclose(ahead[:, 0], [2.0, 2.0, 2.0])
 
 
 def test_path_tracking_compares_each_plan_with_the_positions_that_followed():
