@@ -88,13 +88,19 @@ class Verdict:
 BRAKE = np.zeros(2)  # v = 0 with the wheels straight: the car's own motors hold it
 
 
-def rl_wins(to_reward: float, rl_reward: float) -> bool:
-    """Strictly larger simulated reward wins; ties, and any non-finite reward on the RL side, go to the TO."""
+def rl_wins(to_reward: float, rl_reward: float, rl_margin: float = 0.0) -> bool:
+    """Strictly larger simulated reward wins; ties, and any non-finite reward on the RL side, go to the TO.
+
+    ``rl_margin`` [m of progress] > 0 makes the policy win only by more than that (SPEC §4 and the paper:
+    0). Why one might want it: in one 0.05 s step the car's speed changes by at most ~0.25 m/s, so two
+    actions' one-step rewards often differ by millimetres and an untrained policy wins such near-ties at
+    random, which can stall the TO's manoeuvre (measured in bench/planner_coto_study.py).
+    """
     if not math.isfinite(rl_reward):
         return False
     if not math.isfinite(to_reward):
         return True
-    return rl_reward > to_reward
+    return rl_reward > to_reward + rl_margin
 
 
 def needs_simulation(mode: Mode, to: Optional[Candidate], rl: Optional[Candidate]) -> bool:
@@ -104,13 +110,16 @@ def needs_simulation(mode: Mode, to: Optional[Candidate], rl: Optional[Candidate
 
 def decide(mode: Mode, to: Optional[Candidate], rl: Optional[Candidate],
            simulated_rewards: Optional[Sequence[float]] = None,
-           missing_reasons: Sequence[str] = ()) -> Verdict:
+           missing_reasons: Sequence[str] = (), rl_margin: float = 0.0) -> Verdict:
     """Pick the command to execute.
 
     ``simulated_rewards`` are the one-step rewards of ``[to, rl]`` (in that order) when both were simulated,
     ``None`` when the simulation was not run or failed (then the TO, the bounded side, is executed).
     ``missing_reasons`` are carried into the verdict (e.g. "planner: no answer within 0.02 s").
+    ``rl_margin``: see :func:`rl_wins` (default 0, Algorithm 1 as published).
     """
+    if not (math.isfinite(rl_margin) and rl_margin >= 0.0):
+        raise ValueError(f'rl_margin must be a finite number >= 0, got {rl_margin}')
     reasons = list(missing_reasons)
     if to is not None and to.degraded:
         reasons.append('planner degraded: previous plan shifted by one step')
@@ -141,6 +150,6 @@ def decide(mode: Mode, to: Optional[Candidate], rl: Optional[Candidate],
     if len(simulated_rewards) != 2:
         raise ValueError(f'expected the simulated rewards of [TO, RL], got {len(simulated_rewards)} values')
     to_reward, rl_reward = (float(r) for r in simulated_rewards)
-    if rl_wins(to_reward, rl_reward):
+    if rl_wins(to_reward, rl_reward, rl_margin):
         return Verdict(Source.RL, rl.action, to_reward, rl_reward, tuple(reasons))
     return Verdict(Source.TO, to.action, to_reward, rl_reward, tuple(reasons))

@@ -24,5 +24,6 @@ def run_train(args: argparse.Namespace) -> int:
     from coto_arbiter.coto_env import make_coto_carflagrun
 
     # On --resume the planner settings come from the checkpoint like every other setting.
-    extra = None if args.resume is not None else {'planner': planner_settings(args)}
+    extra = None if args.resume is not None else {'planner': planner_settings(args),
+                                                  'rl_margin': getattr(args, 'rl_margin', 0.0)}
     return run_learner_train(args, algo_name='coto-ppo', env_factory=make_coto_carflagrun, extra_env_kwargs=extra)

@@ -25,9 +25,10 @@ from coto_arbiter.in_process import simulate_pair
 class CoTOEnv(gymnasium.Wrapper):
     """Wraps a CarFlagRun environment and a TO controller into the arbitrated environment of Algorithm 1."""
 
-    def __init__(self, env: gymnasium.Env, planner: Any) -> None:
+    def __init__(self, env: gymnasium.Env, planner: Any, rl_margin: float = 0.0) -> None:
         super().__init__(env)
         self.planner = planner
+        self.rl_margin = rl_margin
         self._observation: Optional[np.ndarray] = None
         self._last_winner = Source.TO
         self._prepared: Optional[tuple[np.ndarray, dict[str, Any]]] = None
@@ -61,7 +62,8 @@ class CoTOEnv(gymnasium.Wrapper):
         to_action = base.validate_action(to_action)
         to = Candidate(to_action, Source.TO, degraded=bool(planner_info.get('to_degraded', False)))
         rl = Candidate(rl_action, Source.RL)
-        verdict = decide(Mode.COTO, to, rl, simulate_pair(base, to.action, rl.action, self._last_winner))
+        verdict = decide(Mode.COTO, to, rl, simulate_pair(base, to.action, rl.action, self._last_winner),
+                         rl_margin=self.rl_margin)
         self._last_winner = verdict.winner
         observation, reward, terminated, truncated, info = self.env.step(verdict.action)
         self._observation = observation
@@ -77,7 +79,8 @@ class CoTOEnv(gymnasium.Wrapper):
         return observation, reward, terminated, truncated, info
 
 
-def make_coto_carflagrun(planner: Optional[dict[str, Any]] = None, **env_config: Any) -> CoTOEnv:
+def make_coto_carflagrun(planner: Optional[dict[str, Any]] = None, rl_margin: float = 0.0,
+                         **env_config: Any) -> CoTOEnv:
     """CarFlagRun + TO controller + arbitration (module level: picklable for the trainer's worker processes)."""
     from coto_planner.config import PlannerConfig
     from coto_planner.to_controller import TOController
@@ -89,4 +92,4 @@ def make_coto_carflagrun(planner: Optional[dict[str, Any]] = None, **env_config:
     env = CarFlagRunEnv(load_dataclass(CarFlagRunConfig, dict(env_config)))
     # No planner settings: the in-process defaults (no wall-clock deadline, so runs depend on the seed only).
     config = load_dataclass(PlannerConfig, dict(planner)) if planner else in_process_planner_config()
-    return CoTOEnv(env, TOController(config))
+    return CoTOEnv(env, TOController(config), rl_margin=rl_margin)

@@ -70,7 +70,8 @@ class CoTOController:
     (``coto_planner.to_controller.TOController``).
     """
 
-    def __init__(self, planner: Any, policy: Any, mode: Mode = Mode.COTO, deterministic: bool = False) -> None:
+    def __init__(self, planner: Any, policy: Any, mode: Mode = Mode.COTO, deterministic: bool = False,
+                 rl_margin: float = 0.0) -> None:
         if mode.needs_planner and planner is None:
             raise ValueError(f'mode {mode.label} needs a planner')
         if mode.needs_policy and policy is None:
@@ -79,6 +80,7 @@ class CoTOController:
         self.policy = policy
         self.mode = mode
         self.deterministic = deterministic
+        self.rl_margin = rl_margin
         self.last_step: Optional[CoTOStep] = None
         self._last_winner = Source.TO
 
@@ -110,7 +112,7 @@ class CoTOController:
             started = time.perf_counter()
             rewards = simulate_pair(env, to.action, rl.action, self._last_winner)
             timings.simulate_s = time.perf_counter() - started
-        verdict = decide(self.mode, to, rl, rewards)
+        verdict = decide(self.mode, to, rl, rewards, rl_margin=self.rl_margin)
         self._last_winner = verdict.winner
         step = CoTOStep(verdict, to, rl, planner_info, timings)
         self.last_step = step

@@ -78,3 +78,11 @@ def test_mode_parsing():
     assert Mode.parse('policy-only') is Mode.POLICY_ONLY
     with pytest.raises(ValueError, match="unknown arbiter mode 'greedy'"):
         Mode.parse('greedy')
+
+
+def test_a_margin_makes_the_policy_win_only_by_more_than_it():
+    assert decide(Mode.COTO, TO, RL, [0.100, 0.1005]).winner is Source.RL          # Algorithm 1: any gain
+    assert decide(Mode.COTO, TO, RL, [0.100, 0.1005], rl_margin=0.001).winner is Source.TO
+    assert decide(Mode.COTO, TO, RL, [0.100, 0.102], rl_margin=0.001).winner is Source.RL
+    with pytest.raises(ValueError, match='rl_margin'):
+        decide(Mode.COTO, TO, RL, [0.1, 0.2], rl_margin=-0.01)

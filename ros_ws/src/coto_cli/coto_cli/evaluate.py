@@ -40,7 +40,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--env-config', type=Path, help='YAML file overriding CarFlagRunConfig fields')
     parser.add_argument('--out', type=Path, help='directory for the per-episode CSV (default: runs/evaluate/...)')
     parser.add_argument('--no-progress', action='store_true', help='no progress bar')
+    add_arbitration_arguments(parser)
     add_planner_arguments(parser)
+
+
+def add_arbitration_arguments(parser) -> None:
+    parser.add_argument('--rl-margin', type=float, default=0.0, metavar='METRES',
+                        help='coto: the policy wins only by a one-step reward larger than this (default 0: '
+                             'Algorithm 1 as published; see coto_arbiter.arbitration.rl_wins)')
 
 
 def _fail(message: str) -> int:
@@ -62,7 +69,8 @@ def build_controller(args: argparse.Namespace):
         from coto_learner.cli import make_policy_controller
         return make_policy_controller(args.policy, deterministic=args.deterministic)
     from coto_arbiter.evaluation import make_coto_controller
-    return make_coto_controller(args.policy, deterministic=args.deterministic, planner_args=args)
+    return make_coto_controller(args.policy, deterministic=args.deterministic, planner_args=args,
+                                rl_margin=args.rl_margin)
 
 
 def summarise(mode: str, deterministic: bool, results) -> dict:
@@ -105,6 +113,8 @@ def run(args: argparse.Namespace) -> int:
         return _fail('--trials must be at least 1')
     if args.first_trial < 0:
         return _fail('--first-trial must be >= 0')
+    if not args.rl_margin >= 0.0:
+        return _fail('--rl-margin must be >= 0')
     try:
         env_config = load_dataclass(CarFlagRunConfig, args.env_config) if args.env_config else CarFlagRunConfig()
         controller = build_controller(args)

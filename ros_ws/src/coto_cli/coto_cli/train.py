@@ -22,6 +22,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='ppo: pure PPO with a Beta policy; coto-ppo: Algorithm 1 (PPO + TO + BC). '
                              'Default ppo; with --resume, the algorithm of the resumed run')
     add_train_arguments(parser)
+    from coto_cli.evaluate import add_arbitration_arguments
+    add_arbitration_arguments(parser.add_argument_group('arbitration (coto-ppo only)'))
     planner = parser.add_argument_group('trajectory optimizer (coto-ppo only)')
     add_planner_arguments(planner)
 
