@@ -168,6 +168,10 @@ def run_arbiter(probe: Probe, parameters: dict[str, Any], remaps: Optional[dict[
     try:
         assert probe.wait_until(lambda: node._decision_pub.get_subscription_count() > 0, START_TIMEOUT), \
             'the probe never matched the arbiter'
+        # The node's own discovery of the sim (and planner) is not under test: it starts once it sees them, so
+        # a short startup_timeout only bounds its wait for a peer that is meant to be missing.
+        peers_seen = lambda: all(c.service_is_ready() for c in (node._reset, node._step, node._simulate))  # noqa
+        assert probe.wait_until(peers_seen, START_TIMEOUT), 'the arbiter never saw the sim'
         node.start()
         assert probe.wait_until(node.finished.is_set, RUN_TIMEOUT, processes), 'the arbiter did not finish'
         assert not node.failed

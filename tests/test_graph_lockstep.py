@@ -10,9 +10,10 @@ topic of the group to MCAP; the tests then check, from the log and from an indep
   published (the episode count gives them; a subscriber in this process saw the same);
 * ``ros2 run coto_bag replay`` of the log republishes exactly those counts.
 
-Start order makes the counts exact: the recorder, sim, planner and arbiter start first; the learner (which the
-arbiter waits for, up to its startup_timeout) starts only once the recorder and the probe subscribe every
-topic, so no message of the run is published before both listen.
+Start order makes the counts exact: sim, planner and arbiter start first; once the sim's latched goal shows its
+start-up reset is published, the recorder and the probe's counting subscriptions start; the learner (which the
+arbiter waits for, up to its startup_timeout) starts only once both subscribe every topic. So each of them
+hears every message of the run and none of the start-up reset (but its latched goal, for the recorder).
 """
 from __future__ import annotations
 
@@ -23,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from test_graph_support import (EVALUATION_SEED, START_TIMEOUT, NodeProcess, Probe, make_policy_file,
+from test_graph_support import (EVALUATION_SEED, LATCHED, START_TIMEOUT, NodeProcess, Probe, make_policy_file,
                                 stop_all)
 
 from coto_interfaces.msg import (CarCommand, CarState, Decision, EpisodeSummary, Observation, StepFeedback,  # noqa: E402
@@ -66,17 +67,23 @@ def run(tmp_path_factory):
     policy = make_policy_file(out / 'policy.pt')
     mcap_path, counts_path = out / 'graph.mcap', out / 'counts.json'
     probe = Probe('lockstep_probe')
-    topics = {topic: probe.subscribe(msg_type, topic) for topic, (msg_type, _) in EXPECTED.items()}
     processes: list[NodeProcess] = []
+    topics = {}
     try:
-        recorder = NodeProcess('recorder', 'coto_bag', 'recorder', out, parameters={
-            'output': str(mcap_path), 'counts_file': str(counts_path), 'include_regex': f'{NS}/.*|/clock',
-            'topic_polling_interval': 0.05})
-        processes.append(recorder)
         sim = NodeProcess('sim', 'coto_sim', 'sim', out, namespace=NS, parameters={'env.episode_steps': STEPS})
         planner = NodeProcess('planner', 'coto_planner', 'planner', out, namespace=NS, parameters=PLANNER_PARAMETERS)
         arbiter = NodeProcess('arbiter', 'coto_arbiter', 'arbiter', out, namespace=NS, parameters=ARBITER_PARAMETERS)
         processes += [sim, planner, arbiter]
+        # The sim publishes its start-up reset before anyone could listen - or not, under load. Its latched goal
+        # says when it has: only then do the recorder and the counting subscriptions start.
+        startup_goal = probe.subscribe(PointStamped, f'{NS}/goal', LATCHED)
+        assert probe.wait_until(lambda: len(startup_goal) > 0, START_TIMEOUT, processes), 'the sim never started'
+        probe.unsubscribe(f'{NS}/goal')
+        topics.update({topic: probe.subscribe(msg_type, topic) for topic, (msg_type, _) in EXPECTED.items()})
+        recorder = NodeProcess('recorder', 'coto_bag', 'recorder', out, parameters={
+            'output': str(mcap_path), 'counts_file': str(counts_path), 'include_regex': f'{NS}/.*|/clock',
+            'topic_polling_interval': 0.05})
+        processes.append(recorder)
         everyone_listens = lambda: all(  # noqa: E731
             probe.subscribed_by(topic, 'recorder') and record.subscription.get_publisher_count() > 0
             for topic, record in topics.items())

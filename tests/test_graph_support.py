@@ -184,6 +184,9 @@ class Probe:
         self.topics[topic] = record
         return record
 
+    def unsubscribe(self, topic: str) -> None:
+        self.node.destroy_subscription(self.topics.pop(topic).subscription)
+
     def wait_until(self, condition: Callable[[], bool], timeout: float,
                    processes: Iterable[NodeProcess] = (), poll: float = GRAPH_POLL_S) -> bool:
         """True once ``condition()`` holds (checked on every arrival, and every ``poll`` s for graph state);
