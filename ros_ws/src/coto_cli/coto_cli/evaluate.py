@@ -104,22 +104,23 @@ def write_csv(path: Path, results) -> None:
                              *[r.info.get(key, '') for key in extra_keys]])
 
 
-def run(args: argparse.Namespace) -> int:
+def evaluate(args: argparse.Namespace) -> dict:
+    """Run the evaluation ``args`` describe; returns the summary (raises ValueError on bad arguments)."""
     from coto_sim.car_flag_run import CarFlagRunConfig, CarFlagRunEnv
     from coto_sim.config import load_dataclass
     from coto_sim.rollout import evaluation_seeds, run_episodes
 
     if args.trials < 1:
-        return _fail('--trials must be at least 1')
+        raise ValueError('--trials must be at least 1')
     if args.first_trial < 0:
-        return _fail('--first-trial must be >= 0')
+        raise ValueError('--first-trial must be >= 0')
     if not args.rl_margin >= 0.0:
-        return _fail('--rl-margin must be >= 0')
+        raise ValueError('--rl-margin must be >= 0')
     try:
         env_config = load_dataclass(CarFlagRunConfig, args.env_config) if args.env_config else CarFlagRunConfig()
-        controller = build_controller(args)
-    except (ValueError, OSError) as error:
-        return _fail(str(error))
+    except OSError as error:
+        raise ValueError(str(error)) from error
+    controller = build_controller(args)
 
     seeds = evaluation_seeds(args.first_trial + args.trials)[args.first_trial:]
     label = f"{args.mode}{'-det' if args.deterministic else ''}"
@@ -136,5 +137,13 @@ def run(args: argparse.Namespace) -> int:
     summary.update({'policy': str(args.policy) if args.policy else None, 'first_seed': int(seeds[0]),
                     'csv': str(csv_path), 'wall_time_s': round(time.perf_counter() - started, 2)})
     (out_dir / 'summary.json').write_text(json.dumps(summary, indent=2) + '\n')
+    return summary
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        summary = evaluate(args)
+    except (ValueError, OSError) as error:
+        return _fail(str(error))
     print(json.dumps(summary))
     return 0

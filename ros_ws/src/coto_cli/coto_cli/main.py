@@ -6,6 +6,7 @@ stays fast and a broken optional dependency only breaks its own sub-command:
   coto evaluate   run 100-trial evaluations of TO, PPO, CoTO-PPO, policy-only (coto_cli.evaluate)
   coto train      train pure PPO or CoTO-PPO in process, with resume (coto_learner / coto_arbiter)
   coto report     numbers and plots from an MCAP log (coto_bag.report)
+  coto table1     the paper's Table 1: train both, evaluate five rows, write results/table1.md
 """
 from __future__ import annotations
 
@@ -22,6 +23,8 @@ SUBCOMMANDS: dict[str, tuple[str, str, str, str]] = {
               'train pure PPO or CoTO-PPO in process (resumable)'),
     'report': ('coto_bag.report', 'add_report_arguments', 'run_report',
                'per-episode numbers and PNG plots from a coto MCAP log'),
+    'table1': ('coto_cli.table1', 'add_arguments', 'run',
+               "the paper's Table 1 from our own training runs and evaluations (resumable)"),
 }
 
 

@@ -40,3 +40,35 @@ def test_evaluate_to_prints_its_json_summary_last(capsys, tmp_path):
 def test_train_resume_of_a_missing_run_is_a_clear_error(capsys, tmp_path):
     assert main(['train', '--resume', str(tmp_path / 'nothing'), '--no-progress']) == 2
     assert 'checkpoint.pt: no such file' in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_table1_trains_evaluates_and_resumes_from_its_cache(tmp_path, capsys, monkeypatch):
+    # A miniature Table 1: 64-step updates, 1 environment, 2 trials; the real one is the same command.
+    from coto_learner import config as learner_config
+    monkeypatch.setattr(learner_config.PPOConfig, '__init__', _small_ppo_init(learner_config.PPOConfig.__init__))
+    argv = ['table1', '--steps', '64', '--trials', '2', '--num-envs', '1', '--no-progress',
+            '--runs-dir', str(tmp_path / 'runs'), '--out', str(tmp_path / 'results')]
+    assert main(argv) == 0
+    out = capsys.readouterr().out
+    summary = json.loads(out.strip().splitlines()[-1])
+    assert summary['finished'] is True
+    assert len(summary['rows']) == 9  # five rows, the TO deterministic only
+    table = (tmp_path / 'results' / 'table1.md').read_text()
+    for name in ('pure PPO', 'Trajectory Optimization', 'CoTO-PPO', 'CoTO-PPO, policy only', 'CoTO-(pure PPO)'):
+        assert f'| {name} |' in table
+    assert '[15.7]' in table  # the paper's value beside ours
+    cached = sorted((tmp_path / 'runs' / 'eval').glob('*.json'))
+    assert len(cached) == 9
+    stamps = [p.stat().st_mtime_ns for p in cached]
+    assert main(argv) == 0  # nothing left to do: training finished, every evaluation cached
+    assert [p.stat().st_mtime_ns for p in cached] == stamps
+
+
+def _small_ppo_init(original):
+    def init(self, *args, **kwargs):
+        kwargs.setdefault('n_steps', 64)
+        kwargs.setdefault('n_minibatches', 4)
+        kwargs.setdefault('n_epochs', 2)
+        original(self, *args, **kwargs)
+    return init

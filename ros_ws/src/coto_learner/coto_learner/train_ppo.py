@@ -91,13 +91,15 @@ class EpisodeTracker:
 def train(config: PPOConfig, out_dir: str | Path, steps: int, seed: int = 0, resume: bool = False,
           num_envs: int = 1, env_factory: EnvFactory = make_carflagrun, env_kwargs: dict[str, Any] | None = None,
           seed_fn: Callable[[int, int], int] = episode_seed, progress: bool = True, tensorboard: bool = True,
-          plot: bool = True, stop_after_updates: int | None = None, algo_name: str = 'ppo') -> dict[str, Any]:
+          plot: bool = True, stop_after_updates: int | None = None, algo_name: str = 'ppo',
+          stop_after_seconds: float | None = None) -> dict[str, Any]:
     """Train pure PPO for ``steps`` environment steps in total (rounded up to whole updates) into ``out_dir``.
 
     ``resume=True`` continues the run saved in ``out_dir``; its seed, config, number of environments and
     environment settings come from the checkpoint (``steps`` may extend it; the lr schedule then follows
     the new total, which makes the continuation differ from a run started with that total).
-    ``stop_after_updates`` stops early after that many updates of this call (tests; interrupted runs).
+    ``stop_after_updates`` stops early after that many updates of this call (tests; interrupted runs);
+    ``stop_after_seconds`` after the first update that ends later than that (a bounded share of a session).
     Returns a summary (steps, updates, last statistics, paths).
 
     CoTO-PPO (Algorithm 1) runs through this same loop: its environment (``coto_arbiter.coto_env``) reports
@@ -167,6 +169,8 @@ def train(config: PPOConfig, out_dir: str | Path, steps: int, seed: int = 0, res
                   unit='step', desc=algo_name, smoothing=0.05) as bar:
             while algo.ppo_updates < total_updates:
                 if stop_after_updates is not None and done_now >= stop_after_updates:
+                    break
+                if stop_after_seconds is not None and time.perf_counter() - started >= stop_after_seconds:
                     break
                 t0 = time.perf_counter()
                 buffer = RolloutBuffer()
