@@ -71,17 +71,23 @@ stop_all() {
     fi
     wait "${pids[$i]}" 2>/dev/null
   done
-  # Fast DDS leaves shared-memory segments behind when a participant is killed; remove ours no one holds.
-  local held f
-  held=$(cat /proc/[0-9]*/maps 2>/dev/null | grep -o '/dev/shm/[^ ]*' | sort -u)
-  comm -13 "$shm_before" <(ls -1 /dev/shm 2>/dev/null | sort) | while read -r f; do
+  # Fast DDS leaves shared-memory segments behind when a participant is killed; remove the new ones no live
+  # process holds. Held = mapped or open: Fast DDS keeps its *_el lock files open, not mapped, and deleting a
+  # live participant's lock file (e.g. of another graph started meanwhile) breaks its zombie detection. The
+  # files are listed before the holders are read, so a file being created right now is already open.
+  local new held f
+  new=$(comm -13 "$shm_before" <(ls -1 /dev/shm 2>/dev/null | sort))
+  held=$( { cat /proc/[0-9]*/maps 2>/dev/null | grep -o '/dev/shm/[^ ]*'
+            find /proc/[0-9]*/fd -maxdepth 1 -lname '/dev/shm/*' -printf '%l\n' 2>/dev/null; } | sort -u)
+  while read -r f; do
     case "$f" in fastrtps_*|fast_datasharing*|sem.fastrtps_*)
       grep -qxF "/dev/shm/$f" <<< "$held" || rm -f "/dev/shm/$f" ;;
     esac
-  done
+  done <<< "$new"
   echo "[launch] logs: $run_dir/logs"
 }
-trap 'stop_all; exit 130' INT TERM
+trap 'stop_all; exit 130' INT
+trap 'stop_all; exit 143' TERM
 
 status=0
 started=$SECONDS

@@ -5,7 +5,8 @@ arbiters have finished an episode (their logs say so), SIGINT goes to the launch
 terminal's Ctrl-C does. Then every process it started must be gone, no process may still run with this
 launch's parameter files, no new ``/dev/shm`` file may be left that no live process holds, and the recording
 must be finalised. This process opens no DDS participant meanwhile, so every new shared-memory file is the
-graph's.
+graph's - except two it makes itself: one it holds open, which the launcher must leave alone (another graph's
+lock file), and an orphan, which it must remove.
 """
 from __future__ import annotations
 
@@ -102,12 +103,26 @@ def test_ctrl_c_stops_the_whole_graph_and_leaves_nothing_behind(tmp_path):
             f'the graph did not run:\n{output.read_text()[-4000:]}'
         assert all(running(pid) for pid in started.values())
 
+        # Shared-memory files that appear meanwhile: one a live process keeps open (as Fast DDS keeps its *_el
+        # lock files: open, not mapped) must survive the launcher's clean-up; an orphan must not.
+        held_path = Path(f'/dev/shm/fastrtps_coto_launch_test_{os.getpid()}_el')
+        orphan_path = Path(f'/dev/shm/fastrtps_coto_launch_test_{os.getpid()}_orphan')
+        held_file = open(held_path, 'w')
+        orphan_path.touch()
+
         os.killpg(launcher.pid, signal.SIGINT)        # Ctrl-C
         code = launcher.wait(timeout=STOP_TIMEOUT)
+        assert held_path.exists(), 'the launcher deleted a shared-memory file a live process holds open'
+        assert not orphan_path.exists(), 'the launcher left a new, unheld shared-memory file'
     finally:
         if launcher.poll() is None:
             os.killpg(launcher.pid, signal.SIGKILL)
             launcher.wait()
+        for path in (Path(f'/dev/shm/fastrtps_coto_launch_test_{os.getpid()}_el'),
+                     Path(f'/dev/shm/fastrtps_coto_launch_test_{os.getpid()}_orphan')):
+            path.unlink(missing_ok=True)
+        if 'held_file' in locals():
+            held_file.close()
     text = output.read_text()
     assert code == 130, text[-4000:]
     assert 'ignored SIGINT' not in text, text[-4000:]          # nobody needed a SIGKILL
