@@ -203,8 +203,11 @@ class InProcessBench:
 
         plain_ms = 1e3 * r.plain_s / r.plain_steps
         planner_ms, policy_ms = mean_ms(r.planner_s), mean_ms(r.policy_s)
+        coto_ms = 1e3 * r.coto_s / r.coto_steps
+        parts_ms = planner_ms + policy_ms + mean_ms(r.simulate_s) + mean_ms(r.commit_s)
         self.rounds.append({
-            'plain_ms': plain_ms, 'coto_ms': 1e3 * r.coto_s / r.coto_steps, 'planner_ms': planner_ms,
+            'other_ms': coto_ms - parts_ms,
+            'plain_ms': plain_ms, 'coto_ms': coto_ms, 'planner_ms': planner_ms,
             'policy_ms': policy_ms, 'solve_ms': mean_ms(r.solve_s), 'simulate_ms': mean_ms(r.simulate_s),
             'commit_ms': mean_ms(r.commit_s), 'floor_ms': 2.0 * plain_ms + planner_ms + policy_ms,
             'resimulated_share': r.resimulated / r.coto_steps, 'rl_share': r.rl_wins / r.coto_steps,
@@ -219,8 +222,6 @@ class InProcessBench:
         rows = self.rounds
         # The median round of each figure (the machine is shared; a round is one 200-step episode of each).
         figures: dict[str, Any] = {key: statistics.median(row[key] for row in rows) for key in rows[0]}
-        figures['other_ms'] = figures['coto_ms'] - (figures['planner_ms'] + figures['policy_ms'] +
-                                                    figures['simulate_ms'] + figures['commit_ms'])
         figures['coto_vs_floor'] = statistics.median(row['coto_ms'] / row['floor_ms'] for row in rows)
         figures['coto_vs_plain'] = statistics.median(row['coto_ms'] / row['plain_ms'] for row in rows)
         figures['coto_steps_per_s'] = 1e3 / figures['coto_ms']

@@ -9,7 +9,8 @@ the probe listens. The misbehaving peers are nodes of this process too:
   late by construction, never by timing -> the previous plan shifted, flagged degraded, then no TO at all;
 * an *absent learner* (nothing serves ``act``) and a *late learner* (every answer held) -> TO only.
 
-The decision records must say which path was taken and why.
+The decision records must say which path was taken and why. (The rl_margin rule is tested here too: it needs
+the same peers.)
 """
 from __future__ import annotations
 
@@ -284,3 +285,20 @@ def test_absent_or_late_learner_means_to_only_and_the_record_says_so(peers, lear
     if held is not None:
         assert len(held.requests) >= STEPS      # it was asked every step, and every answer was late
     assert node.episodes_done == 1
+
+
+def test_the_policy_must_beat_the_trajectory_optimizer_by_rl_margin(peers):
+    """Not a deadline path, but it needs the same real peers: rl_margin > 0 raises the bar for the policy."""
+    probe, topics = peers['probe'], peers['topics']
+    margin = 0.002
+    start = len(topics['decision'])
+    run_arbiter(probe, {'episodes': 2, 'first_seed': EVALUATION_SEED, 'deterministic': True, 'rl_margin': margin,
+                        'planner_timeout': 5.0, 'learner_timeout': 5.0, 'simulate_timeout': 5.0},
+                processes=peers['processes'])
+    decisions = new_records(topics['decision'], start, probe, 2 * STEPS)
+    near_ties = 0
+    for d in decisions:
+        assert d.degraded_reason == '', d.degraded_reason
+        assert d.winner == (SOURCE_RL if d.rl_reward > d.to_reward + margin else SOURCE_TO)
+        near_ties += d.to_reward < d.rl_reward <= d.to_reward + margin
+    assert near_ties > 0, 'no step where the margin decided: the test policy should produce some'

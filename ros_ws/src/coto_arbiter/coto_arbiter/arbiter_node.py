@@ -6,9 +6,9 @@ service in lock-step mode, or by publishing `cmd` in real-time mode. Every step 
 command (`cmd`), a decision record (`decision`) and, where a reward is known, the transition for the learner
 (`transition`); in lock-step mode an `episode_summary` after every complete episode.
 
-The choice itself is `coto_arbiter.arbitration.decide`, the same function the in-process trainer uses. This
-node only moves messages and enforces deadlines (each from its request, or from its step's observation
-when the request was sent ahead):
+The choice itself is `coto_arbiter.arbitration.decide` (with parameter `rl_margin`, default 0), the same
+function the in-process trainer uses. This node only moves messages and enforces deadlines (each from its
+request, or from its step's observation when the request was sent ahead):
 
 * planner late or failed -> the previous plan's next command (shifted by one step), flagged degraded;
   with no previous plan left, no TO candidate (CoTO then executes the policy's and says so);
@@ -184,6 +184,7 @@ class ArbiterNode(Node):
         self.control_period = float(p('control_period').value)
         self.stream_id = str(p('stream_id').value) or self.get_namespace()
         self.look_ahead = bool(p('look_ahead').value)
+        self.rl_margin = float(p('rl_margin').value)
         self.executor_kind = str(p('executor').value).strip().lower()
         if self.executor_kind not in EXECUTORS:
             raise ValueError(f"executor must be one of {', '.join(EXECUTORS)}, got {self.executor_kind!r}")
@@ -257,6 +258,9 @@ class ArbiterNode(Node):
         d('control_period', 0.05, _descriptor('real-time: the sim\'s control period [s]; three periods without '
                                               'an observation count as "sim absent"', floating=(0.001, 10.0)))
         d('stream_id', '', _descriptor('name of this arbiter\'s transition stream (default: its namespace)'))
+        d('rl_margin', 0.0, _descriptor('the policy wins only by more than this simulated reward [m] (0: Algorithm 1; '
+                                        'the in-process trainer\'s --rl-margin)', floating=(0.0, 1.0),
+                                        read_only=True))
         d('look_ahead', True, _descriptor('ask planner and learner about the next control step as soon as the '
                                           'executed candidate\'s shadow outcome predicts it (used only when the '
                                           'real next state equals the prediction bit for bit)'))
@@ -492,7 +496,7 @@ class ArbiterNode(Node):
             else:
                 outcomes = list(response.outcomes) if rl_last else list(response.outcomes)[::-1]
         rewards = None if outcomes is None else [outcomes[0].reward, outcomes[1].reward]
-        verdict = decide(self.mode, planner.candidate, policy.candidate, rewards, reasons)
+        verdict = decide(self.mode, planner.candidate, policy.candidate, rewards, reasons, self.rl_margin)
         if verdict.winner in (Source.TO, Source.RL):
             self._last_winner = verdict.winner
         return Arbitration(verdict, planner, policy, outcomes, simulate_latency)
