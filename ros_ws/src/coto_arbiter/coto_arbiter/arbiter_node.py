@@ -68,9 +68,6 @@ from coto_arbiter.arbitration import Candidate, Mode, Source, Verdict, decide, n
 OBSERVATION_FIELDS = ('distance_to_goal', 'heading_error', 'steering_angle', 'vx', 'vy', 'yaw_rate',
                       'steering_rate')
 EXECUTORS = ('auto', 'events', 'single')
-#: Python's default GIL switch interval (5 ms) would let the worker hold the GIL that long while a response
-#: waits to be taken: this process is latency-bound, so threads hand over after at most this long.
-GIL_SWITCH_INTERVAL_S = 0.0005
 
 
 def observation_vector(msg: Observation) -> list[float]:
@@ -778,7 +775,6 @@ def main(args: Optional[list[str]] = None) -> int:
         print(f'arbiter: invalid configuration: {error}', file=sys.stderr)
         rclpy.try_shutdown()
         return 2
-    sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
     node.get_logger().info(f'executor: {executor_name}')
     executor.add_node(node)
     node.start()
