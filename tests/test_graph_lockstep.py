@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -189,6 +190,10 @@ def test_graph_episodes_equal_the_in_process_coto_episodes(run, log):
             assert summaries[episode].episode_return == pytest.approx(episode_return, abs=1e-12)
     finally:
         env.close()
+    # The arbiter asked planner and learner ahead from the shadow outcome, and the prediction always held
+    # (only a reset or a reached flag, whose successor is unknown, need the step's answer first).
+    used, missed = map(int, re.findall(r'look-ahead used (\d+), missed (\d+)', run['arbiter_log'])[-1])
+    assert missed == 0 and used >= 0.8 * EPISODES * STEPS, (used, missed)
 
 
 def test_the_log_decodes_and_holds_every_topic_with_the_published_counts(run, log):
