@@ -1,27 +1,33 @@
 #!/usr/bin/env python3
 """CoTO-PPO step costs, side by side in one run: in process vs its floor, the ROS graph vs in process, real time.
 
-Usage: ``.venv/bin/python bench/coto.py [--rounds 4] [--realtime-seconds 120] [--policy FILE]``
-(``--realtime-seconds 20`` for a smoke run; ``--graph-variants all`` adds the executor comparison).
+Usage: ``.venv/bin/python bench/coto.py [--rounds 3] [--realtime-seconds 120] [--policy FILE] [--skip ...]``
+(``--realtime-seconds 20`` for a smoke run; ``--graph-variants default`` runs only the shipped arbiter).
 
-(a) **In process**, interleaved round after round on the same machine state:
+(a) **In process**: per round one evaluation episode of
 
-    * ``plain``: one ``env.step`` of a TO-like action (one control step: 5 physics steps at 100 Hz);
-    * ``coto``:  ``CoTOController.decide`` (TO solve, policy forward, ``env.simulate([a_TO, a_RL])``,
-      arbitration) + ``env.step(winner)``, on evaluation episodes;
-    * ``floor``: 2 x ``plain`` + the TO controller's ``act`` + the policy's ``act``, each timed inside the
+    * ``coto``:  ``CoTOController.decide`` (TO controller act, policy act, ``env.simulate([a_TO, a_RL])``,
+      arbitration) + ``env.step(winner)``, timed per executed step (resets excluded);
+    * ``plain``: as many ``env.step`` of a TO-like action (one control step: 5 physics steps at 100 Hz);
+    * ``floor``: 2 x ``plain`` + the TO controller's act + the policy's act, the last two timed inside the
       ``coto`` loop of the same round (SPEC §6: two control-step simulations, one TO solve, one policy forward).
 
-    The ``coto`` step is broken down into planner, policy, simulate and commit (``env.step``) time, with the
-    share of steps whose winner had to be simulated again at commit (the sim's world holds the last simulated
-    candidate; the controller lists the previous winner last).
+    The ``coto`` step is broken down into planner, policy, simulate, commit (``env.step``) and the rest, with
+    the share of steps whose winner had to be simulated again at commit (CarFlagRun's world holds the last
+    simulated candidate; the controller lists the previous winner last). Figures are medians over rounds.
 
-(b) **ROS graph, lock-step**: ``sim``, ``planner``, ``learner`` and ``arbiter`` as ``ros2 run`` processes in
-    a domain of their own; steps/s over the episodes after a warm-up episode (times between the arbiter's
-    ``episode_summary`` messages), against the in-process ``coto`` rate of (a), same policy, same seeds.
-    Median plan / act / simulate round trips and solve time come from the arbiter's decision records.
-    ``--graph-variants all`` also runs the arbiter on the ``SingleThreadedExecutor`` and the three servers
-    on the ``EventsExecutor`` (their node classes spun by a small runner here) to show what executors cost.
+(b) **ROS graph, lock-step**: ``sim``, ``planner`` and ``learner`` as ``ros2 run`` processes in a domain of
+    their own; per round and per arbiter variant, one ``ros2 run coto_arbiter arbiter`` process drives the
+    round's episode (the seed of (a)'s round, same deterministic policy: identical work for every variant).
+    Steps/s from the arrival times of its decision records; "vs in-proc" is the median over rounds of the
+    ratio to (a)'s rate of the same round, which runs between the graph's rounds. Variants: the shipped
+    arbiter (EventsExecutor, look-ahead), without look-ahead, and on the SingleThreadedExecutor. Median
+    plan / act / simulate round trips, solve time and decision latency come from the decision records.
+
+(d) **Service round trips**: two servers (SingleThreadedExecutor, EventsExecutor) answering a trivial
+    ``Act`` and a ``Plan`` response of the planner's size at once, called by four client styles in this
+    process (EventsExecutor or SingleThreadedExecutor spun in a thread with the caller waiting on the future,
+    ``client.call()`` with a MultiThreadedExecutor, ``spin_until_future_complete``), interleaved.
 
 (c) **ROS graph, real time**: the sim steps at 20 Hz on its timer, the arbiter reacts to its observations.
     Over ``--realtime-seconds``: obs -> command latency (sim's observation stamp to the arbiter's command
@@ -30,8 +36,9 @@ Usage: ``.venv/bin/python bench/coto.py [--rounds 4] [--realtime-seconds 120] [-
     the sim's ``step_feedback``, which echoes the executed command with its stamp).
 
 Every ROS process gets ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``, its own ``ROS_DOMAIN_ID`` and a temporary
-``ROS_LOG_DIR``, and is stopped with SIGINT. The machine is shared: only figures measured side by side mean
-anything. The last line of the output is one JSON object.
+``ROS_LOG_DIR``, and is stopped with SIGINT; this process records topics raw and decodes them afterwards. The
+machine is shared: only figures measured side by side mean anything (the load average is printed). The last
+line of the output is one JSON object.
 """
 
 from __future__ import annotations
@@ -789,6 +796,23 @@ def main() -> int:
                 print(f'    {count:5d} x {reason}')
     finally:
         shutil.rmtree(workdir, ignore_errors=True)
+    result['load_average_end'] = round(os.getloadavg()[0], 2)
+    targets = {}
+    if 'in_process' in result:
+        targets['coto_vs_floor'] = (result['in_process']['coto_vs_floor'], f'<= {SPEC_FLOOR_RATIO}',
+                                    result['in_process']['coto_vs_floor'] <= SPEC_FLOOR_RATIO)
+    if result.get('graph') and 'vs_in_process' in result['graph'][0]:
+        ratio = result['graph'][0]['vs_in_process']
+        targets['graph_vs_in_process'] = (ratio, f'>= {SPEC_GRAPH_RATIO}', ratio >= SPEC_GRAPH_RATIO)
+    if 'realtime' in result:
+        p99 = result['realtime']['obs_to_cmd_decided_ms'].get('p99', math.inf)
+        targets['realtime_p99_ms'] = (p99, f'<= {SPEC_REALTIME_P99_MS}', p99 <= SPEC_REALTIME_P99_MS)
+        missed = result['realtime']['missed_periods']
+        targets['realtime_missed_periods'] = (missed, '== 0', missed == 0)
+    result['targets'] = {name: {'value': value, 'target': target, 'met': met}
+                         for name, (value, target, met) in targets.items()}
+    print('\nSPEC §6 targets: ' + '; '.join(f'{name} {value:.3g} ({target}: {"met" if met else "NOT met"})'
+                                         for name, (value, target, met) in targets.items()))
     print(json.dumps(result, sort_keys=True, default=float))
     return 0
 
