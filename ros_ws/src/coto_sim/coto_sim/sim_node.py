@@ -19,8 +19,9 @@ Interface (names relative, so a namespace groups one sim with its planner and ar
 * serves ``reset`` (Reset), ``step`` (Step), ``simulate`` (Simulate; shadow simulation from the current
   state, whose result ``step`` reuses for a bitwise-equal command).
 
-A bad request (NaN, wrong episode state, ...) gets ``success=False`` and a message; the node never
-dies of a request. Parameters are declared with descriptions and ranges and load from YAML
+A bad request (NaN, a command in another frame than ``base_frame``, more than ``max_candidates``
+candidates, wrong episode state, ...) gets ``success=False`` and a message; a bad ``cmd`` message is dropped
+with a (throttled) warning and does not feed the watchdog. The node never dies of a request. Parameters are declared with descriptions and ranges and load from YAML
 (``config/sim.yaml``): ``ros2 run coto_sim sim --ros-args --params-file config/sim.yaml``.
 """
 
@@ -150,6 +151,8 @@ class SimNode(Node):
         self.base_frame: str = self.get_parameter('base_frame').value
         self.watchdog_timeout: float = self.get_parameter('watchdog_timeout').value
         self.auto_reset: bool = self.get_parameter('auto_reset').value
+        self.max_candidates: int = self.get_parameter('max_candidates').value
+        self.commands_dropped = 0  # real-time cmd messages that failed validation
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         self._env_lock = threading.Lock()
@@ -199,6 +202,9 @@ class SimNode(Node):
             'real-time mode: brake (v = 0) when no cmd arrived for this long [s]', 0.01, 10.0))
         self.declare_parameter('auto_reset', True, _descriptor(
             'real-time mode: start a new (unseeded) episode when one is truncated'))
+        self.declare_parameter('max_candidates', 16, _descriptor(
+            'simulate: refuse requests with more candidates (each costs one control step of physics while the '
+            'world is locked, which would stall the real-time loop)', 1, 10_000, integer=True))
         self.declare_parameter('seed', 0, _descriptor(
             'seed of the first episode, reset at start-up (-1: unseeded)', -1, 2**62, integer=True, read_only=True))
         self.declare_parameter('odom_frame', 'odom', _descriptor('frame of odometry poses and goals',
@@ -227,6 +233,8 @@ class SimNode(Node):
                 self.watchdog_timeout = float(parameter.value)
             elif parameter.name == 'auto_reset':
                 self.auto_reset = bool(parameter.value)
+            elif parameter.name == 'max_candidates':
+                self.max_candidates = int(parameter.value)
         return SetParametersResult(successful=True)
 
     # ------------------------------------------------------------------ stamps and publishing
@@ -258,6 +266,16 @@ class SimNode(Node):
         return observation_message, state_message, goal_message
 
     # ------------------------------------------------------------------ core operations
+    def _command_action(self, command: CarCommand) -> np.ndarray:
+        """The action of ``command``, validated (raises ValueError): finite numbers, clipped or rejected per
+        ``env.action_out_of_range``, and a header frame that is empty or ``base_frame`` (v and delta are
+        quantities of the car's own frame; a command stamped in another frame was meant for something else)."""
+        frame = command.header.frame_id
+        if frame and frame != self.base_frame:
+            raise ValueError(f'command frame {frame!r} is not {self.base_frame!r} (velocity and steering are '
+                             'body-frame quantities)')
+        return self.env.validate_action([command.velocity, command.steering_angle])
+
     def _reset(self, seed: Optional[int]):
         observation, _ = self.env.reset(seed=seed)
         self.episode += 1
@@ -266,7 +284,7 @@ class SimNode(Node):
 
     def _step(self, command: CarCommand) -> tuple[StepFeedback, tuple[Observation, CarStateMsg, PointStamped]]:
         """Execute one control step (raises ValueError / RuntimeError from the core on bad input)."""
-        action = self.env.validate_action([command.velocity, command.steering_angle])
+        action = self._command_action(command)
         observation, reward, terminated, truncated, info = self.env.step(action)
         self.control_steps_taken += 1
         self.episode_return += reward
@@ -323,7 +341,10 @@ class SimNode(Node):
 
     def _handle_simulate(self, request: Simulate.Request, response: Simulate.Response) -> Simulate.Response:
         def operation():
-            actions = [[c.velocity, c.steering_angle] for c in request.candidates]
+            if len(request.candidates) > self.max_candidates:
+                raise ValueError(f'{len(request.candidates)} candidates, more than max_candidates='
+                                 f'{self.max_candidates}')
+            actions = [self._command_action(c) for c in request.candidates]
             outcomes = self.env.simulate(actions)
             response.episode = self.episode
             response.step = self.env.episode_step
@@ -340,6 +361,15 @@ class SimNode(Node):
 
     # ------------------------------------------------------------------ real-time mode
     def _on_command(self, command: CarCommand) -> None:
+        # Validated on arrival: a malformed command is dropped (the previous one stays in force until the
+        # watchdog) and never counts as a sign of life of the commander.
+        try:
+            self._command_action(command)
+        except ValueError as error:
+            self.commands_dropped += 1
+            self.get_logger().warning(f'cmd dropped ({self.commands_dropped} so far): {error}',
+                                      throttle_duration_sec=1.0)
+            return
         self._latest_command = command
         self._latest_command_time = self.get_clock().now().nanoseconds * 1e-9
 
