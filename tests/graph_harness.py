@@ -1,0 +1,206 @@
+"""Shared harness of the reliability tests (test_faults_*, test_fuzz_*, test_crash_*, test_security_*) and of
+bench/soak.py: node processes started, killed and restarted exactly as `ros2 run` starts them, and a probe
+node of our own (its own rclpy context, spun in a thread) that subscribes, publishes and calls services.
+
+Every wait polls a condition with a timeout; nothing relies on a fixed sleep. Processes inherit the root
+conftest's ROS_DOMAIN_ID / ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST / ROS_LOG_DIR (checked: a subprocess
+without them would talk to other runs, or off the machine).
+"""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any, Callable, Optional, Sequence
+
+REPO = Path(__file__).resolve().parents[1]
+SRC = REPO / 'ros_ws' / 'src'
+#: executable -> module of its node (what `ros2 run <package> <executable>` runs).
+NODE_MODULES = {
+    'sim': 'coto_sim.sim_node',
+    'planner': 'coto_planner.planner_node',
+    'learner': 'coto_learner.learner_node',
+    'arbiter': 'coto_arbiter.arbiter_node',
+    'recorder': 'coto_bag.recorder_node',
+}
+ROS_VARIABLES = ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_LOG_DIR')
+
+
+def wait_until(condition: Callable[[], Any], timeout: float, poll: float = 0.01) -> bool:
+    """Poll ``condition`` until it is true or ``timeout`` seconds have passed; its last value as a bool."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if condition():
+            return True
+        time.sleep(poll)
+    return bool(condition())
+
+
+def node_environment(udp_only: bool = False, **extra: str) -> dict[str, str]:
+    """The environment of a node subprocess: this run's ROS settings, the source packages on PYTHONPATH.
+
+    ``udp_only``: Fast DDS without shared memory, for processes a test SIGKILLs (a killed participant would
+    leave its /dev/shm segments behind).
+    """
+    env = dict(os.environ)
+    missing = [name for name in ROS_VARIABLES if not env.get(name)]
+    assert not missing, f'{missing} not set: the root conftest sets them for every test run'
+    assert env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST'
+    packages = [str(path.parent) for path in sorted(SRC.glob('*/setup.py'))]
+    env['PYTHONPATH'] = os.pathsep.join(packages + [p for p in sys.path if p])
+    env['PYTHONUNBUFFERED'] = '1'
+    if udp_only:
+        env['FASTDDS_BUILTIN_TRANSPORTS'] = 'UDPv4'
+    env.update(extra)
+    return env
+
+
+class NodeProcess:
+    """One node executable in a subprocess; its output goes to ``log_path``. Restartable."""
+
+    def __init__(self, name: str, executable: str, ros_args: Sequence[str], log_dir: Path,
+                 env: Optional[dict[str, str]] = None) -> None:
+        self.name = name
+        self.argv = [sys.executable, '-m', NODE_MODULES[executable], '--ros-args', *ros_args]
+        self.env = env if env is not None else node_environment(udp_only=True)
+        self.log_dir = Path(log_dir)
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        self.process: Optional[subprocess.Popen] = None
+        self.starts = 0
+        self.log_path = self.log_dir / f'{name}.log'
+
+    def start(self) -> 'NodeProcess':
+        assert not self.alive, f'{self.name} is already running'
+        self.starts += 1
+        self.log_path = self.log_dir / f'{self.name}.{self.starts}.log'
+        log = open(self.log_path, 'w')
+        try:
+            self.process = subprocess.Popen(self.argv, env=self.env, stdout=log, stderr=subprocess.STDOUT,
+                                            cwd=REPO)
+        finally:
+            log.close()
+        return self
+
+    @property
+    def alive(self) -> bool:
+        return self.process is not None and self.process.poll() is None
+
+    @property
+    def pid(self) -> int:
+        assert self.process is not None
+        return self.process.pid
+
+    @property
+    def returncode(self) -> Optional[int]:
+        return None if self.process is None else self.process.poll()
+
+    def kill(self) -> float:
+        """SIGKILL (the node gets no chance to clean up); returns the monotonic time of the signal."""
+        assert self.alive, f'{self.name} is not running:\n{self.log()}'
+        killed_at = time.monotonic()
+        self.process.kill()
+        self.process.wait(timeout=10.0)
+        return killed_at
+
+    def interrupt(self, timeout: float = 20.0) -> int:
+        """SIGINT, as Ctrl-C or a launcher sends it; SIGKILL if it has not exited within ``timeout``."""
+        if not self.alive:
+            return self.returncode
+        self.process.send_signal(signal.SIGINT)
+        try:
+            return self.process.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            self.process.kill()
+            self.process.wait(timeout=10.0)
+            raise AssertionError(f'{self.name} ignored SIGINT for {timeout} s:\n{self.log()}') from None
+
+    def log(self) -> str:
+        try:
+            return self.log_path.read_text(errors='replace')
+        except FileNotFoundError:
+            return ''
+
+
+class Probe:
+    """A node of our own in its own context, spun by a MultiThreadedExecutor in a background thread."""
+
+    def __init__(self, name: str, namespace: str = '/') -> None:
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.executors import MultiThreadedExecutor
+
+        self._rclpy = rclpy
+        self.context = Context()
+        rclpy.init(context=self.context)
+        self.node = rclpy.create_node(name, namespace=namespace, context=self.context)
+        self.executor = MultiThreadedExecutor(num_threads=3, context=self.context)
+        self.executor.add_node(self.node)
+        self._lock = threading.Lock()
+        self._thread = threading.Thread(target=self._spin, name=f'{name}-spin', daemon=True)
+        self._thread.start()
+
+    def _spin(self) -> None:
+        while self.context.ok():
+            try:
+                self.executor.spin_once(timeout_sec=0.05)
+            except Exception:  # noqa: BLE001 - shutdown while spinning
+                if not self.context.ok():
+                    return
+                raise
+
+    def subscribe(self, msg_type, topic: str, qos: Any = 200, raw: bool = False) -> list:
+        """Messages of ``topic`` as (monotonic arrival time, message), appended as they arrive."""
+        received: list = []
+
+        def store(message) -> None:
+            with self._lock:
+                received.append((time.monotonic(), message))
+        self.node.create_subscription(msg_type, topic, store, qos, raw=raw)
+        return received
+
+    def snapshot(self, received: list) -> list:
+        with self._lock:
+            return list(received)
+
+    def client(self, srv_type, name: str, timeout: float = 30.0):
+        client = self.node.create_client(srv_type, name)
+        assert client.wait_for_service(timeout_sec=timeout), f'service {client.srv_name} never appeared'
+        return client
+
+    def call(self, client, request, timeout: float = 10.0):
+        """The response, or None when none arrived within ``timeout`` (the request is then forgotten)."""
+        done = threading.Event()
+        future = client.call_async(request)
+        future.add_done_callback(lambda _f: done.set())
+        if not done.wait(timeout):
+            client.remove_pending_request(future)
+            return None
+        return future.result()
+
+    def close(self) -> None:
+        self.executor.shutdown(timeout_sec=2.0)
+        self._rclpy.try_shutdown(context=self.context)
+        self._thread.join(timeout=5.0)
+
+
+def write_fresh_policy(path: Path, seed: int = 0, version: int = 1) -> Path:
+    """A freshly initialised CarFlagRun policy file (a real one: what the learner loads in production)."""
+    import numpy as np
+    import torch
+
+    from coto_learner.checkpoint import save_policy_file
+    from coto_learner.policy import BetaPolicy
+
+    torch.manual_seed(seed)
+    policy = BetaPolicy(7, [-3.0, -0.7], [3.0, 0.7])
+    policy.obs_rms.update(np.random.default_rng(seed).normal(size=(200, 7)) * 2.0)
+    save_policy_file(path, policy, version=version)
+    return path
+
+
+def stamp_seconds(stamp) -> float:
+    return stamp.sec + 1e-9 * stamp.nanosec
