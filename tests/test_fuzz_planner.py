@@ -4,9 +4,8 @@ planned.
 
 Malformed: NaN or +-inf in any state field or in the goal, a state stamped in another frame than `odom`.
 Huge but finite values are well-formed input the planner must survive: velocities, rates and the steering
-angle at any magnitude; positions, yaw and goal within +-100 m / rad here, because far larger ones hit the
-two planner bugs pinned by the strict xfail tests at the end of this module (a hang, and a solver left
-broken for every later request).
+angle at any magnitude; positions, yaw and goal within +-100 m / rad here. Far larger ones (which once hung
+the solver, or broke it for every later request) are refused with a reason: the two tests at the end.
 """
 from __future__ import annotations
 
@@ -177,24 +176,18 @@ def disposable_planner(tmp_path):
             node.kill()
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
-    'coto_planner: a warm-started plan request whose state is far from the previous one (x = 1e8 m; also y '
-    '>= 1e20, yaw = +-1.7e308) never returns: fatrop iterates without end (it has no wall-time limit, '
-    'trajectory_optimizer.py _solver_options), and the single-threaded planner node serves no one again. '
-    'planner_node.py _on_plan checks only finiteness; it should refuse positions beyond a sane range'))
 def test_far_away_state_gets_an_answer_or_a_refusal(disposable_planner):
     probe, client = disposable_planner
     response = probe.call(client, request({'x': 1e8, 'y': 0.0, 'yaw': 0.0}, (3.0, 1.0)), timeout=10.0)
     assert response is not None, 'no answer within 10 s: the planner is stuck in the solver'
+    assert not response.success and 'outside the plannable range' in response.message, response.message
+    assert_planned(call(probe, client, VALID))
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
-    'coto_planner: one plan request with a goal (or state position) of +-1.7e308 (finite) leaves the CasADi/'
-    'fatrop solver broken: every later valid request, cold or warm, fails ("solver failed ... no previous '
-    'plan, stopping"), even after TrajectoryOptimizer.reset(); planner_node.py _on_plan should refuse it'))
 def test_a_huge_goal_does_not_break_later_plans(disposable_planner):
     probe, client = disposable_planner
-    call(probe, client, request({'x': 0.0, 'y': 0.0, 'yaw': 0.0}, (-1.7e308, 1.7e308), cold_start=True))
+    refused = call(probe, client, request({'x': 0.0, 'y': 0.0, 'yaw': 0.0}, (-1.7e308, 1.7e308), cold_start=True))
+    assert not refused.success and 'outside the plannable range' in refused.message, refused.message
     response = call(probe, client, request({'x': 0.0, 'y': 0.0, 'yaw': 0.0}, (3.0, 1.0), cold_start=True))
     assert_planned(response)
     assert response.solver_success, response.status

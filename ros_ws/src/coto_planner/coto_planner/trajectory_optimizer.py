@@ -148,6 +148,36 @@ def _forward_speed(state: Any) -> float | None:
     return None if speed is None else float(speed)
 
 
+#: Positions beyond this [m] are refused: they are no car's odometry, and far outside it the NLP's numbers
+#: lose the precision the solver needs (found by fuzzing: x = 1e8 m made fatrop iterate without end).
+MAX_COORDINATE_M = 1e6
+#: Angles beyond this [rad] are refused for the same reason (odometry yaw is wrapped to [-pi, pi]).
+MAX_ANGLE_RAD = 1e3
+#: A goal farther than this [m] is planned for as the point this far away in its direction: within a
+#: horizon of a few metres the plan is the same, and the terminal cost stays well scaled.
+MAX_PLANNING_DISTANCE_M = 1e3
+
+
+def _check_plannable(q0: np.ndarray, goal: np.ndarray) -> None:
+    for name, value in (('x', q0[X]), ('y', q0[Y]), ('goal x', goal[0]), ('goal y', goal[1])):
+        if abs(value) > MAX_COORDINATE_M:
+            raise ValueError(f'{name} = {value:g} m is outside the plannable range (|value| <= {MAX_COORDINATE_M:g} m)')
+    for name, value in (('yaw', q0[THETA]), ('steering angle', q0[DELTA])) + (
+            (('goal heading', goal[2]),) if goal.shape[0] == 3 else ()):
+        if abs(value) > MAX_ANGLE_RAD:
+            raise ValueError(f'{name} = {value:g} rad is outside the plannable range (|value| <= {MAX_ANGLE_RAD:g} rad)')
+
+
+def _within_planning_distance(q0: np.ndarray, goal: np.ndarray) -> np.ndarray:
+    offset = goal[:2] - q0[[X, Y]]
+    distance = float(np.hypot(*offset))
+    if distance <= MAX_PLANNING_DISTANCE_M:
+        return goal
+    goal = goal.copy()
+    goal[:2] = q0[[X, Y]] + offset * (MAX_PLANNING_DISTANCE_M / distance)
+    return goal
+
+
 def _state_vector(state: Any) -> np.ndarray:
     """[x, y, yaw, steering] from a CarState-like object or a sequence of 4 numbers."""
     if hasattr(state, 'x') and hasattr(state, 'yaw') and hasattr(state, 'steering_angle'):
@@ -338,6 +368,8 @@ class TrajectoryOptimizer:
         c = self.config
         q0 = _state_vector(state)
         goal_vector = _as_finite_vector(goal, (2, 3), 'goal [gx, gy(, heading)]')
+        _check_plannable(q0, goal_vector)
+        goal_vector = _within_planning_distance(q0, goal_vector)
         measured_speed = 0.0
         if self._limited:
             measured_speed = _forward_speed(state) if speed is None else speed
