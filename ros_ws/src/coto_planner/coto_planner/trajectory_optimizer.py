@@ -162,8 +162,8 @@ def _check_plannable(q0: np.ndarray, goal: np.ndarray) -> None:
     for name, value in (('x', q0[X]), ('y', q0[Y]), ('goal x', goal[0]), ('goal y', goal[1])):
         if abs(value) > MAX_COORDINATE_M:
             raise ValueError(f'{name} = {value:g} m is outside the plannable range (|value| <= {MAX_COORDINATE_M:g} m)')
-    for name, value in (('yaw', q0[THETA]), ('steering angle', q0[DELTA])) + (
-            (('goal heading', goal[2]),) if goal.shape[0] == 3 else ()):
+    # The steering angle is not checked: a measurement beyond the bound is clamped to what one step can undo.
+    for name, value in (('yaw', q0[THETA]),) + ((('goal heading', goal[2]),) if goal.shape[0] == 3 else ()):
         if abs(value) > MAX_ANGLE_RAD:
             raise ValueError(f'{name} = {value:g} rad is outside the plannable range (|value| <= {MAX_ANGLE_RAD:g} rad)')
 
