@@ -1,0 +1,113 @@
+"""DDS stays on this machine by default: every way coto starts ROS processes sets
+ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST (ROS 2's own default, SUBNET, multicasts to the whole network).
+
+* `source setup.bash` sets LOCALHOST whatever the caller's environment says; only the explicit
+  COTO_DISCOVERY_RANGE opts out (for a multi-host graph).
+* `scripts/launch_graph.sh` (and so `make demo`): every process it starts gets LOCALHOST, even from a caller
+  whose environment says SUBNET. Checked without any DDS traffic: a stand-in `ros2` first on PATH records the
+  environment each process would have run with.
+* Every other script either sets it, sources setup.bash, or starts no ROS process at all; the container files
+  set it; the test session sets it (root conftest) and so does every node subprocess of the tests.
+"""
+from __future__ import annotations
+
+import os
+import re
+import signal
+import stat
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from graph_harness import REPO, wait_until
+
+LAUNCH = REPO / 'scripts' / 'launch_graph.sh'
+#: Scripts that start no ROS process, and why (a new script must set LOCALHOST or be listed here).
+NO_ROS = {'lock.sh': 'pip-compile of requirements.lock only'}
+ROS_STARTERS = re.compile(r'ros2 |launch_graph|python[^\n]* -m coto_|\bcoto |rclpy|colcon test')
+
+
+def bash(command: str, **env: str) -> str:
+    clean = {k: v for k, v in os.environ.items()
+             if k not in ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'COTO_DISCOVERY_RANGE')}
+    clean.update(env)
+    return subprocess.run(['bash', '-c', command], cwd=REPO, env=clean, capture_output=True, text=True,
+                          timeout=60, check=True).stdout
+
+
+def test_setup_bash_sets_localhost_whatever_the_caller_had():
+    assert bash('source setup.bash >/dev/null && echo $ROS_AUTOMATIC_DISCOVERY_RANGE').strip() == 'LOCALHOST'
+    assert bash('source setup.bash >/dev/null && echo $ROS_AUTOMATIC_DISCOVERY_RANGE',
+                ROS_AUTOMATIC_DISCOVERY_RANGE='SUBNET').strip() == 'LOCALHOST'
+    # The one documented opt-out.
+    assert bash('source setup.bash >/dev/null && echo $ROS_AUTOMATIC_DISCOVERY_RANGE',
+                COTO_DISCOVERY_RANGE='SUBNET').strip() == 'SUBNET'
+
+
+def test_every_process_the_launcher_starts_gets_localhost(tmp_path):
+    fake_bin, env_dir = tmp_path / 'bin', tmp_path / 'envs'
+    fake_bin.mkdir()
+    env_dir.mkdir()
+    fake = fake_bin / 'ros2'
+    # Records its environment and arguments, then idles until the launcher stops it; opens no DDS participant.
+    fake.write_text('#!/bin/bash\nenv > "$COTO_FAKE_ROS2_DIR/$$.env"\necho "$*" > "$COTO_FAKE_ROS2_DIR/$$.args"\n'
+                    'trap "exit 0" INT TERM\nwhile true; do sleep 0.1; done\n')
+    fake.chmod(fake.stat().st_mode | stat.S_IXUSR)
+    env = {k: v for k, v in os.environ.items() if k != 'COTO_DISCOVERY_RANGE'}
+    env.update(PATH=f'{fake_bin}{os.pathsep}{env["PATH"]}', COTO_FAKE_ROS2_DIR=str(env_dir),
+               ROS_AUTOMATIC_DISCOVERY_RANGE='SUBNET')      # a caller who would leak
+    launcher = subprocess.Popen(['bash', str(LAUNCH), '--real-time', '--groups', '2', '--record-dir',
+                                 str(tmp_path / 'record')], cwd=REPO, env=env, stdout=subprocess.PIPE,
+                                stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    expected = 2 + 3 * 2        # recorder, learner, 2 x (sim, planner, arbiter)
+    try:
+        assert wait_until(lambda: len(list(env_dir.glob('*.env'))) >= expected and
+                          all(p.stat().st_size for p in env_dir.glob('*.env')), 60.0, poll=0.05)
+        os.killpg(launcher.pid, signal.SIGINT)
+        output, _ = launcher.communicate(timeout=60.0)
+    finally:
+        if launcher.poll() is None:
+            os.killpg(launcher.pid, signal.SIGKILL)
+            launcher.communicate()
+    started = {}
+    for env_file in env_dir.glob('*.env'):
+        variables = dict(line.split('=', 1) for line in env_file.read_text().splitlines() if '=' in line)
+        arguments = env_file.with_suffix('.args').read_text().split()
+        started[' '.join(arguments[1:3])] = variables.get('ROS_AUTOMATIC_DISCOVERY_RANGE')
+    assert len(started) == 5 and len(list(env_dir.glob('*.env'))) == expected, (started, output)
+    assert set(started.values()) == {'LOCALHOST'}, started
+
+
+def scripts() -> list[Path]:
+    return sorted(REPO.glob('scripts/*.sh')) + [REPO / 'docker' / 'entrypoint.sh']
+
+
+@pytest.mark.parametrize('script', scripts(), ids=lambda path: path.name)
+def test_every_script_keeps_dds_local_or_starts_no_ros(script):
+    text = script.read_text()
+    sets_localhost = re.search(r'^\s*export ROS_AUTOMATIC_DISCOVERY_RANGE=("?\$\{ROS_AUTOMATIC_DISCOVERY_RANGE:-)?'
+                               r'"?LOCALHOST', text, re.M)
+    sources_setup = re.search(r'^\s*(source|\.)\s.*/setup\.bash"?\s*(\|\||$)', text, re.M)
+    if script.name in NO_ROS:
+        assert not ROS_STARTERS.search(text), f'{script.name} starts ROS processes now: it must set LOCALHOST'
+    else:
+        assert sets_localhost or sources_setup, f'{script} neither sets ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ' \
+                                                'nor sources setup.bash'
+
+
+def test_container_files_set_localhost():
+    import yaml
+    dockerfile = (REPO / 'docker' / 'Dockerfile').read_text()
+    assert re.search(r'^ENV[^\n]*(\\\n[^\n]*)*ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST', dockerfile, re.M)
+    compose = yaml.safe_load((REPO / 'docker' / 'compose.yaml').read_text())
+    for name, service in compose['services'].items():
+        environment = {**compose['x-coto'].get('environment', {}), **service.get('environment', {})}
+        assert environment.get('ROS_AUTOMATIC_DISCOVERY_RANGE') == 'LOCALHOST', name
+
+
+def test_the_test_session_and_its_node_subprocesses_are_local():
+    assert os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST'     # the root conftest
+    from graph_harness import node_environment
+    assert node_environment()['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST'
+    assert node_environment(udp_only=True)['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST'
