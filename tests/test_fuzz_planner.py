@@ -4,8 +4,9 @@ planned.
 
 Malformed: NaN or +-inf in any state field or in the goal, a state stamped in another frame than `odom`.
 Huge but finite values are well-formed input the planner must survive: velocities, rates and the steering
-angle at any magnitude; positions, yaw and goal within +-100 m / rad here. Far larger ones (which once hung
-the solver, or broke it for every later request) are refused with a reason: the two tests at the end.
+angle at any magnitude are planned for (clamped or unused); positions, yaw and goals beyond what any
+odometry gives are refused with a reason (they once hung the solver, or broke it for every later request:
+the two regression tests at the end, each on a planner process of its own).
 """
 from __future__ import annotations
 
@@ -129,21 +130,33 @@ def test_malformed_plan_requests_are_refused_and_planning_goes_on(planner):
     assert sent[0] >= EXAMPLES and node.alive
 
 
-def test_extreme_but_finite_states_are_answered(planner):
+#: A position, yaw or goal coordinate: mostly plausible, often absurd (any finite double).
+extreme_pose_value = st.one_of(pose_value, any_finite, st.sampled_from([1.7976931348623157e308, -1e8, 1e20, 5e-324]))
+
+
+def test_extreme_but_finite_states_are_answered_or_refused(planner):
     node, probe, client = planner
-    sent = [0]
+    sent, refused = [0], [0]
 
     @FUZZ
-    @given(state=well_formed(), goal=st.tuples(pose_value, pose_value), cold=st.booleans(),
+    @given(state=well_formed(), pose=st.tuples(extreme_pose_value, extreme_pose_value, extreme_pose_value),
+           goal=st.tuples(extreme_pose_value, extreme_pose_value), cold=st.booleans(),
            frame=st.sampled_from(['odom', '']))
-    def fuzz(state, goal, cold, frame):
+    def fuzz(state, pose, goal, cold, frame):
         sent[0] += 1
-        assert_planned(call(probe, client, request(state, goal, frame, cold)))
+        state.update(x=pose[0], y=pose[1], yaw=pose[2])
+        response = call(probe, client, request(state, goal, frame, cold))
+        if response.success:
+            assert_planned(response)
+        else:   # refused, saying why: no odometry gives such a pose or goal
+            refused[0] += 1
+            assert 'outside the plannable range' in response.message, (state, goal, response.message)
         recovered = call(probe, client, request({'x': 0.0, 'y': 0.0, 'yaw': 0.0}, (3.0, 1.0), cold_start=True))
         assert_planned(recovered)
         assert recovered.solver_success, recovered.status
     fuzz()
     assert sent[0] >= EXAMPLES and node.alive
+    assert 0 < refused[0] < sent[0], refused      # both kinds were exercised
 
 
 # ------------------------------------------------------------------ planner bugs found by fuzzing
