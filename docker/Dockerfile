@@ -18,7 +18,7 @@ RUN apt-get update && apt-get install -y --no-install-recommends \
 ARG TORCH_INDEX_URL=""
 RUN pip3 install ${TORCH_INDEX_URL:+--index-url "$TORCH_INDEX_URL"} torch==2.13.0 \
     && pip3 install pybullet==3.2.7 casadi==3.8.2 gymnasium==1.4.0 mcap==1.6.0 mcap-ros2-support==0.6.0 \
-         tensorboard
+         tensorboard==2.22.0
 
 WORKDIR /coto
 COPY ros_ws/src ros_ws/src
