@@ -88,7 +88,8 @@ def without_stalls(window: list) -> list:
     """The decisions of a window that command the car, which must be all but a rare few 'sim absent' records:
     a stalled machine may hold the sim's observations back for three periods, and the arbiter says so."""
     stalls = [d for d in window if d.winner == UNKNOWN and 'sim absent' in d.degraded_reason]
-    assert len(stalls) <= max(1, len(window) // 20), [d.degraded_reason for d in stalls]
+    # A short window on a loaded 2-core machine can hold two or three such stalls (seen in a fresh-clone CI run).
+    assert len(stalls) <= max(3, len(window) // 20), [d.degraded_reason for d in stalls]
     window = [d for d in window if all(d is not stall for stall in stalls)]
     assert {d.winner for d in window} <= {SOURCE_RL, SOURCE_TO}, [d.degraded_reason for d in window]
     return window
