@@ -223,7 +223,8 @@ def train(config: PPOConfig, out_dir: str | Path, steps: int, seed: int = 0, res
         runner.close()
     png = None
     if plot and (out_dir / 'progress.csv').exists() and algo.ppo_updates > 0:
-        png = plot_learning_curve(out_dir / 'progress.csv', out_dir / PNG_NAME)
+        title = 'pure PPO on CarFlagRun' if algo_name == 'ppo' else f'{algo_name.upper().replace("COTO", "CoTO")} on CarFlagRun'
+        png = plot_learning_curve(out_dir / 'progress.csv', out_dir / PNG_NAME, title=title)
     return {'env_steps': algo.env_steps, 'updates': algo.ppo_updates, 'finished': algo.ppo_updates >= total_updates,
             'last': stats, 'checkpoint': str(checkpointer.checkpoint_path), 'policy': str(checkpointer.policy_path),
             'learning_curve': str(png) if png else None, 'episodes': tracker.episodes}

@@ -131,8 +131,9 @@ def plot_learning_curve(csv_path: str | Path, png_path: str | Path, title: str =
         (axes[0, 1], 'losses', (('value_loss', 'tab:orange'), ('policy_loss', 'tab:red')), 'symlog'),
         (axes[1, 0], 'policy change per update', (('approx_kl', 'tab:red'), ('clip_fraction', 'tab:purple')),
          'log'),
-        (axes[1, 1], 'entropy and critic fit', (('entropy', 'tab:green'), ('explained_variance', 'tab:brown')),
-         'linear'),
+        # policy_share exists for CoTO-PPO runs only: the share of executed actions that were the policy's.
+        (axes[1, 1], 'entropy, critic fit' + (', policy share' if 'policy_share' in rows[0] else ''),
+         (('entropy', 'tab:green'), ('explained_variance', 'tab:brown'), ('policy_share', 'tab:blue')), 'linear'),
     )
     for ax, panel_title, series, scale in panels:
         for name, colour in series:
