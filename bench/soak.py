@@ -1,7 +1,8 @@
 """Soak: the real-time graph (sim at 20 Hz, planner, learner, arbiter) with the recorder, for N minutes.
 
-    python bench/soak.py --minutes 30            # the issue's soak (on demand, not a CI test)
+    python bench/soak.py --minutes 30            # the soak of the reliability issue (on demand, not a CI test)
     python bench/soak.py --minutes 10            # the 10-minute recording: recorded == published per topic
+    python bench/soak.py                         # 2 minutes (what `make bench` runs)
 
 Started exactly as a user starts it (`scripts/launch_graph.sh --real-time`), stopped with Ctrl-C (SIGINT to the
 launcher: arbiter first, recorder last). Meanwhile a census node of this process hears every topic of the graph
@@ -204,7 +205,8 @@ def control_figures(census: Census, since: float, until: float) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
-    parser.add_argument('--minutes', type=float, default=30.0, help='soak duration after start-up (default 30)')
+    parser.add_argument('--minutes', type=float, default=2.0,
+                        help='soak duration after start-up (default 2; the reliability soak is 30)')
     parser.add_argument('--warmup', type=float, default=None,
                         help='seconds after start-up before the first memory figure (default: 10%% of the run, '
                              'at most 120 s)')
