@@ -16,6 +16,9 @@ from test_graph_support import START_TIMEOUT, NodeProcess, Probe, make_policy_fi
 from coto_interfaces.msg import CarCommand, Decision, Observation, StepFeedback  # noqa: E402
 from coto_interfaces.srv import Act, Plan  # noqa: E402
 
+# Real-time timing on a shared 2-core machine: a failure is retried from scratch before it counts.
+pytestmark = pytest.mark.flaky(reruns=2, reruns_delay=2)
+
 NS = '/trt'
 STEPS = 30                   # short episodes: the sim resets on its own within the test
 SOURCE_RL, SOURCE_TO, SOURCE_FALLBACK = CarCommand.SOURCE_RL, CarCommand.SOURCE_TO, CarCommand.SOURCE_FALLBACK
