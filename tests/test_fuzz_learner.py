@@ -9,7 +9,7 @@ and 1000 malformed `transition` messages, back to back, to one long-lived learne
   (LearnerStatus.transitions_received) equals exactly the valid ones we sent, and the PPO + BC updates they
   trigger run, so no malformed message was ever taken in and none stopped training.
 
-Huge but finite numbers in a transition are accepted today and poison the policy: pinned by a strict xfail.
+Huge but finite numbers in a transition are refused (they once poisoned the policy): the last test.
 """
 from __future__ import annotations
 
@@ -198,11 +198,6 @@ def disposable_learner(tmp_path):
         node.interrupt()
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
-    'coto_learner/online.py OnlineLearner.add_transition checks only that numbers are finite: a transition with '
-    'huge finite values (observation, reward or value = 1e300) is accepted, the next update turns the weights or '
-    'the observation normaliser into NaN, and from then on act answers success=True with action [nan, nan] '
-    '(and the checkpoint on disk is poisoned too). It should refuse values beyond a sane magnitude'))
 def test_huge_finite_transitions_do_not_poison_the_policy(disposable_learner):
     node, probe, client = disposable_learner
     latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)

@@ -32,6 +32,10 @@ from .policy import ActResult, BetaPolicy, PolicyServer
 log = logging.getLogger(__name__)
 
 
+#: Largest absolute value a learned-from transition may carry (observation, reward, log-prob, value).
+MAX_TRANSITION_MAGNITUDE = 1e6
+
+
 @dataclass
 class LearnerStatusData:
     policy_version: int
@@ -115,6 +119,16 @@ class OnlineLearner:
             raise ValueError(f'reward is not finite: {reward}')
         if chosen_by_rl and not (math.isfinite(log_prob) and math.isfinite(value)):
             raise ValueError('an RL-chosen transition needs the finite log_prob and value of its policy')
+        # Finite is not enough to learn from: one reward of 1e300 overflows the advantages and the observation
+        # normaliser, and every later action would be NaN (found by fuzzing). No real step comes near this.
+        magnitudes = {'observation': np.max(np.abs(obs)), 'next_observation': np.max(np.abs(next_obs)),
+                      'reward': abs(reward)}
+        if chosen_by_rl:
+            magnitudes.update({'log_prob': abs(log_prob), 'value': abs(value)})
+        for name, magnitude in magnitudes.items():
+            if magnitude > MAX_TRANSITION_MAGNITUDE:
+                raise ValueError(f'{name} has a magnitude of {magnitude:g}, beyond the {MAX_TRANSITION_MAGNITUDE:g} '
+                                 'a transition may carry to be learned from')
         started = False
         with self._lock:
             if episode is not None and step is not None:
