@@ -164,7 +164,10 @@ def recorded_vs_published(census: Census, mcap_path: Path) -> dict[str, dict]:
         if common and single_writer:
             first, last = sequence_of[common[0]], sequences[-1]
             in_window = {source for source, sequence in heard if sequence >= first}
-            row['published'] = last - first + 1                 # every message the writer sent meanwhile
+            # Every message the writer sent meanwhile, plus any the recorder got after the census's last one
+            # (a writer shutting down may deliver its last message to one subscriber only).
+            after_census = sum(1 for source in kept if source > heard[-1][0])
+            row['published'] = last - first + 1 + after_census
             row['recorded'] = sum(1 for source in kept if source >= common[0])
             row['missing_from_recording'] = len(in_window - set(kept))
             row['census_gaps'] = row['published'] - len(in_window)
