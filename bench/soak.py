@@ -318,8 +318,8 @@ def main(argv: list[str] | None = None) -> int:
           f'largest sim tick gap {control["max_tick_gap_ms"]:.0f} ms')
     print('topic                  published  recorded  missing  equal')
     for topic, row in topics.items():
-        print(f'  {topic:20s} {str(row["published"]):>9s} {row["recorded"]:9d} {str(row["missing_from_recording"]):>8s}  '
-              f'{row["equal"]}')
+        missing = str(row['missing_from_recording'])
+        print(f'  {topic:20s} {str(row["published"]):>9s} {row["recorded"]:9d} {missing:>8s}  {row["equal"]}')
     summary = {
         'bench': 'soak', 'minutes': args.minutes, 'warmup_s': warmup, 'launcher_exit': code,
         'load_average_start': round(load_start[0], 2), 'load_average_end': round(load_end[0], 2),

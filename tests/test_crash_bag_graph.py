@@ -20,10 +20,8 @@ from __future__ import annotations
 import json
 import os
 import random
-import re
 import signal
 import subprocess
-import time
 from collections import defaultdict
 from pathlib import Path
 
@@ -34,7 +32,8 @@ pytest.importorskip('rclpy')
 from mcap.reader import NonSeekingReader, make_reader  # noqa: E402
 
 from coto_bag.rosbag2_mcap import Rosbag2McapReader, recover  # noqa: E402
-from graph_harness import REPO, NodeProcess, node_environment, stamp_seconds, wait_until, write_fresh_policy  # noqa: E402
+from graph_harness import (REPO, NodeProcess, node_environment, stamp_seconds, wait_until,  # noqa: E402
+                           write_fresh_policy)
 
 pytestmark = pytest.mark.slow
 

@@ -4,12 +4,11 @@ and 1000 malformed `transition` messages, back to back, to one long-lived learne
 * act: observations of the wrong length (empty included), with NaN or +-inf -> `success=False`, no action;
   any 7 finite numbers (huge ones included) -> a finite action within the bounds. The next valid request
   works.
-* transition: wrong lengths, NaN or +-inf anywhere, RL steps without a finite log-prob/value -> dropped with a
-  logged warning. Valid transitions, interleaved, are all learned from: the learner's own count
+* transition: wrong lengths, NaN or +-inf anywhere, magnitudes no real step has (> 1e6: once accepted, they
+  turned every later action into NaN), RL steps without a finite log-prob/value -> dropped with a logged
+  warning. Valid transitions, interleaved, are all learned from: the learner's own count
   (LearnerStatus.transitions_received) equals exactly the valid ones we sent, and the PPO + BC updates they
   trigger run, so no malformed message was ever taken in and none stopped training.
-
-Huge but finite numbers in a transition are refused (they once poisoned the policy): the last test.
 """
 from __future__ import annotations
 
@@ -111,8 +110,20 @@ def malformed_transitions(draw, stream: str) -> Transition:
                          action=[draw(st.floats(-3.0, 3.0)), draw(st.floats(-0.7, 0.7))],
                          reward=draw(moderate), log_prob=draw(moderate), value=draw(moderate),
                          terminated=draw(st.booleans()), truncated=draw(st.booleans()))
-    defect = draw(st.sampled_from(['observation', 'next_observation', 'action', 'reward', 'rl_numbers']))
-    if defect in ('observation', 'next_observation'):
+    defect = draw(st.sampled_from(['observation', 'next_observation', 'action', 'reward', 'rl_numbers', 'huge']))
+    if defect == 'huge':   # finite, but beyond any real step (MAX_TRANSITION_MAGNITUDE = 1e6)
+        where = draw(st.sampled_from(['observation', 'next_observation', 'reward', 'log_prob', 'value']))
+        value = draw(st.one_of(st.floats(min_value=1.01e6, max_value=1.7e308), st.floats(min_value=-1.7e308,
+                                                                                          max_value=-1.01e6)))
+        if where in ('observation', 'next_observation'):
+            vector = list(getattr(message, where))
+            vector[draw(st.integers(0, 6))] = value
+            setattr(message, where, vector)
+        else:
+            setattr(message, where, value)
+            if where in ('log_prob', 'value'):
+                message.source = RL      # they are learned from on RL steps only
+    elif defect in ('observation', 'next_observation'):
         setattr(message, defect, draw(broken_vector(7)))
     elif defect == 'action':
         message.action = draw(broken_vector(2))
@@ -179,38 +190,3 @@ def test_malformed_transitions_are_dropped_and_training_goes_on(learner):
     response = act(probe, client, [1.0, 0.2, 0.0, 0.5, 0.0, 0.0, 0.0])
     assert_acted(response)
     assert response.policy_version == status.policy_version    # acting with the weights trained meanwhile
-
-
-@pytest.fixture
-def disposable_learner(tmp_path):
-    """A learner of its own: this test poisons it."""
-    namespace = f'{NAMESPACE}_{tmp_path.name}'
-    policy = write_fresh_policy(tmp_path / 'policy.pt', version=INITIAL_VERSION)
-    node = NodeProcess('learner', 'learner', [
-        '-r', f'__ns:={namespace}', '-p', f'policy_file:={policy}', '-p', 'training:=true',
-        '-p', f'out_dir:={tmp_path / "run"}', '-p', f'update_every:={UPDATE_EVERY}', '-p', 'ppo.n_epochs:=2',
-        '-p', 'ppo.bc_epochs:=2', '-p', 'status_period:=0.2'], tmp_path, env=node_environment()).start()
-    probe = Probe('fuzz_learner_disposable_probe', namespace)
-    try:
-        yield node, probe, probe.client(Act, 'act', timeout=60.0)
-    finally:
-        probe.close()
-        node.interrupt()
-
-
-def test_huge_finite_transitions_do_not_poison_the_policy(disposable_learner):
-    node, probe, client = disposable_learner
-    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
-    statuses = probe.subscribe(LearnerStatus, 'learner_status', latched)
-    publisher = probe.node.create_publisher(Transition, 'transition', QoSProfile(
-        depth=1000, reliability=ReliabilityPolicy.RELIABLE))
-    assert wait_until(lambda: publisher.get_subscription_count() > 0 and probe.snapshot(statuses), 30.0)
-    rng = np.random.default_rng(1)
-    for step in range(UPDATE_EVERY):
-        message = valid_transition('huge', step, rng)
-        message.reward = 1e300
-        publisher.publish(message)
-    assert publisher.wait_for_all_acked(rclpy.duration.Duration(seconds=30.0))
-    # Either refused (nothing learned) or learned from: in both cases the policy must still act.
-    wait_until(lambda: probe.snapshot(statuses)[-1][1].updates >= 1, 30.0, poll=0.05)
-    assert_acted(act(probe, client, [1.0, 0.2, 0.0, 0.5, 0.0, 0.0, 0.0]))
