@@ -173,6 +173,9 @@ def restore_rng(state: dict[str, Any]) -> None:
     random.setstate((py[0], tuple(py[1]), py[2]))
 
 
+SNAPSHOT_DIR = 'snapshots'
+
+
 class Checkpointer:
     """Writes ``checkpoint.pt`` (full state) and ``policy.pt`` (deployment) into a run directory, atomically.
 
@@ -203,6 +206,26 @@ class Checkpointer:
             'rng': capture_rng(), 'metadata': dict(metadata or {}),
         }, self.checkpoint_path)
         save_policy_file(self.policy_path, policy, policy_version, metadata)
+
+    def snapshot_path(self, env_steps: int) -> Path:
+        return self.run_dir / SNAPSHOT_DIR / f'policy-{int(env_steps):08d}.pt'
+
+    def snapshots(self) -> list[tuple[int, Path]]:
+        """The run's policy snapshots as (env steps, path), in training order."""
+        found = []
+        for path in (self.run_dir / SNAPSHOT_DIR).glob('policy-*.pt'):
+            try:
+                found.append((int(path.stem.split('-', 1)[1]), path))
+            except ValueError:
+                continue  # not one of ours
+        return sorted(found)
+
+    def save_snapshot(self, policy: BetaPolicy, env_steps: int, policy_version: int,
+                      metadata: dict[str, Any] | None = None) -> Path:
+        path = self.snapshot_path(env_steps)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        save_policy_file(path, policy, policy_version, {**dict(metadata or {}), 'env_steps': int(env_steps)})
+        return path
 
     def load(self) -> dict[str, Any]:
         data = read_archive(self.checkpoint_path, kinds=('checkpoint',))

@@ -43,6 +43,9 @@ def add_train_arguments(parser: argparse.ArgumentParser) -> None:
                    help='environments stepped in lock step, one worker process each when > 1 (default 1)')
     g.add_argument('--train-env-config', type=Path, default=None, metavar='FILE',
                    help='YAML with CarFlagRunConfig overrides for training')
+    g.add_argument('--snapshot-every', type=int, default=100_000, metavar='STEPS',
+                   help='also keep the policy every STEPS environment steps in DIR/snapshots/ (default 100,000; '
+                        '0: none) to evaluate the run along its way')
     g.add_argument('--no-progress', dest='progress', action='store_false', help='no progress bar')
     g.add_argument('--no-tensorboard', dest='tensorboard', action='store_false', help='CSV log only')
 
@@ -68,6 +71,8 @@ def resolve_train_args(args: argparse.Namespace) -> dict[str, Any]:
         raise ValueError(f'--steps must be >= 1, got {steps}')
     if args.num_envs < 1:
         raise ValueError(f'--num-envs must be >= 1, got {args.num_envs}')
+    if getattr(args, 'snapshot_every', 0) < 0:
+        raise ValueError(f'--snapshot-every must be >= 0 (0: no snapshots), got {args.snapshot_every}')
     env_kwargs: dict[str, Any] = {}
     if getattr(args, 'train_env_config', None) is not None:
         import yaml
@@ -81,7 +86,7 @@ def resolve_train_args(args: argparse.Namespace) -> dict[str, Any]:
         from coto_sim.config import load_dataclass
         load_dataclass(CarFlagRunConfig, env_kwargs)  # validate now, not in a worker process
     return {'config': config, 'out_dir': out, 'steps': steps, 'seed': args.seed, 'resume': resume,
-            'num_envs': args.num_envs, 'env_kwargs': env_kwargs}
+            'num_envs': args.num_envs, 'env_kwargs': env_kwargs, 'snapshot_every': getattr(args, 'snapshot_every', 0)}
 
 
 def run_train(args: argparse.Namespace, algo_name: str = 'ppo', env_factory: Any = None,
@@ -112,7 +117,8 @@ def run_train(args: argparse.Namespace, algo_name: str = 'ppo', env_factory: Any
         summary = train(opts['config'], opts['out_dir'], steps=steps, seed=opts['seed'], resume=opts['resume'],
                         num_envs=opts['num_envs'], env_kwargs=opts['env_kwargs'],
                         env_factory=env_factory or make_carflagrun, algo_name=algo_name,
-                        progress=getattr(args, 'progress', True), tensorboard=getattr(args, 'tensorboard', True))
+                        progress=getattr(args, 'progress', True), tensorboard=getattr(args, 'tensorboard', True),
+                        snapshot_every=opts['snapshot_every'])
     except (ValueError, CheckpointError) as exc:
         print(f'coto train: {exc}', file=sys.stderr)
         return 2

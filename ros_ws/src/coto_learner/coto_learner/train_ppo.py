@@ -92,7 +92,7 @@ def train(config: PPOConfig, out_dir: str | Path, steps: int, seed: int = 0, res
           num_envs: int = 1, env_factory: EnvFactory = make_carflagrun, env_kwargs: dict[str, Any] | None = None,
           seed_fn: Callable[[int, int], int] = episode_seed, progress: bool = True, tensorboard: bool = True,
           plot: bool = True, stop_after_updates: int | None = None, algo_name: str = 'ppo',
-          stop_after_seconds: float | None = None) -> dict[str, Any]:
+          stop_after_seconds: float | None = None, snapshot_every: int = 0) -> dict[str, Any]:
     """Train pure PPO for ``steps`` environment steps in total (rounded up to whole updates) into ``out_dir``.
 
     ``resume=True`` continues the run saved in ``out_dir``; its seed, config, number of environments and
@@ -100,6 +100,8 @@ def train(config: PPOConfig, out_dir: str | Path, steps: int, seed: int = 0, res
     the new total, which makes the continuation differ from a run started with that total).
     ``stop_after_updates`` stops early after that many updates of this call (tests; interrupted runs);
     ``stop_after_seconds`` after the first update that ends later than that (a bounded share of a session).
+    ``snapshot_every`` > 0 also keeps the policy each time training passes a multiple of that many steps, as
+    ``snapshots/policy-<steps>.pt`` (to evaluate the run along its way; ``policy.pt`` is always the latest).
     Returns a summary (steps, updates, last statistics, paths).
 
     CoTO-PPO (Algorithm 1) runs through this same loop: its environment (``coto_arbiter.coto_env``) reports
@@ -126,6 +128,8 @@ def train(config: PPOConfig, out_dir: str | Path, steps: int, seed: int = 0, res
                          f'{out_dir}) or choose another output directory')
     if steps < 1:
         raise ValueError(f'steps must be >= 1, got {steps}')
+    if snapshot_every < 0:
+        raise ValueError(f'snapshot_every must be >= 0 (0: no snapshots), got {snapshot_every}')
     if config.n_steps % num_envs:
         raise ValueError(f'n_steps={config.n_steps} is not divisible by num_envs={num_envs}')
     config = config.replace(total_steps=int(steps))
@@ -214,6 +218,9 @@ def train(config: PPOConfig, out_dir: str | Path, steps: int, seed: int = 0, res
                     'seed': seed, 'num_envs': num_envs, 'env_kwargs': env_kwargs, 'wall_time': wall,
                     'envs': runner.state(), 'episodes': tracker.state()}, policy_version=algo.ppo_updates,
                     metadata=metadata)
+                if snapshot_every and algo.env_steps // snapshot_every > (algo.env_steps - config.n_steps) // snapshot_every:
+                    checkpointer.save_snapshot(policy, algo.env_steps, policy_version=algo.ppo_updates,
+                                               metadata=metadata)
                 postfix = {'ep_rew_100': f"{row['ep_reward_mean_100']:.2f}", 'kl': f"{row['approx_kl']:.4f}"}
                 if 'policy_share' in row:
                     postfix['policy'] = f"{row['policy_share']:.0%}"

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 import torch
 
-from coto_learner.checkpoint import CheckpointError, read_archive
+from coto_learner.checkpoint import CheckpointError, Checkpointer, load_policy, read_archive
 from coto_learner.config import PPOConfig
 from coto_learner.toy_env import PointGoalEnv
 from coto_learner.train_ppo import train
@@ -123,3 +123,22 @@ def test_runner_call_reaches_every_environment(num_envs):
             runner.call('_obs', [()] * (num_envs + 1))
     finally:
         runner.close()
+
+
+def test_snapshots_are_kept_at_each_multiple_of_snapshot_every_across_a_resume(tmp_path):
+    out = tmp_path / 'run'
+    kw = dict(steps=64 * 5, seed=2, env_factory=PointGoalEnv, seed_fn=toy_seed, progress=False, tensorboard=False,
+              plot=False, snapshot_every=100)
+    train(SMALL, out, stop_after_updates=2, **kw)            # 64, 128: passes 100
+    train(SMALL, out, resume=True, **kw)                     # 192, 256, 320: passes 200 and 300
+    snapshots = Checkpointer(out).snapshots()
+    assert [steps for steps, _ in snapshots] == [128, 256, 320]
+    versions = [read_archive(path)['policy_version'] for _, path in snapshots]
+    assert versions == [2, 4, 5]
+    assert read_archive(snapshots[-1][1])['metadata']['env_steps'] == 320
+    latest, _ = load_policy(out / 'policy.pt')
+    last_snapshot, _ = load_policy(snapshots[-1][1])
+    for key, value in latest.state_dict().items():
+        assert torch.equal(value, last_snapshot.state_dict()[key]), key
+    with pytest.raises(ValueError, match='snapshot_every'):
+        train(SMALL, tmp_path / 'bad', steps=64, env_factory=PointGoalEnv, progress=False, snapshot_every=-1)
