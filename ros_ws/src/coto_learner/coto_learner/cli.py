@@ -43,6 +43,9 @@ def add_train_arguments(parser: argparse.ArgumentParser) -> None:
                    help='environments stepped in lock step, one worker process each when > 1 (default 1)')
     g.add_argument('--train-env-config', type=Path, default=None, metavar='FILE',
                    help='YAML with CarFlagRunConfig overrides for training')
+    g.add_argument('--stop-at', type=int, default=None, metavar='STEPS',
+                   help='stop, resumably, once the run has STEPS environment steps; the learning-rate schedule '
+                        'still follows --steps (compare seeds at a budget, extend them later with --resume)')
     g.add_argument('--snapshot-every', type=int, default=100_000, metavar='STEPS',
                    help='also keep the policy every STEPS environment steps in DIR/snapshots/ (default 100,000; '
                         '0: none) to evaluate the run along its way')
@@ -71,6 +74,9 @@ def resolve_train_args(args: argparse.Namespace) -> dict[str, Any]:
         raise ValueError(f'--steps must be >= 1, got {steps}')
     if args.num_envs < 1:
         raise ValueError(f'--num-envs must be >= 1, got {args.num_envs}')
+    stop_at = getattr(args, 'stop_at', None)
+    if stop_at is not None and stop_at < 1:
+        raise ValueError(f'--stop-at must be >= 1, got {stop_at}')
     if getattr(args, 'snapshot_every', 0) < 0:
         raise ValueError(f'--snapshot-every must be >= 0 (0: no snapshots), got {args.snapshot_every}')
     env_kwargs: dict[str, Any] = {}
@@ -86,7 +92,8 @@ def resolve_train_args(args: argparse.Namespace) -> dict[str, Any]:
         from coto_sim.config import load_dataclass
         load_dataclass(CarFlagRunConfig, env_kwargs)  # validate now, not in a worker process
     return {'config': config, 'out_dir': out, 'steps': steps, 'seed': args.seed, 'resume': resume,
-            'num_envs': args.num_envs, 'env_kwargs': env_kwargs, 'snapshot_every': getattr(args, 'snapshot_every', 0)}
+            'num_envs': args.num_envs, 'env_kwargs': env_kwargs, 'snapshot_every': getattr(args, 'snapshot_every', 0),
+            'stop_at_steps': stop_at}
 
 
 def run_train(args: argparse.Namespace, algo_name: str = 'ppo', env_factory: Any = None,
@@ -118,7 +125,7 @@ def run_train(args: argparse.Namespace, algo_name: str = 'ppo', env_factory: Any
                         num_envs=opts['num_envs'], env_kwargs=opts['env_kwargs'],
                         env_factory=env_factory or make_carflagrun, algo_name=algo_name,
                         progress=getattr(args, 'progress', True), tensorboard=getattr(args, 'tensorboard', True),
-                        snapshot_every=opts['snapshot_every'])
+                        snapshot_every=opts['snapshot_every'], stop_at_steps=opts['stop_at_steps'])
     except (ValueError, CheckpointError) as exc:
         print(f'coto train: {exc}', file=sys.stderr)
         return 2

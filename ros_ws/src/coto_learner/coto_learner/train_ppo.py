@@ -92,7 +92,8 @@ def train(config: PPOConfig, out_dir: str | Path, steps: int, seed: int = 0, res
           num_envs: int = 1, env_factory: EnvFactory = make_carflagrun, env_kwargs: dict[str, Any] | None = None,
           seed_fn: Callable[[int, int], int] = episode_seed, progress: bool = True, tensorboard: bool = True,
           plot: bool = True, stop_after_updates: int | None = None, algo_name: str = 'ppo',
-          stop_after_seconds: float | None = None, snapshot_every: int = 0) -> dict[str, Any]:
+          stop_after_seconds: float | None = None, snapshot_every: int = 0,
+          stop_at_steps: int | None = None) -> dict[str, Any]:
     """Train pure PPO for ``steps`` environment steps in total (rounded up to whole updates) into ``out_dir``.
 
     ``resume=True`` continues the run saved in ``out_dir``; its seed, config, number of environments and
@@ -100,6 +101,8 @@ def train(config: PPOConfig, out_dir: str | Path, steps: int, seed: int = 0, res
     the new total, which makes the continuation differ from a run started with that total).
     ``stop_after_updates`` stops early after that many updates of this call (tests; interrupted runs);
     ``stop_after_seconds`` after the first update that ends later than that (a bounded share of a session).
+    ``stop_at_steps`` stops once the run has that many steps, resumable, its schedule still that of ``steps``
+    (the first 300k steps of a 1M-step run, say, to compare seeds at a budget and extend them later).
     ``snapshot_every`` > 0 also keeps the policy each time training passes a multiple of that many steps, as
     ``snapshots/policy-<steps>.pt`` (to evaluate the run along its way; ``policy.pt`` is always the latest).
     Returns a summary (steps, updates, last statistics, paths).
@@ -175,6 +178,8 @@ def train(config: PPOConfig, out_dir: str | Path, steps: int, seed: int = 0, res
                 if stop_after_updates is not None and done_now >= stop_after_updates:
                     break
                 if stop_after_seconds is not None and time.perf_counter() - started >= stop_after_seconds:
+                    break
+                if stop_at_steps is not None and algo.env_steps >= stop_at_steps:
                     break
                 t0 = time.perf_counter()
                 buffer = RolloutBuffer()

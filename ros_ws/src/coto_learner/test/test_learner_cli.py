@@ -39,6 +39,8 @@ def test_train_then_resume_from_the_command_line(tmp_path, capsys):
     (['--out', 'x', '--set', 'n_stepz=3'], "unknown key 'n_stepz'"),
     (['--out', 'x', '--set', 'gamma=2'], 'gamma'),
     (['--out', 'x', '--steps', '0'], '--steps'),
+    (['--out', 'x', '--stop-at', '0'], '--stop-at'),
+    (['--out', 'x', '--snapshot-every', '-5'], '--snapshot-every'),
     (['--resume', 'a', '--out', 'b'], 'different directories'),
     (['--resume', 'a', '--set', 'gamma=0.9'], 'cannot change a resumed run'),
 ])

@@ -129,7 +129,8 @@ def test_snapshots_are_kept_at_each_multiple_of_snapshot_every_across_a_resume(t
     out = tmp_path / 'run'
     kw = dict(steps=64 * 5, seed=2, env_factory=PointGoalEnv, seed_fn=toy_seed, progress=False, tensorboard=False,
               plot=False, snapshot_every=100)
-    train(SMALL, out, stop_after_updates=2, **kw)            # 64, 128: passes 100
+    stopped = train(SMALL, out, stop_at_steps=100, **kw)     # 64, 128: passes 100, then stops (resumable)
+    assert stopped['env_steps'] == 128 and not stopped['finished']
     train(SMALL, out, resume=True, **kw)                     # 192, 256, 320: passes 200 and 300
     snapshots = Checkpointer(out).snapshots()
     assert [steps for steps, _ in snapshots] == [128, 256, 320]
