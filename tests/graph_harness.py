@@ -30,6 +30,38 @@ NODE_MODULES = {
 ROS_VARIABLES = ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_LOG_DIR')
 
 
+#: Fast DDS drops a response when the server has not matched the client's response reader within 100 ms of
+#: answering ("failed to send response (timeout): client will not receive response"): on a loaded machine the
+#: first call after wait_for_service() can be answered and still lost. Idempotent calls are sent again.
+RESEND_AFTER_S = 5.0
+
+
+def call_idempotent(client, request, wait: Callable[[Any, float], Any], timeout: float,
+                    resend_after: float = RESEND_AFTER_S):
+    """The response of an idempotent service (plan, act, reset with a seed, simulate), sending the request
+    again each ``resend_after`` seconds without an answer, or None after ``timeout`` seconds.
+
+    ``wait(future, seconds)`` returns when the future is done or the seconds have passed (an executor's
+    ``spin_until_future_complete``, or an event set by a done-callback when another thread spins).
+    """
+    deadline = time.monotonic() + timeout
+    while True:
+        future = client.call_async(request)
+        wait(future, max(min(resend_after, deadline - time.monotonic()), 0.0))
+        if future.done():
+            return future.result()
+        client.remove_pending_request(future)  # a late answer to this attempt is dropped, never mistaken
+        if time.monotonic() >= deadline:
+            return None
+
+
+def wait_on_future(future, seconds: float) -> None:
+    """``wait`` for :func:`call_idempotent` when another thread spins the client's executor."""
+    done = threading.Event()
+    future.add_done_callback(lambda _f: done.set())
+    done.wait(seconds)
+
+
 def wait_until(condition: Callable[[], Any], timeout: float, poll: float = 0.01) -> bool:
     """Poll ``condition`` until it is true or ``timeout`` seconds have passed; its last value as a bool."""
     deadline = time.monotonic() + timeout
@@ -171,8 +203,11 @@ class Probe:
         assert client.wait_for_service(timeout_sec=timeout), f'service {client.srv_name} never appeared'
         return client
 
-    def call(self, client, request, timeout: float = 10.0):
-        """The response, or None when none arrived within ``timeout`` (the request is then forgotten)."""
+    def call(self, client, request, timeout: float = 10.0, idempotent: bool = False):
+        """The response, or None when none arrived within ``timeout`` (the request is then forgotten).
+        ``idempotent``: send it again while unanswered (see :func:`call_idempotent`)."""
+        if idempotent:
+            return call_idempotent(client, request, wait_on_future, timeout)
         done = threading.Event()
         future = client.call_async(request)
         future.add_done_callback(lambda _f: done.set())

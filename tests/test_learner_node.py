@@ -25,6 +25,7 @@ import torch  # noqa: E402
 from coto_learner.checkpoint import load_policy, read_archive, save_policy_file  # noqa: E402
 from coto_learner.learner_node import LearnerNode  # noqa: E402
 from coto_learner.policy import BetaPolicy  # noqa: E402
+from graph_harness import call_idempotent  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 LEARNER_YAML = REPO / 'ros_ws' / 'src' / 'coto_learner' / 'config' / 'learner.yaml'
@@ -64,10 +65,10 @@ def _call(executor, client, observation, deterministic=True):
     request = Act.Request()
     request.observation = [float(x) for x in observation]
     request.deterministic = deterministic
-    future = client.call_async(request)
-    executor.spin_until_future_complete(future, timeout_sec=TIMEOUT_S)
-    assert future.done(), 'act service did not answer in time'
-    return future.result()
+    response = call_idempotent(client, request, lambda future, seconds: executor.spin_until_future_complete(
+        future, timeout_sec=seconds), timeout=3 * TIMEOUT_S)
+    assert response is not None, f'act service did not answer in {3 * TIMEOUT_S:.0f} s'
+    return response
 
 
 def _spin_until(executor, predicate, timeout=TIMEOUT_S):

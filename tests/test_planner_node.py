@@ -19,6 +19,7 @@ from nav_msgs.msg import Path as PathMsg  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 
 from coto_planner.planner_node import PlannerNode  # noqa: E402
+from graph_harness import call_idempotent  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 PLANNER_YAML = REPO / 'ros_ws' / 'src' / 'coto_planner' / 'config' / 'planner.yaml'
@@ -58,10 +59,10 @@ def _request(x=0.0, y=0.0, yaw=0.0, steering=0.0, goal=(3.0, 1.0), frame='odom',
 
 def _call(executor, client, request):
     assert client.wait_for_service(timeout_sec=TIMEOUT_S), 'plan service did not appear'
-    future = client.call_async(request)
-    executor.spin_until_future_complete(future, timeout_sec=TIMEOUT_S)
-    assert future.done(), 'plan service did not answer in time'
-    return future.result()
+    response = call_idempotent(client, request, lambda future, seconds: executor.spin_until_future_complete(
+        future, timeout_sec=seconds), timeout=3 * TIMEOUT_S)
+    assert response is not None, f'plan service did not answer in {3 * TIMEOUT_S:.0f} s'
+    return response
 
 
 def test_plan_request_is_answered_with_command_and_path(graph):

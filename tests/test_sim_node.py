@@ -32,6 +32,7 @@ from rosgraph_msgs.msg import Clock  # noqa: E402
 
 from coto_sim.car_flag_run import CarFlagRunEnv  # noqa: E402
 from coto_sim.sim_node import SimNode  # noqa: E402
+from graph_harness import call_idempotent, wait_on_future  # noqa: E402
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 SIM_PACKAGE_DIR = REPO_ROOT / 'ros_ws' / 'src' / 'coto_sim'
@@ -98,7 +99,13 @@ class Graph:
 
 
 def call(client, request, timeout: float = SERVICE_TIMEOUT):
-    response = client.call(request, timeout_sec=timeout)
+    """A step is sent once (sent twice it would execute twice); reset (seeded) and simulate are sent again
+    while unanswered: a first answer can be lost at discovery on a loaded machine (graph_harness)."""
+    if isinstance(request, (Reset.Request, Simulate.Request)) and (
+            not isinstance(request, Reset.Request) or request.seed >= 0):
+        response = call_idempotent(client, request, wait_on_future, timeout=3 * timeout)
+    else:
+        response = client.call(request, timeout_sec=timeout)
     assert response is not None, f'no response from {client.srv_name} within {timeout} s'
     return response
 
@@ -257,6 +264,12 @@ def real_time_sim():
     graph.close()
 
 
+# Wall-clock rates: a machine starved for seconds (seen once in CI: 10 Hz for one window) cannot show them, a
+# broken timer fails every attempt. Reruns tell the two apart, as in test_graph_realtime.
+REAL_TIME = pytest.mark.flaky(reruns=2, reruns_delay=2)
+
+
+@REAL_TIME
 def test_real_time_mode_publishes_at_20_hz_and_refuses_lock_step(real_time_sim):
     graph, sim = real_time_sim
     odometry = graph.subscribe(Odometry, 'odom')
@@ -275,6 +288,7 @@ def test_real_time_mode_publishes_at_20_hz_and_refuses_lock_step(real_time_sim):
     assert not refused.success and 'lock-step' in refused.message
 
 
+@REAL_TIME
 def test_watchdog_brakes_when_commands_stop(real_time_sim):
     graph, sim = real_time_sim
     feedback = graph.subscribe(StepFeedback, 'step_feedback')
