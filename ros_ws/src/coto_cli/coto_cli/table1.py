@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import hashlib
 import json
 import sys
 import time
@@ -65,10 +64,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--no-progress', action='store_true', help='no progress bars')
 
 
-def _sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
-
-
 def _train(algo: str, args: argparse.Namespace, run_dir: Path, deadline: Optional[float]) -> bool:
     """Train (or resume) one run; True when it has reached ``--steps``."""
     from coto_learner.checkpoint import Checkpointer
@@ -97,24 +92,13 @@ def _train(algo: str, args: argparse.Namespace, run_dir: Path, deadline: Optiona
 
 
 def _evaluate(row: Row, deterministic: bool, args: argparse.Namespace, policy: Optional[Path]) -> dict:
-    from coto_cli.evaluate import add_arguments as add_evaluate_arguments
-    from coto_cli.evaluate import evaluate
+    from coto_cli.eval_cache import cached_evaluate, evaluation_args
 
-    key = f"{row.mode}-{row.policy_run or 'none'}-{'det' if deterministic else 'sto'}-{args.trials}"
-    digest = _sha256(policy)[:16] if policy is not None else 'none'
-    cache = args.runs_dir / 'eval' / f'{key}-{digest}.json'
-    if cache.is_file():
-        return json.loads(cache.read_text())
-    parser = argparse.ArgumentParser()
-    add_evaluate_arguments(parser)
-    argv = ['--mode', row.mode, '--trials', str(args.trials), '--out', str(cache.with_suffix(''))]
-    argv += ['--policy', str(policy)] if policy is not None else []
-    argv += ['--deterministic'] if deterministic else []
-    argv += ['--no-progress'] if args.no_progress else []
-    summary = evaluate(parser.parse_args(argv))
-    cache.parent.mkdir(parents=True, exist_ok=True)
-    cache.write_text(json.dumps(summary, indent=2) + '\n')
-    return summary
+    evaluation = evaluation_args(row.mode, policy=policy, trials=args.trials, deterministic=deterministic,
+                                 no_progress=args.no_progress)
+    # The run's name in the label keeps the cache file names this command has always written.
+    label = f"{row.mode}-{row.policy_run or 'none'}-{'det' if deterministic else 'sto'}"
+    return cached_evaluate(args.runs_dir / 'eval', evaluation, label=label)
 
 
 def _fmt(value: Optional[float], digits: int = 1) -> str:
@@ -168,6 +152,7 @@ def write_table(cells: dict, training: dict, args: argparse.Namespace) -> tuple[
 
 
 def run(args: argparse.Namespace) -> int:
+    from coto_cli.eval_cache import sha256_of
     from coto_learner.checkpoint import CheckpointError, Checkpointer
 
     if args.trials < 1 or args.steps < 1:
@@ -187,7 +172,7 @@ def run(args: argparse.Namespace) -> int:
             steps = int(Checkpointer(run_dir).load()['algorithm']['env_steps'])
             finished = steps >= args.steps
             training[algo] = {'finished': finished, 'env_steps': steps, 'policy': str(policy),
-                              'sha256': _sha256(policy)}
+                              'sha256': sha256_of(policy)}
         cells = {}
         for row in ROWS:
             policy = Path(training[row.policy_run]['policy']) if row.policy_run else None
