@@ -27,15 +27,14 @@ import sys
 from pathlib import Path
 from typing import Any, Optional
 
-import rclpy
 import torch
 from coto_interfaces.msg import CarCommand, LearnerStatus, Transition
 from coto_interfaces.srv import Act
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from coto_sim.node_main import run_node
 
 from .checkpoint import CheckpointError, Checkpointer, read_archive, policy_from_archive
 from .config import PPOConfig
@@ -233,26 +232,7 @@ class LearnerNode(Node):
 
 
 def main(args: Optional[list[str]] = None) -> int:
-    rclpy.init(args=args)
-    node = None
-    try:
-        try:
-            node = LearnerNode()
-        except (ValueError, CheckpointError, ParameterException) as error:
-            print(f'learner: invalid configuration: {error}', file=sys.stderr)
-            return 2
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        # spin_once in a loop, not rclpy.spin(): spin can hang on SIGINT/SIGTERM under load (SPEC §5).
-        while rclpy.ok():
-            executor.spin_once(timeout_sec=0.1)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node('learner', LearnerNode, (ValueError, CheckpointError, ParameterException), args=args)
 
 
 if __name__ == '__main__':

@@ -29,17 +29,15 @@ import sys
 from typing import Any, Optional
 
 import numpy as np
-import rclpy
 from builtin_interfaces.msg import Time
 from coto_interfaces.msg import CarCommand
 from coto_interfaces.srv import Plan
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Path
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType, SetParametersResult
-from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
+from coto_sim.node_main import run_node
 
 from coto_planner.config import PlannerConfig, option_specs
 from coto_planner.to_controller import TOController, plan_to_actions
@@ -198,26 +196,7 @@ class PlannerNode(Node):
 
 
 def main(args: Optional[list[str]] = None) -> int:
-    rclpy.init(args=args)
-    node: Optional[PlannerNode] = None
-    try:
-        node = PlannerNode()
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        # spin_once in a loop (not rclpy.spin): under load spin() can hang on SIGINT/SIGTERM (SPEC 5).
-        while rclpy.ok():
-            executor.spin_once(timeout_sec=0.1)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (ValueError, ParameterException) as error:
-        # A parameter file with an out-of-range or inconsistent value: say which, exit non-zero.
-        print(f'planner: {error}', file=sys.stderr)
-        return 2
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node('planner', PlannerNode, args=args)
 
 
 if __name__ == '__main__':

@@ -34,7 +34,6 @@ from dataclasses import dataclass, fields
 from typing import Any, Callable, Optional
 
 import numpy as np
-import rclpy
 from builtin_interfaces.msg import Time as TimeMsg
 from coto_interfaces.msg import CarCommand, CarState as CarStateMsg, Observation, SimulatedOutcome, StepFeedback
 from coto_interfaces.srv import Reset, Simulate, Step
@@ -42,13 +41,12 @@ from geometry_msgs.msg import PointStamped
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
-from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Header
 
+from .node_main import run_node
 from .car_flag_run import CarFlagRunConfig, CarFlagRunEnv, CarState, ShadowOutcome
 
 __all__ = ['SimNode', 'main', 'ENV_PARAMETERS']
@@ -418,27 +416,7 @@ class SimNode(Node):
 
 
 def main(args: Optional[list[str]] = None) -> int:
-    rclpy.init(args=args)
-    node = None
-    try:
-        try:
-            node = SimNode()
-        except (ValueError, ParameterException) as error:
-            # A bad configuration is the user's to fix: one clear line, not a traceback.
-            print(f'sim: invalid configuration: {error}', file=sys.stderr)
-            return 2
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        # spin_once in a loop, not rclpy.spin(): spin can hang on SIGINT/SIGTERM under load (SPEC §5).
-        while rclpy.ok():
-            executor.spin_once(timeout_sec=0.1)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node('sim', SimNode, args=args)
 
 
 if __name__ == '__main__':

@@ -1,0 +1,40 @@
+"""The ``main()`` of a coto node that serves until it is shut down (sim, planner, learner).
+
+Init, build the node, spin, exit cleanly on Ctrl-C / SIGTERM / an external shutdown: exit code 0. A node whose
+configuration is refused (an out-of-range parameter, a missing or corrupt file) prints one line naming the
+problem and exits with 2, never a traceback: the configuration is the user's to fix.
+"""
+from __future__ import annotations
+
+import sys
+from typing import Callable, Optional, Sequence
+
+import rclpy
+from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+
+
+def run_node(program: str, make_node: Callable[[], Node],
+             configuration_errors: Sequence[type[BaseException]] = (ValueError, ParameterException),
+             args: Optional[list[str]] = None) -> int:
+    rclpy.init(args=args)
+    node: Optional[Node] = None
+    try:
+        try:
+            node = make_node()
+        except tuple(configuration_errors) as error:
+            print(f'{program}: invalid configuration: {error}', file=sys.stderr)
+            return 2
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        # spin_once in a loop, not rclpy.spin(): spin can hang on SIGINT/SIGTERM under load (SPEC §5).
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
