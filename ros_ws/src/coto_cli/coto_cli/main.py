@@ -7,6 +7,7 @@ stays fast and a broken optional dependency only breaks its own sub-command:
   coto train      train pure PPO or CoTO-PPO in process, with resume (coto_learner / coto_arbiter)
   coto report     numbers and plots from an MCAP log (coto_bag.report)
   coto table1     the paper's Table 1: train both, evaluate five rows, write results/table1.md
+  coto figures    the paper's Fig. 4 and 5 (reward and policy share vs steps, over seeds) from training logs
 """
 from __future__ import annotations
 
@@ -25,6 +26,8 @@ SUBCOMMANDS: dict[str, tuple[str, str, str, str]] = {
                'per-episode numbers and PNG plots from a coto MCAP log'),
     'table1': ('coto_cli.table1', 'add_arguments', 'run',
                "the paper's Table 1 from our own training runs and evaluations (resumable)"),
+    'figures': ('coto_cli.figures', 'add_arguments', 'run',
+                "the paper's Fig. 4 and 5 from training logs: reward and policy share vs steps over seeds"),
 }
 
 
