@@ -302,3 +302,28 @@ def test_the_policy_must_beat_the_trajectory_optimizer_by_rl_margin(peers):
         assert d.winner == (SOURCE_RL if d.rl_reward > d.to_reward + margin else SOURCE_TO)
         near_ties += d.to_reward < d.rl_reward <= d.to_reward + margin
     assert near_ties > 0, 'no step where the margin decided: the test policy should produce some'
+
+
+def test_lock_step_goals_in_another_frame_are_refused_and_the_episode_goes_on(peers):
+    """Lock-step takes its goals from the sim's reset and step responses; they are checked like the real-time
+    goal topic. The sim stamps everything in its odom frame, so an arbiter told the car state is in 'world'
+    refuses every goal: with no valid goal in the episode the planner is never asked (policy only), every record
+    says why naming both frames, and the episode is completed all the same."""
+    probe, topics = peers['probe'], peers['topics']
+    planner = HeldAnswers(Plan, f'{NS}/counted_plan', fill_plan, prompt=lambda request: True)
+    start = len(topics['decision'])
+    try:
+        node = run_arbiter(probe, {'episodes': 1, 'first_seed': EVALUATION_SEED + 3, 'odom_frame': 'world',
+                                   'planner_timeout': 5.0, 'learner_timeout': 5.0, 'simulate_timeout': 5.0},
+                           remaps={'plan': 'counted_plan'}, processes=peers['processes'])
+    finally:
+        planner.close()
+    decisions = new_records(topics['decision'], start, probe, STEPS)
+    assert len(decisions) == STEPS and node.episodes_done == 1
+    for d in decisions:
+        where = f'step {d.step}: {d.degraded_reason!r}'
+        assert ("goal stamped in frame 'odom' refused: the car state is in 'world'; no valid goal in this episode "
+                "yet: no plan") in d.degraded_reason, where
+        assert not d.to_available and d.winner == SOURCE_RL and 'no TO action: policy only' in d.degraded_reason, where
+    assert planner.requests == [], f'{len(planner.requests)} plans requested toward refused goals'
+    assert node.goals_refused == STEPS          # the reset's goal and those of the steps before the last

@@ -21,6 +21,7 @@ EXIT_TIMEOUT = 15.0
 @pytest.mark.parametrize('name, value, message', [
     ('executor', 'bogus', 'executor must be one of'),
     ('mode', 'greedy', "unknown arbiter mode 'greedy'"),
+    ('odom_frame', '', 'odom_frame must not be empty'),
 ])
 def test_bad_parameters_are_refused_with_the_reason(name, value, message):
     context = rclpy.Context()

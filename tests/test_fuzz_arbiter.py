@@ -3,9 +3,10 @@ property-based (hypothesis), at least 1000 malformed control steps sent to one l
 real planner and learner behind it and this test standing in for the sim.
 
 Each control step is the sim's triple (observation, car state, goal with one stamp); a malformed one has NaN
-or +-inf in some field, huge values, or a state in another frame. Whatever arrives, the arbiter must decide
-the step with a bounded, finite command, say in the decision record which side refused the input (the
-planner rejects a bad state or goal, the learner a bad observation), never die, and decide the next valid
+or +-inf in some field, huge values, a state in another frame, or a goal in another frame (or none). Whatever
+arrives, the arbiter must decide the step with a bounded, finite command, say in the decision record which side
+refused the input (the planner rejects a bad state or goal, the learner a bad observation, the arbiter itself a
+goal that is not in odom: it plans toward the previous valid goal instead), never die, and decide the next valid
 step with both candidates again. (No `simulate` service here: the arbiter then executes the TO's command
 and says the shadow simulation is unavailable.)
 """
@@ -49,7 +50,8 @@ class FakeSim:
         self.goal = probe.node.create_publisher(PointStamped, 'goal', qos)
         self.step = 0
 
-    def publish(self, observation: dict, state: dict, goal: tuple[float, float], state_frame: str = 'odom') -> int:
+    def publish(self, observation: dict, state: dict, goal: tuple[float, float], state_frame: str = 'odom',
+                goal_frame: str = 'odom') -> int:
         self.step += 1
         stamp = self.probe.node.get_clock().now().to_msg()
         o = Observation(episode=1, step=self.step, **{k: float(v) for k, v in observation.items()})
@@ -57,7 +59,7 @@ class FakeSim:
         s = CarState(**{k: float(v) for k, v in state.items()})
         s.header.stamp, s.header.frame_id = stamp, state_frame
         g = PointStamped()
-        g.header.stamp, g.header.frame_id = stamp, 'odom'
+        g.header.stamp, g.header.frame_id = stamp, goal_frame
         g.point.x, g.point.y = float(goal[0]), float(goal[1])
         # State and goal first: the observation completes the step.
         self.state.publish(s)
@@ -135,10 +137,10 @@ def assert_bounded(command: CarCommand) -> None:
 
 @st.composite
 def malformed_steps(draw):
-    """(observation, state, goal, state frame, which sides must refuse)."""
+    """(observation, state, goal, state frame, goal frame, which sides must refuse)."""
     observation, state, goal = dict(VALID_OBSERVATION), dict(VALID_STATE), [3.0, 1.0]
-    frame = 'odom'
-    defects = draw(st.sets(st.sampled_from(['observation', 'state', 'goal', 'frame']), min_size=1))
+    frame = goal_frame = 'odom'
+    defects = draw(st.sets(st.sampled_from(['observation', 'state', 'goal', 'frame', 'goal_frame']), min_size=1))
     refused = set()
     if 'observation' in defects:
         for name in draw(st.sets(st.sampled_from(OBSERVATION_FIELDS), min_size=1)):
@@ -150,11 +152,16 @@ def malformed_steps(draw):
         refused.add('planner')
     if 'goal' in defects:
         goal[draw(st.integers(0, 1))] = draw(st.one_of(non_finite, huge.filter(lambda v: abs(v) > 1e6)))
-        refused.add('planner')
     if 'frame' in defects:
         frame = draw(st.sampled_from(['map', 'base_link', 'world']))
         refused.add('planner')
-    return observation, state, tuple(goal), frame, refused
+    if 'goal_frame' in defects:
+        # The arbiter refuses the goal itself: the planner never sees it, and plans toward the previous goal.
+        goal_frame = draw(st.sampled_from(['map', 'base_link', 'world', '']))
+        refused.add('arbiter')
+    elif 'goal' in defects:
+        refused.add('planner')
+    return observation, state, tuple(goal), frame, goal_frame, refused
 
 
 def test_malformed_control_steps_are_decided_safely_and_the_next_valid_one_normally(arbiter):
@@ -165,9 +172,9 @@ def test_malformed_control_steps_are_decided_safely_and_the_next_valid_one_norma
     @FUZZ
     @given(bad=malformed_steps(), x=st.floats(-5.0, 5.0))
     def fuzz(bad, x):
-        observation, state, goal, frame, refused = bad
+        observation, state, goal, frame, goal_frame, refused = bad
         sent[0] += 1
-        d = decide(probe, sim, decisions, observation, state, goal, state_frame=frame)
+        d = decide(probe, sim, decisions, observation, state, goal, state_frame=frame, goal_frame=goal_frame)
         assert_bounded(d.executed)
         assert d.winner in (CarCommand.SOURCE_TO, CarCommand.SOURCE_RL, CarCommand.SOURCE_FALLBACK), d
         if 'learner' in refused:
@@ -175,6 +182,11 @@ def test_malformed_control_steps_are_decided_safely_and_the_next_valid_one_norma
         if 'planner' in refused:
             assert not d.planner_success and 'planner rejected' in d.degraded_reason, d.degraded_reason
             assert not d.to_available or d.planner_degraded     # at most the previous plan, shifted
+        if 'arbiter' in refused:
+            assert "refused: the car state is in 'odom'; planning toward the previous goal" in d.degraded_reason, \
+                d.degraded_reason
+        else:
+            assert 'refused: the car state is in' not in d.degraded_reason, d.degraded_reason
         # The next valid step: both candidates again, from wherever the car is.
         state_ok = dict(VALID_STATE, x=x)
         ok = decide(probe, sim, decisions, VALID_OBSERVATION, state_ok, (x + 3.0, 1.0))
@@ -190,26 +202,37 @@ def test_malformed_control_steps_are_decided_safely_and_the_next_valid_one_norma
     assert all(math.isfinite(c.velocity) and abs(c.velocity) <= 3.0 for _, c in probe.snapshot(commands))
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
-    'coto_arbiter/arbiter_node.py: the real-time inputs are matched by stamp only; goal.header.frame_id is never '
-    'checked (_on_goal / _request_candidates pass goal.point to the planner as if in odom), so a goal stamped in '
-    'another frame (here map, with the state in odom) is planned for and executed silently'))
-def test_a_goal_in_another_frame_is_not_planned_for(arbiter):
+def same_command(a: CarCommand, b: CarCommand, tolerance: float = 1e-3) -> bool:
+    return abs(a.velocity - b.velocity) <= tolerance and abs(a.steering_angle - b.steering_angle) <= tolerance
+
+
+@pytest.mark.parametrize('frame', ['map', ''])
+def test_a_goal_in_another_frame_is_not_planned_for(arbiter, frame):
+    """A goal stamped in map (the state is in odom), or in no frame at all, is refused: the record says so
+    naming both frames, the arbiter warns, and the planner is asked toward the previous valid goal instead."""
     node, probe, sim, decisions, _ = arbiter
     wait_ready(node, probe, sim, decisions)
-    step = sim.step + 1
-    stamp = probe.node.get_clock().now().to_msg()
-    goal = PointStamped()
-    goal.header.stamp, goal.header.frame_id = stamp, 'map'
-    goal.point.x, goal.point.y = -4.0, 2.0
-    state = CarState(**VALID_STATE)
-    state.header.stamp, state.header.frame_id = stamp, 'odom'
-    observation = Observation(episode=1, step=step, **VALID_OBSERVATION)
-    observation.header.stamp, observation.header.frame_id = stamp, 'odom'
-    sim.step = step
-    sim.state.publish(state)
-    sim.goal.publish(goal)
-    sim.observation.publish(observation)
-    assert wait_until(lambda: decision_for(probe, decisions, step) is not None, DECIDE_TIMEOUT, poll=0.001)
-    d = decision_for(probe, decisions, step)
-    assert not (d.to_available and d.planner_success), 'a plan toward a goal in frame map was used as if in odom'
+    previous, elsewhere = (3.0, 1.0), (-4.0, 2.0)
+    # Two steps toward the previous goal from one state: the second is warm-started from the first, as the
+    # refused step's plan will be. Same state, same goal, same warm start: the same command.
+    decide(probe, sim, decisions, VALID_OBSERVATION, VALID_STATE, previous)
+    reference = decide(probe, sim, decisions, VALID_OBSERVATION, VALID_STATE, previous)
+    d = decide(probe, sim, decisions, VALID_OBSERVATION, VALID_STATE, elsewhere, goal_frame=frame)
+    stamped = f"stamped in frame {frame!r}" if frame else 'without a frame_id'
+    assert f"goal {stamped} refused: the car state is in 'odom'; planning toward the previous goal" \
+        in d.degraded_reason, d.degraded_reason
+    assert d.to_available and d.planner_success and not d.planner_degraded, d
+    assert same_command(d.to_command, reference.to_command), (d.to_command, reference.to_command)
+    # The warning (throttled: an earlier refusal may have spoken for this one).
+    assert wait_until(lambda: "refused: the car state is in 'odom' (" in node.log(), 5.0), node.log()[-3000:]
+    # The same goal in odom is taken, and planning toward it commands something else: the refused step's
+    # command did not come from the goal in map.
+    accepted = decide(probe, sim, decisions, VALID_OBSERVATION, VALID_STATE, elsewhere)
+    assert 'refused' not in accepted.degraded_reason and accepted.planner_success, accepted.degraded_reason
+    assert not same_command(accepted.to_command, reference.to_command, tolerance=0.05), \
+        (accepted.to_command, reference.to_command)
+    # And the goal in odom is the one in force now.
+    again = decide(probe, sim, decisions, VALID_OBSERVATION, VALID_STATE, previous, goal_frame='map')
+    assert "planning toward the previous goal" in again.degraded_reason
+    assert same_command(again.to_command, accepted.to_command, tolerance=0.05), (again.to_command,
+                                                                                accepted.to_command)

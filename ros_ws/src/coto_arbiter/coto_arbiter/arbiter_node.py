@@ -35,6 +35,12 @@ ordering as the in-process `CoTOController`.
 Real time: a decision starts when the sim's `observation`, `car_state` and `goal` of one control step (equal
 header stamps) have all arrived; each step is decided once.
 
+Goals (both modes): a goal is used only in the frame the car state is in, parameter `odom_frame` (REP 105:
+`odom`). A goal stamped in another frame - or in none: an empty frame_id says nothing about where the point is,
+and the sim always stamps its own - is refused with a throttled warning naming both frames (counted in
+`goals_refused`): the previous valid goal of the episode stays in force and is planned for, and the decision
+record says so; with no valid goal yet in the episode the planner is not asked (no TO candidate).
+
 Threads: the decision loop runs on a worker thread that sends requests with `call_async` and blocks on a
 `threading.Event` set by each future's done callback; the executor (the C++ `EventsExecutor` of
 `rclpy.experimental` when available, parameter `executor`) delivers responses and subscriptions on the main
@@ -139,7 +145,7 @@ class Lookahead:
 
     observation: list[float]
     state: CarState
-    goal_xy: tuple[float, float]
+    goal_xy: Optional[tuple[float, float]]
     calls: tuple[Optional[PendingCall], Optional[PendingCall]]
 
 
@@ -182,6 +188,9 @@ class ArbiterNode(Node):
         self.stream_id = str(p('stream_id').value) or self.get_namespace()
         self.look_ahead = bool(p('look_ahead').value)
         self.rl_margin = float(p('rl_margin').value)
+        self.odom_frame = str(p('odom_frame').value)
+        if not self.odom_frame:
+            raise ValueError('odom_frame must not be empty (the frame of the car state and goals, REP 105: odom)')
         self.executor_kind = str(p('executor').value).strip().lower()
         if self.executor_kind not in EXECUTORS:
             raise ValueError(f"executor must be one of {', '.join(EXECUTORS)}, got {self.executor_kind!r}")
@@ -214,6 +223,8 @@ class ArbiterNode(Node):
         self._plan_commands: list[CarCommand] = []
         self._plan_index = 0
         self._last_goal_xy: Optional[tuple[float, float]] = None
+        self._goal_xy: Optional[tuple[float, float]] = None     # the valid goal in force in this episode
+        self.goals_refused = 0                                   # goals stamped in another frame than odom_frame
         self._last_winner = Source.TO
         self._ahead: Optional[Lookahead] = None
         self.lookahead_hits = 0
@@ -255,6 +266,9 @@ class ArbiterNode(Node):
         d('control_period', 0.05, _descriptor('real-time: the sim\'s control period [s]; three periods without '
                                               'an observation count as "sim absent"', floating=(0.001, 10.0)))
         d('stream_id', '', _descriptor('name of this arbiter\'s transition stream (default: its namespace)'))
+        d('odom_frame', 'odom', _descriptor('frame of the sim\'s car state and goals (REP 105); a goal stamped in '
+                                            'another frame, or in none, is refused and the previous valid goal of '
+                                            'the episode stays in force', read_only=True))
         d('rl_margin', 0.0, _descriptor('the policy wins only by more than this simulated reward [m] (0: Algorithm 1; '
                                         'the in-process trainer\'s --rl-margin)', floating=(0.0, 1.0),
                                         read_only=True))
@@ -374,11 +388,12 @@ class ArbiterNode(Node):
         return self._await(self._send(client, request), timeout)
 
     # ------------------------------------------------------------------ one decision
-    def _request_candidates(self, observation: list[float], state: CarState,
-                            goal_xy: tuple[float, float]) -> tuple[Optional[PendingCall], Optional[PendingCall]]:
-        """Send the plan and act requests of one control step (both in flight at once)."""
+    def _request_candidates(self, observation: list[float], state: CarState, goal_xy: Optional[tuple[float, float]]
+                            ) -> tuple[Optional[PendingCall], Optional[PendingCall]]:
+        """Send the plan and act requests of one control step (both in flight at once); no plan request without a
+        valid goal (``goal_xy`` None)."""
         plan_call = act_call = None
-        if self.mode.needs_planner:
+        if self.mode.needs_planner and goal_xy is not None:
             request = Plan.Request(state=state, goal=Point(x=goal_xy[0], y=goal_xy[1], z=0.0),
                                    cold_start=self._last_goal_xy != goal_xy)
             self._last_goal_xy = goal_xy
@@ -398,7 +413,7 @@ class ArbiterNode(Node):
             self._abandon(self._ahead.calls)
             self._ahead = None
 
-    def _look_ahead(self, arbitration: Arbitration, goal_xy: tuple[float, float]) -> None:
+    def _look_ahead(self, arbitration: Arbitration, goal_xy: Optional[tuple[float, float]]) -> None:
         """Send the next step's plan and act requests for the state the executed candidate's shadow outcome
         predicts (exact: the sim commits that very outcome), unless the flag moves (the new one is unknown)."""
         outcome = arbitration.executed_outcome() if self.look_ahead else None
@@ -408,7 +423,7 @@ class ArbiterNode(Node):
         self._ahead = Lookahead(observation, outcome.state, goal_xy,
                                 self._request_candidates(observation, outcome.state, goal_xy))
 
-    def _candidates_for(self, observation: list[float], state: CarState, goal_xy: tuple[float, float]):
+    def _candidates_for(self, observation: list[float], state: CarState, goal_xy: Optional[tuple[float, float]]):
         """The plan and act requests for this control step: the look-ahead's if it predicted exactly this."""
         ahead, self._ahead = self._ahead, None
         if ahead is not None:
@@ -418,6 +433,22 @@ class ArbiterNode(Node):
             self._abandon(ahead.calls)
             self.lookahead_misses += 1
         return self._request_candidates(observation, state, goal_xy)
+
+    def _goal_of(self, goal: PointStamped) -> tuple[Optional[tuple[float, float]], str]:
+        """The goal in force for a control step whose sim goal message is ``goal``, and, when that is not
+        ``goal``, why (for the decision record). Only a goal in ``odom_frame`` is taken; a refused one leaves the
+        previous valid goal of the episode in force (None when there is none yet)."""
+        frame = goal.header.frame_id
+        if frame == self.odom_frame:
+            self._goal_xy = (float(goal.point.x), float(goal.point.y))
+            return self._goal_xy, ''
+        self.goals_refused += 1
+        stamped = f'stamped in frame {frame!r}' if frame else 'without a frame_id'
+        problem = f'goal {stamped} refused: the car state is in {self.odom_frame!r}'
+        self.get_logger().warning(f'{problem} ({self.goals_refused} refused so far)', throttle_duration_sec=2.0)
+        if self._goal_xy is None:
+            return None, problem + '; no valid goal in this episode yet: no plan'
+        return self._goal_xy, problem + '; planning toward the previous goal'
 
     def _planner_answer(self, result: CallResult) -> PlannerAnswer:
         response = result.response
@@ -458,12 +489,13 @@ class ArbiterNode(Node):
         return command
 
     def _arbitrate(self, calls: tuple[Optional[PendingCall], Optional[PendingCall]], available: float,
-                   expected_step: Optional[tuple[int, int]] = None) -> Arbitration:
+                   expected_step: Optional[tuple[int, int]] = None, input_problem: str = '') -> Arbitration:
         """Collect both candidates, shadow-simulate them, choose.
 
         ``available``: perf_counter() when this step's observation arrived. ``expected_step`` (episode, step):
         real time only, the control step the candidates are for; a simulation answered from another step is
-        stale and not used.
+        stale and not used. ``input_problem``: what was wrong with this step's inputs (a refused goal), for the
+        record.
         """
         plan_call, act_call = calls
         planner = PlannerAnswer(None)
@@ -473,7 +505,7 @@ class ArbiterNode(Node):
         if act_call is not None:
             policy = self._policy_answer(self._await(act_call, self.learner_timeout, available))
 
-        reasons = [answer.problem for answer in (planner, policy) if answer.problem]
+        reasons = [problem for problem in (input_problem, planner.problem, policy.problem) if problem]
         outcomes = None
         simulate_latency = math.nan
         if needs_simulation(self.mode, planner.candidate, policy.candidate):
@@ -504,7 +536,7 @@ class ArbiterNode(Node):
         stamp = executed.header.stamp
         record = Decision()
         record.header.stamp = stamp
-        record.header.frame_id = 'odom'
+        record.header.frame_id = self.odom_frame
         record.stream_id = self.stream_id
         record.episode = episode
         record.step = step
@@ -562,13 +594,13 @@ class ArbiterNode(Node):
 
     def _start_episode_memory(self) -> None:
         self._drop_lookahead()
-        self._plan_commands, self._plan_index, self._last_goal_xy = [], 0, None
+        self._plan_commands, self._plan_index, self._last_goal_xy, self._goal_xy = [], 0, None, None
         self._last_winner = Source.TO
 
     def _publish_sim_absent(self, episode: int, step: int, reason: str) -> None:
         record = Decision()
         record.header.stamp = self.get_clock().now().to_msg()
-        record.header.frame_id = 'odom'
+        record.header.frame_id = self.odom_frame
         record.stream_id = self.stream_id
         record.episode = episode
         record.step = step
@@ -615,7 +647,7 @@ class ArbiterNode(Node):
         self._start_episode_memory()
         observation_msg = reset.observation
         observation = observation_vector(observation_msg)
-        goal_xy = (float(reset.goal.point.x), float(reset.goal.point.y))
+        goal_xy, goal_problem = self._goal_of(reset.goal)
         episode_return, rl_steps, steps, goals = 0.0, 0, 0, 0
         available = time.perf_counter()                  # this step's observation is known from here on
         calls = self._candidates_for(observation, reset.state, goal_xy)
@@ -624,7 +656,7 @@ class ArbiterNode(Node):
             if self._stop.is_set():
                 self._abandon(calls)
                 return False
-            arbitration = self._arbitrate(calls, available)
+            arbitration = self._arbitrate(calls, available, input_problem=goal_problem)
             verdict = arbitration.verdict
             step_index = int(observation_msg.step)
             command = self._command(verdict.action, verdict.winner)
@@ -652,7 +684,7 @@ class ArbiterNode(Node):
                 self._drop_lookahead()
             else:
                 # The next step's questions leave (or have left) before this step's records are published.
-                goal_xy = (float(response.goal.point.x), float(response.goal.point.y))
+                goal_xy, goal_problem = self._goal_of(response.goal)
                 calls = self._candidates_for(next_observation, response.state, goal_xy)
             self._cmd_pub.publish(command)
             self._decision_pub.publish(self._decision_record(episode, step_index, arbitration, command, latency))
@@ -734,9 +766,9 @@ class ArbiterNode(Node):
             if step == 0:
                 self._start_episode_memory()
             observation = observation_vector(observation_msg)
-            goal_xy = (float(goal.point.x), float(goal.point.y))
+            goal_xy, goal_problem = self._goal_of(goal)
             arbitration = self._arbitrate(self._candidates_for(observation, state, goal_xy), received,
-                                          (episode, step))
+                                          (episode, step), goal_problem)
             verdict = arbitration.verdict
             command = self._command(verdict.action, verdict.winner)
             self._cmd_pub.publish(command)
