@@ -112,7 +112,7 @@ def cached_evaluate(cache_dir: Path, args: argparse.Namespace, label: Optional[s
             episodes_csv = out_dir / 'episodes.csv'
             summary['episodes'] = read_episodes(episodes_csv) if episodes_csv.is_file() else None
         if summary['episodes'] is not None or not need_episodes:
-            summary.update(cache=str(path), from_cache=True)
+            summary.update(policy_sha256=digest, cache=str(path), from_cache=True)
             return summary
     summary = evaluate(argparse.Namespace(**{**vars(args), 'out': out_dir}))
     summary['episodes'] = read_episodes(out_dir / 'episodes.csv')

@@ -8,6 +8,7 @@ stays fast and a broken optional dependency only breaks its own sub-command:
   coto report     numbers and plots from an MCAP log (coto_bag.report)
   coto table1     the paper's Table 1: train both, evaluate five rows, write results/table1.md
   coto figures    the paper's Fig. 4 and 5 (reward and policy share vs steps, over seeds) from training logs
+  coto never-worse  CoTO-PPO's snapshots of one run against the TO on the same evaluation episodes
 """
 from __future__ import annotations
 
@@ -28,6 +29,8 @@ SUBCOMMANDS: dict[str, tuple[str, str, str, str]] = {
                "the paper's Table 1 from our own training runs and evaluations (resumable)"),
     'figures': ('coto_cli.figures', 'add_arguments', 'run',
                 "the paper's Fig. 4 and 5 from training logs: reward and policy share vs steps over seeds"),
+    'never-worse': ('coto_cli.never_worse', 'add_arguments', 'run',
+                    "is CoTO-PPO never worse than the TO? every snapshot of a run against the TO (cached)"),
 }
 
 
