@@ -9,7 +9,7 @@ from coto_cli.main import main
 def test_help_lists_every_subcommand(capsys):
     assert main([]) == 2
     out = capsys.readouterr().out
-    for name in ('evaluate', 'train', 'report'):
+    for name in ('evaluate', 'train', 'report', 'table1', 'figures', 'never-worse'):
         assert name in out
 
 
