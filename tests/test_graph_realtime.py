@@ -8,6 +8,7 @@ publishes no command and says why in its decision records, then resumes when a s
 from __future__ import annotations
 
 import math
+import re
 
 import pytest
 
@@ -149,6 +150,52 @@ def decisions_since(probe, topics, first) -> list:
         messages = list(topics['decision'].messages)
     index = next(i for i, d in enumerate(messages) if d is first)
     return messages[max(0, index - 5):]
+
+
+RESETS = 4                   # automatic resets watched for a decision about an episode that is over
+STALE_SIMULATION = re.compile(r'simulate answered from episode (\d+) step \d+, not (\d+) step')
+
+
+def test_no_decision_or_command_for_an_episode_that_is_over(graph):
+    """At an automatic reset the sim publishes the episode's last observation (truncated) and at once the next
+    episode's first, in one timer callback: the old state no longer exists. The arbiter must not decide it - no
+    decision record, no command for it - nor anything else of an episode once the sim is in the next one (a
+    shadow simulation answered from another episode)."""
+    probe, topics = graph['probe'], graph['topics']
+    wait_for_flowing_decisions(graph, 1)
+    with probe.condition:
+        since = {name: len(topic) for name, topic in topics.items()}
+        first_episode = topics['observation'].messages[-1].episode
+
+    def watched() -> bool:
+        # Records come in order: once the third step of the last episode is decided, any record about the
+        # episodes before it has arrived.
+        return any(d.episode >= first_episode + RESETS and d.step >= 2 and d.winner != UNKNOWN
+                   for d in topics['decision'].messages[since['decision']:])
+    assert probe.wait_until(watched, START_TIMEOUT, graph['processes']), \
+        f'{RESETS} episodes were not decided:\n' + graph['processes'][2].log()[-3000:]
+    with probe.condition:
+        observations = list(topics['observation'].messages[since['observation']:])
+        commands = list(topics['cmd'].messages[since['cmd']:])
+    # The last observation of each episode that ended in the window.
+    ended = {(o.episode, o.step) for o in observations if o.step == STEPS}
+    assert len(ended) >= RESETS - 1, sorted(ended)
+    # A command goes out just before its record: wait for the records of the commands heard.
+    decided = lambda: {stamp_ns(d.executed.header.stamp): d for d in topics['decision'].messages  # noqa: E731
+                       if d.winner != UNKNOWN}
+    assert probe.wait_until(lambda: all(stamp_ns(c.header.stamp) in decided() for c in commands), 10.0)
+    with probe.condition:
+        decisions = list(topics['decision'].messages[since['decision']:])
+        records = decided()
+    about_the_end = [(d.episode, d.step, d.degraded_reason) for d in decisions if (d.episode, d.step) in ended]
+    assert about_the_end == [], f'decided the last observation of an episode that is over: {about_the_end}'
+    other_episode = [d.degraded_reason for d in decisions if (m := STALE_SIMULATION.search(d.degraded_reason))
+                     and m.group(1) != m.group(2)]
+    assert other_episode == [], f'decided for an episode the sim had left: {other_episode}'
+    # Every command on cmd is one of those records' (none for a state that no longer exists).
+    for command in commands:
+        d = records[stamp_ns(command.header.stamp)]
+        assert (d.episode, d.step) not in ended, (d.episode, d.step)
 
 
 def test_absent_sim_means_no_command_and_the_record_says_so_then_commands_resume(graph):

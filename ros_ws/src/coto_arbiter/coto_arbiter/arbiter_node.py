@@ -33,7 +33,13 @@ end state and commits it without simulating it again when it wins again (winners
 ordering as the in-process `CoTOController`.
 
 Real time: a decision starts when the sim's `observation`, `car_state` and `goal` of one control step (equal
-header stamps) have all arrived; each step is decided once.
+header stamps) have all arrived; each step is decided once. A step of an episode that is over is dropped - no
+command, decision record or transition for a state that no longer exists (counted in `stale_steps_dropped`):
+the observation heard last is of another episode (at an automatic reset the sim publishes the old episode's last
+observation and the new one's first back to back; a restarted sim starts over), checked before the step is
+decided and again before its command goes out, or its shadow simulation was answered from another episode.
+Arrival order, not stamps: a clock that jumps, or one observation stamped far ahead, cannot make every later
+step look stale.
 
 Goals (both modes): a goal is used only in the frame the car state is in, parameter `odom_frame` (REP 105:
 `odom`). A goal stamped in another frame - or in none: an empty frame_id says nothing about where the point is,
@@ -131,6 +137,7 @@ class Arbitration:
     policy: PolicyAnswer
     outcomes: Optional[list]          # SimulatedOutcome of [TO, RL], None when not simulated
     simulate_latency_s: float
+    simulated_from: Optional[tuple[int, int]] = None   # (episode, step) the sim answered simulate from
 
     def executed_outcome(self):
         """The shadow outcome of the executed candidate (None when not simulated or a fallback won)."""
@@ -214,6 +221,9 @@ class ArbiterNode(Node):
         self._latest_goal: Optional[PointStamped] = None
         self._latest_observation: Optional[tuple[Observation, float]] = None   # (message, arrival time)
         self._complete: Optional[tuple[Observation, float, CarState, PointStamped]] = None
+        self._heard_episode: Optional[int] = None       # real time: the episode of the observation heard last
+        self._memory_episode: Optional[int] = None      # real time: the episode the plan memory belongs to
+        self.stale_steps_dropped = 0                     # real time: steps of an episode that was over
         if not self.lock_step:
             self.create_subscription(CarState, 'car_state', self._on_state, 10, callback_group=group)
             self.create_subscription(PointStamped, 'goal', self._on_goal, 10, callback_group=group)
@@ -508,6 +518,7 @@ class ArbiterNode(Node):
         reasons = [problem for problem in (input_problem, planner.problem, policy.problem) if problem]
         outcomes = None
         simulate_latency = math.nan
+        simulated_from = None
         if needs_simulation(self.mode, planner.candidate, policy.candidate):
             # The likely winner goes last: the sim's world then holds its end state and commits it for free.
             rl_last = self._last_winner is Source.RL
@@ -517,6 +528,8 @@ class ArbiterNode(Node):
                                 self.simulate_timeout)
             simulate_latency = result.latency_s
             response = result.response
+            if response is not None and response.success:
+                simulated_from = (int(response.episode), int(response.step))
             if response is None or not response.success or len(response.outcomes) != 2:
                 reasons.append(result.problem or f'simulate failed: {response.message}')
             elif expected_step is not None and (response.episode, response.step) != expected_step:
@@ -528,7 +541,7 @@ class ArbiterNode(Node):
         verdict = decide(self.mode, planner.candidate, policy.candidate, rewards, reasons, self.rl_margin)
         if verdict.winner in (Source.TO, Source.RL):
             self._last_winner = verdict.winner
-        return Arbitration(verdict, planner, policy, outcomes, simulate_latency)
+        return Arbitration(verdict, planner, policy, outcomes, simulate_latency, simulated_from)
 
     def _decision_record(self, episode: int, step: int, arbitration: Arbitration, executed: CarCommand,
                          latency_s: float) -> Decision:
@@ -724,7 +737,20 @@ class ArbiterNode(Node):
     def _on_observation(self, msg: Observation) -> None:
         with self._inputs:
             self._latest_observation = (msg, time.perf_counter())
+            self._heard_episode = int(msg.episode)
             self._match_inputs()
+
+    def _episode_over(self, msg: Observation) -> bool:
+        """Whether an observation of another episode has been heard since ``msg`` (the sim reset, or a new sim
+        started): then ``msg``'s state no longer exists."""
+        with self._inputs:
+            return self._heard_episode is not None and self._heard_episode != msg.episode
+
+    def _drop_stale_step(self, episode: int, step: int, why: str) -> None:
+        self._drop_lookahead()
+        self.stale_steps_dropped += 1
+        self.get_logger().info(f'episode {episode} step {step} dropped, no command: {why} '
+                               f'({self.stale_steps_dropped} dropped so far)', throttle_duration_sec=2.0)
 
     def _match_inputs(self) -> None:
         """(Under the lock.) When the latest observation, state and goal are of one control step, hand them over."""
@@ -762,13 +788,25 @@ class ArbiterNode(Node):
                 continue
             observation_msg, received, state, goal = inputs
             episode, step = int(observation_msg.episode), int(observation_msg.step)
+            if self._episode_over(observation_msg):
+                self._drop_stale_step(episode, step, 'the sim has moved on to another episode')
+                continue
             last_episode = episode
-            if step == 0:
-                self._start_episode_memory()
+            if step == 0 or episode != self._memory_episode:
+                self._start_episode_memory()         # nothing planned or asked ahead for the old episode is used
+                self._memory_episode = episode
             observation = observation_vector(observation_msg)
             goal_xy, goal_problem = self._goal_of(goal)
             arbitration = self._arbitrate(self._candidates_for(observation, state, goal_xy), received,
                                           (episode, step), goal_problem)
+            simulated = arbitration.simulated_from
+            if simulated is not None and simulated[0] != episode:
+                self._drop_stale_step(episode, step, f'the sim answered the shadow simulation from episode '
+                                                     f'{simulated[0]}')
+                continue
+            if self._episode_over(observation_msg):
+                self._drop_stale_step(episode, step, 'the sim moved on to another episode while it was decided')
+                continue
             verdict = arbitration.verdict
             command = self._command(verdict.action, verdict.winner)
             self._cmd_pub.publish(command)
