@@ -11,6 +11,8 @@ from pathlib import Path
 REPO_ROOT = Path(__file__).resolve().parent
 
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+# ... also in what the tests launch: scripts/launch_graph.sh takes the multi-host opt-in from this variable.
+os.environ['COTO_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
 # A domain of our own per test run (0..101 are valid with Fast DDS on Linux; 0 is everyone's default).
 if 'COTO_TEST_DOMAIN_ID' in os.environ:

@@ -7,7 +7,8 @@ set -euo pipefail
 repo=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 # shellcheck disable=SC1091
 source "$repo/setup.bash"
-export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
+# The demo runs on this machine: it does not take the multi-host opt-in (the launcher would, from this variable).
+export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST COTO_DISCOVERY_RANGE=LOCALHOST
 
 episodes=3; groups=1; policy="results/coto-ppo/policy.pt"; out="$repo/runs/demo"
 while [ $# -gt 0 ]; do

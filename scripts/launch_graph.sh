@@ -8,12 +8,23 @@
 # Default config: ros_ws/src/coto_arbiter/config/graph.yaml. Each process logs to RUN_DIR/logs/<name>.log.
 # Nothing is left behind: processes get SIGINT (arbiters first, recorder last), then SIGKILL after a grace
 # period, and Fast DDS shared-memory files that no live process holds are removed.
+# DDS discovery stays on this machine (LOCALHOST) unless COTO_DISCOVERY_RANGE=SUBNET (a graph across hosts).
 set -uo pipefail
 
 repo=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 # shellcheck disable=SC1091
 source "$repo/setup.bash" || exit 1
-export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
+# Every process gets LOCALHOST, whatever ROS_AUTOMATIC_DISCOVERY_RANGE the caller had. The one documented opt-in
+# (README, Networking and security) widens it, out loud: COTO_DISCOVERY_RANGE=SUBNET. Nothing else is taken.
+case "${COTO_DISCOVERY_RANGE:-LOCALHOST}" in
+  LOCALHOST) export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ;;
+  SUBNET)
+    export ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET
+    echo "[launch] warning: COTO_DISCOVERY_RANGE=SUBNET: every process gets ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET;" \
+         "DDS discovery multicasts to your network (ROS_DOMAIN_ID=${ROS_DOMAIN_ID:-0}). Unset COTO_DISCOVERY_RANGE" \
+         "to keep the graph on this machine." >&2 ;;
+  *) echo "launch_graph: COTO_DISCOVERY_RANGE must be LOCALHOST or SUBNET, not '$COTO_DISCOVERY_RANGE'" >&2; exit 2 ;;
+esac
 
 config="$repo/ros_ws/src/coto_arbiter/config/graph.yaml"
 if [ $# -gt 0 ] && [ "${1#--}" = "$1" ]; then config=$1; shift; fi

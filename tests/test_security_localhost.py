@@ -3,9 +3,11 @@ ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST (ROS 2's own default, SUBNET, multicasts
 
 * `source setup.bash` sets LOCALHOST whatever the caller's environment says; only the explicit
   COTO_DISCOVERY_RANGE opts out (for a multi-host graph).
-* `scripts/launch_graph.sh` (and so `make demo`): every process it starts gets LOCALHOST, even from a caller
-  whose environment says SUBNET. Checked without any DDS traffic: a stand-in `ros2` first on PATH records the
-  environment each process would have run with.
+* `scripts/launch_graph.sh`: every process it starts gets LOCALHOST, even from a caller whose environment says
+  SUBNET; the documented opt-in for a graph across hosts, COTO_DISCOVERY_RANGE=SUBNET, gives them SUBNET with a
+  warning, and any other value is refused. `make demo` (scripts/demo.sh) stays on LOCALHOST even then. Checked
+  without any DDS traffic: a stand-in `ros2` first on PATH records the environment each process would have run
+  with.
 * Every other script either sets it, sources setup.bash, or starts no ROS process at all; the container files
   set it; the test session sets it (root conftest) and so does every node subprocess of the tests.
 """
@@ -45,7 +47,13 @@ def test_setup_bash_sets_localhost_whatever_the_caller_had():
                 COTO_DISCOVERY_RANGE='SUBNET').strip() == 'SUBNET'
 
 
-def test_every_process_the_launcher_starts_gets_localhost(tmp_path):
+WARNING = '[launch] warning: COTO_DISCOVERY_RANGE=SUBNET: every process gets ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET'
+
+
+def run_with_fake_ros2(tmp_path: Path, command: list[str], expected: int, **env: str) -> tuple[dict, str]:
+    """Run ``command`` (the launcher, or a script that runs it) with a stand-in ``ros2`` first on PATH until it
+    has started ``expected`` processes, then Ctrl-C it. Returns {'package executable': the discovery range the
+    process had} and the command's output."""
     fake_bin, env_dir = tmp_path / 'bin', tmp_path / 'envs'
     fake_bin.mkdir()
     env_dir.mkdir()
@@ -54,13 +62,12 @@ def test_every_process_the_launcher_starts_gets_localhost(tmp_path):
     fake.write_text('#!/bin/bash\nenv > "$COTO_FAKE_ROS2_DIR/$$.env"\necho "$*" > "$COTO_FAKE_ROS2_DIR/$$.args"\n'
                     'trap "exit 0" INT TERM\nwhile true; do sleep 0.1; done\n')
     fake.chmod(fake.stat().st_mode | stat.S_IXUSR)
-    env = {k: v for k, v in os.environ.items() if k != 'COTO_DISCOVERY_RANGE'}
-    env.update(PATH=f'{fake_bin}{os.pathsep}{env["PATH"]}', COTO_FAKE_ROS2_DIR=str(env_dir),
-               ROS_AUTOMATIC_DISCOVERY_RANGE='SUBNET')      # a caller who would leak
-    launcher = subprocess.Popen(['bash', str(LAUNCH), '--real-time', '--groups', '2', '--record-dir',
-                                 str(tmp_path / 'record')], cwd=REPO, env=env, stdout=subprocess.PIPE,
+    environment = {k: v for k, v in os.environ.items() if k != 'COTO_DISCOVERY_RANGE'}
+    environment.update(PATH=f'{fake_bin}{os.pathsep}{environment["PATH"]}', COTO_FAKE_ROS2_DIR=str(env_dir),
+                       ROS_AUTOMATIC_DISCOVERY_RANGE='SUBNET')      # a caller who would leak
+    environment.update(env)
+    launcher = subprocess.Popen(command, cwd=REPO, env=environment, stdout=subprocess.PIPE,
                                 stderr=subprocess.STDOUT, text=True, start_new_session=True)
-    expected = 2 + 3 * 2        # recorder, learner, 2 x (sim, planner, arbiter)
     try:
         assert wait_until(lambda: len(list(env_dir.glob('*.env'))) >= expected and
                           all(p.stat().st_size for p in env_dir.glob('*.env')), 60.0, poll=0.05)
@@ -75,8 +82,43 @@ def test_every_process_the_launcher_starts_gets_localhost(tmp_path):
         variables = dict(line.split('=', 1) for line in env_file.read_text().splitlines() if '=' in line)
         arguments = env_file.with_suffix('.args').read_text().split()
         started[' '.join(arguments[1:3])] = variables.get('ROS_AUTOMATIC_DISCOVERY_RANGE')
-    assert len(started) == 5 and len(list(env_dir.glob('*.env'))) == expected, (started, output)
+    assert len(list(env_dir.glob('*.env'))) == expected, (started, output)
+    return started, output
+
+
+def launch(tmp_path: Path, **env: str) -> tuple[dict, str]:
+    command = ['bash', str(LAUNCH), '--real-time', '--groups', '2', '--record-dir', str(tmp_path / 'record')]
+    started, output = run_with_fake_ros2(tmp_path, command, 2 + 3 * 2, **env)   # recorder, learner, 2 x 3
+    assert len(started) == 5, (started, output)
+    return started, output
+
+
+def test_every_process_the_launcher_starts_gets_localhost(tmp_path):
+    started, output = launch(tmp_path)
     assert set(started.values()) == {'LOCALHOST'}, started
+    assert '[launch] warning' not in output, output
+
+
+def test_the_launcher_honours_the_documented_opt_in_and_warns(tmp_path):
+    started, output = launch(tmp_path, COTO_DISCOVERY_RANGE='SUBNET')
+    assert set(started.values()) == {'SUBNET'}, started
+    assert WARNING in output, output
+
+
+@pytest.mark.parametrize('value', ['SYSTEM_DEFAULT', 'subnet', 'EVERYWHERE'])
+def test_the_launcher_refuses_any_other_discovery_range(tmp_path, value):
+    result = subprocess.run(['bash', str(LAUNCH), '--real-time'], cwd=REPO, capture_output=True, text=True,
+                            timeout=60, env=dict(os.environ, COTO_DISCOVERY_RANGE=value))
+    assert result.returncode == 2, result
+    assert f"COTO_DISCOVERY_RANGE must be LOCALHOST or SUBNET, not '{value}'" in result.stderr
+    assert '[launch]' not in result.stdout        # nothing was started
+
+
+def test_the_demo_stays_local_even_with_the_opt_in(tmp_path):
+    command = ['bash', str(REPO / 'scripts' / 'demo.sh'), '--out', str(tmp_path / 'demo')]
+    started, output = run_with_fake_ros2(tmp_path, command, 5, COTO_DISCOVERY_RANGE='SUBNET')
+    assert set(started.values()) == {'LOCALHOST'}, started
+    assert '[launch] warning' not in output, output
 
 
 def scripts() -> list[Path]:
@@ -108,6 +150,7 @@ def test_container_files_set_localhost():
 
 def test_the_test_session_and_its_node_subprocesses_are_local():
     assert os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST'     # the root conftest
+    assert os.environ['COTO_DISCOVERY_RANGE'] == 'LOCALHOST'              # launched graphs too, whatever the shell had
     from graph_harness import node_environment
     assert node_environment()['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST'
     assert node_environment(udp_only=True)['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST'
