@@ -208,7 +208,7 @@ def test_no_decision_or_command_for_a_step_of_an_episode_that_is_over(graph):
     node, learner, sim, probe, decisions, commands = graph
 
     def decide(episode: int, step: int, asked: int) -> None:
-        node.wait_heard(sim.publish(episode, step))
+        assert node.wait_heard(sim.publish(episode, step))
         assert learner.wait_asked(asked), learner.asked
         learner.release()
         assert probe.wait_until(lambda: (episode, step) in decided(probe, decisions), WAIT), decided(probe, decisions)
