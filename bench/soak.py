@@ -216,6 +216,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--sample', type=float, default=5.0, help='memory sampling period [s]')
     parser.add_argument('--policy-file', type=Path, default=REPO / 'results' / 'coto-ppo' / 'policy.pt')
     parser.add_argument('--out', type=Path, default=None, help='where the recording goes (default: a temp dir)')
+    parser.add_argument('--control-nice', type=int, default=None, metavar='N',
+                        help='launch the control loop at niceness N (launch_graph.sh --control-nice)')
     args = parser.parse_args(argv)
     duration = args.minutes * 60.0
     warmup = args.warmup if args.warmup is not None else min(120.0, 0.1 * duration)
@@ -243,7 +245,8 @@ def main(argv: list[str] | None = None) -> int:
     census = Census()
     launch_log = out / 'launch.log'
     with open(launch_log, 'w') as log:
-        launcher = subprocess.Popen(['bash', str(REPO / 'scripts' / 'launch_graph.sh'), str(config)], cwd=REPO,
+        nice = [] if args.control_nice is None else ['--control-nice', str(args.control_nice)]
+        launcher = subprocess.Popen(['bash', str(REPO / 'scripts' / 'launch_graph.sh'), str(config), *nice], cwd=REPO,
                                     stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
     load_start = os.getloadavg()
     samples: dict[str, list[tuple[float, float]]] = defaultdict(list)
@@ -279,7 +282,12 @@ def main(argv: list[str] | None = None) -> int:
         stopped_wall = time.time()
         load_end = os.getloadavg()
         os.killpg(launcher.pid, signal.SIGINT)        # Ctrl-C: arbiter first, recorder last
-        code = launcher.wait(timeout=120.0)
+        try:
+            code = launcher.wait(timeout=120.0)
+        except subprocess.TimeoutExpired:
+            # Reported as launcher_exit null; what was measured until the stop is still worth printing.
+            code = None
+            print('[soak] the launcher did not stop within 120 s of Ctrl-C: killed; figures follow', flush=True)
         # Let the last messages reach the census.
         quiet_since = time.monotonic()
         while time.monotonic() - census.last_arrival < 1.0 and time.monotonic() - quiet_since < 10.0:

@@ -3,8 +3,11 @@
 # cleanly on Ctrl-C / SIGTERM, or when every arbiter has finished its episodes (lock-step).
 #
 #   scripts/launch_graph.sh [CONFIG.yaml] [--groups K] [--episodes N] [--policy-file F] [--real-time]
-#                           [--train] [--no-record] [--record-dir DIR] [--duration SECONDS]
+#                           [--train] [--no-record] [--record-dir DIR] [--duration SECONDS] [--control-nice N]
 #
+# --control-nice N starts the control loop (sim, planner, learner, arbiters) at niceness N (-20..19; below 0
+# needs root or CAP_SYS_NICE, else the processes run at the default and their logs say why): on a busy
+# machine the scheduler then serves them before the recorder and everything else, fewer missed periods.
 # Default config: ros_ws/src/coto_arbiter/config/graph.yaml. Each process logs to RUN_DIR/logs/<name>.log.
 # Nothing is left behind: processes get SIGINT (arbiters first, recorder last), then SIGKILL after a grace
 # period, and Fast DDS shared-memory files that no live process holds are removed.
@@ -31,13 +34,18 @@ if [ $# -gt 0 ] && [ "${1#--}" = "$1" ]; then config=$1; shift; fi
 plan_args=()
 duration=0
 record_dir=""
+control_nice=""
 while [ $# -gt 0 ]; do
   case "$1" in
     --duration) duration=$2; shift 2 ;;
     --record-dir) record_dir=$2; plan_args+=("$1" "$2"); shift 2 ;;
     --groups|--episodes|--policy-file) plan_args+=("$1" "$2"); shift 2 ;;
     --real-time|--lock-step|--train|--no-record) plan_args+=("$1"); shift ;;
-    -h|--help) sed -n '2,11p' "$0"; exit 0 ;;
+    --control-nice)
+      case "${2:-}" in -[0-9]|-1[0-9]|-20|[0-9]|1[0-9]) control_nice=$2 ;;
+        *) echo "launch_graph: --control-nice takes an integer from -20 to 19, not '${2:-}'" >&2; exit 2 ;; esac
+      shift 2 ;;
+    -h|--help) sed -n '2,14p' "$0"; exit 0 ;;
     *) echo "launch_graph: unknown argument $1" >&2; exit 2 ;;
   esac
 done
@@ -57,7 +65,9 @@ names=(); pids=()
 while IFS=$'\t' read -r name command; do
   [ -n "$name" ] || continue
   log="$run_dir/logs/${name//\//_}.log"
-  bash -c "exec $command" > "$log" 2>&1 &
+  prefix=""
+  if [ -n "$control_nice" ] && [ "$name" != recorder ]; then prefix="nice -n $control_nice "; fi
+  bash -c "exec $prefix$command" > "$log" 2>&1 &
   names+=("$name"); pids+=($!)
   echo "[launch] $name (pid $!): $command"
 done <<< "$plan"

@@ -59,7 +59,8 @@ def run_with_fake_ros2(tmp_path: Path, command: list[str], expected: int, **env:
     env_dir.mkdir()
     fake = fake_bin / 'ros2'
     # Records its environment and arguments, then idles until the launcher stops it; opens no DDS participant.
-    fake.write_text('#!/bin/bash\nenv > "$COTO_FAKE_ROS2_DIR/$$.env"\necho "$*" > "$COTO_FAKE_ROS2_DIR/$$.args"\n'
+    fake.write_text('#!/bin/bash\nawk \'{print $19}\' /proc/$$/stat > "$COTO_FAKE_ROS2_DIR/$$.nice"\n'
+                    'env > "$COTO_FAKE_ROS2_DIR/$$.env"\necho "$*" > "$COTO_FAKE_ROS2_DIR/$$.args"\n'
                     'trap "exit 0" INT TERM\nwhile true; do sleep 0.1; done\n')
     fake.chmod(fake.stat().st_mode | stat.S_IXUSR)
     environment = {k: v for k, v in os.environ.items() if k != 'COTO_DISCOVERY_RANGE'}
@@ -97,6 +98,18 @@ def test_every_process_the_launcher_starts_gets_localhost(tmp_path):
     started, output = launch(tmp_path)
     assert set(started.values()) == {'LOCALHOST'}, started
     assert '[launch] warning' not in output, output
+
+
+def test_control_nice_applies_to_the_control_loop_and_not_the_recorder(tmp_path):
+    command = ['bash', str(LAUNCH), '--real-time', '--control-nice', '7', '--record-dir', str(tmp_path / 'record')]
+    run_with_fake_ros2(tmp_path, command, 5)
+    niceness = {}
+    for nice_file in (tmp_path / 'envs').glob('*.nice'):
+        arguments = nice_file.with_suffix('.args').read_text().split()
+        niceness[' '.join(arguments[1:3])] = int(nice_file.read_text())
+    base = os.nice(0)
+    assert niceness.pop('coto_bag recorder') == base, niceness
+    assert niceness and set(niceness.values()) == {min(base + 7, 19)}, niceness
 
 
 def test_the_launcher_honours_the_documented_opt_in_and_warns(tmp_path):
