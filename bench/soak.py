@@ -250,10 +250,10 @@ def main(argv: list[str] | None = None) -> int:
                                     stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
     load_start = os.getloadavg()
     samples: dict[str, list[tuple[float, float]]] = defaultdict(list)
+    pids: dict[str, int] = {}
     try:
         # Start-up: every process launched and the arbiter deciding with both candidates.
         deadline = time.monotonic() + 180.0
-        pids: dict[str, int] = {}
         while time.monotonic() < deadline and launcher.poll() is None:
             pids = {m.group(1): int(m.group(2)) for m in
                     re.finditer(r'^\[launch\] (\S+) \(pid (\d+)\)', launch_log.read_text(), re.M)}
@@ -296,6 +296,13 @@ def main(argv: list[str] | None = None) -> int:
         if launcher.poll() is None:
             os.killpg(launcher.pid, signal.SIGKILL)
             launcher.wait()
+            # A killed launcher stops nothing: each node has its own process group (set -m). Left running, an
+            # orphaned graph would load the machine for the next soak.
+            for pid in pids.values():
+                try:
+                    os.killpg(pid, signal.SIGKILL)
+                except (ProcessLookupError, PermissionError):
+                    pass
         census.close()
 
     memory = {}
