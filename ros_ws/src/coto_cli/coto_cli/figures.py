@@ -164,7 +164,15 @@ def plot_reward(path: Path, grid: np.ndarray, curves: dict[str, tuple[list[Run],
     ax.set_xlim(grid[0], budget)
     ax.set_xlabel(STEPS_LABEL)
     ax.set_ylabel(REWARD_LABEL)
-    ax.set_title(f'Fig. 4: training reward (last 100 episodes) to {budget:,} steps')
+    finish_figure(fig, ax, path, f'Fig. 4: training reward (last 100 episodes) to {budget:,} steps')
+
+
+
+def finish_figure(fig, ax, path: Path, title: str) -> None:
+    """Title, grid, legend, tight layout; write the PNG and free the figure (the style of every coto figure)."""
+    import matplotlib.pyplot as plt
+
+    ax.set_title(title)
     ax.grid(alpha=0.3)
     ax.legend(loc='lower right', fontsize=8)
     fig.tight_layout()
@@ -186,12 +194,7 @@ def plot_share(path: Path, grid: np.ndarray, runs: list[Run], stats: dict, budge
     ax.set_ylim(0, 100)
     ax.set_xlabel(STEPS_LABEL)
     ax.set_ylabel('PPO actions executed (% of steps)')
-    ax.set_title(f'Fig. 5: share of the policy\'s actions picked by the arbiter, to {budget:,} steps')
-    ax.grid(alpha=0.3)
-    ax.legend(loc='lower right', fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    finish_figure(fig, ax, path, f'Fig. 5: share of the policy\'s actions picked by the arbiter, to {budget:,} steps')
 
 
 def make_figures(ppo: Sequence[Path], coto: Sequence[Path], budget: int, to_reward: float,

@@ -135,6 +135,7 @@ def plot(path: Path, rows: Sequence[dict[str, Any]], trials: int) -> None:
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
+    from coto_cli.figures import finish_figure
 
     steps = np.array([row['env_steps'] for row in rows], dtype=float)
     means = np.array([row['coto_mean'] for row in rows])
@@ -151,12 +152,7 @@ def plot(path: Path, rows: Sequence[dict[str, Any]], trials: int) -> None:
                    label=f'below the TO ({int(below.sum())} of {len(rows)})')
     ax.set_xlabel('environment steps')
     ax.set_ylabel('episode reward (m towards the flags)')
-    ax.set_title(f'Never worse than the TO? {trials} evaluation episodes per point')
-    ax.grid(alpha=0.3)
-    ax.legend(loc='lower right', fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    finish_figure(fig, ax, path, f'Never worse than the TO? {trials} evaluation episodes per point')
 
 
 def report(rows: Sequence[dict[str, Any]]) -> list[str]:
