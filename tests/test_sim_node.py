@@ -101,8 +101,8 @@ class Graph:
 def call(client, request, timeout: float = SERVICE_TIMEOUT):
     """A step is sent once (sent twice it would execute twice); reset (seeded) and simulate are sent again
     while unanswered: a first answer can be lost at discovery on a loaded machine (graph_harness)."""
-    if isinstance(request, (Reset.Request, Simulate.Request)) and (
-            not isinstance(request, Reset.Request) or request.seed >= 0):
+    idempotent = isinstance(request, Simulate.Request) or (isinstance(request, Reset.Request) and request.seed >= 0)
+    if idempotent:
         response = call_idempotent(client, request, wait_on_future, timeout=3 * timeout)
     else:
         response = client.call(request, timeout_sec=timeout)
