@@ -64,6 +64,16 @@ def decode(path: Path, topics) -> dict[str, list]:
     return decoded
 
 
+def common_window(stamps: dict[str, list[float]]) -> dict[str, list[float]]:
+    """Each series cut to the time all of them were being recorded.
+
+    The recorder subscribes to each topic when it discovers that topic's publisher, so two topics published
+    together start (and, with the publisher's shutdown, end) at slightly different messages in the file.
+    """
+    low, high = max(s[0] for s in stamps.values()), min(s[-1] for s in stamps.values())
+    return {name: sorted(t for t in values if low <= t <= high) for name, values in stamps.items()}
+
+
 def test_real_time_graph_recording_survives_ctrl_c_and_sigkill(tmp_path):
     record_dir = tmp_path / 'record'
     config = tmp_path / 'graph.yaml'
@@ -129,10 +139,7 @@ def test_real_time_graph_recording_survives_ctrl_c_and_sigkill(tmp_path):
     assert all(counts[topic] > 0 for topic in GRAPH_TOPICS), counts
 
     decoded = decode(main_path, set(SIM_TOPICS) | {'/g0/step_feedback', '/g0/cmd', '/g0/decision'})
-    stamps = {topic: [stamp_seconds(m.header.stamp) for m in decoded[topic]] for topic in SIM_TOPICS}
-    # Each topic's subscription started on its own discovery and ended with the sim: compare where all ran.
-    low, high = max(s[0] for s in stamps.values()), min(s[-1] for s in stamps.values())
-    window = {topic: sorted(t for t in values if low <= t <= high) for topic, values in stamps.items()}
+    window = common_window({topic: [stamp_seconds(m.header.stamp) for m in decoded[topic]] for topic in SIM_TOPICS})
     assert len(window['/g0/observation']) >= 40
     assert all(values == window['/g0/observation'] for values in window.values()), \
         {topic: len(values) for topic, values in window.items()}
@@ -141,9 +148,11 @@ def test_real_time_graph_recording_survives_ctrl_c_and_sigkill(tmp_path):
         same_episode = current.episode == previous.episode
         assert (same_episode and current.step == previous.step + 1) or (not same_episode and current.step == 1), \
             f'step_feedback gap: {previous.episode}/{previous.step} -> {current.episode}/{current.step}'
-    command_stamps = [stamp_seconds(c.header.stamp) for c in decoded['/g0/cmd']]
-    decision_stamps = [stamp_seconds(d.executed.header.stamp) for d in decoded['/g0/decision'] if d.winner != 0]
-    assert command_stamps == decision_stamps, (len(command_stamps), len(decision_stamps))
+    commands = common_window({
+        'cmd': [stamp_seconds(c.header.stamp) for c in decoded['/g0/cmd']],
+        'decision': [stamp_seconds(d.executed.header.stamp) for d in decoded['/g0/decision'] if d.winner != 0]})
+    assert len(commands['cmd']) >= 40
+    assert commands['cmd'] == commands['decision'], (len(commands['cmd']), len(commands['decision']))
 
     # ---- the killed recording
     killed = Rosbag2McapReader(killed_path)
