@@ -4,15 +4,36 @@
 #
 #   scripts/launch_graph.sh [CONFIG.yaml] [--groups K] [--episodes N] [--policy-file F] [--real-time]
 #                           [--train] [--no-record] [--record-dir DIR] [--duration SECONDS] [--control-nice N]
+#                           [--control-rt PRIORITY]
 #
 # --control-nice N starts the control loop (sim, planner, learner, arbiters) at niceness N (-20..19; below 0
 # needs root or CAP_SYS_NICE, else the processes run at the default and their logs say why): on a busy
 # machine the scheduler then serves them before the recorder and everything else, fewer missed periods.
+# --control-rt PRIORITY runs the control loop under SCHED_FIFO at PRIORITY (1..99; needs root or
+# CAP_SYS_NICE, checked before anything starts): it preempts every ordinary process the moment it is ready.
+# The kernel's RT throttling (sched_rt_runtime_us) still leaves the rest of the machine 5% of each second.
 # Default config: ros_ws/src/coto_arbiter/config/graph.yaml. Each process logs to RUN_DIR/logs/<name>.log.
 # Nothing is left behind: processes get SIGINT (arbiters first, recorder last), then SIGKILL after a grace
 # period, and Fast DDS shared-memory files that no live process holds are removed.
 # DDS discovery stays on this machine (LOCALHOST) unless COTO_DISCOVERY_RANGE=SUBNET (a graph across hosts).
 set -uo pipefail
+
+# A shell started with SIGINT ignored (a background job of a non-interactive shell, nohup, a daemon) can
+# neither trap it nor give it back to the nodes (POSIX: a signal ignored on entry stays ignored): Ctrl-C or
+# `kill -INT` would do nothing at all. Start again with the default dispositions, once.
+sigint_ignored() {
+  local mask
+  mask=$(awk '/^SigIgn:/ {print $2}' /proc/$$/status 2>/dev/null) || return 1
+  [ -n "$mask" ] && (( 0x$mask & 0x2 ))
+}
+if [ -z "${COTO_LAUNCH_SIGNALS_RESET:-}" ] && sigint_ignored; then
+  if env --default-signal=INT true 2>/dev/null; then     # coreutils >= 8.31
+    exec env --default-signal=INT,QUIT COTO_LAUNCH_SIGNALS_RESET=1 bash "${BASH_SOURCE[0]}" "$@"
+  fi
+  echo "[launch] warning: started with SIGINT ignored and this env cannot reset it: stop the graph with" \
+       "SIGTERM (kill -TERM $$), Ctrl-C will not reach it" >&2
+fi
+unset COTO_LAUNCH_SIGNALS_RESET
 
 repo=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 # shellcheck disable=SC1091
@@ -35,6 +56,7 @@ plan_args=()
 duration=0
 record_dir=""
 control_nice=""
+control_rt=""
 while [ $# -gt 0 ]; do
   case "$1" in
     --duration) duration=$2; shift 2 ;;
@@ -45,10 +67,20 @@ while [ $# -gt 0 ]; do
       case "${2:-}" in -[0-9]|-1[0-9]|-20|[0-9]|1[0-9]) control_nice=$2 ;;
         *) echo "launch_graph: --control-nice takes an integer from -20 to 19, not '${2:-}'" >&2; exit 2 ;; esac
       shift 2 ;;
-    -h|--help) sed -n '2,14p' "$0"; exit 0 ;;
+    --control-rt)
+      case "${2:-}" in [1-9]|[1-9][0-9]) control_rt=$2 ;;
+        *) echo "launch_graph: --control-rt takes a priority from 1 to 99, not '${2:-}'" >&2; exit 2 ;; esac
+      shift 2 ;;
+    -h|--help) sed -n '2,18p' "$0"; exit 0 ;;
     *) echo "launch_graph: unknown argument $1" >&2; exit 2 ;;
   esac
 done
+
+if [ -n "$control_rt" ] && ! chrt -f "$control_rt" true 2>/dev/null; then
+  echo "launch_graph: --control-rt $control_rt: this user may not use SCHED_FIFO (needs root or CAP_SYS_NICE," \
+       "and RLIMIT_RTPRIO); try --control-nice" >&2
+  exit 2
+fi
 
 run_dir=$(mktemp -d "${TMPDIR:-/tmp}/coto-graph.XXXXXX")
 mkdir -p "$run_dir/logs"
@@ -66,7 +98,10 @@ while IFS=$'\t' read -r name command; do
   [ -n "$name" ] || continue
   log="$run_dir/logs/${name//\//_}.log"
   prefix=""
-  if [ -n "$control_nice" ] && [ "$name" != recorder ]; then prefix="nice -n $control_nice "; fi
+  if [ "$name" != recorder ]; then
+    [ -n "$control_nice" ] && prefix="nice -n $control_nice "
+    [ -n "$control_rt" ] && prefix="${prefix}chrt -f $control_rt "
+  fi
   bash -c "exec $prefix$command" > "$log" 2>&1 &
   names+=("$name"); pids+=($!)
   echo "[launch] $name (pid $!): $command"

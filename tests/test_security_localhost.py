@@ -50,25 +50,32 @@ def test_setup_bash_sets_localhost_whatever_the_caller_had():
 WARNING = '[launch] warning: COTO_DISCOVERY_RANGE=SUBNET: every process gets ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET'
 
 
-def run_with_fake_ros2(tmp_path: Path, command: list[str], expected: int, **env: str) -> tuple[dict, str]:
+def run_with_fake_ros2(tmp_path: Path, command: list[str], expected: int, sigint_ignored: bool = False,
+                       **env: str) -> tuple[dict, str]:
     """Run ``command`` (the launcher, or a script that runs it) with a stand-in ``ros2`` first on PATH until it
     has started ``expected`` processes, then Ctrl-C it. Returns {'package executable': the discovery range the
-    process had} and the command's output."""
+    process had} and the command's output. ``sigint_ignored``: start the command with SIGINT ignored, as a
+    background job of a non-interactive shell or nohup starts it."""
     fake_bin, env_dir = tmp_path / 'bin', tmp_path / 'envs'
     fake_bin.mkdir()
     env_dir.mkdir()
     fake = fake_bin / 'ros2'
     # Records its environment and arguments, then idles until the launcher stops it; opens no DDS participant.
     fake.write_text('#!/bin/bash\nawk \'{print $19}\' /proc/$$/stat > "$COTO_FAKE_ROS2_DIR/$$.nice"\n'
+                    # rt_priority and policy (0 SCHED_OTHER, 1 SCHED_FIFO)
+                    'awk \'{print $40, $41}\' /proc/$$/stat > "$COTO_FAKE_ROS2_DIR/$$.sched"\n'
                     'env > "$COTO_FAKE_ROS2_DIR/$$.env"\necho "$*" > "$COTO_FAKE_ROS2_DIR/$$.args"\n'
-                    'trap "exit 0" INT TERM\nwhile true; do sleep 0.1; done\n')
+                    'trap "echo INT > $COTO_FAKE_ROS2_DIR/$$.stopped; exit 0" INT\n'
+                    'trap "echo TERM > $COTO_FAKE_ROS2_DIR/$$.stopped; exit 0" TERM\n'
+                    'while true; do sleep 0.1; done\n')
     fake.chmod(fake.stat().st_mode | stat.S_IXUSR)
     environment = {k: v for k, v in os.environ.items() if k != 'COTO_DISCOVERY_RANGE'}
     environment.update(PATH=f'{fake_bin}{os.pathsep}{environment["PATH"]}', COTO_FAKE_ROS2_DIR=str(env_dir),
                        ROS_AUTOMATIC_DISCOVERY_RANGE='SUBNET')      # a caller who would leak
     environment.update(env)
+    ignore = (lambda: signal.signal(signal.SIGINT, signal.SIG_IGN)) if sigint_ignored else None
     launcher = subprocess.Popen(command, cwd=REPO, env=environment, stdout=subprocess.PIPE,
-                                stderr=subprocess.STDOUT, text=True, start_new_session=True)
+                                stderr=subprocess.STDOUT, text=True, start_new_session=True, preexec_fn=ignore)
     try:
         assert wait_until(lambda: len(list(env_dir.glob('*.env'))) >= expected and
                           all(p.stat().st_size for p in env_dir.glob('*.env')), 60.0, poll=0.05)
@@ -103,13 +110,52 @@ def test_every_process_the_launcher_starts_gets_localhost(tmp_path):
 def test_control_nice_applies_to_the_control_loop_and_not_the_recorder(tmp_path):
     command = ['bash', str(LAUNCH), '--real-time', '--control-nice', '7', '--record-dir', str(tmp_path / 'record')]
     run_with_fake_ros2(tmp_path, command, 5)
-    niceness = {}
-    for nice_file in (tmp_path / 'envs').glob('*.nice'):
-        arguments = nice_file.with_suffix('.args').read_text().split()
-        niceness[' '.join(arguments[1:3])] = int(nice_file.read_text())
+    niceness = {name: int(value) for name, value in per_process(tmp_path, '.nice').items()}
     base = os.nice(0)
     assert niceness.pop('coto_bag recorder') == base, niceness
     assert niceness and set(niceness.values()) == {min(base + 7, 19)}, niceness
+
+
+def per_process(tmp_path: Path, suffix: str) -> dict[str, str]:
+    """What the fake ros2 wrote to ``<pid><suffix>``, per '<package> <executable>' it was started as."""
+    found = {}
+    for path in (tmp_path / 'envs').glob(f'*{suffix}'):
+        arguments = path.with_suffix('.args').read_text().split()
+        found[' '.join(arguments[1:3])] = path.read_text().strip()
+    return found
+
+
+def may_use_sched_fifo() -> bool:
+    return subprocess.run(['chrt', '-f', '1', 'true'], capture_output=True).returncode == 0
+
+
+@pytest.mark.skipif(not may_use_sched_fifo(), reason='this user may not use SCHED_FIFO (root or CAP_SYS_NICE)')
+def test_control_rt_runs_the_control_loop_under_sched_fifo_and_not_the_recorder(tmp_path):
+    command = ['bash', str(LAUNCH), '--real-time', '--control-rt', '7', '--record-dir', str(tmp_path / 'record')]
+    run_with_fake_ros2(tmp_path, command, 5)
+    scheduling = per_process(tmp_path, '.sched')
+    assert scheduling.pop('coto_bag recorder') == '0 0', scheduling
+    assert len(scheduling) == 4 and set(scheduling.values()) == {'7 1'}, scheduling
+
+
+@pytest.mark.parametrize('value', ['0', '100', 'high', ''])
+def test_control_rt_refuses_a_priority_outside_1_to_99(value):
+    result = subprocess.run(['bash', str(LAUNCH), '--real-time', '--control-rt', value], cwd=REPO,
+                            capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2, result
+    assert f"--control-rt takes a priority from 1 to 99, not '{value}'" in result.stderr
+    assert '[launch]' not in result.stdout
+
+
+def test_ctrl_c_stops_a_launcher_started_with_sigint_ignored(tmp_path):
+    """`launch_graph.sh ... &` in a script (or under nohup) starts with SIGINT ignored, which a shell can then
+    neither trap nor pass on: the launcher starts itself again with the default, so Ctrl-C still stops the
+    graph in order and every node gets its SIGINT."""
+    command = ['bash', str(LAUNCH), '--real-time', '--record-dir', str(tmp_path / 'record')]
+    _, output = run_with_fake_ros2(tmp_path, command, 5, sigint_ignored=True)
+    assert '[launch] stopping the graph' in output and 'ignored SIGINT' not in output, output
+    stopped = per_process(tmp_path, '.stopped')
+    assert len(stopped) == 5 and set(stopped.values()) == {'INT'}, stopped
 
 
 def test_the_launcher_honours_the_documented_opt_in_and_warns(tmp_path):
