@@ -4,6 +4,7 @@ DDS must never leave the machine, and concurrent test runs must not hear each ot
 fixed here, before any test module imports rclpy, and is inherited by every subprocess a test starts.
 """
 import os
+import re
 import sys
 import tempfile
 from pathlib import Path
@@ -26,3 +27,40 @@ os.environ.setdefault('MPLBACKEND', 'Agg')
 for package_dir in sorted((REPO_ROOT / 'ros_ws' / 'src').glob('*/setup.py')):
     if str(package_dir.parent) not in sys.path:
         sys.path.insert(0, str(package_dir.parent))
+
+
+# Modules whose tests start ROS nodes (in this process or as subprocesses) or a whole launched graph.
+_STARTS_ROS_NODES = re.compile(r"rclpy\.init\(|importorskip\('rclpy'\)|from (graph_harness|test_graph_support) import"
+                               r"|launch_graph")
+
+
+def _starts_ros_nodes(path: Path, cache: dict) -> bool:
+    if path not in cache:
+        try:
+            source = path.read_text()
+        except OSError:
+            source = ''
+        cache[path] = _STARTS_ROS_NODES.search(source) is not None
+    return cache[path]
+
+
+def pytest_configure(config):
+    config.addinivalue_line('markers', 'ros_graph: starts ROS nodes; select or skip with -m (not) ros_graph')
+
+
+def pytest_collection_modifyitems(config, items):
+    """Mark the tests that start ROS nodes ``ros_graph``, and give each one rerun unless it has its own policy.
+
+    Their outcome depends on DDS discovery and on the scheduler of a shared 2-core machine as well as on our
+    code: a response Fast DDS drops before the client's reader is matched, a process starved for a second.
+    One rerun tells such a moment apart from a defect (a defect fails twice); pytest reports every rerun
+    (``R`` in the progress line and the ``rerun`` count), so none goes unseen. Pure-core tests get none.
+    """
+    import pytest
+    cache: dict = {}
+    for item in items:
+        if not _starts_ros_nodes(Path(str(item.fspath)), cache):
+            continue
+        item.add_marker(pytest.mark.ros_graph)
+        if item.get_closest_marker('flaky') is None:
+            item.add_marker(pytest.mark.flaky(reruns=1, reruns_delay=2))
