@@ -66,6 +66,8 @@ REPO = Path(__file__).resolve().parents[1]
 for _package in ('coto_sim', 'coto_planner', 'coto_learner', 'coto_arbiter'):
     sys.path.insert(0, str(REPO / 'ros_ws' / 'src' / _package))
 
+from coto_sim.background_node import BackgroundNode  # noqa: E402  (rclpy is imported when one is made)
+
 SPEC_FLOOR_RATIO = 1.15       # CoTO step within 15% of its floor
 SPEC_GRAPH_RATIO = 0.5        # ROS lock-step >= 0.5x in-process
 SPEC_REALTIME_P99_MS = 10.0
@@ -284,7 +286,7 @@ class RosProcesses:
         self.processes = []
 
 
-class Observer:
+class Observer(BackgroundNode):
     """A node in this process recording topics raw (CDR bytes, decoded after the run: no decoding competes
     with the graph while it is measured), with arrival times (monotonic, and ROS clock ns)."""
 
@@ -292,24 +294,15 @@ class Observer:
               'step_feedback': 'StepFeedback', 'cmd': 'CarCommand'}
 
     def __init__(self, namespace: str, topics: tuple[str, ...]) -> None:
-        import rclpy
-        from rclpy.executors import SingleThreadedExecutor
         from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
         import coto_interfaces.msg as msgs
-        self.rclpy = rclpy
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context)
-        self.node = rclpy.create_node('coto_bench_observer', namespace=namespace, context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
+        super().__init__('coto_bench_observer', namespace, executor='single', spin_period_s=0.1)
         self.condition = threading.Condition()
         self.types = {topic: getattr(msgs, self.TOPICS[topic]) for topic in topics}
         self.raw: dict[str, list[tuple[float, int, bytes]]] = {topic: [] for topic in topics}
         qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
         for topic in topics:
             self.node.create_subscription(self.types[topic], topic, self._store(self.raw[topic]), qos, raw=True)
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._thread.start()
 
     def _store(self, sink: list):
         clock = self.node.get_clock()
@@ -345,18 +338,6 @@ class Observer:
             raw = list(self.raw[topic][start:])
         return [(t, ns, deserialize_message(data, self.types[topic])) for t, ns, data in raw]
 
-    def _spin(self) -> None:
-        from rclpy.executors import ExternalShutdownException
-        while self.context.ok():
-            try:
-                self.executor.spin_once(timeout_sec=0.1)
-            except ExternalShutdownException:
-                return
-            except Exception:  # noqa: BLE001 - shutdown races while closing
-                if not self.context.ok():
-                    return
-                raise
-
     def wait_for(self, predicate, timeout: float, processes: Optional[RosProcesses] = None) -> bool:
         """Wait until ``predicate()`` (checked on every arrival) or ``timeout``; re-raises a process's death."""
         deadline = time.monotonic() + timeout
@@ -369,12 +350,6 @@ class Observer:
                 if processes is not None:
                     processes.check_alive()
         return True
-
-    def close(self) -> None:
-        self.executor.shutdown(timeout_sec=2.0)
-        self.node.destroy_node()
-        self.rclpy.try_shutdown(context=self.context)
-        self._thread.join(timeout=5.0)
 
 
 def _domain_id() -> int:
@@ -502,44 +477,19 @@ RTT_CLIENTS = ('events executor thread, worker waits on the future',
                'spin_until_future_complete (single-threaded)')
 
 
-class RttClient:
+class RttClient(BackgroundNode):
     """One client way of waiting for an answer, in a context of its own."""
 
     def __init__(self, mode: str, servers: tuple[str, ...]) -> None:
-        import rclpy
-        from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
         from coto_interfaces.srv import Act, Plan
-        self.rclpy, self.mode = rclpy, mode
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context)
-        self.node = rclpy.create_node(f'rtt_client_{RTT_CLIENTS.index(mode)}', context=self.context)
-        if mode.startswith('events'):
-            from rclpy.experimental import EventsExecutor
-            self.executor = EventsExecutor(context=self.context)
-        elif mode.startswith('multi'):
-            self.executor = MultiThreadedExecutor(num_threads=2, context=self.context)
-        else:
-            self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
+        self.mode = mode
+        executor = 'events' if mode.startswith('events') else 'multi' if mode.startswith('multi') else 'single'
+        # spin_until_future_complete spins in the caller's thread; the others in the background.
+        super().__init__(f'rtt_client_{RTT_CLIENTS.index(mode)}', executor=executor, num_threads=2,
+                         spin=not mode.startswith('spin_until'), spin_period_s=0.1)
         self.clients = {(server, name): self.node.create_client(srv, f'/rtt_{server}/{name}')
                         for server in servers for name, srv in (('act', Act), ('plan', Plan))}
         self.requests = {'act': Act.Request(observation=[0.0] * 7), 'plan': Plan.Request()}
-        self.thread = None
-        if not mode.startswith('spin_until'):
-            self.thread = threading.Thread(target=self._spin, daemon=True)
-            self.thread.start()
-
-    def _spin(self) -> None:
-        from rclpy.executors import ExternalShutdownException
-        while self.context.ok():
-            try:
-                self.executor.spin_once(timeout_sec=0.1)
-            except ExternalShutdownException:
-                return
-            except Exception:  # noqa: BLE001 - shutdown races while closing
-                if not self.context.ok():
-                    return
-                raise
 
     def ready(self) -> bool:
         return all(client.service_is_ready() for client in self.clients.values())
@@ -561,13 +511,6 @@ class RttClient:
         if not ok:
             raise RuntimeError(f'{client.srv_name}: no answer within 5 s')
         return time.perf_counter() - started
-
-    def close(self) -> None:
-        self.executor.shutdown()
-        self.node.destroy_node()
-        self.rclpy.try_shutdown(context=self.context)
-        if self.thread is not None:
-            self.thread.join(timeout=5.0)
 
 
 def bench_rtt(workdir: Path, rounds: int, calls: int) -> list[dict[str, Any]]:

@@ -79,19 +79,15 @@ class Census:
     """Hears every graph topic (raw, as the recorder does) and keeps per message only what the figures need."""
 
     def __init__(self) -> None:
-        import rclpy
-        from rclpy.context import Context
-        from rclpy.executors import MultiThreadedExecutor
         from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
         from rclpy.serialization import deserialize_message
 
         from coto_bag.rclpy_conversions import import_message_type
+        from coto_sim.background_node import BackgroundNode
 
-        self._rclpy = rclpy
         self._deserialize = deserialize_message
-        self.context = Context()
-        rclpy.init(context=self.context)
-        self.node = rclpy.create_node('soak_census', context=self.context)
+        self._background = BackgroundNode('soak_census', executor='multi', num_threads=2)
+        self.node = self._background.node
         self.lock = threading.Lock()
         self.heard: dict[str, list[tuple[int, int]]] = defaultdict(list)   # topic -> [(source ns, sequence)]
         self.observations: list[tuple[int, int, float]] = []                # (episode, step, stamp)
@@ -106,19 +102,6 @@ class Census:
                              durability=DurabilityPolicy.TRANSIENT_LOCAL if durable else DurabilityPolicy.VOLATILE)
             self.node.create_subscription(message_type, topic, lambda data, info, t=topic: self._on(t, data, info),
                                           qos, raw=True)
-        self.executor = MultiThreadedExecutor(num_threads=2, context=self.context)
-        self.executor.add_node(self.node)
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._thread.start()
-
-    def _spin(self) -> None:
-        while self.context.ok():
-            try:
-                self.executor.spin_once(timeout_sec=0.05)
-            except Exception:  # noqa: BLE001 - shutdown while spinning
-                if not self.context.ok():
-                    return
-                raise
 
     def _on(self, topic: str, data: bytes, info: dict) -> None:
         entry = (int(info.get('source_timestamp') or 0), int(info.get('publication_sequence_number') or 0))
@@ -139,9 +122,7 @@ class Census:
                 {'o': self.observations, 'd': self.decisions, 'b': self.brakes}[extra[0]].append(extra[1])
 
     def close(self) -> None:
-        self.executor.shutdown(timeout_sec=2.0)
-        self._rclpy.try_shutdown(context=self.context)
-        self._thread.join(timeout=5.0)
+        self._background.close()
 
 
 def recorded_vs_published(census: Census, mcap_path: Path) -> dict[str, dict]:
@@ -218,6 +199,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--out', type=Path, default=None, help='where the recording goes (default: a temp dir)')
     parser.add_argument('--control-nice', type=int, default=None, metavar='N',
                         help='launch the control loop at niceness N (launch_graph.sh --control-nice)')
+    parser.add_argument('--control-rt', type=int, default=None, metavar='PRIORITY',
+                        help='launch the control loop under SCHED_FIFO (launch_graph.sh --control-rt)')
     args = parser.parse_args(argv)
     duration = args.minutes * 60.0
     warmup = args.warmup if args.warmup is not None else min(120.0, 0.1 * duration)
@@ -245,8 +228,10 @@ def main(argv: list[str] | None = None) -> int:
     census = Census()
     launch_log = out / 'launch.log'
     with open(launch_log, 'w') as log:
-        nice = [] if args.control_nice is None else ['--control-nice', str(args.control_nice)]
-        launcher = subprocess.Popen(['bash', str(REPO / 'scripts' / 'launch_graph.sh'), str(config), *nice], cwd=REPO,
+        priority = [] if args.control_nice is None else ['--control-nice', str(args.control_nice)]
+        priority += [] if args.control_rt is None else ['--control-rt', str(args.control_rt)]
+        launcher = subprocess.Popen(['bash', str(REPO / 'scripts' / 'launch_graph.sh'), str(config), *priority],
+                                    cwd=REPO,
                                     stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
     load_start = os.getloadavg()
     samples: dict[str, list[tuple[float, float]]] = defaultdict(list)
@@ -337,6 +322,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f'  {topic:20s} {str(row["published"]):>9s} {row["recorded"]:9d} {missing:>8s}  {row["equal"]}')
     summary = {
         'bench': 'soak', 'minutes': args.minutes, 'warmup_s': warmup, 'launcher_exit': code,
+        'control_nice': args.control_nice, 'control_rt': args.control_rt,
         'load_average_start': round(load_start[0], 2), 'load_average_end': round(load_end[0], 2),
         'max_rss_growth_percent': max((row['growth_percent'] for row in memory.values()), default=None),
         'memory': memory, 'control': control, 'control_after_warmup': control_after_warmup,

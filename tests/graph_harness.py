@@ -17,6 +17,8 @@ import time
 from pathlib import Path
 from typing import Any, Callable, Optional, Sequence
 
+from coto_sim.background_node import BackgroundNode
+
 REPO = Path(__file__).resolve().parents[1]
 SRC = REPO / 'ros_ws' / 'src'
 #: executable -> module of its node (what `ros2 run <package> <executable>` runs).
@@ -157,32 +159,12 @@ class NodeProcess:
             return ''
 
 
-class Probe:
+class Probe(BackgroundNode):
     """A node of our own in its own context, spun by a MultiThreadedExecutor in a background thread."""
 
     def __init__(self, name: str, namespace: str = '/') -> None:
-        import rclpy
-        from rclpy.context import Context
-        from rclpy.executors import MultiThreadedExecutor
-
-        self._rclpy = rclpy
-        self.context = Context()
-        rclpy.init(context=self.context)
-        self.node = rclpy.create_node(name, namespace=namespace, context=self.context)
-        self.executor = MultiThreadedExecutor(num_threads=3, context=self.context)
-        self.executor.add_node(self.node)
+        super().__init__(name, namespace, executor='multi', num_threads=3)
         self._lock = threading.Lock()
-        self._thread = threading.Thread(target=self._spin, name=f'{name}-spin', daemon=True)
-        self._thread.start()
-
-    def _spin(self) -> None:
-        while self.context.ok():
-            try:
-                self.executor.spin_once(timeout_sec=0.05)
-            except Exception:  # noqa: BLE001 - shutdown while spinning
-                if not self.context.ok():
-                    return
-                raise
 
     def subscribe(self, msg_type, topic: str, qos: Any = 200, raw: bool = False) -> list:
         """Messages of ``topic`` as (monotonic arrival time, message), appended as they arrive."""
@@ -215,12 +197,6 @@ class Probe:
             client.remove_pending_request(future)
             return None
         return future.result()
-
-    def close(self) -> None:
-        self.executor.shutdown(timeout_sec=2.0)
-        self._rclpy.try_shutdown(context=self.context)
-        self._thread.join(timeout=5.0)
-
 
 def write_fresh_policy(path: Path, seed: int = 0, version: int = 1) -> Path:
     """A freshly initialised CarFlagRun policy file (a real one: what the learner loads in production)."""

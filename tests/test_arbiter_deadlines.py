@@ -24,10 +24,11 @@ from test_graph_support import (EVALUATION_SEED, START_TIMEOUT, NodeProcess, Pro
 
 import rclpy  # noqa: E402
 from rclpy.callback_groups import ReentrantCallbackGroup  # noqa: E402
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor  # noqa: E402
+from rclpy.executors import ExternalShutdownException  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 
 from coto_arbiter.arbiter_node import ArbiterNode, make_executor  # noqa: E402
+from coto_sim.background_node import BackgroundNode  # noqa: E402
 from coto_interfaces.msg import CarCommand, Decision, Observation, StepFeedback, Transition  # noqa: E402
 from coto_interfaces.srv import Act, Plan, Reset, Simulate, Step  # noqa: E402
 
@@ -67,35 +68,19 @@ def peers(tmp_path_factory):
         probe.close()
 
 
-class HeldAnswers:
+class HeldAnswers(BackgroundNode):
     """A fake service whose answers ``prompt(request)`` says are late: each is held until the next request
     arrives (the arbiter asks again only after it gave up on the previous one) or the server closes."""
 
     def __init__(self, srv_type, name: str, answer, prompt) -> None:
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context)
-        self.node = rclpy.create_node('held_' + name.strip('/').replace('/', '_'), context=self.context)
         self.answer, self.prompt = answer, prompt
         self.lock = threading.Condition()
         self.held: list[threading.Event] = []
         self.in_flight = 0
         self.requests: list[tuple[Any, bool]] = []           # (request, answered at once?)
+        # Held answers block their callback: enough threads to hold some and still take the next request.
+        super().__init__('held_' + name.strip('/').replace('/', '_'), executor='multi', num_threads=4)
         self.node.create_service(srv_type, name, self._on_request, callback_group=ReentrantCallbackGroup())
-        self.executor = MultiThreadedExecutor(num_threads=4, context=self.context)
-        self.executor.add_node(self.node)
-        self.thread = threading.Thread(target=self._spin, daemon=True)
-        self.thread.start()
-
-    def _spin(self) -> None:
-        while self.context.ok():
-            try:
-                self.executor.spin_once(timeout_sec=0.05)
-            except ExternalShutdownException:
-                return
-            except Exception:  # noqa: BLE001 - shutdown races
-                if not self.context.ok():
-                    return
-                raise
 
     def _on_request(self, request, response):
         prompt = self.prompt(request)
@@ -120,10 +105,7 @@ class HeldAnswers:
                 event.set()
             # Let the released callbacks send their (late) answers before the node goes away.
             self.lock.wait_for(lambda: self.in_flight == 0, timeout=10.0)
-        self.executor.shutdown(timeout_sec=2.0)
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
-        self.thread.join(timeout=5.0)
+        super().close()
 
 
 def stamp_index(stamp) -> int:

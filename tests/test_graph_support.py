@@ -28,8 +28,8 @@ from typing import Any, Callable, Iterable, Optional
 
 import pytest
 
-rclpy = pytest.importorskip('rclpy')
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor  # noqa: E402
+pytest.importorskip('rclpy')
+from coto_sim.background_node import BackgroundNode  # noqa: E402
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
@@ -146,30 +146,13 @@ class Topic:
         return len(self.messages)
 
 
-class Probe:
+class Probe(BackgroundNode):
     """A test node in a context of its own, spun by a SingleThreadedExecutor in a background thread."""
 
     def __init__(self, name: str = 'graph_probe', namespace: Optional[str] = None) -> None:
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context)
-        self.node = rclpy.create_node(name, namespace=namespace, context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
         self.condition = threading.Condition()
         self.topics: dict[str, Topic] = {}
-        self._thread = threading.Thread(target=self._spin, name=f'{name}-spin', daemon=True)
-        self._thread.start()
-
-    def _spin(self) -> None:
-        while self.context.ok():
-            try:
-                self.executor.spin_once(timeout_sec=0.05)
-            except ExternalShutdownException:
-                return
-            except Exception:  # noqa: BLE001 - a destroy racing the last spin at close
-                if not self.context.ok():
-                    return
-                raise
+        super().__init__(name, namespace, executor='single')
 
     def subscribe(self, msg_type, topic: str, qos: QoSProfile = RELIABLE) -> Topic:
         record = Topic()
@@ -220,12 +203,6 @@ class Probe:
     def counts(self) -> dict[str, int]:
         with self.condition:
             return {topic: len(record) for topic, record in self.topics.items()}
-
-    def close(self) -> None:
-        self.executor.shutdown(timeout_sec=2.0)
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
-        self._thread.join(timeout=5.0)
 
 
 def inverse_softplus(y: float) -> float:

@@ -25,52 +25,27 @@ rclpy = pytest.importorskip('rclpy')
 from coto_interfaces.msg import CarCommand, StepFeedback  # noqa: E402
 from coto_interfaces.srv import Reset, Simulate, Step  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
-from rclpy.context import Context  # noqa: E402
-from rclpy.executors import MultiThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
 
 from coto_sim.car_flag_run import CarFlagRunEnv  # noqa: E402
 from coto_sim.sim_node import SimNode  # noqa: E402
-from graph_harness import call_idempotent, wait_on_future  # noqa: E402
+from coto_sim.background_node import BackgroundNode  # noqa: E402
+from graph_harness import call_idempotent, wait_on_future, wait_until  # noqa: E402
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 SIM_PACKAGE_DIR = REPO_ROOT / 'ros_ws' / 'src' / 'coto_sim'
 SERVICE_TIMEOUT = 10.0
 
 
-def wait_until(condition, timeout: float, poll: float = 0.01) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if condition():
-            return True
-        time.sleep(poll)
-    return condition()
-
-
-class Graph:
+class Graph(BackgroundNode):
     """An rclpy context of our own with a client node, spun by a MultiThreadedExecutor in a thread."""
 
     def __init__(self, namespace: str) -> None:
-        self.context = Context()
-        rclpy.init(context=self.context)
         self.namespace = namespace
-        self.node = rclpy.create_node('sim_test_client', namespace=namespace, context=self.context)
-        self.executor = MultiThreadedExecutor(num_threads=4, context=self.context)
-        self.executor.add_node(self.node)
         self.received: dict[str, list] = {}
         self._lock = threading.Lock()
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._thread.start()
-
-    def _spin(self) -> None:
-        while self.context.ok():
-            try:
-                self.executor.spin_once(timeout_sec=0.05)
-            except Exception:  # shutdown while spinning
-                if not self.context.ok():
-                    return
-                raise
+        super().__init__('sim_test_client', namespace, executor='multi', num_threads=4)
 
     def add_node(self, node) -> None:
         self.executor.add_node(node)
@@ -91,11 +66,6 @@ class Graph:
         for name, client in clients.items():
             assert client.wait_for_service(timeout_sec=30.0), f'service {self.namespace}/{name} never appeared'
         return clients
-
-    def close(self) -> None:
-        self.executor.shutdown(timeout_sec=2.0)
-        rclpy.try_shutdown(context=self.context)
-        self._thread.join(timeout=5.0)
 
 
 def call(client, request, timeout: float = SERVICE_TIMEOUT):
