@@ -20,6 +20,7 @@ import threading
 from typing import Literal, Optional
 
 ExecutorKind = Literal['single', 'multi', 'events']
+EXECUTOR_KINDS = ('single', 'multi', 'events')
 
 
 class BackgroundNode:
@@ -33,6 +34,8 @@ class BackgroundNode:
 
     def __init__(self, name: str, namespace: Optional[str] = None, *, executor: ExecutorKind = 'single',
                  num_threads: int = 2, spin: bool = True, spin_period_s: float = 0.05) -> None:
+        if executor not in EXECUTOR_KINDS:     # before anything is created that would then leak
+            raise ValueError(f"executor must be 'single', 'multi' or 'events', not {executor!r}")
         import rclpy
         from rclpy.context import Context
 
@@ -77,7 +80,5 @@ def _make_executor(kind: ExecutorKind, num_threads: int, context):
         return SingleThreadedExecutor(context=context)
     if kind == 'multi':
         return MultiThreadedExecutor(num_threads=num_threads, context=context)
-    if kind == 'events':
-        from rclpy.experimental import EventsExecutor
-        return EventsExecutor(context=context)
-    raise ValueError(f"executor must be 'single', 'multi' or 'events', not {kind!r}")
+    from rclpy.experimental import EventsExecutor
+    return EventsExecutor(context=context)
