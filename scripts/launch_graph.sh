@@ -9,8 +9,9 @@
 # --control-nice N starts the control loop (sim, planner, learner, arbiters) at niceness N (-20..19; below 0
 # needs root or CAP_SYS_NICE, else the processes run at the default and their logs say why): on a busy
 # machine the scheduler then serves them before the recorder and everything else, fewer missed periods.
-# --control-rt PRIORITY runs the control loop under SCHED_FIFO at PRIORITY (1..99; needs root or
+# --control-rt PRIORITY runs the control loop under SCHED_FIFO at PRIORITY (1..98; needs root or
 # CAP_SYS_NICE, checked before anything starts): it preempts every ordinary process the moment it is ready.
+# The sims, the graph's clocks, run one above, so no planner or learner of equal priority holds them back.
 # The kernel's RT throttling (sched_rt_runtime_us) still leaves the rest of the machine 5% of each second.
 # Default config: ros_ws/src/coto_arbiter/config/graph.yaml. Each process logs to RUN_DIR/logs/<name>.log.
 # Nothing is left behind: processes get SIGINT (arbiters first, recorder last), then SIGKILL after a grace
@@ -68,8 +69,8 @@ while [ $# -gt 0 ]; do
         *) echo "launch_graph: --control-nice takes an integer from -20 to 19, not '${2:-}'" >&2; exit 2 ;; esac
       shift 2 ;;
     --control-rt)
-      case "${2:-}" in [1-9]|[1-9][0-9]) control_rt=$2 ;;
-        *) echo "launch_graph: --control-rt takes a priority from 1 to 99, not '${2:-}'" >&2; exit 2 ;; esac
+      case "${2:-}" in [1-9]|[1-8][0-9]|9[0-8]) control_rt=$2 ;;
+        *) echo "launch_graph: --control-rt takes a priority from 1 to 98, not '${2:-}'" >&2; exit 2 ;; esac
       shift 2 ;;
     -h|--help) sed -n '2,18p' "$0"; exit 0 ;;
     *) echo "launch_graph: unknown argument $1" >&2; exit 2 ;;
@@ -100,7 +101,10 @@ while IFS=$'\t' read -r name command; do
   prefix=""
   if [ "$name" != recorder ]; then
     [ -n "$control_nice" ] && prefix="nice -n $control_nice "
-    [ -n "$control_rt" ] && prefix="${prefix}chrt -f $control_rt "
+    if [ -n "$control_rt" ]; then
+      if [[ $name == */sim ]]; then prefix="${prefix}chrt -f $((control_rt + 1)) "
+      else prefix="${prefix}chrt -f $control_rt "; fi
+    fi
   fi
   bash -c "exec $prefix$command" > "$log" 2>&1 &
   names+=("$name"); pids+=($!)

@@ -135,15 +135,16 @@ def test_control_rt_runs_the_control_loop_under_sched_fifo_and_not_the_recorder(
     run_with_fake_ros2(tmp_path, command, 5)
     scheduling = per_process(tmp_path, '.sched')
     assert scheduling.pop('coto_bag recorder') == '0 0', scheduling
-    assert len(scheduling) == 4 and set(scheduling.values()) == {'7 1'}, scheduling
+    assert scheduling.pop('coto_sim sim') == '8 1', scheduling          # the graph's clock, one above
+    assert len(scheduling) == 3 and set(scheduling.values()) == {'7 1'}, scheduling
 
 
-@pytest.mark.parametrize('value', ['0', '100', 'high', ''])
-def test_control_rt_refuses_a_priority_outside_1_to_99(value):
+@pytest.mark.parametrize('value', ['0', '99', 'high', ''])
+def test_control_rt_refuses_a_priority_outside_1_to_98(value):
     result = subprocess.run(['bash', str(LAUNCH), '--real-time', '--control-rt', value], cwd=REPO,
                             capture_output=True, text=True, timeout=60)
     assert result.returncode == 2, result
-    assert f"--control-rt takes a priority from 1 to 99, not '{value}'" in result.stderr
+    assert f"--control-rt takes a priority from 1 to 98, not '{value}'" in result.stderr
     assert '[launch]' not in result.stdout
 
 

@@ -76,6 +76,7 @@ from coto_interfaces.srv import Act, Plan, Reset, Simulate, Step
 from geometry_msgs.msg import Point, PointStamped
 
 from coto_arbiter.arbitration import Candidate, Mode, Source, Verdict, decide, needs_simulation
+from coto_sim.node_main import freeze_start_up_objects
 
 OBSERVATION_FIELDS = ('distance_to_goal', 'heading_error', 'steering_angle', 'vx', 'vy', 'yaw_rate',
                       'steering_rate')
@@ -847,6 +848,7 @@ def main(args: Optional[list[str]] = None) -> int:
         return 2
     node.get_logger().info(f'executor: {executor_name}')
     executor.add_node(node)
+    freeze_start_up_objects()
     node.start()
     try:
         # spin_once in a loop, not rclpy.spin(): spin can hang on SIGINT/SIGTERM under load (SPEC §5).

@@ -6,6 +6,7 @@ problem and exits with 2, never a traceback: the configuration is the user's to 
 """
 from __future__ import annotations
 
+import gc
 import sys
 from typing import Callable, Optional, Sequence
 
@@ -13,6 +14,19 @@ import rclpy
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+
+
+def freeze_start_up_objects() -> None:
+    """Move every object alive after start-up (modules, torch, CasADi, the node itself) out of the cyclic
+    garbage collector's reach.
+
+    Python's full collections walk every tracked object: 20 ms in the sim, 70-80 ms in the learner (torch)
+    on this machine, at moments nobody chooses - a missed control period. Start-up objects live as long as
+    the process, so nothing is lost by never scanning them again; what the node allocates afterwards is
+    collected as usual (a full collection then takes well under 1 ms).
+    """
+    gc.collect()
+    gc.freeze()
 
 
 def run_node(program: str, make_node: Callable[[], Node],
@@ -28,6 +42,7 @@ def run_node(program: str, make_node: Callable[[], Node],
             return 2
         executor = SingleThreadedExecutor()
         executor.add_node(node)
+        freeze_start_up_objects()
         # spin_once in a loop, not rclpy.spin(): spin can hang on SIGINT/SIGTERM under load (SPEC §5).
         while rclpy.ok():
             executor.spin_once(timeout_sec=0.1)
