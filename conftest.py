@@ -58,9 +58,27 @@ def pytest_collection_modifyitems(config, items):
     """
     import pytest
     cache: dict = {}
+    reruns = config.pluginmanager.hasplugin('rerunfailures')     # absent with -p no:rerunfailures
     for item in items:
         if not _starts_ros_nodes(Path(str(item.fspath)), cache):
             continue
         item.add_marker(pytest.mark.ros_graph)
-        if item.get_closest_marker('flaky') is None:
+        if reruns and item.get_closest_marker('flaky') is None:
             item.add_marker(pytest.mark.flaky(reruns=1, reruns_delay=2))
+
+
+_RERUN_REASONS: list[tuple[str, str]] = []
+
+
+def pytest_runtest_logreport(report):
+    if report.outcome == 'rerun':
+        lines = [line for line in report.longreprtext.splitlines() if line.startswith('E ')]
+        _RERUN_REASONS.append((report.nodeid, ' / '.join(line[1:].strip() for line in lines[:3])[:300]))
+
+
+def pytest_terminal_summary(terminalreporter):
+    """Why each rerun test failed the first time (pytest-rerunfailures names it, but not the reason)."""
+    if _RERUN_REASONS:
+        terminalreporter.section('why tests were rerun')
+        for nodeid, reason in _RERUN_REASONS:
+            terminalreporter.write_line(f'{nodeid}: {reason or "(no assertion message)"}')

@@ -74,6 +74,19 @@ def wait_until(condition: Callable[[], Any], timeout: float, poll: float = 0.01)
     return bool(condition())
 
 
+def interrupt_and_read(process: subprocess.Popen, name: str, timeout: float) -> str:
+    """Ctrl-C a node started with its output on a pipe, and that output. A node that has not exited within
+    ``timeout`` seconds is killed and fails the test: every node must exit on SIGINT."""
+    process.send_signal(signal.SIGINT)
+    try:
+        output, _ = process.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        process.kill()
+        output, _ = process.communicate()
+        raise AssertionError(f'{name} did not exit within {timeout} s of SIGINT:\n{output}') from None
+    return output
+
+
 def node_environment(udp_only: bool = False, **extra: str) -> dict[str, str]:
     """The environment of a node subprocess: this run's ROS settings, the source packages on PYTHONPATH.
 

@@ -22,7 +22,6 @@ import math
 import re
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from test_graph_support import (EVALUATION_SEED, LATCHED, START_TIMEOUT, NodeProcess, Probe, make_policy_file,

@@ -3,7 +3,6 @@ from Transition messages (update, version, checkpoint), and the executable's cle
 
 import math
 import os
-import signal
 import subprocess
 import sys
 import time
@@ -25,7 +24,7 @@ import torch  # noqa: E402
 from coto_learner.checkpoint import load_policy, read_archive, save_policy_file  # noqa: E402
 from coto_learner.learner_node import LearnerNode  # noqa: E402
 from coto_learner.policy import BetaPolicy  # noqa: E402
-from graph_harness import call_idempotent  # noqa: E402
+from graph_harness import call_idempotent, interrupt_and_read  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 LEARNER_YAML = REPO / 'ros_ws' / 'src' / 'coto_learner' / 'config' / 'learner.yaml'
@@ -175,13 +174,7 @@ def test_learner_executable_loads_yaml_serves_and_exits_cleanly_on_sigint(policy
         executor.shutdown()
         node.destroy_node()
         rclpy.shutdown(context=context)
-        process.send_signal(signal.SIGINT)
-        try:
-            output, _ = process.communicate(timeout=TIMEOUT_S)
-        except subprocess.TimeoutExpired:
-            process.kill()
-            output, _ = process.communicate()
-            pytest.fail(f'learner did not exit within {TIMEOUT_S} s of SIGINT:\n{output}')
+        output = interrupt_and_read(process, 'learner', TIMEOUT_S)
     assert process.returncode == 0, output
     assert 'serving policy version 5' in output
 

@@ -2,7 +2,6 @@
 
 import math
 import os
-import signal
 import subprocess
 import sys
 import time
@@ -19,7 +18,7 @@ from nav_msgs.msg import Path as PathMsg  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 
 from coto_planner.planner_node import PlannerNode  # noqa: E402
-from graph_harness import call_idempotent  # noqa: E402
+from graph_harness import call_idempotent, interrupt_and_read  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 PLANNER_YAML = REPO / 'ros_ws' / 'src' / 'coto_planner' / 'config' / 'planner.yaml'
@@ -146,13 +145,7 @@ def test_planner_executable_loads_yaml_serves_and_exits_cleanly_on_sigint():
         executor.shutdown()
         node.destroy_node()
         rclpy.shutdown(context=context)
-        process.send_signal(signal.SIGINT)
-        try:
-            output, _ = process.communicate(timeout=TIMEOUT_S)
-        except subprocess.TimeoutExpired:
-            process.kill()
-            output, _ = process.communicate()
-            pytest.fail(f'planner did not exit within {TIMEOUT_S} s of SIGINT:\n{output}')
+        output = interrupt_and_read(process, 'planner', TIMEOUT_S)
     assert process.returncode == 0, output
     assert 'planner ready' in output
 

@@ -548,14 +548,7 @@ class ArbiterNode(Node):
                          latency_s: float) -> Decision:
         verdict, planner, policy = arbitration.verdict, arbitration.planner, arbitration.policy
         stamp = executed.header.stamp
-        record = Decision()
-        record.header.stamp = stamp
-        record.header.frame_id = self.odom_frame
-        record.stream_id = self.stream_id
-        record.episode = episode
-        record.step = step
-        record.mode = int(self.mode)
-        record.deterministic = self.deterministic
+        record = self._new_record(stamp, episode, step)
         if planner.candidate is not None:
             record.to_command = self._command(planner.candidate.action, Source.TO, stamp)
         if policy.candidate is not None:
@@ -611,15 +604,20 @@ class ArbiterNode(Node):
         self._plan_commands, self._plan_index, self._last_goal_xy, self._goal_xy = [], 0, None, None
         self._last_winner = Source.TO
 
-    def _publish_sim_absent(self, episode: int, step: int, reason: str) -> None:
+    def _new_record(self, stamp, episode: int, step: int) -> Decision:
+        """A decision record with what every record says: when, in which frame, whose, which step, how decided."""
         record = Decision()
-        record.header.stamp = self.get_clock().now().to_msg()
+        record.header.stamp = stamp
         record.header.frame_id = self.odom_frame
         record.stream_id = self.stream_id
         record.episode = episode
         record.step = step
         record.mode = int(self.mode)
         record.deterministic = self.deterministic
+        return record
+
+    def _publish_sim_absent(self, episode: int, step: int, reason: str) -> None:
+        record = self._new_record(self.get_clock().now().to_msg(), episode, step)
         record.winner = int(Source.UNKNOWN)
         record.to_reward = record.rl_reward = math.nan
         record.rl_log_prob = record.rl_value = math.nan
