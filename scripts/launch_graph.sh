@@ -77,9 +77,10 @@ while [ $# -gt 0 ]; do
   esac
 done
 
-if [ -n "$control_rt" ] && ! chrt -f "$control_rt" true 2>/dev/null; then
-  echo "launch_graph: --control-rt $control_rt: this user may not use SCHED_FIFO (needs root or CAP_SYS_NICE," \
-       "and RLIMIT_RTPRIO); try --control-nice" >&2
+# The sims' priority is the highest asked for: if that one is allowed, all are.
+if [ -n "$control_rt" ] && ! chrt -f $((control_rt + 1)) true 2>/dev/null; then
+  echo "launch_graph: --control-rt $control_rt: this user may not use SCHED_FIFO at $((control_rt + 1)) (needs" \
+       "root or CAP_SYS_NICE, or RLIMIT_RTPRIO >= $((control_rt + 1))); try --control-nice" >&2
   exit 2
 fi
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import os
 import re
+import shutil
 import signal
 import stat
 import subprocess
@@ -137,6 +138,25 @@ def test_control_rt_runs_the_control_loop_under_sched_fifo_and_not_the_recorder(
     assert scheduling.pop('coto_bag recorder') == '0 0', scheduling
     assert scheduling.pop('coto_sim sim') == '8 1', scheduling          # the graph's clock, one above
     assert len(scheduling) == 3 and set(scheduling.values()) == {'7 1'}, scheduling
+
+
+def test_control_rt_is_refused_before_anything_starts_where_sched_fifo_is_not_allowed():
+    # Without CAP_SYS_NICE (and with RLIMIT_RTPRIO 0, the default) SCHED_FIFO is refused, even to root.
+    command = ['bash', str(LAUNCH), '--real-time', '--control-rt', '10']
+    if may_use_sched_fifo():
+        if os.geteuid() != 0 or shutil.which('setpriv') is None:
+            pytest.skip('SCHED_FIFO is allowed here and dropping CAP_SYS_NICE needs root and setpriv')
+        command = ['setpriv', '--bounding-set', '-sys_nice', '--inh-caps', '-sys_nice'] + command
+    result = subprocess.run(command, cwd=REPO, capture_output=True, text=True, timeout=60,
+                            preexec_fn=no_realtime_limit)
+    assert result.returncode == 2, result
+    assert '--control-rt 10: this user may not use SCHED_FIFO at 11' in result.stderr, result.stderr
+    assert '[launch]' not in result.stdout
+
+
+def no_realtime_limit() -> None:
+    import resource
+    resource.setrlimit(resource.RLIMIT_RTPRIO, (0, 0))
 
 
 @pytest.mark.parametrize('value', ['0', '99', 'high', ''])
