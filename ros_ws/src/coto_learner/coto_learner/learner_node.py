@@ -99,7 +99,10 @@ class LearnerNode(Node):
                                   algorithm_state=algo_state, on_update=self._on_update)
         self._rejected = 0
         self._ignored = 0
-        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+        # Transient local: a late joiner (a recorder, `ros2 topic echo`) gets the latest statuses. 10 deep, not 1:
+        # with depth 1 a status not yet acknowledged by a busy reader (the recorder in a lock-step run) is
+        # replaced by the next one, and that reader reports it lost (seen in CI: counts.json messages_lost).
+        latched = QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self._status_pub = self.create_publisher(LearnerStatus, 'learner_status', latched)
         self._act_srv = self.create_service(Act, 'act', self._on_act)
