@@ -351,7 +351,25 @@ class ArbiterNode(Node):
         missing = [c.service_name for c in optional if not c.service_is_ready()]
         if missing:
             self.get_logger().warning(f'starting without {missing}: degraded until they appear')
+        elif self.mode.needs_policy:
+            self._warm_up_learner(deadline)
         return not self._stop.is_set()
+
+    def _warm_up_learner(self, deadline: float) -> None:
+        """One answered act before the first step. A learner's first answer is slow (torch's first forward, the
+        first response of a service) and Fast DDS can drop it outright while the server has not yet matched our
+        response reader: either way step 1 would be decided without the policy. A deterministic act is pure (no
+        random draw, no state), so asking it again until answered changes nothing the episode sees."""
+        request = Act.Request(observation=[0.0] * len(OBSERVATION_FIELDS), deterministic=True)
+        deadline = min(deadline, time.monotonic() + 5.0)     # a learner that is just slow costs at most this
+        while time.monotonic() < deadline and not self._stop.is_set():
+            answered = threading.Event()
+            future = self._act.call_async(request)
+            future.add_done_callback(lambda _f: answered.set())
+            if answered.wait(min(1.0, max(0.0, deadline - time.monotonic()))) or self._stop.is_set():
+                return
+            self._act.remove_pending_request(future)      # a late answer to it is dropped, never taken for a step
+        self.get_logger().warning(f'{self._act.service_name} never answered a first act: step 1 may be TO only')
 
     # ------------------------------------------------------------------ calls with deadlines
     def _send(self, client, request) -> PendingCall:
@@ -836,6 +854,7 @@ def make_executor(kind: str, context=None):
 
 
 def main(args: Optional[list[str]] = None) -> int:
+    freeze_start_up_objects()      # before the node is discoverable (coto_sim.node_main.run_node says why)
     rclpy.init(args=args)
     try:
         node = ArbiterNode()
@@ -846,7 +865,6 @@ def main(args: Optional[list[str]] = None) -> int:
         return 2
     node.get_logger().info(f'executor: {executor_name}')
     executor.add_node(node)
-    freeze_start_up_objects()
     node.start()
     try:
         # spin_once in a loop, not rclpy.spin(): spin can hang on SIGINT/SIGTERM under load (SPEC §5).

@@ -32,6 +32,9 @@ def freeze_start_up_objects() -> None:
 def run_node(program: str, make_node: Callable[[], Node],
              configuration_errors: Sequence[type[BaseException]] = (ValueError, ParameterException),
              args: Optional[list[str]] = None) -> int:
+    # Before the node exists: a node that its peers have discovered but that does not spin yet (a collection
+    # of the learner's start-up objects takes ~80 ms) makes their first requests late.
+    freeze_start_up_objects()
     rclpy.init(args=args)
     node: Optional[Node] = None
     try:
@@ -42,7 +45,6 @@ def run_node(program: str, make_node: Callable[[], Node],
             return 2
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        freeze_start_up_objects()
         # spin_once in a loop, not rclpy.spin(): spin can hang on SIGINT/SIGTERM under load (SPEC §5).
         while rclpy.ok():
             executor.spin_once(timeout_sec=0.1)
