@@ -17,13 +17,13 @@ from rclpy.node import Node
 
 
 def freeze_start_up_objects() -> None:
-    """Move every object alive after start-up (modules, torch, CasADi, the node itself) out of the cyclic
-    garbage collector's reach.
+    """Move every object alive now (the imports: our modules, rclpy, torch, CasADi, PyBullet - by far the
+    most) out of the cyclic garbage collector's reach.
 
     Python's full collections walk every tracked object: 20 ms in the sim, 70-80 ms in the learner (torch)
-    on this machine, at moments nobody chooses - a missed control period. Start-up objects live as long as
-    the process, so nothing is lost by never scanning them again; what the node allocates afterwards is
-    collected as usual (a full collection then takes well under 1 ms).
+    on this machine, at moments nobody chooses - a missed control period. Imported modules live as long as
+    the process, so nothing is lost by never scanning them again; what is allocated afterwards (the node
+    included) is collected as usual, and a full collection then takes well under a millisecond.
     """
     gc.collect()
     gc.freeze()
