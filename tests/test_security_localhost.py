@@ -51,6 +51,15 @@ def test_setup_bash_sets_localhost_whatever_the_caller_had():
 WARNING = '[launch] warning: COTO_DISCOVERY_RANGE=SUBNET: every process gets ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET'
 
 
+def per_process(tmp_path: Path, suffix: str) -> dict[str, str]:
+    """What the fake ros2 wrote to ``<pid><suffix>``, per '<package> <executable>' it was started as."""
+    found = {}
+    for path in (tmp_path / 'envs').glob(f'*{suffix}'):
+        arguments = path.with_suffix('.args').read_text().split()
+        found[' '.join(arguments[1:3])] = path.read_text().strip()
+    return found
+
+
 def run_with_fake_ros2(tmp_path: Path, command: list[str], expected: int, sigint_ignored: bool = False,
                        **env: str) -> tuple[dict, str]:
     """Run ``command`` (the launcher, or a script that runs it) with a stand-in ``ros2`` first on PATH until it
@@ -86,11 +95,14 @@ def run_with_fake_ros2(tmp_path: Path, command: list[str], expected: int, sigint
         if launcher.poll() is None:
             os.killpg(launcher.pid, signal.SIGKILL)
             launcher.communicate()
-    started = {}
-    for env_file in env_dir.glob('*.env'):
-        variables = dict(line.split('=', 1) for line in env_file.read_text().splitlines() if '=' in line)
-        arguments = env_file.with_suffix('.args').read_text().split()
-        started[' '.join(arguments[1:3])] = variables.get('ROS_AUTOMATIC_DISCOVERY_RANGE')
+            # A killed launcher stops nothing (each process it started has its group): the stand-ins go too.
+            for env_file in env_dir.glob('*.env'):
+                try:
+                    os.kill(int(env_file.stem), signal.SIGKILL)
+                except ProcessLookupError:
+                    pass
+    started = {name: dict(line.split('=', 1) for line in text.splitlines() if '=' in line)
+               .get('ROS_AUTOMATIC_DISCOVERY_RANGE') for name, text in per_process(tmp_path, '.env').items()}
     assert len(list(env_dir.glob('*.env'))) == expected, (started, output)
     return started, output
 
@@ -115,15 +127,6 @@ def test_control_nice_applies_to_the_control_loop_and_not_the_recorder(tmp_path)
     base = os.nice(0)
     assert niceness.pop('coto_bag recorder') == base, niceness
     assert niceness and set(niceness.values()) == {min(base + 7, 19)}, niceness
-
-
-def per_process(tmp_path: Path, suffix: str) -> dict[str, str]:
-    """What the fake ros2 wrote to ``<pid><suffix>``, per '<package> <executable>' it was started as."""
-    found = {}
-    for path in (tmp_path / 'envs').glob(f'*{suffix}'):
-        arguments = path.with_suffix('.args').read_text().split()
-        found[' '.join(arguments[1:3])] = path.read_text().strip()
-    return found
 
 
 def may_use_sched_fifo() -> bool:
