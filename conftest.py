@@ -3,6 +3,7 @@
 DDS must never leave the machine, and concurrent test runs must not hear each other: the environment is
 fixed here, before any test module imports rclpy, and is inherited by every subprocess a test starts.
 """
+import functools
 import os
 import re
 import sys
@@ -34,14 +35,12 @@ _STARTS_ROS_NODES = re.compile(r"rclpy\.init\(|importorskip\('rclpy'\)|from (gra
                                r"|launch_graph")
 
 
-def _starts_ros_nodes(path: Path, cache: dict) -> bool:
-    if path not in cache:
-        try:
-            source = path.read_text()
-        except OSError:
-            source = ''
-        cache[path] = _STARTS_ROS_NODES.search(source) is not None
-    return cache[path]
+@functools.lru_cache(maxsize=None)
+def _starts_ros_nodes(path: Path) -> bool:
+    try:
+        return _STARTS_ROS_NODES.search(path.read_text()) is not None
+    except OSError:
+        return False
 
 
 def pytest_configure(config):
@@ -57,10 +56,9 @@ def pytest_collection_modifyitems(config, items):
     (``R`` in the progress line and the ``rerun`` count), so none goes unseen. Pure-core tests get none.
     """
     import pytest
-    cache: dict = {}
     reruns = config.pluginmanager.hasplugin('rerunfailures')     # absent with -p no:rerunfailures
     for item in items:
-        if not _starts_ros_nodes(Path(str(item.fspath)), cache):
+        if not _starts_ros_nodes(Path(str(item.fspath))):
             continue
         item.add_marker(pytest.mark.ros_graph)
         if reruns and item.get_closest_marker('flaky') is None:
