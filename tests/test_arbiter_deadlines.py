@@ -32,9 +32,9 @@ from coto_sim.background_node import BackgroundNode  # noqa: E402
 from coto_interfaces.msg import CarCommand, Decision, Observation, StepFeedback, Transition  # noqa: E402
 from coto_interfaces.srv import Act, Plan, Reset, Simulate, Step  # noqa: E402
 
-# Two reruns, not the suite's one: in about one fresh-clone run in three the first in-process arbiter of this
+# Two reruns, not the suite's one: in most fresh-clone runs of session 3 the first in-process arbiter of this
 # module is never matched by the probe (another context of this process) within 90 s - a discovery miss,
-# cause not found; its rerun has matched every time (3 of 3). The reason is printed at the end of the run.
+# cause not found; its rerun has matched every time (5 of 5 seen). The reason is printed at the end of the run.
 pytestmark = pytest.mark.flaky(reruns=2, reruns_delay=2)
 
 NS = '/tdl'
