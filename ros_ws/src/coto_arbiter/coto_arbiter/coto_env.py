@@ -19,7 +19,7 @@ import gymnasium
 import numpy as np
 
 from coto_arbiter.arbitration import Candidate, Mode, Source, decide
-from coto_arbiter.in_process import simulate_pair
+from coto_arbiter.in_process import simulate_pair_outcomes
 
 
 class CoTOEnv(gymnasium.Wrapper):
@@ -62,8 +62,8 @@ class CoTOEnv(gymnasium.Wrapper):
         to_action = base.validate_action(to_action)
         to = Candidate(to_action, Source.TO, degraded=bool(planner_info.get('to_degraded', False)))
         rl = Candidate(rl_action, Source.RL)
-        verdict = decide(Mode.COTO, to, rl, simulate_pair(base, to.action, rl.action, self._last_winner),
-                         rl_margin=self.rl_margin)
+        to_outcome, rl_outcome = simulate_pair_outcomes(base, to.action, rl.action, self._last_winner)
+        verdict = decide(Mode.COTO, to, rl, [to_outcome.reward, rl_outcome.reward], rl_margin=self.rl_margin)
         self._last_winner = verdict.winner
         observation, reward, terminated, truncated, info = self.env.step(verdict.action)
         self._observation = observation
@@ -75,6 +75,9 @@ class CoTOEnv(gymnasium.Wrapper):
             'to_reward': float(verdict.to_reward),
             'rl_reward': float(verdict.rl_reward),
             'planner_degraded': to.degraded,
+            # The TO's counterfactual next observation: the baseline of a policy-won step's advantage
+            # (PPOConfig.advantage_baseline='to').
+            'to_next_obs': np.array(to_outcome.observation, dtype=np.float64),
         }
         return observation, reward, terminated, truncated, info
 

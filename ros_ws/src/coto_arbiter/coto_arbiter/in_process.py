@@ -47,8 +47,8 @@ class CoTOStep:
         return self.verdict.winner is Source.RL
 
 
-def simulate_pair(env: Any, to_action: np.ndarray, rl_action: np.ndarray, likely_winner: Source) -> list[float]:
-    """One-step rewards ``[r_TO, r_RL]`` of both candidates from the current state.
+def simulate_pair_outcomes(env: Any, to_action: np.ndarray, rl_action: np.ndarray, likely_winner: Source) -> list[Any]:
+    """The shadow outcomes ``[TO's, RL's]`` (reward, observation, ...) of both candidates from the current state.
 
     CarFlagRun leaves the world holding the last simulated candidate's end state, so executing that one
     afterwards costs nothing, while executing the other one re-simulates it. Winners come in runs (the TO
@@ -56,9 +56,14 @@ def simulate_pair(env: Any, to_action: np.ndarray, rl_action: np.ndarray, likely
     """
     if likely_winner is Source.RL:
         outcomes = env.simulate([to_action, rl_action])
-        return [outcomes[0].reward, outcomes[1].reward]
+        return [outcomes[0], outcomes[1]]
     outcomes = env.simulate([rl_action, to_action])
-    return [outcomes[1].reward, outcomes[0].reward]
+    return [outcomes[1], outcomes[0]]
+
+
+def simulate_pair(env: Any, to_action: np.ndarray, rl_action: np.ndarray, likely_winner: Source) -> list[float]:
+    """One-step rewards ``[r_TO, r_RL]`` of both candidates (:func:`simulate_pair_outcomes`)."""
+    return [outcome.reward for outcome in simulate_pair_outcomes(env, to_action, rl_action, likely_winner)]
 
 
 class CoTOController:

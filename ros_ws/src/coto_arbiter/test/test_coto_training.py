@@ -91,3 +91,34 @@ def test_preparing_the_solve_ahead_changes_nothing():
         env.close()
         runs.append(np.concatenate(trace))
     np.testing.assert_array_equal(runs[0], runs[1])
+
+
+def test_the_arbitrated_env_reports_the_tos_counterfactual_outcome():
+    """info['arbitration'] carries r_TO and s'_TO from the shadow simulation: when the TO's candidate is the one
+    executed, they are exactly the step's reward and next observation (the TO-baselined advantage uses them)."""
+    env = make_coto_carflagrun(episode_steps=30)
+    env.reset(seed=3)
+    rng = np.random.default_rng(1)
+    seen_to_win = False
+    for _ in range(30):
+        observation, reward, _, _, info = env.step(rng.uniform([-3.0, -0.7], [3.0, 0.7]))
+        arbitration = info['arbitration']
+        assert arbitration['to_next_obs'].shape == observation.shape
+        if not arbitration['chose_policy']:
+            seen_to_win = True
+            assert arbitration['to_reward'] == reward
+            np.testing.assert_array_equal(arbitration['to_next_obs'], observation)
+        else:
+            assert arbitration['rl_reward'] == reward and arbitration['to_reward'] <= reward
+    env.close()
+    assert seen_to_win
+
+
+def test_coto_training_with_the_learner_options_runs_and_logs(tmp_path):
+    options = SMALL.replace(advantage_baseline='to', minibatch_size=16, advantage_centering=False,
+                            bc_decay='policy_share', bc_min_gap_m=0.002)
+    train(options, tmp_path / 'run', steps=64, seed=0, env_factory=make_coto_carflagrun,
+          env_kwargs={'episode_steps': 32}, progress=False, tensorboard=False, plot=False, algo_name='coto-ppo')
+    row = read_csv(tmp_path / 'run' / 'progress.csv')[0]
+    assert np.isfinite(float(row['approx_kl'])) and int(row['ppo_samples']) > 0
+    assert int(row['ppo_samples']) + int(row['bc_samples']) <= 64   # ties and near-ties are not cloned

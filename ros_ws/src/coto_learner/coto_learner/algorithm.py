@@ -19,6 +19,17 @@ def explained_variance(y_pred: np.ndarray, y_true: np.ndarray) -> float:
     return float('nan') if var_y == 0 else 1.0 - float(np.var(y_true - y_pred)) / var_y
 
 
+def normalize_advantages(adv: torch.Tensor, centering: bool = True) -> torch.Tensor:
+    """A minibatch's advantages scaled to unit size: (A - mean) / std (Baselines), or A / rms without centring.
+
+    Without centring the signs survive: in CoTO-PPO with the TO baseline every policy-won sample has a
+    positive immediate term, and centring a winners-only minibatch would push half of them down.
+    """
+    if centering:
+        return (adv - adv.mean()) / (adv.std() + 1e-8)
+    return adv / (adv.pow(2).mean().sqrt() + 1e-8)
+
+
 class PPOAlgorithm:
     """Owns the optimisers and counters; ``policy`` is updated in place.
 
@@ -58,8 +69,38 @@ class PPOAlgorithm:
             with torch.no_grad():
                 end_values[batch.ends] = self.policy.value(
                     torch.as_tensor(batch.next_obs[batch.ends], dtype=torch.float32)).double().numpy()
-        return compute_gae(batch.rewards, batch.values, batch.ends, batch.terminated, end_values,
-                           self.config.gamma, self.config.gae_lambda)
+        advantages, returns = compute_gae(batch.rewards, batch.values, batch.ends, batch.terminated, end_values,
+                                          self.config.gamma, self.config.gae_lambda)
+        if self.config.advantage_baseline == 'to':
+            advantages = advantages + self.counterfactual_shift(batch)
+        return advantages, returns
+
+    def counterfactual_shift(self, batch: RolloutBatch) -> np.ndarray:
+        """V(s) - Q_TO(s) per entry, with Q_TO(s) = r_TO + gamma * V(s'_TO) (0 where no counterfactual is known).
+
+        Added to the GAE advantage A = delta + gamma*lambda*A', it replaces the baseline V(s) of each policy-won
+        step by the value of the action it beat: A = r_RL - r_TO + gamma*(V(s'_RL) - V(s'_TO)) + the GAE tail.
+        Why: a step the TO won gives the TO's outcome whatever the policy proposed, so with the baseline
+        Q(s, a_TO) every TO-won sample contributes zero to the policy gradient, and training on the winners
+        alone is unbiased. The returns (the critic's targets) are unchanged.
+        """
+        shift = np.zeros(len(batch))
+        if batch.baseline_rewards is None:
+            return shift
+        known = np.isfinite(batch.baseline_rewards)
+        if known.any():
+            with torch.no_grad():
+                v_to = self.policy.value(torch.as_tensor(batch.baseline_next_obs[known], dtype=torch.float32))
+            v_to = v_to.double().numpy() * (~batch.terminated[known])
+            q_to = batch.baseline_rewards[known] + self.config.gamma * v_to
+            shift[known] = batch.values[known] - q_to
+        return shift
+
+    def minibatches(self, n: int) -> int:
+        """How many minibatches an epoch over ``n`` samples has (``minibatch_size`` or ``n_minibatches``)."""
+        if self.config.minibatch_size > 0:
+            return max(1, -(-n // self.config.minibatch_size))
+        return min(self.config.n_minibatches, n)
 
     def update_ppo(self, buffer: RolloutBuffer) -> dict[str, float]:
         """n_epochs of clipped-surrogate PPO over the buffer; returns averaged statistics."""
@@ -78,7 +119,7 @@ class PPOAlgorithm:
 
         lr = cfg.learning_rate * self.lr_fraction()
         self._set_lr(self.optimizer, lr)
-        n_mb = min(cfg.n_minibatches, n)
+        n_mb = self.minibatches(n)
         sums = {'policy_loss': 0.0, 'value_loss': 0.0, 'entropy': 0.0, 'approx_kl': 0.0, 'clip_fraction': 0.0}
         count = 0
         policy.train()
@@ -90,7 +131,7 @@ class PPOAlgorithm:
                 ratio = log_ratio.exp()
                 adv = advantages[mb]
                 if cfg.normalize_advantage and adv.numel() > 1:
-                    adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+                    adv = normalize_advantages(adv, cfg.advantage_centering)
                 pg_loss = torch.max(-adv * ratio,
                                     -adv * ratio.clamp(1.0 - cfg.clip_range, 1.0 + cfg.clip_range)).mean()
                 ret = returns[mb]
@@ -132,8 +173,11 @@ class PPOAlgorithm:
         """Paper eq. 3: MSE between the target action and the policy's mode, both on the unit box."""
         return nn.functional.mse_loss(self.policy.mode_unit(obs), target_unit)
 
-    def update_bc(self, dataset: BCDataset) -> dict[str, float]:
-        """bc_epochs of minibatch Adam on the actor with the BC loss; returns the loss before and after."""
+    def update_bc(self, dataset: BCDataset, policy_share: float = float('nan')) -> dict[str, float]:
+        """bc_epochs of minibatch Adam on the actor with the BC loss; returns the loss before and after.
+
+        ``policy_share`` (the rollout's share of policy-won steps) scales the learning rate by
+        ``1 - policy_share`` when ``bc_decay == 'policy_share'``."""
         cfg, policy = self.config, self.policy
         n = len(dataset)
         if n == 0:
@@ -143,6 +187,8 @@ class PPOAlgorithm:
         with torch.no_grad():
             before = float(self.bc_loss(obs, target))
         lr = cfg.bc_learning_rate * self.lr_fraction()
+        if cfg.bc_decay == 'policy_share' and np.isfinite(policy_share):
+            lr *= max(0.0, 1.0 - float(policy_share))
         self._set_lr(self.bc_optimizer, lr)
         n_mb = min(cfg.bc_minibatches, n)
         params = list(policy.actor.parameters())
@@ -166,7 +212,7 @@ class PPOAlgorithm:
 
     # --- one whole update ------------------------------------------------------------------------------------
     def update(self, buffer: RolloutBuffer, dataset: BCDataset | None = None, env_steps: int | None = None,
-               observations: np.ndarray | None = None) -> dict[str, float]:
+               observations: np.ndarray | None = None, policy_share: float = float('nan')) -> dict[str, float]:
         """PPO on ``buffer``, then BC on ``dataset``, then the normaliser absorbs the rollout's observations.
 
         The normaliser is frozen while a rollout is collected and during its update, so the stored log-probs and
@@ -177,7 +223,7 @@ class PPOAlgorithm:
         stats: dict[str, float] = {}
         stats.update(self.update_ppo(buffer))
         if dataset is not None:
-            stats.update(self.update_bc(dataset))
+            stats.update(self.update_bc(dataset, policy_share))
         if self.policy.normalize_observation:
             if observations is None:
                 parts = [buffer.as_batch().obs] if len(buffer) else []

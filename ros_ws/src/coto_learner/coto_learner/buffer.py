@@ -35,6 +35,9 @@ class RolloutBatch:
     next_obs: np.ndarray     # (n, obs_dim)
     ends: np.ndarray         # (n,) bool: the stretch ends after this entry
     terminated: np.ndarray   # (n,) bool: true terminal after this entry (no bootstrap)
+    # The TO's counterfactual of each entry (CoTO-PPO: the candidate the policy beat), NaN where unknown:
+    baseline_rewards: np.ndarray | None = None   # (n,) r_TO
+    baseline_next_obs: np.ndarray | None = None  # (n, obs_dim) s'_TO
 
     def __len__(self) -> int:
         return int(self.rewards.shape[0])
@@ -90,8 +93,9 @@ class RolloutBuffer:
         self._size = 0
 
     def add(self, obs: Any, action: Any, log_prob: float, value: float, reward: float, next_obs: Any,
-            terminated: bool = False, truncated: bool = False, stream: Hashable = 0) -> None:
-        """Append one policy-chosen step of ``stream``."""
+            terminated: bool = False, truncated: bool = False, stream: Hashable = 0,
+            baseline_reward: float = float('nan'), baseline_next_obs: Any = None) -> None:
+        """Append one policy-chosen step of ``stream``; ``baseline_*`` is the outcome of the candidate it beat."""
         obs = np.array(obs, dtype=np.float64).reshape(-1)
         next_obs = np.array(next_obs, dtype=np.float64).reshape(-1)
         action = np.array(action, dtype=np.float64).reshape(-1)
@@ -109,8 +113,14 @@ class RolloutBuffer:
             if not prev[6] and not np.array_equal(prev[5], obs):
                 prev[6] = True  # not a continuation: the previous stretch ended there
         ends = bool(terminated) or bool(truncated)
+        if baseline_next_obs is not None:
+            baseline_next_obs = np.array(baseline_next_obs, dtype=np.float64).reshape(-1)
+            if baseline_next_obs.shape != obs.shape or not (np.all(np.isfinite(baseline_next_obs))
+                                                            and np.isfinite(baseline_reward)):
+                baseline_next_obs = None  # an unusable counterfactual: this entry keeps the V(s) baseline
         entries.append([obs, float(log_prob), action, float(value), float(reward), next_obs, ends,
-                        bool(terminated)])
+                        bool(terminated), float(baseline_reward) if baseline_next_obs is not None else float('nan'),
+                        baseline_next_obs])
         self._size += 1
 
     def cut(self, stream: Hashable = 0) -> None:
@@ -136,6 +146,8 @@ class RolloutBuffer:
             next_obs=np.stack([e[5] for e in rows]),
             ends=ends,
             terminated=np.array([e[7] for e in rows], dtype=bool),
+            baseline_rewards=np.array([e[8] for e in rows]),
+            baseline_next_obs=np.stack([e[9] if e[9] is not None else np.full_like(e[0], np.nan) for e in rows]),
         )
 
 
@@ -176,3 +188,27 @@ class BCDataset:
     @property
     def actions(self) -> np.ndarray:
         return np.stack(self._actions) if self._actions else np.zeros((0, 0))
+
+
+def route_step(buffer: RolloutBuffer, dataset: BCDataset, stream: Hashable, chosen_by_policy: bool, obs: Any,
+               action: Any, reward: float, next_obs: Any, terminated: bool, truncated: bool, *,
+               log_prob: float = float('nan'), value: float = float('nan'), to_action: Any = None,
+               to_reward: float = float('nan'), rl_reward: float = float('nan'), to_next_obs: Any = None,
+               bc_min_gap_m: float = 0.0) -> None:
+    """Algorithm 1's data rule for one executed step, shared by the in-process trainer and the learner node.
+
+    A step the policy's action won goes to the PPO ``buffer`` with the TO's counterfactual outcome
+    (``to_reward``, ``to_next_obs``) when known. A step the TO won ends the stream's stretch (the value of
+    the state after it bootstraps the stretch) and becomes a BC pair ``(obs, to_action)`` (``action`` when
+    ``to_action`` is None: the executed TO action), unless the TO won by no more than ``bc_min_gap_m`` of
+    one-step reward (known only when both rewards are; a tie then counts as a gap of 0).
+    """
+    if chosen_by_policy:
+        buffer.add(obs, action, log_prob, value, reward, next_obs, terminated, truncated, stream=stream,
+                   baseline_reward=to_reward, baseline_next_obs=to_next_obs)
+        return
+    buffer.cut(stream)
+    if bc_min_gap_m > 0.0 and np.isfinite(to_reward) and np.isfinite(rl_reward) and \
+            to_reward - rl_reward <= bc_min_gap_m:
+        return
+    dataset.add(obs, action if to_action is None else to_action)

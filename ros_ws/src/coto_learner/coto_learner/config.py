@@ -14,6 +14,12 @@ from typing import Any, Mapping
 import yaml
 
 
+#: advantage_baseline choices: V(s) (PPO, the paper) or the TO's counterfactual r_TO + gamma V(s'_TO).
+ADVANTAGE_BASELINES = ('value', 'to')
+#: bc_decay choices.
+BC_DECAYS = ('none', 'policy_share')
+
+
 @dataclass
 class PPOConfig:
     # --- rollout / GAE ---------------------------------------------------------------------------------------
@@ -33,6 +39,23 @@ class PPOConfig:
     ent_coef: float = 0.0
     vf_coef: float = 0.5
     normalize_advantage: bool = True    # per minibatch, as Baselines
+    # --- CoTO-PPO learner options (each default is the paper-faithful / Baselines setting) ------------------
+    # minibatch_size > 0: minibatches of that many samples (Baselines' defaults give 2048 / 32 = 64), however
+    # many PPO samples the TO left; 0: n_minibatches equal parts of whatever the rollout holds.
+    minibatch_size: int = 0
+    # advantage_centering False: normalise advantages by their root mean square only (no mean subtracted),
+    # so a minibatch of winners-only advantages keeps its sign.
+    advantage_centering: bool = True
+    # advantage_baseline 'to': the advantage of a policy-won step is taken against the TO's counterfactual,
+    # A = r_RL - r_TO + gamma * (V(s'_RL) - V(s'_TO)) + the GAE tail, which the shadow simulation provides;
+    # 'value': against V(s), as plain PPO (the paper). See docs/design.md, "CoTO-PPO's learner options".
+    advantage_baseline: str = 'value'
+    # bc_min_gap_m > 0: clone the TO only on steps it won by more than this one-step reward [m]; 0: every
+    # TO-won step (the paper), ties included.
+    bc_min_gap_m: float = 0.0
+    # bc_decay 'policy_share': the BC learning rate is multiplied by (1 - the rollout's policy share), so BC
+    # fades as the policy wins; 'none': constant (the paper).
+    bc_decay: str = 'none'
     # --- observation normalisation (Baselines VecNormalize: eps 1e-8, clip 10) -----------------------------
     normalize_observation: bool = True
     obs_clip: float = 10.0
@@ -72,6 +95,11 @@ class PPOConfig:
         check(len(self.hidden_sizes) >= 1 and all(h >= 1 for h in self.hidden_sizes),
               f'hidden_sizes must be positive layer widths, got {self.hidden_sizes}')
         check(0 < self.action_eps < 0.5, f'action_eps must be in (0, 0.5), got {self.action_eps}')
+        check(self.minibatch_size >= 0, f'minibatch_size must be >= 0 (0: n_minibatches parts), got {self.minibatch_size}')
+        check(self.advantage_baseline in ADVANTAGE_BASELINES,
+              f'advantage_baseline must be one of {ADVANTAGE_BASELINES}, got {self.advantage_baseline!r}')
+        check(self.bc_min_gap_m >= 0, f'bc_min_gap_m must be >= 0 [m], got {self.bc_min_gap_m}')
+        check(self.bc_decay in BC_DECAYS, f'bc_decay must be one of {BC_DECAYS}, got {self.bc_decay!r}')
         check(self.bc_epochs >= 0, f'bc_epochs must be >= 0, got {self.bc_epochs}')
         check(self.bc_minibatches >= 1, f'bc_minibatches must be >= 1, got {self.bc_minibatches}')
         check(self.bc_learning_rate > 0, f'bc_learning_rate must be > 0, got {self.bc_learning_rate}')
@@ -114,6 +142,10 @@ def _coerce(key: str, raw: Any, kind: type) -> Any:
             if isinstance(raw, bool):
                 raise TypeError
             return float(raw)
+        if kind is str:
+            if not isinstance(raw, str):
+                raise TypeError
+            return raw
         if kind is tuple:
             if isinstance(raw, str):
                 raw = [p for p in raw.replace('[', '').replace(']', '').split(',') if p.strip()]

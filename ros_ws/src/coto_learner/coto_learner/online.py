@@ -24,7 +24,7 @@ from typing import Any, Callable, Hashable
 import numpy as np
 
 from .algorithm import PPOAlgorithm
-from .buffer import BCDataset, RolloutBuffer
+from .buffer import BCDataset, RolloutBuffer, route_step
 from .checkpoint import Checkpointer
 from .config import PPOConfig
 from .policy import ActResult, BetaPolicy, PolicyServer
@@ -138,12 +138,9 @@ class OnlineLearner:
                     if prev is None or prev[0] != episode:
                         self._episode_returns[stream] = 0.0
                 self._last_step[stream] = (episode, step)
-            if chosen_by_rl:
-                self._buffer.add(obs, act, log_prob, value, reward, next_obs, terminated, truncated, stream=stream)
-                self._rl_pending += 1
-            else:
-                self._buffer.cut(stream)
-                self._dataset.add(obs, act)
+            route_step(self._buffer, self._dataset, stream, chosen_by_rl, obs, act, reward, next_obs, terminated,
+                       truncated, log_prob=log_prob, value=value, bc_min_gap_m=self.config.bc_min_gap_m)
+            self._rl_pending += bool(chosen_by_rl)
             self._new_obs.append(obs)
             self._episode_returns[stream] = self._episode_returns.get(stream, 0.0) + float(reward)
             if terminated or truncated:
@@ -184,7 +181,7 @@ class OnlineLearner:
         done: tuple[int, dict[str, float]] | None = None
         try:
             stats = self.algorithm.update(buffer, dataset if len(dataset) else None, env_steps=n,
-                                          observations=new_obs)
+                                          observations=new_obs, policy_share=self.last_rl_share)
             version = self.server.version + 1
             self.server.publish(self.policy, version)   # atomic swap: act() sees old or new weights, never a mix
             stats['rl_share'] = self.last_rl_share

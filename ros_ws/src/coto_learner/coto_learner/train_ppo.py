@@ -30,7 +30,7 @@ import numpy as np
 import torch
 
 from .algorithm import PPOAlgorithm
-from .buffer import BCDataset, RolloutBuffer
+from .buffer import BCDataset, RolloutBuffer, route_step
 from .checkpoint import CheckpointError, Checkpointer, restore_rng
 from .config import PPOConfig
 from .envs import ARBITRATION_KEY, EnvFactory, EnvRunner, EnvSlot, make_carflagrun  # noqa: F401 (re-exported for the CoTO trainer)
@@ -189,14 +189,15 @@ def train(config: PPOConfig, out_dir: str | Path, steps: int, seed: int = 0, res
                     obs = runner.observations
                     res = policy.act(obs)
                     for i, (next_obs, reward, terminated, truncated, info) in enumerate(runner.step(res.action)):
-                        arbitration = info.get(ARBITRATION_KEY)
-                        if arbitration is None or arbitration['chose_policy']:
-                            buffer.add(obs[i], res.action[i], res.log_prob[i], res.value[i], reward, next_obs,
-                                       terminated, truncated, stream=i)
-                        else:
-                            buffer.cut(stream=i)
-                            bc_pairs.add(obs[i], arbitration['other_action'])
-                        if arbitration is not None:
+                        arbitration = info.get(ARBITRATION_KEY) or {}
+                        route_step(buffer, bc_pairs, i, arbitration.get('chose_policy', True), obs[i],
+                                   res.action[i], reward, next_obs, terminated, truncated,
+                                   log_prob=res.log_prob[i], value=res.value[i],
+                                   to_action=arbitration.get('other_action'),
+                                   to_reward=arbitration.get('to_reward', float('nan')),
+                                   rl_reward=arbitration.get('rl_reward', float('nan')),
+                                   to_next_obs=arbitration.get('to_next_obs'), bc_min_gap_m=config.bc_min_gap_m)
+                        if arbitration:
                             arbitrated_steps += 1
                             policy_steps += bool(arbitration['chose_policy'])
                         if 'episode' in info:
@@ -204,7 +205,8 @@ def train(config: PPOConfig, out_dir: str | Path, steps: int, seed: int = 0, res
                     bar.update(num_envs)
                 t1 = time.perf_counter()
                 stats = algo.update(buffer, bc_pairs if arbitrated_steps else None,
-                                    env_steps=steps_per_env * num_envs)
+                                    env_steps=steps_per_env * num_envs,
+                                    policy_share=policy_steps / arbitrated_steps if arbitrated_steps else float('nan'))
                 t2 = time.perf_counter()
                 done_now += 1
                 wall = wall_before + (t2 - started)

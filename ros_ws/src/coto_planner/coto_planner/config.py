@@ -154,16 +154,17 @@ class PlannerConfig:
         return dataclasses.replace(self, **changes)
 
     @classmethod
-    def from_dict(cls, values: Mapping[str, Any]) -> 'PlannerConfig':
-        """Build from a mapping of field names; unknown keys are an error (a typo must not pass silently)."""
+    def from_dict(cls, values: Mapping[str, Any], base: 'PlannerConfig | None' = None) -> 'PlannerConfig':
+        """Build from a mapping of field names over ``base`` (defaults if None); unknown keys are an error
+        (a typo must not pass silently)."""
         known = {spec.name for spec in dataclasses.fields(cls)}
         unknown = sorted(set(values) - known)
         if unknown:
             raise ValueError(f'unknown planner option(s) {unknown}; known: {sorted(known)}')
-        return cls(**dict(values))
+        return dataclasses.replace(base, **dict(values)) if base is not None else cls(**dict(values))
 
     @classmethod
-    def from_yaml(cls, path: str | Path) -> 'PlannerConfig':
+    def from_yaml(cls, path: str | Path, base: 'PlannerConfig | None' = None) -> 'PlannerConfig':
         """Load from a YAML file: a flat mapping, or the ROS layout ``<node or /**>: {ros__parameters: {...}}``
         of ``config/planner.yaml``. Only planner fields are read from the ROS layout (node-only parameters
         such as the frame name are skipped)."""
@@ -176,8 +177,8 @@ class PlannerConfig:
         for value in document.values():
             if isinstance(value, dict) and 'ros__parameters' in value:
                 known = {spec.name for spec in dataclasses.fields(cls)}
-                return cls.from_dict({k: v for k, v in value['ros__parameters'].items() if k in known})
-        return cls.from_dict(document)
+                return cls.from_dict({k: v for k, v in value['ros__parameters'].items() if k in known}, base)
+        return cls.from_dict(document, base)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

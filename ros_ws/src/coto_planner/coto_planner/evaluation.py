@@ -8,7 +8,9 @@ Used by ``coto evaluate --mode to`` (package coto_cli) and by ``coto train`` / t
     controller = make_to_controller(args)         # a coto_sim.rollout.Controller
     results = run_episodes(env, controller, evaluation_seeds(100))
 
-Precedence: PlannerConfig defaults < ``--planner-config`` YAML < individual ``--planner-*`` options.
+Precedence: PlannerConfig defaults < ``--planner-preset`` < ``--planner-config`` YAML < individual
+``--planner-*`` options. Presets are named YAML files of PlannerConfig fields in ``coto_planner/presets/``
+(:func:`preset_names`, :func:`load_preset`).
 """
 
 from __future__ import annotations
@@ -38,6 +40,28 @@ _FLAGS = (
 )
 
 
+PRESET_DIR = Path(__file__).resolve().parent / 'presets'
+#: The preset the paper's results (Table 1) are made with: PlannerConfig's defaults.
+PAPER_PRESET = 'paper'
+
+
+def preset_names() -> list[str]:
+    """The named planner presets shipped with coto (``coto_planner/presets/<name>.yaml``)."""
+    return sorted(p.stem for p in PRESET_DIR.glob('*.yaml'))
+
+
+def load_preset(name: str) -> dict[str, Any]:
+    """The PlannerConfig fields of preset ``name`` (validated); ValueError naming the known ones otherwise."""
+    import yaml
+
+    names = preset_names()
+    if name not in names:
+        raise ValueError(f'unknown planner preset {name!r}; known: {", ".join(names)}')
+    values = yaml.safe_load((PRESET_DIR / f'{name}.yaml').read_text()) or {}
+    PlannerConfig.from_dict(values)  # a preset that does not validate is a bug, reported by name
+    return dict(values)
+
+
 def _dest(field_name: str) -> str:
     return f'planner_{field_name}'
 
@@ -45,6 +69,10 @@ def _dest(field_name: str) -> str:
 def add_planner_arguments(parser: Union[argparse.ArgumentParser, Any]) -> None:
     """Add the planner options to ``parser`` (an ArgumentParser or an argument group)."""
     specs = {spec.name: spec for spec in option_specs()}
+    parser.add_argument('--planner-preset', dest='planner_preset', choices=preset_names(), default=None,
+                        help=f'named trajectory optimizer settings (coto_planner/presets/NAME.yaml; '
+                             f'default: {PAPER_PRESET}, the paper\'s); --planner-config and --planner-* '
+                             f'options override single fields of it')
     parser.add_argument('--planner-config', dest='planner_config', type=Path, metavar='YAML',
                         help='trajectory optimizer settings (PlannerConfig fields, flat or ROS '
                              'ros__parameters layout, e.g. coto_planner/config/planner.yaml)')
@@ -72,8 +100,10 @@ def planner_config_from_args(args: Union[argparse.Namespace, Mapping[str, Any], 
         return PlannerConfig()
     values = vars(args) if isinstance(args, argparse.Namespace) else dict(args)
     path = values.get('planner_config')
+    preset = values.get('planner_preset')
+    base = PlannerConfig.from_dict(load_preset(preset)) if preset else PlannerConfig()
     try:
-        config = PlannerConfig.from_yaml(path) if path else PlannerConfig()
+        config = PlannerConfig.from_yaml(path, base=base) if path else base
     except OSError as error:
         raise ValueError(f'cannot read planner config {path}: {error}') from error
     changes = {name: values[_dest(name)] for name, _, _ in _FLAGS if values.get(_dest(name)) is not None}

@@ -1,0 +1,135 @@
+"""CoTO-PPO's learner options (PPOConfig): the TO-baselined advantage, minibatches sized in samples,
+normalisation without centring, BC filtered by the TO's margin and BC fading with the policy share, and the one
+routing rule of Algorithm 1 that the trainer and the learner node share."""
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from coto_learner.algorithm import PPOAlgorithm, normalize_advantages
+from coto_learner.buffer import BCDataset, RolloutBuffer, route_step
+from coto_learner.config import PPOConfig
+from coto_learner.policy import BetaPolicy
+
+OBS_DIM = 3
+
+
+def make_algo(**config):
+    torch.manual_seed(0)
+    policy = BetaPolicy(OBS_DIM, [-1.0, -1.0], [1.0, 1.0], normalize_observation=False)
+    return PPOAlgorithm(policy, PPOConfig(**config), seed=0)
+
+
+def value(algo, obs):
+    with torch.no_grad():
+        return float(algo.policy.value(torch.as_tensor(np.asarray(obs, dtype=np.float32)[None]))[0])
+
+
+def test_the_to_baseline_gives_the_counterfactual_advantage_of_algorithm_1():
+    """A one-step stretch: A = r_RL - r_TO + gamma * (V(s'_RL) - V(s'_TO)); V(s) drops out."""
+    algo = make_algo(advantage_baseline='to', gamma=0.9, gae_lambda=0.5)
+    s, s_rl, s_to = [0.1, 0.2, 0.3], [0.5, -0.4, 0.9], [-1.0, 0.7, 0.2]
+    buffer = RolloutBuffer()
+    buffer.add(s, [0.0, 0.0], -1.0, value(algo, s), 0.03, s_rl, stream=0, baseline_reward=0.01,
+               baseline_next_obs=s_to)
+    advantages, returns = algo.advantages(buffer.as_batch())
+    expected = 0.03 - 0.01 + 0.9 * (value(algo, s_rl) - value(algo, s_to))
+    assert advantages[0] == pytest.approx(expected, abs=1e-6)
+    # The critic's target is the ordinary return r + gamma V(s'), whatever the baseline of the policy.
+    assert returns[0] == pytest.approx(0.03 + 0.9 * value(algo, s_rl), abs=1e-6)
+
+
+def test_the_to_baseline_keeps_the_gae_tail_and_leaves_unknown_counterfactuals_alone():
+    algo_cf = make_algo(advantage_baseline='to', gamma=0.9, gae_lambda=0.5)
+    algo_v = make_algo(advantage_baseline='value', gamma=0.9, gae_lambda=0.5)
+    states = [[0.1 * k, -0.2 * k, 0.05 * k] for k in range(4)]
+    buffer = RolloutBuffer()
+    # Step 0 carries the TO's outcome, step 1 does not (e.g. a transition from the graph), step 2 does.
+    for k, (baseline_reward, baseline_obs) in enumerate([(0.0, [1.0, 1.0, 1.0]), (math.nan, None),
+                                                         (0.02, [0.3, 0.3, 0.3])]):
+        buffer.add(states[k], [0.1, 0.1], -1.0, value(algo_v, states[k]), 0.01 * (k + 1), states[k + 1],
+                   stream=0, baseline_reward=baseline_reward, baseline_next_obs=baseline_obs)
+    batch = buffer.as_batch()
+    plain, _ = algo_v.advantages(batch)
+    counterfactual, _ = algo_cf.advantages(batch)
+    shift = counterfactual - plain
+    assert shift[1] == 0.0
+    for k, r_to, s_to in ((0, 0.0, [1.0, 1.0, 1.0]), (2, 0.02, [0.3, 0.3, 0.3])):
+        assert shift[k] == pytest.approx(value(algo_v, states[k]) - (r_to + 0.9 * value(algo_v, s_to)), abs=1e-6)
+    # The tail of step 0 is the plain GAE of the steps after it (their own baselines are V).
+    assert plain[0] - (batch.rewards[0] + 0.9 * batch.values[1] - batch.values[0]) == \
+        pytest.approx(0.9 * 0.5 * plain[1], abs=1e-9)
+
+
+def test_a_terminal_step_values_the_tos_next_state_at_zero():
+    algo = make_algo(advantage_baseline='to', gamma=0.9)
+    buffer = RolloutBuffer()
+    buffer.add([0.0, 0.0, 0.0], [0.0, 0.0], -1.0, 0.5, 1.0, [1.0, 1.0, 1.0], terminated=True, stream=0,
+               baseline_reward=0.4, baseline_next_obs=[2.0, 2.0, 2.0])
+    advantages, _ = algo.advantages(buffer.as_batch())
+    assert advantages[0] == pytest.approx(1.0 - 0.4, abs=1e-9)
+
+
+def test_a_non_finite_counterfactual_falls_back_to_the_value_baseline():
+    buffer = RolloutBuffer()
+    buffer.add([0.0] * 3, [0.0, 0.0], -1.0, 0.5, 1.0, [1.0] * 3, baseline_reward=0.2,
+               baseline_next_obs=[math.nan, 0.0, 0.0])
+    assert math.isnan(buffer.as_batch().baseline_rewards[0])
+
+
+def test_minibatches_sized_in_samples():
+    assert make_algo(minibatch_size=64).minibatches(650) == 11
+    assert make_algo(minibatch_size=64).minibatches(10) == 1
+    assert make_algo().minibatches(650) == 32       # Baselines: n_minibatches equal parts
+    assert make_algo().minibatches(20) == 20
+
+
+def test_normalisation_without_centring_keeps_every_winner_positive():
+    adv = torch.tensor([0.1, 0.2, 0.3, 0.4])
+    assert (normalize_advantages(adv, centering=True) < 0).sum() == 2
+    scaled = normalize_advantages(adv, centering=False)
+    assert torch.all(scaled > 0)
+    assert float(scaled.pow(2).mean()) == pytest.approx(1.0, rel=1e-5)
+
+
+def test_bc_fades_with_the_policy_share():
+    dataset = BCDataset()
+    for k in range(8):
+        dataset.add([0.1 * k, 0.0, 0.0], [0.5, -0.5])
+    fading = make_algo(bc_decay='policy_share', anneal_lr=False, bc_epochs=1)
+    constant = make_algo(anneal_lr=False, bc_epochs=1)
+    assert fading.update_bc(dataset, policy_share=0.75)['bc_learning_rate'] == pytest.approx(0.25 * 3e-4)
+    assert constant.update_bc(dataset, policy_share=0.75)['bc_learning_rate'] == pytest.approx(3e-4)
+    assert fading.update_bc(dataset)['bc_learning_rate'] == pytest.approx(3e-4)  # share unknown: no fading
+
+
+def test_route_step_sends_policy_wins_to_ppo_and_to_wins_to_bc():
+    buffer, dataset = RolloutBuffer(), BCDataset()
+    obs = [[0.1 * k, 0.0, 0.0] for k in range(4)]
+    route_step(buffer, dataset, 0, True, obs[0], [0.2, 0.2], 0.01, obs[1], False, False, log_prob=-1.0,
+               value=0.3, to_reward=0.005, to_next_obs=[9.0, 9.0, 9.0])
+    route_step(buffer, dataset, 0, False, obs[1], [0.7, 0.7], 0.02, obs[2], False, False, to_action=[0.7, 0.7])
+    route_step(buffer, dataset, 0, True, obs[2], [0.1, 0.1], 0.01, obs[3], False, False, log_prob=-1.0, value=0.3)
+    batch = buffer.as_batch()
+    assert len(batch) == 2 and batch.ends.tolist() == [True, True]   # the TO's step cut the stretch
+    assert batch.baseline_rewards[0] == 0.005 and math.isnan(batch.baseline_rewards[1])
+    assert np.array_equal(dataset.actions, [[0.7, 0.7]])
+
+
+def test_route_step_clones_only_clear_to_wins_when_asked():
+    buffer, dataset = RolloutBuffer(), BCDataset()
+    for to_reward, rl_reward in ((0.010, 0.009), (0.010, 0.005), (0.010, 0.010)):
+        route_step(buffer, dataset, 0, False, [0.0] * 3, [0.5, 0.5], to_reward, [0.0] * 3, False, False,
+                   to_reward=to_reward, rl_reward=rl_reward, bc_min_gap_m=0.002)
+    assert len(dataset) == 1          # only the 5 mm win; the 1 mm win and the tie are not cloned
+    route_step(buffer, dataset, 0, False, [0.0] * 3, [0.5, 0.5], 0.01, [0.0] * 3, False, False,
+               to_reward=0.01, rl_reward=0.01, bc_min_gap_m=0.0)
+    assert len(dataset) == 2          # the paper: every TO-won step, ties included
+
+
+@pytest.mark.parametrize('key,value', [('advantage_baseline', 'q'), ('bc_decay', 'linear'),
+                                       ('minibatch_size', -1), ('bc_min_gap_m', -0.1)])
+def test_bad_option_values_are_refused_by_name(key, value):
+    with pytest.raises(ValueError, match=key):
+        PPOConfig.from_dict({key: value})
