@@ -75,7 +75,7 @@ from coto_interfaces.msg import CarCommand, CarState, Decision, EpisodeSummary, 
 from coto_interfaces.srv import Act, Plan, Reset, Simulate, Step
 from geometry_msgs.msg import Point, PointStamped
 
-from coto_arbiter.arbitration import Candidate, Mode, Source, Verdict, decide, needs_simulation
+from coto_arbiter.arbitration import MAX_TIE_BAND_M, Candidate, Mode, Source, Verdict, decide, needs_simulation
 from coto_sim.node_main import freeze_start_up_objects
 
 OBSERVATION_FIELDS = ('distance_to_goal', 'heading_error', 'steering_angle', 'vx', 'vy', 'yaw_rate',
@@ -281,7 +281,9 @@ class ArbiterNode(Node):
                                             'another frame, or in none, is refused and the previous valid goal of '
                                             'the episode stays in force', read_only=True))
         d('rl_margin', 0.0, _descriptor('the policy wins only by more than this simulated reward [m] (0: Algorithm 1; '
-                                        'the in-process trainer\'s --rl-margin)', floating=(0.0, 1.0),
+                                        'negative: a tie band that weakens "never worse than the TO" by up to '
+                                        'that much per step; the in-process trainer\'s --rl-margin)',
+                                        floating=(-MAX_TIE_BAND_M, 1.0),
                                         read_only=True))
         d('look_ahead', True, _descriptor('ask planner and learner about the next control step as soon as the '
                                           'executed candidate\'s shadow outcome predicts it (used only when the '

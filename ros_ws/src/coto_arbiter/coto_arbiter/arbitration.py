@@ -95,12 +95,31 @@ def rl_wins(to_reward: float, rl_reward: float, rl_margin: float = 0.0) -> bool:
     0). Why one might want it: in one 0.05 s step the car's speed changes by at most ~0.25 m/s, so two
     actions' one-step rewards often differ by millimetres and an untrained policy wins such near-ties at
     random, which can stall the TO's manoeuvre (measured in bench/planner_coto_study.py).
+
+    ``rl_margin`` < 0 is a *tie band*: the policy also wins when it is at most ``-rl_margin`` worse. Why one
+    might want that: a manoeuvre that pays later (a forward U-turn instead of the TO's reversal) first gives up
+    millimetres per step and never wins a strict comparison. The price is the guarantee: each executed step
+    may be up to ``-rl_margin`` metres of one-step reward worse than the TO's, so the band is bounded by
+    :data:`MAX_TIE_BAND_M`.
     """
     if not math.isfinite(rl_reward):
         return False
     if not math.isfinite(to_reward):
         return True
     return rl_reward > to_reward + rl_margin
+
+
+#: The widest tie band (negative ``rl_margin``) allowed [m of one-step reward]: 1 cm per 0.05 s step, the
+#: progress of 0.2 m/s, so at most 2 m of a 200-step episode's return can be given up to the policy.
+MAX_TIE_BAND_M = 0.01
+
+
+def check_rl_margin(rl_margin: float) -> float:
+    """``rl_margin`` if it is a finite number >= -MAX_TIE_BAND_M; ValueError naming the bound otherwise."""
+    if not (math.isfinite(rl_margin) and rl_margin >= -MAX_TIE_BAND_M):
+        raise ValueError(f'rl_margin must be a finite number >= -{MAX_TIE_BAND_M} m (a tie band of at most '
+                         f'{MAX_TIE_BAND_M} m), got {rl_margin}')
+    return float(rl_margin)
 
 
 def needs_simulation(mode: Mode, to: Optional[Candidate], rl: Optional[Candidate]) -> bool:
@@ -118,8 +137,7 @@ def decide(mode: Mode, to: Optional[Candidate], rl: Optional[Candidate],
     ``missing_reasons`` are carried into the verdict (e.g. "planner: no answer within 0.02 s").
     ``rl_margin``: see :func:`rl_wins` (default 0, Algorithm 1 as published).
     """
-    if not (math.isfinite(rl_margin) and rl_margin >= 0.0):
-        raise ValueError(f'rl_margin must be a finite number >= 0, got {rl_margin}')
+    check_rl_margin(rl_margin)
     reasons = list(missing_reasons)
     if to is not None and to.degraded:
         reasons.append('planner degraded: previous plan shifted by one step')

@@ -23,6 +23,14 @@ def run_train(args: argparse.Namespace) -> int:
 
     from coto_arbiter.coto_env import make_coto_carflagrun
 
+    import sys
+
+    from coto_arbiter.arbitration import check_rl_margin
+    try:
+        check_rl_margin(getattr(args, 'rl_margin', 0.0))
+    except ValueError as error:
+        print(f'coto train: --{error}'.replace('rl_margin', 'rl-margin', 1), file=sys.stderr)
+        return 2
     # On --resume the planner settings come from the checkpoint like every other setting.
     extra = None if args.resume is not None else {'planner': planner_settings(args),
                                                   'rl_margin': getattr(args, 'rl_margin', 0.0)}

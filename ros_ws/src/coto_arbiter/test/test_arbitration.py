@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from coto_arbiter.arbitration import BRAKE, Candidate, Mode, Source, decide, needs_simulation, rl_wins
+from coto_arbiter.arbitration import MAX_TIE_BAND_M, BRAKE, Candidate, Mode, Source, decide, needs_simulation, rl_wins
 
 TO = Candidate(np.array([1.0, 0.1]), Source.TO)
 RL = Candidate(np.array([2.5, -0.3]), Source.RL, log_prob=-1.2, value=0.4)
@@ -85,4 +85,14 @@ def test_a_margin_makes_the_policy_win_only_by_more_than_it():
     assert decide(Mode.COTO, TO, RL, [0.100, 0.1005], rl_margin=0.001).winner is Source.TO
     assert decide(Mode.COTO, TO, RL, [0.100, 0.102], rl_margin=0.001).winner is Source.RL
     with pytest.raises(ValueError, match='rl_margin'):
-        decide(Mode.COTO, TO, RL, [0.1, 0.2], rl_margin=-0.01)
+        decide(Mode.COTO, TO, RL, [0.1, 0.2], rl_margin=-0.011)
+
+
+def test_a_tie_band_lets_the_policy_win_near_ties_and_no_more():
+    """rl_margin < 0: the policy wins when at most -rl_margin worse; never beyond MAX_TIE_BAND_M."""
+    assert decide(Mode.COTO, TO, RL, [0.100, 0.100], rl_margin=-0.002).winner is Source.RL
+    assert decide(Mode.COTO, TO, RL, [0.100, 0.0985], rl_margin=-0.002).winner is Source.RL
+    assert decide(Mode.COTO, TO, RL, [0.100, 0.0975], rl_margin=-0.002).winner is Source.TO
+    assert decide(Mode.COTO, TO, RL, [0.100, 0.0], rl_margin=-MAX_TIE_BAND_M).winner is Source.TO
+    with pytest.raises(ValueError, match='tie band of at most 0.01 m'):
+        decide(Mode.COTO, TO, RL, [0.1, 0.2], rl_margin=-MAX_TIE_BAND_M - 1e-9)

@@ -47,7 +47,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def add_arbitration_arguments(parser) -> None:
     parser.add_argument('--rl-margin', type=float, default=0.0, metavar='METRES',
                         help='coto: the policy wins only by a one-step reward larger than this (default 0: '
-                             'Algorithm 1 as published; see coto_arbiter.arbitration.rl_wins)')
+                             'Algorithm 1 as published); negative, down to -0.01: a tie band, the policy also '
+                             'wins when at most that much worse, which weakens "never worse than the TO" by up '
+                             'to that much per step (see coto_arbiter.arbitration.rl_wins)')
 
 
 def _fail(message: str) -> int:
@@ -114,8 +116,11 @@ def evaluate(args: argparse.Namespace) -> dict:
         raise ValueError('--trials must be at least 1')
     if args.first_trial < 0:
         raise ValueError('--first-trial must be >= 0')
-    if not args.rl_margin >= 0.0:
-        raise ValueError('--rl-margin must be >= 0')
+    from coto_arbiter.arbitration import check_rl_margin
+    try:
+        check_rl_margin(args.rl_margin)
+    except ValueError as error:
+        raise ValueError(f'--{error}'.replace('rl_margin', 'rl-margin', 1)) from None
     try:
         env_config = load_dataclass(CarFlagRunConfig, args.env_config) if args.env_config else CarFlagRunConfig()
     except OSError as error:
