@@ -32,6 +32,15 @@ def run_train(args: argparse.Namespace) -> int:
         print(f'coto train: --{error}'.replace('rl_margin', 'rl-margin', 1), file=sys.stderr)
         return 2
     # On --resume the planner settings come from the checkpoint like every other setting.
+    if args.resume is not None:
+        from coto_planner.evaluation import planner_flags_given
+        given = planner_flags_given(args)
+        if getattr(args, 'rl_margin', 0.0) != 0.0:
+            given.append('--rl-margin')
+        if given:
+            print(f'coto train: {", ".join(given)} cannot change a resumed run (its planner and arbitration '
+                  'settings come from its checkpoint); start a new run with --out to change them', file=sys.stderr)
+            return 2
     extra = None if args.resume is not None else {'planner': planner_settings(args),
                                                   'rl_margin': getattr(args, 'rl_margin', 0.0)}
     return run_learner_train(args, algo_name='coto-ppo', env_factory=make_coto_carflagrun, extra_env_kwargs=extra)

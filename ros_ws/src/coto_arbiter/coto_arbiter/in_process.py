@@ -90,6 +90,9 @@ class CoTOController:
         self._last_winner = Source.TO
 
     def reset(self, env: Any) -> None:
+        check_spaces = getattr(self.policy, 'check_spaces', None)
+        if check_spaces is not None and getattr(env, 'action_space', None) is not None:
+            check_spaces(env.observation_space, env.action_space)  # a policy made for another car: one line
         if self.planner is not None:
             self.planner.reset(env)
         self.last_step = None

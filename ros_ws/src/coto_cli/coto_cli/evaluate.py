@@ -65,8 +65,6 @@ def build_controller(args: argparse.Namespace):
         return TOController(in_process_planner_config(args))
     if args.policy is None:
         raise ValueError(f'--mode {args.mode} needs --policy FILE')
-    if not args.policy.is_file():
-        raise ValueError(f'policy file not found: {args.policy}')
     if args.mode in ('ppo', 'policy-only'):
         from coto_learner.cli import make_policy_controller
         return make_policy_controller(args.policy, deterministic=args.deterministic)

@@ -17,7 +17,32 @@ def test_evaluate_needs_a_policy_for_policy_modes(capsys, tmp_path):
     assert main(['evaluate', '--mode', 'ppo', '--trials', '1', '--out', str(tmp_path)]) == 2
     assert '--mode ppo needs --policy FILE' in capsys.readouterr().err
     assert main(['evaluate', '--mode', 'coto', '--policy', str(tmp_path / 'missing.pt'), '--trials', '1']) == 2
-    assert 'policy file not found' in capsys.readouterr().err
+    assert 'missing.pt: no such file' in capsys.readouterr().err
+
+
+@pytest.mark.parametrize('mode', ['ppo', 'coto'])
+def test_evaluate_names_what_is_wrong_with_a_policy_file(capsys, tmp_path, mode):
+    """A directory, a text file renamed .pt, a policy made for other action bounds or another number of
+    actions: one line each, exit 2, naming what was expected."""
+    from coto_learner.checkpoint import save_policy_file
+    from coto_learner.policy import BetaPolicy
+
+    text = tmp_path / 'notes.pt'
+    text.write_text('not a policy\n')
+    small = tmp_path / 'small-bounds.pt'
+    save_policy_file(small, BetaPolicy(7, [-1.0, -0.3], [1.0, 0.3]))
+    three = tmp_path / 'three-actions.pt'
+    save_policy_file(three, BetaPolicy(7, [-3.0, -0.7, 0.0], [3.0, 0.7, 1.0]))
+    cases = [(tmp_path, 'is a directory, expected a coto_learner policy or checkpoint file'),
+             (text, 'not a torch archive'),
+             (small, "policy action bounds [-1.0, -0.3]..[1.0, 0.3] do not match the environment's "
+                     "[-3.0, -0.7]..[3.0, 0.7]"),
+             (three, 'the policy has 3 action dimensions, the environment 2')]
+    for policy, message in cases:
+        assert main(['evaluate', '--mode', mode, '--policy', str(policy), '--trials', '1', '--no-progress',
+                     '--out', str(tmp_path / 'out')]) == 2
+        err = capsys.readouterr().err.strip()
+        assert message in err and len(err.splitlines()) == 1, err
 
 
 def test_evaluate_rejects_bad_trial_counts(capsys):
@@ -72,3 +97,12 @@ def _small_ppo_init(original):
         kwargs.setdefault('n_epochs', 2)
         original(self, *args, **kwargs)
     return init
+
+
+def test_train_resume_refuses_planner_and_arbitration_flags_it_would_ignore(capsys, tmp_path):
+    for flags, named in ((['--planner-preset', 'progress'], '--planner-preset'),
+                         (['--planner-max-acceleration', '7'], '--planner-max-acceleration'),
+                         (['--rl-margin', '0.001'], '--rl-margin')):
+        assert main(['train', '--algo', 'coto-ppo', '--resume', str(tmp_path), *flags]) == 2
+        err = capsys.readouterr().err.strip()
+        assert f'{named} cannot change a resumed run' in err and len(err.splitlines()) == 1, err

@@ -103,8 +103,16 @@ def _safe_load(source: Any, path: Path) -> Any:
 def read_archive(path: str | Path, kinds: tuple[str, ...] = ('checkpoint', 'policy')) -> dict[str, Any]:
     """Load and validate a coto_learner archive; raise :class:`CheckpointError` on anything else."""
     path = Path(path)
+    if path.is_dir():
+        raise CheckpointError(f'{path}: is a directory, expected a coto_learner policy or checkpoint file '
+                              f'(e.g. {path / "policy.pt"})')
     if not path.is_file():
         raise CheckpointError(f'{path}: no such file')
+    with open(path, 'rb') as stream:
+        magic = stream.read(4)
+    if magic != b'PK\x03\x04':  # torch.save writes a zip archive; anything else cannot be one of ours
+        raise CheckpointError(f'{path}: not a coto_learner file (not a torch archive: expected a policy.pt or '
+                              f'checkpoint.pt written by coto train or the learner node)')
     outer = _safe_load(path, path)
     if not isinstance(outer, dict) or outer.get('format') != FORMAT:
         raise CheckpointError(f'{path}: not a coto_learner file (foreign content)')

@@ -22,6 +22,7 @@ from .config import PPOConfig, load_yaml_overrides, parse_overrides
 from .controller import make_policy_controller
 
 DEFAULT_STEPS = 1_000_000  # the paper's training budget
+DEFAULT_SNAPSHOT_EVERY = 100_000
 
 __all__ = ['add_train_arguments', 'resolve_train_args', 'run_train', 'make_policy_controller', 'DEFAULT_STEPS']
 
@@ -30,23 +31,25 @@ def add_train_arguments(parser: argparse.ArgumentParser) -> None:
     g = parser.add_argument_group('training (coto_learner)')
     g.add_argument('--steps', type=int, default=None,
                    help=f'total environment steps (default {DEFAULT_STEPS:,}; on --resume: the run\'s own total)')
-    g.add_argument('--seed', type=int, default=0, help='run seed: weights, sampling and episode seeds (default 0)')
+    g.add_argument('--seed', type=int, default=None,
+                   help='run seed: weights, sampling and episode seeds (default 0; a resumed run keeps its own)')
     g.add_argument('--out', type=Path, default=None, help='run directory (logs, checkpoint.pt, policy.pt)')
     g.add_argument('--resume', type=Path, default=None, metavar='DIR',
                    help='continue the run saved in DIR exactly where it stopped (its seed, config, number of '
-                        'environments and environment settings come from its checkpoint)')
+                        'environments, environment and planner settings, --stop-at and --snapshot-every come '
+                        'from its checkpoint); extend a run with a larger --steps or --stop-at')
     g.add_argument('--config', type=Path, default=None, metavar='FILE',
                    help='YAML with PPOConfig overrides (flat, or a ROS parameter file such as config/learner.yaml)')
     g.add_argument('--set', dest='overrides', action='append', default=[], metavar='KEY=VALUE',
                    help='override one PPOConfig field, e.g. --set n_steps=1024 (repeatable; after --config)')
-    g.add_argument('--num-envs', type=int, default=1,
+    g.add_argument('--num-envs', type=int, default=None,
                    help='environments stepped in lock step, one worker process each when > 1 (default 1)')
     g.add_argument('--train-env-config', type=Path, default=None, metavar='FILE',
                    help='YAML with CarFlagRunConfig overrides for training')
     g.add_argument('--stop-at', type=int, default=None, metavar='STEPS',
                    help='stop, resumably, once the run has STEPS environment steps; the learning-rate schedule '
                         'still follows --steps (compare seeds at a budget, extend them later with --resume)')
-    g.add_argument('--snapshot-every', type=int, default=100_000, metavar='STEPS',
+    g.add_argument('--snapshot-every', type=int, default=None, metavar='STEPS',
                    help='also keep the policy every STEPS environment steps in DIR/snapshots/ (default 100,000; '
                         '0: none) to evaluate the run along its way')
     g.add_argument('--no-progress', dest='progress', action='store_false', help='no progress bar')
@@ -58,8 +61,14 @@ def resolve_train_args(args: argparse.Namespace) -> dict[str, Any]:
     if args.resume is not None:
         if args.out is not None and Path(args.out).resolve() != Path(args.resume).resolve():
             raise ValueError('--out and --resume name different directories (a resumed run stays in its own)')
-        if args.config is not None or args.overrides:
-            raise ValueError('--config/--set cannot change a resumed run (its config comes from its checkpoint)')
+        ignored = [flag for flag, given in (('--config/--set', args.config is not None or args.overrides),
+                                            ('--seed', args.seed is not None),
+                                            ('--num-envs', args.num_envs is not None),
+                                            ('--train-env-config', getattr(args, 'train_env_config', None)))
+                   if given]
+        if ignored:
+            raise ValueError(f'{", ".join(ignored)} cannot change a resumed run (its settings come from its '
+                             'checkpoint); start a new run with --out to change them')
         out, resume = Path(args.resume), True
     else:
         if args.out is None:
@@ -72,12 +81,13 @@ def resolve_train_args(args: argparse.Namespace) -> dict[str, Any]:
     steps = args.steps
     if steps is not None and steps < 1:
         raise ValueError(f'--steps must be >= 1, got {steps}')
-    if args.num_envs < 1:
+    if args.num_envs is not None and args.num_envs < 1:
         raise ValueError(f'--num-envs must be >= 1, got {args.num_envs}')
     stop_at = getattr(args, 'stop_at', None)
     if stop_at is not None and stop_at < 1:
         raise ValueError(f'--stop-at must be >= 1, got {stop_at}')
-    if getattr(args, 'snapshot_every', 0) < 0:
+    snapshot_every = getattr(args, 'snapshot_every', None)
+    if snapshot_every is not None and snapshot_every < 0:
         raise ValueError(f'--snapshot-every must be >= 0 (0: no snapshots), got {args.snapshot_every}')
     env_kwargs: dict[str, Any] = {}
     if getattr(args, 'train_env_config', None) is not None:
@@ -91,9 +101,34 @@ def resolve_train_args(args: argparse.Namespace) -> dict[str, Any]:
         from coto_sim.car_flag_run import CarFlagRunConfig
         from coto_sim.config import load_dataclass
         load_dataclass(CarFlagRunConfig, env_kwargs)  # validate now, not in a worker process
-    return {'config': config, 'out_dir': out, 'steps': steps, 'seed': args.seed, 'resume': resume,
-            'num_envs': args.num_envs, 'env_kwargs': env_kwargs, 'snapshot_every': getattr(args, 'snapshot_every', 0),
+    return {'config': config, 'out_dir': out, 'steps': steps, 'seed': 0 if args.seed is None else args.seed,
+            'resume': resume, 'num_envs': args.num_envs or 1, 'env_kwargs': env_kwargs,
+            'snapshot_every': DEFAULT_SNAPSHOT_EVERY if snapshot_every is None and not resume else snapshot_every,
             'stop_at_steps': stop_at}
+
+
+def resume_plan(saved: dict[str, Any], steps: int | None, stop_at: int | None,
+                snapshot_every: int | None) -> dict[str, Any]:
+    """What a resumed run does: its schedule length, where it stops, its snapshot interval, and whether
+    anything is left to do. ``saved`` is the checkpoint; ``None`` means "not given on the command line".
+
+    The run keeps its own ``--stop-at`` and ``--snapshot-every`` unless they are given; a larger ``--steps``
+    (a longer schedule) or ``--stop-at`` extends it. Raises ValueError for a target below the steps done.
+    """
+    trainer = saved['trainer']
+    done = int(saved['algorithm']['env_steps'])
+    total = int(saved['config']['total_steps']) if steps is None else int(steps)
+    if stop_at is None and steps is None:
+        stop_at = trainer.get('stop_at_steps')
+    if snapshot_every is None:
+        snapshot_every = int(trainer.get('snapshot_every', DEFAULT_SNAPSHOT_EVERY))
+    target = min(total, int(stop_at)) if stop_at is not None else total
+    if steps is not None and steps < done:
+        raise ValueError(f'--steps {steps:,} is below the {done:,} steps this run has done (to extend it, give more)')
+    if stop_at is not None and int(stop_at) < done and stop_at != trainer.get('stop_at_steps'):
+        raise ValueError(f'--stop-at {stop_at:,} is below the {done:,} steps this run has done')
+    return {'steps': total, 'stop_at_steps': None if stop_at is None else int(stop_at),
+            'snapshot_every': snapshot_every, 'done': done, 'target': target, 'nothing_to_do': done >= target}
 
 
 def run_train(args: argparse.Namespace, algo_name: str = 'ppo', env_factory: Any = None,
@@ -115,12 +150,18 @@ def run_train(args: argparse.Namespace, algo_name: str = 'ppo', env_factory: Any
                 raise ValueError(f"{opts['out_dir']} holds a {saved_algo} run; resume it with --algo {saved_algo}")
         opts['env_kwargs'].update(extra_env_kwargs or {})
         steps = opts['steps']
-        if steps is None:
-            if opts['resume']:
-                from .checkpoint import Checkpointer
-                steps = int(Checkpointer(opts['out_dir']).load()['config']['total_steps'])
-            else:
-                steps = DEFAULT_STEPS
+        if opts['resume'] and Checkpointer(opts['out_dir']).exists():
+            plan = resume_plan(Checkpointer(opts['out_dir']).load(), steps, opts['stop_at_steps'],
+                               opts['snapshot_every'])
+            if plan['nothing_to_do']:
+                print(f"coto train: {opts['out_dir']} has done its {plan['done']:,} of {plan['target']:,} steps: "
+                      f"nothing to do (extend it with --resume {opts['out_dir']} --steps N or --stop-at N, "
+                      f"N > {plan['done']:,})", file=sys.stderr)
+                return 0
+            steps, opts['stop_at_steps'], opts['snapshot_every'] = (plan['steps'], plan['stop_at_steps'],
+                                                                    plan['snapshot_every'])
+        elif steps is None:
+            steps = DEFAULT_STEPS
         summary = train(opts['config'], opts['out_dir'], steps=steps, seed=opts['seed'], resume=opts['resume'],
                         num_envs=opts['num_envs'], env_kwargs=opts['env_kwargs'],
                         env_factory=env_factory or make_carflagrun, algo_name=algo_name,

@@ -27,12 +27,8 @@ class PolicyController:
             self._rng_state = torch.get_rng_state()
 
     def reset(self, env: Any) -> None:
-        space = getattr(env, 'action_space', None)
-        if space is not None:
-            low, high = self.policy.action_low.numpy(), self.policy.action_high.numpy()
-            if not (np.allclose(space.low, low) and np.allclose(space.high, high)):
-                raise ValueError(f'policy action bounds {low.tolist()}..{high.tolist()} do not match the '
-                                 f"environment's {np.asarray(space.low).tolist()}..{np.asarray(space.high).tolist()}")
+        if getattr(env, 'action_space', None) is not None:
+            self.policy.check_spaces(env.observation_space, env.action_space)
 
     def act(self, env: Any, observation: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
         if self.deterministic:

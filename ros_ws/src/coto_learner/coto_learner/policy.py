@@ -173,6 +173,22 @@ class BetaPolicy(nn.Module):
         dist = Beta(sa + 1.0, sb + 1.0, validate_args=False)
         return dist.log_prob(unit_actions).sum(-1), dist.entropy().sum(-1), self.critic(x).squeeze(-1)
 
+    def check_spaces(self, observation_space: Any, action_space: Any) -> None:
+        """Raise ``ValueError`` (one line) unless this policy was made for these spaces: as many observations,
+        as many action dimensions, the same action bounds. A policy trained for other bounds would be
+        rescaled silently and act wrongly."""
+        obs_dim = int(np.prod(getattr(observation_space, 'shape', ()) or (0,)))
+        if obs_dim != self.obs_dim:
+            raise ValueError(f'the policy takes {self.obs_dim} observations, the environment gives {obs_dim}')
+        low = np.asarray(action_space.low, dtype=np.float64).reshape(-1)
+        high = np.asarray(action_space.high, dtype=np.float64).reshape(-1)
+        mine_low, mine_high = self.action_low.numpy(), self.action_high.numpy()
+        if low.shape != mine_low.shape:
+            raise ValueError(f'the policy has {self.act_dim} action dimensions, the environment {low.size}')
+        if not (np.allclose(low, mine_low) and np.allclose(high, mine_high)):
+            raise ValueError(f'policy action bounds {mine_low.tolist()}..{mine_high.tolist()} do not match the '
+                             f"environment's {low.tolist()}..{high.tolist()}")
+
     # --- acting ----------------------------------------------------------------------------------------------
     def check_observation(self, obs: Any) -> np.ndarray:
         """Raise ``ValueError`` unless ``obs`` is a finite (obs_dim,) or (n, obs_dim) array."""

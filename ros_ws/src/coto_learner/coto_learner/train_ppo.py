@@ -223,6 +223,7 @@ def train(config: PPOConfig, out_dir: str | Path, steps: int, seed: int = 0, res
                 logger.log(algo.env_steps, row)
                 checkpointer.save(policy, algo, config, trainer={
                     'seed': seed, 'num_envs': num_envs, 'env_kwargs': env_kwargs, 'wall_time': wall,
+                    'stop_at_steps': stop_at_steps, 'snapshot_every': snapshot_every,
                     'envs': runner.state(), 'episodes': tracker.state()}, policy_version=algo.ppo_updates,
                     metadata=metadata)
                 if snapshot_every and algo.env_steps // snapshot_every > (algo.env_steps - config.n_steps) // snapshot_every:

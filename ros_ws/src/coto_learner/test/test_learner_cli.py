@@ -43,6 +43,8 @@ def test_train_then_resume_from_the_command_line(tmp_path, capsys):
     (['--out', 'x', '--snapshot-every', '-5'], '--snapshot-every'),
     (['--resume', 'a', '--out', 'b'], 'different directories'),
     (['--resume', 'a', '--set', 'gamma=0.9'], 'cannot change a resumed run'),
+    (['--resume', 'a', '--seed', '3'], '--seed cannot change a resumed run'),
+    (['--resume', 'a', '--num-envs', '2'], '--num-envs cannot change a resumed run'),
 ])
 def test_bad_arguments_are_one_line_errors(argv, complaint, capsys, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
@@ -95,3 +97,25 @@ def test_policy_controller_on_carflagrun(tmp_path):
         make_policy_controller(bad)
     assert issubclass(CheckpointError, ValueError)
     assert np.isfinite(det[0].episode_return)
+
+
+def test_resume_says_when_there_is_nothing_to_do_and_extends_on_request(tmp_path, capsys):
+    """A finished run: exit 0 with a line saying how to extend it, and no new TensorBoard file; a --steps
+    below the steps done is refused; --stop-at and --snapshot-every persist across a resume."""
+    out = tmp_path / 'run'
+    assert main(['--steps', '256', '--stop-at', '64', '--snapshot-every', '128', '--out', str(out), *SHORT[:6],
+                 '--no-progress']) == 0
+    capsys.readouterr()
+    events = sorted((out / 'tb').iterdir())
+    assert main(['--resume', str(out), '--no-progress']) == 0          # keeps its own --stop-at 64
+    err = capsys.readouterr().err
+    assert 'has done its 64 of 64 steps: nothing to do' in err and '--stop-at N' in err
+    assert sorted((out / 'tb').iterdir()) == events
+    assert main(['--resume', str(out), '--stop-at', '192', '--no-progress', '--no-tensorboard']) == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert summary['env_steps'] == 192 and not summary['finished']
+    assert [p.name for p in sorted((out / 'snapshots').iterdir())] == ['policy-00000128.pt']  # every 128 kept
+    assert main(['--resume', str(out), '--steps', '100', '--no-progress']) == 2
+    assert '--steps 100 is below the 192 steps this run has done' in capsys.readouterr().err
+    assert main(['--resume', str(out), '--no-progress', '--no-tensorboard']) == 0   # --stop-at 192 kept
+    assert 'nothing to do' in capsys.readouterr().err

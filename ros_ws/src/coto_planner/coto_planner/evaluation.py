@@ -112,6 +112,15 @@ def planner_config_from_args(args: Union[argparse.Namespace, Mapping[str, Any], 
     return dataclasses.replace(config, **changes) if changes else config
 
 
+def planner_flags_given(args: Union[argparse.Namespace, Mapping[str, Any]]) -> list[str]:
+    """The planner options (as typed on the command line) that ``args`` sets, e.g. to refuse them on a resume."""
+    values = vars(args) if isinstance(args, argparse.Namespace) else dict(args)
+    flags = [('planner_preset', '--planner-preset'), ('planner_config', '--planner-config'),
+             (_dest('cold_only'), '--planner-cold-start-only')]
+    flags += [(_dest(name), flag) for name, flag, _ in _FLAGS]
+    return [flag for dest, flag in flags if values.get(dest) not in (None, False)]
+
+
 def make_to_controller(args_or_config: Union[PlannerConfig, argparse.Namespace, Mapping[str, Any], None] = None
                        ) -> TOController:
     """The TO-only controller for ``coto evaluate --mode to`` (or the TO half of the CoTO arbiter).
