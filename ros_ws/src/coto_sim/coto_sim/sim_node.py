@@ -7,8 +7,12 @@ Modes (parameter ``real_time``, read-only):
   the node writes is simulated time.
 * real-time: a timer steps the simulation every control period (20 Hz) with the latest ``cmd``;
   when no command has arrived for ``watchdog_timeout`` seconds (default 0.2) it brakes (v = 0, steering
-  held) and reports the command as ``SOURCE_FALLBACK``. Finished episodes restart automatically
-  (``auto_reset``). The ``step`` service answers with an error in this mode.
+  held) and reports the command as ``SOURCE_FALLBACK``. Silence is measured on the steady clock from when
+  the sim received the last valid command (never from the command's stamp, which may be another host's or
+  simulated time), and judged at each control tick after taking every command already delivered: the brake
+  comes at the first tick after the timeout, never before it, and a stall of the sim itself is not
+  mistaken for a silent commander. Finished episodes restart automatically (``auto_reset``). The ``step``
+  service answers with an error in this mode.
 
 Interface (names relative, so a namespace groups one sim with its planner and arbiter):
 
@@ -30,6 +34,7 @@ from __future__ import annotations
 import math
 import sys
 import threading
+import time
 from dataclasses import dataclass, fields
 from typing import Any, Callable, Optional
 
@@ -179,10 +184,14 @@ class SimNode(Node):
         self.episode_return = 0.0
         self.control_steps_taken = 0  # over all episodes: simulated time never runs backwards at a reset
         self._latest_command: Optional[CarCommand] = None
-        self._latest_command_time: Optional[float] = None  # node-clock seconds of its arrival
+        # Steady-clock seconds (time.monotonic) of its arrival: the node clock is the system (or simulated)
+        # clock, which can jump, and a watchdog must measure elapsed time.
+        self._latest_command_time: Optional[float] = None
         self._watchdog_tripped = False  # set when commands stopped after having flowed
+        self._command_sub = None
         if self.real_time:
-            self.create_subscription(CarCommand, 'cmd', self._on_command, 10, callback_group=self._group)
+            self._command_sub = self.create_subscription(CarCommand, 'cmd', self._on_command, 10,
+                                                         callback_group=self._group)
             self.timer = self.create_timer(self.control_period, self._on_timer, callback_group=self._group)
 
         seed = self.get_parameter('seed').value
@@ -369,7 +378,26 @@ class SimNode(Node):
                                       throttle_duration_sec=1.0)
             return
         self._latest_command = command
-        self._latest_command_time = self.get_clock().now().nanoseconds * 1e-9
+        self._latest_command_time = time.monotonic()
+
+    def _take_delivered_commands(self) -> None:
+        """Handle every ``cmd`` message the middleware has delivered and the executor has not dispatched yet.
+
+        The timer and the subscription share one exclusive callback group, and rclpy's executors dispatch a
+        ready timer before a ready subscription. So when this process was starved for a while (its timer is
+        then overdue when commands are queued too), or when steps run back to back under a multi-threaded
+        executor (the group is never free when the subscription is polled), the tick would judge the
+        commander's silence by the last command *dispatched* while newer ones wait in the queue, and brake a
+        car whose commander is alive. Taking them here (the executor's own take, under the same group) makes
+        the watchdog see everything that has arrived.
+        """
+        subscription = self._command_sub
+        with subscription.handle:
+            while True:
+                taken = subscription.handle.take_message(subscription.msg_type, subscription.raw)
+                if taken is None:
+                    return
+                self._on_command(taken[0])
 
     def _on_timer(self) -> None:
         with self._env_lock:
@@ -379,9 +407,10 @@ class SimNode(Node):
     def _real_time_step(self) -> None:
         if not self.env.episode_active:
             return  # truncated with auto_reset off: the car stays where it stopped until a reset request
-        now = self.get_clock().now().nanoseconds * 1e-9
+        self._take_delivered_commands()
+        # Judged at the tick: the brake comes at the first tick after watchdog_timeout of silence.
         fresh = (self._latest_command is not None and self._latest_command_time is not None
-                 and now - self._latest_command_time <= self.watchdog_timeout)
+                 and time.monotonic() - self._latest_command_time <= self.watchdog_timeout)
         if fresh:
             command = self._latest_command
             if self._watchdog_tripped:
