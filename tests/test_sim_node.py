@@ -1,5 +1,5 @@
 """Integration tests of the coto_sim `sim` node over real DDS: lock-step episodes through its services (node
-in this process, and node started by `ros2 run`), real-time rate and watchdog.
+in this process, and node started by `ros2 run`), real-time stepping and watchdog.
 
 Every wait on the graph has a timeout and polls a condition; nothing relies on a fixed sleep. The root
 conftest fixes ROS_DOMAIN_ID / ROS_AUTOMATIC_DISCOVERY_RANGE / ROS_LOG_DIR for this run, and each test uses
@@ -26,6 +26,7 @@ from coto_interfaces.msg import CarCommand, StepFeedback  # noqa: E402
 from coto_interfaces.srv import Reset, Simulate, Step  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
+from rclpy.time import Time  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
 
 from coto_sim.car_flag_run import CarFlagRunEnv  # noqa: E402
@@ -234,59 +235,137 @@ def real_time_sim():
     graph.close()
 
 
-# Wall-clock rates: a machine starved for seconds (seen once in CI: 10 Hz for one window) cannot show them, a
-# broken timer fails every attempt. Reruns tell the two apart, as in test_graph_realtime.
-REAL_TIME = pytest.mark.flaky(reruns=2, reruns_delay=2)
+WATCHDOG = 0.2           # the sim's default watchdog_timeout [s]
+PERIOD = 0.05            # its control period [s]
 
 
-@REAL_TIME
-def test_real_time_mode_publishes_at_20_hz_and_refuses_lock_step(real_time_sim):
+def stamp_seconds(stamp) -> float:
+    return stamp.sec + 1e-9 * stamp.nanosec
+
+
+def test_real_time_mode_steps_on_its_own_clock_and_refuses_lock_step(real_time_sim):
+    """Real time: the sim steps on its timer with nobody calling it, never faster than its control period,
+    and stamps in wall-clock time; the step service is refused. (How close to 20 Hz a machine lets it run
+    is bench/sim_rate.py's to measure: a rate asserted here would measure the machine's load.)"""
     graph, sim = real_time_sim
     odometry = graph.subscribe(Odometry, 'odom')
-    assert wait_until(lambda: sim.odom_pub.get_subscription_count() >= 1, timeout=10.0)
-    assert wait_until(lambda: len(odometry) >= 2, timeout=5.0)
-    start = len(odometry)
-    assert wait_until(lambda: len(odometry) >= start + 40, timeout=5.0), 'fewer than 40 odometry messages in 5 s'
-    window = odometry[start:start + 41]
-    rate = (len(window) - 1) / (window[-1][0] - window[0][0])
-    assert 18.0 <= rate <= 22.0, f'odometry at {rate:.1f} Hz'
-    stamps = [m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for _, m in window]
-    periods = np.diff(stamps)
-    assert np.median(periods) == pytest.approx(0.05, abs=0.005)
+    assert wait_until(lambda: sim.odom_pub.get_subscription_count() >= 1, timeout=30.0)
+    assert wait_until(lambda: len(odometry) >= 2, timeout=30.0), 'the real-time sim never published'
+    start, steps_from, counted_from, observed_from = len(odometry), sim.control_steps_taken, time.monotonic(), \
+        time.time()
+    assert wait_until(lambda: sim.control_steps_taken >= steps_from + 40 and len(odometry) >= start + 40,
+                      timeout=60.0), f'{sim.control_steps_taken - steps_from} steps in 60 s: the timer does not step'
+    steps, counted = sim.control_steps_taken - steps_from, time.monotonic() - counted_from
+    observed_to = time.time()
+    # Never faster than the control period: the timer's ticks lie on a fixed 50 ms grid, and a late tick is
+    # followed by the next grid point, never by a burst of catch-up ticks (a loaded machine only loses some).
+    assert steps <= counted / PERIOD + 3, f'{steps} steps in {counted:.3f} s: faster than one per {PERIOD} s'
+    stamps = [stamp_seconds(m.header.stamp) for _, m in odometry[start:start + 40]]
+    # Stamped in wall-clock time (lock-step stamps are simulated time, seconds after zero), in order.
+    assert observed_from - 5.0 <= stamps[0] and stamps[-1] <= observed_to + 1.0, (stamps[0], stamps[-1])
+    assert all(b > a for a, b in zip(stamps, stamps[1:])), 'odometry stamps not strictly increasing'
     clients = graph.clients()
     refused = call(clients['step'], Step.Request(command=command(1.0, 0.0)))
     assert not refused.success and 'lock-step' in refused.message
 
 
-@REAL_TIME
+def stamped_command(velocity: float, steering: float) -> CarCommand:
+    """A command stamped with the wall-clock time just before it is published: the sim echoes the stamp in
+    its step feedback, which tells which command each step executed and bounds when the sim received it."""
+    message = command(velocity, steering)
+    message.header.stamp = Time(nanoseconds=time.time_ns()).to_msg()
+    return message
+
+
 def test_watchdog_brakes_when_commands_stop(real_time_sim):
+    """Driven by a 20 Hz stream, then silence: the sim brakes at its first control tick after watchdog_timeout
+    of silence, never before, and stops the car.
+
+    Judged on the sim's own stamps, not on when this process heard of it: the executed command carries the
+    stamp its sender gave it just before publishing (so the sim received it later), a braking step the
+    stamp of the sim's decision. A loaded machine can starve the sender here for longer than the timeout;
+    the sim then rightly brakes, and the driving phase only requires that the car follows the stream."""
     graph, sim = real_time_sim
     feedback = graph.subscribe(StepFeedback, 'step_feedback')
     cmd_pub = graph.node.create_publisher(CarCommand, 'cmd', 10)
     assert wait_until(lambda: cmd_pub.get_subscription_count() >= 1 and
-                      sim.feedback_pub.get_subscription_count() >= 1, timeout=10.0)
-    streaming = {'on': True, 'last_sent': 0.0}
+                      sim.feedback_pub.get_subscription_count() >= 1, timeout=30.0)
+    streaming = {'on': True}
+    sending = threading.Lock()
 
     def send():
-        if streaming['on']:
-            cmd_pub.publish(command(2.0, 0.0))
-            streaming['last_sent'] = time.monotonic()
-    timer = graph.node.create_timer(0.05, send)
-    # Driven at 2 m/s by a 20 Hz command stream (reaches ~2 m/s in about a second).
-    assert wait_until(lambda: sum(f.command.velocity == 2.0 for _, f in feedback) >= 20, timeout=5.0)
-    assert wait_until(lambda: sim.env.car_state().forward_speed > 1.6, timeout=5.0)
-    assert all(f.command.source == CarCommand.SOURCE_EXTERNAL for _, f in feedback[-10:]), \
-        'the watchdog braked while commands were streaming at 20 Hz'
+        with sending:
+            if streaming['on']:
+                cmd_pub.publish(stamped_command(2.0, 0.0))
+    timer = graph.node.create_timer(PERIOD, send)
+    # Driven at 2 m/s by the stream (reaches ~2 m/s in about a second of simulated time).
+    assert wait_until(lambda: sum(f.command.velocity == 2.0 for _, f in feedback) >= 20, timeout=60.0), \
+        'the sim did not execute the streamed commands'
+    assert wait_until(lambda: sim.env.car_state().forward_speed > 1.6, timeout=60.0), \
+        f'the car did not follow the 2 m/s stream: {sim.env.car_state().forward_speed:.2f} m/s'
 
-    streaming['on'] = False
+    with sending:            # from here on nothing is sent
+        streaming['on'] = False
     timer.cancel()
+    stopped_at_step = sim.control_steps_taken
+    # Ten ticks later the last command is older than the timeout (ten ticks span at least eight periods):
+    # from then on every step brakes. Wait until one of those steps has been heard.
+    assert wait_until(lambda: sim.control_steps_taken >= stopped_at_step + 10, timeout=60.0), \
+        'the sim stopped stepping'
+    braking_since = time.time()
+    assert wait_until(lambda: feedback and stamp_seconds(feedback[-1][1].header.stamp) > braking_since,
+                      timeout=30.0), 'no step feedback after the stream stopped'
+    steps = [f for _, f in feedback]
+    last_driven = max(i for i, f in enumerate(steps) if f.command.source == CarCommand.SOURCE_EXTERNAL)
+    first_brake = steps[last_driven + 1]
+    assert first_brake.command.source == CarCommand.SOURCE_FALLBACK and first_brake.command.velocity == 0.0
+    # Never before the timeout: the sim received the last command after its stamp, and decided to brake
+    # (the fallback command's stamp) more than watchdog_timeout after receiving it.
+    silence = stamp_seconds(first_brake.command.header.stamp) - stamp_seconds(steps[last_driven].command.header.stamp)
+    # (1 ms: the stamps are system time, the watchdog's steady clock may be slewed against it.)
+    assert silence >= WATCHDOG - 0.001, f'braked after {silence:.3f} s of silence (watchdog_timeout {WATCHDOG} s)'
+    # At the first tick after it: within the timeout the last command is executed at most once per control
+    # period of the timer's grid (a tick may run late, never early; missed ticks are not caught up), so a
+    # watchdog that waited longer than its timeout would repeat it more often than this.
+    last_stamp = steps[last_driven].command.header.stamp
+    repeats = sum(f.command.header.stamp == last_stamp for f in steps)
+    assert repeats <= round(WATCHDOG / PERIOD) + 3, \
+        f'the last command was executed {repeats} times before the brake: the watchdog waited too long'
+    assert all(f.command.source == CarCommand.SOURCE_FALLBACK and f.command.velocity == 0.0
+               for f in steps[last_driven + 1:])
     stopped_at = time.monotonic()
-    assert wait_until(lambda: feedback and feedback[-1][1].command.source == CarCommand.SOURCE_FALLBACK,
-                      timeout=2.0), 'the watchdog never took over'
-    first_fallback = next(t for t, f in feedback
-                          if t > streaming['last_sent'] and f.command.source == CarCommand.SOURCE_FALLBACK)
-    silence = first_fallback - streaming['last_sent']
-    assert 0.2 <= silence <= 0.45, f'braked after {silence:.3f} s of silence (watchdog_timeout 0.2 s)'
-    assert feedback[-1][1].command.velocity == 0.0
-    assert wait_until(lambda: abs(sim.env.car_state().forward_speed) < 0.05, timeout=3.0), \
+    assert wait_until(lambda: abs(sim.env.car_state().forward_speed) < 0.05, timeout=30.0), \
         f'still moving at {sim.env.car_state().forward_speed:.2f} m/s {time.monotonic() - stopped_at:.1f} s later'
+
+
+def test_watchdog_counts_commands_queued_while_the_sim_itself_was_stalled(real_time_sim):
+    """A stall of the sim (a starved process, a long step) is not silence of its commander.
+
+    The sim's control loop is held for three watchdog timeouts (the test holds its world lock, as a long
+    step would); a command is published meanwhile and waits in the sim's queue. When the loop runs again the
+    overdue tick must execute that command - the commander is alive - instead of braking on the age of the
+    last command it had dispatched before the stall."""
+    graph, sim = real_time_sim
+    feedback = graph.subscribe(StepFeedback, 'step_feedback')
+    cmd_pub = graph.node.create_publisher(CarCommand, 'cmd', 10)
+    assert wait_until(lambda: cmd_pub.get_subscription_count() >= 1 and
+                      sim.feedback_pub.get_subscription_count() >= 1, timeout=30.0)
+    before = stamped_command(1.0, 0.0)
+    cmd_pub.publish(before)
+    assert wait_until(lambda: any(f.command.header.stamp == before.header.stamp for _, f in feedback),
+                      timeout=30.0), 'the sim never executed the first command'
+    with sim._env_lock:
+        stalled_from = time.monotonic()
+        # The stall is the stimulus (its length is what the watchdog judges), not a wait for an event.
+        time.sleep(3 * WATCHDOG)
+        queued = stamped_command(1.5, 0.1)
+        cmd_pub.publish(queued)
+        released_at = time.time()
+        stalled_for = time.monotonic() - stalled_from
+    assert wait_until(lambda: any(stamp_seconds(f.header.stamp) > released_at for _, f in feedback), timeout=30.0), \
+        'the sim did not step after the stall'
+    first_after = next(f for _, f in feedback if stamp_seconds(f.header.stamp) > released_at)
+    assert first_after.command.source == CarCommand.SOURCE_EXTERNAL and \
+        first_after.command.header.stamp == queued.header.stamp, \
+        (f'after a {stalled_for:.2f} s stall of the sim the first step executed {first_after.command} instead of '
+         'the command queued during the stall')
