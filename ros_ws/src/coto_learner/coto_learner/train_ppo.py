@@ -103,8 +103,8 @@ def train(config: PPOConfig, out_dir: str | Path, steps: int, seed: int = 0, res
     ``stop_after_seconds`` after the first update that ends later than that (a bounded share of a session).
     ``stop_at_steps`` stops once the run has that many steps, resumable, its schedule still that of ``steps``
     (the first 300k steps of a 1M-step run, say, to compare seeds at a budget and extend them later).
-    ``snapshot_every`` > 0 also keeps the policy each time training passes a multiple of that many steps, as
-    ``snapshots/policy-<steps>.pt`` (to evaluate the run along its way; ``policy.pt`` is always the latest).
+    ``snapshot_every`` > 0 also keeps the untrained policy and the policy each time training passes a multiple
+    of that many steps, as ``snapshots/policy-<steps>.pt`` (to evaluate the run along its way; ``policy.pt`` is always the latest).
     Returns a summary (steps, updates, last statistics, paths).
 
     CoTO-PPO (Algorithm 1) runs through this same loop: its environment (``coto_arbiter.coto_env``) reports
@@ -168,6 +168,9 @@ def train(config: PPOConfig, out_dir: str | Path, steps: int, seed: int = 0, res
         total_updates = -(-int(steps) // config.n_steps)
         metadata = {'algo': algo_name, 'env': getattr(env_factory, '__qualname__', str(env_factory)),
                     'env_kwargs': env_kwargs, 'seed': seed}
+        if state is None and snapshot_every:
+            # The untrained policy too: "never worse than the TO" is claimed from step 0.
+            checkpointer.save_snapshot(policy, 0, policy_version=0, metadata=metadata)
         started = time.perf_counter()
         done_now = 0
         stats: dict[str, float] = {}

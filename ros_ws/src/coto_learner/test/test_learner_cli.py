@@ -114,7 +114,7 @@ def test_resume_says_when_there_is_nothing_to_do_and_extends_on_request(tmp_path
     assert main(['--resume', str(out), '--stop-at', '192', '--no-progress', '--no-tensorboard']) == 0
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert summary['env_steps'] == 192 and not summary['finished']
-    assert [p.name for p in sorted((out / 'snapshots').iterdir())] == ['policy-00000128.pt']  # every 128 kept
+    assert [p.name for p in sorted((out / 'snapshots').iterdir())] == ['policy-00000000.pt', 'policy-00000128.pt']
     assert main(['--resume', str(out), '--steps', '100', '--no-progress']) == 2
     assert '--steps 100 is below the 192 steps this run has done' in capsys.readouterr().err
     assert main(['--resume', str(out), '--no-progress', '--no-tensorboard']) == 0   # --stop-at 192 kept

@@ -5,6 +5,7 @@ import torch
 
 from coto_learner.checkpoint import CheckpointError, Checkpointer, load_policy, read_archive
 from coto_learner.config import PPOConfig
+from coto_learner.policy import BetaPolicy
 from coto_learner.toy_env import PointGoalEnv
 from coto_learner.train_ppo import train
 from coto_learner.training_log import TIMING_COLUMNS, read_csv
@@ -133,9 +134,14 @@ def test_snapshots_are_kept_at_each_multiple_of_snapshot_every_across_a_resume(t
     assert stopped['env_steps'] == 128 and not stopped['finished']
     train(SMALL, out, resume=True, **kw)                     # 192, 256, 320: passes 200 and 300
     snapshots = Checkpointer(out).snapshots()
-    assert [steps for steps, _ in snapshots] == [128, 256, 320]
+    assert [steps for steps, _ in snapshots] == [0, 128, 256, 320]   # the untrained policy too
     versions = [read_archive(path)['policy_version'] for _, path in snapshots]
-    assert versions == [2, 4, 5]
+    assert versions == [0, 2, 4, 5]
+    torch.manual_seed(2)   # the step-0 snapshot is the policy the run's seed builds
+    fresh = BetaPolicy(2, PointGoalEnv().action_space.low, PointGoalEnv().action_space.high)
+    untrained, _ = load_policy(snapshots[0][1])
+    for key, value in fresh.state_dict().items():
+        assert torch.equal(value, untrained.state_dict()[key]), key
     assert read_archive(snapshots[-1][1])['metadata']['env_steps'] == 320
     latest, _ = load_policy(out / 'policy.pt')
     last_snapshot, _ = load_policy(snapshots[-1][1])
