@@ -36,6 +36,8 @@ from coto_bag.rosbag2_mcap import Rosbag2McapReader  # noqa: E402
 
 PACKAGE_DIR = Path(__file__).resolve().parents[1] / 'ros_ws' / 'src' / 'coto_bag'
 DISCOVERY_TIMEOUT = 20.0
+#: A Python node process from exec to publishing (rclpy and the MCAP reader import) on a loaded 2-core machine.
+START_TIMEOUT = 60.0
 EXIT_TIMEOUT = 20.0
 COUNT = 30
 
@@ -249,24 +251,35 @@ def test_channels_carry_the_offered_qos_and_type_hash(recording):
 
 
 def test_replay_republishes_the_recorded_counts(recording):
-    """The recorded log, replayed by ``coto_bag replay``, reaches a subscriber with the same counts and bytes."""
+    """The recorded log, replayed by ``coto_bag replay``, reaches a subscriber with the same counts and bytes.
+
+    The listener subscribes only once it has discovered the replay's publishers: a new reader is matched at
+    once with the writers its participant already knows, so the replay, which starts publishing when *it*
+    sees the subscriptions (--wait-for-subscribers), can only see them after they were matched on this side.
+    The other way round (subscriptions first), the replay could see a subscription before that reader had
+    matched its writer, and the best-effort odometry it then sent would be dropped: it is never repaired.
+    """
     graph = Publishers('bag_test_replay_listener')
     received: Dict[str, List[bytes]] = {topic: [] for topic in recording.published}
     best_effort = QoSProfile(depth=100, reliability=QoSReliabilityPolicy.BEST_EFFORT)
     latched = QoSProfile(depth=1, durability=QoSDurabilityPolicy.TRANSIENT_LOCAL)
-    for topic, message_type, qos in (('/bag_test/chatter', String, 100), ('/bag_test/odom', Odometry, best_effort),
-                                     ('/bag_test/decision', Decision, 100), ('/bag_test/latched', String, latched)):
-        graph.node.create_subscription(message_type, topic, lambda data, t=topic: received[t].append(data), qos,
-                                       raw=True)
     replay = subprocess.Popen([sys.executable, '-m', 'coto_bag.replay_node', str(recording.bag_dir),
-                               '--wait-for-subscribers', '--wait-timeout', str(DISCOVERY_TIMEOUT)],
+                               '--wait-for-subscribers', '--wait-timeout', str(START_TIMEOUT)],
                               env=subprocess_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
+        topics = (('/bag_test/chatter', String, 100), ('/bag_test/odom', Odometry, best_effort),
+                  ('/bag_test/decision', Decision, 100), ('/bag_test/latched', String, latched))
+        assert wait_until(lambda: all(graph.node.count_publishers(topic) > 0 for topic, _, _ in topics)
+                          or replay.poll() is not None, START_TIMEOUT, graph.spin), \
+            'the replay\'s publishers never appeared'
+        for topic, message_type, qos in topics:
+            graph.node.create_subscription(message_type, topic, lambda data, t=topic: received[t].append(data),
+                                           qos, raw=True)
         expected = {topic: len(messages) for topic, messages in recording.published.items()}
-        assert wait_until(lambda: replay.poll() is not None, DISCOVERY_TIMEOUT + 30, graph.spin)
+        assert wait_until(lambda: replay.poll() is not None, 2 * START_TIMEOUT, graph.spin), 'the replay never ended'
         output = replay.stdout.read()
         assert replay.returncode == 0, output
-        assert wait_until(lambda: {t: len(v) for t, v in received.items()} == expected, 5.0, graph.spin), \
+        assert wait_until(lambda: {t: len(v) for t, v in received.items()} == expected, 30.0, graph.spin), \
             ({t: len(v) for t, v in received.items()}, output)
     finally:
         if replay.poll() is None:
