@@ -104,7 +104,12 @@ def read_csv(path: str | Path) -> list[dict[str, str]]:
 
 def plot_learning_curve(csv_path: str | Path, png_path: str | Path, title: str = 'pure PPO on CarFlagRun',
                         references: Iterable[tuple[str, float]] = ()) -> Path:
-    """Episode reward mean (per update and over the last 100 episodes) vs environment steps, plus losses."""
+    """The training log as a 3 x 3 grid, one quantity per axis, against environment steps.
+
+    Return [m] (per update and the running mean over up to 100 episodes, with ``references`` such as the TO
+    alone as dashed lines), the policy share [%] (CoTO-PPO runs only), entropy, value and policy loss,
+    explained variance, approximate KL, clip fraction and BC loss.
+    """
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
@@ -117,42 +122,49 @@ def plot_learning_curve(csv_path: str | Path, png_path: str | Path, title: str =
         return [float(r[name]) if r.get(name, '') not in ('', None) else math.nan for r in rows]
 
     steps = col('env_steps')
-    fig, axes = plt.subplots(2, 2, figsize=(12, 7.5))
+    fig, axes = plt.subplots(3, 3, figsize=(15, 10.5))
     ax = axes[0, 0]
-    ax.plot(steps, col('ep_reward_mean'), color='tab:blue', alpha=0.35, lw=1, label='episodes of the update')
-    ax.plot(steps, col('ep_reward_mean_100'), color='tab:blue', lw=2, label='last 100 episodes')
+    ax.plot(steps, col('ep_reward_mean'), color='tab:blue', alpha=0.35, lw=1, label="episodes of each update")
+    ax.plot(steps, col('ep_reward_mean_100'), color='tab:blue', lw=2,
+            label='running mean, last 100 episodes\n(all of them while fewer)')
     for label, value in references:
-        ax.axhline(value, ls='--', lw=1, color='grey')
-        ax.annotate(label, (steps[0], value), textcoords='offset points', xytext=(2, 3), fontsize=8, color='grey')
-    ax.set_ylabel('episode reward mean')
+        ax.axhline(value, ls='--', lw=1.2, color='black', label=label)
+    ax.set_ylabel('episode return [m towards the flags]')
     ax.set_title(title)
-    ax.legend(loc='lower right')
+    ax.legend(loc='lower right', fontsize=8)
+    # (axis, column, y label, colour, scale, factor)
     panels = (
-        (axes[0, 1], 'losses', (('value_loss', 'tab:orange'), ('policy_loss', 'tab:red')), 'symlog'),
-        (axes[1, 0], 'policy change per update', (('approx_kl', 'tab:red'), ('clip_fraction', 'tab:purple')),
-         'log'),
-        # policy_share exists for CoTO-PPO runs only: the share of executed actions that were the policy's.
-        (axes[1, 1], 'entropy, critic fit' + (', policy share' if 'policy_share' in rows[0] else ''),
-         (('entropy', 'tab:green'), ('explained_variance', 'tab:brown'), ('policy_share', 'tab:blue')), 'linear'),
+        (axes[0, 1], 'policy_share', "policy's share of executed actions [%]", 'tab:blue', 'linear', 100.0),
+        (axes[0, 2], 'entropy', 'policy entropy [nats, summed over actions]', 'tab:green', 'linear', 1.0),
+        (axes[1, 0], 'value_loss', 'value loss [m^2]', 'tab:orange', 'log', 1.0),
+        (axes[1, 1], 'policy_loss', 'clipped surrogate loss [-]', 'tab:red', 'linear', 1.0),
+        (axes[1, 2], 'explained_variance', 'explained variance of the returns [-]', 'tab:brown', 'linear', 1.0),
+        (axes[2, 0], 'approx_kl', 'approximate KL per update [nats]', 'tab:red', 'log', 1.0),
+        (axes[2, 1], 'clip_fraction', 'clipped share of ratios [-]', 'tab:purple', 'linear', 1.0),
+        (axes[2, 2], 'bc_loss', 'BC loss after the update [unit box^2]', 'tab:olive', 'log', 1.0),
     )
-    for ax, panel_title, series, scale in panels:
-        for name, colour in series:
-            if name in rows[0]:
-                values = col(name)
-                if scale == 'log':  # zeros (e.g. no clipped ratio) cannot be drawn on a log axis
-                    values = [v if v > 0 else math.nan for v in values]
-                ax.plot(steps, values, label=name, color=colour, lw=1.2)
-        if scale == 'symlog':
-            ax.set_yscale('symlog', linthresh=1e-3)
-        elif scale == 'log':
+    for ax, name, ylabel, colour, scale, factor in panels:
+        if name not in rows[0]:
+            ax.text(0.5, 0.5, f'no {name} in this run' + (' (pure PPO)' if name in ('policy_share', 'bc_loss')
+                                                           else ''),
+                    ha='center', va='center', transform=ax.transAxes, color='grey')
+            ax.set_ylabel(ylabel)
+            ax.set_xticks([])
+            ax.set_yticks([])
+            continue
+        values = [v * factor for v in col(name)]
+        if scale == 'log':  # zeros cannot be drawn on a log axis
+            values = [v if v > 0 else math.nan for v in values]
+        ax.plot(steps, values, color=colour, lw=1.2)
+        if scale == 'log':
             ax.set_yscale('log')
-        ax.set_title(panel_title)
-        ax.legend(loc='best', fontsize=8)
+        ax.set_ylabel(ylabel)
     for ax in axes.flat:
-        ax.set_xlabel('environment steps')
-        ax.grid(alpha=0.3)
+        if ax.get_xticks().size:
+            ax.set_xlabel('environment steps')
+            ax.grid(alpha=0.3)
     fig.tight_layout()
     png_path = Path(png_path)
-    fig.savefig(png_path, dpi=110)
+    fig.savefig(png_path, dpi=100)
     plt.close(fig)
     return png_path
