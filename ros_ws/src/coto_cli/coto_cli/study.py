@@ -1,0 +1,563 @@
+"""`coto study STUDY.yaml`: variants x seeds x a step budget, trained by Ray Tune, evaluated, tabulated.
+
+  coto study studies/screen.yaml                  # a local Ray on 127.0.0.1 with this machine's cores
+  coto study studies/screen.yaml --address HOST:PORT   # the same study on an existing Ray cluster
+  coto study studies/screen.yaml --check          # validate the file only
+  coto study studies/screen.yaml --plan           # which trials are new, to resume, finished (trains nothing)
+  coto study studies/screen.yaml --skip-training  # evaluate and tabulate what the trials hold now
+
+1. Trials (coto_cli.study_trials): one per variant and seed, an ordinary `coto train` run directory
+   ``<out>/<variant>-s<seed>/``. New ones start, ones holding a checkpoint of the same settings resume, finished
+   ones (at the budget) are skipped; a directory holding another config is refused. The unfinished trials are
+   one Ray Tune experiment (a function trainable per trial, reporting every update); stop it anywhere and run
+   the same command again: every unfinished trial resumes from its checkpoint.pt.
+2. Evaluations (coto_cli.study_eval): every snapshot and final policy, deterministic and/or stochastic, and the
+   TO alone with each variant's planner settings, through the cache of `coto table1` / `coto never-worse`
+   (``<out>/eval``): nothing is evaluated twice. Missing ones run as Ray tasks.
+3. The report (coto_cli.study_report) in ``<out>/report/``: a table per snapshot point, never-worse, curves,
+   each as markdown/CSV/JSON (PNG for figures).
+
+The study's own files are in ``<out>/study/``: the resolved planner settings, each trial's equivalent
+`coto train` command (trials.json), locks, and Ray Tune's experiment records (tune/).
+
+Ray stays on this machine unless --address is given: its processes bind to 127.0.0.1, usage statistics and the
+dashboard are off. Resources per trial (``resources:`` in the study) default to one environment worker and one
+CPU each, so a 2-core machine trains two trials at once (measured: bench/study_throughput.py).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import signal
+import sys
+import time
+from pathlib import Path
+from typing import Any, Optional
+
+from coto_cli.study_eval import cache_file
+from coto_cli.study_spec import Study, StudyError, load_study
+
+#: Ray's settings for an embedded, local-only Ray (set before ray is imported).
+LOCAL_RAY_ENV = {
+    'RAY_USAGE_STATS_ENABLED': '0',             # no usage statistics sent anywhere
+    'RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER': '0',   # "no cluster": Ray takes 127.0.0.1 as this node's address
+    'RAY_AIR_NEW_OUTPUT': '0',                  # Tune's console tables off (verbose=0): our progress bars
+    'RAY_DEDUP_LOGS': '0',
+}
+CLUSTER_RAY_ENV = {key: LOCAL_RAY_ENV[key] for key in ('RAY_USAGE_STATS_ENABLED', 'RAY_AIR_NEW_OUTPUT', 'RAY_DEDUP_LOGS')}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.description, parser.formatter_class = __doc__, argparse.RawDescriptionHelpFormatter
+    parser.add_argument('study', type=Path, metavar='STUDY.yaml', help='the study file (see studies/)')
+    parser.add_argument('--address', default=None, metavar='HOST:PORT',
+                        help="an existing Ray cluster's address (default: start a local Ray on 127.0.0.1)")
+    parser.add_argument('--num-cpus', type=int, default=None,
+                        help="CPUs of the local Ray (default: this machine's cores)")
+    parser.add_argument('--out', type=Path, default=None, help="the study directory (default: the file's out:)")
+    parser.add_argument('--check', action='store_true', help='validate the study file and exit')
+    parser.add_argument('--plan', action='store_true', help='show what each trial would do and exit')
+    parser.add_argument('--skip-training', action='store_true',
+                        help='evaluate and tabulate the trials as they are now (a preliminary report)')
+    parser.add_argument('--no-progress', action='store_true', help='no progress bars')
+
+
+# --- planning ---------------------------------------------------------------------------------------------------
+def make_trials(study: Study) -> list:
+    from coto_cli.study_eval import planner_file
+    from coto_cli.study_trials import make_trial
+
+    trials = []
+    for variant in study.variants.values():
+        file = (planner_file(study.state_dir, variant.planner)
+                if variant.planner is not None and variant.planner_overrides else None)
+        trials += [make_trial(study, variant, seed, file) for seed in study.seeds]
+    return trials
+
+
+def plan(study: Study) -> list:
+    """The status of every trial; StudyError for a foreign run in a trial directory or a missing reference."""
+    from coto_cli.study_trials import inspect_trial
+
+    statuses = [inspect_trial(trial) for trial in make_trials(study)]
+    for run_dir in study.references.ppo_runs:
+        if not (run_dir / 'checkpoint.pt').is_file() and not (run_dir / 'snapshots').is_dir():
+            raise StudyError(f'references.ppo: {run_dir} is not a training run directory (no checkpoint.pt)')
+    return statuses
+
+
+def busy_trials(statuses: list) -> dict[str, int]:
+    """Unfinished trials whose directory another process trains now (e.g. a `coto train` started by hand)."""
+    from coto_cli.study_trials import processes_training
+
+    busy = {}
+    for status in statuses:
+        if status.state != 'finished':
+            pids = processes_training(status.trial.run_dir)
+            if pids:
+                busy[status.trial.name] = pids[0]
+    return busy
+
+
+def plan_lines(statuses: list, busy: dict[str, int]) -> list[str]:
+    lines = []
+    for s in statuses:
+        what = {'new': 'new', 'resume': f'resume at {s.env_steps:,} steps',
+                'finished': f'finished ({s.env_steps:,} steps)'}[s.state]
+        if s.trial.name in busy:
+            what = f'busy: trained by pid {busy[s.trial.name]}'
+        lines.append(f'  {s.trial.name:<32} {what:<34} {s.trial.run_dir}')
+    return lines
+
+
+def write_trials_file(study: Study, statuses: list) -> None:
+    from coto_cli.study_eval import write_json
+
+    write_json(study.state_dir / 'trials.json', [
+        {'trial': s.trial.name, 'state': s.state, 'env_steps': s.env_steps, 'run_dir': s.trial.run_dir,
+         'command': s.trial.command(), 'resume_command': f'coto train --resume {s.trial.run_dir} --stop-at '
+                                                          f'{s.trial.budget} --snapshot-every {s.trial.snapshot_every}'} for s in statuses])
+
+
+# --- Ray ------------------------------------------------------------------------------------------------------
+class StudyLock:
+    """One driver per study directory (flock on <state_dir>/study.lock, released by the kernel at death)."""
+
+    def __init__(self, study: Study) -> None:
+        self.path = study.state_dir / 'study.lock'
+
+    def __enter__(self) -> 'StudyLock':
+        import fcntl
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.handle = self.path.open('a+')
+        try:
+            fcntl.flock(self.handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            self.handle.seek(0)
+            holder = self.handle.read().strip() or '?'
+            self.handle.close()
+            raise StudyError(f'another coto study runs on {self.path.parent.parent} (pid {holder})') from None
+        self.handle.seek(0)
+        self.handle.truncate()
+        self.handle.write(f'{os.getpid()}\n')
+        self.handle.flush()
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.handle.close()
+
+
+def orphans_of_session(session_dir: str) -> list[int]:
+    """Processes of a finished local Ray session left behind (their parent gone): a SIGKILLed driver's Ray
+    agents outlive it. Identified by the session directory in their command line and by being orphaned."""
+    found = []
+    for entry in Path('/proc').iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            cmdline = (entry / 'cmdline').read_bytes().decode(errors='replace')
+            ppid = int((entry / 'stat').read_text().rsplit(')', 1)[1].split()[1])
+        except (OSError, ValueError, IndexError):
+            continue
+        if session_dir in cmdline and ppid == 1:
+            found.append(int(entry.name))
+    return found
+
+
+def end_leftovers(study: Study) -> None:
+    """End the processes a killed earlier run of this study left (by pid, after SIGTERM, SIGKILL)."""
+    record = study.state_dir / 'ray-session.json'
+    try:
+        session_dir = json.loads(record.read_text())['session_dir']
+    except (OSError, ValueError, KeyError):
+        return
+    pids = orphans_of_session(session_dir)
+    for sig in (signal.SIGTERM, signal.SIGKILL):
+        for pid in pids:
+            try:
+                os.kill(pid, sig)
+            except ProcessLookupError:
+                pass
+        deadline = time.monotonic() + 3.0
+        while time.monotonic() < deadline and any(Path(f'/proc/{p}').exists() for p in pids):
+            time.sleep(0.1)
+        pids = [p for p in pids if Path(f'/proc/{p}').exists()]
+        if not pids:
+            break
+
+
+def start_ray(study: Study, address: Optional[str], num_cpus: Optional[int]) -> None:
+    os.environ.update(CLUSTER_RAY_ENV if address else LOCAL_RAY_ENV)
+    import logging
+
+    import ray
+
+    if address:
+        ray.init(address=address, log_to_driver=False, logging_level=logging.WARNING)
+        return
+    end_leftovers(study)
+    # address='local': always a new Ray of our own, never one that something else started on this machine.
+    context = ray.init(address='local', num_cpus=num_cpus or os.cpu_count(), include_dashboard=False,
+                       _node_ip_address='127.0.0.1',
+                       log_to_driver=False, logging_level=logging.WARNING)
+    from coto_cli.study_eval import write_json
+    write_json(study.state_dir / 'ray-session.json', {'session_dir': context.address_info['session_dir'],
+                                                      'driver_pid': os.getpid(),
+                                                      'gcs_address': context.address_info['gcs_address']})
+
+
+class TrialProgress:
+    """A progress bar per trial, fed by Ray Tune's results (built lazily: Tune needs a Callback subclass)."""
+
+    @staticmethod
+    def make(statuses: list, enabled: bool):
+        from ray import tune
+        from tqdm.auto import tqdm
+
+        class Progress(tune.Callback):
+            def __init__(self) -> None:
+                self.bars = {s.trial.name: tqdm(total=s.trial.budget, initial=s.env_steps, desc=f'{s.trial.name:<28}',
+                                                unit='step', position=i, leave=True, disable=not enabled,
+                                                dynamic_ncols=True, smoothing=0.1)
+                             for i, s in enumerate(statuses)}
+
+            def on_trial_result(self, iteration, trials, trial, result, **info) -> None:
+                bar = self.bars.get(result.get('trial'))
+                if bar is None:
+                    return
+                bar.update(max(0, int(result.get('env_steps', 0)) - bar.n))
+                postfix = {}
+                if not math.isnan(result.get('ep_reward_mean_100', math.nan)):
+                    postfix['rew100'] = f"{result['ep_reward_mean_100']:.2f}"
+                if not math.isnan(result.get('policy_share', math.nan)):
+                    postfix['policy'] = f"{result['policy_share']:.0%}"
+                bar.set_postfix(postfix, refresh=True)
+
+            def on_trial_error(self, iteration, trials, trial, **info) -> None:
+                name = trial.config['trial']['variant'] + '-s' + str(trial.config['trial']['seed'])
+                if name in self.bars:
+                    self.bars[name].set_description(f'{name:<22} ERROR')
+
+            def close(self) -> None:
+                for bar in self.bars.values():
+                    bar.close()
+
+        return Progress()
+
+
+def train_pending(study: Study, pending: list, progress: bool) -> list[str]:
+    """Train the unfinished trials as one Ray Tune experiment; one-line errors of the failed ones."""
+    from ray import tune
+
+    from coto_cli.study_trials import train_trial
+
+    callback = TrialProgress.make(pending, progress)
+    tuner = tune.Tuner(
+        tune.with_resources(train_trial, {'cpu': study.resources.cpus_per_trial}),
+        param_space={'trial': tune.grid_search([s.trial.to_dict() for s in pending]),
+                     'lock_dir': str((study.state_dir / 'locks').resolve())},
+        tune_config=tune.TuneConfig(
+            trial_name_creator=lambda t: f"{t.config['trial']['variant']}-s{t.config['trial']['seed']}",
+            trial_dirname_creator=lambda t: f"{t.config['trial']['variant']}-s{t.config['trial']['seed']}"),
+        run_config=tune.RunConfig(name=time.strftime('%Y%m%d-%H%M%S'), storage_path=str((study.state_dir / 'tune').resolve()),
+                                  verbose=0, callbacks=[callback], failure_config=tune.FailureConfig(max_failures=0)))
+    try:
+        grid = tuner.fit()
+    finally:
+        callback.close()
+    errors = []
+    for result in grid:
+        if result.error is not None:
+            name = result.config['trial']['variant'] + '-s' + str(result.config['trial']['seed'])
+            errors.append(f'{name}: {_one_line(result.error)}')
+    return errors
+
+
+def _one_line(error: BaseException) -> str:
+    cause = getattr(error, 'cause', None) or error
+    text = str(cause).strip().splitlines()
+    # Ray wraps the trial's exception in a traceback; its last line is the exception itself.
+    return text[-1] if text else type(cause).__name__
+
+
+# --- evaluations and the report ----------------------------------------------------------------------------------
+def collect_points(study: Study) -> list:
+    from coto_cli.study_eval import PPO_REFERENCE, run_points
+
+    points = []
+    for variant in study.variants:
+        for seed in study.seeds:
+            points += run_points(variant, f'{variant}-s{seed}', seed, study.run_dir(variant, seed),
+                                 study.snapshot_every, study.budget)
+    for run_dir in study.references.ppo_runs:
+        points += run_points(PPO_REFERENCE, str(run_dir), None, run_dir, study.snapshot_every, study.budget)
+    return points
+
+
+def evaluation_jobs(study: Study, points: list) -> tuple[dict, dict]:
+    """(point -> {deterministic: job}, variant -> TO job) for every policy and TO reference."""
+    from coto_cli.study_eval import EvalJob, planner_file
+
+    trials = study.evaluation.trials
+    policy_jobs = {}
+    for point in points:
+        variant = study.variants.get(point.group)
+        coto = variant is not None and variant.algo == 'coto-ppo'
+        policy_jobs[point] = {
+            det: EvalJob('coto' if coto else 'ppo', point.policy, det, trials,
+                         str(planner_file(study.state_dir, variant.planner)) if coto else None,
+                         variant.rl_margin if coto else 0.0)
+            for det in study.evaluation.deterministic}
+    to_jobs = {}
+    if study.references.to:
+        for name, variant in study.variants.items():
+            to_jobs[name] = EvalJob('to', None, True, trials, str(planner_file(study.state_dir, variant.to_planner)))
+    return policy_jobs, to_jobs
+
+
+def wall_time_at(run_dir: Path, env_steps: int) -> float:
+    from coto_cli.study_trials import read_progress
+
+    for row in read_progress(run_dir):
+        if int(row.get('env_steps', -1)) == env_steps:
+            return row.get('time_elapsed', math.nan)
+    return math.nan
+
+
+def build_report(study: Study, points: list, policy_jobs: dict, to_jobs: dict, summaries: dict) -> dict[str, Any]:
+    """Tables, never-worse and figures into <out>/report; returns the paths and the tables' rows."""
+    from coto_cli.study_eval import PPO_REFERENCE, episode_returns, job_record, write_json
+    from coto_cli.study_report import (TABLE_NOTE, RunEvaluation, VariantPoint, json_safe, long_rows,
+                                       markdown_table, plot_evaluated_return, plot_training_reward, point_table,
+                                       write_csv)
+
+    out = study.report_dir
+    out.mkdir(parents=True, exist_ok=True)
+    modes = study.evaluation.deterministic
+
+    def run_eval(point, det) -> RunEvaluation:
+        summary = summaries[policy_jobs[point][det]]
+        run_dir = Path(point.policy).parent.parent if not point.final else Path(point.policy).parent
+        return RunEvaluation(point.seed, point.env_steps, summary['reward_mean'], episode_returns(summary),
+                             summary.get('ppo_action_share', math.nan), wall_time_at(run_dir, point.env_steps))
+
+    to_eval = {name: RunEvaluation(None, 0, summaries[job]['reward_mean'], episode_returns(summaries[job]))
+               for name, job in to_jobs.items()}
+    ppo_group = PPO_REFERENCE if study.references.ppo_runs else study.references.ppo_variant
+    table_points = sorted({p.point for p in points if p.group in study.variants})
+    tables, files = {}, {}
+    history_mode = True if True in modes else False
+    for table_point in table_points:
+        variant_points = []
+        for name, variant in study.variants.items():
+            mine = [p for p in points if p.group == name and p.point == table_point]
+            if not mine:
+                continue
+            vp = VariantPoint(name, variant.algo, variant.planner_preset)
+            vp.runs = {det: [run_eval(p, det) for p in mine] for det in modes}
+            if ppo_group is not None and ppo_group != name:
+                refs = [p for p in points if p.group == ppo_group and p.point == table_point]
+                vp.ppo_reference = {det: [run_eval(p, det) for p in refs] for det in modes}
+            if name in to_eval:
+                vp.to_reference = to_eval[name]
+                vp.history = [(summaries[policy_jobs[p][history_mode]]['reward_mean'], to_eval[name].reward_mean)
+                              for p in points if p.group == name and p.point <= table_point]
+            variant_points.append(vp)
+        rows = point_table(table_point, variant_points)
+        stem = out / f'table-{table_point:09d}'
+        lines = [f'## {study.name}: {table_point:,} steps', '',
+                 *markdown_table(rows, modes, ppo_group is not None, bool(to_eval)), '', TABLE_NOTE, '']
+        stem.with_suffix('.md').write_text('\n'.join(lines))
+        write_csv(stem.with_suffix('.csv'), rows)
+        write_json(stem.with_suffix('.json'), json_safe({'study': study.name, 'point_steps': table_point,
+                                                         'trials': study.evaluation.trials, 'rows': rows}))
+        tables[table_point] = rows
+        files[f'table-{table_point}'] = str(stem.with_suffix('.md'))
+
+    never_rows = [{k: row[k] for k in ('variant', 'algo', 'planner_preset', 'never_worse_share',
+                                       'never_worse_worst_gap', 'never_worse_snapshots')}
+                  for row in (tables[table_points[-1]] if table_points else [])]
+    write_csv(out / 'never_worse.csv', never_rows)
+    write_json(out / 'never_worse.json', json_safe(never_rows))
+
+    curves = training_curves(study)
+    ref_curves = [_curve(run_dir, study.budget) for run_dir in study.references.ppo_runs]
+    if study.references.ppo_variant:
+        ref_curves = []  # the PPO variant is drawn as a variant
+    series = plot_training_reward(out / 'training_reward.png', curves, [c for c in ref_curves if c], study.budget)
+    write_csv(out / 'training_reward.csv', long_rows(series))
+    write_json(out / 'training_reward.json', json_safe(series))
+
+    eval_curves = {det: {name: [] for name in study.variants} for det in modes}
+    for name in study.variants:
+        for seed in study.seeds:
+            mine = [p for p in points if p.group == name and p.seed == seed]
+            for det in modes:
+                curve = [(p.point, summaries[policy_jobs[p][det]]['reward_mean']) for p in mine]
+                if curve:
+                    eval_curves[det][name].append(curve)
+    ppo_curves = {det: [] for det in modes}
+    for run_dir in study.references.ppo_runs:
+        mine = [p for p in points if p.group == PPO_REFERENCE and p.run == str(run_dir)]
+        for det in modes:
+            curve = [(p.point, summaries[policy_jobs[p][det]]['reward_mean']) for p in mine]
+            if curve:
+                ppo_curves[det].append(curve)
+    to_lines = {}
+    for name, job in to_jobs.items():
+        label = f"planner preset {study.variants[name].planner_preset or 'paper'}"
+        if study.variants[name].planner_overrides:
+            label += f' + {", ".join(sorted(study.variants[name].planner_overrides))}'
+        to_lines.setdefault(label, to_eval[name].reward_mean)
+    series = plot_evaluated_return(out / 'evaluated_return.png', eval_curves, to_lines, ppo_curves,
+                                   study.evaluation.trials, study.budget)
+    write_csv(out / 'evaluated_return.csv', long_rows(series))
+    write_json(out / 'evaluated_return.json', json_safe(series))
+
+    evaluations = [job_record(job, summaries[job]) for jobs in policy_jobs.values() for job in jobs.values()]
+    evaluations += [job_record(job, summaries[job]) for job in to_jobs.values()]
+    write_json(out / 'evaluations.json', json_safe(evaluations))
+    write_index(study, tables, never_rows, points)
+    return {'tables': tables, 'files': files, 'report': str(out / 'README.md')}
+
+
+def _curve(run_dir: Path, budget: int) -> list[tuple[float, float]]:
+    from coto_cli.study_trials import read_progress
+
+    return [(row['env_steps'], row['ep_reward_mean_100']) for row in read_progress(run_dir)
+            if row.get('env_steps', math.inf) <= budget * 1.05 and not math.isnan(row.get('ep_reward_mean_100', math.nan))]
+
+
+def training_curves(study: Study) -> dict[str, list]:
+    curves = {}
+    for name in study.variants:
+        runs = [_curve(study.run_dir(name, seed), study.budget) for seed in study.seeds]
+        curves[name] = [c for c in runs if c]
+    return curves
+
+
+def write_index(study: Study, tables: dict, never_rows: list, points: list) -> None:
+    from coto_cli.study_report import TABLE_NOTE, markdown_table
+
+    modes = study.evaluation.deterministic
+    has_ppo = study.references.has_ppo
+    lines = [f'# Study {study.name}', '',
+             f'From `{study.source}`: {len(study.variants)} variants x seeds {list(study.seeds)}, '
+             f'{study.budget:,} of {study.steps:,} steps (the lr schedule), a snapshot every '
+             f'{study.snapshot_every:,}; {study.evaluation.trials} evaluation episodes per policy '
+             f'({", ".join("deterministic" if m else "stochastic" for m in modes)}). '
+             'Each table has a .csv and a .json beside it.', '']
+    for point, rows in tables.items():
+        lines += [f'## {point:,} steps', '', *markdown_table(rows, modes, has_ppo, study.references.to), '']
+    if study.references.ppo_runs:
+        covered = {p.point for p in points if p.group != 'ppo reference'}
+        refs = {p.point for p in points if p.group == 'ppo reference'}
+        missing = sorted(covered - refs)
+        if missing:
+            lines += [f'The PPO reference runs have no policy at {", ".join(f"{m:,}" for m in missing)} steps '
+                      '(train them with --snapshot-every, or give references.ppo as a variant): "-" there.', '']
+    lines += [TABLE_NOTE, '', '![training reward](training_reward.png)', '',
+              '![evaluated return](evaluated_return.png)', '']
+    (study.report_dir / 'README.md').write_text('\n'.join(lines))
+
+
+# --- the command ----------------------------------------------------------------------------------------------
+def _fail(message: str) -> int:
+    print(f'coto study: {message}', file=sys.stderr)
+    return 2
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        study = load_study(args.study, args.out)
+    except StudyError as error:
+        return _fail(str(error))
+    if args.check:
+        print(json.dumps({'study': study.name, 'valid': True, 'variants': list(study.variants), 'seeds': list(study.seeds),
+                          'trials': len(study.variants) * len(study.seeds), 'out': str(study.out)}))
+        return 0
+    if args.num_cpus is not None and args.num_cpus < 1:
+        return _fail(f'--num-cpus must be >= 1, got {args.num_cpus}')
+    try:
+        with StudyLock(study):
+            return run_study(study, args)
+    except StudyError as error:
+        return _fail(str(error))
+
+
+def run_study(study: Study, args: argparse.Namespace) -> int:
+    statuses = plan(study)
+    write_trials_file(study, statuses)
+    pending = [s for s in statuses if s.state != 'finished']
+    print(f'coto study {study.name}: {len(statuses)} trials, {len(pending)} to train, '
+          f'{len(statuses) - len(pending)} finished', file=sys.stderr)
+    busy = busy_trials(statuses)
+    print('\n'.join(plan_lines(statuses, busy)), file=sys.stderr)
+    if args.plan:
+        return 0
+    if busy:
+        name, pid = next(iter(busy.items()))
+        run_dir = next(s.trial.run_dir for s in statuses if s.trial.name == name)
+        raise StudyError(f'{run_dir} is being trained by process {pid} (started outside this study): wait for it '
+                         f'or stop it, then run the study again')
+    ray_started = False
+    try:
+        if pending and not args.skip_training:
+            start_ray(study, args.address, args.num_cpus)
+            ray_started = True
+            errors = train_pending(study, pending, progress=not args.no_progress)
+            if errors:
+                for line in errors:
+                    print(f'coto study: trial {line}', file=sys.stderr)
+                return 1
+            unfinished = [s.trial.name for s in plan(study) if s.state != 'finished']
+            if unfinished:
+                print(f'coto study: stopped with {len(unfinished)} trials unfinished ({", ".join(unfinished)}); '
+                      'run the same command again to resume them', file=sys.stderr)
+                return 130
+        points = collect_points(study)
+        policy_jobs, to_jobs = evaluation_jobs(study, points)
+        jobs = list(dict.fromkeys([job for per_mode in policy_jobs.values() for job in per_mode.values()]
+                                  + list(to_jobs.values())))
+        cache_dir = study.eval_cache_dir.resolve()
+        missing = {path for path in (cache_file(cache_dir, job) for job in jobs) if not path.is_file()}
+        if missing and not ray_started:
+            start_ray(study, args.address, args.num_cpus)
+            ray_started = True
+        summaries = evaluate_all(jobs, cache_dir, progress=not args.no_progress)
+    finally:
+        if ray_started:
+            import ray
+            ray.shutdown()
+    report = build_report(study, points, policy_jobs, to_jobs, summaries)
+    print((study.report_dir / 'README.md').read_text())
+    print(json.dumps({'study': study.name, 'report': report['report'], 'tables': list(report['files'].values()),
+                      'trials': len(statuses), 'trained_now': 0 if args.skip_training else len(pending),
+                      'evaluations': len(jobs), 'evaluated_now': len(missing),
+                      'finished': all(s.state == 'finished' for s in plan(study))}))
+    return 0
+
+
+def evaluate_all(jobs: list, cache_dir: Path, progress: bool) -> dict:
+    """Every evaluation's summary: cached ones read here, the rest as Ray tasks of one CPU each."""
+    from coto_cli.study_eval import evaluate_job, run_evaluations
+
+    def submit(job):
+        import ray
+        remote = ray.remote(num_cpus=1, max_retries=1)(evaluate_job)
+        return remote.remote(str(cache_dir), job)
+
+    def wait(refs):
+        import ray
+        return ray.wait(refs, num_returns=1)
+
+    def fetch(ref):
+        import ray
+        return ray.get(ref)
+
+    return run_evaluations(jobs, cache_dir, submit=submit, wait=wait, fetch=fetch, progress=progress)
+
+
+__all__ = ['add_arguments', 'run', 'build_report', 'collect_points', 'plan']

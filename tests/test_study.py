@@ -1,0 +1,229 @@
+"""`coto study` end to end on a local Ray: the smoke study (studies/smoke.yaml, 2 variants x 2 seeds x 768 steps)
+is SIGKILLed mid-way, run again to the end, and run a third time.
+
+Checked: the resumed trial ends bit for bit where an uninterrupted run of it ends (so the table is the one an
+uninterrupted study makes), the third run trains and evaluates nothing and writes the same table, Ray and
+every trial listen on loopback only, and no process of either Ray session outlives the study.
+"""
+import hashlib
+import json
+import os
+import signal
+import socket
+import struct
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+STUDY = REPO / 'studies' / 'smoke.yaml'
+LISTEN = '0A'
+
+pytestmark = pytest.mark.slow
+
+
+def _listening(path: str, v6: bool) -> dict[str, tuple[str, int]]:
+    """inode -> (address, port) of the listening sockets in /proc/net/tcp or tcp6."""
+    found = {}
+    try:
+        lines = Path(path).read_text().splitlines()[1:]
+    except OSError:
+        return found
+    for line in lines:
+        fields = line.split()
+        if fields[3] != LISTEN:
+            continue
+        address, port = fields[1].split(':')
+        raw = bytes.fromhex(address)
+        if v6:
+            ip = socket.inet_ntop(socket.AF_INET6, b''.join(raw[i:i + 4][::-1] for i in range(0, 16, 4)))
+        else:
+            ip = socket.inet_ntoa(struct.pack('<I', int(address, 16)))
+        found[fields[9]] = (ip, int(port, 16))
+    return found
+
+
+def descendants(root: int) -> set[int]:
+    children: dict[int, list[int]] = {}
+    for entry in Path('/proc').iterdir():
+        if entry.name.isdigit():
+            try:
+                ppid = int((entry / 'stat').read_text().rsplit(')', 1)[1].split()[1])
+            except (OSError, IndexError, ValueError):
+                continue
+            children.setdefault(ppid, []).append(int(entry.name))
+    found, todo = set(), [root]
+    while todo:
+        pid = todo.pop()
+        for child in children.get(pid, []):
+            if child not in found:
+                found.add(child)
+                todo.append(child)
+    return found | {root}
+
+
+def listening_sockets_of(pids: set[int]) -> list[tuple[str, int, int]]:
+    """(address, port, pid) of every listening TCP socket that one of ``pids`` holds."""
+    sockets = {**_listening('/proc/net/tcp', False), **_listening('/proc/net/tcp6', True)}
+    found = []
+    for pid in pids:
+        try:
+            fds = os.listdir(f'/proc/{pid}/fd')
+        except OSError:
+            continue
+        for fd in fds:
+            try:
+                target = os.readlink(f'/proc/{pid}/fd/{fd}')
+            except OSError:
+                continue
+            if target.startswith('socket:[') and target[8:-1] in sockets:
+                found.append((*sockets[target[8:-1]], pid))
+    return found
+
+
+def is_loopback(address: str) -> bool:
+    return address.startswith('127.') or address in ('::1', '::ffff:127.0.0.1') or address.startswith('::ffff:127.')
+
+
+def session_processes(session_dir: str) -> list[int]:
+    pids = []
+    for entry in Path('/proc').iterdir():
+        if entry.name.isdigit():
+            try:
+                if session_dir in (entry / 'cmdline').read_bytes().decode(errors='replace'):
+                    pids.append(int(entry.name))
+            except OSError:
+                continue
+    return pids
+
+
+def wait_gone(session_dir: str, seconds: float) -> list[int]:
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline and session_processes(session_dir):
+        time.sleep(0.5)
+    return session_processes(session_dir)
+
+
+def progress_rows(run_dir: Path) -> int:
+    try:
+        return max(0, len((run_dir / 'progress.csv').read_text().splitlines()) - 1)
+    except OSError:
+        return 0
+
+
+def sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def report_files(report: Path) -> dict[str, bytes]:
+    return {p.name: p.read_bytes() for p in sorted(report.iterdir()) if p.suffix in ('.md', '.csv', '.json')}
+
+
+def run_watching_sockets(command, cwd, log, stop_when=None, timeout=420.0):
+    """Run the study, sampling its process tree's listening sockets; SIGKILL it once ``stop_when()`` is true."""
+    seen = []
+    with open(log, 'w') as handle:
+        proc = subprocess.Popen(command, cwd=cwd, stdout=handle, stderr=subprocess.STDOUT, start_new_session=True)
+        deadline = time.monotonic() + timeout
+        try:
+            while proc.poll() is None:
+                assert time.monotonic() < deadline, f'the study took longer than {timeout} s: {Path(log).read_text()[-2000:]}'
+                seen += listening_sockets_of(descendants(proc.pid))
+                if stop_when is not None and stop_when():
+                    proc.send_signal(signal.SIGKILL)
+                    proc.wait()
+                    return proc.returncode, seen, True
+                time.sleep(0.3)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    return proc.returncode, seen, False
+
+
+@pytest.mark.timeout(600)
+def test_smoke_study_killed_resumed_and_rerun(tmp_path):
+    from coto_cli.study_trials import Trial, train_kwargs
+    from coto_learner.train_ppo import train
+
+    out = tmp_path / 'smoke'
+    command = [sys.executable, '-m', 'coto_cli.main', 'study', str(STUDY), '--out', str(out), '--no-progress']
+    sessions = []
+    try:
+        # 1. Kill the study (SIGKILL, the driver only) once the CoTO-PPO trial of seed 0 is one update in.
+        coto_s0 = out / 'coto-s0'
+        code, seen, killed = run_watching_sockets(
+            command, tmp_path, tmp_path / 'run1.log',
+            stop_when=lambda: (coto_s0 / 'checkpoint.pt').is_file() and 1 <= progress_rows(coto_s0) < 3)
+        assert killed, f'the study ended (exit {code}) before it could be killed: {(tmp_path / "run1.log").read_text()[-2000:]}'
+        sessions.append(json.loads((out / 'study' / 'ray-session.json').read_text())['session_dir'])
+        killed_at = progress_rows(coto_s0)
+
+        # 2. The same command again: resumes the unfinished trials and finishes the study.
+        code, seen2, _ = run_watching_sockets(command, tmp_path, tmp_path / 'run2.log')
+        log = (tmp_path / 'run2.log').read_text()
+        assert code == 0, log[-3000:]
+        sessions.append(json.loads((out / 'study' / 'ray-session.json').read_text())['session_dir'])
+        assert sessions[0] != sessions[1]
+        states = {t['trial']: t['state'] for t in json.loads((out / 'study' / 'trials.json').read_text())}
+        assert states['coto-s0'] == 'resume', states
+        summary = json.loads(log.strip().splitlines()[-1])
+        assert summary['finished'] and summary['trials'] == 4
+
+        # Ray and the trials listened on loopback only (and did listen: the check is not empty).
+        sockets = seen + seen2
+        assert sockets, 'no listening socket of the study was seen'
+        assert all(is_loopback(address) for address, _, _ in sockets), sorted(set(sockets))
+        # The killed run's leftovers were ended by the second run; the second run's Ray ended with it.
+        assert wait_gone(sessions[0], 5) == []
+        assert wait_gone(sessions[1], 30) == []
+
+        # The report: a table per point (0, 512 and the final 768 steps) with CSV and JSON, figures with data.
+        report = out / 'report'
+        for stem in ('table-000000000', 'table-000000512', 'table-000000768'):
+            for suffix in ('.md', '.csv', '.json'):
+                assert (report / (stem + suffix)).is_file(), stem + suffix
+        for stem in ('training_reward', 'evaluated_return'):
+            for suffix in ('.png', '.csv', '.json'):
+                assert (report / (stem + suffix)).stat().st_size > 0
+        final = json.loads((report / 'table-000000768.json').read_text())['rows']
+        coto = next(row for row in final if row['variant'] == 'coto')
+        assert coto['seeds'] == 2 and coto['det_return_n'] == 2 and coto['det_minus_ppo_n'] == 2
+        assert coto['det_minus_to_n'] == 2 and coto['never_worse_snapshots'] == 6 and coto['steps_per_s'] > 0
+
+        # 3. The resumed trial ended exactly where an uninterrupted run ends: same policies, same log.
+        trial = Trial.from_dict(next(t for t in _trials(out) if t['variant'] == 'coto' and t['seed'] == 0))
+        reference = tmp_path / 'uninterrupted'
+        train(**{**train_kwargs(trial, resume=False), 'out_dir': reference, 'tensorboard': False})
+        assert 1 <= killed_at < 3
+        assert sha256(reference / 'policy.pt') == sha256(coto_s0 / 'policy.pt')
+        assert sorted(p.name for p in (reference / 'snapshots').iterdir()) == sorted(
+            p.name for p in (coto_s0 / 'snapshots').iterdir())
+        for snapshot in (reference / 'snapshots').iterdir():
+            assert sha256(snapshot) == sha256(coto_s0 / 'snapshots' / snapshot.name)
+
+        # 4. Once more: nothing to train or evaluate (all cached), the same table.
+        before = report_files(report)
+        result = subprocess.run(command, cwd=tmp_path, capture_output=True, text=True, timeout=300)
+        assert result.returncode == 0, result.stderr[-3000:]
+        again = json.loads(result.stdout.strip().splitlines()[-1])
+        assert (again['trained_now'], again['evaluated_now']) == (0, 0)
+        assert report_files(report) == before
+    finally:
+        for session in sessions:  # never leave a Ray process behind, whatever failed above
+            for pid in session_processes(session):
+                try:
+                    os.kill(pid, signal.SIGKILL)
+                except ProcessLookupError:
+                    pass
+
+
+def _trials(out: Path) -> list[dict]:
+    """The trials of the study as the study made them (coto_cli.study.make_trials), as Trial dicts."""
+    from coto_cli.study import make_trials
+    from coto_cli.study_spec import load_study
+
+    return [t.to_dict() for t in make_trials(load_study(STUDY, out))]
