@@ -12,7 +12,15 @@ Public API::
     from coto_learner.controller import PolicyController, make_policy_controller
     from coto_learner.cli import add_train_arguments, run_train
 
-Only ``learner_node`` imports rclpy.
+Only ``learner_node`` imports rclpy. Importing the package puts MKL in its portable branch
+(``coto_learner.numerics``): a policy acts to the same bits on every x86-64 CPU (training does not: torch's own
+vector kernels still differ between CPUs, see that module).
 """
 
 __version__ = '0.1.0'
+
+# Before any module of this package imports torch: MKL's portable branch, the same numbers on every x86-64 CPU
+# (see coto_learner.numerics).
+from .numerics import request_portable_branch as _request_portable_branch  # noqa: E402
+
+_request_portable_branch()

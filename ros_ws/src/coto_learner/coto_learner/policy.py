@@ -22,6 +22,10 @@ import torch
 from torch import nn
 from torch.distributions import Beta
 
+from .numerics import ensure_portable
+
+ensure_portable(torch)  # every path that acts or trains builds a BetaPolicy: one place for portable MKL
+
 
 class RunningMeanStd(nn.Module):
     """Running mean / variance of observations (parallel-variance update, as Baselines' ``RunningMeanStd``).
