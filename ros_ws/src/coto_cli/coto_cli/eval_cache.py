@@ -3,13 +3,17 @@
 One evaluation is :func:`coto_cli.evaluate.evaluate` - the code path of `coto evaluate`, on the same
 evaluation seeds - run on a namespace built by :func:`evaluation_args`, and stored as::
 
-    CACHE/<label>-<trials>-<policy sha256[:16] or 'none'>[-<settings hash>].json   # summary + episodes
-    CACHE/<same name without .json>/episodes.csv, summary.json                    # what `coto evaluate` writes
+    CACHE/<label>-<trials>-<policy sha256[:16] or 'none'>[-<settings hash>][-<numerics>].json  # summary + episodes
+    CACHE/<same name without .json>/episodes.csv, summary.json                               # what `coto evaluate` writes
 
 The settings hash (8 hex digits) covers everything else that changes the numbers - the first trial, the
 resolved CarFlagRun and planner configurations, the arbitration margin - and is left out when they are all
-at their defaults, so caches written before settings were part of the key stay valid. A cache file is
-written atomically after its evaluation has finished, so an interrupted command redoes only what is missing.
+at their defaults, so caches written before settings were part of the key stay valid. The numerics tag
+(:func:`coto_learner.numerics.fingerprint`: ``cnr1`` for MKL's portable branch, the same on every x86-64
+CPU; otherwise the MKL branch and this CPU) is part of every evaluation that runs a policy, so results
+computed with other floating-point kernels (before issue #10, or on a CPU-specific path) are never reused; the
+TO alone runs no policy and is the same on every CPU, so its name has no tag. A cache file is written
+atomically after its evaluation has finished, so an interrupted command redoes only what is missing.
 """
 from __future__ import annotations
 
@@ -22,6 +26,9 @@ import os
 import tempfile
 from pathlib import Path
 from typing import Any, Optional
+
+# The modes that run a policy (so whose numbers depend on the numerics); the TO alone runs no torch.
+from coto_cli.evaluate import POLICY_MODES as _POLICY_MODES
 
 #: Options that select what is evaluated or how it is shown, not the numbers it gives: the key names them
 #: separately (label, trials, policy digest) or ignores them (output, progress).
@@ -76,7 +83,16 @@ def cache_path(cache_dir: Path, args: argparse.Namespace, label: Optional[str] =
     defaults = _settings(evaluation_args(args.mode))
     suffix = '' if settings == defaults else '-' + hashlib.sha256(
         json.dumps(settings, sort_keys=True, default=str).encode()).hexdigest()[:8]
+    if args.mode in _POLICY_MODES:
+        suffix += '-' + numerics_tag()
     return Path(cache_dir) / f'{label}-{args.trials}-{policy_digest[:16]}{suffix}.json'
+
+
+def numerics_tag() -> str:
+    """The numerics a policy evaluation in this process computes with (``cnr1``: portable), see the module doc."""
+    from coto_learner.numerics import fingerprint
+
+    return fingerprint()
 
 
 def read_episodes(csv_path: Path) -> list[dict[str, Any]]:
@@ -117,6 +133,8 @@ def cached_evaluate(cache_dir: Path, args: argparse.Namespace, label: Optional[s
     summary = evaluate(argparse.Namespace(**{**vars(args), 'out': out_dir}))
     summary['episodes'] = read_episodes(out_dir / 'episodes.csv')
     summary['policy_sha256'] = digest
+    if args.mode in _POLICY_MODES:
+        summary['numerics'] = numerics_tag()
     _write_atomically(path, json.dumps(summary, indent=2) + '\n')
     summary.update(cache=str(path), from_cache=False)
     return summary

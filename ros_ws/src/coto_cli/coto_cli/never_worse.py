@@ -12,9 +12,9 @@ difference within 1e-5 m).
 
 Writes ``OUT/never_worse.csv`` (one row per point) and ``OUT/never_worse.png`` (CoTO-PPO mean ± std against
 steps, the TO as a dashed line, points below it marked), and prints every point where CoTO-PPO's mean is
-below the TO's. Each evaluation is cached in ``CACHE`` (default ``OUT/eval``) by the policy file's SHA-256
-and the settings (coto_cli.eval_cache, shared with `coto table1`): a rerun, or the rest of an interrupted
-run, evaluates only what is missing.
+below the TO's. Each evaluation is cached in ``CACHE`` (default ``OUT/eval``) by the policy file's SHA-256,
+the settings and the numerics (coto_cli.eval_cache, shared with `coto table1`): a rerun, or the rest of an
+interrupted run, evaluates only what is missing.
 
 Cost, measured on the 2-core development machine while two training runs shared it (load average 4.7 to
 6.6): one CoTO-PPO deterministic episode (200 steps of 0.05 s, each a planner solve, a policy forward pass and

@@ -8,9 +8,14 @@
    go on. ``--skip-training`` evaluates whatever the runs hold now (a preliminary table).
 2. Evaluates the paper's five rows, stochastic and deterministic, over ``--trials`` episodes on the
    evaluation seeds (disjoint from every training seed): pure PPO, TO, CoTO-PPO, CoTO-PPO policy only,
-   CoTO-(pure PPO). Each evaluation is cached under ``RUNS_DIR/eval`` keyed by the policy file's SHA-256 and
-   the trial count, so an interrupted command redoes only what is missing.
+   CoTO-(pure PPO). Each evaluation is cached under ``RUNS_DIR/eval`` keyed by the policy file's SHA-256, the
+   trial count, the settings and the numerics (``coto_cli.eval_cache``), so an interrupted command redoes only
+   what is missing and nothing computed with other floating-point kernels is reused.
 3. Writes ``OUT/table1.md`` and ``OUT/table1.csv`` with the paper's numbers beside ours.
+
+``--policy ALGO=FILE@STEPS`` (``ppo`` or ``coto-ppo``) evaluates FILE, trained for STEPS environment steps, as
+that algorithm's policy instead of training or reading ``RUNS_DIR/ALGO-sSEED``: how the shipped table is
+re-evaluated from ``results/{ppo,coto-ppo}/policy.pt`` without the training runs' directories.
 """
 from __future__ import annotations
 
@@ -61,7 +66,27 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='stop training after this long (resumable); the table then waits for the next run')
     parser.add_argument('--skip-training', action='store_true',
                         help='evaluate the runs as they are now (a preliminary table)')
+    parser.add_argument('--policy', action='append', default=[], metavar='ALGO=FILE@STEPS',
+                        help='evaluate FILE (trained for STEPS steps) as the ppo or coto-ppo policy instead of its '
+                             'training run (repeatable; that algorithm is not trained)')
     parser.add_argument('--no-progress', action='store_true', help='no progress bars')
+
+
+def parse_policy(text: str) -> tuple[str, Path, int]:
+    """``ALGO=FILE@STEPS`` -> (algo, file, steps); ValueError with a message otherwise."""
+    algo, sep, rest = text.partition('=')
+    file, at, steps = rest.rpartition('@')
+    if not sep or not at or not file or algo not in ('ppo', 'coto-ppo'):
+        raise ValueError(f'--policy {text!r}: expected ppo=FILE@STEPS or coto-ppo=FILE@STEPS')
+    try:
+        env_steps = int(steps.replace('_', '').replace(',', ''))
+    except ValueError:
+        raise ValueError(f'--policy {text!r}: STEPS must be an integer, got {steps!r}') from None
+    if env_steps < 0:
+        raise ValueError(f'--policy {text!r}: STEPS must be >= 0')
+    if not Path(file).is_file():
+        raise ValueError(f'--policy {text!r}: no such file {file}')
+    return algo, Path(file), env_steps
 
 
 def _train(algo: str, args: argparse.Namespace, run_dir: Path, deadline: Optional[float]) -> bool:
@@ -161,7 +186,15 @@ def run(args: argparse.Namespace) -> int:
     deadline = None if args.max_train_minutes is None else time.monotonic() + 60.0 * args.max_train_minutes
     training = {}
     try:
+        given = {}
+        for text in args.policy:
+            algo, file, env_steps = parse_policy(text)
+            given[algo] = {'finished': env_steps >= args.steps, 'env_steps': env_steps, 'policy': str(file),
+                           'sha256': sha256_of(file)}
         for algo in ('ppo', 'coto-ppo'):
+            if algo in given:
+                training[algo] = given[algo]
+                continue
             run_dir = args.runs_dir / f'{algo}-s{args.seed}'
             finished = False if args.skip_training else _train(algo, args, run_dir, deadline)
             policy = run_dir / 'policy.pt'
