@@ -64,6 +64,14 @@
     # how far a warm guess is pushed inside its bounds (a cold start uses the solvers' 1e-2) (range
     # [1e-12, 0.5])
     bound_push_warm: 1.0e-06
+    # a warm start whose first stage is farther than this from the measured position is dropped and the
+    # solve starts cold, as after a reset [m]: the shifted plan is no guess for a teleported car, and from
+    # a far-off guess fatrop can iterate without end (range [0.0, 10000000.0])
+    warm_start_max_offset_m: 10.0
+    # hard bound on one plan in the planner node: a solve still running after max(this, time_budget_s)
+    # is abandoned, its worker process killed and replaced, and the previous plan, shifted, is returned
+    # (degraded) [s]; fatrop has no wall-time limit of its own (range [0.001, 600.0])
+    solve_timeout_s: 0.5
     # how the planned steering becomes the steering target: planned (delta_1 as is), end_lag_compensated
     # (the hinge reaches delta_1 at the end of the step) or mean_lag_compensated (its mean angle over the
     # step is delta_1, as backward Euler assumes)

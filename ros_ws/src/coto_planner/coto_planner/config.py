@@ -87,6 +87,17 @@ class PlannerConfig:
     bound_push_warm: float = _option(1e-6, 'how far a warm guess is pushed inside its bounds '
                                            '(a cold start uses the solvers\' 1e-2)', 1e-12, 0.5)
 
+    warm_start_max_offset_m: float = _option(
+        10.0, 'a warm start whose first stage is farther than this from the measured position is dropped and '
+              'the solve starts cold, as after a reset [m]: the shifted plan is no guess for a teleported car, '
+              'and from a far-off guess fatrop can iterate without end (a control step moves the car by '
+              'centimetres)', 0.0, 1e7)
+    solve_timeout_s: float = _option(
+        0.5, 'hard bound on one plan where the solve runs in a worker process (the planner node): a solve '
+             'still running after max(this, time_budget_s) is abandoned, its worker killed and replaced, and '
+             'the previous plan, shifted, is returned (degraded) [s]; fatrop has no wall-time limit of its own. '
+             'Ignored by the in-process optimizer, which cannot interrupt its solver', 1e-3, 600.0)
+
     escape_attempts: int = _option(
         2, 'when a solve fails or its plan closes less than stall_progress_ratio of the distance the '
            'horizon allows (a saddle or poor local minimum, e.g. creeping with the goal abeam), retry cold '

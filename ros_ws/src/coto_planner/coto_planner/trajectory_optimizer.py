@@ -49,6 +49,23 @@ A solve that fails, or finishes later than ``time_budget_s``, does not leave the
 action: the previous plan shifted by one step is returned, flagged ``degraded``. The late or failed
 solution is not used for the action; a converged-but-late one still seeds the next warm start.
 
+A warm start is only a guess for a car near where the previous plan left it: when the measured position
+is more than ``warm_start_max_offset_m`` from the warm start's first stage (a teleported car, a request
+for another car, a hostile client), the solve starts cold, as after ``reset()``. A shifted plan a
+megametre away is no guess, and from such a start fatrop can iterate without end (found by fuzzing: a
+warm plan from the ``reset(seed=1)`` state, then the same state at x = 1e6 m; cold solves of the same
+state converge). Ordinary steps move the car by centimetres, far below the offset, so their solves are
+untouched.
+
+Hard bound: IPOPT stops itself at ``time_budget_s`` (``max_wall_time``, restoration phase included).
+fatrop has no wall-time option, and its iteration limit does not bound every loop: the inertia
+correction inside one iteration (``IpSearchDirImpl::compute_search_dir``) retries with a growing
+regularisation until the linear solve succeeds, with no cap, which is where the hang above spun. A solve
+is C code that returns to the interpreter only when it ends: no signal handler runs meanwhile (Python's
+run in the main thread, between bytecodes), and no other thread can stop it. Callers that must answer
+whatever the input (the planner node) run it in a worker process that is abandoned and replaced past
+``solve_timeout_s`` (:mod:`coto_planner.solver_worker`).
+
 The cost is the paper's. ``stage_distance_weight > 0`` adds a running cost on the squared distance
 (not in the paper, off by default); measured on 50 CarFlagRun evaluation episodes it raises the TO-only
 return from 13.1 to 18.7 (weight 1), because the terminal-only cost plans a reachable goal for the end of
@@ -105,6 +122,9 @@ class PlanResult:
     """The solver converged, in time or not: ``converged and not success`` means over the time budget."""
     attempts: int = 1
     """Solver calls this step: 1, or more when a stalled or failed solve was retried from rollouts."""
+    abandoned: bool = False
+    """No solver answered: the solve ran past its hard bound in a worker process, or no worker was ready
+    (``coto_planner.solver_worker``); the plan is the degraded fallback."""
     step_s: float = field(repr=False, default=0.05)
 
     @property
@@ -183,6 +203,69 @@ def _state_vector(state: Any) -> np.ndarray:
     if hasattr(state, 'x') and hasattr(state, 'yaw') and hasattr(state, 'steering_angle'):
         state = (state.x, state.y, state.yaw, state.steering_angle)
     return _as_finite_vector(state, (STATE_SIZE,), 'state [x, y, yaw, steering]')
+
+
+def plan_inputs(state: Any, goal: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
+    """The validated ``q0 = [x, y, yaw, steering]`` and goal vector a solve plans with (the goal pulled in
+    to ``MAX_PLANNING_DISTANCE_M``). Raises ``ValueError`` for what :meth:`TrajectoryOptimizer.solve`
+    refuses: wrong sizes, NaN or inf, a pose or goal outside the plannable range."""
+    q0 = _state_vector(state)
+    goal_vector = _as_finite_vector(goal, (2, 3), 'goal [gx, gy(, heading)]')
+    _check_plannable(q0, goal_vector)
+    return q0, _within_planning_distance(q0, goal_vector)
+
+
+def plan_time_to_goal(config: PlannerConfig, states: np.ndarray, goal: Sequence[float],
+                      controls: np.ndarray | None = None, speed: float = 0.0) -> float:
+    """Upper bound on the time to reach ``goal`` following ``states`` (see ``time_to_goal``).
+
+    With the acceleration limit the manoeuvres start by braking from the plan's last speed (from
+    ``controls``) or from the measured ``speed``."""
+    c = config
+    manoeuvre = dict(wheelbase=c.wheelbase_m, rear_axle_to_com=c.rear_axle_to_com_m,
+                     max_velocity=c.max_velocity_mps, max_steering=c.max_steering_rad,
+                     max_steering_rate=c.max_steering_rate_radps, goal_radius=c.goal_radius_m)
+    goal_xy = (float(goal[0]), float(goal[1]))
+    arrival = plan_arrival_time(states, goal_xy, c.step_s, c.goal_radius_m)
+    if arrival is not None:
+        return arrival
+    if not c.acceleration_limited:
+        after_plan = c.horizon_s + turn_then_straight_time(states[-1], goal_xy, **manoeuvre)
+        from_now = turn_then_straight_time(states[0], goal_xy, **manoeuvre)
+        return min(after_plan, from_now)
+    braking = dict(max_acceleration=c.max_acceleration_mps2, step_s=c.step_s, wheelbase=c.wheelbase_m,
+                   rear_axle_to_com=c.rear_axle_to_com_m)
+    last_speed = float(controls[-1, VELOCITY]) if controls is not None else 0.0
+    bounds = []
+    for start, start_speed, offset in ((states[-1], last_speed, c.horizon_s), (states[0], speed, 0.0)):
+        at_rest, stopping = stop_under_acceleration_limit(start, start_speed, **braking)
+        bounds.append(offset + stopping + turn_then_straight_time(
+            at_rest, goal_xy, max_acceleration=c.max_acceleration_mps2, **manoeuvre))
+    return min(bounds)
+
+
+def shifted_plan(config: PlannerConfig, previous: 'PlanResult | None', q0: np.ndarray, goal: np.ndarray, *,
+                 solve_time: float, iterations: int, reason: str, cold_start: bool, converged: bool,
+                 attempts: int, speed: float = 0.0, abandoned: bool = False) -> 'PlanResult':
+    """The degraded answer: ``previous`` shifted by one step; with no previous plan, a stop command."""
+    c = config
+    if previous is not None:
+        states = np.vstack([previous.states[1:], backward_euler_step_numpy(
+            previous.states[-1], previous.controls[-1], c.step_s, c.wheelbase_m, c.rear_axle_to_com_m)])
+        controls = np.vstack([previous.controls[1:], previous.controls[-1:]])
+        action = np.array([controls[0, VELOCITY], states[1, DELTA]])
+        status = f'{reason}; previous plan shifted by one step'
+    else:
+        # Nothing to fall back on: stand still, keep the steering (the safe command for a car).
+        states = np.tile(q0, (c.horizon_steps + 1, 1))
+        controls = np.zeros((c.horizon_steps, CONTROL_SIZE))
+        action = np.array([0.0, float(np.clip(q0[DELTA], -c.max_steering_rad, c.max_steering_rad))])
+        status = f'{reason}; no previous plan, stopping'
+    cost = float(c.weight_x * (states[-1, X] - goal[0]) ** 2 + c.weight_y * (states[-1, Y] - goal[1]) ** 2)
+    return PlanResult(action=action, states=states, controls=controls, cost=cost, solve_time_s=solve_time,
+                      success=False, degraded=True, iterations=iterations, status=status,
+                      time_to_goal_s=plan_time_to_goal(c, states, goal, controls, speed), cold_start=cold_start,
+                      converged=converged, attempts=attempts, step_s=c.step_s, abandoned=abandoned)
 
 
 class TrajectoryOptimizer:
@@ -366,10 +449,7 @@ class TrajectoryOptimizer:
         limited plan).
         """
         c = self.config
-        q0 = _state_vector(state)
-        goal_vector = _as_finite_vector(goal, (2, 3), 'goal [gx, gy(, heading)]')
-        _check_plannable(q0, goal_vector)
-        goal_vector = _within_planning_distance(q0, goal_vector)
+        q0, goal_vector = plan_inputs(state, goal)
         measured_speed = 0.0
         if self._limited:
             measured_speed = _forward_speed(state) if speed is None else speed
@@ -383,6 +463,13 @@ class TrajectoryOptimizer:
             measured_speed = float(np.clip(measured_speed, -reachable_speed, reachable_speed))
         if cold_start:
             self.reset()
+        far_note = ''
+        if self._warm_primal is not None:
+            offset = float(np.hypot(*(self._warm_primal[self._state_index[0, [X, Y]]] - q0[[X, Y]])))
+            if not offset <= c.warm_start_max_offset_m:
+                # Not where the previous plan left the car: that plan is neither a guess nor a fallback.
+                self.reset()
+                far_note = f' (cold: {offset:.3g} m from the warm start)'
         # The steering bound holds from stage 1 on; a stage-0 steering beyond what one step of maximum
         # steering rate can bring back would make the NLP infeasible, so clamp the measurement there.
         reachable = c.max_steering_rad + c.step_s * c.max_steering_rate_radps
@@ -426,6 +513,7 @@ class TrajectoryOptimizer:
                 if candidate.ok and (not best.ok or candidate.cost < best.cost):
                     best = candidate
         status = best.status if attempts == 1 else f'{best.status} (best of {attempts} starts)'
+        status += far_note
 
         if best.ok:
             # Even a late solution is a good guess for the next step.
@@ -437,7 +525,8 @@ class TrajectoryOptimizer:
                                   cold_start=not warm, converged=False, attempts=attempts, speed=measured_speed)
         if solve_time > c.time_budget_s:
             return self._degraded(q0, goal_vector, solve_time, iterations,
-                                  f'over time budget ({solve_time * 1e3:.2f} ms > {c.time_budget_s * 1e3:.2f} ms)',
+                                  f'over time budget ({solve_time * 1e3:.2f} ms > {c.time_budget_s * 1e3:.2f} ms)'
+                                  + far_note,
                                   cold_start=not warm, converged=True, attempts=attempts, speed=measured_speed)
 
         states = best.primal[self._state_index]
@@ -557,31 +646,8 @@ class TrajectoryOptimizer:
     # ------------------------------------------------------------------ helpers
     def time_to_goal(self, states: np.ndarray, goal: Sequence[float], controls: np.ndarray | None = None,
                      speed: float = 0.0) -> float:
-        """Upper bound on the time to reach ``goal`` following ``states`` (see ``time_to_goal``).
-
-        With the acceleration limit the manoeuvres start by braking from the plan's last speed (from
-        ``controls``) or from the measured ``speed``."""
-        c = self.config
-        manoeuvre = dict(wheelbase=c.wheelbase_m, rear_axle_to_com=c.rear_axle_to_com_m,
-                         max_velocity=c.max_velocity_mps, max_steering=c.max_steering_rad,
-                         max_steering_rate=c.max_steering_rate_radps, goal_radius=c.goal_radius_m)
-        goal_xy = (float(goal[0]), float(goal[1]))
-        arrival = plan_arrival_time(states, goal_xy, c.step_s, c.goal_radius_m)
-        if arrival is not None:
-            return arrival
-        if not self._limited:
-            after_plan = c.horizon_s + turn_then_straight_time(states[-1], goal_xy, **manoeuvre)
-            from_now = turn_then_straight_time(states[0], goal_xy, **manoeuvre)
-            return min(after_plan, from_now)
-        braking = dict(max_acceleration=c.max_acceleration_mps2, step_s=c.step_s, wheelbase=c.wheelbase_m,
-                       rear_axle_to_com=c.rear_axle_to_com_m)
-        last_speed = float(controls[-1, VELOCITY]) if controls is not None else 0.0
-        bounds = []
-        for start, start_speed, offset in ((states[-1], last_speed, c.horizon_s), (states[0], speed, 0.0)):
-            at_rest, stopping = stop_under_acceleration_limit(start, start_speed, **braking)
-            bounds.append(offset + stopping + turn_then_straight_time(
-                at_rest, goal_xy, max_acceleration=c.max_acceleration_mps2, **manoeuvre))
-        return min(bounds)
+        """Upper bound on the time to reach ``goal`` following ``states`` (see :func:`plan_time_to_goal`)."""
+        return plan_time_to_goal(self.config, states, goal, controls, speed)
 
     def _shift_stages(self, vector: np.ndarray, rows: np.ndarray) -> np.ndarray:
         """Move the blocks ``rows[k+1] -> rows[k]``; the last block keeps its value."""
@@ -631,24 +697,8 @@ class TrajectoryOptimizer:
     def _degraded(self, q0: np.ndarray, goal: np.ndarray, solve_time: float, iterations: int,
                   reason: str, cold_start: bool, converged: bool, attempts: int, speed: float = 0.0) -> PlanResult:
         """The previous plan shifted by one step; with no previous plan, a stop command."""
-        c = self.config
-        previous = self._previous
-        if previous is not None:
-            states = np.vstack([previous.states[1:], backward_euler_step_numpy(
-                previous.states[-1], previous.controls[-1], c.step_s, c.wheelbase_m, c.rear_axle_to_com_m)])
-            controls = np.vstack([previous.controls[1:], previous.controls[-1:]])
-            action = np.array([controls[0, VELOCITY], states[1, DELTA]])
-            status = f'{reason}; previous plan shifted by one step'
-        else:
-            # Nothing to fall back on: stand still, keep the steering (the safe command for a car).
-            states = np.tile(q0, (c.horizon_steps + 1, 1))
-            controls = np.zeros((c.horizon_steps, CONTROL_SIZE))
-            action = np.array([0.0, float(np.clip(q0[DELTA], -c.max_steering_rad, c.max_steering_rad))])
-            status = f'{reason}; no previous plan, stopping'
-        cost = float(c.weight_x * (states[-1, X] - goal[0]) ** 2 + c.weight_y * (states[-1, Y] - goal[1]) ** 2)
-        result = PlanResult(action=action, states=states, controls=controls, cost=cost, solve_time_s=solve_time,
-                            success=False, degraded=True, iterations=iterations, status=status,
-                            time_to_goal_s=self.time_to_goal(states, goal, controls, speed), cold_start=cold_start,
-                            converged=converged, attempts=attempts, step_s=c.step_s)
+        result = shifted_plan(self.config, self._previous, q0, goal, solve_time=solve_time, iterations=iterations,
+                              reason=reason, cold_start=cold_start, converged=converged, attempts=attempts,
+                              speed=speed)
         self._previous = result
         return result
