@@ -1,0 +1,309 @@
+"""Hostile input for the planner's core (issue #16): plans that once never returned, and the hard bound.
+
+* In process: a cold plan from the ``reset(seed=1)`` state, then a warm plan whose state differs only in
+  x = 1e6 m (or x = 117126.87 m with yaw_rate = -6.35e5) spun fatrop forever. The optimizer now starts
+  cold when the car is far from its warm start, and both plans return. Each runs in a subprocess of its own
+  with a timeout, so a regression fails this test instead of hanging the run.
+* BoundedPlanner (the planner node's solver): with that rule switched off, the same input reaches the
+  solver's endless loop; the worker is abandoned past the hard bound, the answer is the previous plan
+  shifted (degraded), and later requests are served by its replacement. A busy worker is killed on close,
+  and a worker dies with its parent even mid-solve.
+* Property (hypothesis): any finite state and goal within the accepted ranges, in any order, warm or cold,
+  gets an answer from the solver itself: no plan needs the hard bound.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings, strategies as st
+
+from coto_planner.config import PlannerConfig
+from coto_planner.solver_worker import BoundedPlanner
+from coto_planner.to_controller import plan_to_action
+from coto_planner.trajectory_optimizer import MAX_ANGLE_RAD, MAX_COORDINATE_M
+
+SUBPROCESS_TIMEOUT_S = 240.0   # a fresh interpreter, PyBullet, CasADi and a few solves on a loaded machine
+#: The car at reset(seed=1) and that episode's first flag (CarFlagRunEnv().reset(seed=1); the start pose is
+#: the same for every seed, the flag is seed 1's).
+RESET_SEED_1_STATE = dict(x=6.216799985245096e-05, y=8.314026273737577e-08, yaw=-4.639813341023883e-07,
+                          steering_angle=5.10380035479745e-07, vx=0.00038668733776294465, vy=-3.504452054219326e-07,
+                          yaw_rate=-1.8099588368485303e-06, steering_rate=2.7528389840523925e-06)
+RESET_SEED_1_GOAL = (0.11827842, 4.50463705)
+#: The two states of the issue: the reset(seed=1) state moved to x = 1e6 m, and to x = 117126.87 m with a
+#: yaw rate of -6.35e5 rad/s (the yaw rate is not used by the plan; the position is what matters).
+HOSTILE_STATES = [dict(RESET_SEED_1_STATE, x=1e6),
+                  dict(RESET_SEED_1_STATE, x=117126.87, yaw_rate=-6.35e5)]
+#: A hard bound this long cannot be hit by an ordinary solve on a loaded machine: a plan that needs it hung.
+GENEROUS_BOUND_S = 20.0
+#: Slack allowed past a bound for a loaded machine to schedule the waiting parent [s].
+SCHEDULING_SLACK_S = 10.0
+
+
+class State:
+    """A CarState-like object, as the node passes the ROS message (no ``forward_speed``)."""
+
+    def __init__(self, **fields: float) -> None:
+        self.__dict__.update(fields)
+
+    def __repr__(self) -> str:
+        return f'State({", ".join(f"{name}={value!r}" for name, value in vars(self).items())})'
+
+
+def run_python(code: str) -> dict:
+    """Run ``code`` in a fresh interpreter with this run's import path; the JSON it prints last."""
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(path for path in sys.path if path))
+    try:
+        done = subprocess.run([sys.executable, '-c', textwrap.dedent(code)], env=env, capture_output=True,
+                              text=True, timeout=SUBPROCESS_TIMEOUT_S)
+    except subprocess.TimeoutExpired as expired:
+        raise AssertionError(f'no answer within {SUBPROCESS_TIMEOUT_S:.0f} s: the solver hangs\n'
+                             f'{(expired.stderr or b"")[-2000:]!r}') from None
+    assert done.returncode == 0, done.stderr[-3000:]
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize('hostile', HOSTILE_STATES, ids=['x=1e6', 'x=117126.87,yaw_rate=-6.35e5'])
+def test_the_in_process_optimizer_answers_a_warm_plan_far_from_its_warm_start(hostile):
+    """Cold from reset(seed=1), then warm from the hostile state: both return; so does the next plan."""
+    result = run_python(f'''
+        import dataclasses, json
+        from coto_sim.car_flag_run import CarFlagRunEnv
+        from coto_planner.config import PlannerConfig
+        from coto_planner.trajectory_optimizer import TrajectoryOptimizer
+        env = CarFlagRunEnv()
+        env.reset(seed=1)
+        state, goal = env.car_state(), env.goal
+        optimizer = TrajectoryOptimizer(PlannerConfig(time_budget_s=10.0))   # not a speed test
+        first = optimizer.solve(state, goal)
+        far = optimizer.solve(dataclasses.replace(state, **{hostile!r}), goal)
+        back = optimizer.solve(state, goal)
+        print(json.dumps(dict(first=first.success, far_cold=far.cold_start, far_status=far.status,
+                              far_action=far.action.tolist(), back=back.success, back_cold=back.cold_start,
+                              seed_1_state=dataclasses.asdict(state), seed_1_goal=goal.tolist())))
+    ''')
+    assert result['first'], result
+    assert result['far_cold'] and 'from the warm start' in result['far_status'], result
+    assert all(math.isfinite(value) for value in result['far_action']), result
+    assert result['back'] and result['back_cold'], result       # back from 1e6 m away: cold again
+    # The constants above are what reset(seed=1) gives (the node tests replay them without PyBullet).
+    assert result['seed_1_state'] == pytest.approx(RESET_SEED_1_STATE, abs=1e-12), result
+    assert result['seed_1_goal'] == pytest.approx(RESET_SEED_1_GOAL, abs=1e-7), result
+
+
+def test_ordinary_steps_keep_the_warm_start():
+    """The offset rule only fires far from the warm start: a step of a few centimetres stays warm."""
+    from coto_planner.trajectory_optimizer import TrajectoryOptimizer
+    optimizer = TrajectoryOptimizer(PlannerConfig(time_budget_s=10.0))
+    optimizer.solve([0.0, 0.0, 0.0, 0.0], (3.0, 1.0))
+    plan = optimizer.solve([0.12, 0.01, 0.05, 0.1], (3.0, 1.0))
+    assert not plan.cold_start and 'warm start' not in plan.status and plan.success, plan.status
+    jumped = optimizer.solve([10.5, 0.0, 0.0, 0.0], (3.0, 1.0))
+    assert jumped.cold_start and 'from the warm start' in jumped.status, jumped.status
+
+
+@pytest.fixture
+def unguarded():
+    """A BoundedPlanner whose optimizer keeps any warm start (the offset rule off): the hang is reachable."""
+    planner = BoundedPlanner(PlannerConfig(warm_start_max_offset_m=1e7, solve_timeout_s=1.0, time_budget_s=1.0))
+    try:
+        yield planner
+    finally:
+        planner.close()
+
+
+def pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:   # a zombie is dead too (its parent has not reaped it yet)
+        with open(f'/proc/{pid}/stat') as stat:
+            return stat.read().split(')')[-1].split()[0] != 'Z'
+    except OSError:
+        return False
+
+
+def cpu_ticks(pid: int) -> int:
+    """User + system CPU time of a process in clock ticks (0 once it is gone)."""
+    try:
+        with open(f'/proc/{pid}/stat') as stat:
+            fields = stat.read().split(')')[-1].split()
+    except OSError:
+        return 0
+    return int(fields[11]) + int(fields[12])
+
+
+def wait_for(condition, timeout: float) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if condition():
+            return True
+        time.sleep(0.05)
+    return bool(condition())
+
+
+@pytest.mark.slow
+def test_a_solve_past_the_hard_bound_is_abandoned_and_the_next_plans_are_served(unguarded):
+    planner = unguarded
+    first = planner.plan(State(**RESET_SEED_1_STATE), RESET_SEED_1_GOAL)
+    assert first.success and not first.abandoned, first.status
+    hung_worker = planner.worker_pid
+    started = time.monotonic()
+    late = planner.plan(State(**HOSTILE_STATES[0]), RESET_SEED_1_GOAL)
+    elapsed = time.monotonic() - started
+    assert late.abandoned and late.degraded and not late.success, late.status
+    assert 'hard bound' in late.status and 'previous plan shifted' in late.status, late.status
+    assert elapsed < planner.bound_s + SCHEDULING_SLACK_S, elapsed
+    # The previous plan shifted by one step: its stage k+1 is this answer's stage k.
+    np.testing.assert_array_equal(late.states[:-1], first.states[1:])
+    assert planner.restarts == 1 and planner.worker_pid != hung_worker
+    assert wait_for(lambda: not pid_alive(hung_worker), 10.0), 'the abandoned worker still runs'
+    # The next requests are answered within the bound; once the replacement is up, by the solver again.
+    deadline = time.monotonic() + 120.0
+    while True:
+        started = time.monotonic()
+        plan = planner.plan(State(**RESET_SEED_1_STATE), RESET_SEED_1_GOAL)
+        assert time.monotonic() - started < planner.bound_s + SCHEDULING_SLACK_S
+        if plan.success:
+            break
+        assert plan.abandoned and 'still starting' in plan.status, plan.status
+        assert time.monotonic() < deadline, 'the replacement worker never served a plan'
+    assert planner.restarts == 1
+
+
+def test_a_worker_plans_exactly_what_the_in_process_controller_plans():
+    """Same inputs, same numbers: the node's plans through the worker equal Table 1's in-process ones."""
+    from coto_planner.to_controller import TOController
+    config = PlannerConfig(time_budget_s=10.0)
+    reference = TOController(config)
+    states = [dict(RESET_SEED_1_STATE), dict(RESET_SEED_1_STATE, x=0.1, vx=1.0, steering_angle=0.2),
+              dict(RESET_SEED_1_STATE, x=0.25, y=0.05, yaw=0.3, vx=2.0)]
+    goals = [RESET_SEED_1_GOAL, RESET_SEED_1_GOAL, (-3.0, 2.0)]
+    with BoundedPlanner(config) as planner:
+        for fields, goal in zip(states, goals):
+            ours = planner.plan(State(**fields), goal)
+            theirs = reference.plan(State(**fields), np.asarray(goal))
+            np.testing.assert_array_equal(ours.states, theirs.states)
+            np.testing.assert_array_equal(ours.controls, theirs.controls)
+            assert (ours.cost, ours.status, ours.cold_start) == (theirs.cost, theirs.status, theirs.cold_start)
+
+
+def test_input_the_optimizer_refuses_is_refused_before_any_worker_sees_it():
+    with BoundedPlanner(PlannerConfig(time_budget_s=1.0)) as planner:
+        worker = planner.worker_pid
+        with pytest.raises(ValueError, match='outside the plannable range'):
+            planner.plan(State(**dict(RESET_SEED_1_STATE, x=2e6)), RESET_SEED_1_GOAL)
+        with pytest.raises(ValueError, match='finite'):
+            planner.plan(State(**dict(RESET_SEED_1_STATE, y=math.nan)), RESET_SEED_1_GOAL)
+        assert planner.plan(State(**RESET_SEED_1_STATE), RESET_SEED_1_GOAL).success
+        assert planner.worker_pid == worker and planner.restarts == 0
+
+
+@pytest.mark.slow
+def test_a_caller_that_must_stop_abandons_a_solve_at_once():
+    """What the node does on SIGINT/SIGTERM mid-solve: should_stop turns true, the wait ends, the worker
+    is killed, although the hard bound would have let the solve spin for ten minutes."""
+    with BoundedPlanner(PlannerConfig(warm_start_max_offset_m=1e7, solve_timeout_s=600.0)) as planner:
+        planner.plan(State(**RESET_SEED_1_STATE), RESET_SEED_1_GOAL)
+        worker = planner.worker_pid
+        started = time.monotonic()
+
+        def stop_after_a_second() -> bool:
+            return time.monotonic() - started > 1.0
+        plan = planner.plan(State(**HOSTILE_STATES[0]), RESET_SEED_1_GOAL, should_stop=stop_after_a_second)
+        assert plan.abandoned and 'shutting down' in plan.status, plan.status
+        assert time.monotonic() - started < 1.0 + SCHEDULING_SLACK_S
+        assert wait_for(lambda: not pid_alive(worker), 10.0), 'the worker was left spinning'
+
+
+@pytest.mark.slow
+def test_a_worker_dies_with_its_parent_even_mid_solve(tmp_path):
+    """SIGKILL the process that owns a worker spinning in fatrop (it has burnt CPU time in the solve):
+    the kernel ends the worker too."""
+    pid_file = tmp_path / 'worker.pid'
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(path for path in sys.path if path))
+    parent = subprocess.Popen([sys.executable, '-c', textwrap.dedent(f'''
+        import pathlib, types
+        from coto_planner.config import PlannerConfig
+        from coto_planner.solver_worker import BoundedPlanner
+        planner = BoundedPlanner(PlannerConfig(warm_start_max_offset_m=1e7, solve_timeout_s=600.0))
+        planner.plan(types.SimpleNamespace(**{RESET_SEED_1_STATE!r}), {RESET_SEED_1_GOAL!r})
+        pathlib.Path({str(pid_file)!r}).write_text(str(planner.worker_pid))
+        planner.plan(types.SimpleNamespace(**{HOSTILE_STATES[0]!r}), {RESET_SEED_1_GOAL!r})   # spins
+    ''')], env=env)
+    try:
+        assert wait_for(lambda: pid_file.exists() and pid_file.read_text(), SUBPROCESS_TIMEOUT_S)
+        worker = int(pid_file.read_text())
+        assert pid_alive(worker)
+        spent = cpu_ticks(worker)
+        assert wait_for(lambda: cpu_ticks(worker) > spent + 20, 60.0), 'the worker never got into the solve'
+        parent.send_signal(signal.SIGKILL)
+        parent.wait(timeout=30.0)
+        assert wait_for(lambda: not pid_alive(worker), 30.0), f'worker {worker} outlived its parent'
+    finally:
+        if parent.poll() is None:
+            parent.kill()
+            parent.wait()
+
+
+# ------------------------------------------------------------------ the property
+ANSWER_BOUND_S = 20.0     # generous: an ordinary solve is milliseconds; a plan that needs the bound hung
+coordinate = st.one_of(st.floats(-5.0, 5.0), st.floats(-MAX_COORDINATE_M, MAX_COORDINATE_M),
+                       st.sampled_from([MAX_COORDINATE_M, -MAX_COORDINATE_M, 117126.87, 1e5, 0.0]))
+angle = st.one_of(st.floats(-math.pi, math.pi), st.floats(-MAX_ANGLE_RAD, MAX_ANGLE_RAD))
+any_finite = st.floats(allow_nan=False, allow_infinity=False)
+
+
+@st.composite
+def car_states(draw) -> State:
+    return State(x=draw(coordinate), y=draw(coordinate), yaw=draw(angle), steering_angle=draw(any_finite),
+                 vx=draw(any_finite), vy=draw(any_finite), yaw_rate=draw(any_finite),
+                 steering_rate=draw(any_finite))
+
+
+@st.composite
+def requests(draw) -> tuple[State, tuple[float, float], bool]:
+    state = draw(car_states())
+    near = draw(st.booleans())
+    goal = ((state.x + draw(st.floats(-10.0, 10.0)), state.y + draw(st.floats(-10.0, 10.0))) if near
+            else (draw(coordinate), draw(coordinate)))
+    goal = tuple(float(np.clip(value, -MAX_COORDINATE_M, MAX_COORDINATE_M)) for value in goal)
+    return state, goal, draw(st.booleans())
+
+
+@pytest.mark.slow
+@settings(max_examples=150, deadline=None, database=None,
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@given(sequence=st.lists(requests(), min_size=1, max_size=4))
+def test_any_finite_state_within_the_accepted_ranges_gets_an_answer_within_the_budget(bounded_for_property,
+                                                                                      sequence):
+    planner = bounded_for_property
+    for state, goal, cold in sequence:
+        started = time.monotonic()
+        plan = planner.plan(state, goal, cold_start=cold)
+        elapsed = time.monotonic() - started
+        assert not plan.abandoned, (state, goal, cold, plan.status)   # the solver answered by itself
+        assert elapsed < ANSWER_BOUND_S + SCHEDULING_SLACK_S
+        command = plan_to_action(plan, state.steering_angle, planner.config)     # what the node sends
+        assert np.all(np.isfinite(command)) and abs(command[0]) <= 3.0 and abs(command[1]) <= 0.7, command
+    assert planner.restarts == 0
+
+
+@pytest.fixture(scope='module')
+def bounded_for_property():
+    # The planner node's solver with its defaults, the bound raised so that only a hang can reach it.
+    planner = BoundedPlanner(PlannerConfig(solve_timeout_s=ANSWER_BOUND_S, time_budget_s=1.0))
+    try:
+        yield planner
+    finally:
+        planner.close()
