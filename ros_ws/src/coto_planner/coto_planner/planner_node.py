@@ -13,12 +13,38 @@
   a message saying what was wrong; the node keeps serving.
 * topic ``planned_path`` (nav_msgs/Path): every plan, for viewers (RViz/Foxglove).
 * parameters: every :class:`~coto_planner.config.PlannerConfig` field (N = ``horizon_steps``, dt =
-  ``step_s``, weights, ``solver``, ``time_budget_s``, ...) declared with its description and range, plus
-  ``frame_id``. Loadable from ``config/planner.yaml``; changing one at run time rebuilds the optimizer
-  (tens of milliseconds) or is rejected with the reason if the combination is invalid.
+  ``step_s``, weights, ``solver``, ``time_budget_s``, ``solve_timeout_s``, ...) declared with its description
+  and range, plus ``frame_id`` and ``service_queue_depth``. Loadable from ``config/planner.yaml``; changing
+  a PlannerConfig field at run time rebuilds the optimizer (a new worker process, about a second) or is
+  rejected with the reason if the combination is invalid.
+
+Hostile input. Every plan has a hard bound: the optimizer runs in a worker process
+(:class:`~coto_planner.solver_worker.BoundedPlanner`) that is killed and replaced when a solve runs past
+``max(solve_timeout_s, time_budget_s)``; that request is answered with the previous plan shifted (degraded)
+and the next one is served, and a node asked to stop (SIGINT, SIGTERM) stops mid-solve within a poll of
+``POLL_S``. Every request field is validated or ignored by design:
+
+* ``state.header.frame_id``: at most ``MAX_FRAME_ID_LENGTH`` characters (checked first, before the string
+  is compared, stored or logged), then empty or ``frame_id``. An embedded NUL cannot be seen here: rclpy
+  ends a string at its first NUL when it serialises it (so a client's ``'odom\x00evil'`` is sent as
+  ``'odom'``) and again when it deserialises one, so the node only ever receives the part before it.
+* ``state.header.stamp``: any value. The path's pose k is stamped stamp + k*dt in 64-bit arithmetic,
+  saturated to builtin_interfaces/Time's range (sec is int32); a zero stamp means "now".
+* ``state.x, y, yaw, steering_angle, vx, vy, yaw_rate, steering_rate``: finite; the pose and goal within
+  the optimizer's plannable range. yaw_rate and steering_rate are not used by the planning model.
+* ``goal.x, goal.y``: finite, plannable; ``goal.z``: finite, otherwise ignored (the goal is a point on the
+  ground plane).
+* ``cold_start``: any.
+
+A rejection is answered with a one-line message and logged as a warning, at most one line per
+``REJECTION_LOG_PERIOD_S`` (with the count of those not logged) and at most ``MAX_LOG_CHARS`` characters;
+strings from the request appear in messages cut to ``QUOTE_CHARS`` characters, so no input is echoed
+at its own size. Requests arriving while ``service_queue_depth`` are already waiting are dropped by the
+middleware without an answer (the client sees its own timeout).
 
 All the work is in the rclpy-free core (:mod:`coto_planner.trajectory_optimizer`,
-:mod:`coto_planner.to_controller`); this module maps messages and parameters onto it.
+:mod:`coto_planner.to_controller`, :mod:`coto_planner.solver_worker`); this module maps messages and
+parameters onto it.
 """
 
 from __future__ import annotations
@@ -26,7 +52,8 @@ from __future__ import annotations
 import dataclasses
 import math
 import sys
-from typing import Any, Optional
+import time
+from typing import Any, Callable, Optional
 
 import numpy as np
 from builtin_interfaces.msg import Time
@@ -40,11 +67,65 @@ from rclpy.qos import QoSProfile
 from coto_sim.node_main import run_node
 
 from coto_planner.config import PlannerConfig, option_specs
-from coto_planner.to_controller import TOController, plan_to_actions
+from coto_planner.solver_worker import POLL_S, BoundedPlanner
+from coto_planner.to_controller import plan_to_actions
 from coto_planner.trajectory_optimizer import PlanResult
 
 #: CarState fields that must be finite for a request to be planned.
 _STATE_FIELDS = ('x', 'y', 'yaw', 'steering_angle', 'vx', 'vy', 'yaw_rate', 'steering_rate')
+#: Longest frame id accepted [characters] (REP 105 names are a few characters; far above any real one).
+MAX_FRAME_ID_LENGTH = 256
+#: Characters of a request's string quoted in a message or log line.
+QUOTE_CHARS = 64
+#: Longest rejection log line [characters].
+MAX_LOG_CHARS = 300
+#: At most one rejection warning per this many seconds [s].
+REJECTION_LOG_PERIOD_S = 5.0
+#: builtin_interfaces/Time: sec is int32, nanosec < 1e9.
+_STAMP_MIN_NS = -(2 ** 31) * 1_000_000_000
+_STAMP_MAX_NS = (2 ** 31 - 1) * 1_000_000_000 + 999_999_999
+
+
+def quote(text: str, limit: int = QUOTE_CHARS) -> str:
+    """``repr`` of at most ``limit`` characters of ``text``, saying how long it was if cut (the repr of a
+    16 MB string is never built)."""
+    if len(text) <= limit:
+        return repr(text)
+    return f'{text[:limit]!r}... ({len(text)} characters)'
+
+
+def shorten(message: str, limit: int = MAX_LOG_CHARS) -> str:
+    """One line of at most ``limit`` characters (line breaks escaped, the rest cut)."""
+    message = message[:limit + 1].replace('\r', '\\r').replace('\n', '\\n')
+    return message if len(message) <= limit else message[:limit - 3] + '...'
+
+
+class RejectionLog:
+    """Warnings about rejected input: at most one line per ``period_s``, each cut to ``MAX_LOG_CHARS`` plus
+    the count of the rejections not logged since the last line (a flood costs one line per period)."""
+
+    def __init__(self, warn: Callable[[str], None], period_s: float = REJECTION_LOG_PERIOD_S,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self._warn = warn
+        self._period_s = period_s
+        self._clock = clock
+        self._last: Optional[float] = None
+        self._unlogged = 0
+        self.total = 0
+
+    def __call__(self, message: str) -> bool:
+        """Count one rejection; log it unless one was logged less than ``period_s`` ago. True if logged."""
+        self.total += 1
+        now = self._clock()
+        if self._last is not None and now - self._last < self._period_s:
+            self._unlogged += 1
+            return False
+        line = shorten(message)
+        if self._unlogged:
+            line += f' [and {self._unlogged} more rejected in the last {now - self._last:.0f} s, not logged]'
+        self._warn(line)
+        self._last, self._unlogged = now, 0
+        return True
 
 
 def _descriptor(spec: dataclasses.Field) -> ParameterDescriptor:
@@ -73,7 +154,9 @@ def _yaw_quaternion(yaw: float) -> tuple[float, float, float, float]:
 
 
 def _add_seconds(stamp: Time, seconds: float) -> Time:
+    """``stamp + seconds`` in Python integers (no int32 overflow), saturated to the range of Time."""
     nanoseconds = stamp.sec * 1_000_000_000 + stamp.nanosec + round(seconds * 1e9)
+    nanoseconds = min(max(nanoseconds, _STAMP_MIN_NS), _STAMP_MAX_NS)
     return Time(sec=nanoseconds // 1_000_000_000, nanosec=nanoseconds % 1_000_000_000)
 
 
@@ -87,38 +170,64 @@ class PlannerNode(Node):
             self.declare_parameter(spec.name, spec.default, _descriptor(spec))
         self.declare_parameter('frame_id', 'odom', ParameterDescriptor(
             type=ParameterType.PARAMETER_STRING,
-            description='fixed frame of states, goals and planned paths (REP 105: odom)'))
+            description=f'fixed frame of states, goals and planned paths (REP 105: odom); at most '
+                        f'{MAX_FRAME_ID_LENGTH} characters'))
+        self.declare_parameter('service_queue_depth', 10, ParameterDescriptor(
+            type=ParameterType.PARAMETER_INTEGER, read_only=True,
+            integer_range=[IntegerRange(from_value=1, to_value=10000, step=1)],
+            description='plan requests the middleware keeps waiting while one is served (KEEP_LAST): '
+                        'beyond it the oldest waiting request is dropped without an answer'))
         self._frame_id = self.get_parameter('frame_id').value
+        if not self._frame_id or len(self._frame_id) > MAX_FRAME_ID_LENGTH:
+            raise ValueError(f'frame_id must be 1 to {MAX_FRAME_ID_LENGTH} characters, got {quote(self._frame_id)}')
         try:
             config = PlannerConfig.from_dict({name: self.get_parameter(name).value for name in self._specs})
         except ValueError as error:
             # Each parameter passed its range check at declaration; this is a cross-field error.
             raise ValueError(f'planner parameters are inconsistent: {error}') from error
-        self._controller = TOController(config)
+        try:
+            self._planner = BoundedPlanner(config)
+        except RuntimeError as error:   # the worker could not build this configuration's NLP
+            raise ValueError(f'planner cannot start its solver: {error}') from error
+        self._rejections = RejectionLog(self.get_logger().warning)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self._path_publisher = self.create_publisher(Path, 'planned_path', QoSProfile(depth=10))
-        self._service = self.create_service(Plan, 'plan', self._on_plan)
+        depth = int(self.get_parameter('service_queue_depth').value)
+        self._service = self.create_service(Plan, 'plan', self._on_plan, qos_profile=QoSProfile(depth=depth))
         self.get_logger().info(
             f'planner ready: solver {config.solver}, N={config.horizon_steps}, dt={config.step_s} s, '
-            f'time budget {config.time_budget_s * 1e3:.1f} ms, frame {self._frame_id}')
+            f'time budget {config.time_budget_s * 1e3:.1f} ms, hard bound {self._planner.bound_s:g} s, '
+            f'frame {self._frame_id}, queue {depth}')
 
     @property
     def config(self) -> PlannerConfig:
-        return self._controller.config
+        return self._planner.config
+
+    @property
+    def restarts(self) -> int:
+        """Solver workers abandoned (past the hard bound) and replaced so far."""
+        return self._planner.restarts
+
+    @property
+    def rejected(self) -> int:
+        """Plan requests refused so far."""
+        return self._rejections.total
 
     # ------------------------------------------------------------------ parameters
     def _on_set_parameters(self, parameters: list) -> SetParametersResult:
         changes = {p.name: p.value for p in parameters if p.name in self._specs}
         frame = next((p.value for p in parameters if p.name == 'frame_id'), None)
-        if frame is not None and not frame:
-            return SetParametersResult(successful=False, reason='frame_id must not be empty')
+        if frame is not None and not (frame and len(frame) <= MAX_FRAME_ID_LENGTH):
+            return SetParametersResult(successful=False,
+                                       reason=f'frame_id must be 1 to {MAX_FRAME_ID_LENGTH} characters')
         if changes:
             try:
                 config = PlannerConfig.from_dict({**self.config.to_dict(), **changes})
-                controller = TOController(config)  # builds the solver; the old one serves until this succeeds
+                planner = BoundedPlanner(config)  # builds the solver; the old one serves until this succeeds
             except (ValueError, RuntimeError) as error:
                 return SetParametersResult(successful=False, reason=str(error))
-            self._controller = controller
+            old, self._planner = self._planner, planner
+            old.close()
             self.get_logger().info(f'planner rebuilt after parameter change: {sorted(changes)}')
         if frame is not None:
             self._frame_id = frame
@@ -126,30 +235,45 @@ class PlannerNode(Node):
 
     # ------------------------------------------------------------------ service
     def _reject(self, response: Plan.Response, message: str) -> Plan.Response:
-        self.get_logger().warning(f'plan request rejected: {message}')
+        message = shorten(message)
+        self._rejections(f'plan request rejected: {message}')
         response.success = False
         response.message = message
         return response
 
     def _on_plan(self, request: Plan.Request, response: Plan.Response) -> Plan.Response:
         state = request.state
+        frame = state.header.frame_id
+        if len(frame) > MAX_FRAME_ID_LENGTH:
+            return self._reject(response, f'state frame_id is {len(frame)} characters, more than '
+                                          f'{MAX_FRAME_ID_LENGTH}')
         bad = [name for name in _STATE_FIELDS if not math.isfinite(getattr(state, name))]
         if bad:
             return self._reject(response, f'state has non-finite {", ".join(bad)}')
-        if not (math.isfinite(request.goal.x) and math.isfinite(request.goal.y)):
-            return self._reject(response, f'goal must be finite, got ({request.goal.x}, {request.goal.y})')
-        if state.header.frame_id and state.header.frame_id != self._frame_id:
-            return self._reject(response, f'state is in frame {state.header.frame_id!r}, the planner plans in '
-                                          f'{self._frame_id!r}')
-        goal = np.array([request.goal.x, request.goal.y])
-        controller = self._controller
+        goal_point = request.goal
+        if not (math.isfinite(goal_point.x) and math.isfinite(goal_point.y) and math.isfinite(goal_point.z)):
+            return self._reject(response, f'goal must be finite, got ({goal_point.x}, {goal_point.y}, '
+                                          f'{goal_point.z})')
+        if frame and frame != self._frame_id:
+            return self._reject(response, f'state is in frame {quote(frame)}, the planner plans in '
+                                          f'{quote(self._frame_id)}')
+        goal = np.array([goal_point.x, goal_point.y])
+        planner = self._planner
         try:
-            if request.cold_start:
-                controller.optimizer.reset()
-            plan = controller.plan(state, goal)
+            plan = planner.plan(state, goal, cold_start=request.cold_start, should_stop=lambda: not self.context.ok())
         except ValueError as error:
             return self._reject(response, str(error))
-        actions = plan_to_actions(plan, state.steering_angle, controller.config)
+        except RuntimeError as error:     # a fault of the optimizer, not of the request: say so, serve on
+            self.get_logger().error(shorten(f'plan failed: {error}'), throttle_duration_sec=REJECTION_LOG_PERIOD_S)
+            response.success = False
+            response.message = shorten(f'planner error: {error}')
+            return response
+        if not self.context.ok():     # stopped mid-solve: nothing can be published or answered any more
+            response.success, response.message = False, 'the planner is shutting down'
+            return response
+        if plan.abandoned:
+            self.get_logger().warning(shorten(f'plan: {plan.status}'), throttle_duration_sec=REJECTION_LOG_PERIOD_S)
+        actions = plan_to_actions(plan, state.steering_angle, planner.config)
 
         now = self.get_clock().now().to_msg()
         stamp = state.header.stamp if (state.header.stamp.sec or state.header.stamp.nanosec) else now
@@ -193,6 +317,11 @@ class PlannerNode(Node):
             pose.pose.orientation.z, pose.pose.orientation.w = qz, qw
             path.poses.append(pose)
         return path
+
+
+    def destroy_node(self) -> None:
+        self._planner.close()
+        super().destroy_node()
 
 
 def main(args: Optional[list[str]] = None) -> int:

@@ -1,0 +1,247 @@
+"""Hostile input for the `planner` node (issue #16), each against a planner process of its own.
+
+* The warm plan that hung the node for good (x = 1e6 m, then x = 117126.87 m with yaw_rate = -6.35e5 after a
+  cold plan from the reset(seed=1) state) is answered, and so is the next request.
+* With the warm-start rule switched off (``warm_start_max_offset_m``) the same request reaches fatrop's
+  endless loop: it is answered degraded past the hard bound (``solve_timeout_s``), the worker is replaced,
+  and the node serves on. SIGINT or SIGTERM mid-solve stops the node at once (the bound is ten minutes
+  there: the node does not wait for it), and its worker with it.
+* A flood of long frame ids costs one short warning per period, not a copy of each: the log stays small
+  and the node's memory within a stated bound.
+* Smaller fields: a stamp at the end of int32 saturates instead of wrapping, goal.z must be finite, an
+  embedded NUL never reaches the node (rclpy ends the string there), ``service_queue_depth`` is read-only.
+"""
+from __future__ import annotations
+
+import math
+import os
+import signal
+import time
+
+import pytest
+
+rclpy = pytest.importorskip('rclpy')
+from rcl_interfaces.srv import GetParameters  # noqa: E402
+
+from coto_interfaces.srv import Plan  # noqa: E402
+
+from graph_harness import NodeProcess, Probe, node_environment, wait_until  # noqa: E402
+from test_hostile_planner_core import (HOSTILE_STATES, RESET_SEED_1_GOAL, RESET_SEED_1_STATE, cpu_ticks,  # noqa: E402
+                                       pid_alive)
+
+pytestmark = pytest.mark.slow
+
+ANSWER_TIMEOUT_S = 60.0     # generous: a loaded 2-core machine; what is asserted is that an answer comes
+EXIT_TIMEOUT_S = 15.0       # a node asked to stop mid-solve; far below the ten-minute bound it runs with
+MiB = 1024 * 1024
+
+
+def request(fields: dict, goal=RESET_SEED_1_GOAL, cold_start=False, frame='odom') -> Plan.Request:
+    message = Plan.Request(cold_start=cold_start)
+    message.state.header.frame_id = frame
+    for name, value in fields.items():
+        setattr(message.state, name, float(value))
+    message.goal.x, message.goal.y = (float(value) for value in goal)
+    return message
+
+
+def rss_bytes(pid: int) -> int:
+    with open(f'/proc/{pid}/status') as status:
+        for line in status:
+            if line.startswith('VmRSS:'):
+                return int(line.split()[1]) * 1024
+    raise AssertionError(f'no VmRSS for {pid}')
+
+
+def children(pid: int) -> list[int]:
+    found = []
+    for task in os.listdir(f'/proc/{pid}/task'):
+        try:
+            with open(f'/proc/{pid}/task/{task}/children') as listing:
+                found += [int(child) for child in listing.read().split()]
+        except OSError:
+            pass
+    return found
+
+
+class Planner:
+    """A planner process in its own namespace and a probe with a plan client."""
+
+    def __init__(self, tmp_path, *parameters: str) -> None:
+        self.namespace = f'/hostile_planner_{os.getpid()}_{tmp_path.name}'
+        args = ['-r', f'__ns:={self.namespace}', '-p', 'time_budget_s:=1.0']
+        for parameter in parameters:
+            args += ['-p', parameter]
+        self.node = NodeProcess('planner', 'planner', args, tmp_path, env=node_environment(udp_only=True)).start()
+        self.probe = Probe('hostile_planner_probe', self.namespace)
+        self.client = self.probe.client(Plan, 'plan', timeout=ANSWER_TIMEOUT_S)
+
+    def call(self, message: Plan.Request, timeout: float = ANSWER_TIMEOUT_S) -> Plan.Response:
+        response = self.probe.call(self.client, message, timeout=timeout)
+        assert response is not None, f'plan did not answer within {timeout} s:\n{self.node.log()[-3000:]}'
+        return response
+
+    def close(self) -> None:
+        self.probe.close()
+        if self.node.alive:
+            self.node.kill()
+
+
+@pytest.fixture
+def planner_factory(tmp_path):
+    started = []
+
+    def start(*parameters: str, name: str = 'planner') -> Planner:
+        directory = tmp_path / f'{name}{len(started)}'
+        planner = Planner(directory, *parameters)
+        started.append(planner)
+        return planner
+    try:
+        yield start
+    finally:
+        for planner in started:
+            planner.close()
+
+
+def assert_served(response: Plan.Response) -> None:
+    assert response.success, response.message
+    assert math.isfinite(response.command.velocity) and abs(response.command.velocity) <= 3.0
+    assert math.isfinite(response.command.steering_angle) and abs(response.command.steering_angle) <= 0.7
+
+
+def test_the_warm_plans_that_hung_the_node_are_answered_and_the_next_is_served(planner_factory):
+    planner = planner_factory()
+    first = planner.call(request(RESET_SEED_1_STATE, cold_start=True))
+    assert_served(first)
+    assert first.solver_success, first.status
+    for hostile in HOSTILE_STATES:
+        far = planner.call(request(hostile))
+        assert_served(far)
+        assert 'from the warm start' in far.status, far.status
+        back = planner.call(request(RESET_SEED_1_STATE))
+        assert_served(back)
+        assert back.solver_success, back.status
+    assert 'abandoned' not in planner.node.log()
+    assert planner.node.interrupt() == 0, planner.node.log()[-3000:]
+
+
+def test_a_solve_past_the_hard_bound_is_answered_degraded_and_the_node_serves_on(planner_factory):
+    # The warm-start rule off: the request reaches the solver's endless loop, only the hard bound ends it.
+    planner = planner_factory('warm_start_max_offset_m:=10000000.0', 'solve_timeout_s:=1.0')
+    assert planner.call(request(RESET_SEED_1_STATE, cold_start=True)).solver_success
+    late = planner.call(request(HOSTILE_STATES[0]))
+    assert late.success and late.degraded and not late.solver_success, late.status
+    assert 'hard bound' in late.message and 'previous plan shifted' in late.message, late.message
+    assert len(late.commands) == 20 and len(late.path.poses) == 21
+    # Served again: first (while the replacement starts) degraded, then by the solver.
+    deadline = time.monotonic() + 120.0
+    while True:
+        response = planner.call(request(RESET_SEED_1_STATE))
+        assert_served(response)
+        if response.solver_success:
+            break
+        assert time.monotonic() < deadline, f'never served by the solver again: {response.status}'
+    assert 'hard bound' in planner.node.log()
+    assert planner.node.interrupt() == 0, planner.node.log()[-3000:]
+
+
+def spinning_worker(planner: Planner) -> int:
+    """Send the hanging request without waiting for it; the node's worker once it burns CPU in the solve."""
+    assert planner.call(request(RESET_SEED_1_STATE, cold_start=True)).solver_success
+    workers = children(planner.node.pid)
+    assert len(workers) == 1, workers
+    spent = cpu_ticks(workers[0])
+    planner.client.call_async(request(HOSTILE_STATES[0]))
+    assert wait_until(lambda: cpu_ticks(workers[0]) > spent + 50, 60.0), 'the worker never got into the solve'
+    return workers[0]
+
+
+@pytest.mark.parametrize('signal_number', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
+def test_the_node_stops_mid_solve_on_a_signal(planner_factory, signal_number):
+    planner = planner_factory('warm_start_max_offset_m:=10000000.0', 'solve_timeout_s:=600.0')
+    worker = spinning_worker(planner)
+    sent = time.monotonic()
+    planner.node.process.send_signal(signal_number)
+    try:
+        code = planner.node.process.wait(timeout=EXIT_TIMEOUT_S)
+    except Exception:
+        raise AssertionError(f'the planner ignored {signal_number!r} mid-solve for {EXIT_TIMEOUT_S} s:\n'
+                             f'{planner.node.log()[-3000:]}') from None
+    stopped_after = time.monotonic() - sent
+    assert code == 0, planner.node.log()[-3000:]
+    assert stopped_after < EXIT_TIMEOUT_S
+    assert wait_until(lambda: not pid_alive(worker), 30.0), 'the worker outlived its node'
+
+
+def test_a_killed_node_takes_its_spinning_worker_with_it(planner_factory):
+    planner = planner_factory('warm_start_max_offset_m:=10000000.0', 'solve_timeout_s:=600.0')
+    worker = spinning_worker(planner)
+    planner.node.kill()
+    assert wait_until(lambda: not pid_alive(worker), 30.0), 'the worker outlived its SIGKILLed node'
+
+
+#: The issue's pass: 300 requests with long frame ids, 35 of them 16 MB (here 10 of 16 MB and 290 of up to
+#: 256 KiB: the same per-request cost in the log, a tenth of the traffic for a loaded test machine).
+HUGE_FRAME_IDS = 10
+HUGE_FRAME_ID_LENGTH = 16 * MiB
+LONG_FRAME_IDS = 290
+#: Stated bounds: a flood of rejections adds at most this much to the node's log and to its memory.
+LOG_GROWTH_BOUND = 64 * 1024
+RSS_GROWTH_BOUND = 128 * MiB
+
+
+def test_a_flood_of_long_frame_ids_costs_one_short_line_per_period(planner_factory):
+    planner = planner_factory()
+    assert_served(planner.call(request(RESET_SEED_1_STATE, cold_start=True)))
+    log_before = len(planner.node.log())
+    rss_before = rss_bytes(planner.node.pid)
+    lengths = [HUGE_FRAME_ID_LENGTH] * HUGE_FRAME_IDS + [257 + 907 * k % (256 * 1024) for k in range(LONG_FRAME_IDS)]
+    for index, length in enumerate(lengths):
+        refused = planner.call(request(RESET_SEED_1_STATE, frame='x' * length))
+        assert not refused.success and 'frame_id' in refused.message, refused.message[:200]
+        assert len(refused.message) <= 300 and not refused.commands, len(refused.message)
+        if index % 50 == 0:
+            assert_served(planner.call(request(RESET_SEED_1_STATE)))
+    assert_served(planner.call(request(RESET_SEED_1_STATE)))
+    log = planner.node.log()
+    growth = len(log) - log_before
+    assert growth < LOG_GROWTH_BOUND, growth
+    assert 'xxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxx' not in log
+    assert 'more rejected' in log or log.count('rejected') >= 1
+    rss_growth = rss_bytes(planner.node.pid) - rss_before
+    assert rss_growth < RSS_GROWTH_BOUND, f'RSS grew by {rss_growth / MiB:.0f} MiB'
+    assert planner.node.interrupt() == 0, planner.node.log()[-3000:]
+
+
+def test_small_fields_are_validated_or_saturated(planner_factory):
+    planner = planner_factory('service_queue_depth:=3')
+    message = request(RESET_SEED_1_STATE, cold_start=True)
+    message.state.header.stamp.sec = 2 ** 31 - 1
+    message.state.header.stamp.nanosec = 999_999_000
+    planned = planner.call(message)
+    assert_served(planned)
+    stamps = [(pose.header.stamp.sec, pose.header.stamp.nanosec) for pose in planned.path.poses]
+    assert stamps[0] == (2 ** 31 - 1, 999_999_000) and planned.path.header.stamp.sec == 2 ** 31 - 1
+    assert all(stamp == (2 ** 31 - 1, 999_999_999) for stamp in stamps[1:]), stamps[:3]   # saturated, not wrapped
+    message = request(RESET_SEED_1_STATE)
+    message.state.header.stamp.sec = -(2 ** 31)
+    early = planner.call(message)
+    assert_served(early)
+    assert [pose.header.stamp.sec for pose in early.path.poses[:2]] == [-(2 ** 31), -(2 ** 31)]
+    for z in (math.nan, math.inf, -math.inf):
+        message = request(RESET_SEED_1_STATE)
+        message.goal.z = z
+        refused = planner.call(message)
+        assert not refused.success and 'goal must be finite' in refused.message, refused.message
+    # rclpy ends a string at its first NUL when it serialises the request: the node is sent 'odom'.
+    served = planner.call(request(RESET_SEED_1_STATE, frame='odom\x00evil'))
+    assert_served(served)
+    assert served.path.header.frame_id == 'odom'
+    refused = planner.call(request(RESET_SEED_1_STATE, frame='evil\x00odom'))
+    assert not refused.success and "'evil'" in refused.message, refused.message
+    # The queue depth is a documented, read-only parameter.
+    parameters = planner.probe.client(GetParameters, f'{planner.namespace}/planner/get_parameters')
+    answer = planner.probe.call(parameters, GetParameters.Request(names=['service_queue_depth']), timeout=30.0)
+    assert answer is not None and answer.values[0].integer_value == 3
+    assert 'queue 3' in planner.node.log()
+    assert planner.node.interrupt() == 0, planner.node.log()[-3000:]
