@@ -89,15 +89,11 @@ def is_loopback(address: str) -> bool:
 
 
 def session_processes(session_dir: str) -> list[int]:
-    pids = []
-    for entry in Path('/proc').iterdir():
-        if entry.name.isdigit():
-            try:
-                if session_dir in (entry / 'cmdline').read_bytes().decode(errors='replace'):
-                    pids.append(int(entry.name))
-            except OSError:
-                continue
-    return pids
+    """Processes of a Ray session (its directory in their command line or among their open files)."""
+    from coto_cli.study import uses_session
+
+    return [int(e.name) for e in Path('/proc').iterdir()
+            if e.name.isdigit() and int(e.name) != os.getpid() and uses_session(int(e.name), session_dir)]
 
 
 def wait_gone(session_dir: str, seconds: float) -> list[int]:
@@ -161,6 +157,8 @@ def test_smoke_study_killed_resumed_and_rerun(tmp_path):
         assert killed, f'the study ended (exit {code}) before it could be killed: {(tmp_path / "run1.log").read_text()[-2000:]}'
         sessions.append(json.loads((out / 'study' / 'ray-session.json').read_text())['session_dir'])
         killed_at = progress_rows(coto_s0)
+        time.sleep(2.0)
+        left_by_the_kill = session_processes(sessions[0])  # Ray's agents outlive a SIGKILLed driver
 
         # 2. The same command again: resumes the unfinished trials and finishes the study.
         code, seen2, _ = run_watching_sockets(command, tmp_path, tmp_path / 'run2.log')
@@ -178,7 +176,7 @@ def test_smoke_study_killed_resumed_and_rerun(tmp_path):
         assert sockets, 'no listening socket of the study was seen'
         assert all(is_loopback(address) for address, _, _ in sockets), sorted(set(sockets))
         # The killed run's leftovers were ended by the second run; the second run's Ray ended with it.
-        assert wait_gone(sessions[0], 5) == []
+        assert wait_gone(sessions[0], 5) == [], f'left by the kill: {left_by_the_kill}'
         assert wait_gone(sessions[1], 30) == []
 
         # The report: a table per point (0, 512 and the final 768 steps) with CSV and JSON, figures with data.

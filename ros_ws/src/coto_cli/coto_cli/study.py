@@ -149,19 +149,35 @@ class StudyLock:
         self.handle.close()
 
 
+def uses_session(pid: int, session_dir: str) -> bool:
+    """Whether process ``pid`` belongs to the Ray session in ``session_dir``: named in its command line, or holding
+    a file of it open (Ray's agents rename themselves ray::DashboardAgent, but keep their session's logs open)."""
+    try:
+        if session_dir in Path(f'/proc/{pid}/cmdline').read_bytes().decode(errors='replace'):
+            return True
+        for fd in os.listdir(f'/proc/{pid}/fd'):
+            try:
+                if os.readlink(f'/proc/{pid}/fd/{fd}').startswith(session_dir):
+                    return True
+            except OSError:
+                continue
+    except OSError:
+        return False
+    return False
+
+
 def orphans_of_session(session_dir: str) -> list[int]:
-    """Processes of a finished local Ray session left behind (their parent gone): a SIGKILLed driver's Ray
-    agents outlive it. Identified by the session directory in their command line and by being orphaned."""
+    """Processes of a finished local Ray session left behind, their parent gone: a SIGKILLed driver's Ray agents
+    outlive it. Identified by their session (:func:`uses_session`) and by being orphaned (parent pid 1)."""
     found = []
     for entry in Path('/proc').iterdir():
-        if not entry.name.isdigit():
+        if not entry.name.isdigit() or int(entry.name) == os.getpid():
             continue
         try:
-            cmdline = (entry / 'cmdline').read_bytes().decode(errors='replace')
             ppid = int((entry / 'stat').read_text().rsplit(')', 1)[1].split()[1])
         except (OSError, ValueError, IndexError):
             continue
-        if session_dir in cmdline and ppid == 1:
+        if ppid == 1 and uses_session(int(entry.name), session_dir):
             found.append(int(entry.name))
     return found
 
@@ -188,11 +204,24 @@ def end_leftovers(study: Study) -> None:
             break
 
 
+def is_loopback_address(address: str) -> bool:
+    host = address.rsplit(':', 1)[0].strip('[]') if ':' in address else address
+    return host in ('localhost', '::1') or host.startswith('127.')
+
+
 def start_ray(study: Study, address: Optional[str], num_cpus: Optional[int]) -> None:
-    os.environ.update(CLUSTER_RAY_ENV if address else LOCAL_RAY_ENV)
+    # A cluster on this machine's loopback (ray start --node-ip-address 127.0.0.1) is joined on loopback too:
+    # otherwise Ray would turn 127.0.0.1 into the machine's outward address, where that cluster does not listen.
+    os.environ.update(LOCAL_RAY_ENV if not address or is_loopback_address(address) else CLUSTER_RAY_ENV)
     import logging
 
     import ray
+
+    # Tune's own advice on an interrupted run (Tuner.restore ...) is not how a study resumes: this command says
+    # what to do. Trial errors still reach the user through the results.
+    logging.getLogger('ray.tune').setLevel(logging.ERROR)
+    # Ray's token authentication of its own processes stays on; its notice that it is on is not news.
+    logging.getLogger('ray._private.authentication.authentication_token_setup').setLevel(logging.ERROR)
 
     if address:
         ray.init(address=address, log_to_driver=False, logging_level=logging.WARNING)
@@ -208,43 +237,40 @@ def start_ray(study: Study, address: Optional[str], num_cpus: Optional[int]) -> 
                                                       'gcs_address': context.address_info['gcs_address']})
 
 
-class TrialProgress:
-    """A progress bar per trial, fed by Ray Tune's results (built lazily: Tune needs a Callback subclass)."""
+def progress_callback(statuses: list, enabled: bool):
+    """A Ray Tune callback that draws a progress bar per trial from its reported updates (tqdm)."""
+    from ray import tune
+    from tqdm.auto import tqdm
 
-    @staticmethod
-    def make(statuses: list, enabled: bool):
-        from ray import tune
-        from tqdm.auto import tqdm
+    class TrialProgress(tune.Callback):
+        def __init__(self) -> None:
+            self.bars = {s.trial.name: tqdm(total=s.trial.budget, initial=s.env_steps, desc=f'{s.trial.name:<28}',
+                                            unit='step', position=i, leave=True, disable=not enabled,
+                                            dynamic_ncols=True, smoothing=0.1)
+                         for i, s in enumerate(statuses)}
 
-        class Progress(tune.Callback):
-            def __init__(self) -> None:
-                self.bars = {s.trial.name: tqdm(total=s.trial.budget, initial=s.env_steps, desc=f'{s.trial.name:<28}',
-                                                unit='step', position=i, leave=True, disable=not enabled,
-                                                dynamic_ncols=True, smoothing=0.1)
-                             for i, s in enumerate(statuses)}
+        def on_trial_result(self, iteration, trials, trial, result, **info) -> None:
+            bar = self.bars.get(result.get('trial'))
+            if bar is None:
+                return
+            bar.update(max(0, int(result.get('env_steps', 0)) - bar.n))
+            postfix = {}
+            if not math.isnan(result.get('ep_reward_mean_100', math.nan)):
+                postfix['rew100'] = f"{result['ep_reward_mean_100']:.2f}"
+            if not math.isnan(result.get('policy_share', math.nan)):
+                postfix['policy'] = f"{result['policy_share']:.0%}"
+            bar.set_postfix(postfix, refresh=True)
 
-            def on_trial_result(self, iteration, trials, trial, result, **info) -> None:
-                bar = self.bars.get(result.get('trial'))
-                if bar is None:
-                    return
-                bar.update(max(0, int(result.get('env_steps', 0)) - bar.n))
-                postfix = {}
-                if not math.isnan(result.get('ep_reward_mean_100', math.nan)):
-                    postfix['rew100'] = f"{result['ep_reward_mean_100']:.2f}"
-                if not math.isnan(result.get('policy_share', math.nan)):
-                    postfix['policy'] = f"{result['policy_share']:.0%}"
-                bar.set_postfix(postfix, refresh=True)
+        def on_trial_error(self, iteration, trials, trial, **info) -> None:
+            name = f"{trial.config['trial']['variant']}-s{trial.config['trial']['seed']}"
+            if name in self.bars:
+                self.bars[name].set_description(f'{name:<22} ERROR')
 
-            def on_trial_error(self, iteration, trials, trial, **info) -> None:
-                name = trial.config['trial']['variant'] + '-s' + str(trial.config['trial']['seed'])
-                if name in self.bars:
-                    self.bars[name].set_description(f'{name:<22} ERROR')
+        def close(self) -> None:
+            for bar in self.bars.values():
+                bar.close()
 
-            def close(self) -> None:
-                for bar in self.bars.values():
-                    bar.close()
-
-        return Progress()
+    return TrialProgress()
 
 
 def train_pending(study: Study, pending: list, progress: bool) -> list[str]:
@@ -253,7 +279,7 @@ def train_pending(study: Study, pending: list, progress: bool) -> list[str]:
 
     from coto_cli.study_trials import train_trial
 
-    callback = TrialProgress.make(pending, progress)
+    callback = progress_callback(pending, progress)
     tuner = tune.Tuner(
         tune.with_resources(train_trial, {'cpu': study.resources.cpus_per_trial}),
         param_space={'trial': tune.grid_search([s.trial.to_dict() for s in pending]),
@@ -381,6 +407,7 @@ def build_report(study: Study, points: list, policy_jobs: dict, to_jobs: dict, s
                   for row in (tables[table_points[-1]] if table_points else [])]
     write_csv(out / 'never_worse.csv', never_rows)
     write_json(out / 'never_worse.json', json_safe(never_rows))
+    (out / 'never_worse.md').write_text('\n'.join(never_worse_markdown(study, never_rows)) + '\n')
 
     curves = training_curves(study)
     ref_curves = [_curve(run_dir, study.budget) for run_dir in study.references.ppo_runs]
@@ -421,6 +448,19 @@ def build_report(study: Study, points: list, policy_jobs: dict, to_jobs: dict, s
     write_json(out / 'evaluations.json', json_safe(evaluations))
     write_index(study, tables, never_rows, points)
     return {'tables': tables, 'files': files, 'report': str(out / 'README.md')}
+
+
+def never_worse_markdown(study: Study, rows: list) -> list[str]:
+    lines = [f'## {study.name}: never worse than its TO?', '',
+             'Over every snapshot of every seed (deterministic evaluation when the study has it): the share at or '
+             'above the TO alone with the same planner settings, and the worst gap (snapshot mean minus TO mean).',
+             '', '| variant | snapshots | at or above the TO | worst gap [m] |', '|---|---|---|---|']
+    for row in rows:
+        share, gap = row['never_worse_share'], row['never_worse_worst_gap']
+        lines.append(f"| {row['variant']} ({row['algo']}) | {row['never_worse_snapshots']} | "
+                     f"{'-' if math.isnan(share) else f'{100 * share:.0f} %'} | "
+                     f"{'-' if math.isnan(gap) else f'{gap:+.3f}'} |")
+    return lines
 
 
 def _curve(run_dir: Path, budget: int) -> list[tuple[float, float]]:

@@ -160,7 +160,8 @@ TABLE_NOTE = ('Returns in metres towards the flags, on the held-out evaluation e
               'not include the spread between training seeds. Policy share: executed actions that came from '
               'the policy. Never worse: share of the snapshots so far (all seeds) whose deterministic mean is at '
               'or above the TO with the same planner settings, and the worst gap. Wall time and steps/s: '
-              'training to this point, mean over seeds.')
+              'training to this point, mean over seeds. In the CSV/JSON, *_n counts seeds for returns and '
+              'episodes for differences; *_ci95 is the half-width of the 95 % interval.')
 
 
 def write_csv(path: Path, rows: Sequence[dict[str, Any]]) -> None:
@@ -210,7 +211,7 @@ def plot_training_reward(path: Path, curves: Mapping[str, Sequence[Sequence[tupl
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(9, 5.5))
+    fig, ax = plt.subplots(figsize=(11, 5.5))
     series = []
     for index, (variant, runs) in enumerate(curves.items()):
         x, mean, low, high = seed_band(runs)
@@ -233,7 +234,7 @@ def plot_training_reward(path: Path, curves: Mapping[str, Sequence[Sequence[tupl
     ax.plot([], [], color='black', alpha=0.18, lw=8, label='band: min-max over seeds')
     ax.set_title('Training reward of every variant')
     ax.grid(alpha=0.3)
-    ax.legend(loc='best', fontsize=8)
+    ax.legend(loc='upper left', bbox_to_anchor=(1.01, 1.0), fontsize=8, borderaxespad=0)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -249,7 +250,7 @@ def plot_evaluated_return(path: Path, curves: Mapping[bool, Mapping[str, Sequenc
     import matplotlib.pyplot as plt
 
     modes = sorted(curves, reverse=True)
-    fig, axes = plt.subplots(1, len(modes), figsize=(7.5 * len(modes), 5.5), sharey=True, squeeze=False)
+    fig, axes = plt.subplots(1, len(modes), figsize=(6.5 * len(modes) + 2.5, 5.5), sharey=True, squeeze=False)
     series = []
     variants = sorted({v for mode in modes for v in curves[mode]}, key=list(dict.fromkeys(
         v for mode in modes for v in curves[mode])).index)
@@ -280,9 +281,9 @@ def plot_evaluated_return(path: Path, curves: Mapping[bool, Mapping[str, Sequenc
     for label, value in to_lines.items():
         series.append({'series': f'TO alone, {label}', 'deterministic': True, 'return': value})
     axes[0][0].set_ylabel(f'evaluation {RETURN_LABEL}')
-    axes[0][0].plot([], [], color='black', alpha=0.18, lw=8, label='band: min-max over seeds')
-    for ax in axes[0]:
-        ax.legend(loc='best', fontsize=8)
+    axes[0][-1].plot([], [], color='black', alpha=0.18, lw=8, label='band: min-max over seeds')
+    # One legend, outside the plots, so that it hides no data (the panels share their series).
+    axes[0][-1].legend(loc='upper left', bbox_to_anchor=(1.02, 1.0), fontsize=8, borderaxespad=0)
     fig.suptitle('Evaluated return of every variant at its snapshots')
     fig.tight_layout()
     fig.savefig(path, dpi=110)
