@@ -225,16 +225,21 @@ def plot_training_reward(path: Path, curves: Mapping[str, Sequence[Sequence[tupl
     if references:
         x, mean, low, high = seed_band(references)
         if x:
-            ax.plot(x, mean, color='grey', ls='--', lw=1.5, label=f'PPO reference (mean of {len(references)} runs)')
+            ax.plot(x, mean, color='grey', ls='--', lw=1.5, label=f'PPO reference (mean of {len(references)} run{"s" if len(references) > 1 else ""})')
             series.append({'series': 'ppo reference', 'env_steps': x, 'mean': mean, 'min': low, 'max': high,
                            'runs': len(references)})
     ax.set_xlim(0, budget)
     ax.set_xlabel(STEPS_LABEL)
     ax.set_ylabel('training reward, mean of the last 100 episodes (m)')
-    ax.plot([], [], color='black', alpha=0.18, lw=8, label='band: min-max over seeds')
     ax.set_title('Training reward of every variant')
     ax.grid(alpha=0.3)
-    ax.legend(loc='upper left', bbox_to_anchor=(1.01, 1.0), fontsize=8, borderaxespad=0)
+    if not series:
+        ax.text(0.5, 0.5, 'no training episode has finished yet', transform=ax.transAxes, ha='center', va='center')
+        ax.set_yticks([])
+    else:
+        if any(s['runs'] > 1 for s in series):
+            ax.plot([], [], color='black', alpha=0.18, lw=8, label='band: min-max over seeds')
+        ax.legend(loc='upper left', bbox_to_anchor=(1.01, 1.0), fontsize=8, borderaxespad=0)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -279,9 +284,10 @@ def plot_evaluated_return(path: Path, curves: Mapping[bool, Mapping[str, Sequenc
         ax.set_title(f'{"deterministic" if deterministic else "stochastic"} policy, {trials} episodes per point')
         ax.grid(alpha=0.3)
     for label, value in to_lines.items():
-        series.append({'series': f'TO alone, {label}', 'deterministic': True, 'return': value})
+        series.append({'series': f'TO alone ({label})', 'deterministic': True, 'return': value})
     axes[0][0].set_ylabel(f'evaluation {RETURN_LABEL}')
-    axes[0][-1].plot([], [], color='black', alpha=0.18, lw=8, label='band: min-max over seeds')
+    if any(s.get('runs', 0) > 1 for s in series):
+        axes[0][-1].plot([], [], color='black', alpha=0.18, lw=8, label='band: min-max over seeds')
     # One legend, outside the plots, so that it hides no data (the panels share their series).
     axes[0][-1].legend(loc='upper left', bbox_to_anchor=(1.02, 1.0), fontsize=8, borderaxespad=0)
     fig.suptitle('Evaluated return of every variant at its snapshots')
