@@ -22,6 +22,12 @@ if 'COTO_TEST_DOMAIN_ID' in os.environ:
 else:
     os.environ['ROS_DOMAIN_ID'] = str(1 + os.getpid() % 100)
 os.environ.setdefault('ROS_LOG_DIR', tempfile.mkdtemp(prefix='coto-test-roslog-'))
+# Tests put several rclpy contexts (DDS participants) in this one process - a probe, fake peers, an in-process
+# node - which the graph's own processes never do. Fast DDS then hands discovery and data between them by
+# direct calls that count a sample as acknowledged once handed over, even when the receiving participant has not
+# matched the sender yet and drops it; nothing ever repeats it (a probe's subscriptions never reached a new
+# in-process arbiter). The profile makes them use the transport and its reliable protocol, as processes do.
+os.environ['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(REPO_ROOT / 'tests' / 'fastdds_profile.xml')
 os.environ.setdefault('MPLBACKEND', 'Agg')
 
 # Source checkouts import the package cores without a colcon build.
