@@ -32,11 +32,6 @@ from coto_sim.background_node import BackgroundNode  # noqa: E402
 from coto_interfaces.msg import CarCommand, Decision, Observation, StepFeedback, Transition  # noqa: E402
 from coto_interfaces.srv import Act, Plan, Reset, Simulate, Step  # noqa: E402
 
-# Two reruns, not the suite's one: in most fresh-clone runs of session 3 the first in-process arbiter of this
-# module is never matched by the probe (another context of this process) within 90 s - a discovery miss,
-# cause not found; its rerun has matched every time (5 of 5 seen). The reason is printed at the end of the run.
-pytestmark = pytest.mark.flaky(reruns=2, reruns_delay=2)
-
 NS = '/tdl'
 STEPS = 12
 SOURCE_RL, SOURCE_TO = CarCommand.SOURCE_RL, CarCommand.SOURCE_TO
@@ -134,8 +129,9 @@ def fill_plan(request, response, request_number: int) -> None:
 
 
 def run_arbiter(probe: Probe, parameters: dict[str, Any], remaps: Optional[dict[str, str]] = None,
-                processes=()) -> ArbiterNode:
-    """Run an arbiter node in its own context until its episodes are done; the probe listens before it starts."""
+                processes=(), absent: tuple[str, ...] = ()) -> ArbiterNode:
+    """Run an arbiter node in its own context until its episodes are done; it starts once the probe listens
+    and once it has discovered every peer that is there (all but the services named in ``absent``)."""
     context = rclpy.Context()
     rclpy.init(context=context)
     cli_args = ['--ros-args'] + [arg for source, target in (remaps or {}).items() for arg in ('-r', f'{source}:={target}')]
@@ -156,10 +152,16 @@ def run_arbiter(probe: Probe, parameters: dict[str, Any], remaps: Optional[dict[
     try:
         assert probe.wait_until(lambda: node._decision_pub.get_subscription_count() > 0, START_TIMEOUT), \
             'the probe never matched the arbiter'
-        # The node's own discovery of the sim (and planner) is not under test: it starts once it sees them, so
-        # a short startup_timeout only bounds its wait for a peer that is meant to be missing.
-        peers_seen = lambda: all(c.service_is_ready() for c in (node._reset, node._step, node._simulate))  # noqa
-        assert probe.wait_until(peers_seen, START_TIMEOUT), 'the arbiter never saw the sim'
+        # The node's own discovery of its peers is not under test: it starts once it sees every one that is
+        # there, so a short startup_timeout only bounds its wait for a peer that is meant to be missing. (A
+        # discovery takes seconds when a loaded machine drops the first announcements: started at once, the
+        # first step would find a present planner 'service absent'.)
+        clients = {'reset': node._reset, 'step': node._step, 'simulate': node._simulate, 'plan': node._plan,
+                   'act': node._act}
+        expected = {name: client for name, client in clients.items() if name not in absent}
+        assert probe.wait_until(lambda: all(c.service_is_ready() for c in expected.values()), START_TIMEOUT,
+                                processes), \
+            f'the arbiter never saw {[c.srv_name for c in expected.values() if not c.service_is_ready()]}'
         node.start()
         assert probe.wait_until(node.finished.is_set, RUN_TIMEOUT, processes), 'the arbiter did not finish'
         assert not node.failed
@@ -250,7 +252,7 @@ def test_absent_or_late_learner_means_to_only_and_the_record_says_so(peers, lear
         node = run_arbiter(probe, {'episodes': 1, 'first_seed': EVALUATION_SEED + 7, 'learner_timeout': 0.05,
                                    'planner_timeout': 5.0, 'startup_timeout': 2.0},
                            remaps={'act': '/nobody/act' if learner == 'absent' else 'late_act'},
-                           processes=peers['processes'])
+                           processes=peers['processes'], absent=('act',) if learner == 'absent' else ())
     finally:
         if held is not None:
             held.close()
