@@ -25,6 +25,7 @@ rclpy = pytest.importorskip('rclpy')
 from coto_interfaces.msg import CarCommand, StepFeedback  # noqa: E402
 from coto_interfaces.srv import Reset, Simulate, Step  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
+from rclpy.duration import Duration  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.time import Time  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
@@ -307,9 +308,11 @@ def test_watchdog_brakes_when_commands_stop(real_time_sim):
     with sending:            # from here on nothing is sent
         streaming['on'] = False
     timer.cancel()
+    # Every command sent is in the sim's queue once acknowledged (delivery goes through the transport).
+    assert cmd_pub.wait_for_all_acked(Duration(seconds=30.0)), 'the sim never acknowledged the last commands'
     stopped_at_step = sim.control_steps_taken
-    # Ten ticks later the last command is older than the timeout (ten ticks span at least eight periods):
-    # from then on every step brakes. Wait until one of those steps has been heard.
+    # The next tick has taken the last command; ten ticks later it is older than the timeout (ten ticks span
+    # at least eight periods): from then on every step brakes. Wait until one of those steps has been heard.
     assert wait_until(lambda: sim.control_steps_taken >= stopped_at_step + 10, timeout=60.0), \
         'the sim stopped stepping'
     braking_since = time.time()
@@ -360,6 +363,8 @@ def test_watchdog_counts_commands_queued_while_the_sim_itself_was_stalled(real_t
         time.sleep(3 * WATCHDOG)
         queued = stamped_command(1.5, 0.1)
         cmd_pub.publish(queued)
+        # Delivered into the sim's queue (it acknowledges what it has received), not yet dispatched.
+        assert cmd_pub.wait_for_all_acked(Duration(seconds=30.0)), 'the sim never received the queued command'
         released_at = time.time()
         stalled_for = time.monotonic() - stalled_from
     assert wait_until(lambda: any(stamp_seconds(f.header.stamp) > released_at for _, f in feedback), timeout=30.0), \
