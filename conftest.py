@@ -54,21 +54,17 @@ def pytest_configure(config):
 
 
 def pytest_collection_modifyitems(config, items):
-    """Mark the tests that start ROS nodes ``ros_graph``, and give each one rerun unless it has its own policy.
+    """Mark the tests that start ROS nodes ``ros_graph`` (select or skip them with ``-m``).
 
-    Their outcome depends on DDS discovery and on the scheduler of a shared 2-core machine as well as on our
-    code: a response Fast DDS drops before the client's reader is matched, a process starved for a second.
-    One rerun tells such a moment apart from a defect (a defect fails twice); pytest reports every rerun
-    (``R`` in the progress line and the ``rerun`` count), so none goes unseen. Pure-core tests get none.
+    No test is rerun automatically: a test that fails on a loaded machine has a cause - a wait on a rate, a
+    discovery not awaited, a count that depends on when a subscription matched, a timeout sized for an idle
+    machine - and a rerun would hide it. Such tests wait on conditions with generous timeouts and assert
+    behaviour; rates and latencies are measured in bench/.
     """
     import pytest
-    reruns = config.pluginmanager.hasplugin('rerunfailures')     # absent with -p no:rerunfailures
     for item in items:
-        if not _starts_ros_nodes(Path(str(item.fspath))):
-            continue
-        item.add_marker(pytest.mark.ros_graph)
-        if reruns and item.get_closest_marker('flaky') is None:
-            item.add_marker(pytest.mark.flaky(reruns=1, reruns_delay=2))
+        if _starts_ros_nodes(Path(str(item.fspath))):
+            item.add_marker(pytest.mark.ros_graph)
 
 
 _RERUN_REASONS: list[tuple[str, str]] = []
@@ -81,7 +77,8 @@ def pytest_runtest_logreport(report):
 
 
 def pytest_terminal_summary(terminalreporter):
-    """Why each rerun test failed the first time (pytest-rerunfailures names it, but not the reason)."""
+    """Why each rerun test failed the first time, when reruns are asked for on the command line (``--reruns``:
+    pytest-rerunfailures names the test, not the reason)."""
     if _RERUN_REASONS:
         terminalreporter.section('why tests were rerun')
         for nodeid, reason in _RERUN_REASONS:
