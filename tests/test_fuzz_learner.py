@@ -182,7 +182,12 @@ def test_malformed_transitions_are_dropped_and_training_goes_on(learner):
         status = probe.snapshot(statuses)[-1][1]
         return status.transitions_received == before.transitions_received + valid[0] and \
             status.updates == expected_updates and status.ppo_buffer_size == 0 and status.bc_buffer_size == 0
-    assert wait_until(caught_up, 60.0, poll=0.05), (probe.snapshot(statuses)[-1][1], valid[0], node.log()[-2000:])
+    def progress() -> str:
+        status = probe.snapshot(statuses)[-1][1]
+        return (f'received {status.transitions_received - before.transitions_received} of {valid[0]} valid, '
+                f'{status.updates} of {expected_updates} updates, buffers {status.ppo_buffer_size} + '
+                f'{status.bc_buffer_size}\n{node.log()[-2000:]}')
+    assert wait_until(caught_up, 60.0, poll=0.05), progress()
     status = probe.snapshot(statuses)[-1][1]
     assert status.policy_version == before.policy_version + valid[0] // UPDATE_EVERY
     assert 'rejected' in node.log(), 'malformed transitions must be logged'

@@ -13,35 +13,148 @@ Interface (relative names, see CONTRIBUTING.md):
   Every ``update_every`` transitions, one PPO + BC update runs in a background thread; ``act`` keeps being
   served meanwhile and the new weights are swapped in atomically.
 * publishes ``learner_status`` (coto_interfaces/LearnerStatus, transient local): on every policy change and
-  every ``status_period`` seconds.
+  every ``status_period`` seconds; and ``diagnostics`` (diagnostic_msgs/DiagnosticArray, one status
+  ``learner: input``) every ``status_period``: transitions received, rejected (invalid content), malformed
+  (raw data that is no Transition, or larger than one can be: dropped unread), ignored (other sources),
+  active and evicted streams. WARN until ``REJECTION_LOG_PERIOD_S`` after the last one dropped.
 
 Parameters are declared with descriptions and ranges (``ppo.*`` mirrors :class:`PPOConfig`) and load from
 YAML (``config/learner.yaml``). The core is :class:`coto_learner.online.OnlineLearner`.
+
+Hostile input. Transitions are taken as raw CDR: a message longer than ``max_transition_bytes()`` (every
+string at its limit, every vector at the policy's size, and room to spare) is dropped before it is
+deserialised, and the two strings at its head (``header.frame_id``, ``stream_id``) are read in place and
+must be at most ``MAX_STRING_LENGTH`` (frame id) or ``MAX_STREAM_ID_LENGTH`` (stream id) characters
+without a NUL; a NUL would otherwise be cut there by rclpy, making ``'a\x00evil'`` the stream ``'a'``.
+Then deserialisation (a failure is counted as malformed, never raised) and the core's checks. Fields:
+``header`` (stamp and frame id) and ``policy_version`` are not used; ``source`` other than RL and TO is
+ignored (counted); ``episode`` and ``step`` are any uint32 (they only decide where stretches are cut).
+Rejections are logged at most once per ``REJECTION_LOG_PERIOD_S`` with the count of those not logged,
+each line at most ``MAX_LOG_CHARS`` characters, quoting request strings to ``QUOTE_CHARS``. Queue depths
+are parameters (``transition_queue_depth``, ``service_queue_depth``): what arrives beyond them is dropped
+by the middleware (KEEP_LAST), unanswered for ``act``.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import struct
 import sys
+import time
 from pathlib import Path
-from typing import Any, Optional
+from typing import Any, Callable, Optional
 
 import torch
 from coto_interfaces.msg import CarCommand, LearnerStatus, Transition
 from coto_interfaces.srv import Act
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
 from coto_sim.node_main import run_node
 
 from .checkpoint import CheckpointError, Checkpointer, read_archive, policy_from_archive
 from .config import PPOConfig
-from .online import OnlineLearner
+from .online import DEFAULT_MAX_STREAMS, MAX_STREAM_ID_LENGTH, OnlineLearner
 from .policy import BetaPolicy
 
-__all__ = ['LearnerNode', 'main', 'PPO_PARAMETERS']
+__all__ = ['LearnerNode', 'main', 'PPO_PARAMETERS', 'max_transition_bytes', 'check_transition_head']
+
+#: Longest header.frame_id of a transition [characters].
+MAX_STRING_LENGTH = 256
+#: Characters of a message's string quoted in a log line.
+QUOTE_CHARS = 64
+#: Longest rejection log line [characters] (plus the count of lines not logged).
+MAX_LOG_CHARS = 300
+#: At most one warning per kind of dropped input per this many seconds [s].
+REJECTION_LOG_PERIOD_S = 5.0
+
+
+def quote(text: str, limit: int = QUOTE_CHARS) -> str:
+    """``repr`` of at most ``limit`` characters of ``text``, saying how long it was if cut."""
+    if len(text) <= limit:
+        return repr(text)
+    return f'{text[:limit]!r}... ({len(text)} characters)'
+
+
+def shorten(message: str, limit: int = MAX_LOG_CHARS) -> str:
+    """One line of at most ``limit`` characters (line breaks escaped, the rest cut)."""
+    message = message[:limit + 1].replace('\r', '\\r').replace('\n', '\\n')
+    return message if len(message) <= limit else message[:limit - 3] + '...'
+
+
+class RejectionLog:
+    """At most one warning per ``period_s``, cut to ``MAX_LOG_CHARS``, with the count of those not logged."""
+
+    def __init__(self, warn: Callable[[str], None], period_s: float = REJECTION_LOG_PERIOD_S,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self._warn = warn
+        self._period_s = period_s
+        self._clock = clock
+        self._last: Optional[float] = None
+        self._unlogged = 0
+        self.total = 0
+        self.last_event: Optional[float] = None   # when the last rejection happened (clock time)
+
+    def __call__(self, message: str) -> bool:
+        self.total += 1
+        now = self._clock()
+        self.last_event = now
+        if self._last is not None and now - self._last < self._period_s:
+            self._unlogged += 1
+            return False
+        line = shorten(message)
+        if self._unlogged:
+            line += f' [and {self._unlogged} more in the last {now - self._last:.0f} s, not logged]'
+        self._warn(line)
+        self._last, self._unlogged = now, 0
+        return True
+
+
+def max_transition_bytes(obs_dim: int, act_dim: int) -> int:
+    """Upper bound on the CDR size of a valid Transition [bytes]: both strings at their limits, the two
+    observations and the action at the policy's sizes, with alignment, and 1 KiB to spare."""
+    strings = (4 + MAX_STRING_LENGTH + 1 + 3) + (4 + MAX_STREAM_ID_LENGTH + 1 + 3)
+    vectors = 3 * (4 + 4) + 8 * (2 * obs_dim + act_dim)
+    return 4 + 8 + strings + 4 + 4 + 4 + vectors + 8 * 3 + 4 + 4 + 1024
+
+
+def _cdr_string(data: bytes, offset: int, little: bool, limit: int, name: str
+                ) -> tuple[Optional[tuple[str, bool]], int]:
+    """Check the CDR string at ``offset`` (relative to the payload after the 4-byte encapsulation).
+    Returns ((problem, malformed) or None, the offset after it): malformed when the bytes are no string
+    (cut short, unterminated), not malformed when it is one but too long or with a NUL inside."""
+    offset += -offset % 4
+    start = 4 + offset
+    if start + 4 > len(data):
+        return (f'{name} runs past the end of the message', True), offset
+    (size,) = struct.unpack_from('<I' if little else '>I', data, start)   # counts the terminating NUL
+    if size == 0 or start + 4 + size > len(data) or data[start + 3 + size] != 0:
+        return (f'{name} is no terminated string within the message', True), offset
+    if size - 1 > limit:
+        return (f'{name} is {size - 1} characters, more than {limit}', False), offset
+    if 0 in data[start + 4:start + 3 + size]:
+        return (f'{name} contains a NUL character', False), offset
+    return None, offset + 4 + size
+
+
+def check_transition_head(data: bytes) -> Optional[tuple[str, bool]]:
+    """Why the raw Transition ``data`` must be dropped before it is deserialised, and whether it is
+    malformed (no Transition at all) rather than invalid, or None: the frame id and the stream id are read
+    in place (plain CDR, either byte order; other encodings are left to deserialisation)."""
+    if len(data) < 4:
+        return 'shorter than a CDR header', True
+    if data[0] != 0 or data[1] not in (0, 1):
+        return None
+    little = data[1] == 1
+    problem, offset = _cdr_string(data, 8, little, MAX_STRING_LENGTH, 'header.frame_id')
+    if problem is None:
+        problem, _ = _cdr_string(data, offset, little, MAX_STREAM_ID_LENGTH, 'stream_id')
+    return problem
+
 
 # name -> (description, low, high) for every PPOConfig field (exposed read-only as ``ppo.<name>``).
 PPO_PARAMETERS: dict[str, tuple[str, Optional[float], Optional[float]]] = {
@@ -105,20 +218,28 @@ class LearnerNode(Node):
         self.core = OnlineLearner(policy, config, training=training, update_every=int(p('update_every').value),
                                   checkpointer=checkpointer, seed=int(p('seed').value),
                                   bc_capacity=int(p('bc_capacity').value), policy_version=version,
-                                  algorithm_state=algo_state, on_update=self._on_update)
-        self._rejected = 0
+                                  algorithm_state=algo_state, on_update=self._on_update,
+                                  max_streams=int(p('max_streams').value))
+        self._max_bytes = max_transition_bytes(policy.obs_dim, policy.act_dim)
+        self._rejected = RejectionLog(self.get_logger().warning)      # valid CDR, invalid content
+        self._malformed = RejectionLog(self.get_logger().warning)     # not a Transition, or too large
         self._ignored = 0
+        self._diagnostics_pub = self.create_publisher(DiagnosticArray, 'diagnostics', 10)
         # Transient local: a late joiner (a recorder, `ros2 topic echo`) gets the latest statuses. 10 deep, not 1:
         # with depth 1 a status not yet acknowledged by a busy reader (the recorder in a lock-step run) is
         # replaced by the next one, and that reader reports it lost (seen in CI: counts.json messages_lost).
         latched = QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self._status_pub = self.create_publisher(LearnerStatus, 'learner_status', latched)
-        self._act_srv = self.create_service(Act, 'act', self._on_act)
+        self._act_srv = self.create_service(Act, 'act', self._on_act,
+                                            qos_profile=QoSProfile(depth=int(p('service_queue_depth').value)))
         if training:
             # Deep reliable queue: an arbiter publishes one transition per control step, bursts must not drop.
-            qos = QoSProfile(depth=10000, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE)
-            self._transition_sub = self.create_subscription(Transition, 'transition', self._on_transition, qos)
+            qos = QoSProfile(depth=int(p('transition_queue_depth').value), history=HistoryPolicy.KEEP_LAST,
+                             reliability=ReliabilityPolicy.RELIABLE)
+            # Raw: the size and the strings are checked before anything is deserialised.
+            self._transition_sub = self.create_subscription(Transition, 'transition', self._on_raw_transition,
+                                                            qos, raw=True)
         self._timer = self.create_timer(float(p('status_period').value), self.publish_status)
         self.publish_status()
         self.get_logger().info(
@@ -145,6 +266,16 @@ class LearnerNode(Node):
             'seed of a fresh policy and of minibatch shuffling', 0, 2**62, integer=True))
         self.declare_parameter('status_period', 1.0, _descriptor(
             'period of learner_status [s]', 0.01, 3600.0))
+        self.declare_parameter('max_streams', DEFAULT_MAX_STREAMS, _descriptor(
+            'training mode: streams (arbiters) whose per-stream state is kept; a new stream beyond this evicts '
+            'the one heard from least recently (its stretch is cut, its unfinished episode return dropped)',
+            1, 10**6, integer=True))
+        self.declare_parameter('transition_queue_depth', 10000, _descriptor(
+            'training mode: transitions the middleware keeps waiting (KEEP_LAST, reliable); beyond it the '
+            'oldest waiting one is dropped', 1, 10**6, integer=True))
+        self.declare_parameter('service_queue_depth', 10, _descriptor(
+            'act requests the middleware keeps waiting while one is served (KEEP_LAST): beyond it the oldest '
+            'waiting request is dropped without an answer', 1, 10000, integer=True))
         self.declare_parameter('obs_dim', 7, _descriptor('fresh policy: observation size', 1, 10**6, integer=True))
         self.declare_parameter('action_low', [-3.0, -0.7], _descriptor(
             'fresh policy: lower action bounds (CarFlagRun: v [m/s], steering [rad])'))
@@ -198,6 +329,27 @@ class LearnerNode(Node):
         response.policy_version = int(version)
         return response
 
+    def _on_raw_transition(self, data: bytes) -> None:
+        """Size and head strings first, then deserialisation: nothing oversized is ever built or logged."""
+        if len(data) > self._max_bytes:
+            self._malformed(f'transition dropped unread: {len(data)} bytes, more than the {self._max_bytes} '
+                            f'a valid one can have')
+            return
+        problem = check_transition_head(data)
+        if problem is not None:
+            reason, malformed = problem
+            if malformed:
+                self._malformed(f'transition dropped: {len(data)} bytes that are no Transition ({reason})')
+            else:
+                self._rejected(f'transition rejected: {reason}')
+            return
+        try:
+            msg = deserialize_message(data, Transition)
+        except Exception as exc:     # whatever deserialisation raises (rclpy: RCLError), the node serves on
+            self._malformed(f'transition dropped: {len(data)} bytes that are no Transition ({exc})')
+            return
+        self._on_transition(msg)
+
     def _on_transition(self, msg: Transition) -> None:
         if msg.source not in (CarCommand.SOURCE_RL, CarCommand.SOURCE_TO):
             self._ignored += 1  # fallback / external commands are not learned from
@@ -210,9 +362,7 @@ class LearnerNode(Node):
                 truncated=bool(msg.truncated), log_prob=float(msg.log_prob), value=float(msg.value),
                 episode=int(msg.episode), step=int(msg.step))
         except ValueError as exc:
-            self._rejected += 1
-            self.get_logger().warning(f'transition from stream {msg.stream_id!r} rejected: {exc}',
-                                      throttle_duration_sec=5.0)
+            self._rejected(f'transition from stream {quote(msg.stream_id)} rejected: {exc}')
 
     def _on_update(self, version: int, stats: dict[str, float]) -> None:
         self.get_logger().info(
@@ -236,6 +386,34 @@ class LearnerNode(Node):
         msg.episode_return_mean = float(s.episode_return_mean)
         msg.checkpoint_path = s.checkpoint_path
         self._status_pub.publish(msg)
+        self._publish_diagnostics(s)
+
+    @property
+    def dropped(self) -> dict[str, int]:
+        """Transitions not learned from, by reason (also in ``diagnostics``)."""
+        return {'rejected': self._rejected.total, 'malformed': self._malformed.total, 'ignored': self._ignored}
+
+    def _publish_diagnostics(self, s: Any) -> None:
+        dropped = self._rejected.total + self._malformed.total
+        events = [log.last_event for log in (self._rejected, self._malformed) if log.last_event is not None]
+        age = time.monotonic() - max(events) if events else math.inf
+        status = DiagnosticStatus(name=f'{self.get_name()}: input', hardware_id=self.get_fully_qualified_name())
+        # WARN for a whole period after the last drop, not one report: a reader that misses one still sees it.
+        if age < REJECTION_LOG_PERIOD_S:
+            status.level = DiagnosticStatus.WARN
+            status.message = f'{dropped} transitions dropped, the last {age:.1f} s ago'
+        else:
+            status.level = DiagnosticStatus.OK
+            status.message = (f'{dropped} transitions dropped, none in the last {REJECTION_LOG_PERIOD_S:g} s'
+                              if dropped else 'no transitions dropped')
+        values = {'transitions_received': s.transitions_received, 'transitions_rejected': self._rejected.total,
+                  'transitions_malformed': self._malformed.total, 'transitions_ignored': self._ignored,
+                  'streams_active': s.streams_active, 'streams_evicted': s.streams_evicted,
+                  'max_streams': self.core.max_streams, 'max_transition_bytes': self._max_bytes}
+        status.values = [KeyValue(key=key, value=str(value)) for key, value in values.items()]
+        array = DiagnosticArray(status=[status])
+        array.header.stamp = self.get_clock().now().to_msg()
+        self._diagnostics_pub.publish(array)
 
     def destroy_node(self) -> None:
         if not self.core.wait_for_update(timeout=60.0):

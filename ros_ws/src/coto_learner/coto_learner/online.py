@@ -10,6 +10,13 @@ A stretch is also cut when a stream's transitions are not consecutive steps of o
 reordered message, or a new episode). After ``update_every`` transitions (RL + TO) the buffers are swapped
 for empty ones and one update (PPO, then BC, then the normaliser) runs in the background; the new weights are
 published atomically with ``policy_version + 1`` and a checkpoint is written.
+
+Bounded memory whatever the senders do: a stream id is at most ``MAX_STREAM_ID_LENGTH`` characters and
+has no NUL (checked before anything is stored), and per-stream state (the last step seen, the running
+episode return) is kept for at most ``max_streams`` streams. A transition of a new stream beyond that
+evicts the stream heard from least recently: its stretch is cut (bootstrapped, as for a lost message) and
+its unfinished episode return is dropped from ``episode_return_mean``; should it come back, it starts
+afresh. The rollout and BC data themselves are bounded by ``update_every`` (and ``bc_capacity``).
 """
 
 from __future__ import annotations
@@ -18,6 +25,7 @@ import logging
 import math
 import threading
 import time
+from collections import OrderedDict
 from dataclasses import dataclass
 from typing import Any, Callable, Hashable
 
@@ -34,6 +42,20 @@ log = logging.getLogger(__name__)
 
 #: Largest absolute value a learned-from transition may carry (observation, reward, log-prob, value).
 MAX_TRANSITION_MAGNITUDE = 1e6
+#: Longest stream id accepted [characters]: an arbiter's name, with room to spare.
+MAX_STREAM_ID_LENGTH = 256
+#: Default cap on the streams whose per-stream state is kept (several arbiters per learner, not thousands).
+DEFAULT_MAX_STREAMS = 64
+
+
+def check_stream_id(stream: Hashable) -> None:
+    """Raise ``ValueError`` for a string stream id that is too long or holds a NUL (other hashables pass:
+    in-process callers key streams by environment index)."""
+    if isinstance(stream, (str, bytes)):
+        if len(stream) > MAX_STREAM_ID_LENGTH:
+            raise ValueError(f'stream id is {len(stream)} characters, more than {MAX_STREAM_ID_LENGTH}')
+        if ('\x00' if isinstance(stream, str) else b'\x00') in stream:
+            raise ValueError('stream id contains a NUL character')
 
 
 @dataclass
@@ -50,17 +72,24 @@ class LearnerStatusData:
     checkpoint_path: str
     update_running: bool
     last_stats: dict[str, float]
+    transitions_rejected: int = 0
+    streams_active: int = 0
+    streams_evicted: int = 0
 
 
 class OnlineLearner:
     def __init__(self, policy: BetaPolicy, config: PPOConfig, *, training: bool = False, update_every: int = 2048,
                  checkpointer: Checkpointer | None = None, seed: int = 0, bc_capacity: int = 0,
                  policy_version: int = 0, algorithm_state: dict[str, Any] | None = None,
-                 on_update: Callable[[int, dict[str, float]], None] | None = None) -> None:
+                 on_update: Callable[[int, dict[str, float]], None] | None = None,
+                 max_streams: int = DEFAULT_MAX_STREAMS) -> None:
         if update_every < 1:
             raise ValueError(f'update_every must be >= 1, got {update_every}')
         if bc_capacity < 0:
             raise ValueError(f'bc_capacity must be >= 0 (0: cleared after every update), got {bc_capacity}')
+        if max_streams < 1:
+            raise ValueError(f'max_streams must be >= 1, got {max_streams}')
+        self.max_streams = int(max_streams)
         self.policy = policy.eval()
         self.config = config
         self.training = bool(training)
@@ -80,6 +109,8 @@ class OnlineLearner:
         self._rl_pending = 0
         self._last_step: dict[Hashable, tuple[int, int]] = {}
         self._episode_returns: dict[Hashable, float] = {}
+        self._streams: OrderedDict[Hashable, None] = OrderedDict()   # per-stream state's keys, least recent first
+        self.streams_evicted = 0
         self._finished_returns: list[float] = []
         self._thread: threading.Thread | None = None
         self.transitions_received = 0
@@ -105,7 +136,20 @@ class OnlineLearner:
                        next_observation: Any, terminated: bool, truncated: bool, log_prob: float = math.nan,
                        value: float = math.nan, episode: int | None = None, step: int | None = None) -> bool:
         """Route one executed transition. Returns True when it started an update. Raises ValueError on a
-        malformed transition (wrong sizes, non-finite numbers, an RL step without log-prob/value)."""
+        malformed transition (a stream id too long or with a NUL, wrong sizes, non-finite numbers, an RL
+        step without log-prob/value); a rejected transition changes nothing but ``rejected``."""
+        try:
+            return self._add_transition(stream, chosen_by_rl, observation, action, reward, next_observation,
+                                        terminated, truncated, log_prob, value, episode, step)
+        except ValueError:
+            with self._lock:
+                self.rejected += 1
+            raise
+
+    def _add_transition(self, stream: Hashable, chosen_by_rl: bool, observation: Any, action: Any, reward: float,
+                        next_observation: Any, terminated: bool, truncated: bool, log_prob: float, value: float,
+                        episode: int | None, step: int | None) -> bool:
+        check_stream_id(stream)     # first: nothing of an oversized id is kept, not even in a message
         if not self.training:
             raise ValueError('the learner is not in training mode (parameter training:=true)')
         obs = self.policy.check_observation(observation)
@@ -113,7 +157,9 @@ class OnlineLearner:
         act = np.asarray(action, dtype=np.float64).reshape(-1)
         if obs.ndim != 1 or next_obs.ndim != 1:
             raise ValueError('a transition carries one observation, not a batch')
-        if act.shape != (self.policy.act_dim,) or not np.all(np.isfinite(act)):
+        if act.shape != (self.policy.act_dim,):
+            raise ValueError(f'action must be {self.policy.act_dim} finite numbers, got {act.size}')
+        if not np.all(np.isfinite(act)):
             raise ValueError(f'action must be {self.policy.act_dim} finite numbers, got {act.tolist()}')
         if not math.isfinite(reward):
             raise ValueError(f'reward is not finite: {reward}')
@@ -131,6 +177,7 @@ class OnlineLearner:
                                  'a transition may carry to be learned from')
         started = False
         with self._lock:
+            self._track_stream_locked(stream)
             if episode is not None and step is not None:
                 prev = self._last_step.get(stream)
                 if prev is None or prev != (episode, step - 1):
@@ -146,12 +193,26 @@ class OnlineLearner:
             if terminated or truncated:
                 self._finished_returns.append(self._episode_returns.pop(stream))
                 self._last_step.pop(stream, None)
+                self._streams.pop(stream, None)
             self._pending += 1
             self.transitions_received += 1
             if self._pending >= self.update_every and self._thread is None:
                 self._start_update_locked()
                 started = True
         return started
+
+    def _track_stream_locked(self, stream: Hashable) -> None:
+        """Mark ``stream`` as heard from now; beyond ``max_streams``, forget the least recent one (lock held)."""
+        if stream in self._streams:
+            self._streams.move_to_end(stream)
+            return
+        self._streams[stream] = None
+        while len(self._streams) > self.max_streams:
+            idle, _ = self._streams.popitem(last=False)
+            self._last_step.pop(idle, None)
+            self._episode_returns.pop(idle, None)
+            self._buffer.cut(idle)     # its stretch ends here, as for a lost message
+            self.streams_evicted += 1
 
     @property
     def update_running(self) -> bool:
@@ -225,4 +286,6 @@ class OnlineLearner:
                 bc_buffer_size=len(self._dataset), updates=self.algorithm.ppo_updates,
                 last_update_duration=self.last_update_duration, rl_share=self.last_rl_share,
                 episode_return_mean=self.last_episode_return_mean, checkpoint_path=self.checkpoint_path,
-                update_running=self.update_running, last_stats=dict(self.last_stats))
+                update_running=self.update_running, last_stats=dict(self.last_stats),
+                transitions_rejected=self.rejected, streams_active=len(self._streams),
+                streams_evicted=self.streams_evicted)
