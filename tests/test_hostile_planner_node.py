@@ -228,6 +228,12 @@ def test_small_fields_are_validated_or_saturated(planner_factory):
     early = planner.call(message)
     assert_served(early)
     assert [pose.header.stamp.sec for pose in early.path.poses[:2]] == [-(2 ** 31), -(2 ** 31)]
+    message = request(RESET_SEED_1_STATE)
+    message.state.header.stamp.sec, message.state.header.stamp.nanosec = 5, 3_000_000_000   # nanosec >= 1e9
+    carried = planner.call(message)
+    assert_served(carried)
+    assert (carried.path.header.stamp.sec, carried.path.header.stamp.nanosec) == (8, 0)
+    assert (carried.path.poses[1].header.stamp.sec, carried.path.poses[1].header.stamp.nanosec) == (8, 50_000_000)
     for z in (math.nan, math.inf, -math.inf):
         message = request(RESET_SEED_1_STATE)
         message.goal.z = z

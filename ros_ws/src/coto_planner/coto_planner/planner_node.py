@@ -276,7 +276,9 @@ class PlannerNode(Node):
         actions = plan_to_actions(plan, state.steering_angle, planner.config)
 
         now = self.get_clock().now().to_msg()
-        stamp = state.header.stamp if (state.header.stamp.sec or state.header.stamp.nanosec) else now
+        # Normalised (a nanosec field of 1e9 or more carries into sec) and saturated like the poses' stamps.
+        stamp = _add_seconds(state.header.stamp, 0.0) if (state.header.stamp.sec or state.header.stamp.nanosec) \
+            else now
         response.success = True
         response.message = '' if not plan.degraded else plan.status
         response.commands = [self._command(now, velocity, steering) for velocity, steering in actions]
