@@ -1,8 +1,10 @@
 """Integration tests of ``coto_bag replay`` over real DDS, on a synthetic log with known timing: the rate factor,
 the topic filter, the start offset, looping and a Ctrl-C that still reports what was published.
 
-The replay runs as a subprocess (as ``ros2 run coto_bag replay`` starts it); this process subscribes.
-Waits poll a condition with a timeout; nothing relies on a fixed sleep.
+The replay runs as a subprocess (as ``ros2 run coto_bag replay`` starts it); this process subscribes, once it
+has discovered the replay's publishers (see :meth:`Listener.subscribe_when_published`). Timing is judged on
+the replay's own publication stamps, never on when this process got to a message. Waits poll a condition with
+a timeout; nothing relies on a fixed sleep.
 """
 from __future__ import annotations
 
@@ -70,9 +72,21 @@ class Listener:
         self.received: Dict[str, List[tuple]] = {}
 
     def subscribe(self, message_type, topic: str) -> None:
+        """Keep (publication stamp [s], message) of each message: the stamp is the replay's clock when it sent it."""
         self.received[topic] = []
         self.node.create_subscription(
-            message_type, topic, lambda message, t=topic: self.received[t].append((time.monotonic(), message)), 100)
+            message_type, topic,
+            lambda message, info, t=topic: self.received[t].append((info['source_timestamp'] * 1e-9, message)), 100)
+
+    def subscribe_when_published(self, replay: subprocess.Popen, topics: Dict[str, type]) -> None:
+        """Subscribe once this node has discovered the replay's publisher of each topic. A reader created then is
+        matched with them at once, so the replay (--wait-for-subscribers) starts only after both sides matched;
+        the other way round its first messages could reach a reader that had not matched it yet, and arrive only
+        when repaired, late."""
+        assert self.spin_until(lambda: all(self.node.count_publishers(t) > 0 for t in topics)
+                               or replay.poll() is not None, TIMEOUT), "the replay's publishers never appeared"
+        for topic, message_type in topics.items():
+            self.subscribe(message_type, topic)
 
     def spin_until(self, condition: Callable[[], bool], timeout: float) -> bool:
         deadline = time.monotonic() + timeout
@@ -105,16 +119,15 @@ def finish(process: subprocess.Popen, listener: Listener) -> str:
 
 def test_replay_keeps_the_timing_scaled_by_the_rate_and_honours_the_filter(synthetic_log):
     listener = Listener()
-    listener.subscribe(String, '/bag_replay/chatter')
-    listener.subscribe(Odometry, '/bag_replay/odom')
-    listener.subscribe(String, '/bag_replay/excluded')
     replay = start_replay(synthetic_log, '--rate', '2', '--exclude-regex', '.*/excluded',
-                          '--wait-for-subscribers', '--wait-timeout', '20')
+                          '--wait-for-subscribers', '--wait-timeout', str(TIMEOUT))
     try:
+        listener.subscribe_when_published(replay, {'/bag_replay/chatter': String, '/bag_replay/odom': Odometry})
+        listener.subscribe(String, '/bag_replay/excluded')     # never published: nothing to wait for
         output = finish(replay, listener)
         assert replay.returncode == 0, output
         expected = {'/bag_replay/chatter': COUNT, '/bag_replay/odom': COUNT, '/bag_replay/excluded': 0}
-        assert listener.spin_until(lambda: listener.counts() == expected, 5.0), (listener.counts(), output)
+        assert listener.spin_until(lambda: listener.counts() == expected, TIMEOUT), (listener.counts(), output)
     finally:
         if replay.poll() is None:
             replay.kill()
@@ -124,20 +137,23 @@ def test_replay_keeps_the_timing_scaled_by_the_rate_and_honours_the_filter(synth
     assert summary['topics_without_subscribers'] == []
     assert [m.data for _, m in listener.received['/bag_replay/chatter']] == [f'chatter {i}' for i in range(COUNT)]
     assert [m.pose.pose.position.x for _, m in listener.received['/bag_replay/odom']] == list(map(float, range(COUNT)))
-    # 39 periods of 50 ms at rate 2: 0.975 s between the first and last chatter message, 25 ms per period.
-    arrivals = np.asarray([t for t, _ in listener.received['/bag_replay/chatter']])
-    span, spacing = arrivals[-1] - arrivals[0], float(np.median(np.diff(arrivals)))
-    assert 0.9 < span < 1.4, span
-    assert 0.020 < spacing < 0.035, spacing
-    assert summary['max_lateness_s'] < 0.25
+    # Message k is due k x 50 ms / 2 after the start and sent no earlier, at most max_lateness_s later (what
+    # the replay measured just before sending; 0.2 s more for a process preempted between measuring and
+    # stamping): relative to the first, each is that close to its scaled schedule. How late a loaded machine
+    # makes it is not asserted; a rate ignored (50 ms apart) would be off by up to 0.975 s.
+    sent = np.asarray([t for t, _ in listener.received['/bag_replay/chatter']])
+    due = np.arange(COUNT) * PERIOD_NS * 1e-9 / 2
+    off_schedule = np.abs((sent - sent[0]) - due)
+    assert off_schedule.max() <= summary['max_lateness_s'] + 0.2, \
+        (float(off_schedule.max()), summary['max_lateness_s'])
 
 
 def test_replay_start_offset_loop_and_ctrl_c(synthetic_log):
     listener = Listener()
-    listener.subscribe(String, '/bag_replay/chatter')
     replay = start_replay(synthetic_log, '--include-regex', '/bag_replay/chatter', '--start-offset', '1.0',
-                          '--loop', '--rate', '4', '--wait-for-subscribers', '--wait-timeout', '20')
+                          '--loop', '--rate', '4', '--wait-for-subscribers', '--wait-timeout', str(TIMEOUT))
     try:
+        listener.subscribe_when_published(replay, {'/bag_replay/chatter': String})
         # From 1.0 s on: messages 20..39 per pass. A second pass has begun once more than 20 arrived.
         assert listener.spin_until(lambda: listener.counts()['/bag_replay/chatter'] > 25, TIMEOUT), \
             listener.counts()
