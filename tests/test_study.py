@@ -1,9 +1,9 @@
-"""`coto study` end to end on a local Ray: the smoke study (studies/smoke.yaml, 2 variants x 2 seeds x 768 steps)
-is SIGKILLed mid-way, run again to the end, and run a third time.
+"""`coto study` end to end on a local Ray: the smoke study (studies/smoke.yaml, 2 variants x 2 seeds x 512 steps)
+is SIGKILLed mid-way, run again to the end, and run a third time. Phase times are printed (pytest -s).
 
 Checked: the resumed trial ends bit for bit where an uninterrupted run of it ends (so the table is the one an
 uninterrupted study makes), the third run trains and evaluates nothing and writes the same table, Ray and
-every trial listen on loopback only, and no process of either Ray session outlives the study.
+every trial listen on loopback only and connect to nothing else, and no process of either Ray session outlives the study.
 """
 import hashlib
 import json
@@ -21,12 +21,23 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 STUDY = REPO / 'studies' / 'smoke.yaml'
 LISTEN = '0A'
+UNCONNECTED = ('0.0.0.0', '::')  # the remote address of a listening socket
 
 pytestmark = pytest.mark.slow
 
 
-def _listening(path: str, v6: bool) -> dict[str, tuple[str, int]]:
-    """inode -> (address, port) of the listening sockets in /proc/net/tcp or tcp6."""
+def _address(text: str, v6: bool) -> tuple[str, int]:
+    address, port = text.split(':')
+    raw = bytes.fromhex(address)
+    if v6:
+        ip = socket.inet_ntop(socket.AF_INET6, b''.join(raw[i:i + 4][::-1] for i in range(0, 16, 4)))
+    else:
+        ip = socket.inet_ntoa(struct.pack('<I', int(address, 16)))
+    return ip, int(port, 16)
+
+
+def _tcp_sockets(path: str, v6: bool) -> dict[str, tuple[str, tuple[str, int], tuple[str, int]]]:
+    """inode -> (state, local address, remote address) of the TCP sockets in /proc/net/tcp or tcp6."""
     found = {}
     try:
         lines = Path(path).read_text().splitlines()[1:]
@@ -34,15 +45,7 @@ def _listening(path: str, v6: bool) -> dict[str, tuple[str, int]]:
         return found
     for line in lines:
         fields = line.split()
-        if fields[3] != LISTEN:
-            continue
-        address, port = fields[1].split(':')
-        raw = bytes.fromhex(address)
-        if v6:
-            ip = socket.inet_ntop(socket.AF_INET6, b''.join(raw[i:i + 4][::-1] for i in range(0, 16, 4)))
-        else:
-            ip = socket.inet_ntoa(struct.pack('<I', int(address, 16)))
-        found[fields[9]] = (ip, int(port, 16))
+        found[fields[9]] = (fields[3], _address(fields[1], v6), _address(fields[2], v6))
     return found
 
 
@@ -65,9 +68,9 @@ def descendants(root: int) -> set[int]:
     return found | {root}
 
 
-def listening_sockets_of(pids: set[int]) -> list[tuple[str, int, int]]:
-    """(address, port, pid) of every listening TCP socket that one of ``pids`` holds."""
-    sockets = {**_listening('/proc/net/tcp', False), **_listening('/proc/net/tcp6', True)}
+def sockets_of(pids: set[int]) -> list[tuple[str, str, int, str, int]]:
+    """(state, local address, local port, remote address, pid) of every TCP socket that one of ``pids`` holds."""
+    sockets = {**_tcp_sockets('/proc/net/tcp', False), **_tcp_sockets('/proc/net/tcp6', True)}
     found = []
     for pid in pids:
         try:
@@ -80,7 +83,8 @@ def listening_sockets_of(pids: set[int]) -> list[tuple[str, int, int]]:
             except OSError:
                 continue
             if target.startswith('socket:[') and target[8:-1] in sockets:
-                found.append((*sockets[target[8:-1]], pid))
+                state, (ip, port), (remote, _) = sockets[target[8:-1]]
+                found.append((state, ip, port, remote, pid))
     return found
 
 
@@ -119,7 +123,7 @@ def report_files(report: Path) -> dict[str, bytes]:
 
 
 def run_watching_sockets(command, cwd, log, stop_when=None, timeout=420.0):
-    """Run the study, sampling its process tree's listening sockets; SIGKILL it once ``stop_when()`` is true."""
+    """Run the study, sampling its process tree's TCP sockets; SIGKILL it once ``stop_when()`` is true."""
     seen = []
     with open(log, 'w') as handle:
         proc = subprocess.Popen(command, cwd=cwd, stdout=handle, stderr=subprocess.STDOUT, start_new_session=True)
@@ -127,7 +131,7 @@ def run_watching_sockets(command, cwd, log, stop_when=None, timeout=420.0):
         try:
             while proc.poll() is None:
                 assert time.monotonic() < deadline, f'the study took longer than {timeout} s: {Path(log).read_text()[-2000:]}'
-                seen += listening_sockets_of(descendants(proc.pid))
+                seen += sockets_of(descendants(proc.pid))
                 if stop_when is not None and stop_when():
                     proc.send_signal(signal.SIGKILL)
                     proc.wait()
@@ -148,15 +152,21 @@ def test_smoke_study_killed_resumed_and_rerun(tmp_path):
     out = tmp_path / 'smoke'
     command = [sys.executable, '-m', 'coto_cli.main', 'study', str(STUDY), '--out', str(out), '--no-progress']
     sessions = []
+    started = time.monotonic()
+
+    def phase(name):
+        print(f'{name}: {time.monotonic() - started:.0f} s after the start (load average {os.getloadavg()[0]:.1f})')
+
     try:
         # 1. Kill the study (SIGKILL, the driver only) once the CoTO-PPO trial of seed 0 is one update in.
         coto_s0 = out / 'coto-s0'
         code, seen, killed = run_watching_sockets(
             command, tmp_path, tmp_path / 'run1.log',
-            stop_when=lambda: (coto_s0 / 'checkpoint.pt').is_file() and 1 <= progress_rows(coto_s0) < 3)
+            stop_when=lambda: (coto_s0 / 'checkpoint.pt').is_file() and 1 <= progress_rows(coto_s0) < 4)
         assert killed, f'the study ended (exit {code}) before it could be killed: {(tmp_path / "run1.log").read_text()[-2000:]}'
         sessions.append(json.loads((out / 'study' / 'ray-session.json').read_text())['session_dir'])
         killed_at = progress_rows(coto_s0)
+        phase(f'killed at {killed_at} updates of coto-s0')
         time.sleep(2.0)
         left_by_the_kill = session_processes(sessions[0])  # Ray's agents outlive a SIGKILLed driver
 
@@ -164,6 +174,7 @@ def test_smoke_study_killed_resumed_and_rerun(tmp_path):
         code, seen2, _ = run_watching_sockets(command, tmp_path, tmp_path / 'run2.log')
         log = (tmp_path / 'run2.log').read_text()
         assert code == 0, log[-3000:]
+        phase('resumed study finished')
         sessions.append(json.loads((out / 'study' / 'ray-session.json').read_text())['session_dir'])
         assert sessions[0] != sessions[1]
         states = {t['trial']: t['state'] for t in json.loads((out / 'study' / 'trials.json').read_text())}
@@ -171,23 +182,26 @@ def test_smoke_study_killed_resumed_and_rerun(tmp_path):
         summary = json.loads(log.strip().splitlines()[-1])
         assert summary['finished'] and summary['trials'] == 4
 
-        # Ray and the trials listened on loopback only (and did listen: the check is not empty).
-        sockets = seen + seen2
-        assert sockets, 'no listening socket of the study was seen'
-        assert all(is_loopback(address) for address, _, _ in sockets), sorted(set(sockets))
+        # Ray and the trials listened on loopback only (and did listen: the check is not empty), and every
+        # connection they made was to loopback.
+        sockets = set(seen + seen2)
+        listening = {s for s in sockets if s[0] == LISTEN}
+        assert listening, 'no listening socket of the study was seen'
+        assert all(is_loopback(ip) for _, ip, _, _, _ in listening), sorted(listening)
+        assert all(is_loopback(remote) or remote in UNCONNECTED for _, _, _, remote, _ in sockets), sorted(sockets)
         # The killed run's leftovers were ended by the second run; the second run's Ray ended with it.
         assert wait_gone(sessions[0], 5) == [], f'left by the kill: {left_by_the_kill}'
         assert wait_gone(sessions[1], 30) == []
 
-        # The report: a table per point (0, 512 and the final 768 steps) with CSV and JSON, figures with data.
+        # The report: a table per point (0, 384 and the final policy at 512 steps) with CSV and JSON, figures with data.
         report = out / 'report'
-        for stem in ('table-000000000', 'table-000000512', 'table-000000768'):
+        for stem in ('table-000000000', 'table-000000384', 'table-000000512'):
             for suffix in ('.md', '.csv', '.json'):
                 assert (report / (stem + suffix)).is_file(), stem + suffix
         for stem in ('training_reward', 'evaluated_return'):
             for suffix in ('.png', '.csv', '.json'):
                 assert (report / (stem + suffix)).stat().st_size > 0
-        final = json.loads((report / 'table-000000768.json').read_text())['rows']
+        final = json.loads((report / 'table-000000512.json').read_text())['rows']
         coto = next(row for row in final if row['variant'] == 'coto')
         assert coto['seeds'] == 2 and coto['det_return_n'] == 2 and coto['det_minus_ppo_n'] == 2
         assert coto['det_minus_to_n'] == 2 and coto['never_worse_snapshots'] == 6 and coto['steps_per_s'] > 0
@@ -196,7 +210,8 @@ def test_smoke_study_killed_resumed_and_rerun(tmp_path):
         trial = Trial.from_dict(next(t for t in _trials(out) if t['variant'] == 'coto' and t['seed'] == 0))
         reference = tmp_path / 'uninterrupted'
         train(**{**train_kwargs(trial, resume=False), 'out_dir': reference, 'tensorboard': False})
-        assert 1 <= killed_at < 3
+        assert 1 <= killed_at < 4
+        phase('uninterrupted reference trained')
         assert sha256(reference / 'policy.pt') == sha256(coto_s0 / 'policy.pt')
         assert sorted(p.name for p in (reference / 'snapshots').iterdir()) == sorted(
             p.name for p in (coto_s0 / 'snapshots').iterdir())
@@ -210,6 +225,7 @@ def test_smoke_study_killed_resumed_and_rerun(tmp_path):
         again = json.loads(result.stdout.strip().splitlines()[-1])
         assert (again['trained_now'], again['evaluated_now']) == (0, 0)
         assert report_files(report) == before
+        phase('third run finished')
     finally:
         for session in sessions:  # never leave a Ray process behind, whatever failed above
             for pid in session_processes(session):

@@ -21,12 +21,16 @@ The study's own files are in ``<out>/study/``: the resolved planner settings, ea
 `coto train` command (trials.json), locks, and Ray Tune's experiment records (tune/).
 
 Ray stays on this machine unless --address is given: its processes bind to 127.0.0.1, usage statistics and the
-dashboard are off. Resources per trial (``resources:`` in the study) default to one environment worker and one
+dashboard are off, Ray's token authentication of its own processes is on. With --address the study joins an
+existing cluster (one of loopback is joined on loopback); Ray's rules for joining apply (RAY_AUTH_MODE=token and
+the cluster's token when it uses tokens), and <out> must be on a filesystem that every node mounts at the same
+path, with coto installed at the same path on every node. Resources per trial (``resources:`` in the study) default to one environment worker and one
 CPU each, so a 2-core machine trains two trials at once (measured: bench/study_throughput.py).
 """
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
@@ -259,6 +263,8 @@ def progress_callback(statuses: list, enabled: bool):
                 postfix['rew100'] = f"{result['ep_reward_mean_100']:.2f}"
             if not math.isnan(result.get('policy_share', math.nan)):
                 postfix['policy'] = f"{result['policy_share']:.0%}"
+            if 'evaluations' in result:
+                postfix['evaluated'] = f"{result['evaluated']}/{result['evaluations']}"
             bar.set_postfix(postfix, refresh=True)
 
         def on_trial_error(self, iteration, trials, trial, **info) -> None:
@@ -280,11 +286,15 @@ def train_pending(study: Study, pending: list, progress: bool) -> list[str]:
     from coto_cli.study_trials import train_trial
 
     callback = progress_callback(pending, progress)
+    evaluations = trial_evaluations(study, pending)
     tuner = tune.Tuner(
         tune.with_resources(train_trial, {'cpu': study.resources.cpus_per_trial}),
-        param_space={'trial': tune.grid_search([s.trial.to_dict() for s in pending]),
+        param_space={'trial': tune.grid_search([{**s.trial.to_dict(), 'evaluation': evaluations[s.trial.name]}
+                                                for s in pending]),
                      'lock_dir': str((study.state_dir / 'locks').resolve())},
         tune_config=tune.TuneConfig(
+            # A finished trial's worker process (its imports, its planner build) takes the next trial.
+            reuse_actors=True,
             trial_name_creator=lambda t: f"{t.config['trial']['variant']}-s{t.config['trial']['seed']}",
             trial_dirname_creator=lambda t: f"{t.config['trial']['variant']}-s{t.config['trial']['seed']}"),
         run_config=tune.RunConfig(name=time.strftime('%Y%m%d-%H%M%S'), storage_path=str((study.state_dir / 'tune').resolve()),
@@ -322,25 +332,55 @@ def collect_points(study: Study) -> list:
     return points
 
 
-def evaluation_jobs(study: Study, points: list) -> tuple[dict, dict]:
-    """(point -> {deterministic: job}, variant -> TO job) for every policy and TO reference."""
+def evaluation_plan(study: Study, group: str):
+    """How the policies of a variant (or of the PPO reference runs) are evaluated."""
+    from coto_cli.study_eval import EvaluationPlan, planner_file
+
+    variant = study.variants.get(group)
+    modes, trials = study.evaluation.deterministic, study.evaluation.trials
+    if variant is not None and variant.algo == 'coto-ppo':
+        return EvaluationPlan('coto', trials, modes, str(planner_file(study.state_dir, variant.planner)),
+                              variant.rl_margin)
+    return EvaluationPlan('ppo', trials, modes)
+
+
+def to_job(study: Study, variant_name: str):
+    """The TO alone with the planner settings of a variant (the in-process defaults for a pure-PPO one)."""
     from coto_cli.study_eval import EvalJob, planner_file
 
-    trials = study.evaluation.trials
+    planner = study.variants[variant_name].to_planner
+    return EvalJob('to', None, True, study.evaluation.trials, str(planner_file(study.state_dir, planner)))
+
+
+def evaluation_jobs(study: Study, points: list) -> tuple[dict, dict]:
+    """(point -> {deterministic: job}, variant -> TO job) for every policy and TO reference."""
+    plans = {}
     policy_jobs = {}
     for point in points:
-        variant = study.variants.get(point.group)
-        coto = variant is not None and variant.algo == 'coto-ppo'
-        policy_jobs[point] = {
-            det: EvalJob('coto' if coto else 'ppo', point.policy, det, trials,
-                         str(planner_file(study.state_dir, variant.planner)) if coto else None,
-                         variant.rl_margin if coto else 0.0)
-            for det in study.evaluation.deterministic}
-    to_jobs = {}
-    if study.references.to:
-        for name, variant in study.variants.items():
-            to_jobs[name] = EvalJob('to', None, True, trials, str(planner_file(study.state_dir, variant.to_planner)))
+        if point.group not in plans:
+            plans[point.group] = evaluation_plan(study, point.group)
+        policy_jobs[point] = plans[point.group].jobs(point.policy)
+    to_jobs = {name: to_job(study, name) for name in study.variants} if study.references.to else {}
     return policy_jobs, to_jobs
+
+
+def trial_evaluations(study: Study, pending: list) -> dict[str, dict]:
+    """What each pending trial evaluates itself once trained: its own policies, and each TO reference once (by
+    the first pending trial of a variant with those planner settings)."""
+    cache_dir = str(study.eval_cache_dir.resolve())
+    assigned = set()
+    evaluations = {}
+    for status in pending:
+        trial = status.trial
+        extra = []
+        if study.references.to:
+            job = to_job(study, trial.variant)
+            if job not in assigned:
+                assigned.add(job)
+                extra.append(dataclasses.asdict(job))
+        evaluations[trial.name] = {'plan': evaluation_plan(study, trial.variant).to_dict(), 'cache_dir': cache_dir,
+                                   'extra': extra}
+    return evaluations
 
 
 def wall_time_at(run_dir: Path, env_steps: int) -> float:

@@ -54,6 +54,41 @@ class EvalJob:
         return evaluation_args(self.mode, **options)
 
 
+@dataclass(frozen=True)
+class EvaluationPlan:
+    """How the policies of one run are evaluated: everything an EvalJob needs but the policy file."""
+    mode: str                            # 'coto' (a CoTO-PPO policy with its TO) or 'ppo' (the policy alone)
+    trials: int
+    deterministic: tuple[bool, ...]
+    planner_file: Optional[str] = None   # mode coto
+    rl_margin: float = 0.0               # mode coto
+
+    def jobs(self, policy: str) -> dict[bool, EvalJob]:
+        return {det: EvalJob(self.mode, policy, det, self.trials, self.planner_file, self.rl_margin)
+                for det in self.deterministic}
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> 'EvaluationPlan':
+        return cls(**{**data, 'deterministic': tuple(data['deterministic'])})
+
+
+def evaluate_run(group: str, run: str, seed: Optional[int], run_dir: Path, snapshot_every: int, budget: int,
+                 plan: EvaluationPlan, cache_dir: str, extra: tuple[EvalJob, ...] = (),
+                 report: Optional[Callable[[int, int], None]] = None) -> int:
+    """Evaluate (or find cached) every policy point of one run, and ``extra`` jobs, in this process; a trial does
+    this for its own policies right after training, on its own CPU. Returns the number of evaluations."""
+    points = run_points(group, run, seed, run_dir, snapshot_every, budget)
+    jobs = [job for point in points for job in plan.jobs(point.policy).values()] + list(extra)
+    for done, job in enumerate(jobs, start=1):
+        evaluate_job(cache_dir, job)
+        if report is not None:
+            report(done, len(jobs))
+    return len(jobs)
+
+
 def point_of(env_steps: int, snapshot_every: int) -> int:
     """The table point of a snapshot saved at ``env_steps``: the multiple of snapshot_every it passed."""
     return env_steps // snapshot_every * snapshot_every if snapshot_every else env_steps

@@ -304,13 +304,17 @@ def new_rows(run_dir: str, after_update: float) -> Iterator[dict[str, float]]:
 
 
 def train_trial(config: dict[str, Any]) -> None:
-    """Ray Tune function trainable: train (or resume, or skip) one trial, reporting every update.
+    """Ray Tune function trainable: train (or resume, or skip) one trial, reporting every update, then evaluate
+    its policies.
 
-    ``config['trial']`` is :meth:`Trial.to_dict`; ``config['lock_dir']`` where its lock lives.
+    ``config['trial']`` is :meth:`Trial.to_dict` plus ``evaluation`` (coto_cli.study.trial_evaluations);
+    ``config['lock_dir']`` where its lock lives.
     """
     from ray import tune
 
-    trial = Trial.from_dict(config['trial'])
+    trial_config = dict(config['trial'])
+    evaluation = trial_config.pop('evaluation', None)
+    trial = Trial.from_dict(trial_config)
     with run_dir_lock(Path(config['lock_dir']) / f'{trial.name}.lock'):
         others = processes_training(trial.run_dir)
         if others:
@@ -321,14 +325,37 @@ def train_trial(config: dict[str, Any]) -> None:
         last_update = rows[-1]['update'] if rows and status.state != NEW else 0.0
         if status.state != NEW:
             tune.report(progress_metrics(trial, rows[-1] if rows else {'env_steps': status.env_steps}))
-        if status.state == FINISHED:
-            return
-        thread = TrainingThread(trial, resume=status.state == RESUME)
-        thread.start()
-        while thread.is_alive():
-            thread.join(timeout=1.0)
-            for row in new_rows(trial.run_dir, last_update):
-                last_update = row['update']
-                tune.report(progress_metrics(trial, row))
-        if thread.error is not None:
-            raise thread.error
+        if status.state != FINISHED:
+            train_reporting(trial, status, last_update, tune.report)
+        if evaluation is not None:
+            evaluate_own_policies(trial, evaluation, tune.report)
+
+
+def train_reporting(trial: Trial, status: TrialStatus, last_update: float, report: Any) -> None:
+    """Train (or resume) the trial in a thread; report each new row of its progress.csv from this thread."""
+    thread = TrainingThread(trial, resume=status.state == RESUME)
+    thread.start()
+    while thread.is_alive():
+        thread.join(timeout=1.0)
+        for row in new_rows(trial.run_dir, last_update):
+            last_update = row['update']
+            report(progress_metrics(trial, row))
+    for row in new_rows(trial.run_dir, last_update):
+        report(progress_metrics(trial, row))
+    if thread.error is not None:
+        raise thread.error
+
+
+def evaluate_own_policies(trial: Trial, evaluation: dict[str, Any], report: Any) -> None:
+    """Evaluate the trial's snapshots and final policy (and any TO reference assigned to it) on its own CPU,
+    through the shared cache, reporting each evaluation done."""
+    from coto_cli.study_eval import EvalJob, EvaluationPlan, evaluate_run
+
+    last = read_progress(trial.run_dir)[-1:] or [{'env_steps': 0}]
+
+    def progress(done: int, total: int) -> None:
+        report({**progress_metrics(trial, last[0]), 'evaluated': done, 'evaluations': total})
+
+    evaluate_run(trial.variant, trial.name, trial.seed, Path(trial.run_dir), trial.snapshot_every, trial.budget,
+                 EvaluationPlan.from_dict(evaluation['plan']), evaluation['cache_dir'],
+                 tuple(EvalJob(**job) for job in evaluation['extra']), report=progress)
