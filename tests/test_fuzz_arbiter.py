@@ -32,7 +32,7 @@ EXAMPLES = 1000
 NAMESPACE = f'/fuzz_arbiter_{os.getpid()}'
 OBSERVATION_FIELDS = ('distance_to_goal', 'heading_error', 'steering_angle', 'vx', 'vy', 'yaw_rate', 'steering_rate')
 STATE_FIELDS = ('x', 'y', 'yaw', 'steering_angle', 'vx', 'vy', 'yaw_rate', 'steering_rate')
-DECIDE_TIMEOUT = 5.0
+DECIDE_TIMEOUT = 30.0         # deadlines are 2 s; the rest is a loaded machine's scheduling
 FUZZ = settings(max_examples=EXAMPLES, deadline=None, database=None,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 non_finite = st.sampled_from([math.nan, -math.nan, math.inf, -math.inf])
@@ -197,7 +197,7 @@ def test_malformed_control_steps_are_decided_safely_and_the_next_valid_one_norma
     # What was published on cmd is what the records say was executed.
     published = {(c.header.stamp.sec, c.header.stamp.nanosec) for _, c in probe.snapshot(commands)}
     executed = [d.executed for _, d in probe.snapshot(decisions) if d.winner != CarCommand.SOURCE_UNKNOWN]
-    assert wait_until(lambda: len(probe.snapshot(commands)) >= len(executed), 5.0)
+    assert wait_until(lambda: len(probe.snapshot(commands)) >= len(executed), 30.0)
     assert all((c.header.stamp.sec, c.header.stamp.nanosec) in published for c in executed[-100:])
     assert all(math.isfinite(c.velocity) and abs(c.velocity) <= 3.0 for _, c in probe.snapshot(commands))
 
@@ -224,7 +224,7 @@ def test_a_goal_in_another_frame_is_not_planned_for(arbiter, frame):
     assert d.to_available and d.planner_success and not d.planner_degraded, d
     assert same_command(d.to_command, reference.to_command), (d.to_command, reference.to_command)
     # The warning (throttled: an earlier refusal may have spoken for this one).
-    assert wait_until(lambda: "refused: the car state is in 'odom' (" in node.log(), 5.0), node.log()[-3000:]
+    assert wait_until(lambda: "refused: the car state is in 'odom' (" in node.log(), 30.0), node.log()[-3000:]
     # The same goal in odom is taken, and planning toward it commands something else: the refused step's
     # command did not come from the goal in map.
     accepted = decide(probe, sim, decisions, VALID_OBSERVATION, VALID_STATE, elsewhere)

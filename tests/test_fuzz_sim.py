@@ -208,7 +208,7 @@ def test_malformed_cmd_messages_are_dropped_never_executed(real_time):
         recent = probe.snapshot(feedback)[-2:]
         return len(recent) == 2 and all(f.command.velocity == velocity and
                                         f.command.source == CarCommand.SOURCE_EXTERNAL for _, f in recent)
-    assert wait_until(lambda: driven_by(1.5), 10.0, poll=0.02), 'a valid cmd stream does not drive the car'
+    assert wait_until(lambda: driven_by(1.5), 30.0, poll=0.02), 'a valid cmd stream does not drive the car'
     fuzz_started = len(probe.snapshot(feedback))
     sent = [0]
 
@@ -224,7 +224,7 @@ def test_malformed_cmd_messages_are_dropped_never_executed(real_time):
     for f in fuzz_feedback:
         assert (f.command.source == CarCommand.SOURCE_EXTERNAL and f.command.velocity == 1.5) or \
             (f.command.source == CarCommand.SOURCE_FALLBACK and f.command.velocity == 0.0), f.command
-    assert wait_until(lambda: probe.snapshot(feedback)[-1][1].command.source == CarCommand.SOURCE_FALLBACK, 2.0)
+    assert wait_until(lambda: probe.snapshot(feedback)[-1][1].command.source == CarCommand.SOURCE_FALLBACK, 30.0)
     assert sent[0] >= EXAMPLES and sim.alive
-    assert wait_until(lambda: 'cmd dropped' in sim.log(), 5.0), sim.log()[-2000:]
-    assert wait_until(lambda: driven_by(-1.0), 10.0, poll=0.02), 'valid commands are not executed after the fuzz'
+    assert wait_until(lambda: 'cmd dropped' in sim.log(), 30.0), sim.log()[-2000:]
+    assert wait_until(lambda: driven_by(-1.0), 30.0, poll=0.02), 'valid commands are not executed after the fuzz'

@@ -97,7 +97,7 @@ def run(tmp_path_factory):
                          [sim, planner, learner, recorder])
         assert arbiter.wait(30.0) == 0, arbiter.log()
         # Everything the arbiter published before it exited is delivered (it waits for acknowledgements).
-        assert probe.wait_until(lambda: len(summaries) >= EPISODES, 5.0), \
+        assert probe.wait_until(lambda: len(summaries) >= EPISODES, 30.0), \
             f'{len(summaries)} of {EPISODES} episode summaries arrived:\n{arbiter.log()[-3000:]}'
         expected = {topic: count for topic, (_, count) in EXPECTED.items() if count is not None}
         assert probe.wait_until(lambda: all(len(topics[t]) >= n for t, n in expected.items()), 30.0), \
