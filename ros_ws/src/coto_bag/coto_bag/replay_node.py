@@ -74,7 +74,13 @@ class ReplayRunner:
                 raise _Stopped() from None
 
     def wait_for_subscribers(self, timeout_s: float) -> List[str]:
-        """Wait until every publisher has a matched subscription; returns the topics still without one."""
+        """Wait until every publisher has a matched subscription; returns the topics still without one.
+
+        Matched as this side sees it: a subscription created before its node had discovered the replay may not
+        have matched the replay's writer yet on its side, and then misses best-effort messages sent meanwhile
+        (reliable ones are repaired). A subscriber that must get everything subscribes once it sees the
+        replay's publishers (tests/test_bag_recorder.py does).
+        """
         deadline = time.monotonic() + timeout_s
         while True:
             missing = sorted(t for t, pub in self.node.publishers_by_topic.items() if pub.get_subscription_count() == 0)
