@@ -146,9 +146,6 @@ def run_watching_sockets(command, cwd, log, stop_when=None, timeout=420.0):
 
 @pytest.mark.timeout(600)
 def test_smoke_study_killed_resumed_and_rerun(tmp_path):
-    from coto_cli.study_trials import Trial, train_kwargs
-    from coto_learner.train_ppo import train
-
     out = tmp_path / 'smoke'
     command = [sys.executable, '-m', 'coto_cli.main', 'study', str(STUDY), '--out', str(out), '--no-progress']
     sessions = []
@@ -206,10 +203,15 @@ def test_smoke_study_killed_resumed_and_rerun(tmp_path):
         assert coto['seeds'] == 2 and coto['det_return_n'] == 2 and coto['det_minus_ppo_n'] == 2
         assert coto['det_minus_to_n'] == 2 and coto['never_worse_snapshots'] == 6 and coto['steps_per_s'] > 0
 
-        # 3. The resumed trial ended exactly where an uninterrupted run ends: same policies, same log.
-        trial = Trial.from_dict(next(t for t in _trials(out) if t['variant'] == 'coto' and t['seed'] == 0))
+        # 3. The resumed trial ended exactly where an uninterrupted run ends, made by the `coto train` command
+        # the study gives for it (study/trials.json): same policies.
         reference = tmp_path / 'uninterrupted'
-        train(**{**train_kwargs(trial, resume=False), 'out_dir': reference, 'tensorboard': False})
+        trial = next(t for t in json.loads((out / 'study' / 'trials.json').read_text()) if t['trial'] == 'coto-s0')
+        by_hand = trial['command'].split()
+        by_hand[by_hand.index('--out') + 1] = str(reference)
+        result = subprocess.run([sys.executable, '-m', 'coto_cli.main', *by_hand[1:], '--no-progress'], cwd=tmp_path,
+                                capture_output=True, text=True, timeout=300)
+        assert result.returncode == 0, result.stderr[-2000:]
         assert 1 <= killed_at < 4
         phase('uninterrupted reference trained')
         assert sha256(reference / 'policy.pt') == sha256(coto_s0 / 'policy.pt')
@@ -234,10 +236,3 @@ def test_smoke_study_killed_resumed_and_rerun(tmp_path):
                 except ProcessLookupError:
                     pass
 
-
-def _trials(out: Path) -> list[dict]:
-    """The trials of the study as the study made them (coto_cli.study.make_trials), as Trial dicts."""
-    from coto_cli.study import make_trials
-    from coto_cli.study_spec import load_study
-
-    return [t.to_dict() for t in make_trials(load_study(STUDY, out))]

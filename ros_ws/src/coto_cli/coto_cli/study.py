@@ -13,7 +13,8 @@
    the same command again: every unfinished trial resumes from its checkpoint.pt.
 2. Evaluations (coto_cli.study_eval): every snapshot and final policy, deterministic and/or stochastic, and the
    TO alone with each variant's planner settings, through the cache of `coto table1` / `coto never-worse`
-   (``<out>/eval``): nothing is evaluated twice. Missing ones run as Ray tasks.
+   (``<out>/eval``): nothing is evaluated twice. Each trial evaluates its own policies once trained; what is
+   still missing then runs as Ray tasks.
 3. The report (coto_cli.study_report) in ``<out>/report/``: a table per snapshot point, never-worse, curves,
    each as markdown/CSV/JSON (PNG for figures).
 

@@ -5,8 +5,9 @@ The policies of a run are its ``snapshots/policy-<steps>.pt`` and, when the run 
 is kept at the first update that passes a multiple, e.g. 51,200 steps for 50,000 with 2,048-step updates), or
 the budget for the final policy. Evaluations go through :func:`coto_cli.eval_cache.cached_evaluate` - the code
 path and cache of `coto table1` and `coto never-worse`, keyed by the policy file's SHA-256 and every setting -
-on the held-out evaluation seeds, so nothing is evaluated twice. The ones missing from the cache run as Ray
-tasks of one CPU each, beside or after the training trials.
+on the held-out evaluation seeds, so nothing is evaluated twice. A trial evaluates its own policies right
+after training (:func:`evaluate_run`, on its CPU, in its warm process); whatever is still missing afterwards
+(trials found finished, PPO reference runs given by directory) runs as Ray tasks of one CPU each.
 """
 from __future__ import annotations
 
