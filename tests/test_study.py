@@ -3,7 +3,8 @@ is SIGKILLed mid-way, run again to the end, and run a third time. Phase times ar
 
 Checked: the resumed trial ends bit for bit where an uninterrupted run of it ends (so the table is the one an
 uninterrupted study makes), the third run trains and evaluates nothing and writes the same table, Ray and
-every trial listen on loopback only and connect to nothing else, and no process of either Ray session outlives the study.
+every trial listen on loopback only and connect to nothing else, and no process of either Ray session outlives
+the study.
 """
 import hashlib
 import json
@@ -130,7 +131,8 @@ def run_watching_sockets(command, cwd, log, stop_when=None, timeout=420.0):
         deadline = time.monotonic() + timeout
         try:
             while proc.poll() is None:
-                assert time.monotonic() < deadline, f'the study took longer than {timeout} s: {Path(log).read_text()[-2000:]}'
+                assert time.monotonic() < deadline, (f'the study took longer than {timeout} s: '
+                                                     f'{Path(log).read_text()[-2000:]}')
                 seen += sockets_of(descendants(proc.pid))
                 if stop_when is not None and stop_when():
                     proc.send_signal(signal.SIGKILL)
@@ -160,7 +162,8 @@ def test_smoke_study_killed_resumed_and_rerun(tmp_path):
         code, seen, killed = run_watching_sockets(
             command, tmp_path, tmp_path / 'run1.log',
             stop_when=lambda: (coto_s0 / 'checkpoint.pt').is_file() and 1 <= progress_rows(coto_s0) < 4)
-        assert killed, f'the study ended (exit {code}) before it could be killed: {(tmp_path / "run1.log").read_text()[-2000:]}'
+        assert killed, (f'the study ended (exit {code}) before it could be killed: '
+                        f'{(tmp_path / "run1.log").read_text()[-2000:]}')
         sessions.append(json.loads((out / 'study' / 'ray-session.json').read_text())['session_dir'])
         killed_at = progress_rows(coto_s0)
         phase(f'killed at {killed_at} updates of coto-s0')

@@ -25,8 +25,11 @@ Ray stays on this machine unless --address is given: its processes bind to 127.0
 dashboard are off, Ray's token authentication of its own processes is on. With --address the study joins an
 existing cluster (one of loopback is joined on loopback); Ray's rules for joining apply (RAY_AUTH_MODE=token and
 the cluster's token when it uses tokens), and <out> must be on a filesystem that every node mounts at the same
-path, with coto installed at the same path on every node. Resources per trial (``resources:`` in the study) default to one environment worker and one
-CPU each, so a 2-core machine trains two trials at once (measured: bench/study_throughput.py).
+path, with coto installed at the same path on every node.
+
+Resources per trial (``resources:`` in the study) default to one environment and one CPU each, so a 2-core
+machine trains two trials at once: measured with bench/study_throughput.py, that spends no more CPU per step
+than one trial with two environment workers, and needs no worker processes.
 """
 from __future__ import annotations
 
@@ -51,7 +54,8 @@ LOCAL_RAY_ENV = {
     'RAY_AIR_NEW_OUTPUT': '0',                  # Tune's console tables off (verbose=0): our progress bars
     'RAY_DEDUP_LOGS': '0',
 }
-CLUSTER_RAY_ENV = {key: LOCAL_RAY_ENV[key] for key in ('RAY_USAGE_STATS_ENABLED', 'RAY_AIR_NEW_OUTPUT', 'RAY_DEDUP_LOGS')}
+CLUSTER_RAY_ENV = {key: LOCAL_RAY_ENV[key]
+                   for key in ('RAY_USAGE_STATS_ENABLED', 'RAY_AIR_NEW_OUTPUT', 'RAY_DEDUP_LOGS')}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -122,8 +126,10 @@ def write_trials_file(study: Study, statuses: list) -> None:
 
     write_json(study.state_dir / 'trials.json', [
         {'trial': s.trial.name, 'state': s.state, 'env_steps': s.env_steps, 'run_dir': s.trial.run_dir,
-         'command': s.trial.command(), 'resume_command': f'coto train --resume {s.trial.run_dir} --stop-at '
-                                                          f'{s.trial.budget} --snapshot-every {s.trial.snapshot_every}'} for s in statuses])
+         'command': s.trial.command(),
+         'resume_command': f'coto train --resume {s.trial.run_dir} --stop-at {s.trial.budget} '
+                           f'--snapshot-every {s.trial.snapshot_every}'}
+        for s in statuses])
 
 
 # --- Ray ------------------------------------------------------------------------------------------------------
@@ -298,7 +304,8 @@ def train_pending(study: Study, pending: list, progress: bool) -> list[str]:
             reuse_actors=True,
             trial_name_creator=lambda t: f"{t.config['trial']['variant']}-s{t.config['trial']['seed']}",
             trial_dirname_creator=lambda t: f"{t.config['trial']['variant']}-s{t.config['trial']['seed']}"),
-        run_config=tune.RunConfig(name=time.strftime('%Y%m%d-%H%M%S'), storage_path=str((study.state_dir / 'tune').resolve()),
+        run_config=tune.RunConfig(name=time.strftime('%Y%m%d-%H%M%S'),
+                                  storage_path=str((study.state_dir / 'tune').resolve()),
                                   verbose=0, callbacks=[callback], failure_config=tune.FailureConfig(max_failures=0)))
     try:
         grid = tuner.fit()
@@ -508,7 +515,8 @@ def _curve(run_dir: Path, budget: int) -> list[tuple[float, float]]:
     from coto_cli.study_trials import read_progress
 
     return [(row['env_steps'], row['ep_reward_mean_100']) for row in read_progress(run_dir)
-            if row.get('env_steps', math.inf) <= budget * 1.05 and not math.isnan(row.get('ep_reward_mean_100', math.nan))]
+            if row.get('env_steps', math.inf) <= budget * 1.05
+            and not math.isnan(row.get('ep_reward_mean_100', math.nan))]
 
 
 def training_curves(study: Study) -> dict[str, list]:
@@ -556,7 +564,8 @@ def run(args: argparse.Namespace) -> int:
     except StudyError as error:
         return _fail(str(error))
     if args.check:
-        print(json.dumps({'study': study.name, 'valid': True, 'variants': list(study.variants), 'seeds': list(study.seeds),
+        print(json.dumps({'study': study.name, 'valid': True, 'variants': list(study.variants),
+                          'seeds': list(study.seeds),
                           'trials': len(study.variants) * len(study.seeds), 'out': str(study.out)}))
         return 0
     if args.num_cpus is not None and args.num_cpus < 1:

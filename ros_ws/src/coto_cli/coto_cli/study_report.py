@@ -187,12 +187,19 @@ def json_safe(value: Any) -> Any:
     return value
 
 
+def _count(n: int, noun: str) -> str:
+    return f'{n} {noun}{"s" if n != 1 else ""}'
+
+
 # --- figures --------------------------------------------------------------------------------------------------
 STEPS_LABEL = 'environment steps'
 RETURN_LABEL = 'episode reward (m towards the flags)'
 
 
-def seed_band(curves: Sequence[Sequence[tuple[float, float]]]) -> tuple[list[float], list[float], list[float], list[float]]:
+Curve = Sequence[tuple[float, float]]  # (environment steps, value)
+
+
+def seed_band(curves: Sequence[Curve]) -> tuple[list[float], list[float], list[float], list[float]]:
     """Steps present in every curve, and the mean, min and max over curves at each."""
     if not curves:
         return [], [], [], []
@@ -218,14 +225,15 @@ def plot_training_reward(path: Path, curves: Mapping[str, Sequence[Sequence[tupl
         if not x:
             continue
         color = f'C{index % 10}'
-        ax.plot(x, mean, color=color, lw=1.8, label=f'{variant} (mean of {len(runs)} seed{"s" if len(runs) > 1 else ""})')
+        ax.plot(x, mean, color=color, lw=1.8, label=f'{variant} (mean of {_count(len(runs), "seed")})')
         if len(runs) > 1:
             ax.fill_between(x, low, high, color=color, alpha=0.18, lw=0)
         series.append({'series': variant, 'env_steps': x, 'mean': mean, 'min': low, 'max': high, 'runs': len(runs)})
     if references:
         x, mean, low, high = seed_band(references)
         if x:
-            ax.plot(x, mean, color='grey', ls='--', lw=1.5, label=f'PPO reference (mean of {len(references)} run{"s" if len(references) > 1 else ""})')
+            ax.plot(x, mean, color='grey', ls='--', lw=1.5,
+                    label=f'PPO reference (mean of {_count(len(references), "run")})')
             series.append({'series': 'ppo reference', 'env_steps': x, 'mean': mean, 'min': low, 'max': high,
                            'runs': len(references)})
     ax.set_xlim(0, budget)
@@ -266,8 +274,7 @@ def plot_evaluated_return(path: Path, curves: Mapping[bool, Mapping[str, Sequenc
             if not x:
                 continue
             color = f'C{index % 10}'
-            ax.plot(x, mean, color=color, marker='o', ms=4, lw=1.6,
-                    label=f'{variant} ({len(runs)} seed{"s" if len(runs) > 1 else ""})')
+            ax.plot(x, mean, color=color, marker='o', ms=4, lw=1.6, label=f'{variant} ({_count(len(runs), "seed")})')
             if len(runs) > 1:
                 ax.fill_between(x, low, high, color=color, alpha=0.18, lw=0)
             series.append({'series': variant, 'deterministic': deterministic, 'env_steps': x, 'mean': mean,
@@ -305,7 +312,7 @@ def long_rows(series: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
             rows.append({k: v for k, v in s.items()})
             continue
         for i, x in enumerate(s['env_steps']):
-            rows.append({'series': s['series'], **({'deterministic': s['deterministic']} if 'deterministic' in s else {}),
-                         'env_steps': x, 'mean': s['mean'][i], 'min': s['min'][i], 'max': s['max'][i],
-                         'runs': s['runs']})
+            mode = {'deterministic': s['deterministic']} if 'deterministic' in s else {}
+            rows.append({'series': s['series'], **mode, 'env_steps': x, 'mean': s['mean'][i], 'min': s['min'][i],
+                         'max': s['max'][i], 'runs': s['runs']})
     return rows

@@ -167,7 +167,8 @@ def test_cli_refuses_a_directory_trained_by_another_process(tmp_path, capsys):
         code, err = _cli([file], capsys)
         assert code == 2
         assert err[-1] == (f"coto study: {(tmp_path / 'study' / 'p-s0').resolve()} is being trained by process "
-                           f"{stand_in.pid} (started outside this study): wait for it or stop it, then run the study again")
+                           f"{stand_in.pid} (started outside this study): wait for it or stop it, then run the "
+                           "study again")
         code, err = _cli([file, '--plan'], capsys)
         assert code == 0 and any(f'busy: trained by pid {stand_in.pid}' in line for line in err)
     finally:

@@ -55,7 +55,8 @@ def test_never_worse_counts_ties_as_not_worse():
 def test_table_row_by_hand():
     """Two seeds of a variant, two PPO reference runs and the TO, on the same three evaluation episodes."""
     episodes = {'s0': {1: 10.0, 2: 12.0, 3: 14.0}, 's1': {1: 12.0, 2: 12.0, 3: 15.0},
-                'ppo0': {1: 9.0, 2: 10.0, 3: 11.0}, 'ppo1': {1: 11.0, 2: 10.0, 3: 13.0}, 'to': {1: 10.0, 2: 11.0, 3: 12.0}}
+                'ppo0': {1: 9.0, 2: 10.0, 3: 11.0}, 'ppo1': {1: 11.0, 2: 10.0, 3: 13.0},
+                'to': {1: 10.0, 2: 11.0, 3: 12.0}}
 
     def run(name, seed, share=math.nan, wall=math.nan):
         values = episodes[name]
