@@ -6,6 +6,6 @@
              reliable protocol, as the nodes' processes do, not by direct intra-process calls: those count a
              sample as acknowledged when it is handed over, even when the receiving participant has not
              matched the sender yet and drops it - and then nothing ever repeats it. -->
-        <intraprocess_delivery>INTRAPROCESS_OFF</intraprocess_delivery>
+        <intraprocess_delivery>OFF</intraprocess_delivery>
     </library_settings>
 </dds>
