@@ -306,7 +306,10 @@ def train_pending(study: Study, pending: list, progress: bool) -> list[str]:
             trial_dirname_creator=lambda t: f"{t.config['trial']['variant']}-s{t.config['trial']['seed']}"),
         run_config=tune.RunConfig(name=time.strftime('%Y%m%d-%H%M%S'),
                                   storage_path=str((study.state_dir / 'tune').resolve()),
-                                  verbose=0, callbacks=[callback], failure_config=tune.FailureConfig(max_failures=0)))
+                                  verbose=0, callbacks=[callback],
+                                  # A trial that dies (its worker lost, say) is started once more: it resumes from
+                                  # its run directory's checkpoint.pt, the only checkpoint a trial has.
+                                  failure_config=tune.FailureConfig(max_failures=1)))
     try:
         grid = tuner.fit()
     finally:
