@@ -252,8 +252,9 @@ def test_real_time_mode_steps_on_its_own_clock_and_refuses_lock_step(real_time_s
     odometry = graph.subscribe(Odometry, 'odom')
     assert wait_until(lambda: sim.odom_pub.get_subscription_count() >= 1, timeout=30.0)
     assert wait_until(lambda: len(odometry) >= 2, timeout=30.0), 'the real-time sim never published'
-    start, steps_from, counted_from, observed_from = len(odometry), sim.control_steps_taken, time.monotonic(), \
-        time.time()
+    # The clock read first and last: the steps counted lie within the time counted.
+    counted_from = time.monotonic()
+    start, steps_from, observed_from = len(odometry), sim.control_steps_taken, time.time()
     assert wait_until(lambda: sim.control_steps_taken >= steps_from + 40 and len(odometry) >= start + 40,
                       timeout=60.0), f'{sim.control_steps_taken - steps_from} steps in 60 s: the timer does not step'
     steps, counted = sim.control_steps_taken - steps_from, time.monotonic() - counted_from
