@@ -168,13 +168,20 @@ def plot_reward(path: Path, grid: np.ndarray, curves: dict[str, tuple[list[Run],
 
 
 
-def finish_figure(fig, ax, path: Path, title: str) -> None:
-    """Title, grid, legend, tight layout; write the PNG and free the figure (the style of every coto figure)."""
+def finish_figure(fig, ax, path: Path, title: str, legend_below: bool = False) -> None:
+    """Title, grid, legend, tight layout; write the PNG and free the figure (the style of every coto figure).
+
+    ``legend_below`` puts the legend under the axes instead of in their lower right corner, for data that
+    reach every corner (error bars).
+    """
     import matplotlib.pyplot as plt
 
     ax.set_title(title)
     ax.grid(alpha=0.3)
-    ax.legend(loc='lower right', fontsize=8)
+    if legend_below:
+        ax.legend(loc='upper center', bbox_to_anchor=(0.5, -0.13), ncol=3, fontsize=8, frameon=False)
+    else:
+        ax.legend(loc='lower right', fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -152,7 +152,8 @@ def plot(path: Path, rows: Sequence[dict[str, Any]], trials: int) -> None:
                    label=f'below the TO ({int(below.sum())} of {len(rows)})')
     ax.set_xlabel('environment steps')
     ax.set_ylabel('episode reward (m towards the flags)')
-    finish_figure(fig, ax, path, f'Never worse than the TO? {trials} evaluation episodes per point')
+    # Error bars reach the lower right corner: the legend goes under the axes, where it hides none of them.
+    finish_figure(fig, ax, path, f'Never worse than the TO? {trials} evaluation episodes per point', legend_below=True)
 
 
 def report(rows: Sequence[dict[str, Any]]) -> list[str]:
