@@ -1,24 +1,37 @@
 """The committed results hang together: Table 1 was made with the policy files shipped in results/, the main
 job runs the shipped CoTO-PPO policy, and evaluating the shipped policies again gives Table 1's episodes.
 
-Evaluation is deterministic on one machine (same seeds, deterministic policy, in-process planner without a
-wall-clock budget): here the returns match to the 1e-6 m the CSV keeps. Another CPU may round a matrix product
-differently and drift over 200 steps, hence the tolerance, a tenth of the table's spread (std 2-3 m).
+How each number is compared (results/README.md, "Reproducibility"):
+
+* Evaluations are portable, so they are compared exactly (to the 1e-6 m the CSVs keep): the TO computes the
+  same on every x86-64 CPU, and a policy acts through MKL's CNR branch COMPATIBLE (coto_learner.numerics).
+  One test makes this CPU take its lowest kernel paths (MKL_ENABLE_INSTRUCTIONS=SSE4_2, honoured by MKL on
+  Intel CPUs; ATEN_CPU_CAPABILITY=default, torch's scalar kernels, honoured everywhere; OpenBLAS on its
+  oldest core), so a number that depended on the kernel would fail here, not only on another machine.
+* A number that is not portable is compared statistically, with its false-failure rate stated: here the
+  evaluation with CNR off (MKL's kernel for this CPU, what coto computed before issue #10), which must not
+  differ from the table by more than rounding noise does (an exact sign test, false failures 4.0e-4).
+  Never a per-episode tolerance.
 """
 from __future__ import annotations
 
+import math
+import os
 import re
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 import yaml
 
-from coto_cli.eval_cache import evaluation_args, read_episodes, sha256_of
+from coto_cli.eval_cache import cache_path, evaluation_args, read_episodes, sha256_of
 
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / 'results'
 SHIPPED = {'ppo': RESULTS / 'ppo' / 'policy.pt', 'coto-ppo': RESULTS / 'coto-ppo' / 'policy.pt'}
-EPISODE_TOLERANCE_M = 0.3
+#: Variables that choose kernels, set to their lowest level (and removed from the tests' own environment).
+LOWEST_KERNELS = {'MKL_ENABLE_INSTRUCTIONS': 'SSE4_2', 'ATEN_CPU_CAPABILITY': 'default', 'OPENBLAS_CORETYPE': 'Prescott'}
 
 
 def test_table1_was_made_with_the_shipped_policies():
@@ -30,6 +43,20 @@ def test_table1_was_made_with_the_shipped_policies():
         assert reached >= planned and 'unfinished' not in line.group(0), line.group(0)
         assert sha256_of(policy).startswith(line.group(3)), \
             f'{policy.relative_to(REPO)} is not the policy of results/table1.md ({line.group(3)})'
+
+
+def test_the_readme_shows_table1():
+    rows = [line for line in (RESULTS / 'table1.md').read_text().splitlines()
+            if line.startswith('| ') and not line.startswith('| Algorithm |')]
+    assert len(rows) == 5, rows
+    readme = (RESULTS / 'README.md').read_text()
+    for row in rows:
+        cells = [cell.strip() for cell in row.strip('|').split('|')]
+        # The README abbreviates the headings and writes '–' where table1.md has '-' / '- [-]'.
+        shown = next((line for line in readme.splitlines() if line.startswith(f'| {cells[0]} |')), None)
+        assert shown, f'results/README.md has no Table 1 row {cells[0]!r}'
+        ours = [re.sub(r'^- \[-\]$|^-$', '–', cell) for cell in cells[1:]]
+        assert [cell.strip() for cell in shown.strip('|').split('|')][1:] == ours, (shown, row)
 
 
 def test_the_main_job_runs_the_shipped_coto_ppo_policy():
@@ -50,17 +77,105 @@ def _values(tree, key):
             yield from _values(v, key)
 
 
-@pytest.mark.parametrize('mode, algo', [('ppo', 'ppo'), ('coto', 'coto-ppo')])
-def test_evaluating_a_shipped_policy_again_gives_table1s_first_episodes(mode, algo, tmp_path):
-    from coto_cli.evaluate import evaluate
-
-    policy = SHIPPED[algo]
-    cell = RESULTS / 'eval' / f'{mode}-{algo}-det-100-{sha256_of(policy)[:16]}' / 'episodes.csv'
+def _committed_cell(mode: str, algo: str | None, deterministic: bool) -> Path:
+    """Table 1's per-episode CSV of a cell: the cache entry `coto table1` made (coto_cli.eval_cache)."""
+    args = evaluation_args(mode, policy=SHIPPED[algo] if algo else None, trials=100, deterministic=deterministic)
+    label = f"{mode}-{algo or 'none'}-{'det' if deterministic or mode == 'to' else 'sto'}"
+    cell = cache_path(RESULTS / 'eval', args, label=label).with_suffix('') / 'episodes.csv'
     assert cell.is_file(), f'{cell.relative_to(REPO)}: the per-episode results of this Table 1 cell are missing'
-    committed = read_episodes(cell)[:3]
-    evaluate(evaluation_args(mode, policy=policy, trials=3, deterministic=True, out=tmp_path, no_progress=True))
+    return cell
+
+
+def _as_stored(episodes):
+    """What episodes.csv keeps of each episode: seed, return to 1e-6 m, flags, steps, policy share."""
+    return [(e['seed'], f"{e['episode_return']:.6f}", e['goals_reached'], e['steps'], e.get('rl_share'))
+            for e in episodes]
+
+
+def _print_side_by_side(new, old):
+    for a, b in zip(new, old):
+        print(f"seed {a['seed']}: {a['episode_return']:.6f} m now, {b['episode_return']:.6f} m in Table 1")
+
+
+@pytest.mark.parametrize('mode, algo, deterministic', [('ppo', 'ppo', True), ('coto', 'coto-ppo', True),
+                                                       ('ppo', 'ppo', False), ('to', None, True)])
+def test_evaluating_again_gives_table1s_first_episodes_exactly(mode, algo, deterministic, tmp_path):
+    import torch
+
+    from coto_cli.evaluate import evaluate
+    from coto_learner.numerics import ensure_portable
+
+    state = ensure_portable(torch)
+    assert state['branch'] in (None, 'COMPATIBLE'), \
+        f'MKL is in branch {state["branch"]}, not COMPATIBLE: something computed with torch before coto_learner ' \
+        f'was imported, or MKL_CBWR was set ({state})'
+    committed = read_episodes(_committed_cell(mode, algo, deterministic))[:3]
+    evaluate(evaluation_args(mode, policy=SHIPPED[algo] if algo else None, trials=3, deterministic=deterministic,
+                             out=tmp_path, no_progress=True))
     again = read_episodes(tmp_path / 'episodes.csv')
-    assert [e['seed'] for e in again] == [e['seed'] for e in committed]
-    for new, old in zip(again, committed):
-        print(f"seed {new['seed']}: {new['episode_return']:.6f} m now, {old['episode_return']:.6f} m in Table 1")
-        assert new['episode_return'] == pytest.approx(old['episode_return'], abs=EPISODE_TOLERANCE_M), (new, old)
+    _print_side_by_side(again, committed)
+    assert _as_stored(again) == _as_stored(committed)
+
+
+def _evaluate_in_subprocess(tmp_path: Path, mode: str, algo: str, trials: int, env: dict[str, str],
+                            cnr_off: bool = False) -> list[dict]:
+    out = tmp_path / f'{mode}-{algo}'
+    environment = {k: v for k, v in os.environ.items() if k not in (*LOWEST_KERNELS, 'MKL_CBWR')}
+    environment.update(env)
+    # CNR off: torch computes before coto_learner is imported, so MKL keeps its own kernel for this CPU.
+    code = ('import warnings; warnings.simplefilter("ignore", RuntimeWarning)\n'
+            + ('import torch; torch.ones(2, 2) @ torch.ones(2, 2)\n' if cnr_off else '')
+            + 'import sys; from coto_cli.main import main; sys.exit(main(sys.argv[1:]))')
+    command = [sys.executable, '-c', code, 'evaluate', '--mode', mode, '--policy', str(SHIPPED[algo]),
+               '--trials', str(trials), '--deterministic', '--out', str(out), '--no-progress']
+    done = subprocess.run(command, env=environment, capture_output=True, text=True, timeout=600, cwd=REPO)
+    assert done.returncode == 0, done.stderr
+    return read_episodes(out / 'episodes.csv')
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize('mode, algo', [('ppo', 'ppo'), ('coto', 'coto-ppo')])
+def test_the_lowest_kernel_paths_give_table1s_episodes_exactly(mode, algo, tmp_path):
+    again = _evaluate_in_subprocess(tmp_path, mode, algo, 3, LOWEST_KERNELS)
+    committed = read_episodes(_committed_cell(mode, algo, True))[:3]
+    _print_side_by_side(again, committed)
+    assert _as_stored(again) == _as_stored(committed)
+
+
+#: Episodes of the CNR-off comparison, and the sign test's rejection region for them.
+SIGN_TEST_EPISODES = 20
+SIGN_TEST_ALPHA = 1e-3
+
+
+def sign_test_p(positive: int, n: int) -> float:
+    """Two-sided exact sign test: P(a count at least this far from n/2 | each sign has probability 1/2)."""
+    if n == 0:
+        return 1.0
+    k = min(positive, n - positive)
+    return min(1.0, 2.0 * sum(math.comb(n, i) for i in range(k + 1)) / 2 ** n)
+
+
+def test_the_sign_tests_false_failure_rate_is_as_stated():
+    # With 20 episodes a failure needs at most 2 (or at least 18) of them higher: P = 2 * 211 / 2**20 = 4.0e-4.
+    rejected = [k for k in range(SIGN_TEST_EPISODES + 1) if sign_test_p(k, SIGN_TEST_EPISODES) < SIGN_TEST_ALPHA]
+    assert rejected == [0, 1, 2, 18, 19, 20]
+    assert sum(math.comb(20, k) for k in rejected) / 2 ** 20 == pytest.approx(4.0e-4, abs=5e-6)
+
+
+@pytest.mark.slow
+def test_this_cpus_own_kernels_differ_from_table1_only_by_noise(tmp_path):
+    # Not portable: with CNR off MKL uses its kernel for this CPU, and 200 closed-loop steps turn its last-bit
+    # differences into different episodes. Swapping one rounding for another cannot make the policy better
+    # or worse, so each episode is as likely to come out above the table as below it (H0 of the sign test;
+    # ties, the same episode, are dropped). False failures: 4.0e-4 (test above); a real shift of the mean
+    # fails. Where this CPU's kernel is the portable one, every episode ties and the test passes.
+    own = _evaluate_in_subprocess(tmp_path, 'ppo', 'ppo', SIGN_TEST_EPISODES, {}, cnr_off=True)
+    table = read_episodes(_committed_cell('ppo', 'ppo', True))[:SIGN_TEST_EPISODES]
+    assert [e['seed'] for e in own] == [e['seed'] for e in table]
+    differences = [round(a['episode_return'] - b['episode_return'], 6) for a, b in zip(own, table)]
+    nonzero = [d for d in differences if d != 0.0]
+    positive = sum(d > 0 for d in nonzero)
+    p = sign_test_p(positive, len(nonzero))
+    print(f'CNR off vs Table 1, {len(differences)} episodes: {len(nonzero)} differ, {positive} higher; '
+          f'mean difference {sum(differences) / len(differences):+.4f} m; sign test p = {p:.3g}')
+    assert p >= SIGN_TEST_ALPHA, differences
