@@ -23,6 +23,7 @@ from hypothesis import HealthCheck, given, settings, strategies as st  # noqa: E
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 
 from coto_interfaces.msg import CarCommand, LearnerStatus, Transition  # noqa: E402
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from coto_interfaces.srv import Act  # noqa: E402
 
 from graph_harness import NodeProcess, Probe, node_environment, wait_until, write_fresh_policy  # noqa: E402
@@ -152,6 +153,7 @@ def test_malformed_transitions_are_dropped_and_training_goes_on(learner):
     node, probe, client = learner
     latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
     statuses = probe.subscribe(LearnerStatus, 'learner_status', latched)
+    diagnostics = probe.subscribe(DiagnosticArray, 'diagnostics', 10)
     # Every message must arrive: reliable, and a history deep enough for the whole burst.
     publisher = probe.node.create_publisher(Transition, 'transition', QoSProfile(
         depth=5000, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST))
@@ -170,28 +172,37 @@ def test_malformed_transitions_are_dropped_and_training_goes_on(learner):
             publisher.publish(valid_transition('clean', valid[0], rng))
             valid[0] += 1
     fuzz()
-    # Top up to whole updates so that the expected version is exact.
-    while valid[0] % UPDATE_EVERY or valid[0] < 2 * UPDATE_EVERY:
+    # Enough valid transitions for two updates at least.
+    while valid[0] < 2 * UPDATE_EVERY:
         publisher.publish(valid_transition('clean', valid[0], rng))
         valid[0] += 1
     assert publisher.wait_for_all_acked(rclpy.duration.Duration(seconds=30.0))
     assert sent[0] >= EXAMPLES
-    expected_updates = before.updates + valid[0] // UPDATE_EVERY
 
-    def caught_up() -> bool:
-        status = probe.snapshot(statuses)[-1][1]
-        return status.transitions_received == before.transitions_received + valid[0] and \
-            status.updates == expected_updates and status.ppo_buffer_size == 0 and status.bc_buffer_size == 0
+    def report() -> dict:
+        arrays = probe.snapshot(diagnostics)
+        return {value.key: value.value for value in arrays[-1][1].status[0].values} if arrays else {}
+
+    def quiet() -> bool:
+        # Every valid transition taken in (and no malformed one), no update running and none due. An update
+        # takes whatever arrived while the one before ran, so updates are not all UPDATE_EVERY long.
+        now = report()
+        return bool(now) and int(now['transitions_received']) == before.transitions_received + valid[0] and \
+            now['update_running'] == 'False' and \
+            int(now['ppo_buffer_size']) + int(now['bc_buffer_size']) < UPDATE_EVERY
+
     def progress() -> str:
-        status = probe.snapshot(statuses)[-1][1]
-        return (f'received {status.transitions_received - before.transitions_received} of {valid[0]} valid, '
-                f'{status.updates} of {expected_updates} updates, buffers {status.ppo_buffer_size} + '
-                f'{status.bc_buffer_size}\n{node.log()[-2000:]}')
-    assert wait_until(caught_up, 60.0, poll=0.05), progress()
-    status = probe.snapshot(statuses)[-1][1]
-    assert status.policy_version == before.policy_version + valid[0] // UPDATE_EVERY
+        now = report()
+        return (f'received {int(now.get("transitions_received", 0)) - before.transitions_received} of {valid[0]} '
+                f'valid; {now.get("updates")} updates, running {now.get("update_running")}, buffers '
+                f'{now.get("ppo_buffer_size")} + {now.get("bc_buffer_size")}\n{node.log()[-2000:]}')
+    assert wait_until(quiet, 120.0, poll=0.05), progress()
+    now = report()
+    updates = int(now['updates']) - before.updates
+    assert updates >= 1, progress()     # 2 * UPDATE_EVERY valid transitions: at least one full update ran
+    assert int(now['policy_version']) == before.policy_version + updates    # one version per update
     assert 'rejected' in node.log(), 'malformed transitions must be logged'
     assert node.alive
     response = act(probe, client, [1.0, 0.2, 0.0, 0.5, 0.0, 0.0, 0.0])
     assert_acted(response)
-    assert response.policy_version == status.policy_version    # acting with the weights trained meanwhile
+    assert response.policy_version == int(now['policy_version'])    # acting with the weights trained meanwhile

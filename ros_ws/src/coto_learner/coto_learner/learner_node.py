@@ -16,7 +16,7 @@ Interface (relative names, see CONTRIBUTING.md):
   every ``status_period`` seconds; and ``diagnostics`` (diagnostic_msgs/DiagnosticArray, one status
   ``learner: input``) every ``status_period``: transitions received, rejected (invalid content), malformed
   (raw data that is no Transition, or larger than one can be: dropped unread), ignored (other sources),
-  active and evicted streams. WARN until ``REJECTION_LOG_PERIOD_S`` after the last one dropped.
+  active and evicted streams, and (one consistent snapshot) buffers, updates, version, update running. WARN until ``REJECTION_LOG_PERIOD_S`` after the last one dropped.
 
 Parameters are declared with descriptions and ranges (``ppo.*`` mirrors :class:`PPOConfig`) and load from
 YAML (``config/learner.yaml``). The core is :class:`coto_learner.online.OnlineLearner`.
@@ -406,10 +406,13 @@ class LearnerNode(Node):
             status.level = DiagnosticStatus.OK
             status.message = (f'{dropped} transitions dropped, none in the last {REJECTION_LOG_PERIOD_S:g} s'
                               if dropped else 'no transitions dropped')
+        # One snapshot of the core: with update_running, a reader can tell when the learner is quiet.
         values = {'transitions_received': s.transitions_received, 'transitions_rejected': self._rejected.total,
                   'transitions_malformed': self._malformed.total, 'transitions_ignored': self._ignored,
                   'streams_active': s.streams_active, 'streams_evicted': s.streams_evicted,
-                  'max_streams': self.core.max_streams, 'max_transition_bytes': self._max_bytes}
+                  'max_streams': self.core.max_streams, 'max_transition_bytes': self._max_bytes,
+                  'ppo_buffer_size': s.ppo_buffer_size, 'bc_buffer_size': s.bc_buffer_size,
+                  'updates': s.updates, 'policy_version': s.policy_version, 'update_running': s.update_running}
         status.values = [KeyValue(key=key, value=str(value)) for key, value in values.items()]
         array = DiagnosticArray(status=[status])
         array.header.stamp = self.get_clock().now().to_msg()
