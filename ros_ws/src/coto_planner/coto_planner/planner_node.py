@@ -22,7 +22,7 @@ Hostile input. Every plan has a hard bound: the optimizer runs in a worker proce
 (:class:`~coto_planner.solver_worker.BoundedPlanner`) that is killed and replaced when a solve runs past
 ``max(solve_timeout_s, time_budget_s)``; that request is answered with the previous plan shifted (degraded)
 and the next one is served, and a node asked to stop (SIGINT, SIGTERM) stops mid-solve within a poll of
-``POLL_S``. Every request field is validated or ignored by design:
+``solver_worker.POLL_S``. Every request field is validated or ignored by design:
 
 * ``state.header.frame_id``: at most ``MAX_FRAME_ID_LENGTH`` characters (checked first, before the string
   is compared, stored or logged), then empty or ``frame_id``. An embedded NUL cannot be seen here: rclpy
@@ -67,7 +67,7 @@ from rclpy.qos import QoSProfile
 from coto_sim.node_main import run_node
 
 from coto_planner.config import PlannerConfig, option_specs
-from coto_planner.solver_worker import POLL_S, BoundedPlanner
+from coto_planner.solver_worker import BoundedPlanner
 from coto_planner.to_controller import plan_to_actions
 from coto_planner.trajectory_optimizer import PlanResult
 

@@ -3,9 +3,8 @@
 fatrop cannot be stopped from outside a solve: it has no wall-time option, one of its loops has no
 iteration cap (see :mod:`coto_planner.trajectory_optimizer`), and a solve is C code that returns to the
 interpreter only when it ends, so no signal handler of the calling process runs meanwhile and no thread
-of it can end the solve. The planner
-node therefore does not call the optimizer itself: :class:`BoundedPlanner` sends each request to a worker
-process that runs the very same :class:`~coto_planner.to_controller.TOController` (same inputs, same
+of it can end the solve. The planner node therefore does not call the optimizer itself:
+:class:`BoundedPlanner` sends each request to a worker process that runs the very same :class:`~coto_planner.to_controller.TOController` (same inputs, same
 numbers: a plan from the worker is bit-identical to one made in process) and waits for the answer at most
 ``max(solve_timeout_s, time_budget_s)``. A worker past that bound is killed (SIGKILL) and replaced by a
 fresh one (cold, as after a reset); the late request gets the previous plan shifted by one step, flagged
@@ -15,7 +14,7 @@ degraded, like a late solve, and the next request is served by the replacement::
     plan = planner.plan(car_state, goal)            # a PlanResult, within the bound whatever the input
     planner.close()
 
-A worker is ``python -m coto_planner.solver_worker FD``: a fresh interpreter (never a fork of a process
+A worker is ``python -m coto_planner.solver_worker FD PARENT_PID``: a fresh interpreter (never a fork of a process
 with DDS threads), talking pickles over a socket pair; it imports CasADi and this package, never rclpy. A
 replacement is started as soon as its predecessor is killed, so it is usually ready by the next request; a
 request that finds it still starting waits for it within the same bound. A worker ignores SIGINT (its parent
@@ -34,7 +33,7 @@ import sys
 import time
 from multiprocessing.connection import Connection
 from types import SimpleNamespace
-from typing import Any, Callable, Optional, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
