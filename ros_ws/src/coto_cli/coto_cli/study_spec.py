@@ -19,7 +19,7 @@ A study YAML (see studies/screen.yaml)::
         algo: coto-ppo           # optional, overrides the study's
         planner_preset: paper    # coto_planner/presets/NAME.yaml (coto-ppo only)
         planner: {...}           # PlannerConfig fields over the preset (coto-ppo only)
-        rl_margin: 0.0           # metres (coto-ppo only)
+        rl_margin: 0.0           # metres (coto-ppo only; down to -0.01, a tie band: coto_arbiter.arbitration)
         ppo: {...}               # PPOConfig fields
         env: {...}               # CarFlagRunConfig fields of the training environment
 
@@ -242,8 +242,13 @@ def parse_variant(name: str, raw: Any, default_algo: str, steps: int) -> Variant
     if preset is not None and not isinstance(preset, str):
         raise StudyError(f'{where}.planner_preset: expected a preset name, got {preset!r}')
     rl_margin = data.get('rl_margin', 0.0)
-    if isinstance(rl_margin, bool) or not isinstance(rl_margin, (int, float)) or not rl_margin >= 0:
-        raise StudyError(f'{where}.rl_margin: expected a number of metres >= 0, got {rl_margin!r}')
+    if isinstance(rl_margin, bool) or not isinstance(rl_margin, (int, float)):
+        raise StudyError(f'{where}.rl_margin: expected a number of metres, got {rl_margin!r}')
+    from coto_arbiter.arbitration import check_rl_margin
+    try:
+        check_rl_margin(float(rl_margin))  # the arbitration's own rule (a tie band of at most 1 cm below 0)
+    except ValueError as error:
+        raise StudyError(f'{where}.rl_margin: {error}') from None
     ppo_overrides = dict(_mapping(f'{where}.ppo', data.get('ppo')))
     return Variant(
         name=name, algo=algo, ppo=resolve_ppo(where, ppo_overrides, steps), ppo_overrides=ppo_overrides,

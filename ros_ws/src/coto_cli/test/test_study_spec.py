@@ -75,7 +75,8 @@ def test_a_pure_ppo_variant_as_the_reference():
     ({'variants': {'a': {'ppo': {'n_steps': 0}}}}, 'variants.a.ppo: PPOConfig: n_steps must be >= 1'),
     ({'variants': {'a': {'ppo': {'total_steps': 5}}}}, "variants.a.ppo.total_steps: set by the study's steps"),
     ({'variants': {'a': {'planner': {'horizon_steps': 0}}}}, 'variants.a.planner: PlannerConfig.horizon_steps'),
-    ({'variants': {'a': {'rl_margin': -1}}}, 'variants.a.rl_margin: expected a number of metres >= 0'),
+    ({'variants': {'a': {'rl_margin': -1}}}, 'variants.a.rl_margin: rl_margin must be a finite number >= -0.01 m'),
+    ({'variants': {'a': {'rl_margin': 'wide'}}}, "variants.a.rl_margin: expected a number of metres, got 'wide'"),
     ({'budget': 2000}, 'budget: 2000 is beyond steps (1000)'),
     ({'seeds': [0, 0]}, 'seeds: [0, 0] repeats a seed'),
     ({'evaluation': {'trials': 0}}, 'evaluation.trials: must be >= 1'),
@@ -88,6 +89,10 @@ def test_a_pure_ppo_variant_as_the_reference():
 ])
 def test_one_line_errors_name_the_place_and_the_closest_key(changes, expected):
     assert expected in error_of(**changes)
+
+
+def test_a_tie_band_is_a_valid_margin():
+    assert study(variants={'a': {'rl_margin': -0.005}}).variants['a'].rl_margin == -0.005
 
 
 def test_closest_key_always_names_one():
