@@ -151,6 +151,7 @@ def test_smoke_study_killed_resumed_and_rerun(tmp_path):
     out = tmp_path / 'smoke'
     command = [sys.executable, '-m', 'coto_cli.main', 'study', str(STUDY), '--out', str(out), '--no-progress']
     sessions = []
+    by_hand_run = None
     started = time.monotonic()
 
     def phase(name):
@@ -169,6 +170,16 @@ def test_smoke_study_killed_resumed_and_rerun(tmp_path):
         phase(f'killed at {killed_at} updates of coto-s0')
         time.sleep(2.0)
         left_by_the_kill = session_processes(sessions[0])  # Ray's agents outlive a SIGKILLed driver
+
+        # The uninterrupted reference of the killed trial, made meanwhile by the `coto train` command the study
+        # gives for it (study/trials.json), for step 3.
+        reference = tmp_path / 'uninterrupted'
+        trial = next(t for t in json.loads((out / 'study' / 'trials.json').read_text()) if t['trial'] == 'coto-s0')
+        by_hand = trial['command'].split()
+        by_hand[by_hand.index('--out') + 1] = str(reference)
+        reference_log = (tmp_path / 'uninterrupted.log').open('w')
+        by_hand_run = subprocess.Popen([sys.executable, '-m', 'coto_cli.main', *by_hand[1:], '--no-progress'],
+                                       cwd=tmp_path, stdout=reference_log, stderr=subprocess.STDOUT)
 
         # 2. The same command again: resumes the unfinished trials and finishes the study.
         code, seen2, _ = run_watching_sockets(command, tmp_path, tmp_path / 'run2.log')
@@ -206,15 +217,8 @@ def test_smoke_study_killed_resumed_and_rerun(tmp_path):
         assert coto['seeds'] == 2 and coto['det_return_n'] == 2 and coto['det_minus_ppo_n'] == 2
         assert coto['det_minus_to_n'] == 2 and coto['never_worse_snapshots'] == 6 and coto['steps_per_s'] > 0
 
-        # 3. The resumed trial ended exactly where an uninterrupted run ends, made by the `coto train` command
-        # the study gives for it (study/trials.json): same policies.
-        reference = tmp_path / 'uninterrupted'
-        trial = next(t for t in json.loads((out / 'study' / 'trials.json').read_text()) if t['trial'] == 'coto-s0')
-        by_hand = trial['command'].split()
-        by_hand[by_hand.index('--out') + 1] = str(reference)
-        result = subprocess.run([sys.executable, '-m', 'coto_cli.main', *by_hand[1:], '--no-progress'], cwd=tmp_path,
-                                capture_output=True, text=True, timeout=300)
-        assert result.returncode == 0, result.stderr[-2000:]
+        # 3. The resumed trial ended exactly where the uninterrupted run by hand ends: same policies.
+        assert by_hand_run.wait(timeout=300) == 0, (tmp_path / 'uninterrupted.log').read_text()[-2000:]
         assert 1 <= killed_at < 4
         phase('uninterrupted reference trained')
         assert sha256(reference / 'policy.pt') == sha256(coto_s0 / 'policy.pt')
@@ -232,6 +236,9 @@ def test_smoke_study_killed_resumed_and_rerun(tmp_path):
         assert report_files(report) == before
         phase('third run finished')
     finally:
+        if by_hand_run is not None and by_hand_run.poll() is None:
+            by_hand_run.kill()
+            by_hand_run.wait()
         for session in sessions:  # never leave a Ray process behind, whatever failed above
             for pid in session_processes(session):
                 try:
