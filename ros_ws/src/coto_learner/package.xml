@@ -10,6 +10,7 @@
   <depend>rclpy</depend>
   <depend>coto_interfaces</depend>
   <depend>std_msgs</depend>
+  <depend>diagnostic_msgs</depend>
   <!-- The trainer and the evaluation glue run on CarFlagRun; the core does not need it. -->
   <exec_depend>coto_sim</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
