@@ -165,7 +165,8 @@ def run_arbiter(probe: Probe, parameters: dict[str, Any], remaps: Optional[dict[
         node.start()
         assert probe.wait_until(node.finished.is_set, RUN_TIMEOUT, processes), 'the arbiter did not finish'
         assert not node.failed
-        assert node.flush()
+        # Acknowledgements come with the writers' heartbeats (every 3 s by default in Fast DDS), not at once.
+        assert node.flush(timeout_s=30.0), 'the probe never acknowledged what the arbiter published'
     finally:
         node.stop()
         spinning.set()
