@@ -2,13 +2,14 @@
 is SIGKILLed mid-way, run again to the end, and run a third time. Phase times are printed (pytest -s).
 
 Checked: the resumed trial ends bit for bit where an uninterrupted run of it ends (so the table is the one an
-uninterrupted study makes), the third run trains and evaluates nothing and writes the same table, Ray and
-every trial listen on loopback only and connect to nothing else, and no process of either Ray session outlives
-the study.
+uninterrupted study makes); the third run trains nothing, redoes only the one evaluation removed from the cache
+(as a Ray task) and writes the same table; Ray and every trial listen on loopback only and connect to nothing
+else; no process of any of the three Ray sessions outlives its study.
 """
 import hashlib
 import json
 import os
+import shutil
 import signal
 import socket
 import struct
@@ -227,13 +228,20 @@ def test_smoke_study_killed_resumed_and_rerun(tmp_path):
         for snapshot in (reference / 'snapshots').iterdir():
             assert sha256(snapshot) == sha256(coto_s0 / 'snapshots' / snapshot.name)
 
-        # 4. Once more: nothing to train or evaluate (all cached), the same table.
+        # 4. Once more, with one cached evaluation removed: nothing to train, that one evaluation redone (a Ray
+        # task), the same table.
         before = report_files(report)
+        dropped = sorted((out / 'eval').glob('coto-det-*.json'))[0]
+        dropped.unlink()
+        shutil.rmtree(dropped.with_suffix(''))
         result = subprocess.run(command, cwd=tmp_path, capture_output=True, text=True, timeout=300)
         assert result.returncode == 0, result.stderr[-3000:]
         again = json.loads(result.stdout.strip().splitlines()[-1])
-        assert (again['trained_now'], again['evaluated_now']) == (0, 0)
+        assert (again['trained_now'], again['evaluated_now']) == (0, 1)
+        assert dropped.is_file()
         assert report_files(report) == before
+        sessions.append(json.loads((out / 'study' / 'ray-session.json').read_text())['session_dir'])
+        assert wait_gone(sessions[2], 30) == []
         phase('third run finished')
     finally:
         if by_hand_run is not None and by_hand_run.poll() is None:
