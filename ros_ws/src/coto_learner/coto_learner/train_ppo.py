@@ -224,14 +224,16 @@ def train(config: PPOConfig, out_dir: str | Path, steps: int, seed: int = 0, res
                 row.update({'time_elapsed': wall, 'fps': config.n_steps / (t2 - t0),
                             'rollout_seconds': t1 - t0, 'update_seconds': t2 - t1})
                 logger.log(algo.env_steps, row)
+                # The snapshot first: a kill between the two files must not skip it for good (a resumed run is
+                # already past its step).
+                if snapshot_every and algo.env_steps // snapshot_every > (algo.env_steps - config.n_steps) // snapshot_every:
+                    checkpointer.save_snapshot(policy, algo.env_steps, policy_version=algo.ppo_updates,
+                                               metadata=metadata)
                 checkpointer.save(policy, algo, config, trainer={
                     'seed': seed, 'num_envs': num_envs, 'env_kwargs': env_kwargs, 'wall_time': wall,
                     'stop_at_steps': stop_at_steps, 'snapshot_every': snapshot_every,
                     'envs': runner.state(), 'episodes': tracker.state()}, policy_version=algo.ppo_updates,
                     metadata=metadata)
-                if snapshot_every and algo.env_steps // snapshot_every > (algo.env_steps - config.n_steps) // snapshot_every:
-                    checkpointer.save_snapshot(policy, algo.env_steps, policy_version=algo.ppo_updates,
-                                               metadata=metadata)
                 postfix = {'ep_rew_100': f"{row['ep_reward_mean_100']:.2f}", 'kl': f"{row['approx_kl']:.4f}"}
                 if 'policy_share' in row:
                     postfix['policy'] = f"{row['policy_share']:.0%}"
