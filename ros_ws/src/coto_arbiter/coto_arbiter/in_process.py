@@ -76,7 +76,7 @@ class CoTOController:
     """
 
     def __init__(self, planner: Any, policy: Any, mode: Mode = Mode.COTO, deterministic: bool = False,
-                 rl_margin: float = 0.0) -> None:
+                 rl_margin: float = 0.0, seed: int = 0) -> None:
         if mode.needs_planner and planner is None:
             raise ValueError(f'mode {mode.label} needs a planner')
         if mode.needs_policy and policy is None:
@@ -88,6 +88,14 @@ class CoTOController:
         self.rl_margin = rl_margin
         self.last_step: Optional[CoTOStep] = None
         self._last_winner = Source.TO
+        # Samples come from the controller's own stream (seeded by ``seed``), as coto_learner's
+        # PolicyController: a stochastic evaluation is reproducible and leaves the global RNG alone.
+        self._rng_state = None
+        if not deterministic and policy is not None:
+            import torch
+            with torch.random.fork_rng(devices=[]):
+                torch.manual_seed(int(seed))
+                self._rng_state = torch.get_rng_state()
 
     def reset(self, env: Any) -> None:
         check_spaces = getattr(self.policy, 'check_spaces', None)
@@ -111,7 +119,7 @@ class CoTOController:
                            degraded=bool(planner_info.get('to_degraded', False)))
         if self.mode.needs_policy:
             started = time.perf_counter()
-            result = self.policy.act(observation, deterministic=self.deterministic)
+            result = self._policy_act(observation)
             timings.policy_s = time.perf_counter() - started
             rl = Candidate(np.asarray(result.action, dtype=np.float64), Source.RL,
                            log_prob=float(result.log_prob), value=float(result.value))
@@ -125,6 +133,16 @@ class CoTOController:
         step = CoTOStep(verdict, to, rl, planner_info, timings)
         self.last_step = step
         return step
+
+    def _policy_act(self, observation: np.ndarray) -> Any:
+        if self._rng_state is None:
+            return self.policy.act(observation, deterministic=self.deterministic)
+        import torch
+        with torch.random.fork_rng(devices=[]):
+            torch.set_rng_state(self._rng_state)
+            result = self.policy.act(observation, deterministic=False)
+            self._rng_state = torch.get_rng_state()
+        return result
 
     def act(self, env: Any, observation: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
         step = self.decide(env, observation)

@@ -122,3 +122,28 @@ def test_coto_training_with_the_learner_options_runs_and_logs(tmp_path):
     row = read_csv(tmp_path / 'run' / 'progress.csv')[0]
     assert np.isfinite(float(row['approx_kl'])) and int(row['ppo_samples']) > 0
     assert int(row['ppo_samples']) + int(row['bc_samples']) <= 64   # ties and near-ties are not cloned
+
+
+def test_a_stochastic_coto_evaluation_is_reproducible_and_leaves_the_global_rng_alone():
+    """CoTOController samples from its own seeded stream: the same seed gives the same episode, whatever
+    the global torch generator holds (it is seeded at random in every process)."""
+    from coto_arbiter.arbitration import Mode
+    from coto_arbiter.in_process import CoTOController
+    from coto_learner.policy import BetaPolicy
+    from coto_planner.config import PlannerConfig
+    from coto_planner.to_controller import TOController
+    from coto_sim.car_flag_run import CarFlagRunConfig, CarFlagRunEnv
+    from coto_sim.rollout import run_episodes
+
+    env = CarFlagRunEnv(CarFlagRunConfig(episode_steps=20))
+    policy = BetaPolicy(7, env.action_space.low, env.action_space.high)
+    returns = []
+    for global_seed in (1, 2):
+        torch.manual_seed(global_seed)
+        before = torch.get_rng_state()
+        controller = CoTOController(TOController(PlannerConfig(time_budget_s=10.0)), policy, Mode.COTO,
+                                    deterministic=False, seed=5)
+        returns.append([r.episode_return for r in run_episodes(env, controller, [11, 12])])
+        assert torch.equal(torch.get_rng_state(), before)
+    env.close()
+    assert returns[0] == returns[1]
