@@ -55,6 +55,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 from coto_sim.node_main import run_node
+from coto_sim.rejection_log import QUOTE_CHARS, REJECTION_LOG_PERIOD_S, RejectionLog, quote, shorten  # noqa: F401
 
 from .checkpoint import CheckpointError, Checkpointer, read_archive, policy_from_archive
 from .config import PPOConfig
@@ -65,55 +66,6 @@ __all__ = ['LearnerNode', 'main', 'PPO_PARAMETERS', 'max_transition_bytes', 'che
 
 #: Longest header.frame_id of a transition [characters].
 MAX_STRING_LENGTH = 256
-#: Characters of a message's string quoted in a log line.
-QUOTE_CHARS = 64
-#: Longest rejection log line [characters] (plus the count of lines not logged).
-MAX_LOG_CHARS = 300
-#: At most one warning per kind of dropped input per this many seconds [s].
-REJECTION_LOG_PERIOD_S = 5.0
-
-
-def quote(text: str, limit: int = QUOTE_CHARS) -> str:
-    """``repr`` of at most ``limit`` characters of ``text``, saying how long it was if cut."""
-    if len(text) <= limit:
-        return repr(text)
-    return f'{text[:limit]!r}... ({len(text)} characters)'
-
-
-def shorten(message: str, limit: int = MAX_LOG_CHARS) -> str:
-    """One line of at most ``limit`` characters (line breaks escaped, the rest cut)."""
-    message = message[:limit + 1].replace('\r', '\\r').replace('\n', '\\n')
-    return message if len(message) <= limit else message[:limit - 3] + '...'
-
-
-class RejectionLog:
-    """At most one warning per ``period_s``, cut to ``MAX_LOG_CHARS``, with the count of those not logged."""
-
-    def __init__(self, warn: Callable[[str], None], period_s: float = REJECTION_LOG_PERIOD_S,
-                 clock: Callable[[], float] = time.monotonic) -> None:
-        self._warn = warn
-        self._period_s = period_s
-        self._clock = clock
-        self._last: Optional[float] = None
-        self._unlogged = 0
-        self.total = 0
-        self.last_event: Optional[float] = None   # when the last rejection happened (clock time)
-
-    def __call__(self, message: str) -> bool:
-        self.total += 1
-        now = self._clock()
-        self.last_event = now
-        if self._last is not None and now - self._last < self._period_s:
-            self._unlogged += 1
-            return False
-        line = shorten(message)
-        if self._unlogged:
-            line += f' [and {self._unlogged} more in the last {now - self._last:.0f} s, not logged]'
-        self._warn(line)
-        self._last, self._unlogged = now, 0
-        return True
-
-
 def max_transition_bytes(obs_dim: int, act_dim: int) -> int:
     """Upper bound on the CDR size of a valid Transition [bytes]: both strings at their limits, the two
     observations and the action at the policy's sizes, with alignment, and 1 KiB to spare."""

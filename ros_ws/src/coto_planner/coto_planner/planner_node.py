@@ -65,6 +65,7 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from coto_sim.node_main import run_node
+from coto_sim.rejection_log import MAX_LOG_CHARS, QUOTE_CHARS, REJECTION_LOG_PERIOD_S, RejectionLog, quote, shorten  # noqa: F401
 
 from coto_planner.config import PlannerConfig, option_specs
 from coto_planner.solver_worker import BoundedPlanner
@@ -75,57 +76,9 @@ from coto_planner.trajectory_optimizer import PlanResult
 _STATE_FIELDS = ('x', 'y', 'yaw', 'steering_angle', 'vx', 'vy', 'yaw_rate', 'steering_rate')
 #: Longest frame id accepted [characters] (REP 105 names are a few characters; far above any real one).
 MAX_FRAME_ID_LENGTH = 256
-#: Characters of a request's string quoted in a message or log line.
-QUOTE_CHARS = 64
-#: Longest rejection log line [characters].
-MAX_LOG_CHARS = 300
-#: At most one rejection warning per this many seconds [s].
-REJECTION_LOG_PERIOD_S = 5.0
 #: builtin_interfaces/Time: sec is int32, nanosec < 1e9.
 _STAMP_MIN_NS = -(2 ** 31) * 1_000_000_000
 _STAMP_MAX_NS = (2 ** 31 - 1) * 1_000_000_000 + 999_999_999
-
-
-def quote(text: str, limit: int = QUOTE_CHARS) -> str:
-    """``repr`` of at most ``limit`` characters of ``text``, saying how long it was if cut (the repr of a
-    16 MB string is never built)."""
-    if len(text) <= limit:
-        return repr(text)
-    return f'{text[:limit]!r}... ({len(text)} characters)'
-
-
-def shorten(message: str, limit: int = MAX_LOG_CHARS) -> str:
-    """One line of at most ``limit`` characters (line breaks escaped, the rest cut)."""
-    message = message[:limit + 1].replace('\r', '\\r').replace('\n', '\\n')
-    return message if len(message) <= limit else message[:limit - 3] + '...'
-
-
-class RejectionLog:
-    """Warnings about rejected input: at most one line per ``period_s``, each cut to ``MAX_LOG_CHARS`` plus
-    the count of the rejections not logged since the last line (a flood costs one line per period)."""
-
-    def __init__(self, warn: Callable[[str], None], period_s: float = REJECTION_LOG_PERIOD_S,
-                 clock: Callable[[], float] = time.monotonic) -> None:
-        self._warn = warn
-        self._period_s = period_s
-        self._clock = clock
-        self._last: Optional[float] = None
-        self._unlogged = 0
-        self.total = 0
-
-    def __call__(self, message: str) -> bool:
-        """Count one rejection; log it unless one was logged less than ``period_s`` ago. True if logged."""
-        self.total += 1
-        now = self._clock()
-        if self._last is not None and now - self._last < self._period_s:
-            self._unlogged += 1
-            return False
-        line = shorten(message)
-        if self._unlogged:
-            line += f' [and {self._unlogged} more rejected in the last {now - self._last:.0f} s, not logged]'
-        self._warn(line)
-        self._last, self._unlogged = now, 0
-        return True
 
 
 def _descriptor(spec: dataclasses.Field) -> ParameterDescriptor:
