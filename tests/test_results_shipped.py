@@ -8,8 +8,8 @@ How each number is compared (results/README.md, "Reproducibility"):
   One test makes this CPU take its lowest kernel paths (MKL_ENABLE_INSTRUCTIONS=SSE4_2, honoured by MKL on
   Intel CPUs; ATEN_CPU_CAPABILITY=default, torch's scalar kernels, honoured everywhere; OpenBLAS on its
   oldest core), so a number that depended on the kernel would fail here, not only on another machine.
-  Not the stochastic CoTO cells: CoTOController samples from torch's global generator, which torch seeds at
-  random per process, so they differ from run to run even on one machine (results/README.md says so).
+  Not the stochastic CoTO cells: they were made while CoTOController sampled from torch's global generator,
+  which torch seeds at random per process (it has its own seeded stream since; results/README.md says so).
 * A number that is not portable is compared statistically, with its false-failure rate stated: here the
   evaluation with CNR off (MKL's kernel for this CPU, what coto computed before issue #10), which must not
   differ from the table by more than rounding noise does (an exact sign test, false failures 4.0e-4).
