@@ -23,6 +23,7 @@ import pytest
 from test_graph_support import (EVALUATION_SEED, START_TIMEOUT, NodeProcess, Probe, make_policy_file, stop_all)
 
 import rclpy  # noqa: E402
+from rclpy.node import NodeNameNonExistentError  # noqa: E402
 from rclpy.callback_groups import ReentrantCallbackGroup  # noqa: E402
 from rclpy.executors import ExternalShutdownException  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
@@ -37,7 +38,9 @@ STEPS = 12
 SOURCE_RL, SOURCE_TO = CarCommand.SOURCE_RL, CarCommand.SOURCE_TO
 PROMPT_EVERY = 4
 PLAN_LENGTH = 3                      # commands per fake plan: shifts 1 and 2 exist, shift 3 does not
-PLANNER_TIMEOUT = 0.25
+# The late answers are late by construction whatever the deadline; the prompt ones must beat it on a loaded
+# machine (a request and its answer cross two participants of this process and its scheduler): 1 s.
+PLANNER_TIMEOUT = 1.0
 RUN_TIMEOUT = 120.0
 
 
@@ -80,7 +83,18 @@ class HeldAnswers(BackgroundNode):
         self.requests: list[tuple[Any, bool]] = []           # (request, answered at once?)
         # Held answers block their callback: enough threads to hold some and still take the next request.
         super().__init__('held_' + name.strip('/').replace('/', '_'), executor='multi', num_threads=4)
-        self.node.create_service(srv_type, name, self._on_request, callback_group=ReentrantCallbackGroup())
+        self.service = self.node.create_service(srv_type, name, self._on_request,
+                                                callback_group=ReentrantCallbackGroup())
+
+    def knows_client_of(self, node: ArbiterNode) -> bool:
+        """Whether this server has discovered ``node``'s client of it. Until then an answer could not be sent:
+        Fast DDS drops a response whose client reader the server has not matched within 100 ms, and the
+        client side's service_is_ready() says nothing about that."""
+        try:
+            clients = self.node.get_client_names_and_types_by_node(node.get_name(), node.get_namespace())
+        except NodeNameNonExistentError:          # not even the node is known here yet
+            return False
+        return any(name == self.service.srv_name for name, _ in clients)
 
     def _on_request(self, request, response):
         prompt = self.prompt(request)
@@ -129,9 +143,10 @@ def fill_plan(request, response, request_number: int) -> None:
 
 
 def run_arbiter(probe: Probe, parameters: dict[str, Any], remaps: Optional[dict[str, str]] = None,
-                processes=(), absent: tuple[str, ...] = ()) -> ArbiterNode:
-    """Run an arbiter node in its own context until its episodes are done; it starts once the probe listens
-    and once it has discovered every peer that is there (all but the services named in ``absent``)."""
+                processes=(), absent: tuple[str, ...] = (), fakes: tuple[HeldAnswers, ...] = ()) -> ArbiterNode:
+    """Run an arbiter node in its own context until its episodes are done; it starts once the probe listens,
+    once it has discovered every peer that is there (all but the services named in ``absent``) and once the
+    fake servers of this process (``fakes``) have discovered it."""
     context = rclpy.Context()
     rclpy.init(context=context)
     cli_args = ['--ros-args'] + [arg for source, target in (remaps or {}).items() for arg in ('-r', f'{source}:={target}')]
@@ -162,6 +177,8 @@ def run_arbiter(probe: Probe, parameters: dict[str, Any], remaps: Optional[dict[
         assert probe.wait_until(lambda: all(c.service_is_ready() for c in expected.values()), START_TIMEOUT,
                                 processes), \
             f'the arbiter never saw {[c.srv_name for c in expected.values() if not c.service_is_ready()]}'
+        assert probe.wait_until(lambda: all(fake.knows_client_of(node) for fake in fakes), START_TIMEOUT,
+                                processes), 'a fake server never discovered the arbiter'
         node.start()
         assert probe.wait_until(node.finished.is_set, RUN_TIMEOUT, processes), 'the arbiter did not finish'
         assert not node.failed
@@ -191,7 +208,8 @@ def test_late_planner_means_the_previous_plan_shifted_then_no_plan(peers):
     try:
         run_arbiter(probe, {'episodes': 2, 'first_seed': EVALUATION_SEED, 'deterministic': True,
                             'planner_timeout': PLANNER_TIMEOUT, 'learner_timeout': 5.0, 'simulate_timeout': 5.0,
-                            'startup_timeout': 30.0}, remaps={'plan': 'late_plan'}, processes=peers['processes'])
+                            'startup_timeout': 30.0}, remaps={'plan': 'late_plan'}, processes=peers['processes'],
+                    fakes=(planner,))
     finally:
         planner.close()
     decisions = new_records(topics['decision'], start['decision'], probe, 2 * STEPS)
@@ -253,7 +271,8 @@ def test_absent_or_late_learner_means_to_only_and_the_record_says_so(peers, lear
         node = run_arbiter(probe, {'episodes': 1, 'first_seed': EVALUATION_SEED + 7, 'learner_timeout': 0.05,
                                    'planner_timeout': 5.0, 'startup_timeout': 2.0},
                            remaps={'act': '/nobody/act' if learner == 'absent' else 'late_act'},
-                           processes=peers['processes'], absent=('act',) if learner == 'absent' else ())
+                           processes=peers['processes'], absent=('act',) if learner == 'absent' else (),
+                           fakes=(held,) if held is not None else ())
     finally:
         if held is not None:
             held.close()
