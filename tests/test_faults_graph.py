@@ -225,9 +225,13 @@ def test_learner_killed_and_restarted(graph):
     assert wait_until(lambda: len([d for d in graph.decisions_since(killed_at) if not d.rl_available])
                       >= OUTAGE_STEPS, 60.0), graph.logs()
     outage = decided_after(graph, killed_at, killed_wall)
-    assert outage and all(not d.rl_available and d.winner == TO and 'act: no answer within' in d.degraded_reason
-                          and 'no policy action: TO only' in d.degraded_reason and math.isnan(d.rl_reward)
-                          for d in outage), [d.degraded_reason for d in outage[:3]]
+    assert outage and all(not d.rl_available and 'act: no answer within' in d.degraded_reason
+                          and math.isnan(d.rl_reward) for d in outage), [d.degraded_reason for d in outage[:3]]
+    for d in outage:
+        if d.to_available:
+            assert d.winner == TO and 'no policy action: TO only' in d.degraded_reason, d
+        else:                # a late planner too with no plan to shift (loaded machine): no candidate, it brakes
+            assert d.winner == FALLBACK and d.executed.velocity == 0.0 and 'no candidate' in d.degraded_reason, d
     restart_wall = time.time()
     assert_commands_kept_flowing(graph, killed_wall, restart_wall)
 

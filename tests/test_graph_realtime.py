@@ -87,11 +87,15 @@ def wait_for_flowing_decisions(graph, count: int) -> list:
 
 
 def without_stalls(window: list) -> list:
-    """The decisions of a window that command the car, which must be most of them; the others can only be
-    'sim absent' records: a loaded machine may hold the sim's observations back for three periods, and the
-    arbiter says so. (How often that happens is the load's, measured by bench/coto.py; an arbiter that mostly
-    missed the sim would fail here.)"""
-    stalls = [d for d in window if d.winner == UNKNOWN and 'sim absent' in d.degraded_reason]
+    """The decisions of a window that command the car with a candidate, which must be most of them; the others
+    can only be what a loaded machine causes, and the arbiter says so: 'sim absent' records (the sim's
+    observations held back for three periods) and braking for want of any candidate (planner and learner both
+    past their 20 ms deadlines, with no previous plan to shift, e.g. at an episode's start). How often that
+    happens is the load's, measured by bench/coto.py; an arbiter that mostly missed the sim or its peers would
+    fail here."""
+    stalls = [d for d in window if (d.winner == UNKNOWN and 'sim absent' in d.degraded_reason)
+              or (d.winner == SOURCE_FALLBACK and 'no candidate: braking' in d.degraded_reason
+                  and d.executed.velocity == 0.0)]
     assert len(stalls) <= len(window) // 4, [d.degraded_reason for d in stalls]
     window = [d for d in window if all(d is not stall for stall in stalls)]
     assert {d.winner for d in window} <= {SOURCE_RL, SOURCE_TO}, [d.degraded_reason for d in window]
