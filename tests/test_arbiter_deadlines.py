@@ -53,7 +53,10 @@ def peers(tmp_path_factory):
               (('decision', Decision), ('observation', Observation), ('step_feedback', StepFeedback),
                ('transition', Transition))}
     processes = [NodeProcess('sim', 'coto_sim', 'sim', out, namespace=NS, parameters={'env.episode_steps': STEPS}),
-                 NodeProcess('planner', 'coto_planner', 'planner', out, namespace=NS),
+                 # The planner's own time budget is not under test (a solve over it on a loaded machine answers
+                 # 'previous plan shifted', which the records would then rightly show): as in test_graph_lockstep.
+                 NodeProcess('planner', 'coto_planner', 'planner', out, namespace=NS,
+                             parameters={'time_budget_s': 10.0}),
                  NodeProcess('learner', 'coto_learner', 'learner', out, namespace=NS,
                              parameters={'policy_file': str(policy)})]
     try:
