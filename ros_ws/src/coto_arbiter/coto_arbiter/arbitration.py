@@ -79,6 +79,8 @@ class Verdict:
     to_reward: float = math.nan          # simulated one-step rewards (NaN: not simulated)
     rl_reward: float = math.nan
     reasons: tuple[str, ...] = field(default_factory=tuple)
+    to_value: float = math.nan           # look-ahead values added to the rewards (NaN: one-step comparison)
+    rl_value: float = math.nan
 
     @property
     def degraded_reason(self) -> str:
@@ -122,6 +124,53 @@ def check_rl_margin(rl_margin: float) -> float:
     return float(rl_margin)
 
 
+class Comparison(enum.Enum):
+    """What the two simulated candidates are compared on.
+
+    ``ONE_STEP`` (the paper's Algorithm 1): the one-step reward. ``LOOKAHEAD``: the one-step reward plus the
+    progress the TO predicts it would make over its horizon if it took over from the candidate's end state
+    (:func:`lookahead_value`). The policy then wins only when it leaves the car where the TO itself expects
+    to do at least as well, so a manoeuvre that pays later (the TO's reversal at full lock, a forward U-turn)
+    is no longer vetoed for the millimetres it gives up in its first step. Costs one more solve per step.
+    """
+
+    ONE_STEP = 'one-step'
+    LOOKAHEAD = 'lookahead'
+
+    @classmethod
+    def parse(cls, text: str) -> 'Comparison':
+        try:
+            return cls(str(text).strip().lower())
+        except ValueError:
+            raise ValueError(f"unknown arbitration comparison {text!r}; expected 'one-step' or 'lookahead'") \
+                from None
+
+
+def lookahead_value(path_xy: np.ndarray, goal_xy: Sequence[float], *, goal_radius_m: float, step_s: float,
+                    arrival_credit_mps: float) -> float:
+    """Progress toward the goal [m] that following a plan promises over its horizon (the arbiter's look-ahead).
+
+    ``path_xy``: the plan's centre-of-mass positions, shape (N+1, 2), row 0 where it starts. Measured as the
+    env's reward measures it: the distance given up to the goal. A plan that reaches the goal (within
+    ``goal_radius_m``) at time ``t`` (linear between stages) is credited ``arrival_credit_mps`` for the rest of
+    the horizon, the progress the time saved can buy toward the next flag (the TO's top speed: an upper
+    bound), so arriving sooner is worth more and the value is continuous at arrival on the horizon's end.
+    """
+    path_xy = np.asarray(path_xy, dtype=float)
+    distances = np.hypot(path_xy[:, 0] - float(goal_xy[0]), path_xy[:, 1] - float(goal_xy[1]))
+    horizon_s = (distances.size - 1) * step_s
+    inside = np.flatnonzero(distances <= goal_radius_m)
+    if inside.size == 0:
+        return float(distances[0] - distances[-1])
+    k = int(inside[0])
+    if k == 0:
+        arrival_s = 0.0
+    else:
+        before, after = distances[k - 1], distances[k]
+        arrival_s = (k - 1 + (before - goal_radius_m) / (before - after)) * step_s
+    return float(max(distances[0] - goal_radius_m, 0.0) + arrival_credit_mps * (horizon_s - arrival_s))
+
+
 def needs_simulation(mode: Mode, to: Optional[Candidate], rl: Optional[Candidate]) -> bool:
     """Shadow simulation only pays when there is a choice to make."""
     return mode is Mode.COTO and to is not None and rl is not None
@@ -129,13 +178,17 @@ def needs_simulation(mode: Mode, to: Optional[Candidate], rl: Optional[Candidate
 
 def decide(mode: Mode, to: Optional[Candidate], rl: Optional[Candidate],
            simulated_rewards: Optional[Sequence[float]] = None,
-           missing_reasons: Sequence[str] = (), rl_margin: float = 0.0) -> Verdict:
+           missing_reasons: Sequence[str] = (), rl_margin: float = 0.0,
+           lookahead_values: Optional[Sequence[float]] = None) -> Verdict:
     """Pick the command to execute.
 
     ``simulated_rewards`` are the one-step rewards of ``[to, rl]`` (in that order) when both were simulated,
     ``None`` when the simulation was not run or failed (then the TO, the bounded side, is executed).
     ``missing_reasons`` are carried into the verdict (e.g. "planner: no answer within 0.02 s").
     ``rl_margin``: see :func:`rl_wins` (default 0, Algorithm 1 as published).
+    ``lookahead_values``: ``[V_TO, V_RL]`` (:func:`lookahead_value` from each candidate's end state) for
+    :attr:`Comparison.LOOKAHEAD`: the candidates are compared on reward + value. A non-finite value (the
+    look-ahead solve failed) falls back to the one-step comparison, and the verdict says so.
     """
     check_rl_margin(rl_margin)
     reasons = list(missing_reasons)
@@ -168,6 +221,16 @@ def decide(mode: Mode, to: Optional[Candidate], rl: Optional[Candidate],
     if len(simulated_rewards) != 2:
         raise ValueError(f'expected the simulated rewards of [TO, RL], got {len(simulated_rewards)} values')
     to_reward, rl_reward = (float(r) for r in simulated_rewards)
-    if rl_wins(to_reward, rl_reward, rl_margin):
-        return Verdict(Source.RL, rl.action, to_reward, rl_reward, tuple(reasons))
-    return Verdict(Source.TO, to.action, to_reward, rl_reward, tuple(reasons))
+    to_score, rl_score = to_reward, rl_reward
+    to_value = rl_value = math.nan
+    if lookahead_values is not None:
+        if len(lookahead_values) != 2:
+            raise ValueError(f'expected the look-ahead values of [TO, RL], got {len(lookahead_values)} values')
+        to_value, rl_value = (float(v) for v in lookahead_values)
+        if math.isfinite(to_value) and math.isfinite(rl_value):
+            to_score, rl_score = to_reward + to_value, rl_reward + rl_value
+        else:
+            reasons.append('look-ahead unavailable: one-step comparison')
+    winner = Source.RL if rl_wins(to_score, rl_score, rl_margin) else Source.TO
+    return Verdict(winner, rl.action if winner is Source.RL else to.action, to_reward, rl_reward, tuple(reasons),
+                   to_value, rl_value)

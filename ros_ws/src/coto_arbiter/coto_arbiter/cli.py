@@ -37,10 +37,15 @@ def run_train(args: argparse.Namespace) -> int:
         given = planner_flags_given(args)
         if getattr(args, 'rl_margin', 0.0) != 0.0:
             given.append('--rl-margin')
+        if getattr(args, 'arbitration', 'one-step') != 'one-step':
+            given.append('--arbitration')
         if given:
             print(f'coto train: {", ".join(given)} cannot change a resumed run (its planner and arbitration '
                   'settings come from its checkpoint); start a new run with --out to change them', file=sys.stderr)
             return 2
-    extra = None if args.resume is not None else {'planner': planner_settings(args),
-                                                  'rl_margin': getattr(args, 'rl_margin', 0.0)}
+    extra = None
+    if args.resume is None:
+        extra = {'planner': planner_settings(args), 'rl_margin': getattr(args, 'rl_margin', 0.0)}
+        if getattr(args, 'arbitration', 'one-step') != 'one-step':
+            extra['comparison'] = args.arbitration  # only when set: runs made before it resume unchanged
     return run_learner_train(args, algo_name='coto-ppo', env_factory=make_coto_carflagrun, extra_env_kwargs=extra)

@@ -18,17 +18,19 @@ from typing import Any, Optional
 import gymnasium
 import numpy as np
 
-from coto_arbiter.arbitration import Candidate, Mode, Source, decide
-from coto_arbiter.in_process import simulate_pair_outcomes
+from coto_arbiter.arbitration import Candidate, Comparison, Mode, Source
+from coto_arbiter.in_process import arbitrate
 
 
 class CoTOEnv(gymnasium.Wrapper):
     """Wraps a CarFlagRun environment and a TO controller into the arbitrated environment of Algorithm 1."""
 
-    def __init__(self, env: gymnasium.Env, planner: Any, rl_margin: float = 0.0) -> None:
+    def __init__(self, env: gymnasium.Env, planner: Any, rl_margin: float = 0.0,
+                 comparison: Comparison = Comparison.ONE_STEP) -> None:
         super().__init__(env)
         self.planner = planner
         self.rl_margin = rl_margin
+        self.comparison = Comparison(comparison)
         self._observation: Optional[np.ndarray] = None
         self._last_winner = Source.TO
         self._prepared: Optional[tuple[np.ndarray, dict[str, Any]]] = None
@@ -62,8 +64,9 @@ class CoTOEnv(gymnasium.Wrapper):
         to_action = base.validate_action(to_action)
         to = Candidate(to_action, Source.TO, degraded=bool(planner_info.get('to_degraded', False)))
         rl = Candidate(rl_action, Source.RL)
-        to_outcome, rl_outcome = simulate_pair_outcomes(base, to.action, rl.action, self._last_winner)
-        verdict = decide(Mode.COTO, to, rl, [to_outcome.reward, rl_outcome.reward], rl_margin=self.rl_margin)
+        verdict, (to_outcome, _) = arbitrate(base, Mode.COTO, to, rl, planner=self.planner,
+                                             comparison=self.comparison, rl_margin=self.rl_margin,
+                                             likely_winner=self._last_winner)
         self._last_winner = verdict.winner
         observation, reward, terminated, truncated, info = self.env.step(verdict.action)
         self._observation = observation
@@ -75,6 +78,9 @@ class CoTOEnv(gymnasium.Wrapper):
             'to_reward': float(verdict.to_reward),
             'rl_reward': float(verdict.rl_reward),
             'planner_degraded': to.degraded,
+            # The TO's predicted progress from each end state (Comparison.LOOKAHEAD; NaN for one-step).
+            'to_value': float(verdict.to_value),
+            'rl_value': float(verdict.rl_value),
             # The TO's counterfactual next observation: the baseline of a policy-won step's advantage
             # (PPOConfig.advantage_baseline='to').
             'to_next_obs': np.array(to_outcome.observation, dtype=np.float64),
@@ -83,7 +89,7 @@ class CoTOEnv(gymnasium.Wrapper):
 
 
 def make_coto_carflagrun(planner: Optional[dict[str, Any]] = None, rl_margin: float = 0.0,
-                         **env_config: Any) -> CoTOEnv:
+                         comparison: str = Comparison.ONE_STEP.value, **env_config: Any) -> CoTOEnv:
     """CarFlagRun + TO controller + arbitration (module level: picklable for the trainer's worker processes)."""
     from coto_planner.config import PlannerConfig
     from coto_planner.to_controller import TOController
@@ -95,4 +101,4 @@ def make_coto_carflagrun(planner: Optional[dict[str, Any]] = None, rl_margin: fl
     env = CarFlagRunEnv(load_dataclass(CarFlagRunConfig, dict(env_config)))
     # No planner settings: the in-process defaults (no wall-clock deadline, so runs depend on the seed only).
     config = load_dataclass(PlannerConfig, dict(planner)) if planner else in_process_planner_config()
-    return CoTOEnv(env, TOController(config), rl_margin=rl_margin)
+    return CoTOEnv(env, TOController(config), rl_margin=rl_margin, comparison=Comparison.parse(comparison))

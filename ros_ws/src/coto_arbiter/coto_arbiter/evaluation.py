@@ -5,7 +5,7 @@ import argparse
 from pathlib import Path
 from typing import Optional
 
-from coto_arbiter.arbitration import Mode
+from coto_arbiter.arbitration import Comparison, Mode
 from coto_arbiter.in_process import CoTOController
 
 
@@ -26,11 +26,12 @@ def in_process_planner_config(args: Optional[argparse.Namespace] = None):
 
 
 def make_coto_controller(policy_file: Path, deterministic: bool = False,
-                         planner_args: Optional[argparse.Namespace] = None, rl_margin: float = 0.0) -> CoTOController:
+                         planner_args: Optional[argparse.Namespace] = None, rl_margin: float = 0.0,
+                         comparison: str = 'one-step') -> CoTOController:
     """The arbitrated controller of Algorithm 1 with the policy in ``policy_file`` (policy or checkpoint)."""
     from coto_learner.checkpoint import load_policy
     from coto_planner.to_controller import TOController
 
     policy, _metadata = load_policy(policy_file)
     return CoTOController(TOController(in_process_planner_config(planner_args)), policy, Mode.COTO,
-                          deterministic=deterministic, rl_margin=rl_margin)
+                          deterministic=deterministic, rl_margin=rl_margin, comparison=Comparison.parse(comparison))

@@ -14,13 +14,15 @@ two control-step simulations, one solve and one policy forward: the floor of SPE
 """
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 from typing import Any, Optional
 
 import numpy as np
 
-from coto_arbiter.arbitration import Candidate, Mode, Source, Verdict, decide, needs_simulation
+from coto_arbiter.arbitration import (Candidate, Comparison, Mode, Source, Verdict, decide, lookahead_value,
+                                      needs_simulation)
 
 
 @dataclass
@@ -66,6 +68,56 @@ def simulate_pair(env: Any, to_action: np.ndarray, rl_action: np.ndarray, likely
     return [outcome.reward for outcome in simulate_pair_outcomes(env, to_action, rl_action, likely_winner)]
 
 
+def lookahead_values(env: Any, planner: Any, outcomes: list[Any]) -> tuple[list[float], list[Any]]:
+    """``[V_TO, V_RL]`` of :func:`coto_arbiter.arbitration.lookahead_value` from each shadow end state, and the
+    plans made there (``None`` where none was needed), for ``planner.adopt`` of the winner's.
+
+    ``planner`` is a ``TOController`` (``plan_ahead``, ``config``). A candidate that reaches the flag in this
+    very step needs no plan: it is credited the whole horizon at arrival. Equal end states are planned once.
+    """
+    config = planner.config
+    goal = env.goal
+    value_args = dict(goal_radius_m=config.goal_radius_m, step_s=config.step_s,
+                      arrival_credit_mps=config.max_velocity_mps)
+    values: list[float] = []
+    aheads: list[Any] = []
+    for outcome in outcomes:
+        if outcome.goal_reached:
+            here = np.array([[outcome.state.x, outcome.state.y]])
+            values.append(lookahead_value(np.repeat(here, config.horizon_steps + 1, axis=0), here[0], **value_args))
+            aheads.append(None)
+            continue
+        same = next((a for a in aheads if a is not None and a.state == outcome.state), None)
+        ahead = same if same is not None else planner.plan_ahead(outcome.state, goal)
+        aheads.append(ahead)
+        values.append(math.nan if ahead.plan.degraded else
+                      lookahead_value(ahead.plan.path_xy, goal, **value_args))
+    return values, aheads
+
+
+def arbitrate(env: Any, mode: Mode, to: Optional[Candidate], rl: Optional[Candidate], *, planner: Any = None,
+              comparison: Comparison = Comparison.ONE_STEP, rl_margin: float = 0.0,
+              likely_winner: Source = Source.TO) -> tuple[Verdict, Optional[list[Any]]]:
+    """Algorithm 1's choice on an in-process environment, written once for the controller and the trainer's env.
+
+    Shadow-simulates both candidates when there is a choice (:func:`needs_simulation`), adds the TO's look-ahead
+    values for :attr:`Comparison.LOOKAHEAD` (and makes the winner's look-ahead plan the planner's next one),
+    and lets :func:`coto_arbiter.arbitration.decide` pick. Returns the verdict and the shadow outcomes
+    ``[TO's, RL's]`` (``None`` when nothing was simulated); the real environment is left as it was.
+    """
+    if not needs_simulation(mode, to, rl):
+        return decide(mode, to, rl, None, rl_margin=rl_margin), None
+    outcomes = simulate_pair_outcomes(env, to.action, rl.action, likely_winner)
+    values = aheads = None
+    if comparison is Comparison.LOOKAHEAD:
+        values, aheads = lookahead_values(env, planner, outcomes)
+    verdict = decide(mode, to, rl, [outcome.reward for outcome in outcomes], rl_margin=rl_margin,
+                     lookahead_values=values)
+    if aheads is not None:
+        planner.adopt(aheads[1] if verdict.winner is Source.RL else aheads[0])
+    return verdict, outcomes
+
+
 class CoTOController:
     """CoTO-PPO's per-step arbitration between a TO controller and a policy, as a rollout ``Controller``.
 
@@ -76,7 +128,7 @@ class CoTOController:
     """
 
     def __init__(self, planner: Any, policy: Any, mode: Mode = Mode.COTO, deterministic: bool = False,
-                 rl_margin: float = 0.0, seed: int = 0) -> None:
+                 rl_margin: float = 0.0, seed: int = 0, comparison: Comparison = Comparison.ONE_STEP) -> None:
         if mode.needs_planner and planner is None:
             raise ValueError(f'mode {mode.label} needs a planner')
         if mode.needs_policy and policy is None:
@@ -86,6 +138,7 @@ class CoTOController:
         self.mode = mode
         self.deterministic = deterministic
         self.rl_margin = rl_margin
+        self.comparison = Comparison(comparison)
         self.last_step: Optional[CoTOStep] = None
         self._last_winner = Source.TO
         # Samples come from the controller's own stream (seeded by ``seed``), as coto_learner's
@@ -123,12 +176,11 @@ class CoTOController:
             timings.policy_s = time.perf_counter() - started
             rl = Candidate(np.asarray(result.action, dtype=np.float64), Source.RL,
                            log_prob=float(result.log_prob), value=float(result.value))
-        rewards = None
-        if needs_simulation(self.mode, to, rl):
-            started = time.perf_counter()
-            rewards = simulate_pair(env, to.action, rl.action, self._last_winner)
+        started = time.perf_counter()
+        verdict, outcomes = arbitrate(env, self.mode, to, rl, planner=self.planner, comparison=self.comparison,
+                                      rl_margin=self.rl_margin, likely_winner=self._last_winner)
+        if outcomes is not None:
             timings.simulate_s = time.perf_counter() - started
-        verdict = decide(self.mode, to, rl, rewards, rl_margin=self.rl_margin)
         self._last_winner = verdict.winner
         step = CoTOStep(verdict, to, rl, planner_info, timings)
         self.last_step = step

@@ -96,3 +96,52 @@ def test_a_tie_band_lets_the_policy_win_near_ties_and_no_more():
     assert decide(Mode.COTO, TO, RL, [0.100, 0.0], rl_margin=-MAX_TIE_BAND_M).winner is Source.TO
     with pytest.raises(ValueError, match='tie band of at most 0.01 m'):
         decide(Mode.COTO, TO, RL, [0.1, 0.2], rl_margin=-MAX_TIE_BAND_M - 1e-9)
+
+
+# --- the look-ahead comparison (Comparison.LOOKAHEAD) ------------------------------------------------------------
+from coto_arbiter.arbitration import Comparison, lookahead_value  # noqa: E402
+
+VALUE = dict(goal_radius_m=0.2, step_s=0.05, arrival_credit_mps=3.0)
+
+
+def test_lookahead_value_is_the_distance_given_up_when_the_plan_does_not_arrive():
+    path = np.array([[0.0, 0.0], [0.1, 0.0], [0.3, 0.0]])   # towards a goal 2 m ahead
+    assert lookahead_value(path, [2.0, 0.0], **VALUE) == pytest.approx(0.3)
+    assert lookahead_value(path[::-1], [2.0, 0.0], **VALUE) == pytest.approx(-0.3)  # driving away: negative
+
+
+def test_lookahead_value_credits_the_time_an_earlier_arrival_saves():
+    goal = [1.0, 0.0]
+    early = np.array([[0.0, 0.0], [0.9, 0.0], [0.9, 0.0]])    # inside the radius at t = 0.5 * 0.05 * (0.8/0.9)
+    late = np.array([[0.0, 0.0], [0.5, 0.0], [0.85, 0.0]])
+    assert lookahead_value(early, goal, **VALUE) > lookahead_value(late, goal, **VALUE) > 0.8
+    crossing = (0.8 / 0.9) * 0.05
+    assert lookahead_value(early, goal, **VALUE) == pytest.approx(0.8 + 3.0 * (0.1 - crossing))
+    # Continuous at arrival on the horizon's end: just outside vs just inside at the last stage.
+    outside = np.array([[0.0, 0.0], [0.4, 0.0], [0.8 - 1e-9, 0.0]])
+    inside = np.array([[0.0, 0.0], [0.4, 0.0], [0.8, 0.0]])
+    assert lookahead_value(outside, goal, **VALUE) == pytest.approx(lookahead_value(inside, goal, **VALUE), abs=1e-6)
+
+
+def test_lookahead_decides_on_reward_plus_value_and_keeps_the_rewards_in_the_verdict():
+    # The TO gives up 2 mm now for a manoeuvre worth 0.5 m; the policy wins the step and leaves the TO 0.1 m.
+    verdict = decide(Mode.COTO, TO, RL, [-0.002, 0.0], lookahead_values=[0.5, 0.1])
+    assert verdict.winner is Source.TO
+    assert (verdict.to_reward, verdict.rl_reward, verdict.to_value, verdict.rl_value) == (-0.002, 0.0, 0.5, 0.1)
+    assert decide(Mode.COTO, TO, RL, [-0.002, 0.0]).winner is Source.RL           # the one-step veto
+    assert decide(Mode.COTO, TO, RL, [0.0, 0.0], lookahead_values=[0.3, 0.3]).winner is Source.TO  # ties: TO
+
+
+def test_a_missing_lookahead_value_falls_back_to_the_one_step_comparison_and_says_so():
+    verdict = decide(Mode.COTO, TO, RL, [0.0, 0.001], lookahead_values=[0.5, math.nan])
+    assert verdict.winner is Source.RL
+    assert 'look-ahead unavailable' in verdict.degraded_reason
+    with pytest.raises(ValueError, match='look-ahead values of \\[TO, RL\\]'):
+        decide(Mode.COTO, TO, RL, [0.0, 0.0], lookahead_values=[0.5])
+
+
+def test_comparison_names_parse_and_typos_are_errors():
+    assert Comparison.parse(' Lookahead ') is Comparison.LOOKAHEAD
+    assert Comparison.parse('one-step') is Comparison.ONE_STEP
+    with pytest.raises(ValueError, match="unknown arbitration comparison 'look-ahead'; expected 'one-step' or"):
+        Comparison.parse('look-ahead')

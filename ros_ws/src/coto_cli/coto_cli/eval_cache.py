@@ -69,7 +69,10 @@ def _settings(args: argparse.Namespace) -> dict[str, Any]:
     uses_planner = args.mode in ('to', 'coto')
     return {'first_trial': int(args.first_trial), 'env': dataclasses.asdict(env),
             'planner': dataclasses.asdict(in_process_planner_config(args)) if uses_planner else None,
-            'rl_margin': float(args.rl_margin) if args.mode == 'coto' else None}
+            'rl_margin': float(args.rl_margin) if args.mode == 'coto' else None,
+            # Only a non-default comparison enters the key, so every evaluation cached before it existed stays valid.
+            **({'arbitration': args.arbitration}
+               if args.mode == 'coto' and getattr(args, 'arbitration', 'one-step') != 'one-step' else {})}
 
 
 def cache_path(cache_dir: Path, args: argparse.Namespace, label: Optional[str] = None,

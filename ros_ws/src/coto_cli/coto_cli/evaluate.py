@@ -50,6 +50,11 @@ def add_arbitration_arguments(parser) -> None:
                              'Algorithm 1 as published); negative, down to -0.01: a tie band, the policy also '
                              'wins when at most that much worse, which weakens "never worse than the TO" by up '
                              'to that much per step (see coto_arbiter.arbitration.rl_wins)')
+    parser.add_argument('--arbitration', choices=('one-step', 'lookahead'), default='one-step',
+                        help='coto: what the two simulated candidates are compared on: one-step, the one-step '
+                             'reward (Algorithm 1 as published); lookahead, the one-step reward plus the progress '
+                             'the TO predicts over its horizon from each candidate\'s end state (one more solve per '
+                             'step; coto_arbiter.arbitration.Comparison)')
 
 
 def _fail(message: str) -> int:
@@ -70,7 +75,7 @@ def build_controller(args: argparse.Namespace):
         return make_policy_controller(args.policy, deterministic=args.deterministic)
     from coto_arbiter.evaluation import make_coto_controller
     return make_coto_controller(args.policy, deterministic=args.deterministic, planner_args=args,
-                                rl_margin=args.rl_margin)
+                                rl_margin=args.rl_margin, comparison=args.arbitration)
 
 
 def summarise(mode: str, deterministic: bool, results) -> dict:

@@ -175,7 +175,8 @@ def _evaluation(args: argparse.Namespace, mode: str, policy: Optional[Path]) -> 
 
     planner = {key: value for key, value in vars(args).items() if key.startswith('planner_')}
     return evaluation_args(mode, policy=policy, trials=args.trials, deterministic=True, env_config=args.env_config,
-                           rl_margin=args.rl_margin, no_progress=args.no_progress, **planner)
+                           rl_margin=args.rl_margin, arbitration=args.arbitration, no_progress=args.no_progress,
+                           **planner)
 
 
 def never_worse(args: argparse.Namespace) -> dict[str, Any]:

@@ -43,13 +43,14 @@ class EvalJob:
     trials: int
     planner_file: Optional[str] = None   # resolved PlannerConfig as YAML (modes coto and to)
     rl_margin: float = 0.0
+    arbitration: str = 'one-step'        # mode coto
 
     def args(self):
         from coto_cli.eval_cache import evaluation_args
 
         options: dict[str, Any] = {'policy': Path(self.policy) if self.policy else None, 'trials': self.trials,
                                    'deterministic': self.deterministic or self.mode == 'to', 'no_progress': True,
-                                   'rl_margin': self.rl_margin}
+                                   'rl_margin': self.rl_margin, 'arbitration': self.arbitration}
         if self.planner_file is not None:
             options['planner_config'] = Path(self.planner_file)
         return evaluation_args(self.mode, **options)
@@ -63,9 +64,11 @@ class EvaluationPlan:
     deterministic: tuple[bool, ...]
     planner_file: Optional[str] = None   # mode coto
     rl_margin: float = 0.0               # mode coto
+    arbitration: str = 'one-step'        # mode coto
 
     def jobs(self, policy: str) -> dict[bool, EvalJob]:
-        return {det: EvalJob(self.mode, policy, det, self.trials, self.planner_file, self.rl_margin)
+        return {det: EvalJob(self.mode, policy, det, self.trials, self.planner_file, self.rl_margin,
+                             self.arbitration)
                 for det in self.deterministic}
 
     def to_dict(self) -> dict[str, Any]:

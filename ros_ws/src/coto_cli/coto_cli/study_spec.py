@@ -20,6 +20,7 @@ A study YAML (see studies/screen.yaml)::
         planner_preset: paper    # coto_planner/presets/NAME.yaml (coto-ppo only)
         planner: {...}           # PlannerConfig fields over the preset (coto-ppo only)
         rl_margin: 0.0           # metres (coto-ppo only; down to -0.01, a tie band: coto_arbiter.arbitration)
+        arbitration: one-step    # or lookahead (coto-ppo only; coto_arbiter.arbitration.Comparison)
         ppo: {...}               # PPOConfig fields
         env: {...}               # CarFlagRunConfig fields of the training environment
 
@@ -97,6 +98,7 @@ class Variant:
     planner: Optional[dict[str, Any]]       # resolved PlannerConfig fields (coto-ppo); None for ppo
     rl_margin: float
     env: dict[str, Any]                     # CarFlagRunConfig overrides of the training environment
+    arbitration: str = 'one-step'           # coto_arbiter.arbitration.Comparison (coto-ppo only)
 
     @property
     def to_planner(self) -> dict[str, Any]:
@@ -108,6 +110,8 @@ class Variant:
         kwargs = dict(self.env)
         if self.algo == 'coto-ppo':
             kwargs.update(planner=dict(self.planner), rl_margin=float(self.rl_margin))
+            if self.arbitration != 'one-step':
+                kwargs['comparison'] = self.arbitration  # as `coto train --arbitration` stores it
         return kwargs
 
 
@@ -168,8 +172,8 @@ class Study:
 
 TOP_KEYS = ('name', 'out', 'algo', 'steps', 'budget', 'snapshot_every', 'seeds', 'evaluation', 'references',
             'resources', 'variants', 'cache_dir')
-VARIANT_KEYS = ('algo', 'planner_preset', 'planner', 'rl_margin', 'ppo', 'env')
-PLANNER_ONLY_KEYS = ('planner_preset', 'planner', 'rl_margin')
+VARIANT_KEYS = ('algo', 'planner_preset', 'planner', 'rl_margin', 'arbitration', 'ppo', 'env')
+PLANNER_ONLY_KEYS = ('planner_preset', 'planner', 'rl_margin', 'arbitration')
 
 
 def default_planner() -> dict[str, Any]:
@@ -249,12 +253,18 @@ def parse_variant(name: str, raw: Any, default_algo: str, steps: int) -> Variant
         check_rl_margin(float(rl_margin))  # the arbitration's own rule (a tie band of at most 1 cm below 0)
     except ValueError as error:
         raise StudyError(f'{where}.rl_margin: {error}') from None
+    from coto_arbiter.arbitration import Comparison
+    try:
+        arbitration = Comparison.parse(data.get('arbitration', 'one-step')).value
+    except ValueError as error:
+        raise StudyError(f'{where}.arbitration: {error}') from None
     ppo_overrides = dict(_mapping(f'{where}.ppo', data.get('ppo')))
     return Variant(
         name=name, algo=algo, ppo=resolve_ppo(where, ppo_overrides, steps), ppo_overrides=ppo_overrides,
         planner_preset=preset if algo == 'coto-ppo' else None, planner_overrides=planner_overrides,
         planner=resolve_planner(where, preset, planner_overrides) if algo == 'coto-ppo' else None,
-        rl_margin=float(rl_margin), env=resolve_env(where, _mapping(f'{where}.env', data.get('env'))))
+        rl_margin=float(rl_margin), env=resolve_env(where, _mapping(f'{where}.env', data.get('env'))),
+        arbitration=arbitration)
 
 
 def parse_evaluation(raw: Any) -> Evaluation:

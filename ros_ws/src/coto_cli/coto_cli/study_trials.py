@@ -31,6 +31,9 @@ from typing import Any, Iterator, Optional
 
 from coto_cli.study_spec import Study, StudyError, Variant
 
+#: The keyword arguments of coto_arbiter.coto_env.make_coto_carflagrun that are not CarFlagRunConfig fields.
+ARBITER_KWARGS = ('planner', 'rl_margin', 'comparison')
+
 #: Trial states before training.
 NEW, RESUME, FINISHED = 'new', 'resume', 'finished'
 #: progress.csv columns reported to Ray Tune each update.
@@ -80,8 +83,10 @@ class Trial:
             margin = self.env_kwargs.get('rl_margin', 0.0)
             if margin:
                 parts.append(f'--rl-margin {margin}')
+            if self.env_kwargs.get('comparison', 'one-step') != 'one-step':
+                parts.append(f"--arbitration {self.env_kwargs['comparison']}")
         parts += [f'--set {key}={_yaml_scalar(value)}' for key, value in (self.ppo_overrides or {}).items()]
-        env = {k: v for k, v in self.env_kwargs.items() if k not in ('planner', 'rl_margin')}
+        env = {k: v for k, v in self.env_kwargs.items() if k not in ARBITER_KWARGS}
         if env:
             parts.append('--train-env-config <a YAML file of: ' + ', '.join(f'{k}: {v}' for k, v in env.items()) + '>')
         return ' '.join(parts)
@@ -112,17 +117,17 @@ class TrialStatus:
     num_envs: Optional[int] = None   # the saved run's (a resumed run keeps its own)
 
 
-def _normalised_env(env_kwargs: dict[str, Any]) -> tuple[dict[str, Any], Optional[dict[str, Any]], float]:
-    """(resolved CarFlagRunConfig, resolved PlannerConfig or None, rl margin) of env kwargs, for comparison."""
+def _normalised_env(env_kwargs: dict[str, Any]) -> tuple[dict[str, Any], Optional[dict[str, Any]], float, str]:
+    """(resolved CarFlagRunConfig, resolved PlannerConfig or None, rl margin, comparison) of env kwargs."""
     from coto_planner.config import PlannerConfig
     from coto_sim.car_flag_run import CarFlagRunConfig
     from coto_sim.config import load_dataclass
 
-    env = {k: v for k, v in env_kwargs.items() if k not in ('planner', 'rl_margin')}
+    env = {k: v for k, v in env_kwargs.items() if k not in ARBITER_KWARGS}
     planner = env_kwargs.get('planner')
     return (dataclasses.asdict(load_dataclass(CarFlagRunConfig, env)),
             PlannerConfig.from_dict(planner).to_dict() if planner else None,
-            float(env_kwargs.get('rl_margin', 0.0)))
+            float(env_kwargs.get('rl_margin', 0.0)), env_kwargs.get('comparison', 'one-step'))
 
 
 def first_difference(saved: dict[str, Any], wanted: dict[str, Any], prefix: str) -> Optional[str]:
@@ -150,12 +155,15 @@ def check_saved_run(trial: Trial, state: dict[str, Any]) -> None:
     difference = first_difference(PPOConfig.from_dict(state['config']).to_dict(),
                                   PPOConfig.from_dict(trial.ppo).to_dict(), 'ppo')
     if difference is None:
-        saved_env, saved_planner, saved_margin = _normalised_env(dict(state['trainer']['env_kwargs']))
-        env, planner, margin = _normalised_env(trial.env_kwargs)
+        saved_env, saved_planner, saved_margin, saved_comparison = _normalised_env(
+            dict(state['trainer']['env_kwargs']))
+        env, planner, margin, comparison = _normalised_env(trial.env_kwargs)
         difference = (first_difference(saved_env, env, 'env')
                       or first_difference(saved_planner or {}, planner or {}, 'planner')
                       or (None if saved_margin == margin else
-                          f'rl_margin is {saved_margin} there, {margin} in the study'))
+                          f'rl_margin is {saved_margin} there, {margin} in the study')
+                      or (None if saved_comparison == comparison else
+                          f'arbitration is {saved_comparison} there, {comparison} in the study'))
     if difference is not None:
         raise StudyError(f'{where}: {difference}')
 

@@ -102,7 +102,8 @@ def _small_ppo_init(original):
 def test_train_resume_refuses_planner_and_arbitration_flags_it_would_ignore(capsys, tmp_path):
     for flags, named in ((['--planner-preset', 'progress'], '--planner-preset'),
                          (['--planner-max-acceleration', '7'], '--planner-max-acceleration'),
-                         (['--rl-margin', '0.001'], '--rl-margin')):
+                         (['--rl-margin', '0.001'], '--rl-margin'),
+                         (['--arbitration', 'lookahead'], '--arbitration')):
         assert main(['train', '--algo', 'coto-ppo', '--resume', str(tmp_path), *flags]) == 2
         err = capsys.readouterr().err.strip()
         assert f'{named} cannot change a resumed run' in err and len(err.splitlines()) == 1, err

@@ -77,6 +77,10 @@ def test_a_pure_ppo_variant_as_the_reference():
     ({'variants': {'a': {'planner': {'horizon_steps': 0}}}}, 'variants.a.planner: PlannerConfig.horizon_steps'),
     ({'variants': {'a': {'rl_margin': -1}}}, 'variants.a.rl_margin: rl_margin must be a finite number >= -0.01 m'),
     ({'variants': {'a': {'rl_margin': 'wide'}}}, "variants.a.rl_margin: expected a number of metres, got 'wide'"),
+    ({'variants': {'a': {'arbitration': 'look-ahead'}}},
+     "variants.a.arbitration: unknown arbitration comparison 'look-ahead'; expected 'one-step' or 'lookahead'"),
+    ({'variants': {'a': {'algo': 'ppo', 'arbitration': 'lookahead'}}},
+     'variants.a.arbitration: applies to algo coto-ppo only'),
     ({'budget': 2000}, 'budget: 2000 is beyond steps (1000)'),
     ({'seeds': [0, 0]}, 'seeds: [0, 0] repeats a seed'),
     ({'evaluation': {'trials': 0}}, 'evaluation.trials: must be >= 1'),
@@ -93,6 +97,12 @@ def test_one_line_errors_name_the_place_and_the_closest_key(changes, expected):
 
 def test_a_tie_band_is_a_valid_margin():
     assert study(variants={'a': {'rl_margin': -0.005}}).variants['a'].rl_margin == -0.005
+
+
+def test_the_lookahead_comparison_reaches_the_trainers_env_kwargs_only_when_chosen():
+    chosen = study(variants={'a': {'arbitration': 'lookahead'}, 'b': {}})
+    assert chosen.variants['a'].env_kwargs()['comparison'] == 'lookahead'
+    assert 'comparison' not in chosen.variants['b'].env_kwargs()   # runs made before the option resume as they are
 
 
 def test_closest_key_always_names_one():

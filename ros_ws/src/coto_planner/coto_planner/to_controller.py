@@ -80,6 +80,7 @@ good for the return and shortens the solve-time tail (measured on 30 seeds: p99 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Any, Optional
 
 import numpy as np
@@ -201,6 +202,18 @@ class PathTracking:
             return self._sum[1:] / self._count[1:]
 
 
+@dataclass(frozen=True, eq=False)
+class PlanAhead:
+    """A plan made from a hypothetical state (a shadow candidate's end state), and the optimizer's warm-start
+    memory after it: if the car does land in ``state``, :meth:`TOController.adopt` makes it the next step's
+    plan without solving again (the solve would be the same one, from the same warm start)."""
+
+    state: Any
+    goal: np.ndarray
+    plan: PlanResult
+    memory: tuple
+
+
 class TOController:
     """CarFlagRun controller that executes the trajectory optimizer's plan (implements
     ``coto_sim.rollout.Controller``). Deterministic: the TO has no distribution to sample.
@@ -222,6 +235,7 @@ class TOController:
         self._env: Any = None
         self._goal: Optional[np.ndarray] = None
         self._episode_solve_times: list[float] = []
+        self._adopted: Optional[PlanAhead] = None
 
     def reset(self, env: Any) -> None:
         self._env = env
@@ -230,15 +244,37 @@ class TOController:
         self._goal = None
         self._episode_solve_times = []
         self.last_plan = None
+        self._adopted = None
 
     def plan(self, state: Any, goal: np.ndarray) -> PlanResult:
-        """Solve for ``state`` (a CarState) and ``goal``, cold when the goal moved and so configured."""
+        """Solve for ``state`` (a CarState) and ``goal``, cold when the goal moved and so configured.
+
+        An adopted :class:`PlanAhead` made from exactly this state and goal is returned instead of solving."""
         goal = np.asarray(goal, dtype=float)
         new_goal = self._goal is not None and not np.array_equal(goal, self._goal)
         self._goal = goal.copy()
-        plan = self.optimizer.solve(state, goal, cold_start=new_goal and self.config.cold_start_on_new_goal)
+        adopted, self._adopted = self._adopted, None
+        if adopted is not None and not new_goal and adopted.state == state and np.array_equal(adopted.goal, goal):
+            self.optimizer.restore_warm_start_memory(adopted.memory)
+            plan = adopted.plan
+        else:
+            plan = self.optimizer.solve(state, goal, cold_start=new_goal and self.config.cold_start_on_new_goal)
         self.last_plan = plan
         return plan
+
+    def plan_ahead(self, state: Any, goal: np.ndarray) -> PlanAhead:
+        """The plan the next step would make if the car were in ``state`` with the same goal; the
+        controller's own warm start is left exactly as it was (the arbiter's look-ahead)."""
+        before = self.optimizer.warm_start_memory()
+        try:
+            plan = self.optimizer.solve(state, goal)
+            return PlanAhead(state, np.array(goal, dtype=float), plan, self.optimizer.warm_start_memory())
+        finally:
+            self.optimizer.restore_warm_start_memory(before)
+
+    def adopt(self, ahead: Optional[PlanAhead]) -> None:
+        """Use ``ahead`` as the next step's plan if the next step starts in its state (else it is dropped)."""
+        self._adopted = ahead
 
     def act(self, env: Any, observation: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
         state = env.car_state()

@@ -429,6 +429,17 @@ class TrajectoryOptimizer:
         self._warm_constraint_duals: np.ndarray | None = None
         self._warm_bound_duals: np.ndarray | None = None
 
+    def warm_start_memory(self) -> tuple:
+        """What the next solve starts from (the previous plan and its shifted solution), as an opaque value
+        for :meth:`restore_warm_start_memory`: a caller may solve from a hypothetical state (the arbiter's
+        look-ahead from a shadow state) and then put the optimizer back exactly as it was."""
+        return (self._previous, self._warm_primal, self._warm_constraint_duals, self._warm_bound_duals)
+
+    def restore_warm_start_memory(self, memory: tuple) -> None:
+        """Undo every solve since ``memory = warm_start_memory()`` was taken (the arrays are never mutated
+        in place once stored, so keeping references is enough)."""
+        self._previous, self._warm_primal, self._warm_constraint_duals, self._warm_bound_duals = memory
+
     @property
     def has_warm_start(self) -> bool:
         return self._warm_primal is not None and self._warm_solver is not None

@@ -166,3 +166,52 @@ def test_acceleration_limited_to_controller_commands_speeds_the_car_can_reach(en
         env.step(action)
     # The plan is consistent with the motion it started: one direction, no forward/reverse flip-flopping.
     assert np.count_nonzero(np.diff(np.sign(velocities)[1:])) <= 1, velocities
+
+
+def test_plan_ahead_leaves_the_warm_start_alone_and_an_adopted_plan_is_the_solve_it_replaces():
+    """The arbiter's look-ahead solves from shadow states; the controller's next step must not notice, and
+    adopting the plan made from the state the car did land in must equal solving there (bit for bit)."""
+    from coto_sim.car_flag_run import CarFlagRunConfig, CarFlagRunEnv
+
+    env = CarFlagRunEnv(CarFlagRunConfig())
+    try:
+        def first_two_steps(look_ahead: bool):
+            env.reset(seed=3)
+            controller = TOController(PlannerConfig(time_budget_s=10.0))
+            controller.reset(env)
+            action, _ = controller.act(env, None)
+            outcomes = env.simulate([np.array([-1.0, 0.5]), action])   # a candidate the car will not take
+            if look_ahead:
+                controller.plan_ahead(outcomes[0].state, env.goal)      # must leave no trace
+                ahead = controller.plan_ahead(outcomes[1].state, env.goal)
+                controller.adopt(ahead)
+            env.step(action)
+            second, info = controller.act(env, None)
+            return controller.last_plan, second, (ahead if look_ahead else None)
+
+        plain_plan, plain_action, _ = first_two_steps(False)
+        plan, action, ahead = first_two_steps(True)
+        assert plan is ahead.plan                                     # adopted: no second solve
+        np.testing.assert_array_equal(plan.states, plain_plan.states)
+        np.testing.assert_array_equal(action, plain_action)
+    finally:
+        env.close()
+
+
+def test_an_adopted_plan_is_dropped_when_the_car_lands_elsewhere():
+    from coto_sim.car_flag_run import CarFlagRunConfig, CarFlagRunEnv
+
+    env = CarFlagRunEnv(CarFlagRunConfig())
+    try:
+        env.reset(seed=3)
+        controller = TOController(PlannerConfig(time_budget_s=10.0))
+        controller.reset(env)
+        action, _ = controller.act(env, None)
+        other = np.array([-1.0, 0.5])
+        outcomes = env.simulate([other, action])
+        controller.adopt(controller.plan_ahead(outcomes[1].state, env.goal))
+        env.step(other)                                               # the car went elsewhere
+        controller.act(env, None)
+        np.testing.assert_array_equal(controller.last_plan.states[0, :2], [env.car_state().x, env.car_state().y])
+    finally:
+        env.close()

@@ -1,0 +1,86 @@
+"""The look-ahead comparison on CarFlagRun: the one-step veto of a manoeuvre that pays later, and its fix.
+
+Seed 1000000001 is the episode results/beyond-the-paper.md traces: the flag abeam inside the turning circle,
+the TO's plan reverses at full lock (first *increasing* the distance), and a policy that proposes standing
+still wins every one-step comparison and parks the car next to the flag. The TO's numbers are PyBullet's and
+CasADi's, bit-identical across x86-64 CPUs (results/README.md, "Reproducibility").
+"""
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from coto_arbiter.arbitration import Comparison, Mode
+from coto_arbiter.coto_env import make_coto_carflagrun
+from coto_arbiter.evaluation import in_process_planner_config
+from coto_arbiter.in_process import CoTOController
+from coto_learner.checkpoint import load_policy
+from coto_planner.config import PlannerConfig
+from coto_planner.evaluation import load_preset
+from coto_planner.to_controller import TOController
+from coto_sim.car_flag_run import CarFlagRunConfig, CarFlagRunEnv
+from coto_sim.rollout import run_episodes
+
+SEED = 1_000_000_001
+
+
+#: The untrained policy of the screening runs (seed 0): its mode is close to standing still.
+UNTRAINED = Path(__file__).resolve().parents[4] / 'results/screen/paper-cfbc-s0/snapshots/policy-00000000.pt'
+
+
+def progress_planner():
+    return PlannerConfig.from_dict(load_preset('progress')).replace(time_budget_s=in_process_planner_config().time_budget_s)
+
+
+@pytest.fixture(scope='module')
+def env():
+    env = CarFlagRunEnv(CarFlagRunConfig())
+    yield env
+    env.close()
+
+
+def _return(env, controller):
+    return run_episodes(env, controller, [SEED], progress=False)[0]
+
+
+def test_the_one_step_comparison_parks_the_car_and_the_lookahead_lets_the_to_manoeuvre(env):
+    policy, _ = load_policy(UNTRAINED)
+    to_alone = _return(env, TOController(progress_planner())).episode_return
+    # With a 5 mm margin the policy wins only the steps where the TO's reversal gives up more than that.
+    one_step = _return(env, CoTOController(TOController(progress_planner()), policy, Mode.COTO,
+                                           deterministic=True, rl_margin=0.005)).episode_return
+    lookahead = _return(env, CoTOController(TOController(progress_planner()), policy, Mode.COTO,
+                                            deterministic=True, comparison=Comparison.LOOKAHEAD))
+    assert to_alone > 15.0
+    assert one_step < to_alone - 10.0, (one_step, to_alone)                       # the veto
+    assert lookahead.episode_return >= to_alone - 0.5, (lookahead.episode_return, to_alone)
+    assert lookahead.info['rl_share'] < 0.05
+
+
+def test_coto_env_reports_both_values_and_stays_a_function_of_seed_and_actions():
+    def episode():
+        env = make_coto_carflagrun(planner=progress_planner().to_dict(), comparison='lookahead')
+        try:
+            env.reset(seed=SEED)
+            rng = np.random.default_rng(0)
+            rewards, infos = [], []
+            for _ in range(40):
+                action = rng.uniform([-3.0, -0.7], [3.0, 0.7])
+                _, reward, _, _, info = env.step(action)
+                rewards.append(reward)
+                infos.append(info['arbitration'])
+            return rewards, infos
+        finally:
+            env.close()
+
+    rewards, infos = episode()
+    assert rewards == episode()[0]                                                  # replayable (resume)
+    assert all(np.isfinite(i['to_value']) and np.isfinite(i['rl_value']) for i in infos)
+    for i in infos:
+        assert i['chose_policy'] == (i['rl_reward'] + i['rl_value'] > i['to_reward'] + i['to_value'])
+    assert 0 < sum(i['chose_policy'] for i in infos) < len(infos)                   # both sides win sometimes
+
+
+def test_an_unknown_comparison_is_a_one_line_error():
+    with pytest.raises(ValueError, match="unknown arbitration comparison 'two-step'"):
+        make_coto_carflagrun(comparison='two-step')
