@@ -136,14 +136,19 @@ class Comparison(enum.Enum):
 
     ONE_STEP = 'one-step'
     LOOKAHEAD = 'lookahead'
+    LOOKAHEAD_BEST = 'lookahead-best'   # the better of the TO's plan and the policy's rollout (continuation.py)
+
+    @property
+    def looks_ahead(self) -> bool:
+        return self is not Comparison.ONE_STEP
 
     @classmethod
     def parse(cls, text: str) -> 'Comparison':
         try:
             return cls(str(text).strip().lower())
         except ValueError:
-            raise ValueError(f"unknown arbitration comparison {text!r}; expected 'one-step' or 'lookahead'") \
-                from None
+            raise ValueError(f"unknown arbitration comparison {text!r}; expected one of "
+                             f"{', '.join(repr(c.value) for c in cls)}") from None
 
 
 def lookahead_value(path_xy: np.ndarray, goal_xy: Sequence[float], *, goal_radius_m: float, step_s: float,

@@ -31,6 +31,9 @@ class CoTOEnv(gymnasium.Wrapper):
         self.planner = planner
         self.rl_margin = rl_margin
         self.comparison = Comparison(comparison)
+        if self.comparison is Comparison.LOOKAHEAD_BEST:
+            raise ValueError("CoTOEnv: arbitration 'lookahead-best' rolls the policy out, and the environment "
+                             "does not hold the policy; use 'one-step' or 'lookahead'")
         self._observation: Optional[np.ndarray] = None
         self._last_winner = Source.TO
         self._prepared: Optional[tuple[np.ndarray, dict[str, Any]]] = None

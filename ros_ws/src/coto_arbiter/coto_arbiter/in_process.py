@@ -68,12 +68,15 @@ def simulate_pair(env: Any, to_action: np.ndarray, rl_action: np.ndarray, likely
     return [outcome.reward for outcome in simulate_pair_outcomes(env, to_action, rl_action, likely_winner)]
 
 
-def lookahead_values(env: Any, planner: Any, outcomes: list[Any]) -> tuple[list[float], list[Any]]:
+def lookahead_values(env: Any, planner: Any, outcomes: list[Any],
+                     policy: Any = None) -> tuple[list[float], list[Any]]:
     """``[V_TO, V_RL]`` of :func:`coto_arbiter.arbitration.lookahead_value` from each shadow end state, and the
     plans made there (``None`` where none was needed), for ``planner.adopt`` of the winner's.
 
     ``planner`` is a ``TOController`` (``plan_ahead``, ``config``). A candidate that reaches the flag in this
     very step needs no plan: it is credited the whole horizon at arrival. Equal end states are planned once.
+    With ``policy`` (:attr:`Comparison.LOOKAHEAD_BEST`) each value is the better of the TO's and the policy's
+    own rollout (:func:`coto_arbiter.continuation.policy_rollout_paths`).
     """
     config = planner.config
     goal = env.goal
@@ -92,12 +95,21 @@ def lookahead_values(env: Any, planner: Any, outcomes: list[Any]) -> tuple[list[
         aheads.append(ahead)
         values.append(math.nan if ahead.plan.degraded else
                       lookahead_value(ahead.plan.path_xy, goal, **value_args))
+    if policy is not None:
+        from coto_arbiter.continuation import policy_rollout_paths
+
+        open_ = [i for i, outcome in enumerate(outcomes) if not outcome.goal_reached]
+        if open_:
+            paths = policy_rollout_paths(policy, [outcomes[i].state for i in open_], goal, config)
+            for i, path in zip(open_, paths):
+                own = lookahead_value(path, goal, **value_args)
+                values[i] = own if not math.isfinite(values[i]) else max(values[i], own)
     return values, aheads
 
 
 def arbitrate(env: Any, mode: Mode, to: Optional[Candidate], rl: Optional[Candidate], *, planner: Any = None,
               comparison: Comparison = Comparison.ONE_STEP, rl_margin: float = 0.0,
-              likely_winner: Source = Source.TO) -> tuple[Verdict, Optional[list[Any]]]:
+              likely_winner: Source = Source.TO, policy: Any = None) -> tuple[Verdict, Optional[list[Any]]]:
     """Algorithm 1's choice on an in-process environment, written once for the controller and the trainer's env.
 
     Shadow-simulates both candidates when there is a choice (:func:`needs_simulation`), adds the TO's look-ahead
@@ -109,8 +121,11 @@ def arbitrate(env: Any, mode: Mode, to: Optional[Candidate], rl: Optional[Candid
         return decide(mode, to, rl, None, rl_margin=rl_margin), None
     outcomes = simulate_pair_outcomes(env, to.action, rl.action, likely_winner)
     values = aheads = None
-    if comparison is Comparison.LOOKAHEAD:
-        values, aheads = lookahead_values(env, planner, outcomes)
+    if comparison.looks_ahead:
+        if comparison is Comparison.LOOKAHEAD_BEST and policy is None:
+            raise ValueError("arbitration 'lookahead-best' needs the policy, to roll it out")
+        values, aheads = lookahead_values(env, planner, outcomes,
+                                          policy if comparison is Comparison.LOOKAHEAD_BEST else None)
     verdict = decide(mode, to, rl, [outcome.reward for outcome in outcomes], rl_margin=rl_margin,
                      lookahead_values=values)
     if aheads is not None:
@@ -178,7 +193,8 @@ class CoTOController:
                            log_prob=float(result.log_prob), value=float(result.value))
         started = time.perf_counter()
         verdict, outcomes = arbitrate(env, self.mode, to, rl, planner=self.planner, comparison=self.comparison,
-                                      rl_margin=self.rl_margin, likely_winner=self._last_winner)
+                                      rl_margin=self.rl_margin, likely_winner=self._last_winner,
+                                      policy=self.policy)
         if outcomes is not None:
             timings.simulate_s = time.perf_counter() - started
         self._last_winner = verdict.winner

@@ -143,5 +143,6 @@ def test_a_missing_lookahead_value_falls_back_to_the_one_step_comparison_and_say
 def test_comparison_names_parse_and_typos_are_errors():
     assert Comparison.parse(' Lookahead ') is Comparison.LOOKAHEAD
     assert Comparison.parse('one-step') is Comparison.ONE_STEP
-    with pytest.raises(ValueError, match="unknown arbitration comparison 'look-ahead'; expected 'one-step' or"):
+    with pytest.raises(ValueError, match="unknown arbitration comparison 'look-ahead'; expected one of 'one-step', 'lookahead', "
+                                         "'lookahead-best'"):
         Comparison.parse('look-ahead')

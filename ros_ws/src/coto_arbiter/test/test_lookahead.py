@@ -84,3 +84,39 @@ def test_coto_env_reports_both_values_and_stays_a_function_of_seed_and_actions()
 def test_an_unknown_comparison_is_a_one_line_error():
     with pytest.raises(ValueError, match="unknown arbitration comparison 'two-step'"):
         make_coto_carflagrun(comparison='two-step')
+
+
+def test_lookahead_best_is_refused_where_no_policy_can_be_rolled_out():
+    with pytest.raises(ValueError, match="'lookahead-best' rolls the policy out"):
+        make_coto_carflagrun(comparison='lookahead-best')
+
+
+def test_the_policys_rollout_follows_its_commands_through_the_model_with_lag_and_bounded_acceleration():
+    from coto_arbiter.continuation import ROLLOUT_ACCELERATION_MPS2, policy_rollout_paths
+    from coto_sim.racecar import CarState
+
+    class Straight:
+        def mode_actions(self, observations):
+            return np.tile([3.0, 0.0], (len(observations), 1))
+
+    config = progress_planner()
+    at_rest = CarState(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    paths = policy_rollout_paths(Straight(), [at_rest, at_rest], [5.0, 0.0], config)
+    assert paths.shape == (2, config.horizon_steps + 1, 2)
+    np.testing.assert_array_equal(paths[0], paths[1])
+    np.testing.assert_allclose(paths[0, :, 1], 0.0, atol=1e-12)                  # straight ahead
+    speeds = np.diff(paths[0, :, 0]) / config.step_s
+    np.testing.assert_allclose(np.diff(speeds[:5]), ROLLOUT_ACCELERATION_MPS2 * config.step_s)   # ramping up
+    assert speeds[-1] == pytest.approx(3.0)                                       # then at the commanded speed
+
+
+def test_mode_actions_are_the_deterministic_acts_bit_for_bit():
+    import torch
+
+    from coto_learner.policy import BetaPolicy
+
+    torch.manual_seed(0)
+    policy = BetaPolicy(7, [-3.0, -0.7], [3.0, 0.7])
+    observations = np.random.default_rng(1).normal(size=(5, 7))
+    np.testing.assert_array_equal(policy.mode_actions(observations),
+                                  policy.act(observations, deterministic=True).action)

@@ -50,11 +50,16 @@ def add_arbitration_arguments(parser) -> None:
                              'Algorithm 1 as published); negative, down to -0.01: a tie band, the policy also '
                              'wins when at most that much worse, which weakens "never worse than the TO" by up '
                              'to that much per step (see coto_arbiter.arbitration.rl_wins)')
-    parser.add_argument('--arbitration', choices=('one-step', 'lookahead'), default='one-step',
+    parser.add_argument('--arbitration', choices=ARBITRATION_CHOICES, default='one-step',
                         help='coto: what the two simulated candidates are compared on: one-step, the one-step '
                              'reward (Algorithm 1 as published); lookahead, the one-step reward plus the progress '
                              'the TO predicts over its horizon from each candidate\'s end state (one more solve per '
-                             'step; coto_arbiter.arbitration.Comparison)')
+                             'step); lookahead-best (coto evaluate only), the better of the TO\'s plan and the '
+                             'policy\'s own rollout from there (docs/design.md, "What the arbiter compares")')
+
+
+#: --arbitration values (coto_arbiter.arbitration.Comparison); training takes the first two only.
+ARBITRATION_CHOICES = ('one-step', 'lookahead', 'lookahead-best')
 
 
 def _fail(message: str) -> int:

@@ -78,7 +78,10 @@ def test_a_pure_ppo_variant_as_the_reference():
     ({'variants': {'a': {'rl_margin': -1}}}, 'variants.a.rl_margin: rl_margin must be a finite number >= -0.01 m'),
     ({'variants': {'a': {'rl_margin': 'wide'}}}, "variants.a.rl_margin: expected a number of metres, got 'wide'"),
     ({'variants': {'a': {'arbitration': 'look-ahead'}}},
-     "variants.a.arbitration: unknown arbitration comparison 'look-ahead'; expected 'one-step' or 'lookahead'"),
+     "variants.a.arbitration: unknown arbitration comparison 'look-ahead'; expected one of 'one-step', "
+     "'lookahead', 'lookahead-best'"),
+    ({'variants': {'a': {'arbitration': 'lookahead-best'}}},
+     "variants.a.arbitration: 'lookahead-best' is an evaluation option"),
     ({'variants': {'a': {'algo': 'ppo', 'arbitration': 'lookahead'}}},
      'variants.a.arbitration: applies to algo coto-ppo only'),
     ({'budget': 2000}, 'budget: 2000 is beyond steps (1000)'),

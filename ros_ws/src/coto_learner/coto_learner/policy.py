@@ -207,6 +207,16 @@ class BetaPolicy(nn.Module):
         return arr
 
     @torch.no_grad()
+    def mode_actions(self, obs: Any) -> np.ndarray:
+        """The deterministic action (physical) for a batch of raw observations, shape (n, action_dim): the
+        ``action`` of ``act(obs, deterministic=True)``, bit for bit, without the log-prob and the critic (a
+        rollout of the policy, ``coto_arbiter.continuation``, needs only this)."""
+        arr = self.check_observation(obs).reshape(-1, self.obs_dim)
+        sa, sb = self._softplus_heads(self._features(torch.as_tensor(arr)))
+        unit = ((sa + 1e-12) / (sa + sb + 2e-12)).clamp(self.action_eps, 1.0 - self.action_eps)
+        return self.from_unit(unit).numpy()
+
+    @torch.no_grad()
     def act(self, obs: Any, deterministic: bool = False) -> ActResult:
         """Action (physical), log-prob and value for a raw observation or a batch of them.
 
