@@ -196,6 +196,24 @@ def test_wrong_arbitration_is_counted(two_group_log):
     assert figures['arbitration_violations'] == 1
 
 
+def test_the_violation_check_uses_the_margin_the_arbiter_recorded(tmp_path):
+    """A 2 mm margin makes the TO win a step the policy led by 1 mm: no violation, by the arbiter's own rule."""
+    log = LogBuilder(tmp_path / 'margin.mcap')
+    log.topic(G2['decision'], TYPES['decision'])
+    for k, (margin, winner) in enumerate(((0.002, CarCommand.SOURCE_TO), (0.0, CarCommand.SOURCE_TO),
+                                          (-0.002, CarCommand.SOURCE_RL)), start=1):
+        rl_reward = 0.101 if k < 3 else 0.099      # 1 mm ahead, 1 mm ahead, 1 mm behind (inside a tie band)
+        decision = Decision(stream_id='/g2', episode=0, step=k, mode=Decision.MODE_COTO, to_reward=0.100,
+                            rl_reward=rl_reward, rl_margin=margin, to_available=True, rl_available=True,
+                            winner=winner)
+        decision.executed.source = winner
+        log.write(G2['decision'], decision)
+        log.time_ns += DT_NS
+    log.writer.close()
+    figures = report(tmp_path / 'margin.mcap', tmp_path / 'plots')
+    assert figures['groups']['/g2']['arbitration_violations'] == 1      # only step 2 (margin 0, TO executed)
+
+
 def test_plots_are_written(two_group_log):
     root, _expected, figures = two_group_log
     assert set(figures['plots']) == {'path', 'reward', 'choices'}

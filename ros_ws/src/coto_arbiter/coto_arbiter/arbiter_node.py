@@ -634,6 +634,7 @@ class ArbiterNode(Node):
         record.step = step
         record.mode = int(self.mode)
         record.deterministic = self.deterministic
+        record.rl_margin = float(self.rl_margin)   # so a reader can re-check the choice with the same rule
         return record
 
     def _publish_sim_absent(self, episode: int, step: int, reason: str) -> None:

@@ -77,6 +77,7 @@ class _Decision:
     winner: int
     to_reward: float
     rl_reward: float
+    rl_margin: float
     to_available: bool
     rl_available: bool
     planner_degraded: bool
@@ -195,7 +196,7 @@ def _collect(group: _Group, role: str, t: float, msg) -> None:
     elif role == 'decision':
         group.decisions.append(_Decision(
             t, int(msg.episode), int(msg.step), int(msg.mode), int(msg.winner), float(msg.to_reward),
-            float(msg.rl_reward), bool(msg.to_available), bool(msg.rl_available),
+            float(msg.rl_reward), float(msg.rl_margin), bool(msg.to_available), bool(msg.rl_available),
             bool(msg.planner_degraded), str(msg.degraded_reason),
             {name_: float(getattr(msg, name_)) for name_ in _TIMING_FIELDS}))
     elif role == 'episode_summary':
@@ -214,7 +215,10 @@ def _share(numerator: int, denominator: int) -> Optional[float]:
 
 
 def _arbitration_violations(decisions: Sequence[_Decision]) -> int:
-    """CoTO steps where both candidates were simulated but the executed one was not the better (ties go to TO)."""
+    """CoTO steps where both candidates were simulated but the executed one was not the better: judged by the
+    arbiter's own rule (``coto_arbiter.arbitration.rl_wins``, with the ``rl_margin`` each decision records)."""
+    from coto_arbiter.arbitration import rl_wins
+
     violations = 0
     for d in decisions:
         if d.mode != MODE_COTO or not (d.to_available and d.rl_available):
@@ -223,7 +227,7 @@ def _arbitration_violations(decisions: Sequence[_Decision]) -> int:
             continue
         if d.winner not in (SOURCE_RL, SOURCE_TO):
             continue
-        expected = SOURCE_RL if d.rl_reward > d.to_reward else SOURCE_TO
+        expected = SOURCE_RL if rl_wins(d.to_reward, d.rl_reward, d.rl_margin) else SOURCE_TO
         violations += d.winner != expected
     return violations
 

@@ -17,6 +17,7 @@ bool to_available         # the planner answered in time (or its shifted previou
 bool rl_available         # the learner answered in time
 float64 to_reward         # simulated one-step reward of each candidate (NaN when not simulated)
 float64 rl_reward
+float64 rl_margin         # [m] the policy won only by more than this (negative: a tie band; 0: the paper)
 
 CarCommand executed       # the command that was published; executed.source tells who won
 uint8 winner              # CarCommand.SOURCE_* of the executed command
