@@ -188,3 +188,25 @@ def test_learner_executable_refuses_a_bad_policy_file(tmp_path):
     assert completed.returncode == 2
     assert 'bad.pt' in completed.stderr and 'Traceback' not in completed.stderr
     assert len(completed.stderr.strip().splitlines()) == 1, completed.stderr
+
+
+def test_learner_executable_refuses_a_policy_made_for_another_car(tmp_path):
+    """Bounds [-1, 1] x [-0.3, 0.3] (the racecar's: [-3, 3] x [-0.7, 0.7]) would be rescaled silently."""
+    torch.manual_seed(0)
+    other = tmp_path / 'other-car.pt'
+    save_policy_file(other, BetaPolicy(7, [-1.0, -0.3], [1.0, 0.3]), version=1)
+    completed = subprocess.run(
+        [sys.executable, '-m', 'coto_learner.learner_node', '--ros-args', '-p', f'policy_file:={other}'],
+        env=_node_environment(), capture_output=True, text=True, timeout=3 * TIMEOUT_S)
+    assert completed.returncode == 2, completed.stderr
+    assert 'other-car.pt' in completed.stderr and 'do not match' in completed.stderr, completed.stderr
+    assert 'action_low' in completed.stderr and 'Traceback' not in completed.stderr
+    assert len(completed.stderr.strip().splitlines()) == 1, completed.stderr
+    # The same file is served when the parameters say it is that car's.
+    graph = _graph([Parameter('policy_file', value=str(other)), Parameter('action_low', value=[-1.0, -0.3]),
+                    Parameter('action_high', value=[1.0, 0.3])])
+    try:
+        response = _call(graph[3], graph[2].create_client(Act, 'act'), [1.0] * 7)
+        assert response.success and abs(response.action[0]) <= 1.0
+    finally:
+        _teardown(*graph)

@@ -45,6 +45,7 @@ import time
 from pathlib import Path
 from typing import Any, Callable, Optional
 
+import numpy as np
 import torch
 from coto_interfaces.msg import CarCommand, LearnerStatus, Transition
 from coto_interfaces.srv import Act
@@ -255,6 +256,7 @@ class LearnerNode(Node):
         if path:
             data = read_archive(Path(path))
             policy = policy_from_archive(data, path)
+            self._check_policy_fits_the_car(policy, path)
             algo_state = data.get('algorithm') if data['kind'] == 'checkpoint' else None
             self.get_logger().info(f'loaded {data["kind"]} {path}')
             return policy, algo_state, int(data.get('policy_version', 0))
@@ -263,6 +265,20 @@ class LearnerNode(Node):
                             hidden_sizes=config.hidden_sizes, obs_clip=config.obs_clip,
                             action_eps=config.action_eps, normalize_observation=config.normalize_observation)
         return policy, None, 0
+
+    def _check_policy_fits_the_car(self, policy: BetaPolicy, path: str) -> None:
+        """A loaded policy must be made for the car the parameters describe (obs_dim, action_low/high; the
+        CarFlagRun racecar by default): one made for other bounds would be rescaled silently and act wrongly."""
+        from types import SimpleNamespace
+
+        p = self.get_parameter
+        low, high = np.asarray(p('action_low').value, float), np.asarray(p('action_high').value, float)
+        try:
+            policy.check_spaces(SimpleNamespace(shape=(int(p('obs_dim').value),)),
+                                SimpleNamespace(low=low, high=high))
+        except ValueError as error:
+            raise ValueError(f'policy_file {path}: {error} (parameters obs_dim, action_low, action_high describe the '
+                             'car this node serves)') from None
 
     # --- callbacks -------------------------------------------------------------------------------------------
     def _on_act(self, request: Act.Request, response: Act.Response) -> Act.Response:
