@@ -8,6 +8,7 @@ runs=${1:-5}
 logs=${2:-runs/graph-tests-in-a-row}
 cd "$(dirname "$0")/.."
 source setup.bash >/dev/null
+export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST   # setup.bash sets it too; every test picks its own ROS_DOMAIN_ID
 mkdir -p "$logs"
 tests=(tests/test_graph_*.py tests/test_arbiter_*.py tests/test_sim_node.py tests/test_sim_parameters.py
        tests/test_planner_node.py tests/test_learner_node.py tests/test_bag_recorder.py tests/test_bag_replay.py
