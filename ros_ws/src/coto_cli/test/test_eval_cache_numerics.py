@@ -18,6 +18,15 @@ def test_policy_evaluations_carry_the_numerics_and_the_to_keeps_its_old_name(tmp
     assert margin.name.startswith('coto-sto-100-abababababababab-') and margin.name.endswith('-cnr1.json')
 
 
+def test_the_arbitration_comparison_keys_coto_entries_only_when_it_is_not_the_papers(tmp_path):
+    def name(**options):
+        return cache_path(tmp_path, evaluation_args('coto', trials=30, **options), policy_digest='ab' * 8).name
+
+    assert name() == name(arbitration='one-step')          # every entry cached before the option stays valid
+    assert name(arbitration='lookahead') != name() != name(arbitration='lookahead-best')
+    assert name(arbitration='lookahead') != name(arbitration='lookahead-best')
+
+
 def test_a_cpu_specific_path_gets_a_name_of_its_own(tmp_path, monkeypatch):
     portable = cache_path(tmp_path, evaluation_args('ppo', trials=5), policy_digest='cd' * 8)
     monkeypatch.setattr(eval_cache, 'numerics_tag', lambda: 'mkl-auto-1a2b3c4d')
