@@ -31,10 +31,6 @@ def run_train(args: argparse.Namespace) -> int:
     except ValueError as error:
         print(f'coto train: --{error}'.replace('rl_margin', 'rl-margin', 1), file=sys.stderr)
         return 2
-    if getattr(args, 'arbitration', 'one-step') == 'lookahead-best':
-        print("coto train: --arbitration lookahead-best rolls the policy out inside the environment, which the "
-              "trainer's environments do not hold; train with one-step or lookahead", file=sys.stderr)
-        return 2
     # On --resume the planner settings come from the checkpoint like every other setting.
     if args.resume is not None:
         from coto_planner.evaluation import planner_flags_given

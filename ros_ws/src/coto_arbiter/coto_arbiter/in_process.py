@@ -31,7 +31,7 @@ class StepTimings:
 
     planner_s: float = float('nan')
     policy_s: float = float('nan')
-    simulate_s: float = float('nan')
+    simulate_s: float = float('nan')   # the shadow simulation, and with a look-ahead its plans from both end states
 
 
 @dataclass
@@ -63,11 +63,6 @@ def simulate_pair_outcomes(env: Any, to_action: np.ndarray, rl_action: np.ndarra
     return [outcomes[1], outcomes[0]]
 
 
-def simulate_pair(env: Any, to_action: np.ndarray, rl_action: np.ndarray, likely_winner: Source) -> list[float]:
-    """One-step rewards ``[r_TO, r_RL]`` of both candidates (:func:`simulate_pair_outcomes`)."""
-    return [outcome.reward for outcome in simulate_pair_outcomes(env, to_action, rl_action, likely_winner)]
-
-
 def lookahead_values(env: Any, planner: Any, outcomes: list[Any],
                      policy: Any = None) -> tuple[list[float], list[Any]]:
     """``[V_TO, V_RL]`` of :func:`coto_arbiter.arbitration.lookahead_value` from each shadow end state, and the
@@ -86,8 +81,7 @@ def lookahead_values(env: Any, planner: Any, outcomes: list[Any],
     aheads: list[Any] = []
     for outcome in outcomes:
         if outcome.goal_reached:
-            here = np.array([[outcome.state.x, outcome.state.y]])
-            values.append(lookahead_value(np.repeat(here, config.horizon_steps + 1, axis=0), here[0], **value_args))
+            values.append(config.max_velocity_mps * config.horizon_s)   # lookahead_value of arriving at t = 0
             aheads.append(None)
             continue
         same = next((a for a in aheads if a is not None and a.state == outcome.state), None)

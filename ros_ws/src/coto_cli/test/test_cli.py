@@ -107,3 +107,12 @@ def test_train_resume_refuses_planner_and_arbitration_flags_it_would_ignore(caps
         assert main(['train', '--algo', 'coto-ppo', '--resume', str(tmp_path), *flags]) == 2
         err = capsys.readouterr().err.strip()
         assert f'{named} cannot change a resumed run' in err and len(err.splitlines()) == 1, err
+
+
+def test_train_refuses_the_evaluation_only_comparison_in_one_line_before_making_a_run(capsys, tmp_path):
+    out = tmp_path / 'run'
+    assert main(['train', '--algo', 'coto-ppo', '--arbitration', 'lookahead-best', '--steps', '64',
+                 '--out', str(out), '--no-progress']) == 2
+    err = capsys.readouterr().err.strip()
+    assert "'lookahead-best' rolls the policy out" in err and len(err.splitlines()) == 1, err
+    assert not out.exists()

@@ -162,7 +162,10 @@ class BetaPolicy(nn.Module):
         Written as sp_a / (sp_a + sp_b) with sp = softplus(x) = alpha - 1 (no cancellation); tiny terms make
         the degenerate uniform case (both softplus underflowing to 0) return 0.5 instead of NaN.
         """
-        sa, sb = self._softplus_heads(self._features(obs))
+        return self._mode_of_heads(*self._softplus_heads(self._features(obs)))
+
+    @staticmethod
+    def _mode_of_heads(sa: torch.Tensor, sb: torch.Tensor) -> torch.Tensor:
         tiny = 1e-12
         return (sa + tiny) / (sa + sb + 2 * tiny)
 
@@ -212,9 +215,8 @@ class BetaPolicy(nn.Module):
         ``action`` of ``act(obs, deterministic=True)``, bit for bit, without the log-prob and the critic (a
         rollout of the policy, ``coto_arbiter.continuation``, needs only this)."""
         arr = self.check_observation(obs).reshape(-1, self.obs_dim)
-        sa, sb = self._softplus_heads(self._features(torch.as_tensor(arr)))
-        unit = ((sa + 1e-12) / (sa + sb + 2e-12)).clamp(self.action_eps, 1.0 - self.action_eps)
-        return self.from_unit(unit).numpy()
+        unit = self._mode_of_heads(*self._softplus_heads(self._features(torch.as_tensor(arr))))
+        return self.from_unit(unit.clamp(self.action_eps, 1.0 - self.action_eps)).numpy()
 
     @torch.no_grad()
     def act(self, obs: Any, deterministic: bool = False) -> ActResult:
@@ -229,7 +231,7 @@ class BetaPolicy(nn.Module):
         sa, sb = self._softplus_heads(x)
         dist = Beta(sa + 1.0, sb + 1.0, validate_args=False)
         if deterministic:
-            unit = (sa + 1e-12) / (sa + sb + 2e-12)
+            unit = self._mode_of_heads(sa, sb)
         else:
             unit = dist.sample()
         unit = unit.clamp(self.action_eps, 1.0 - self.action_eps)
