@@ -67,7 +67,7 @@ class CoTOEnv(gymnasium.Wrapper):
         to_action = base.validate_action(to_action)
         to = Candidate(to_action, Source.TO, degraded=bool(planner_info.get('to_degraded', False)))
         rl = Candidate(rl_action, Source.RL)
-        verdict, (to_outcome, _) = arbitrate(base, Mode.COTO, to, rl, planner=self.planner,
+        verdict, (to_outcome, rl_outcome) = arbitrate(base, Mode.COTO, to, rl, planner=self.planner,
                                              comparison=self.comparison, rl_margin=self.rl_margin,
                                              likely_winner=self._last_winner)
         self._last_winner = verdict.winner
@@ -87,6 +87,8 @@ class CoTOEnv(gymnasium.Wrapper):
             # The TO's counterfactual next observation: the baseline of a policy-won step's advantage
             # (PPOConfig.advantage_baseline='to').
             'to_next_obs': np.array(to_outcome.observation, dtype=np.float64),
+            # The policy's shadow next observation: a lost proposal's outcome (PPOConfig.ppo_samples='all').
+            'rl_next_obs': np.array(rl_outcome.observation, dtype=np.float64),
         }
         return observation, reward, terminated, truncated, info
 

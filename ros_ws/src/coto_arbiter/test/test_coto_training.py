@@ -110,6 +110,8 @@ def test_the_arbitrated_env_reports_the_tos_counterfactual_outcome():
             np.testing.assert_array_equal(arbitration['to_next_obs'], observation)
         else:
             assert arbitration['rl_reward'] == reward and arbitration['to_reward'] <= reward
+            # ... and when the policy's is, its shadow next observation is the step's (ppo_samples 'all').
+            np.testing.assert_array_equal(arbitration['rl_next_obs'], observation)
     env.close()
     assert seen_to_win
 
@@ -122,6 +124,20 @@ def test_coto_training_with_the_learner_options_runs_and_logs(tmp_path):
     row = read_csv(tmp_path / 'run' / 'progress.csv')[0]
     assert np.isfinite(float(row['approx_kl'])) and int(row['ppo_samples']) > 0
     assert int(row['ppo_samples']) + int(row['bc_samples']) <= 64   # ties and near-ties are not cloned
+
+
+def test_coto_training_with_every_proposal_a_ppo_sample(tmp_path):
+    """ppo_samples 'all': every one of the rollout's 64 steps is a PPO sample, won or lost, and it resumes."""
+    options = SMALL.replace(advantage_baseline='to', ppo_samples='all', bc_min_gap_m=0.002)
+    kwargs = dict(env_factory=make_coto_carflagrun, env_kwargs={'episode_steps': 32}, progress=False,
+                  tensorboard=False, plot=False, algo_name='coto-ppo')
+    train(options, tmp_path / 'run', steps=128, seed=0, stop_after_updates=1, **kwargs)
+    train(options, tmp_path / 'run', steps=128, seed=0, resume=True, **kwargs)
+    train(options, tmp_path / 'whole', steps=128, seed=0, **kwargs)
+    rows = read_csv(tmp_path / 'run' / 'progress.csv')
+    assert [int(row['ppo_samples']) for row in rows] == [64, 64]
+    assert float(rows[0]['policy_share']) < 1.0          # some proposals lost, and were trained on anyway
+    assert algorithmic(rows) == algorithmic(read_csv(tmp_path / 'whole' / 'progress.csv'))
 
 
 def test_a_stochastic_coto_evaluation_is_reproducible_and_leaves_the_global_rng_alone():

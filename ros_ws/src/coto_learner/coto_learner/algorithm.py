@@ -72,7 +72,13 @@ class PPOAlgorithm:
         advantages, returns = compute_gae(batch.rewards, batch.values, batch.ends, batch.terminated, end_values,
                                           self.config.gamma, self.config.gae_lambda)
         if self.config.advantage_baseline == 'to':
-            advantages = advantages + self.counterfactual_shift(batch)
+            shift = self.counterfactual_shift(batch)
+            advantages = advantages + shift
+            if batch.executed is not None and not batch.executed.all():
+                # A proposal the TO beat (ppo_samples 'all'): the state's executed step was the TO's, so the
+                # critic's target there is that step's TD target Q_TO(s) = r_TO + gamma V(s'_TO) = V(s) - shift.
+                lost = ~batch.executed
+                returns[lost] = batch.values[lost] - shift[lost]
         return advantages, returns
 
     def counterfactual_shift(self, batch: RolloutBatch) -> np.ndarray:

@@ -12,6 +12,10 @@ stream (one environment / one arbiter). A stretch ends when
 
 Within a stretch, GAE runs as usual; across a stretch end the advantage recursion is cut.
 As a safety net, ``add`` also cuts when the new observation is not the previous entry's ``next_obs``.
+
+With ``PPOConfig.ppo_samples = 'all'`` a TO-won step's proposal is a sample too: a one-entry stretch
+``(s, a_RL, r_RL, s'_RL)`` of the shadow step, marked ``executed = False``, whose advantage is taken against the
+TO's counterfactual and whose critic target is the executed step's ``r_TO + gamma V(s'_TO)``.
 """
 
 from __future__ import annotations
@@ -38,6 +42,8 @@ class RolloutBatch:
     # The TO's counterfactual of each entry (CoTO-PPO: the candidate the policy beat), NaN where unknown:
     baseline_rewards: np.ndarray | None = None   # (n,) r_TO
     baseline_next_obs: np.ndarray | None = None  # (n, obs_dim) s'_TO
+    # (n,) bool: the entry's action was executed (False: a proposal the TO beat, known from its shadow step)
+    executed: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.rewards.shape[0])
@@ -94,8 +100,12 @@ class RolloutBuffer:
 
     def add(self, obs: Any, action: Any, log_prob: float, value: float, reward: float, next_obs: Any,
             terminated: bool = False, truncated: bool = False, stream: Hashable = 0,
-            baseline_reward: float = float('nan'), baseline_next_obs: Any = None) -> None:
-        """Append one policy-chosen step of ``stream``; ``baseline_*`` is the outcome of the candidate it beat."""
+            baseline_reward: float = float('nan'), baseline_next_obs: Any = None, executed: bool = True) -> None:
+        """Append one policy-chosen step of ``stream``; ``baseline_*`` is the outcome of the candidate it beat.
+
+        ``executed=False``: a proposal the TO beat, from its shadow step; ``baseline_*`` is then the executed TO
+        step's outcome, which it needs (a ValueError otherwise); it is a stretch of its own.
+        """
         obs = np.array(obs, dtype=np.float64).reshape(-1)
         next_obs = np.array(next_obs, dtype=np.float64).reshape(-1)
         action = np.array(action, dtype=np.float64).reshape(-1)
@@ -112,15 +122,18 @@ class RolloutBuffer:
                 raise ValueError(f'stream {stream!r}: shapes changed within a rollout')
             if not prev[6] and not np.array_equal(prev[5], obs):
                 prev[6] = True  # not a continuation: the previous stretch ended there
-        ends = bool(terminated) or bool(truncated)
+        ends = bool(terminated) or bool(truncated) or not executed
         if baseline_next_obs is not None:
             baseline_next_obs = np.array(baseline_next_obs, dtype=np.float64).reshape(-1)
             if baseline_next_obs.shape != obs.shape or not (np.all(np.isfinite(baseline_next_obs))
                                                             and np.isfinite(baseline_reward)):
                 baseline_next_obs = None  # an unusable counterfactual: this entry keeps the V(s) baseline
+        if not executed and baseline_next_obs is None:
+            raise ValueError('a proposal that was not executed needs the executed step\'s outcome '
+                             '(baseline_reward, baseline_next_obs)')
         entries.append([obs, float(log_prob), action, float(value), float(reward), next_obs, ends,
                         bool(terminated), float(baseline_reward) if baseline_next_obs is not None else float('nan'),
-                        baseline_next_obs])
+                        baseline_next_obs, bool(executed)])
         self._size += 1
 
     def cut(self, stream: Hashable = 0) -> None:
@@ -148,6 +161,7 @@ class RolloutBuffer:
             terminated=np.array([e[7] for e in rows], dtype=bool),
             baseline_rewards=np.array([e[8] for e in rows]),
             baseline_next_obs=np.stack([e[9] if e[9] is not None else np.full_like(e[0], np.nan) for e in rows]),
+            executed=np.array([e[10] for e in rows], dtype=bool),
         )
 
 
@@ -194,7 +208,7 @@ def route_step(buffer: RolloutBuffer, dataset: BCDataset, stream: Hashable, chos
                action: Any, reward: float, next_obs: Any, terminated: bool, truncated: bool, *,
                log_prob: float = float('nan'), value: float = float('nan'), to_action: Any = None,
                to_reward: float = float('nan'), rl_reward: float = float('nan'), to_next_obs: Any = None,
-               bc_min_gap_m: float = 0.0) -> None:
+               rl_next_obs: Any = None, bc_min_gap_m: float = 0.0, ppo_samples: str = 'winners') -> None:
     """Algorithm 1's data rule for one executed step, shared by the in-process trainer and the learner node.
 
     A step the policy's action won goes to the PPO ``buffer`` with the TO's counterfactual outcome
@@ -202,12 +216,21 @@ def route_step(buffer: RolloutBuffer, dataset: BCDataset, stream: Hashable, chos
     the state after it bootstraps the stretch) and becomes a BC pair ``(obs, to_action)`` (``action`` when
     ``to_action`` is None: the executed TO action), unless the TO won by no more than ``bc_min_gap_m`` of
     one-step reward (known only when both rewards are; a tie then counts as a gap of 0).
+
+    ``ppo_samples='all'`` (:class:`coto_learner.config.PPOConfig`): a TO-won step's proposal ``action`` (with
+    ``to_action`` given: ``action`` is then the policy's proposal) is also a PPO sample, from its shadow step
+    (``rl_reward``, ``rl_next_obs``) against the executed TO step (``reward``, ``next_obs``), when all of them,
+    ``log_prob`` and ``value`` are known; otherwise (the graph's transitions) the step is routed as with 'winners'.
     """
     if chosen_by_policy:
         buffer.add(obs, action, log_prob, value, reward, next_obs, terminated, truncated, stream=stream,
                    baseline_reward=to_reward, baseline_next_obs=to_next_obs)
         return
     buffer.cut(stream)
+    if ppo_samples == 'all' and to_action is not None and rl_next_obs is not None and \
+            np.isfinite(rl_reward) and np.isfinite(log_prob) and np.isfinite(value):
+        buffer.add(obs, action, log_prob, value, rl_reward, rl_next_obs, stream=stream,
+                   baseline_reward=reward, baseline_next_obs=next_obs, executed=False)
     if bc_min_gap_m > 0.0 and np.isfinite(to_reward) and np.isfinite(rl_reward) and \
             to_reward - rl_reward <= bc_min_gap_m:
         return

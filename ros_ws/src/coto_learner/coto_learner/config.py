@@ -18,6 +18,8 @@ import yaml
 ADVANTAGE_BASELINES = ('value', 'to')
 #: bc_decay choices.
 BC_DECAYS = ('none', 'policy_share')
+#: ppo_samples choices: the policy-won steps only (D_PPO, the paper) or every step's policy proposal.
+PPO_SAMPLES = ('winners', 'all')
 
 
 @dataclass
@@ -56,6 +58,12 @@ class PPOConfig:
     # bc_decay 'policy_share': the BC learning rate is multiplied by (1 - the rollout's policy share), so BC
     # fades as the policy wins; 'none': constant (the paper).
     bc_decay: str = 'none'
+    # ppo_samples 'all': every step's policy proposal is a PPO sample. A TO-won step's proposal was simulated
+    # too (the shadow step), so it is trained with the one-step counterfactual advantage
+    # A = r_RL - r_TO + gamma * (V(s'_RL) - V(s'_TO)), and the critic learns the executed step's TD target
+    # r_TO + gamma * V(s'_TO) there. Needs advantage_baseline 'to'. 'winners': D_PPO = the policy-won steps
+    # (the paper). See docs/design.md, "CoTO-PPO's learner options".
+    ppo_samples: str = 'winners'
     # --- observation normalisation (Baselines VecNormalize: eps 1e-8, clip 10) -----------------------------
     normalize_observation: bool = True
     obs_clip: float = 10.0
@@ -100,6 +108,11 @@ class PPOConfig:
               f'advantage_baseline must be one of {ADVANTAGE_BASELINES}, got {self.advantage_baseline!r}')
         check(self.bc_min_gap_m >= 0, f'bc_min_gap_m must be >= 0 [m], got {self.bc_min_gap_m}')
         check(self.bc_decay in BC_DECAYS, f'bc_decay must be one of {BC_DECAYS}, got {self.bc_decay!r}')
+        check(self.ppo_samples in PPO_SAMPLES,
+              f'ppo_samples must be one of {PPO_SAMPLES}, got {self.ppo_samples!r}')
+        check(self.ppo_samples == 'winners' or self.advantage_baseline == 'to',
+              "ppo_samples 'all' needs advantage_baseline 'to' (a lost proposal's advantage is taken against "
+              "the TO's outcome)")
         check(self.bc_epochs >= 0, f'bc_epochs must be >= 0, got {self.bc_epochs}')
         check(self.bc_minibatches >= 1, f'bc_minibatches must be >= 1, got {self.bc_minibatches}')
         check(self.bc_learning_rate > 0, f'bc_learning_rate must be > 0, got {self.bc_learning_rate}')

@@ -186,7 +186,8 @@ class OnlineLearner:
                         self._episode_returns[stream] = 0.0
                 self._last_step[stream] = (episode, step)
             route_step(self._buffer, self._dataset, stream, chosen_by_rl, obs, act, reward, next_obs, terminated,
-                       truncated, log_prob=log_prob, value=value, bc_min_gap_m=self.config.bc_min_gap_m)
+                       truncated, log_prob=log_prob, value=value, bc_min_gap_m=self.config.bc_min_gap_m,
+                       ppo_samples=self.config.ppo_samples)
             self._rl_pending += bool(chosen_by_rl)
             self._new_obs.append(obs)
             self._episode_returns[stream] = self._episode_returns.get(stream, 0.0) + float(reward)

@@ -188,8 +188,13 @@ def train(config: PPOConfig, out_dir: str | Path, steps: int, seed: int = 0, res
                 buffer = RolloutBuffer()
                 bc_pairs = BCDataset()
                 policy_steps = arbitrated_steps = 0
+                # ppo_samples 'all': every state is in the buffer, and in the BC pairs too; the normaliser
+                # absorbs each observed state once.
+                rollout_obs: list[np.ndarray] | None = [] if config.ppo_samples == 'all' else None
                 for _ in range(steps_per_env):
                     obs = runner.observations
+                    if rollout_obs is not None:
+                        rollout_obs.append(np.asarray(obs, dtype=np.float64))
                     res = policy.act(obs)
                     for i, (next_obs, reward, terminated, truncated, info) in enumerate(runner.step(res.action)):
                         arbitration = info.get(ARBITRATION_KEY) or {}
@@ -199,7 +204,9 @@ def train(config: PPOConfig, out_dir: str | Path, steps: int, seed: int = 0, res
                                    to_action=arbitration.get('other_action'),
                                    to_reward=arbitration.get('to_reward', float('nan')),
                                    rl_reward=arbitration.get('rl_reward', float('nan')),
-                                   to_next_obs=arbitration.get('to_next_obs'), bc_min_gap_m=config.bc_min_gap_m)
+                                   to_next_obs=arbitration.get('to_next_obs'),
+                                   rl_next_obs=arbitration.get('rl_next_obs'), bc_min_gap_m=config.bc_min_gap_m,
+                                   ppo_samples=config.ppo_samples)
                         if arbitration:
                             arbitrated_steps += 1
                             policy_steps += bool(arbitration['chose_policy'])
@@ -209,6 +216,7 @@ def train(config: PPOConfig, out_dir: str | Path, steps: int, seed: int = 0, res
                 t1 = time.perf_counter()
                 stats = algo.update(buffer, bc_pairs if arbitrated_steps else None,
                                     env_steps=steps_per_env * num_envs,
+                                    observations=np.concatenate(rollout_obs) if rollout_obs else None,
                                     policy_share=policy_steps / arbitrated_steps if arbitrated_steps else float('nan'))
                 t2 = time.perf_counter()
                 done_now += 1

@@ -128,8 +128,49 @@ def test_route_step_clones_only_clear_to_wins_when_asked():
     assert len(dataset) == 2          # the paper: every TO-won step, ties included
 
 
+def test_with_all_samples_a_lost_proposal_is_a_one_step_sample_against_the_executed_to_step():
+    """ppo_samples 'all': the TO-won step's proposal enters the buffer from its shadow step, as its own stretch,
+    with A = r_RL - r_TO + gamma (V(s'_RL) - V(s'_TO)) and the critic's target the executed r_TO + gamma V(s'_TO);
+    the policy-won step before it keeps its bootstrapped stretch, and BC is unchanged."""
+    algo = make_algo(advantage_baseline='to', ppo_samples='all', gamma=0.9, gae_lambda=0.5)
+    s0, s1, s1_to, s1_rl = [0.1, 0.2, 0.3], [0.2, 0.1, 0.0], [0.4, -0.3, 0.2], [-0.5, 0.6, 0.1]
+    buffer, dataset = RolloutBuffer(), BCDataset()
+    route_step(buffer, dataset, 0, True, s0, [0.2, 0.2], 0.01, s1, False, False, log_prob=-1.0,
+               value=value(algo, s0), to_reward=0.005, to_next_obs=[9.0, 9.0, 9.0], ppo_samples='all')
+    route_step(buffer, dataset, 0, False, s1, [0.3, -0.3], 0.02, s1_to, False, False, log_prob=-1.2,
+               value=value(algo, s1), to_action=[0.7, 0.7], to_reward=0.02, rl_reward=0.004, rl_next_obs=s1_rl,
+               ppo_samples='all')
+    batch = buffer.as_batch()
+    assert len(batch) == 2 and batch.ends.tolist() == [True, True] and batch.executed.tolist() == [True, False]
+    np.testing.assert_array_equal(batch.actions[1], [0.3, -0.3])     # the proposal, not the TO's action
+    assert np.array_equal(dataset.actions, [[0.7, 0.7]])              # the TO's action is still cloned
+    advantages, returns = algo.advantages(batch)
+    q_to = 0.02 + 0.9 * value(algo, s1_to)
+    assert advantages[1] == pytest.approx(0.004 + 0.9 * value(algo, s1_rl) - q_to, abs=1e-6)
+    assert returns[1] == pytest.approx(q_to, abs=1e-6)
+    # The winner before it: bootstrapped with V(s1) at the cut, its critic target the ordinary return.
+    assert returns[0] == pytest.approx(0.01 + 0.9 * value(algo, s1), abs=1e-6)
+    # 'winners' (the paper) and a transition without the shadow outcome (the graph) leave the proposal out.
+    for samples, rl_next_obs in (('winners', s1_rl), ('all', None)):
+        buffer = RolloutBuffer()
+        route_step(buffer, BCDataset(), 0, False, s1, [0.3, -0.3], 0.02, s1_to, False, False, log_prob=-1.2,
+                   value=0.1, to_action=[0.7, 0.7], to_reward=0.02, rl_reward=0.004, rl_next_obs=rl_next_obs,
+                   ppo_samples=samples)
+        assert len(buffer) == 0
+
+
+def test_a_proposal_that_was_not_executed_needs_the_executed_outcome():
+    with pytest.raises(ValueError, match="executed step's outcome"):
+        RolloutBuffer().add([0.0] * 3, [0.0, 0.0], -1.0, 0.5, 0.01, [1.0] * 3, executed=False)
+
+
+def test_all_samples_need_the_to_baseline():
+    with pytest.raises(ValueError, match="ppo_samples 'all' needs advantage_baseline 'to'"):
+        PPOConfig(ppo_samples='all')
+
+
 @pytest.mark.parametrize('key,value', [('advantage_baseline', 'q'), ('bc_decay', 'linear'),
-                                       ('minibatch_size', -1), ('bc_min_gap_m', -0.1)])
+                                       ('minibatch_size', -1), ('bc_min_gap_m', -0.1), ('ppo_samples', 'some')])
 def test_bad_option_values_are_refused_by_name(key, value):
     with pytest.raises(ValueError, match=key):
         PPOConfig.from_dict({key: value})
