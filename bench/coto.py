@@ -10,7 +10,7 @@ Usage: ``.venv/bin/python bench/coto.py [--rounds 3] [--realtime-seconds 120] [-
       arbitration) + ``env.step(winner)``, timed per executed step (resets excluded);
     * ``plain``: as many ``env.step`` of a TO-like action (one control step: 5 physics steps at 100 Hz);
     * ``floor``: 2 x ``plain`` + the TO controller's act + the policy's act, the last two timed inside the
-      ``coto`` loop of the same round (SPEC §6: two control-step simulations, one TO solve, one policy forward).
+      ``coto`` loop of the same round (design.md §6: two control-step simulations, one TO solve, one policy forward).
 
     The ``coto`` step is broken down into planner, policy, simulate, commit (``env.step``) and the rest, with
     the share of steps whose winner had to be simulated again at commit (CarFlagRun's world holds the last
@@ -68,9 +68,9 @@ for _package in ('coto_sim', 'coto_planner', 'coto_learner', 'coto_arbiter'):
 
 from coto_sim.background_node import BackgroundNode  # noqa: E402  (rclpy is imported when one is made)
 
-SPEC_FLOOR_RATIO = 1.15       # CoTO step within 15% of its floor
-SPEC_GRAPH_RATIO = 0.5        # ROS lock-step >= 0.5x in-process
-SPEC_REALTIME_P99_MS = 10.0
+TARGET_FLOOR_RATIO = 1.15       # CoTO step within 15% of its floor
+TARGET_GRAPH_RATIO = 0.5        # ROS lock-step >= 0.5x in-process
+TARGET_REALTIME_P99_MS = 10.0
 PERCENTILES = (50, 90, 99)
 
 
@@ -686,7 +686,7 @@ def main() -> int:
                     ('  arbitration and the rest', inproc['other_ms'])]
             for label, value in rows:
                 print(f'  {label:<58} {value:8.3f}')
-            print(f'  CoTO / floor {inproc["coto_vs_floor"]:.3f} (target <= {SPEC_FLOOR_RATIO}), '
+            print(f'  CoTO / floor {inproc["coto_vs_floor"]:.3f} (target <= {TARGET_FLOOR_RATIO}), '
                   f'CoTO / plain {inproc["coto_vs_plain"]:.2f}, policy share {inproc["rl_share"]:.2f}')
 
         if graph is not None:
@@ -703,7 +703,7 @@ def main() -> int:
                       f'{row["solve_ms"]:6.2f} {row["decision_ms"]:7.2f}   degraded {row["degraded_steps"]}')
             if inproc is not None:
                 print(f'  in process: {inproc["coto_steps_per_s"]:.1f} steps/s; "vs in-proc" is the median over rounds '
-                      f'of the ratio (target >= {SPEC_GRAPH_RATIO})')
+                      f'of the ratio (target >= {TARGET_GRAPH_RATIO})')
             result['graph'] = [{k: round(v, 4) if isinstance(v, float) else v for k, v in row.items()}
                                for row in graph]
 
@@ -734,7 +734,7 @@ def main() -> int:
                       + ' ms')
             print(f'  missed periods {rt["missed_periods"]} (watchdog brakes {rt["watchdog_fallback_steps"]}), '
                   f'degraded decisions {rt["degraded_steps"]}, sim-absent records {rt["sim_absent_records"]} '
-                  f'(target: p99 <= {SPEC_REALTIME_P99_MS} ms, no missed period)')
+                  f'(target: p99 <= {TARGET_REALTIME_P99_MS} ms, no missed period)')
             for reason, count in rt['degraded_reasons'].items():
                 print(f'    {count:5d} x {reason}')
     finally:
@@ -742,19 +742,19 @@ def main() -> int:
     result['load_average_end'] = round(os.getloadavg()[0], 2)
     targets = {}
     if 'in_process' in result:
-        targets['coto_vs_floor'] = (result['in_process']['coto_vs_floor'], f'<= {SPEC_FLOOR_RATIO}',
-                                    result['in_process']['coto_vs_floor'] <= SPEC_FLOOR_RATIO)
+        targets['coto_vs_floor'] = (result['in_process']['coto_vs_floor'], f'<= {TARGET_FLOOR_RATIO}',
+                                    result['in_process']['coto_vs_floor'] <= TARGET_FLOOR_RATIO)
     if result.get('graph') and 'vs_in_process' in result['graph'][0]:
         ratio = result['graph'][0]['vs_in_process']
-        targets['graph_vs_in_process'] = (ratio, f'>= {SPEC_GRAPH_RATIO}', ratio >= SPEC_GRAPH_RATIO)
+        targets['graph_vs_in_process'] = (ratio, f'>= {TARGET_GRAPH_RATIO}', ratio >= TARGET_GRAPH_RATIO)
     if 'realtime' in result:
         p99 = result['realtime']['obs_to_cmd_decided_ms'].get('p99', math.inf)
-        targets['realtime_p99_ms'] = (p99, f'<= {SPEC_REALTIME_P99_MS}', p99 <= SPEC_REALTIME_P99_MS)
+        targets['realtime_p99_ms'] = (p99, f'<= {TARGET_REALTIME_P99_MS}', p99 <= TARGET_REALTIME_P99_MS)
         missed = result['realtime']['missed_periods']
         targets['realtime_missed_periods'] = (missed, '== 0', missed == 0)
     result['targets'] = {name: {'value': value, 'target': target, 'met': met}
                          for name, (value, target, met) in targets.items()}
-    print('\nSPEC §6 targets: ' + '; '.join(f'{name} {value:.3g} ({target}: {"met" if met else "NOT met"})'
+    print('\ndesign.md §6 targets: ' + '; '.join(f'{name} {value:.3g} ({target}: {"met" if met else "NOT met"})'
                                          for name, (value, target, met) in targets.items()))
     print(json.dumps(result, sort_keys=True, default=float))
     return 0

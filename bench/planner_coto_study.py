@@ -17,7 +17,7 @@ previous step's (the TO is asked every step in both modes, so under CoTO this is
 state the executed mix of actions left); TO solve time mean / max and the share of steps that needed
 escape restarts (``attempts > 1``).
 
-Variants: ``default`` (SPEC §2, the paper's terminal cost, speed changes instantly), ``accel`` (the
+Variants: ``default`` (design.md §2, the paper's terminal cost, speed changes instantly), ``accel`` (the
 planned speed changes at most ``a_max*dt`` per step from the measured forward speed,
 ``max_acceleration_mps2``), ``running`` (``stage_distance_weight=1``: a running cost on the squared distance,
 not the paper's cost) and ``both``. The planner's time budget is 10 s, so no solve is ever degraded for

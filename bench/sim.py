@@ -18,7 +18,7 @@ and is timed per *executed* control step:
                        (the last candidate is committed for free; the first is re-simulated).
 * ``save_end_states``  the rejected alternative: snapshot every candidate's end state so that committing
                        any winner is a restore: 3 saves + 2 control steps + 2 restores.
-* ``floor``            two control steps per executed step (SPEC §1), derived from ``plain``.
+* ``floor``            two control steps per executed step (design.md §1), derived from ``plain``.
 
 Micro-costs of saveState / restoreState / removeState / one control step on the same world are printed
 too. The variants run interleaved, round after round, in one process, and the median round is reported:
@@ -171,7 +171,7 @@ DESCRIPTIONS = {
     'best_last_wins': 'best, last candidate wins (no re-sim)',
     'best_first_wins': 'best, first candidate wins (re-sim)',
     'save_end_states': 'snapshot every end state, restore winner',
-    'floor': 'two control steps (SPEC floor)',
+    'floor': 'two control steps (the floor, design.md §1)',
 }
 
 

@@ -5,7 +5,7 @@ One graph (sim real-time + planner + learner + arbiter, each a `python -m <node 
 what `ros2 run` starts) serves the whole module; each test first brings back whatever a previous test left
 dead and waits until the graph is healthy again, so the tests do not depend on their order.
 
-What "safe" means per fault (coto_arbiter/arbiter_node.py, SPEC §4-5):
+What "safe" means per fault (coto_arbiter/arbiter_node.py, design.md §4-5):
 
 * planner dead -> the control steps still get a command (the previous plan shifted, then the policy's,
   which is bounded), the decision record says the planner did not answer;

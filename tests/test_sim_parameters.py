@@ -46,7 +46,7 @@ def test_every_parameter_has_a_description_and_numbers_have_ranges(context):
                 assert descriptor.integer_range, f'{descriptor.name} has no range'
             if descriptor.name.startswith('env.') or descriptor.name == 'real_time':
                 assert descriptor.read_only, f'{descriptor.name} cannot change without rebuilding the world'
-        # The defaults are the core's defaults (SPEC §1).
+        # The defaults are the core's defaults (design.md §1).
         assert node.env.config == CarFlagRunConfig()
         # A dynamic parameter applies at once; a range violation is refused.
         assert node.set_parameters([Parameter('watchdog_timeout', value=0.5)])[0].successful

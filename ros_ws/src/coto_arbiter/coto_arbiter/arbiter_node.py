@@ -870,7 +870,7 @@ def main(args: Optional[list[str]] = None) -> int:
     executor.add_node(node)
     node.start()
     try:
-        # spin_once in a loop, not rclpy.spin(): spin can hang on SIGINT/SIGTERM under load (SPEC §5).
+        # spin_once in a loop, not rclpy.spin(): spin can hang on SIGINT/SIGTERM under load (design.md §5).
         while rclpy.ok() and not node.finished.is_set():
             executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):

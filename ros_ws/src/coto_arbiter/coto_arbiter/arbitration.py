@@ -93,7 +93,7 @@ BRAKE = np.zeros(2)  # v = 0 with the wheels straight: the car's own motors hold
 def rl_wins(to_reward: float, rl_reward: float, rl_margin: float = 0.0) -> bool:
     """Strictly larger simulated reward wins; ties, and any non-finite reward on the RL side, go to the TO.
 
-    ``rl_margin`` [m of progress] > 0 makes the policy win only by more than that (SPEC §4 and the paper:
+    ``rl_margin`` [m of progress] > 0 makes the policy win only by more than that (design.md §4 and the paper:
     0). Why one might want it: in one 0.05 s step the car's speed changes by at most ~0.25 m/s, so two
     actions' one-step rewards often differ by millimetres and an untrained policy wins such near-ties at
     random, which can stall the TO's manoeuvre (measured in bench/planner_coto_study.py).

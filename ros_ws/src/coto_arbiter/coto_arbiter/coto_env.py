@@ -4,7 +4,7 @@
 with the larger one-step reward (ties to the TO) and returns what the executed step gave, with
 ``info['arbitration']`` saying who won and what the TO proposed. To a PPO trainer this is an ordinary environment whose steps are
 sometimes "taken over" by another controller: those steps are cut out of the PPO stretches and become
-behavioural-cloning pairs ``(s, a_TO)`` (SPEC §4), which is exactly what ``coto_learner``'s trainer does with
+behavioural-cloning pairs ``(s, a_TO)`` (design.md §4), which is exactly what ``coto_learner``'s trainer does with
 ``info['arbitration']``.
 
 Because each arbitration is a deterministic function of the state, the policy's action and the planner's

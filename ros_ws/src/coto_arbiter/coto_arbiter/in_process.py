@@ -10,7 +10,7 @@ benchmarks run the same code. One step:
 
 The caller then executes the returned action with ``env.step``; since it is bitwise one of the simulated
 candidates, CarFlagRun commits the shadow result instead of simulating it a third time, so a CoTO step costs
-two control-step simulations, one solve and one policy forward: the floor of SPEC §6.
+two control-step simulations, one solve and one policy forward: the floor of design.md §6.
 """
 from __future__ import annotations
 

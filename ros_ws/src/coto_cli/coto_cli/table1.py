@@ -104,7 +104,7 @@ def _train(algo: str, args: argparse.Namespace, run_dir: Path, deadline: Optiona
     if algo == 'coto-ppo':
         from coto_arbiter.cli import planner_settings
         from coto_arbiter.coto_env import make_coto_carflagrun
-        # The planner defaults of SPEC §2, as `coto train --algo coto-ppo` uses them.
+        # The planner defaults of design.md §2, as `coto train --algo coto-ppo` uses them.
         kwargs = {'env_factory': make_coto_carflagrun,
                   'env_kwargs': {'planner': planner_settings(argparse.Namespace())}}
     minutes_left = None if deadline is None else max(0.0, (deadline - time.monotonic()) / 60.0)

@@ -1,6 +1,6 @@
 # Parameters of the `learner` node (ros2 run coto_learner learner --ros-args --params-file config/learner.yaml).
 # The ppo.* block is also read by `coto train --config config/learner.yaml` (PPOConfig fields).
-# Defaults: OpenAI Baselines PPO2 `mujoco` (SPEC §3) plus behavioural cloning (paper eq. 3).
+# Defaults: OpenAI Baselines PPO2 `mujoco` (design.md §3) plus behavioural cloning (paper eq. 3).
 learner:
   ros__parameters:
     policy_file: ""            # policy file or checkpoint to serve; empty = fresh policy from `seed`

@@ -1,6 +1,6 @@
 """Rollout storage for PPO (with stretches cut by another controller) and the BC dataset.
 
-CoTO-PPO (SPEC §4) executes, at each step, either the policy's action or the trajectory optimiser's. Only the
+CoTO-PPO (design.md §4) executes, at each step, either the policy's action or the trajectory optimiser's. Only the
 policy-chosen steps are PPO data. They form *stretches*: maximal runs of consecutive policy-chosen steps of one
 stream (one environment / one arbiter). A stretch ends when
 

@@ -16,7 +16,7 @@ log = logging.getLogger(__name__)
 
 EnvFactory = Callable[..., Any]
 
-#: An environment whose steps another controller may take over (CoTO-PPO's arbitration, SPEC §4) reports each
+#: An environment whose steps another controller may take over (CoTO-PPO's arbitration, design.md §4) reports each
 #: step in ``info[ARBITRATION_KEY]``: ``{'chose_policy': bool, 'other_action': array, ...}``. The trainer puts
 #: policy-chosen steps in the PPO buffer and turns taken-over steps into cuts plus BC pairs (s, other_action).
 ARBITRATION_KEY = 'arbitration'

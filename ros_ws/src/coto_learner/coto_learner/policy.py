@@ -1,4 +1,4 @@
-"""Beta actor-critic with a running observation normaliser (SPEC §3). No ROS, no environment dependency.
+"""Beta actor-critic with a running observation normaliser (design.md §3). No ROS, no environment dependency.
 
 Conventions
 -----------

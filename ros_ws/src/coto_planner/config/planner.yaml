@@ -1,4 +1,4 @@
-# Parameters of the coto_planner `planner` node: the PlannerConfig fields (SI units; SPEC.md section 2).
+# Parameters of the coto_planner `planner` node: the PlannerConfig fields (SI units; design.md §2).
 #   ros2 run coto_planner planner --ros-args --params-file <this file>
 # Also read by PlannerConfig.from_yaml, so `coto evaluate --mode to --planner-config <this file>` uses it.
 # Floats keep a decimal point (1.0e-06, not 1e-06): ROS rejects an integer for a double parameter

@@ -1,6 +1,6 @@
 """Typed configuration of the trajectory optimizer and of the plan-to-command mapping.
 
-One dataclass, :class:`PlannerConfig`, with SPEC.md section 2's defaults. Each field carries its description,
+One dataclass, :class:`PlannerConfig`, with design.md §2's defaults. Each field carries its description,
 unit and valid range as metadata, so the command line (``coto_planner.evaluation``), the ROS parameters
 (``coto_planner.planner_node``) and validation all read the same numbers.
 """

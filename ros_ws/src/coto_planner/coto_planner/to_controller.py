@@ -40,7 +40,7 @@ stochastic; planner time budget 10 s, so nothing depends on the machine's load; 
 whose TO velocity has the opposite sign of the previous step's)::
 
     variant                      TO-only         flips | CoTO, untrained  policy  flips  CoTO - TO (paired)
-    default (SPEC section 2)     13.22 +- 2.04   1.1%  | 10.90 +- 5.34    33.2%   9.1%   -2.32 +- 0.93 s.e.
+    default (design.md §2)     13.22 +- 2.04   1.1%  | 10.90 +- 5.34    33.2%   9.1%   -2.32 +- 0.93 s.e.
     max_acceleration_mps2=5      11.61 +- 1.53   1.0%  | 11.56 +- 4.38    25.1%   2.8%   -0.05 +- 0.76
     stage_distance_weight=1      18.97 +- 1.41   1.6%  | 15.39 +- 4.93    21.7%   5.4%   -3.58 +- 0.86
     both                         15.24 +- 2.27   0.4%  | 13.76 +- 5.04    19.4%   2.8%   -1.48 +- 0.79
@@ -54,7 +54,7 @@ whose TO velocity has the opposite sign of the previous step's)::
   Commanding the next stage's speed does not help (last row). Solve time: +27% median (bench/planner.py,
   ``fatrop_accel_once_warm`` 1.40 ms vs 1.10 ms on the same states, load 6.6 on 2 cores), 100% success.
 * The running cost (hypothesis 2) lifts both rows, but CoTO stays 3.6 below its TO: better flag
-  approaches do not stop the random picks from hurting. It changes the paper's cost, which SPEC fixes.
+  approaches do not stop the random picks from hurting. It changes the paper's cost (design.md §2), so it is a preset, not the default.
 * What breaks CoTO here is mostly the arbitration, not the plan: from one state, any two actions move
   the car almost alike for one 0.05 s step (the speed changes by <= a*dt = 0.25 m/s), so the one-step
   rewards differ by millimetres. With the goal abeam (heading error ~ +-90 deg) both are ~0 and the
@@ -66,10 +66,10 @@ whose TO velocity has the opposite sign of the previous step's)::
   -0.51 +- 0.85 vs TO-only) with the default planner, 12.30 +- 3.50 (17.8%; +0.70 +- 0.62 vs its
   TO-only row) with the acceleration limit; 3 of 30 episodes still below 6 in both.
 
-Recommendation: keep ``max_acceleration_mps2 = 0`` as the default (SPEC section 2's problem; every
-figure above stays valid). The limit is a constraint, not a cost, so enabling it respects SPEC section
-2's fixed cost (and the paper pins q_dot_0 as well as q_0), but on these seeds it does not improve CoTO
-and it lowers the TO's fail-safe level; ``stage_distance_weight`` stays off because SPEC fixes the cost.
+Recommendation: keep ``max_acceleration_mps2 = 0`` as the default (design.md §2's problem; every
+figure above stays valid). The limit is a constraint, not a cost, so enabling it keeps design.md §2's
+cost (and the paper pins q_dot_0 as well as q_0), but on these seeds it does not improve CoTO
+and it lowers the TO's fail-safe level; ``stage_distance_weight`` stays off by default because it changes the cost.
 The fix belongs to the arbiter (a tie margin, or a comparison over more than one step).
 
 Warm start across goals: when the flag moves, the shifted plan aims at the old flag; a cold start is as

@@ -1,6 +1,6 @@
 """The trajectory optimizer of CoTO-PPO: a parametric, warm-started direct-collocation NLP.
 
-Problem (paper section IV, SPEC section 2), for measured state ``q0`` and goal ``g``::
+Problem (paper section IV, design.md §2), for measured state ``q0`` and goal ``g``::
 
     minimise    alpha (x_N - g_x)^2 + beta (y_N - g_y)^2 + gamma (theta_N - g_theta)^2
                 + sum_k  r_v v_k^2 + r_w omega_k^2
@@ -16,7 +16,7 @@ written in its explicit form ``q_{k+1} - F(q_k, u_k) = 0`` (see ``car_model``), 
 layout fatrop's Riccati-based linear algebra needs (its structure is given to it, not guessed). IPOPT
 solves the identical NLP.
 
-Acceleration limit (optional, off by default; not in SPEC section 2's list of bounds): the kinematic model
+Acceleration limit (optional, off by default; not in design.md §2's list of bounds): the kinematic model
 changes speed instantly, so without it the plan ignores that the car is already moving forwards or
 backwards, and nearly-equal forward and reverse plans can swap from one step to the next when the state
 is perturbed. With ``max_acceleration_mps2 = a_max > 0`` the measured signed forward speed ``v_meas``

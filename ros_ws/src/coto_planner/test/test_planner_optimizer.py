@@ -284,7 +284,7 @@ def test_acceleration_limit_holds_from_the_measured_speed_cold_and_warm(limited,
 def test_acceleration_limit_off_is_the_papers_problem_and_an_inactive_limit_changes_nothing(optimizer):
     config = optimizer.config
     n = config.horizon_steps
-    # Off (the default): the NLP of SPEC section 2, unchanged in size and parameters.
+    # Off (the default): the NLP of design.md §2, unchanged in size and parameters.
     assert not config.acceleration_limited and PlannerConfig().max_acceleration_mps2 == 0.0
     assert optimizer._variable_count == 6 * n + 4 and optimizer._constraint_count == 4 * n + 4
     assert optimizer._nlp['p'].numel() == 7

@@ -11,7 +11,7 @@
     seed: 0                   # first episode's seed (-1: unseeded)
     odom_frame: odom
     base_frame: base_link
-    env:                      # CarFlagRunConfig (SPEC §1 defaults)
+    env:                      # CarFlagRunConfig (design.md §1 defaults)
       physics_dt: 0.01
       physics_steps_per_control: 5
       episode_steps: 200

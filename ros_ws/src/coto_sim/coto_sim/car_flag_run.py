@@ -1,4 +1,4 @@
-"""CarFlagRun: the racecar flag-run environment of CoTO-PPO, with exact shadow simulation (SPEC §1).
+"""CarFlagRun: the racecar flag-run environment of CoTO-PPO, with exact shadow simulation (design.md §1).
 
 API summary (everything in SI units, world frame = odom frame, start of every episode at the origin)::
 
@@ -93,7 +93,7 @@ ACTION_NAMES = ('velocity', 'steering_angle')
 
 @dataclass
 class CarFlagRunConfig:
-    """Every parameter of CarFlagRun, with the defaults of SPEC §1 (SI units)."""
+    """Every parameter of CarFlagRun, with the defaults of design.md §1 (SI units)."""
 
     physics_dt: float = 0.01                 # s, one PyBullet step
     physics_steps_per_control: int = 5       # one control step = 0.05 s (20 Hz)

@@ -2,7 +2,7 @@
 
 This module is deliberately generic so that every coto package (sim, planner, learner, arbiter, cli)
 configures its components the same way: one ``@dataclass`` per component holds the defaults of
-SPEC.md, and :func:`load_dataclass` overlays a YAML file (or an already parsed mapping) and then
+docs/design.md, and :func:`load_dataclass` overlays a YAML file (or an already parsed mapping) and then
 command-line style overrides on top of them::
 
     from coto_sim.config import load_dataclass

@@ -45,7 +45,7 @@ def run_node(program: str, make_node: Callable[[], Node],
             return 2
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        # spin_once in a loop, not rclpy.spin(): spin can hang on SIGINT/SIGTERM under load (SPEC §5).
+        # spin_once in a loop, not rclpy.spin(): spin can hang on SIGINT/SIGTERM under load (design.md §5).
         while rclpy.ok():
             executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):

@@ -5,7 +5,7 @@ process) and knows nothing about goals or rewards: it applies a command ``[v, de
 control step, reads the car's state, and saves/restores snapshots. :mod:`coto_sim.car_flag_run` builds
 the Gymnasium environment and the shadow simulation on top of it.
 
-Physical model (SPEC §1):
+Physical model (design.md §1):
 
 * ``racecar/racecar_differential.urdf`` from ``pybullet_data``. Both axles are driven through a
   differential modelled with eight ``JOINT_GEAR`` constraints (as in pybullet's

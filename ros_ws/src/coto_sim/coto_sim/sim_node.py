@@ -1,4 +1,4 @@
-"""The ``sim`` node: CarFlagRun on the ROS 2 graph (SPEC §5). A thin layer over :mod:`coto_sim.car_flag_run`.
+"""The ``sim`` node: CarFlagRun on the ROS 2 graph (design.md §5). A thin layer over :mod:`coto_sim.car_flag_run`.
 
 Modes (parameter ``real_time``, read-only):
 

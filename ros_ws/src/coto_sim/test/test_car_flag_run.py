@@ -51,7 +51,7 @@ def assert_snapshots_equal(a, b, context=''):
 
 def test_check_env_passes_direct_and_registered():
     with warnings.catch_warnings():
-        # Physical-unit action bounds and unbounded velocities are deliberate (SPEC §1); check_env only
+        # Physical-unit action bounds and unbounded velocities are deliberate (design.md §1); check_env only
         # *recommends* otherwise. Everything else it reports would be an error.
         warnings.simplefilter('ignore', UserWarning)
         direct = CarFlagRunEnv()
