@@ -3,13 +3,16 @@
 SHELL := /bin/bash
 IN_ENV := scripts/in-env.sh
 
-.PHONY: setup test demo bench clean
+.PHONY: setup test demo bench lint clean
 
 setup:
 	@bash scripts/setup.sh
 
 test: setup
 	@$(IN_ENV) python -m pytest
+
+lint: setup
+	@$(IN_ENV) ruff check .
 
 demo: setup
 	@$(IN_ENV) bash scripts/demo.sh

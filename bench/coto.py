@@ -272,7 +272,7 @@ class RosProcesses:
                 raise RuntimeError(f'{name} exited with {process.returncode}:\n{tail}')
 
     def close(self) -> None:
-        for name, process, _ in reversed(self.processes):
+        for _name, process, _ in reversed(self.processes):
             if process.poll() is None:
                 process.send_signal(signal.SIGINT)
         for name, process, log in self.processes:
@@ -419,7 +419,7 @@ def bench_graph(policy_file: Path, deterministic: bool, rounds: int, first_seed:
         runs = per_variant[label]
         decisions = decisions_by_variant[label]
 
-        def median_ms(name: str) -> float:
+        def median_ms(name: str, decisions=decisions) -> float:
             values = [getattr(d, name) for d in decisions if math.isfinite(getattr(d, name))]
             return 1e3 * statistics.median(values) if values else math.nan
 
@@ -571,7 +571,7 @@ def bench_realtime(policy_file: Path, deterministic: bool, seconds: float, workd
         started = time.monotonic()
         checked = 0
         while True:                                    # until the first decision with a TO or RL winner
-            if not observer.wait_for(lambda: len(observer.raw['decision']) > checked, 120.0, processes) or \
+            if not observer.wait_for(lambda checked=checked: len(observer.raw['decision']) > checked, 120.0, processes) or \
                     time.monotonic() - started > 120.0:
                 raise RuntimeError('no decision with a TO or RL winner within 120 s of start')
             fresh = observer.messages('decision', checked)

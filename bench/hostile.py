@@ -163,7 +163,7 @@ def main() -> int:
     if not sources:
         print('hostile.py: nothing to send (every target is empty)', file=sys.stderr)
         return 2
-    for service, client, _ in sources:
+    for _service, client, _ in sources:
         if client is not None and not client.wait_for_service(timeout_sec=30.0):
             print(f'hostile.py: {client.srv_name} did not appear within 30 s', file=sys.stderr)
             background.close()

@@ -234,7 +234,7 @@ def main(argv: list[str] | None = None) -> int:
     for name in order:
         r = rows[name]
 
-        def share(key):
+        def share(key, r=r):
             return '-' if key not in r else f'{100 * r[key]:5.1f}%'
 
         min_p99 = f'{r["min_of_passes_p99_ms"]:6.2f}ms' if 'min_of_passes_p99_ms' in r else '-'

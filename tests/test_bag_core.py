@@ -163,7 +163,8 @@ def _decision(step: int) -> Decision:
     return message
 
 
-def _write_sample_bag(output, options=McapStorageOptions(), count=25):
+def _write_sample_bag(output, options=None, count=25):
+    options = McapStorageOptions() if options is None else options
     definitions = MessageDefinitionSource()
     best_effort = QosProfileRecord(history='unknown', depth=0, reliability='best_effort')
     topics = {

@@ -81,13 +81,14 @@ def test_training_killed_at_random_moments_resumes_to_the_same_numbers(tmp_path,
         for kill in range(KILLS):
             # After a checkpoint this run (or, resumed, its predecessor) wrote...
             checkpoints = rows(cut)
-            assert wait_until(lambda: rows(cut) > checkpoints or process.poll() is not None, RUN_TIMEOUT, 0.02), \
+            assert wait_until(lambda checkpoints=checkpoints, process=process: rows(cut) > checkpoints or process.poll() is not None,
+                              RUN_TIMEOUT, 0.02), \
                 log.read_text()[-3000:]
             assert process.poll() is None, f'finished before kill {kill + 1} (seed {seed}):\n{log.read_text()[-3000:]}'
             # ... at a random moment of the next update's time.
             delay = rng.uniform(0.0, period)
             moments.append(f'{delay:.3f} s after checkpoint {rows(cut)}')
-            if process.poll() is None and not wait_until(lambda: process.poll() is not None, delay):
+            if process.poll() is None and not wait_until(lambda process=process: process.poll() is not None, delay):
                 process.send_signal(signal.SIGKILL)
             process.wait(timeout=30.0)
             assert process.returncode == -signal.SIGKILL, \

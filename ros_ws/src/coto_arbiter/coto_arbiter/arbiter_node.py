@@ -367,7 +367,8 @@ class ArbiterNode(Node):
         while time.monotonic() < deadline and not self._stop.is_set():
             answered = threading.Event()
             future = self._act.call_async(request)
-            future.add_done_callback(lambda _f: answered.set())
+            # Bound now: an answer to an earlier attempt, arriving late, must not count as this one's.
+            future.add_done_callback(lambda _f, answered=answered: answered.set())
             if answered.wait(min(1.0, max(0.0, deadline - time.monotonic()))) or self._stop.is_set():
                 return
             self._act.remove_pending_request(future)      # a late answer to it is dropped, never taken for a step

@@ -43,7 +43,7 @@ class RecorderConfig:
             try:
                 re.compile(getattr(self, name))
             except re.error as error:
-                raise ValueError(f'{name} {getattr(self, name)!r} is not a valid regular expression: {error}')
+                raise ValueError(f'{name} {getattr(self, name)!r} is not a valid regular expression: {error}') from None
         if not self.topic_polling_interval > 0:
             raise ValueError(f'topic_polling_interval must be > 0 s, got {self.topic_polling_interval}')
         if self.qos_depth < 1:

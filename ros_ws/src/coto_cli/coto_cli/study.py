@@ -484,7 +484,7 @@ def build_report(study: Study, points: list, policy_jobs: dict, to_jobs: dict, s
             if curve:
                 ppo_curves[det].append(curve)
     to_lines = {}
-    for name, job in to_jobs.items():
+    for name in to_jobs:
         label = f"planner preset {study.variants[name].planner_preset or 'paper'}"
         if study.variants[name].planner_overrides:
             label += f' + {", ".join(sorted(study.variants[name].planner_overrides))}'

@@ -165,7 +165,8 @@ def save_policy_file(path: str | Path, policy: BetaPolicy, version: int = 0,
 # --- RNG state ---------------------------------------------------------------------------------------------
 def capture_rng() -> dict[str, Any]:
     """Global torch, numpy (legacy MT19937) and Python RNG states as weights-only-loadable containers."""
-    _, key, pos, has_gauss, cached = np.random.get_state(legacy=True)
+    # The legacy global generator is what third-party code (and old user code) draws from: resume restores it.
+    _, key, pos, has_gauss, cached = np.random.get_state(legacy=True)  # noqa: NPY002
     return {'torch': torch.get_rng_state(),
             'numpy': {'key': torch.from_numpy(key.astype(np.int64)), 'pos': int(pos),
                       'has_gauss': int(has_gauss), 'cached_gaussian': float(cached)},
@@ -175,8 +176,8 @@ def capture_rng() -> dict[str, Any]:
 def restore_rng(state: dict[str, Any]) -> None:
     torch.set_rng_state(state['torch'])
     n = state['numpy']
-    np.random.set_state(('MT19937', n['key'].numpy().astype(np.uint32), n['pos'], n['has_gauss'],
-                         n['cached_gaussian']))
+    legacy = ('MT19937', n['key'].numpy().astype(np.uint32), n['pos'], n['has_gauss'], n['cached_gaussian'])
+    np.random.set_state(legacy)  # noqa: NPY002
     py = state['python']
     random.setstate((py[0], tuple(py[1]), py[2]))
 

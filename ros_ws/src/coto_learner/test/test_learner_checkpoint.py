@@ -155,7 +155,7 @@ def test_wrong_kind_mismatched_weights_and_unknown_version(tmp_path):
 
 def test_rng_capture_restore():
     state = capture_rng()
-    a = (torch.rand(3), np.random.rand(3))
+    a = (torch.rand(3), np.random.rand(3))  # noqa: NPY002 - the legacy global generator is the one restored
     restore_rng(state)
-    b = (torch.rand(3), np.random.rand(3))
+    b = (torch.rand(3), np.random.rand(3))  # noqa: NPY002
     assert torch.equal(a[0], b[0]) and np.array_equal(a[1], b[1])

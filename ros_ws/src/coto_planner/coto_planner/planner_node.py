@@ -52,8 +52,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import sys
-import time
-from typing import Any, Callable, Optional
+from typing import Any, Optional
 
 import numpy as np
 from builtin_interfaces.msg import Time

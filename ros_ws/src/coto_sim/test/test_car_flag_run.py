@@ -208,7 +208,7 @@ def test_steering_reaches_its_target(env, steering):
 def test_flag_moves_within_goal_radius_without_reward_jump(env):
     env.reset(seed=21, options={'goal': (0.8, 0.0)})  # straight ahead of the car, which faces +x
     old_goal = env.goal
-    for step in range(40):
+    for _ in range(40):
         distance_before = env.distance_to_goal
         observation, reward, _, _, info = env.step([1.0, 0.0])
         distance_to_old_goal = math.hypot(old_goal[0] - env.car_state().x, old_goal[1] - env.car_state().y)
