@@ -66,7 +66,7 @@ REPO = Path(__file__).resolve().parents[1]
 for _package in ('coto_sim', 'coto_planner', 'coto_learner', 'coto_arbiter'):
     sys.path.insert(0, str(REPO / 'ros_ws' / 'src' / _package))
 
-from coto_sim.background_node import BackgroundNode  # noqa: E402  (rclpy is imported when one is made)
+from coto_ros.background_node import BackgroundNode  # noqa: E402  (rclpy is imported when one is made)
 
 TARGET_FLOOR_RATIO = 1.15       # CoTO step within 15% of its floor
 TARGET_GRAPH_RATIO = 0.5        # ROS lock-step >= 0.5x in-process

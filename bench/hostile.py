@@ -140,7 +140,7 @@ def main() -> int:
 
     from coto_interfaces.msg import Transition
     from coto_interfaces.srv import Act, Plan
-    from coto_sim.background_node import BackgroundNode
+    from coto_ros.background_node import BackgroundNode
 
     background = BackgroundNode(f'hostile_client_{os.getpid()}', executor='multi', num_threads=2)
     node = background.node

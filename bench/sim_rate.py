@@ -70,7 +70,7 @@ def main() -> int:
                PYTHONPATH=os.pathsep.join([str(SIM_PACKAGE)] + [p for p in sys.path if p]))
 
     from nav_msgs.msg import Odometry
-    from coto_sim.background_node import BackgroundNode
+    from coto_ros.background_node import BackgroundNode
 
     probe = BackgroundNode('sim_rate_probe', NAMESPACE, executor='single')
     received: list[tuple[float, float]] = []         # (arrival, stamp) in seconds

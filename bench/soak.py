@@ -83,7 +83,7 @@ class Census:
         from rclpy.serialization import deserialize_message
 
         from coto_bag.rclpy_conversions import import_message_type
-        from coto_sim.background_node import BackgroundNode
+        from coto_ros.background_node import BackgroundNode
 
         self._deserialize = deserialize_message
         self._background = BackgroundNode('soak_census', executor='multi', num_threads=2)

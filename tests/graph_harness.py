@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 from typing import Any, Callable, Optional, Sequence
 
-from coto_sim.background_node import BackgroundNode
+from coto_ros.background_node import BackgroundNode
 
 REPO = Path(__file__).resolve().parents[1]
 SRC = REPO / 'ros_ws' / 'src'

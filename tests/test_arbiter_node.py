@@ -39,6 +39,32 @@ def test_the_executable_exits_2_on_a_bad_configuration(tmp_path):
     assert "arbiter: invalid configuration: unknown arbiter mode 'greedy'" in arbiter.log()
 
 
+def test_a_misspelt_parameter_is_refused_with_the_closest_name(tmp_path):
+    """`planer_timeout: 0.05` in a params file: one line naming it and the valid name, exit 2 (it used to be
+    ignored, the node running with its default deadline)."""
+    arbiter = NodeProcess('arbiter', 'coto_arbiter', 'arbiter', tmp_path, parameters={'planer_timeout': 0.05})
+    assert arbiter.wait(EXIT_TIMEOUT * 2) == 2
+    assert ("arbiter: invalid configuration: node 'arbiter' has no parameter 'planer_timeout' "
+            "(did you mean 'planner_timeout'?)") in arbiter.log()
+    assert 'Traceback' not in arbiter.log()
+
+
+def test_a_parameter_change_at_run_time_is_refused_not_ignored():
+    """The arbiter reads its parameters at start-up: set_parameters answers successful=False with the reason
+    (it used to answer True and keep deciding with the old mode) and the value stays what the node uses."""
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    try:
+        node = ArbiterNode(context=context)
+        for parameter in (Parameter('mode', value='to-only'), Parameter('planner_timeout', value=0.05)):
+            result = node.set_parameters([parameter])[0]
+            assert not result.successful and 'read-only' in result.reason
+        assert node.get_parameter('mode').value == 'coto' and node.mode.label == 'coto'
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=context)
+
+
 def test_lock_step_without_a_sim_exits_1_after_the_startup_timeout(tmp_path):
     arbiter = NodeProcess('arbiter', 'coto_arbiter', 'arbiter', tmp_path, namespace='/no_sim_here',
                           parameters={'startup_timeout': 1.0})

@@ -29,7 +29,7 @@ from typing import Any, Callable, Iterable, Optional
 import pytest
 
 pytest.importorskip('rclpy')
-from coto_sim.background_node import BackgroundNode  # noqa: E402
+from coto_ros.background_node import BackgroundNode  # noqa: E402
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]

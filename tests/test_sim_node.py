@@ -32,7 +32,7 @@ from rosgraph_msgs.msg import Clock  # noqa: E402
 
 from coto_sim.car_flag_run import CarFlagRunEnv  # noqa: E402
 from coto_sim.sim_node import SimNode  # noqa: E402
-from coto_sim.background_node import BackgroundNode  # noqa: E402
+from coto_ros.background_node import BackgroundNode  # noqa: E402
 from graph_harness import call_idempotent, wait_on_future, wait_until  # noqa: E402
 
 REPO_ROOT = Path(__file__).resolve().parents[1]

@@ -82,6 +82,8 @@ def test_yaml_overrides_reach_the_core(context, tmp_path):
     ('env.goal_region:=circle', "goal_region must be one of 'square', 'ring'"),
     ('watchdog_timeout:=50.0', 'out of range'),
     ('env.goal_ring_min_distance:=9.0', 'goal_ring_min_distance'),
+    ('real_tim:=true', "node 'sim' has no parameter 'real_tim' (did you mean 'real_time'?)"),
+    ('env.episode_step:=50', "node 'sim' has no parameter 'env.episode_step' (did you mean 'env.episode_steps'?)"),
 ])
 def test_bad_configuration_exits_with_a_one_line_reason(override, message):
     environment = dict(os.environ)
@@ -90,3 +92,21 @@ def test_bad_configuration_exits_with_a_one_line_reason(override, message):
                             env=environment, capture_output=True, text=True, timeout=60)
     assert result.returncode == 2, result.stderr
     assert message in result.stderr and 'Traceback' not in result.stderr
+
+
+@pytest.mark.parametrize('content,message', [
+    ('sim:\n  ros__parameters:\n    real_tim: true\n', "has no parameter 'real_tim' (did you mean 'real_time'?)"),
+    ('sim: [ros__parameters:\n  x: {\n', "Couldn't parse params file"),
+    (None, "Couldn't parse params file"),                       # no such file
+])
+def test_a_bad_params_file_exits_with_a_one_line_reason(tmp_path, content, message):
+    params = tmp_path / 'sim.yaml'
+    if content is not None:
+        params.write_text(content)
+    environment = dict(os.environ)
+    environment['PYTHONPATH'] = os.pathsep.join(filter(None, [str(SIM_PACKAGE_DIR), environment.get('PYTHONPATH')]))
+    result = subprocess.run([sys.executable, '-m', 'coto_sim.sim_node', '--ros-args', '--params-file', str(params)],
+                            env=environment, capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2, result.stderr
+    ours = [line for line in result.stderr.splitlines() if line.startswith('sim: ')]
+    assert len(ours) == 1 and message in ours[0] and 'Traceback' not in result.stderr, result.stderr

@@ -8,6 +8,7 @@
   <license>Apache-2.0</license>
 
   <depend>rclpy</depend>
+  <exec_depend>coto_ros</exec_depend>  <!-- the shared main() of its node -->
   <depend>coto_interfaces</depend>
   <depend>std_msgs</depend>
   <depend>geometry_msgs</depend>

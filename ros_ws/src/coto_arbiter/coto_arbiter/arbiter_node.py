@@ -66,8 +66,7 @@ import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.duration import Duration
-from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
@@ -76,7 +75,7 @@ from coto_interfaces.srv import Act, Plan, Reset, Simulate, Step
 from geometry_msgs.msg import Point, PointStamped
 
 from coto_arbiter.arbitration import MAX_TIE_BAND_M, Candidate, Mode, Source, Verdict, decide, needs_simulation
-from coto_sim.node_main import freeze_start_up_objects
+from coto_ros.node_main import run_node
 
 OBSERVATION_FIELDS = ('distance_to_goal', 'heading_error', 'steering_angle', 'vx', 'vy', 'yaw_rate',
                       'steering_rate')
@@ -166,8 +165,10 @@ def same_state(a: CarState, b: CarState) -> bool:
 
 
 def _descriptor(description: str, floating: Optional[tuple[float, float]] = None,
-                integer: Optional[tuple[int, int]] = None, read_only: bool = False) -> ParameterDescriptor:
-    descriptor = ParameterDescriptor(description=description, read_only=read_only)
+                integer: Optional[tuple[int, int]] = None) -> ParameterDescriptor:
+    # Read-only: the node reads its parameters once, at start-up, so a change at run time is refused
+    # (set_parameters answers successful=False) instead of being accepted and ignored.
+    descriptor = ParameterDescriptor(description=description, read_only=True)
     if floating is not None:
         descriptor.floating_point_range = [FloatingPointRange(from_value=floating[0], to_value=floating[1])]
     if integer is not None:
@@ -200,6 +201,7 @@ class ArbiterNode(Node):
         if not self.odom_frame:
             raise ValueError('odom_frame must not be empty (the frame of the car state and goals, REP 105: odom)')
         self.executor_kind = str(p('executor').value).strip().lower()
+        self.executor_name = ''        # the executor actually used ('events' or 'single'), set by main()
         if self.executor_kind not in EXECUTORS:
             raise ValueError(f"executor must be one of {', '.join(EXECUTORS)}, got {self.executor_kind!r}")
 
@@ -279,18 +281,17 @@ class ArbiterNode(Node):
         d('stream_id', '', _descriptor('name of this arbiter\'s transition stream (default: its namespace)'))
         d('odom_frame', 'odom', _descriptor('frame of the sim\'s car state and goals (REP 105); a goal stamped in '
                                             'another frame, or in none, is refused and the previous valid goal of '
-                                            'the episode stays in force', read_only=True))
+                                            'the episode stays in force'))
         d('rl_margin', 0.0, _descriptor('the policy wins only by more than this simulated reward [m] (0: Algorithm 1; '
                                         'negative: a tie band that weakens "never worse than the TO" by up to '
                                         'that much per step; the in-process trainer\'s --rl-margin)',
-                                        floating=(-MAX_TIE_BAND_M, 1.0),
-                                        read_only=True))
+                                        floating=(-MAX_TIE_BAND_M, 1.0)))
         d('look_ahead', True, _descriptor('ask planner and learner about the next control step as soon as the '
                                           'executed candidate\'s shadow outcome predicts it (used only when the '
                                           'real next state equals the prediction bit for bit)'))
         d('executor', 'auto', _descriptor("executor of the node: 'events' (rclpy.experimental.EventsExecutor, "
                                           "lowest latency), 'single' (SingleThreadedExecutor) or 'auto' (events "
-                                          "when this rclpy has it)", read_only=True))
+                                          "when this rclpy has it)"))
 
     # ------------------------------------------------------------------ life cycle
     def start(self) -> None:
@@ -858,33 +859,22 @@ def make_executor(kind: str, context=None):
 
 
 def main(args: Optional[list[str]] = None) -> int:
-    freeze_start_up_objects()      # before the node is discoverable (coto_sim.node_main.run_node says why)
-    rclpy.init(args=args)
-    try:
-        node = ArbiterNode()
-        executor, executor_name = make_executor(node.executor_kind)
-    except (ValueError, ParameterException) as error:
-        print(f'arbiter: invalid configuration: {error}', file=sys.stderr)
-        rclpy.try_shutdown()
-        return 2
-    node.get_logger().info(f'executor: {executor_name}')
-    executor.add_node(node)
-    node.start()
-    try:
-        # spin_once in a loop, not rclpy.spin(): spin can hang on SIGINT/SIGTERM under load (design.md §5).
-        while rclpy.ok() and not node.finished.is_set():
-            executor.spin_once(timeout_sec=0.1)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
+    def start(node: ArbiterNode, executor: Any) -> None:
+        node.get_logger().info(f'executor: {node.executor_name}')
+        node.start()
+
+    def stop(node: ArbiterNode, _executor: Any) -> None:
         node.stop()
         if rclpy.ok() and not node.flush():
             node.get_logger().warning('some subscribers did not acknowledge the last messages within 2 s')
-        executor.remove_node(node)
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 1 if node.failed else 0
+
+    def executor_of(node: ArbiterNode) -> Any:
+        executor, node.executor_name = make_executor(node.executor_kind)
+        return executor
+
+    return run_node('arbiter', ArbiterNode, args=args, make_executor=executor_of, on_start=start,
+                    finished=lambda node: node.finished.is_set(), on_stop=stop,
+                    exit_code=lambda node: 1 if node.failed else 0)
 
 
 if __name__ == '__main__':

@@ -14,6 +14,9 @@ learner:
     obs_dim: 7                 # fresh policy only: CarFlagRun observation / action bounds
     action_low: [-3.0, -0.7]
     action_high: [3.0, 0.7]
+    max_streams: 64            # training: arbiters whose per-stream state is kept (least recently heard evicted)
+    transition_queue_depth: 10000  # training: transitions the middleware keeps waiting (oldest dropped beyond)
+    service_queue_depth: 10    # act requests kept waiting while one is served (oldest dropped beyond)
     ppo:
       n_steps: 2048
       gamma: 0.99
@@ -38,3 +41,10 @@ learner:
       bc_minibatches: 32
       bc_learning_rate: 0.0003
       torch_threads: 1
+      # CoTO-PPO learner options (docs/design.md, "CoTO-PPO's learner options"); each default is the paper's
+      minibatch_size: 0               # > 0: PPO minibatches of this many samples (0: n_minibatches parts)
+      advantage_centering: true       # false: advantages divided by their root mean square, not centred
+      advantage_baseline: value       # to: against the TO's counterfactual outcome (in-process training)
+      bc_min_gap_m: 0.0               # clone the TO only where it won by more than this [m]
+      bc_decay: none                  # policy_share: BC learning rate times (1 - policy share)
+      ppo_samples: winners            # all: every proposal (needs the counterfactual: in-process training)

@@ -55,7 +55,7 @@ from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
-from coto_sim.node_main import run_node
+from coto_ros.node_main import run_node
 from coto_sim.rejection_log import QUOTE_CHARS, REJECTION_LOG_PERIOD_S, RejectionLog, quote, shorten  # noqa: F401
 
 from .checkpoint import CheckpointError, Checkpointer, read_archive, policy_from_archive

@@ -84,3 +84,13 @@
     # TO controller: start cold when the goal moves (a new flag): the shifted plan aims at the old flag,
     # and a cold start with the cold options has the shorter tail
     cold_start_on_new_goal: true
+    # when a solve fails or its plan closes less than stall_progress_ratio of the distance the horizon allows
+    # (a saddle or poor local minimum, e.g. creeping with the goal abeam), retry cold from this many
+    # constant-input rollouts and keep the cheapest plan (0: never) (range [0, 6])
+    escape_attempts: 2
+    # a plan is stalled when it closes less than this share of min(distance - goal radius, v_max * N * dt)
+    # (range [0.0, 1.0])
+    stall_progress_ratio: 0.5
+    # plan requests the middleware keeps waiting while one is served (KEEP_LAST): beyond it the oldest waiting
+    # request is dropped without an answer (range [1, 10000]; node only, read at start-up)
+    service_queue_depth: 10

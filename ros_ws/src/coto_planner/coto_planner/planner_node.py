@@ -63,7 +63,7 @@ from nav_msgs.msg import Path
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType, SetParametersResult
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
-from coto_sim.node_main import run_node
+from coto_ros.node_main import run_node
 from coto_sim.rejection_log import MAX_LOG_CHARS, QUOTE_CHARS, REJECTION_LOG_PERIOD_S, RejectionLog, quote, shorten  # noqa: F401
 
 from coto_planner.config import PlannerConfig, option_specs

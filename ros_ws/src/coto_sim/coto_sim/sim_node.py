@@ -51,7 +51,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Header
 
-from .node_main import run_node
+from coto_ros.node_main import run_node
 from .car_flag_run import CarFlagRunConfig, CarFlagRunEnv, CarState, ShadowOutcome
 
 __all__ = ['SimNode', 'main', 'ENV_PARAMETERS']

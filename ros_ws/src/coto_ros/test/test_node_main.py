@@ -1,4 +1,4 @@
-"""coto_sim.node_main: what every serving node's main() does after start-up."""
+"""coto_ros.node_main: what every serving node's main() does after start-up."""
 
 import subprocess
 import sys
@@ -9,7 +9,7 @@ PACKAGE_ROOT = Path(__file__).resolve().parents[1]
 FREEZE_THEN_COLLECT = '''
 import gc, weakref
 import numpy  # a start-up import, as the nodes have (torch, CasADi, PyBullet)
-from coto_sim.node_main import freeze_start_up_objects
+from coto_ros.node_main import freeze_start_up_objects
 freeze_start_up_objects()
 frozen = gc.get_freeze_count()
 

@@ -10,7 +10,7 @@ default context or another probe's.
     ...
     probe.close()
 
-The nodes of the graph (sim, planner, learner, arbiter) spin in their main thread (``coto_sim.node_main``);
+The nodes of the graph (sim, planner, learner, arbiter) spin in their main thread (``coto_ros.node_main``);
 this is for the other side of their topics and services.
 """
 

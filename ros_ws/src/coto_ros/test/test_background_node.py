@@ -7,7 +7,7 @@ import pytest
 rclpy = pytest.importorskip('rclpy')
 from std_msgs.msg import String  # noqa: E402
 
-from coto_sim.background_node import BackgroundNode  # noqa: E402
+from coto_ros.background_node import BackgroundNode  # noqa: E402
 
 
 @pytest.mark.parametrize('executor', ['single', 'multi', 'events'])
