@@ -50,7 +50,7 @@ if [ "${#broken[@]}" -gt 0 ]; then
 fi
 
 # --- 4. Workspace: interfaces into the venv prefix (no run-time variables needed), the rest into ros_ws/install
-mapfile -t ws_inputs < <(find ros_ws/src -type f \( -name package.xml -o -name setup.py -o -name setup.cfg \
+mapfile -t ws_inputs < <(find ros_ws/src ros_ws/vendor -type f \( -name package.xml -o -name setup.py -o -name setup.cfg \
   -o -name CMakeLists.txt -o -name '*.msg' -o -name '*.srv' -o -path '*/config/*' -o -path '*/resource/*' \) | sort)
 ws_stamp="$venv/.coto-workspace.sha256"
 ws_hash=$( { printf '%s\n' "${ws_inputs[@]}"; hash_of "${ws_inputs[@]}"; echo "$req_hash"; } | sha256sum | cut -d' ' -f1)
@@ -69,6 +69,16 @@ if [ "$(cat "$ws_stamp" 2>/dev/null)" != "$ws_hash" ] || [ ! -d ros_ws/install ]
     --build-base ros_ws/build --install-base "$venv" --merge-install \
     --cmake-args -DBUILD_TESTING=OFF -DPython3_EXECUTABLE="$venv/bin/python" > ros_ws/log/interfaces.log 2>&1 ||
     { cat ros_ws/log/interfaces.log >&2; exit 1; }
+  # Standard interfaces the ros-jazzy-* wheels lack (ros_ws/vendor: tf2_msgs for /tf), only where they are missing.
+  vendored=()
+  "$venv/bin/python" -c 'import tf2_msgs.msg' 2>/dev/null || vendored+=(tf2_msgs)
+  if [ "${#vendored[@]}" -gt 0 ]; then
+    log "colcon: building ${vendored[*]} (not in the ROS 2 wheels) into the venv"
+    colcon --log-base ros_ws/log build "${quiet[@]}" --base-paths ros_ws/vendor --packages-select "${vendored[@]}" \
+      --build-base ros_ws/build --install-base "$venv" --merge-install \
+      --cmake-args -DBUILD_TESTING=OFF -DPython3_EXECUTABLE="$venv/bin/python" > ros_ws/log/vendor.log 2>&1 ||
+      { cat ros_ws/log/vendor.log >&2; exit 1; }
+  fi
   log "colcon: building the Python packages into ros_ws/install (symlinked: source edits are live)"
   colcon --log-base ros_ws/log build "${quiet[@]}" --base-paths ros_ws/src --packages-skip coto_interfaces \
     --build-base ros_ws/build --install-base ros_ws/install --symlink-install > ros_ws/log/packages.log 2>&1 ||

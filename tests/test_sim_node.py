@@ -25,6 +25,7 @@ rclpy = pytest.importorskip('rclpy')
 from coto_interfaces.msg import CarCommand, StepFeedback  # noqa: E402
 from coto_interfaces.srv import Reset, Simulate, Step  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
+from tf2_msgs.msg import TFMessage  # noqa: E402
 from rclpy.duration import Duration  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.time import Time  # noqa: E402
@@ -142,11 +143,12 @@ def in_process_lock_step():
 def test_lock_step_episode_in_process(in_process_lock_step):
     graph, sim = in_process_lock_step
     odometry = graph.subscribe(Odometry, 'odom')
+    transforms = graph.subscribe(TFMessage, 'tf')
     clock = graph.subscribe(Clock, '/clock')
     feedback_topic = graph.subscribe(StepFeedback, 'step_feedback')
     clients = graph.clients()
-    assert wait_until(lambda: sim.odom_pub.get_subscription_count() >= 1 and
-                      sim.feedback_pub.get_subscription_count() >= 1, timeout=10.0)
+    assert wait_until(lambda: sim.odom_pub.get_subscription_count() >= 1 and sim.tf_pub.get_subscription_count() >= 1
+                      and sim.feedback_pub.get_subscription_count() >= 1, timeout=10.0)
     reference = CarFlagRunEnv(episode_steps=60)
     feedbacks = drive_lock_step_episode(clients, reference, seed=42, steps=60)
     assert feedbacks[-1].truncated and not any(f.truncated for f in feedbacks[:-1])
@@ -163,6 +165,14 @@ def test_lock_step_episode_in_process(in_process_lock_step):
     assert last_odometry.header.frame_id == 'odom' and last_odometry.child_frame_id == 'base_link'
     assert last_odometry.pose.pose.position.x == reference.car_state().x
     assert last_odometry.twist.twist.linear.x == pytest.approx(reference.car_state().forward_speed)
+    # /tf carries the same pose as odom -> base_link, with the same stamp (RViz and Foxglove place the car by it).
+    assert wait_until(lambda: len(transforms) >= 61, timeout=10.0)
+    (last_transform,) = transforms[-1][1].transforms
+    assert (last_transform.header.frame_id, last_transform.child_frame_id) == ('odom', 'base_link')
+    assert last_transform.header.stamp == last_odometry.header.stamp
+    assert last_transform.transform.translation.x == last_odometry.pose.pose.position.x
+    assert last_transform.transform.translation.y == last_odometry.pose.pose.position.y
+    assert last_transform.transform.rotation == last_odometry.pose.pose.orientation
     assert wait_until(lambda: clock and clock[-1][1].clock.sec == 3, timeout=5.0)  # 60 x 0.05 s
     assert [f.step for _, f in feedback_topic[-60:]] == list(range(1, 61))
     reference.close()

@@ -16,7 +16,9 @@ Modes (parameter ``real_time``, read-only):
 
 Interface (names relative, so a namespace groups one sim with its planner and arbiter):
 
-* publishes ``odom`` (nav_msgs/Odometry, ``odom`` -> ``base_link``; twist in ``base_link``),
+* publishes ``odom`` (nav_msgs/Odometry, ``odom`` -> ``base_link``; twist in ``base_link``), the same pose as
+  the transform ``odom`` -> ``base_link`` on ``tf`` (tf2_msgs/TFMessage: ``/tf`` without a namespace, so RViz
+  and Foxglove's 3D panel place the car),
   ``goal`` (geometry_msgs/PointStamped, transient local), ``observation``, ``car_state``,
   ``step_feedback`` (reward, return, goals, flags, executed command), ``/clock`` (lock-step only);
 * subscribes ``cmd`` (coto_interfaces/CarCommand, real-time mode);
@@ -44,6 +46,8 @@ from coto_interfaces.msg import CarCommand, CarState as CarStateMsg, Observation
 from coto_interfaces.srv import Reset, Simulate, Step
 from geometry_msgs.msg import PointStamped
 from nav_msgs.msg import Odometry
+from tf2_msgs.msg import TFMessage
+from geometry_msgs.msg import TransformStamped
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
@@ -137,6 +141,15 @@ def odometry_msg(state: CarState, header: Header, child_frame: str) -> Odometry:
     return odometry
 
 
+def transform_msg(odometry: Odometry) -> TFMessage:
+    """The odometry's pose as the transform ``header.frame_id`` -> ``child_frame_id`` (REP 105: odom -> base_link)."""
+    transform = TransformStamped(header=odometry.header, child_frame_id=odometry.child_frame_id)
+    position, orientation = odometry.pose.pose.position, odometry.pose.pose.orientation
+    transform.transform.translation.x, transform.transform.translation.y = position.x, position.y
+    transform.transform.rotation.z, transform.transform.rotation.w = orientation.z, orientation.w
+    return TFMessage(transforms=[transform])
+
+
 def goal_msg(goal: np.ndarray, header: Header) -> PointStamped:
     point = PointStamped(header=header)
     point.point.x, point.point.y = float(goal[0]), float(goal[1])
@@ -170,6 +183,9 @@ class SimNode(Node):
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.odom_pub = self.create_publisher(Odometry, 'odom', 10)
+        # tf2's own QoS for /tf (reliable, volatile, depth 100), so every tf listener matches.
+        self.tf_pub = self.create_publisher(TFMessage, 'tf',
+                                            QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
         self.goal_pub = self.create_publisher(PointStamped, 'goal', latched)
         self.observation_pub = self.create_publisher(Observation, 'observation', 10)
         self.state_pub = self.create_publisher(CarStateMsg, 'car_state', 10)
@@ -264,7 +280,9 @@ class SimNode(Node):
         observation_message = observation_msg(observation, header, self.episode, self.env.episode_step)
         state_message = car_state_msg(state, header)
         goal_message = goal_msg(self.env.goal, header)
-        self.odom_pub.publish(odometry_msg(state, header, self.base_frame))
+        odometry = odometry_msg(state, header, self.base_frame)
+        self.odom_pub.publish(odometry)
+        self.tf_pub.publish(transform_msg(odometry))
         self.state_pub.publish(state_message)
         self.observation_pub.publish(observation_message)
         self.goal_pub.publish(goal_message)
