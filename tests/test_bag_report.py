@@ -248,6 +248,17 @@ def test_run_report_exit_codes(tmp_path, capsys):
     assert run_report(parser.parse_args([str(tmp_path / 'missing.mcap')])) == 2
 
 
+def test_an_output_directory_that_cannot_be_made_is_one_line_not_a_traceback(two_group_log, tmp_path, capsys):
+    root, _expected, _figures = two_group_log
+    parser = argparse.ArgumentParser()
+    add_report_arguments(parser)
+    assert run_report(parser.parse_args([str(root / 'run.mcap'), '--out', '/dev/null/x'])) == 2
+    error = capsys.readouterr().err.strip()
+    assert error == 'report: cannot write the plots to /dev/null/x: Not a directory (--out must be a directory ' \
+                    'that can be created)'
+    assert run_report(parser.parse_args([str(root / 'run.mcap'), '--out', str(tmp_path)])) == 0  # still works
+
+
 def test_report_on_a_log_cut_by_a_crash(tmp_path):
     build_two_group_log(tmp_path / 'full.mcap', chunk_size=2048)
     data = (tmp_path / 'full.mcap').read_bytes()

@@ -477,7 +477,11 @@ def report(path, out_dir=None, plots: bool = True) -> dict:
     }
     if plots and groups:
         out = Path(out_dir) if out_dir is not None else default_out_dir(reader.path, Path(path))
-        out.mkdir(parents=True, exist_ok=True)
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+        except OSError as error:
+            raise ValueError(f'cannot write the plots to {out}: {error.strerror} (--out must be a directory '
+                             'that can be created)') from None
         ordered = [groups[name] for name in sorted(groups)]
         for kind, plot in (('path', _plot_path), ('reward', _plot_reward), ('choices', _plot_choices)):
             target = out / f'{kind}.png'

@@ -9,6 +9,7 @@ stays fast and a broken optional dependency only breaks its own sub-command:
   coto table1     the paper's Table 1: train both, evaluate five rows, write results/table1.md
   coto figures    the paper's Fig. 4 and 5 (reward and policy share vs steps, over seeds) from training logs
   coto never-worse  CoTO-PPO's snapshots of one run against the TO on the same evaluation episodes
+  coto render     one episode of any controller as an animated GIF (chase camera + top-down map)
   coto study      variants x seeds x a step budget on Ray Tune: train, evaluate, tabulate (resumable)
 """
 from __future__ import annotations
@@ -32,6 +33,8 @@ SUBCOMMANDS: dict[str, tuple[str, str, str, str]] = {
                 "the paper's Fig. 4 and 5 from training logs: reward and policy share vs steps over seeds"),
     'never-worse': ('coto_cli.never_worse', 'add_arguments', 'run',
                     "is CoTO-PPO never worse than the TO? every snapshot of a run against the TO (cached)"),
+    'render': ('coto_cli.render', 'add_arguments', 'run',
+               'one episode of a controller as an animated GIF: chase camera and top-down map'),
     'study': ('coto_cli.study', 'add_arguments', 'run',
               'a study of variants x seeds x a step budget on Ray Tune: train, evaluate, tabulate (resumable)'),
 }

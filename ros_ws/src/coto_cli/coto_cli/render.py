@@ -1,0 +1,215 @@
+"""`coto render`: one episode of any controller as an animated GIF, to watch instead of read.
+
+  coto render --mode coto --policy results/coto-ppo/policy.pt --deterministic --out runs/render/coto.gif
+  coto render --mode to --planner-preset progress --episode 3 --out runs/render/to.gif
+
+Each frame is the environment's own chase camera (``CarFlagRunEnv(render_mode='rgb_array')``, PyBullet's
+TinyRenderer: no display needed) beside a top-down map of the episode so far: the path, coloured by who drove
+each step in CoTO mode (the TO or the policy), the flags reached and the current one, and a caption with the
+step, the return and the controller. The episode is an evaluation episode (``--episode i`` is held-out seed
+``1_000_000_000 + i``, the seeds of ``coto evaluate``), with the same controller options as ``coto evaluate``;
+rendering does not change the episode (the last line printed, one JSON object, has its return, which equals
+``coto evaluate``'s for that seed).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+#: Colours of the map: the TO's steps, the policy's, the flags.
+TO_COLOUR = (31, 119, 180)
+POLICY_COLOUR = (255, 127, 14)
+FLAG_COLOUR = (214, 39, 40)
+REACHED_COLOUR = (44, 160, 44)
+MAP_SIZE_PX = 240
+MAP_HALF_WIDTH_M = 6.0          # the goal square is 10 m x 10 m around the start; a margin for overshoots
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from coto_planner.evaluation import add_planner_arguments
+
+    from coto_cli.evaluate import MODES, add_arbitration_arguments
+
+    parser.add_argument('--mode', required=True, choices=MODES,
+                        help='to: trajectory optimizer only; ppo / policy-only: the policy alone; coto: both, '
+                             'arbitrated step by step (Algorithm 1)')
+    parser.add_argument('--policy', type=Path, help='policy or checkpoint file (modes ppo, coto, policy-only)')
+    parser.add_argument('--deterministic', action='store_true', help="the Beta distribution's mode, not samples")
+    parser.add_argument('--episode', type=int, default=0,
+                        help='which evaluation episode: seed 1_000_000_000 + EPISODE (default 0)')
+    parser.add_argument('--out', type=Path, required=True, help='the GIF to write')
+    parser.add_argument('--every', type=int, default=2,
+                        help='keep every EVERY-th control step as a frame (default 2: 10 frames per second of '
+                             'the 20 Hz episode, played in real time)')
+    parser.add_argument('--env-config', type=Path, help='YAML file overriding CarFlagRunConfig fields')
+    add_arbitration_arguments(parser)
+    add_planner_arguments(parser)
+
+
+def _fail(message: str) -> int:
+    print(f'coto render: {message}', file=sys.stderr)
+    return 2
+
+
+class MapCanvas:
+    """The top-down map: world metres to pixels (x right, y up), drawn with PIL."""
+
+    def __init__(self, size_px: int = MAP_SIZE_PX, half_width_m: float = MAP_HALF_WIDTH_M) -> None:
+        self.size_px = size_px
+        self.scale = size_px / (2.0 * half_width_m)
+
+    def pixel(self, x: float, y: float) -> tuple[float, float]:
+        centre = self.size_px / 2.0
+        return centre + x * self.scale, centre - y * self.scale
+
+    def draw(self, path: list[tuple[float, float, bool]], flags_reached: list[tuple[float, float]],
+             goal: tuple[float, float], yaw: float):
+        from PIL import Image, ImageDraw
+
+        image = Image.new('RGB', (self.size_px, self.size_px), (250, 250, 250))
+        draw = ImageDraw.Draw(image)
+        # 1 m grid, the 10 m x 10 m goal square darker.
+        for metre in range(-6, 7):
+            u, _ = self.pixel(metre, 0.0)
+            _, v = self.pixel(0.0, metre)
+            draw.line([(u, 0), (u, self.size_px)], fill=(232, 232, 232))
+            draw.line([(0, v), (self.size_px, v)], fill=(232, 232, 232))
+        draw.rectangle([self.pixel(-5.0, 5.0), self.pixel(5.0, -5.0)], outline=(190, 190, 190))
+        for (x0, y0, _), (x1, y1, by_policy) in zip(path, path[1:]):
+            draw.line([self.pixel(x0, y0), self.pixel(x1, y1)], fill=POLICY_COLOUR if by_policy else TO_COLOUR,
+                      width=2)
+        for x, y in flags_reached:
+            u, v = self.pixel(x, y)
+            draw.ellipse([u - 4, v - 4, u + 4, v + 4], outline=REACHED_COLOUR, width=2)
+        u, v = self.pixel(*goal)
+        draw.ellipse([u - 5, v - 5, u + 5, v + 5], fill=FLAG_COLOUR)
+        if path:
+            x, y, _ = path[-1]
+            u, v = self.pixel(x, y)
+            tip = (u + 9 * math.cos(yaw), v - 9 * math.sin(yaw))
+            draw.line([(u, v), tip], fill=(0, 0, 0), width=3)
+            draw.ellipse([u - 3, v - 3, u + 3, v + 3], fill=(0, 0, 0))
+        return image
+
+
+def _frame(camera: np.ndarray, canvas_image, caption: str, legend: bool):
+    from PIL import Image, ImageDraw
+
+    camera_image = Image.fromarray(camera)
+    height = max(camera_image.height, canvas_image.height)
+    frame = Image.new('RGB', (camera_image.width + canvas_image.width, height + 36), (255, 255, 255))
+    frame.paste(camera_image, (0, 0))
+    frame.paste(canvas_image, (camera_image.width, 0))
+    draw = ImageDraw.Draw(frame)
+    draw.text((6, height + 4), caption, fill=(0, 0, 0))
+    x = 6
+    items = [('TO drives', TO_COLOUR), ('policy drives', POLICY_COLOUR)] if legend else []
+    items += [('flag', FLAG_COLOUR), ('flag reached', REACHED_COLOUR)]
+    for label, colour in items:
+        draw.rectangle([x, height + 22, x + 10, height + 32], fill=colour)
+        draw.text((x + 14, height + 21), label, fill=(0, 0, 0))
+        x += 20 + 7 * len(label)
+    draw.text((camera_image.width + 4, 2), 'top-down, 1 m grid', fill=(90, 90, 90))
+    return frame
+
+
+def render_episode(args: argparse.Namespace) -> dict:
+    """Run the episode ``args`` describe and write its GIF; returns a summary (ValueError on bad arguments)."""
+    from coto_sim.car_flag_run import CarFlagRunConfig, CarFlagRunEnv
+    from coto_sim.config import load_dataclass
+    from coto_sim.rollout import evaluation_seeds, run_episodes
+
+    from coto_cli.evaluate import build_controller
+
+    if args.episode < 0:
+        raise ValueError('--episode must be >= 0')
+    if args.every < 1:
+        raise ValueError('--every must be >= 1')
+    if args.out.suffix.lower() != '.gif':
+        raise ValueError(f'--out {args.out}: the file must end in .gif')
+    if args.out.exists() and args.out.is_dir():
+        raise ValueError(f'--out {args.out} is a directory, expected a .gif file to write')
+    try:
+        env_config = load_dataclass(CarFlagRunConfig, args.env_config) if args.env_config else CarFlagRunConfig()
+    except OSError as error:
+        raise ValueError(str(error)) from error
+    # Arguments coto render does not have but the controller builder reads (coto evaluate's).
+    args.first_trial, args.trials = args.episode, 1
+    controller = build_controller(args)
+    seed = evaluation_seeds(args.episode + 1)[args.episode]
+    env = CarFlagRunEnv(env_config, render_mode='rgb_array')
+    canvas = MapCanvas()
+    frames = []
+    path: list[tuple[float, float, bool]] = []
+    flags_reached: list[tuple[float, float]] = []
+    totals = {'return': 0.0, 'policy_steps': 0}
+    goal_before: dict[str, tuple[float, float]] = {}
+    label = {'to': 'TO alone', 'ppo': 'policy alone', 'policy-only': 'policy alone',
+             'coto': 'CoTO-PPO'}[args.mode] + (' (deterministic)' if args.deterministic and args.mode != 'to' else '')
+
+    def on_step(record) -> None:
+        car = env.car_state()
+        by_policy = bool(record.controller_info.get('rl_share', args.mode in ('ppo', 'policy-only')))
+        totals['return'] += record.reward
+        totals['policy_steps'] += by_policy
+        if not path:
+            path.append((0.0, 0.0, by_policy))
+        if record.env_info.get('goal_reached'):
+            flags_reached.append(goal_before['xy'])          # the flag this step reached (it has moved since)
+        goal_before['xy'] = tuple(float(g) for g in env.goal)
+        path.append((car.x, car.y, by_policy))
+        if record.step % args.every and not (record.terminated or record.truncated):
+            return
+        who = ('policy' if by_policy else 'TO') if args.mode == 'coto' else label
+        caption = (f'{label}, episode {args.episode}   t = {(record.step + 1) * env_config.control_dt:4.1f} s   '
+                   f'return {totals["return"]:5.2f} m   flags {len(flags_reached)}' +
+                   (f'   now: {who}' if args.mode == 'coto' else ''))
+        image = canvas.draw(path, flags_reached, tuple(float(g) for g in env.goal), car.yaw)
+        frames.append(_frame(env.render(), image, caption, legend=args.mode == 'coto'))
+
+    class FirstGoal:
+        """Notes the episode's first flag after the reset (the controller's reset comes right after it)."""
+
+        def __init__(self, inner) -> None:
+            self.inner = inner
+
+        def reset(self, environment) -> None:
+            goal_before['xy'] = tuple(float(g) for g in environment.goal)
+            self.inner.reset(environment)
+
+        def act(self, environment, observation):
+            return self.inner.act(environment, observation)
+
+        def episode_info(self) -> dict:
+            return getattr(self.inner, 'episode_info', dict)()
+
+    try:
+        (result,) = run_episodes(env, FirstGoal(controller), [seed], progress=False, on_step=on_step)
+    finally:
+        env.close()
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    duration_ms = round(1000.0 * env_config.control_dt * args.every)
+    palette = [frame.convert('P', palette=1, colors=128) for frame in frames]   # 1 = Image.ADAPTIVE
+    palette[0].save(args.out, save_all=True, append_images=palette[1:], duration=duration_ms, loop=0,
+                    optimize=True)
+    summary = {'mode': args.mode, 'deterministic': bool(args.deterministic) if args.mode != 'to' else True,
+               'episode': args.episode, 'seed': seed, 'episode_return': result.episode_return,
+               'goals_reached': result.goals_reached, 'frames': len(frames), 'gif': str(args.out),
+               'gif_bytes': args.out.stat().st_size}
+    if args.mode == 'coto':
+        summary['policy_share'] = totals['policy_steps'] / max(1, result.steps)
+    return summary
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        summary = render_episode(args)
+    except (ValueError, OSError) as error:
+        return _fail(str(error))
+    print(json.dumps(summary))
+    return 0
