@@ -211,6 +211,15 @@ class Probe(BackgroundNode):
             return None
         return future.result()
 
+def rss_bytes(pid: int) -> int:
+    """Resident memory of process ``pid`` [bytes] (Linux /proc)."""
+    with open(f'/proc/{pid}/status') as status:
+        for line in status:
+            if line.startswith('VmRSS:'):
+                return int(line.split()[1]) * 1024
+    raise AssertionError(f'no VmRSS for {pid}')
+
+
 def write_fresh_policy(path: Path, seed: int = 0, version: int = 1) -> Path:
     """A freshly initialised CarFlagRun policy file (a real one: what the learner loads in production)."""
     import numpy as np

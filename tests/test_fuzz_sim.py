@@ -37,7 +37,9 @@ wrong_frame = st.one_of(
     st.sampled_from(['odom', 'map', 'world', 'base_footprint', ' base_link', 'base_link ', 'BASE_LINK', '/base_link']),
     st.text(st.characters(blacklist_categories=('Cs',), blacklist_characters='\x00'), min_size=1, max_size=30)
     .filter(lambda frame: frame != 'base_link'))
-source = st.integers(min_value=0, max_value=255)
+#: CarCommand.SOURCE_* values (0-4) and the other values of its uint8, which the sim refuses.
+source = st.integers(min_value=0, max_value=4)
+foreign_source = st.integers(min_value=5, max_value=255)
 
 
 def command(velocity: float, steering: float, frame: str = 'base_link', src: int = CarCommand.SOURCE_EXTERNAL):
@@ -48,15 +50,17 @@ def command(velocity: float, steering: float, frame: str = 'base_link', src: int
 
 @st.composite
 def malformed_commands(draw) -> tuple[CarCommand, set[str]]:
-    """A command with at least one defect; returns it with the defects ('finite', 'frame')."""
-    defects = draw(st.sets(st.sampled_from(['velocity', 'steering', 'frame']), min_size=1))
+    """A command with at least one defect; returns it with the defects ('finite', 'frame', 'source')."""
+    defects = draw(st.sets(st.sampled_from(['velocity', 'steering', 'frame', 'source']), min_size=1))
     velocity = draw(non_finite if 'velocity' in defects else finite)
     steering = draw(non_finite if 'steering' in defects else finite)
     frame = draw(wrong_frame if 'frame' in defects else st.sampled_from(['', 'base_link']))
     kinds = {'frame'} if 'frame' in defects else set()
     if defects & {'velocity', 'steering'}:
         kinds.add('finite')
-    return command(velocity, steering, frame, draw(source)), kinds
+    if 'source' in defects:
+        kinds.add('source')
+    return command(velocity, steering, frame, draw(foreign_source if 'source' in defects else source)), kinds
 
 
 valid_commands = st.builds(command, finite, finite, st.sampled_from(['', 'base_link']), source)

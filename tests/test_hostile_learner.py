@@ -31,7 +31,7 @@ from coto_learner.learner_node import check_transition_head, max_transition_byte
 from coto_learner.online import MAX_STREAM_ID_LENGTH, OnlineLearner  # noqa: E402
 from coto_learner.policy import BetaPolicy  # noqa: E402
 
-from graph_harness import NodeProcess, Probe, node_environment, wait_until, write_fresh_policy  # noqa: E402
+from graph_harness import rss_bytes, NodeProcess, Probe, node_environment, wait_until, write_fresh_policy  # noqa: E402
 
 RL, TO = CarCommand.SOURCE_RL, CarCommand.SOURCE_TO
 MiB = 1024 * 1024
@@ -119,14 +119,6 @@ def test_the_head_check_reads_both_strings_in_place():
 
 
 # ------------------------------------------------------------------ node
-def rss_bytes(pid: int) -> int:
-    with open(f'/proc/{pid}/status') as status:
-        for line in status:
-            if line.startswith('VmRSS:'):
-                return int(line.split()[1]) * 1024
-    raise AssertionError(f'no VmRSS for {pid}')
-
-
 class Learner:
     def __init__(self, root) -> None:
         self.namespace = f'/hostile_learner_{os.getpid()}_{root.name}'

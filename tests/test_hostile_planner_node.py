@@ -25,7 +25,7 @@ from rcl_interfaces.srv import GetParameters  # noqa: E402
 
 from coto_interfaces.srv import Plan  # noqa: E402
 
-from graph_harness import NodeProcess, Probe, node_environment, wait_until  # noqa: E402
+from graph_harness import rss_bytes, NodeProcess, Probe, node_environment, wait_until  # noqa: E402
 from test_hostile_planner_core import (HOSTILE_STATES, RESET_SEED_1_GOAL, RESET_SEED_1_STATE, cpu_ticks,  # noqa: E402
                                        pid_alive)
 
@@ -43,14 +43,6 @@ def request(fields: dict, goal=RESET_SEED_1_GOAL, cold_start=False, frame='odom'
         setattr(message.state, name, float(value))
     message.goal.x, message.goal.y = (float(value) for value in goal)
     return message
-
-
-def rss_bytes(pid: int) -> int:
-    with open(f'/proc/{pid}/status') as status:
-        for line in status:
-            if line.startswith('VmRSS:'):
-                return int(line.split()[1]) * 1024
-    raise AssertionError(f'no VmRSS for {pid}')
 
 
 def children(pid: int) -> list[int]:

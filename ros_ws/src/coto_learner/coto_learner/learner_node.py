@@ -56,7 +56,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 from coto_ros.node_main import run_node
-from coto_sim.rejection_log import QUOTE_CHARS, REJECTION_LOG_PERIOD_S, RejectionLog, quote, shorten  # noqa: F401
+from coto_ros.rejection_log import MAX_FRAME_ID_LENGTH, QUOTE_CHARS, REJECTION_LOG_PERIOD_S, RejectionLog, quote, shorten  # noqa: F401
 
 from .checkpoint import CheckpointError, Checkpointer, read_archive, policy_from_archive
 from .config import PPOConfig
@@ -65,8 +65,10 @@ from .policy import BetaPolicy
 
 __all__ = ['LearnerNode', 'main', 'PPO_PARAMETERS', 'max_transition_bytes', 'check_transition_head']
 
-#: Longest header.frame_id of a transition [characters].
-MAX_STRING_LENGTH = 256
+#: Longest header.frame_id of a transition [characters]: every node's limit.
+MAX_STRING_LENGTH = MAX_FRAME_ID_LENGTH
+
+
 def max_transition_bytes(obs_dim: int, act_dim: int) -> int:
     """Upper bound on the CDR size of a valid Transition [bytes]: both strings at their limits, the two
     observations and the action at the policy's sizes, with alignment, and 1 KiB to spare."""

@@ -64,7 +64,8 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from coto_ros.node_main import run_node
-from coto_sim.rejection_log import MAX_LOG_CHARS, QUOTE_CHARS, REJECTION_LOG_PERIOD_S, RejectionLog, quote, shorten  # noqa: F401
+from coto_ros.rejection_log import (MAX_FRAME_ID_LENGTH, MAX_LOG_CHARS, QUOTE_CHARS,  # noqa: F401
+                                    REJECTION_LOG_PERIOD_S, RejectionLog, quote, shorten)
 
 from coto_planner.config import PlannerConfig, option_specs
 from coto_planner.solver_worker import BoundedPlanner
@@ -73,8 +74,6 @@ from coto_planner.trajectory_optimizer import PlanResult
 
 #: CarState fields that must be finite for a request to be planned.
 _STATE_FIELDS = ('x', 'y', 'yaw', 'steering_angle', 'vx', 'vy', 'yaw_rate', 'steering_rate')
-#: Longest frame id accepted [characters] (REP 105 names are a few characters; far above any real one).
-MAX_FRAME_ID_LENGTH = 256
 #: builtin_interfaces/Time: sec is int32, nanosec < 1e9.
 _STAMP_MIN_NS = -(2 ** 31) * 1_000_000_000
 _STAMP_MAX_NS = (2 ** 31 - 1) * 1_000_000_000 + 999_999_999

@@ -56,6 +56,7 @@ from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Header
 
 from coto_ros.node_main import run_node
+from coto_ros.rejection_log import MAX_FRAME_ID_LENGTH, RejectionLog, quote, shorten
 from .car_flag_run import CarFlagRunConfig, CarFlagRunEnv, CarState, ShadowOutcome
 
 __all__ = ['SimNode', 'main', 'ENV_PARAMETERS']
@@ -141,6 +142,11 @@ def odometry_msg(state: CarState, header: Header, child_frame: str) -> Odometry:
     return odometry
 
 
+#: The CarCommand.source values a command may carry (SOURCE_UNKNOWN .. SOURCE_EXTERNAL).
+COMMAND_SOURCES = frozenset((CarCommand.SOURCE_UNKNOWN, CarCommand.SOURCE_RL, CarCommand.SOURCE_TO,
+                             CarCommand.SOURCE_FALLBACK, CarCommand.SOURCE_EXTERNAL))
+
+
 def transform_msg(odometry: Odometry) -> TFMessage:
     """The odometry's pose as the transform ``header.frame_id`` -> ``child_frame_id`` (REP 105: odom -> base_link)."""
     transform = TransformStamped(header=odometry.header, child_frame_id=odometry.child_frame_id)
@@ -169,6 +175,8 @@ class SimNode(Node):
         self.auto_reset: bool = self.get_parameter('auto_reset').value
         self.max_candidates: int = self.get_parameter('max_candidates').value
         self.commands_dropped = 0  # real-time cmd messages that failed validation
+        # Rejected requests and dropped commands: one short line per period whatever their size and rate.
+        self._rejections = RejectionLog(self.get_logger().warning)
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         self._env_lock = threading.Lock()
@@ -296,9 +304,14 @@ class SimNode(Node):
         ``env.action_out_of_range``, and a header frame that is empty or ``base_frame`` (v and delta are
         quantities of the car's own frame; a command stamped in another frame was meant for something else)."""
         frame = command.header.frame_id
+        if len(frame) > MAX_FRAME_ID_LENGTH:       # first: a 16 MB string is never compared, echoed or logged
+            raise ValueError(f'command frame_id is {len(frame)} characters, more than {MAX_FRAME_ID_LENGTH}')
         if frame and frame != self.base_frame:
-            raise ValueError(f'command frame {frame!r} is not {self.base_frame!r} (velocity and steering are '
+            raise ValueError(f'command frame {quote(frame)} is not {self.base_frame!r} (velocity and steering are '
                              'body-frame quantities)')
+        if command.source not in COMMAND_SOURCES:
+            raise ValueError(f'command source {command.source} is not one of CarCommand.SOURCE_* '
+                             f'({min(COMMAND_SOURCES)}-{max(COMMAND_SOURCES)})')
         return self.env.validate_action([command.velocity, command.steering_angle])
 
     def _reset(self, seed: Optional[int]):
@@ -339,8 +352,8 @@ class SimNode(Node):
             response.success = True
         except (ValueError, RuntimeError) as error:
             response.success = False
-            response.message = f'{what} rejected: {error}'
-            self.get_logger().warning(response.message, throttle_duration_sec=1.0)
+            response.message = shorten(f'{what} rejected: {error}')
+            self._rejections(response.message)
         except Exception as error:  # noqa: BLE001 - a request must never kill the simulator
             response.success = False
             response.message = f'{what} failed: {type(error).__name__}: {error}'
@@ -392,8 +405,7 @@ class SimNode(Node):
             self._command_action(command)
         except ValueError as error:
             self.commands_dropped += 1
-            self.get_logger().warning(f'cmd dropped ({self.commands_dropped} so far): {error}',
-                                      throttle_duration_sec=1.0)
+            self._rejections(f'cmd dropped ({self.commands_dropped} so far): {error}')
             return
         self._latest_command = command
         self._latest_command_time = time.monotonic()

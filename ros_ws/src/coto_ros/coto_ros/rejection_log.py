@@ -1,6 +1,7 @@
-"""Logging rejected input without letting the input size or rate decide the log's size (issue #16).
+"""Rejected input: its limits, and logging it without letting the input's size or rate decide the log's size.
 
-Shared by every node that refuses messages or requests (planner, learner; the sim next): strings are quoted
+Shared by every node that refuses messages or requests (sim, planner, learner). A frame id is at most
+:data:`MAX_FRAME_ID_LENGTH` characters (checked before the string is compared, stored or logged); strings are quoted
 to :data:`QUOTE_CHARS` characters (the repr of a 16 MB string is never built), a line is at most
 :data:`MAX_LOG_CHARS` characters, and a flood costs one line per :data:`REJECTION_LOG_PERIOD_S` with the
 count of those not logged.
@@ -10,6 +11,8 @@ from __future__ import annotations
 import time
 from typing import Callable, Optional
 
+#: Longest frame id a node takes (a header's frame_id, a frame parameter) [characters].
+MAX_FRAME_ID_LENGTH = 256
 #: Characters of an offending string quoted in a message or log line.
 QUOTE_CHARS = 64
 #: Longest rejection log line [characters] (plus the count of lines not logged).
@@ -61,4 +64,4 @@ class RejectionLog:
         return True
 
 
-__all__ = ['QUOTE_CHARS', 'MAX_LOG_CHARS', 'REJECTION_LOG_PERIOD_S', 'quote', 'shorten', 'RejectionLog']
+__all__ = ['MAX_FRAME_ID_LENGTH', 'QUOTE_CHARS', 'MAX_LOG_CHARS', 'REJECTION_LOG_PERIOD_S', 'quote', 'shorten', 'RejectionLog']
