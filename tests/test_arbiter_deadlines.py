@@ -232,11 +232,13 @@ def test_late_planner_means_the_previous_plan_shifted_then_no_plan(peers):
         first_of_episode = index_of[(d.episode, 0)]
         if prompt:
             paths['prompt'] += 1
-            assert d.degraded_reason == '' and not d.planner_degraded and d.to_available, where
+            assert d.degraded_reason == '' and d.degraded_flags == 0 and not d.planner_degraded and d.to_available, \
+                where
             assert (d.to_command.velocity, d.to_command.steering_angle) == \
                 (plan_commands(number)[0].velocity, plan_commands(number)[0].steering_angle), where
         else:
             assert f'no answer within {PLANNER_TIMEOUT * 1e3:.1f} ms' in d.degraded_reason, where
+            assert d.degraded_flags & Decision.DEGRADED_PLANNER_LATE, where
             last_prompt = index - index % PROMPT_EVERY
             shift = index - last_prompt
             if last_prompt >= first_of_episode and shift < PLAN_LENGTH:
@@ -244,13 +246,14 @@ def test_late_planner_means_the_previous_plan_shifted_then_no_plan(peers):
                 previous_number = request_of[last_prompt][0]
                 expected = plan_commands(previous_number)[shift]
                 assert d.to_available and d.planner_degraded, where
-                assert 'previous plan shifted' in d.degraded_reason, where
+                assert d.degraded_flags == Decision.DEGRADED_PLANNER_LATE | Decision.DEGRADED_PLANNER_SHIFTED, where
                 assert (d.to_command.velocity, d.to_command.steering_angle) == \
                     (expected.velocity, expected.steering_angle), where
             else:
                 paths['none left'] += 1
                 assert not d.to_available and not d.planner_degraded, where
-                assert 'no previous plan left' in d.degraded_reason and 'policy only' in d.degraded_reason, where
+                assert d.degraded_flags == Decision.DEGRADED_PLANNER_LATE | Decision.DEGRADED_NO_TO_ACTION, where
+                assert 'no previous plan left' in d.degraded_reason, where
                 assert d.winner == SOURCE_RL and math.isnan(d.to_reward), where
         if d.to_available:          # both candidates were simulated and the better one executed
             expected_winner = SOURCE_RL if d.rl_reward > d.to_reward else SOURCE_TO
@@ -289,7 +292,9 @@ def test_absent_or_late_learner_means_to_only_and_the_record_says_so(peers, lear
     for d in decisions:
         where = f'step {d.step}: {d.degraded_reason!r}'
         assert d.winner == SOURCE_TO and d.to_available and not d.rl_available, where
-        assert expected_problem in d.degraded_reason and 'no policy action: TO only' in d.degraded_reason, where
+        assert expected_problem in d.degraded_reason, where
+        expected_flag = Decision.DEGRADED_LEARNER_FAILED if learner == 'absent' else Decision.DEGRADED_LEARNER_LATE
+        assert d.degraded_flags == expected_flag | Decision.DEGRADED_NO_POLICY_ACTION, where
         assert math.isnan(d.simulate_latency) and math.isnan(d.to_reward), where    # nothing to compare: no shadow
         assert (d.executed.velocity, d.executed.steering_angle) == (d.to_command.velocity, d.to_command.steering_angle)
         assert feedback[(d.episode, d.step + 1)].command.velocity == d.executed.velocity, where
@@ -310,7 +315,7 @@ def test_the_policy_must_beat_the_trajectory_optimizer_by_rl_margin(peers):
     decisions = new_records(topics['decision'], start, probe, 2 * STEPS)
     near_ties = 0
     for d in decisions:
-        assert d.degraded_reason == '', d.degraded_reason
+        assert d.degraded_reason == '' and d.degraded_flags == 0, d.degraded_reason
         assert d.winner == (SOURCE_RL if d.rl_reward > d.to_reward + margin else SOURCE_TO)
         near_ties += d.to_reward < d.rl_reward <= d.to_reward + margin
     assert near_ties > 0, 'no step where the margin decided: the test policy should produce some'
@@ -336,6 +341,8 @@ def test_lock_step_goals_in_another_frame_are_refused_and_the_episode_goes_on(pe
         where = f'step {d.step}: {d.degraded_reason!r}'
         assert ("goal stamped in frame 'odom' refused: the car state is in 'world'; no valid goal in this episode "
                 "yet: no plan") in d.degraded_reason, where
-        assert not d.to_available and d.winner == SOURCE_RL and 'no TO action: policy only' in d.degraded_reason, where
+        assert not d.to_available and d.winner == SOURCE_RL, where
+        assert d.degraded_flags == (Decision.DEGRADED_GOAL_REFUSED | Decision.DEGRADED_NO_GOAL |
+                                    Decision.DEGRADED_NO_TO_ACTION), where
     assert planner.requests == [], f'{len(planner.requests)} plans requested toward refused goals'
     assert node.goals_refused == STEPS          # the reset's goal and those of the steps before the last

@@ -87,6 +87,9 @@ def write_episode(log: LogBuilder, topics: Dict[str, str], episode: int, steps: 
                             planner_success=True, planner_solve_time=solve_time, decision_latency=latency,
                             planner_latency=solve_time + 0.0002, learner_latency=0.0004, simulate_latency=0.003)
         decision.executed.source = winner
+        if k % 4 == 0:          # every 4th step degraded: the planner late, its previous plan shifted
+            decision.degraded_flags = Decision.DEGRADED_PLANNER_LATE | Decision.DEGRADED_PLANNER_SHIFTED
+            decision.degraded_reason = 'plan: no answer within 20.0 ms; planner degraded: previous plan shifted'
         log.write(topics['decision'], decision)
         episode_return += executed_reward
         goal_reached = episode == 0 and k == 5
@@ -246,6 +249,14 @@ def test_run_report_exit_codes(tmp_path, capsys):
     assert run_report(parser.parse_args([str(tmp_path / 'chatter.mcap'), '--no-plots'])) == 1
     assert 'no coto topics' in capsys.readouterr().out
     assert run_report(parser.parse_args([str(tmp_path / 'missing.mcap')])) == 2
+
+
+def test_degraded_steps_are_counted_by_flag(two_group_log):
+    _root, _expected, figures = two_group_log
+    g1 = figures['groups']['/g1']['degraded']
+    steps = [k for k in range(1, 11) if k % 4 == 0]          # write_episode's steps 1..10, twice
+    assert g1['flags'] == {'planner_late': 2 * len(steps), 'planner_shifted': 2 * len(steps)}
+    assert g1['with_reason'] == 2 * len(steps)
 
 
 def test_an_output_directory_that_cannot_be_made_is_one_line_not_a_traceback(two_group_log, tmp_path, capsys):

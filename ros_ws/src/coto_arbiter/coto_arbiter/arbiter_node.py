@@ -74,7 +74,8 @@ from coto_interfaces.msg import CarCommand, CarState, Decision, EpisodeSummary, 
 from coto_interfaces.srv import Act, Plan, Reset, Simulate, Step
 from geometry_msgs.msg import Point, PointStamped
 
-from coto_arbiter.arbitration import MAX_TIE_BAND_M, Candidate, Mode, Source, Verdict, decide, needs_simulation
+from coto_arbiter.arbitration import (MAX_TIE_BAND_M, Candidate, Degradation, Mode, Source, Verdict, decide,
+                                      needs_simulation)
 from coto_ros.node_main import run_node
 
 OBSERVATION_FIELDS = ('distance_to_goal', 'heading_error', 'steering_angle', 'vx', 'vy', 'yaw_rate',
@@ -96,6 +97,18 @@ class CallResult:
     response: Any = None
     latency_s: float = math.nan
     problem: str = ''          # empty when a response arrived in time
+    late: bool = False         # the problem is that no answer came in time (else: absent, refused, failed)
+
+
+@dataclass(frozen=True)
+class Problem:
+    """What was wrong with a step's input, in words and as flags (``bool`` is whether anything was)."""
+
+    text: str = ''
+    flags: Degradation = Degradation.NONE
+
+    def __bool__(self) -> bool:
+        return bool(self.text)
 
 
 @dataclass
@@ -118,6 +131,7 @@ class PlannerAnswer:
     time_to_goal_s: float = math.inf
     latency_s: float = math.nan
     problem: str = ''
+    flags: Degradation = Degradation.NONE
 
 
 @dataclass
@@ -126,6 +140,7 @@ class PolicyAnswer:
     version: int = 0
     latency_s: float = math.nan
     problem: str = ''
+    flags: Degradation = Degradation.NONE
 
 
 @dataclass
@@ -409,7 +424,7 @@ class ArbiterNode(Node):
             call.client.remove_pending_request(future)   # a late answer is dropped, never mistaken for the next
             if self._stop.is_set():
                 return CallResult(latency_s=latency, problem=f'{call.client.service_name}: arbiter stopping')
-            return CallResult(latency_s=latency,
+            return CallResult(latency_s=latency, late=True,
                               problem=f'{call.client.service_name}: no answer within {timeout * 1e3:.1f} ms')
         # Request -> answer delivered (a look-ahead answer may have waited for its step since).
         latency = (call.answered if math.isfinite(call.answered) else time.perf_counter()) - call.started
@@ -467,21 +482,22 @@ class ArbiterNode(Node):
             self.lookahead_misses += 1
         return self._request_candidates(observation, state, goal_xy)
 
-    def _goal_of(self, goal: PointStamped) -> tuple[Optional[tuple[float, float]], str]:
+    def _goal_of(self, goal: PointStamped) -> tuple[Optional[tuple[float, float]], Problem]:
         """The goal in force for a control step whose sim goal message is ``goal``, and, when that is not
         ``goal``, why (for the decision record). Only a goal in ``odom_frame`` is taken; a refused one leaves the
         previous valid goal of the episode in force (None when there is none yet)."""
         frame = goal.header.frame_id
         if frame == self.odom_frame:
             self._goal_xy = (float(goal.point.x), float(goal.point.y))
-            return self._goal_xy, ''
+            return self._goal_xy, Problem()
         self.goals_refused += 1
         stamped = f'stamped in frame {frame!r}' if frame else 'without a frame_id'
         problem = f'goal {stamped} refused: the car state is in {self.odom_frame!r}'
         self.get_logger().warning(f'{problem} ({self.goals_refused} refused so far)', throttle_duration_sec=2.0)
         if self._goal_xy is None:
-            return None, problem + '; no valid goal in this episode yet: no plan'
-        return self._goal_xy, problem + '; planning toward the previous goal'
+            return None, Problem(problem + '; no valid goal in this episode yet: no plan',
+                                 Degradation.GOAL_REFUSED | Degradation.NO_GOAL)
+        return self._goal_xy, Problem(problem + '; planning toward the previous goal', Degradation.GOAL_REFUSED)
 
     def _planner_answer(self, result: CallResult) -> PlannerAnswer:
         response = result.response
@@ -494,13 +510,15 @@ class ArbiterNode(Node):
             return PlannerAnswer(candidate, bool(response.solver_success), float(response.solve_time),
                                  float(response.time_to_goal), result.latency_s)
         problem = result.problem or f'planner rejected the request: {response.message}'
+        flags = Degradation.PLANNER_LATE if result.late else Degradation.PLANNER_FAILED
         # Late or failed: the previous plan, shifted by one more step.
         self._plan_index += 1
         if self._plan_index < len(self._plan_commands):
             command = self._plan_commands[self._plan_index]
             candidate = Candidate(np.array([command.velocity, command.steering_angle]), Source.TO, degraded=True)
-            return PlannerAnswer(candidate, latency_s=result.latency_s, problem=problem)
-        return PlannerAnswer(None, latency_s=result.latency_s, problem=problem + '; no previous plan left')
+            return PlannerAnswer(candidate, latency_s=result.latency_s, problem=problem, flags=flags)
+        return PlannerAnswer(None, latency_s=result.latency_s, problem=problem + '; no previous plan left',
+                             flags=flags)
 
     @staticmethod
     def _policy_answer(result: CallResult) -> PolicyAnswer:
@@ -510,7 +528,8 @@ class ArbiterNode(Node):
                                   log_prob=float(response.log_prob), value=float(response.value))
             return PolicyAnswer(candidate, int(response.policy_version), result.latency_s)
         problem = result.problem or f'learner rejected the request: {getattr(response, "message", "")}'
-        return PolicyAnswer(None, latency_s=result.latency_s, problem=problem)
+        return PolicyAnswer(None, latency_s=result.latency_s, problem=problem,
+                            flags=Degradation.LEARNER_LATE if result.late else Degradation.LEARNER_FAILED)
 
     def _command(self, action: np.ndarray, source: Source, stamp=None) -> CarCommand:
         command = CarCommand()
@@ -522,7 +541,8 @@ class ArbiterNode(Node):
         return command
 
     def _arbitrate(self, calls: tuple[Optional[PendingCall], Optional[PendingCall]], available: float,
-                   expected_step: Optional[tuple[int, int]] = None, input_problem: str = '') -> Arbitration:
+                   expected_step: Optional[tuple[int, int]] = None, input_problem: Problem = Problem()
+                   ) -> Arbitration:
         """Collect both candidates, shadow-simulate them, choose.
 
         ``available``: perf_counter() when this step's observation arrived. ``expected_step`` (episode, step):
@@ -538,7 +558,8 @@ class ArbiterNode(Node):
         if act_call is not None:
             policy = self._policy_answer(self._await(act_call, self.learner_timeout, available))
 
-        reasons = [problem for problem in (input_problem, planner.problem, policy.problem) if problem]
+        reasons = [problem for problem in (input_problem.text, planner.problem, policy.problem) if problem]
+        flags = input_problem.flags | planner.flags | policy.flags
         outcomes = None
         simulate_latency = math.nan
         simulated_from = None
@@ -555,13 +576,16 @@ class ArbiterNode(Node):
                 simulated_from = (int(response.episode), int(response.step))
             if response is None or not response.success or len(response.outcomes) != 2:
                 reasons.append(result.problem or f'simulate failed: {response.message}')
+                flags |= Degradation.SIMULATE_LATE if result.late else Degradation.SIMULATE_FAILED
             elif expected_step is not None and (response.episode, response.step) != expected_step:
                 reasons.append(f'simulate answered from episode {response.episode} step {response.step}, not '
                                f'{expected_step[0]} step {expected_step[1]} (stale)')
+                flags |= Degradation.SIMULATE_STALE
             else:
                 outcomes = list(response.outcomes) if rl_last else list(response.outcomes)[::-1]
         rewards = None if outcomes is None else [outcomes[0].reward, outcomes[1].reward]
-        verdict = decide(self.mode, planner.candidate, policy.candidate, rewards, reasons, self.rl_margin)
+        verdict = decide(self.mode, planner.candidate, policy.candidate, rewards, reasons, self.rl_margin,
+                         missing_flags=flags)
         if verdict.winner in (Source.TO, Source.RL):
             self._last_winner = verdict.winner
         return Arbitration(verdict, planner, policy, outcomes, simulate_latency, simulated_from)
@@ -595,6 +619,7 @@ class ArbiterNode(Node):
         record.simulate_latency = float(arbitration.simulate_latency_s)
         record.decision_latency = float(latency_s)
         record.degraded_reason = verdict.degraded_reason
+        record.degraded_flags = int(verdict.flags)
         return record
 
     def _transition(self, episode: int, step: int, observation: list[float], arbitration: Arbitration,
@@ -648,6 +673,7 @@ class ArbiterNode(Node):
         record.simulate_latency = record.decision_latency = math.nan
         record.time_to_goal = math.inf
         record.degraded_reason = reason
+        record.degraded_flags = int(Degradation.SIM_ABSENT)
         self._decision_pub.publish(record)
         self.get_logger().warning(reason, throttle_duration_sec=2.0)
 

@@ -70,6 +70,32 @@ class Candidate:
     value: float = math.nan
 
 
+class Degradation(enum.IntFlag):
+    """Why a step was degraded, as flags: what programs read (``Decision.degraded_flags`` carries the same bits,
+    ``Decision.DEGRADED_*``); the verdict's ``reasons`` say it in words for people."""
+
+    NONE = 0
+    GOAL_REFUSED = 1 << 0          # the sim's goal was stamped in another frame: the episode's previous one used
+    NO_GOAL = 1 << 1               # ... and there was none yet: nothing to plan toward
+    PLANNER_LATE = 1 << 2          # no plan within planner_timeout
+    PLANNER_FAILED = 1 << 3        # the planner is absent, refused the request or failed
+    PLANNER_SHIFTED = 1 << 4       # the previous plan, shifted by one step, stands in for this step's
+    NO_TO_ACTION = 1 << 5          # no TO candidate at all (no plan and none left to shift)
+    LEARNER_LATE = 1 << 6          # no action within learner_timeout
+    LEARNER_FAILED = 1 << 7        # the learner is absent, refused the request or failed
+    NO_POLICY_ACTION = 1 << 8      # no policy candidate where one was wanted
+    SIMULATE_LATE = 1 << 9         # no shadow simulation within simulate_timeout: the TO executed
+    SIMULATE_FAILED = 1 << 10      # the sim refused or failed the shadow simulation: the TO executed
+    SIMULATE_STALE = 1 << 11       # the shadow simulation answered from another step: the TO executed
+    LOOKAHEAD_UNAVAILABLE = 1 << 12  # a look-ahead solve failed: compared on the one-step reward
+    SIM_ABSENT = 1 << 13           # no step could be run: the sim is absent or did not answer
+    BRAKING = 1 << 14              # nothing usable was proposed: v = 0 executed
+
+    def names(self) -> list[str]:
+        """The set flags' names, lowest bit first (``[]`` for NONE)."""
+        return [member.name.lower() for member in Degradation if member and member in self]
+
+
 @dataclass(frozen=True)
 class Verdict:
     """What to execute, and why."""
@@ -81,6 +107,7 @@ class Verdict:
     reasons: tuple[str, ...] = field(default_factory=tuple)
     to_value: float = math.nan           # look-ahead values added to the rewards (NaN: one-step comparison)
     rl_value: float = math.nan
+    flags: Degradation = Degradation.NONE   # why the step was degraded, for programs (reasons: for people)
 
     @property
     def degraded_reason(self) -> str:
@@ -184,12 +211,14 @@ def needs_simulation(mode: Mode, to: Optional[Candidate], rl: Optional[Candidate
 def decide(mode: Mode, to: Optional[Candidate], rl: Optional[Candidate],
            simulated_rewards: Optional[Sequence[float]] = None,
            missing_reasons: Sequence[str] = (), rl_margin: float = 0.0,
-           lookahead_values: Optional[Sequence[float]] = None) -> Verdict:
+           lookahead_values: Optional[Sequence[float]] = None,
+           missing_flags: Degradation = Degradation.NONE) -> Verdict:
     """Pick the command to execute.
 
     ``simulated_rewards`` are the one-step rewards of ``[to, rl]`` (in that order) when both were simulated,
     ``None`` when the simulation was not run or failed (then the TO, the bounded side, is executed).
-    ``missing_reasons`` are carried into the verdict (e.g. "planner: no answer within 0.02 s").
+    ``missing_reasons`` are carried into the verdict (e.g. "planner: no answer within 0.02 s"), and
+    ``missing_flags`` into its ``flags`` (:class:`Degradation`), to which ``decide`` adds its own.
     ``rl_margin``: see :func:`rl_wins` (default 0, Algorithm 1 as published).
     ``lookahead_values``: ``[V_TO, V_RL]`` (:func:`lookahead_value` from each candidate's end state) for
     :attr:`Comparison.LOOKAHEAD`: the candidates are compared on reward + value. A non-finite value (the
@@ -197,32 +226,42 @@ def decide(mode: Mode, to: Optional[Candidate], rl: Optional[Candidate],
     """
     check_rl_margin(rl_margin)
     reasons = list(missing_reasons)
+    flags = Degradation(missing_flags)
     if to is not None and to.degraded:
         reasons.append('planner degraded: previous plan shifted by one step')
+        flags |= Degradation.PLANNER_SHIFTED
 
+    def verdict(winner: Source, action: np.ndarray, why: str = '', flag: Degradation = Degradation.NONE) -> Verdict:
+        return Verdict(winner, action, reasons=tuple(reasons + ([why] if why else [])), flags=flags | flag)
+
+    brake = Degradation.BRAKING
     if mode is Mode.TO_ONLY:
         if to is None:
-            return Verdict(Source.FALLBACK, BRAKE.copy(), reasons=tuple(reasons + ['no TO action: braking']))
-        return Verdict(Source.TO, to.action, reasons=tuple(reasons))
+            return verdict(Source.FALLBACK, BRAKE.copy(), 'no TO action: braking', Degradation.NO_TO_ACTION | brake)
+        return verdict(Source.TO, to.action)
 
     if mode is Mode.POLICY_ONLY:
         if rl is None:
             if to is not None:
-                return Verdict(Source.TO, to.action, reasons=tuple(reasons + ['no policy action: TO instead']))
-            return Verdict(Source.FALLBACK, BRAKE.copy(), reasons=tuple(reasons + ['no policy action: braking']))
-        return Verdict(Source.RL, rl.action, reasons=tuple(reasons))
+                return verdict(Source.TO, to.action, 'no policy action: TO instead', Degradation.NO_POLICY_ACTION)
+            return verdict(Source.FALLBACK, BRAKE.copy(), 'no policy action: braking',
+                           Degradation.NO_POLICY_ACTION | brake)
+        return verdict(Source.RL, rl.action)
 
     # CoTO
     if to is None and rl is None:
-        return Verdict(Source.FALLBACK, BRAKE.copy(), reasons=tuple(reasons + ['no candidate: braking']))
+        return verdict(Source.FALLBACK, BRAKE.copy(), 'no candidate: braking',
+                       Degradation.NO_TO_ACTION | Degradation.NO_POLICY_ACTION | brake)
     if rl is None:
-        return Verdict(Source.TO, to.action, reasons=tuple(reasons + ['no policy action: TO only']))
+        return verdict(Source.TO, to.action, 'no policy action: TO only', Degradation.NO_POLICY_ACTION)
     if to is None:
         # Without the planner there is nothing to bound the policy against; it still drives (its own mode
         # is what the user asked to learn), and the record says so.
-        return Verdict(Source.RL, rl.action, reasons=tuple(reasons + ['no TO action: policy only']))
+        return verdict(Source.RL, rl.action, 'no TO action: policy only', Degradation.NO_TO_ACTION)
     if simulated_rewards is None:
-        return Verdict(Source.TO, to.action, reasons=tuple(reasons + ['shadow simulation unavailable: TO']))
+        simulation = Degradation.SIMULATE_LATE | Degradation.SIMULATE_FAILED | Degradation.SIMULATE_STALE
+        return verdict(Source.TO, to.action, 'shadow simulation unavailable: TO',
+                       Degradation.NONE if flags & simulation else Degradation.SIMULATE_FAILED)
     if len(simulated_rewards) != 2:
         raise ValueError(f'expected the simulated rewards of [TO, RL], got {len(simulated_rewards)} values')
     to_reward, rl_reward = (float(r) for r in simulated_rewards)
@@ -236,6 +275,7 @@ def decide(mode: Mode, to: Optional[Candidate], rl: Optional[Candidate],
             to_score, rl_score = to_reward + to_value, rl_reward + rl_value
         else:
             reasons.append('look-ahead unavailable: one-step comparison')
+            flags |= Degradation.LOOKAHEAD_UNAVAILABLE
     winner = Source.RL if rl_wins(to_score, rl_score, rl_margin) else Source.TO
     return Verdict(winner, rl.action if winner is Source.RL else to.action, to_reward, rl_reward, tuple(reasons),
-                   to_value, rl_value)
+                   to_value, rl_value, flags)

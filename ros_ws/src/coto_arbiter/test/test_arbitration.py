@@ -146,3 +146,34 @@ def test_comparison_names_parse_and_typos_are_errors():
     with pytest.raises(ValueError, match="unknown arbitration comparison 'look-ahead'; expected one of 'one-step', 'lookahead', "
                                          "'lookahead-best'"):
         Comparison.parse('look-ahead')
+
+
+# --- structured degradation (Degradation flags, Decision.degraded_flags) ------------------------------------
+def test_each_degraded_path_has_its_flags():
+    from coto_arbiter.arbitration import Degradation as D
+    to = Candidate(np.array([1.0, 0.0]), Source.TO)
+    shifted = Candidate(np.array([1.0, 0.0]), Source.TO, degraded=True)
+    rl = Candidate(np.array([2.0, 0.1]), Source.RL)
+    assert decide(Mode.COTO, to, rl, [0.1, 0.2]).flags == D.NONE
+    assert decide(Mode.COTO, shifted, rl, [0.1, 0.2], missing_flags=D.PLANNER_LATE).flags == \
+        D.PLANNER_LATE | D.PLANNER_SHIFTED
+    assert decide(Mode.COTO, to, None, missing_flags=D.LEARNER_LATE).flags == D.LEARNER_LATE | D.NO_POLICY_ACTION
+    assert decide(Mode.COTO, None, rl).flags == D.NO_TO_ACTION
+    braked = decide(Mode.COTO, None, None)
+    assert braked.winner is Source.FALLBACK and braked.flags == D.NO_TO_ACTION | D.NO_POLICY_ACTION | D.BRAKING
+    # A simulation the caller knew was late keeps its flag; one that is just missing is a failure.
+    assert decide(Mode.COTO, to, rl, None, missing_flags=D.SIMULATE_LATE).flags == D.SIMULATE_LATE
+    assert decide(Mode.COTO, to, rl, None).flags == D.SIMULATE_FAILED
+    assert decide(Mode.COTO, to, rl, [0.1, 0.2], lookahead_values=[math.nan, 1.0]).flags == D.LOOKAHEAD_UNAVAILABLE
+    assert decide(Mode.TO_ONLY, None, None).flags == D.NO_TO_ACTION | D.BRAKING
+    assert decide(Mode.TO_ONLY, to, None).flags == D.NONE          # no policy in TO-only mode is no degradation
+    assert decide(Mode.POLICY_ONLY, to, None).flags == D.NO_POLICY_ACTION
+    assert (D.PLANNER_LATE | D.NO_TO_ACTION).names() == ['planner_late', 'no_to_action'] and D.NONE.names() == []
+
+
+def test_the_decision_message_carries_the_same_bits():
+    from coto_arbiter.arbitration import Degradation
+    Decision = pytest.importorskip('coto_interfaces.msg').Decision
+    constants = {name[len('DEGRADED_'):]: getattr(Decision, name) for name in dir(Decision)
+                 if name.startswith('DEGRADED_')}
+    assert constants == {member.name: member.value for member in Degradation if member}

@@ -83,6 +83,7 @@ class _Decision:
     planner_degraded: bool
     degraded_reason: str
     timings: Dict[str, float]
+    degraded_flags: int = 0
 
 
 @dataclass
@@ -187,6 +188,15 @@ def _load(reader: Rosbag2McapReader, groups: Mapping[str, Mapping[str, str]]) ->
     return data
 
 
+def _flag_counts(decisions: Sequence[_Decision]) -> Dict[str, int]:
+    """How many decisions carried each degradation flag, by the flag's name (only flags that occurred)."""
+    from coto_arbiter.arbitration import Degradation
+    counts: Counter = Counter()
+    for decision in decisions:
+        counts.update(Degradation(decision.degraded_flags).names())
+    return {name: counts[name] for name in sorted(counts, key=lambda n: Degradation[n.upper()].value)}
+
+
 def _collect(group: _Group, role: str, t: float, msg) -> None:
     """Append one decoded message to its group's series (``t``: seconds since the log started)."""
     if role == 'step_feedback':
@@ -198,7 +208,7 @@ def _collect(group: _Group, role: str, t: float, msg) -> None:
             t, int(msg.episode), int(msg.step), int(msg.mode), int(msg.winner), float(msg.to_reward),
             float(msg.rl_reward), float(msg.rl_margin), bool(msg.to_available), bool(msg.rl_available),
             bool(msg.planner_degraded), str(msg.degraded_reason),
-            {name_: float(getattr(msg, name_)) for name_ in _TIMING_FIELDS}))
+            {name_: float(getattr(msg, name_)) for name_ in _TIMING_FIELDS}, int(msg.degraded_flags)))
     elif role == 'episode_summary':
         group.summaries[int(msg.episode)] = {
             'return': float(msg.episode_return), 'goals_reached': int(msg.goals_reached),
@@ -285,6 +295,8 @@ def _group_figures(group: _Group) -> dict:
             'planner_unavailable': sum(not d.to_available for d in group.decisions),
             'learner_unavailable': sum(not d.rl_available for d in group.decisions),
             'with_reason': sum(bool(d.degraded_reason) for d in group.decisions),
+            # Decision.degraded_flags, per flag (coto_arbiter.arbitration.Degradation): steps that had it.
+            'flags': _flag_counts(group.decisions),
         },
         'arbitration_violations': _arbitration_violations(group.decisions),
     }
