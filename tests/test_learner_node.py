@@ -17,7 +17,7 @@ from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 
 from coto_interfaces.msg import CarCommand, LearnerStatus, Transition  # noqa: E402
-from coto_interfaces.srv import Act  # noqa: E402
+from coto_interfaces.srv import Act, SavePolicy  # noqa: E402
 
 import torch  # noqa: E402
 
@@ -145,6 +145,29 @@ def test_training_mode_learns_from_transitions_and_publishes_the_new_version(pol
         response = _call(executor, client_node.create_client(Act, 'act'), obs)
         assert response.success and response.policy_version == 6
         assert _spin_until(executor, lambda: learner.core.transitions_received == 64)
+
+        # Deployment at any point: the served version, frozen to a file while training goes on.
+        save = client_node.create_client(SavePolicy, '/learner/save_policy')
+        assert save.wait_for_service(timeout_sec=TIMEOUT_S)
+
+        def save_to(path: str) -> SavePolicy.Response:
+            future = save.call_async(SavePolicy.Request(path=path))
+            executor.spin_until_future_complete(future, timeout_sec=TIMEOUT_S)
+            assert future.result() is not None, 'save_policy did not answer'
+            return future.result()
+        frozen = tmp_path / 'deploy' / 'frozen.pt'
+        saved = save_to(str(frozen))
+        assert saved.success and saved.policy_version == 6, saved.message
+        assert saved.message == f'policy version 6 written to {frozen}'
+        frozen_policy, meta = load_policy(frozen)
+        assert meta['policy_version'] == 6
+        np.testing.assert_array_equal(frozen_policy.act(obs, deterministic=True).action, response.action)
+        for bad, complaint in ((str(tmp_path), 'a policy file ends in .pt'), (str(tmp_path / 'deploy'), '.pt'),
+                               ('/proc/frozen.pt', 'cannot write')):
+            refused = save_to(bad)
+            assert not refused.success and complaint in refused.message and '\n' not in refused.message, \
+                refused.message
+        assert _call(executor, client_node.create_client(Act, 'act'), obs).success     # still serving
     finally:
         _teardown(*graph)
 

@@ -65,6 +65,14 @@ def test_topic_info_echo_hz(sim):
     assert rates and all(10.0 < rate < 30.0 for rate in rates), rates      # the sim's 20 Hz, on a loaded machine
 
 
+def test_service_call(sim, tmp_path):
+    called = ros2(sim, 'service', 'call', f'{NAMESPACE}/reset', 'coto_interfaces/srv/Reset', '{seed: 3}').stdout
+    assert 'requester: making request: coto_interfaces.srv.Reset_Request(seed=3)' in called
+    assert 'response:\ncoto_interfaces.srv.Reset_Response(success=True' in called
+    bad = ros2(sim, 'service', 'call', f'{NAMESPACE}/reset', 'coto_interfaces/srv/Reset', '{sead: 3}', check=False)
+    assert bad.returncode == 1 and "has no field 'sead'" in bad.stderr
+
+
 def test_interface_show_and_a_verb_it_lacks(sim):
     shown = ros2(sim, 'interface', 'show', 'coto_interfaces/msg/CarCommand').stdout
     assert 'uint8 SOURCE_TO=2' in shown and 'float64 velocity' in shown

@@ -22,6 +22,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "srv/Simulate.srv"
   "srv/Plan.srv"
   "srv/Act.srv"
+  "srv/SavePolicy.srv"
   DEPENDENCIES std_msgs geometry_msgs nav_msgs
 )
 

@@ -48,7 +48,7 @@ from typing import Any, Optional
 import numpy as np
 import torch
 from coto_interfaces.msg import CarCommand, LearnerStatus, Transition
-from coto_interfaces.srv import Act
+from coto_interfaces.srv import Act, SavePolicy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.exceptions import ParameterException
@@ -190,6 +190,8 @@ class LearnerNode(Node):
         self._status_pub = self.create_publisher(LearnerStatus, 'learner_status', latched)
         self._act_srv = self.create_service(Act, 'act', self._on_act,
                                             qos_profile=QoSProfile(depth=int(p('service_queue_depth').value)))
+        # Deployment at any point of training: the served policy, written to a file on request.
+        self._save_srv = self.create_service(SavePolicy, '~/save_policy', self._on_save_policy)
         if training:
             # Deep reliable queue: an arbiter publishes one transition per control step, bursts must not drop.
             qos = QoSProfile(depth=int(p('transition_queue_depth').value), history=HistoryPolicy.KEEP_LAST,
@@ -299,6 +301,21 @@ class LearnerNode(Node):
         response.log_prob = float(result.log_prob)
         response.value = float(result.value)
         response.policy_version = int(version)
+        return response
+
+    def _on_save_policy(self, request: SavePolicy.Request, response: SavePolicy.Response) -> SavePolicy.Response:
+        if len(request.path) > 4096:
+            response.success, response.message = False, f'path is {len(request.path)} characters, more than 4096'
+            return response
+        try:
+            version = self.core.save_served_policy(request.path, metadata={'node': self.get_fully_qualified_name()})
+        except ValueError as error:
+            response.success, response.message = False, shorten(f'not saved: {error}')
+            self._rejected(response.message)
+            return response
+        response.success, response.policy_version = True, int(version)
+        response.message = f'policy version {version} written to {request.path}'
+        self.get_logger().info(response.message)
         return response
 
     def _on_raw_transition(self, data: bytes) -> None:

@@ -27,13 +27,14 @@ import threading
 import time
 from collections import OrderedDict
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Callable, Hashable
 
 import numpy as np
 
 from .algorithm import PPOAlgorithm
 from .buffer import BCDataset, RolloutBuffer, route_step
-from .checkpoint import Checkpointer
+from .checkpoint import Checkpointer, save_policy_file
 from .config import PPOConfig
 from .policy import ActResult, BetaPolicy, PolicyServer
 
@@ -130,6 +131,22 @@ class OnlineLearner:
     @property
     def policy_version(self) -> int:
         return self.server.version
+
+    def save_served_policy(self, path: str | Path, metadata: dict[str, Any] | None = None) -> int:
+        """Write the policy ``act`` serves now to ``path`` (a policy file, as ``coto train`` writes them) while
+        training goes on; returns its version. ValueError, with what is wrong, for a path that cannot be one."""
+        path = Path(path)
+        if path.suffix != '.pt':
+            raise ValueError(f'{path}: a policy file ends in .pt')
+        if path.is_dir():
+            raise ValueError(f'{path} is a directory, expected a .pt file to write')
+        policy, version = self.server.snapshot()
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            save_policy_file(path, policy, version, metadata={'saved_by': 'learner node', **(metadata or {})})
+        except OSError as error:
+            raise ValueError(f'cannot write {path}: {error.strerror or error}') from None
+        return version
 
     # --- transitions -----------------------------------------------------------------------------------------
     def add_transition(self, stream: Hashable, chosen_by_rl: bool, observation: Any, action: Any, reward: float,

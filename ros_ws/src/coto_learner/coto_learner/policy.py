@@ -271,6 +271,10 @@ class PolicyServer:
     def version(self) -> int:
         return self._snapshot[1]
 
+    def snapshot(self) -> tuple[BetaPolicy, int]:
+        """The served policy and its version, as one pair (read once: never a new policy with an old version)."""
+        return self._snapshot
+
     @property
     def policy(self) -> BetaPolicy:
         return self._snapshot[0]
