@@ -1,0 +1,60 @@
+"""The architecture, checked: the cores never import rclpy (or the ROS plumbing), and no package imports one
+above it. Read from the source (ast), so it fails on the commit that breaks it, whatever the tests import.
+
+Layers, bottom up: coto_ros (plumbing) < coto_sim < coto_planner, coto_learner (not each other) < coto_arbiter
+< coto_bag < coto_cli. ROS is for the nodes: ``*_node.py``, coto_ros, and coto_bag's message conversions.
+"""
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+SRC = Path(__file__).resolve().parents[1] / 'ros_ws' / 'src'
+LAYER = {'coto_ros': 0, 'coto_sim': 1, 'coto_planner': 2, 'coto_learner': 2, 'coto_arbiter': 3, 'coto_bag': 4,
+         'coto_cli': 5}
+#: Modules that are ROS-side although their name does not end in _node.py.
+ROS_MODULES = {'coto_bag/rclpy_conversions.py'}
+ROS_IMPORTS = ('rclpy', 'coto_ros')
+
+
+def imports(path: Path) -> set[str]:
+    names: set[str] = set()
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            names.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            names.add(node.module)
+    return {name.split('.')[0] for name in names}
+
+
+def modules(package: str) -> list[Path]:
+    return sorted((SRC / package / package).rglob('*.py'))
+
+
+def is_ros_side(package: str, path: Path) -> bool:
+    return package == 'coto_ros' or path.name.endswith('_node.py') or \
+        f'{package}/{path.relative_to(SRC / package / package)}' in ROS_MODULES
+
+
+@pytest.mark.parametrize('package', sorted(LAYER))
+def test_cores_never_import_ros(package):
+    offenders = [f'{path.relative_to(SRC)} imports {sorted(imports(path) & set(ROS_IMPORTS))}'
+                 for path in modules(package) if not is_ros_side(package, path) and imports(path) & set(ROS_IMPORTS)]
+    assert offenders == []
+
+
+@pytest.mark.parametrize('package', sorted(LAYER))
+def test_no_package_imports_one_above_it(package):
+    offenders = [f'{path.relative_to(SRC)} imports {other}' for path in modules(package)
+                 for other in sorted((imports(path) & set(LAYER)) - {package})
+                 if LAYER[other] >= LAYER[package]]
+    assert offenders == []
+
+
+def test_every_package_is_placed():
+    packages = {path.parent.name for path in SRC.glob('coto_*/setup.py')}
+    assert packages == set(LAYER), packages ^ set(LAYER)
+    assert all(modules(package) for package in LAYER)        # the checks above read real files
+    assert 'rclpy' in imports(SRC / 'coto_sim' / 'coto_sim' / 'sim_node.py')   # ... and see their imports
