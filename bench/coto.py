@@ -384,7 +384,7 @@ def bench_graph(policy_file: Path, deterministic: bool, rounds: int, first_seed:
     def run_arbiter(parameters: dict[str, Any], seed: int) -> tuple[int, float, list]:
         first_summary, first_decision = observer.count('episode_summary'), observer.count('decision')
         processes.start('arbiter', {'episodes': 1, 'first_seed': seed, 'deterministic': deterministic,
-                                    'planner_timeout': 0.05, 'learner_timeout': 0.05, 'simulate_timeout': 0.1,
+                                    'planner_timeout_s': 0.05, 'learner_timeout_s': 0.05, 'simulate_timeout_s': 0.1,
                                     **parameters})
         name, arbiter, _ = processes.processes[-1]
         if not observer.wait_for(lambda: len(observer.raw['episode_summary']) > first_summary, timeout, processes):

@@ -171,7 +171,7 @@ def run_arbiter(probe: Probe, parameters: dict[str, Any], remaps: Optional[dict[
         assert probe.wait_until(lambda: node._decision_pub.get_subscription_count() > 0, START_TIMEOUT), \
             'the probe never matched the arbiter'
         # The node's own discovery of its peers is not under test: it starts once it sees every one that is
-        # there, so a short startup_timeout only bounds its wait for a peer that is meant to be missing. (A
+        # there, so a short startup_timeout_s only bounds its wait for a peer that is meant to be missing. (A
         # discovery takes seconds when a loaded machine drops the first announcements: started at once, the
         # first step would find a present planner 'service absent'.)
         clients = {'reset': node._reset, 'step': node._step, 'simulate': node._simulate, 'plan': node._plan,
@@ -210,8 +210,8 @@ def test_late_planner_means_the_previous_plan_shifted_then_no_plan(peers):
     start = {name: len(topic) for name, topic in topics.items()}
     try:
         run_arbiter(probe, {'episodes': 2, 'first_seed': EVALUATION_SEED, 'deterministic': True,
-                            'planner_timeout': PLANNER_TIMEOUT, 'learner_timeout': 5.0, 'simulate_timeout': 5.0,
-                            'startup_timeout': 30.0}, remaps={'plan': 'late_plan'}, processes=peers['processes'],
+                            'planner_timeout_s': PLANNER_TIMEOUT, 'learner_timeout_s': 5.0, 'simulate_timeout_s': 5.0,
+                            'startup_timeout_s': 30.0}, remaps={'plan': 'late_plan'}, processes=peers['processes'],
                     fakes=(planner,))
     finally:
         planner.close()
@@ -274,8 +274,8 @@ def test_absent_or_late_learner_means_to_only_and_the_record_says_so(peers, lear
         held = HeldAnswers(Act, f'{NS}/late_act', fill_act, prompt=lambda request: False)
     start = {name: len(topic) for name, topic in topics.items()}
     try:
-        node = run_arbiter(probe, {'episodes': 1, 'first_seed': EVALUATION_SEED + 7, 'learner_timeout': 0.05,
-                                   'planner_timeout': 5.0, 'startup_timeout': 2.0},
+        node = run_arbiter(probe, {'episodes': 1, 'first_seed': EVALUATION_SEED + 7, 'learner_timeout_s': 0.05,
+                                   'planner_timeout_s': 5.0, 'startup_timeout_s': 2.0},
                            remaps={'act': '/nobody/act' if learner == 'absent' else 'late_act'},
                            processes=peers['processes'], absent=('act',) if learner == 'absent' else (),
                            fakes=(held,) if held is not None else ())
@@ -310,7 +310,7 @@ def test_the_policy_must_beat_the_trajectory_optimizer_by_rl_margin(peers):
     margin = 0.002
     start = len(topics['decision'])
     run_arbiter(probe, {'episodes': 2, 'first_seed': EVALUATION_SEED, 'deterministic': True, 'rl_margin': margin,
-                        'planner_timeout': 5.0, 'learner_timeout': 5.0, 'simulate_timeout': 5.0},
+                        'planner_timeout_s': 5.0, 'learner_timeout_s': 5.0, 'simulate_timeout_s': 5.0},
                 processes=peers['processes'])
     decisions = new_records(topics['decision'], start, probe, 2 * STEPS)
     near_ties = 0
@@ -331,7 +331,7 @@ def test_lock_step_goals_in_another_frame_are_refused_and_the_episode_goes_on(pe
     start = len(topics['decision'])
     try:
         node = run_arbiter(probe, {'episodes': 1, 'first_seed': EVALUATION_SEED + 3, 'odom_frame': 'world',
-                                   'planner_timeout': 5.0, 'learner_timeout': 5.0, 'simulate_timeout': 5.0},
+                                   'planner_timeout_s': 5.0, 'learner_timeout_s': 5.0, 'simulate_timeout_s': 5.0},
                            remaps={'plan': 'counted_plan'}, processes=peers['processes'])
     finally:
         planner.close()

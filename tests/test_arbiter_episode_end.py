@@ -174,8 +174,8 @@ def graph():
     # A long learner deadline (its answers are held on purpose) and control period (no 'sim absent' meanwhile).
     node = WatchedArbiter(namespace=NS, context=context, parameter_overrides=[
         Parameter('lock_step', value=False), Parameter('mode', value='policy-only'),
-        Parameter('deterministic', value=True), Parameter('learner_timeout', value=10.0),
-        Parameter('control_period', value=10.0)])
+        Parameter('deterministic', value=True), Parameter('learner_timeout_s', value=10.0),
+        Parameter('control_period_s', value=10.0)])
     executor, _ = make_executor(node.executor_kind, context)
     executor.add_node(node)
     done = threading.Event()

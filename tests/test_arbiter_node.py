@@ -45,7 +45,7 @@ def test_a_misspelt_parameter_is_refused_with_the_closest_name(tmp_path):
     arbiter = NodeProcess('arbiter', 'coto_arbiter', 'arbiter', tmp_path, parameters={'planer_timeout': 0.05})
     assert arbiter.wait(EXIT_TIMEOUT * 2) == 2
     assert ("arbiter: invalid configuration: node 'arbiter' has no parameter 'planer_timeout' "
-            "(did you mean 'planner_timeout'?)") in arbiter.log()
+            "(did you mean 'planner_timeout_s'?)") in arbiter.log()
     assert 'Traceback' not in arbiter.log()
 
 
@@ -56,7 +56,7 @@ def test_a_parameter_change_at_run_time_is_refused_not_ignored():
     rclpy.init(context=context)
     try:
         node = ArbiterNode(context=context)
-        for parameter in (Parameter('mode', value='to-only'), Parameter('planner_timeout', value=0.05)):
+        for parameter in (Parameter('mode', value='to-only'), Parameter('planner_timeout_s', value=0.05)):
             result = node.set_parameters([parameter])[0]
             assert not result.successful and 'read-only' in result.reason
         assert node.get_parameter('mode').value == 'coto' and node.mode.label == 'coto'
@@ -67,7 +67,7 @@ def test_a_parameter_change_at_run_time_is_refused_not_ignored():
 
 def test_lock_step_without_a_sim_exits_1_after_the_startup_timeout(tmp_path):
     arbiter = NodeProcess('arbiter', 'coto_arbiter', 'arbiter', tmp_path, namespace='/no_sim_here',
-                          parameters={'startup_timeout': 1.0})
+                          parameters={'startup_timeout_s': 1.0})
     assert arbiter.wait(EXIT_TIMEOUT * 2) == 1, arbiter.log()
     assert 'not available after 1.0 s' in arbiter.log()
 

@@ -43,7 +43,7 @@ EPISODE_STEPS = 200          # the sim's default episode length
 HORIZON = 20                 # the planner's default horizon_steps
 OUTAGE_STEPS = 40             # control steps (2 s) each outage lasts at least
 MARGIN_STEPS = 3              # control steps after a kill that may still see the killed node's answers
-WATCHDOG = 0.2                # the sim's default watchdog_timeout [s]
+WATCHDOG = 0.2                # the sim's default watchdog_timeout_s [s]
 START_TIMEOUT = 120.0         # a node process from exec to answering (torch / CasADi imports on a loaded CI box)
 RL, TO, FALLBACK, UNKNOWN = (CarCommand.SOURCE_RL, CarCommand.SOURCE_TO, CarCommand.SOURCE_FALLBACK,
                              CarCommand.SOURCE_UNKNOWN)
@@ -55,7 +55,7 @@ class RealTimeGraph:
         ns = ['-r', f'__ns:={NAMESPACE}']
         logs = tmp_path / 'logs'
         self.nodes = {
-            'sim': NodeProcess('sim', 'sim', ns + ['-p', 'real_time:=true', '-p', f'watchdog_timeout:={WATCHDOG}'],
+            'sim': NodeProcess('sim', 'sim', ns + ['-p', 'real_time:=true', '-p', f'watchdog_timeout_s:={WATCHDOG}'],
                                logs),
             'planner': NodeProcess('planner', 'planner', ns, logs),
             'learner': NodeProcess('learner', 'learner', ns + ['-p', f'policy_file:={policy}'], logs),

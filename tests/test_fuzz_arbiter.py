@@ -79,8 +79,8 @@ def arbiter(tmp_path_factory):
                     env=env),
         # Generous deadlines: this is about what gets decided, not how fast.
         NodeProcess('arbiter', 'arbiter', ns + ['-p', 'lock_step:=false', '-p', 'deterministic:=true',
-                                                '-p', 'planner_timeout:=2.0', '-p', 'learner_timeout:=2.0',
-                                                '-p', 'simulate_timeout:=0.05', '-p', 'control_period:=1.0'],
+                                                '-p', 'planner_timeout_s:=2.0', '-p', 'learner_timeout_s:=2.0',
+                                                '-p', 'simulate_timeout_s:=0.05', '-p', 'control_period_s:=1.0'],
                     root, env=env),
     ]
     for node in nodes:

@@ -62,7 +62,7 @@ def learner(tmp_path_factory):
     node = NodeProcess('learner', 'learner', [
         '-r', f'__ns:={NAMESPACE}', '-p', f'policy_file:={policy}', '-p', 'training:=true',
         '-p', f'out_dir:={root / "run"}', '-p', f'update_every:={UPDATE_EVERY}', '-p', 'ppo.n_epochs:=2',
-        '-p', 'ppo.bc_epochs:=2', '-p', 'ppo.n_minibatches:=2', '-p', 'status_period:=0.2'],
+        '-p', 'ppo.bc_epochs:=2', '-p', 'ppo.n_minibatches:=2', '-p', 'status_period_s:=0.2'],
         root, env=node_environment()).start()
     probe = Probe('fuzz_learner_probe', NAMESPACE)
     try:

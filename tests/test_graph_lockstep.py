@@ -12,7 +12,7 @@ topic of the group to MCAP; the tests then check, from the log and from an indep
 
 Start order makes the counts exact: sim, planner and arbiter start first; once the sim's latched goal shows its
 start-up reset is published, the recorder and the probe's counting subscriptions start; the learner (which the
-arbiter waits for, up to its startup_timeout) starts only once both subscribe every topic. So each of them
+arbiter waits for, up to its startup_timeout_s) starts only once both subscribe every topic. So each of them
 hears every message of the run and none of the start-up reset (but its latched goal, for the recorder).
 """
 from __future__ import annotations
@@ -40,8 +40,8 @@ RUN_TIMEOUT = 240.0
 SOURCE_RL, SOURCE_TO = CarCommand.SOURCE_RL, CarCommand.SOURCE_TO
 #: Timing out is not under test here: generous deadlines and no planner budget keep every step exact.
 ARBITER_PARAMETERS = {'episodes': EPISODES, 'first_seed': EVALUATION_SEED, 'deterministic': True, 'mode': 'coto',
-                      'planner_timeout': 5.0, 'learner_timeout': 5.0, 'simulate_timeout': 5.0,
-                      'step_timeout': 10.0, 'startup_timeout': 300.0}
+                      'planner_timeout_s': 5.0, 'learner_timeout_s': 5.0, 'simulate_timeout_s': 5.0,
+                      'step_timeout_s': 10.0, 'startup_timeout_s': 300.0}
 PLANNER_PARAMETERS = {'time_budget_s': 10.0}
 
 # topic -> (type, messages published by the run); the sim's start-up reset is published before anyone listens.

@@ -126,7 +126,7 @@ class Learner:
         self.node = NodeProcess('learner', 'learner', [
             '-r', f'__ns:={self.namespace}', '-p', f'policy_file:={policy}', '-p', 'training:=true',
             '-p', f'out_dir:={root / "run"}', '-p', f'update_every:={UPDATE_EVERY}',
-            '-p', f'max_streams:={MAX_STREAMS}', '-p', 'status_period:=0.2'], root,
+            '-p', f'max_streams:={MAX_STREAMS}', '-p', 'status_period_s:=0.2'], root,
             env=node_environment(udp_only=True)).start()
         self.probe = Probe('hostile_learner_probe', self.namespace)
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,

@@ -111,7 +111,7 @@ def test_long_frame_ids_and_foreign_sources_are_refused_in_short_lines(sim_facto
 
 
 def test_a_real_time_flood_of_huge_commands_is_dropped_and_the_commander_keeps_the_car(sim_factory):
-    sim = sim_factory('real_time:=true', 'watchdog_timeout:=2.0')
+    sim = sim_factory('real_time:=true', 'watchdog_timeout_s:=2.0')
     feedback = sim.probe.subscribe(StepFeedback, 'step_feedback')
     publisher = sim.probe.node.create_publisher(CarCommand, 'cmd', 10)
     assert wait_until(lambda: publisher.get_subscription_count() >= 1, ANSWER_TIMEOUT_S)

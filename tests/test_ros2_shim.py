@@ -40,11 +40,11 @@ def ros2(environment, *args: str, duration: float | None = None, check: bool = T
 def test_param_get_set_describe_list(sim):
     node = f'{NAMESPACE}/sim'
     assert ros2(sim, 'param', 'get', node, 'real_time').stdout.strip() == 'Boolean value is: True'
-    described = ros2(sim, 'param', 'describe', node, 'watchdog_timeout').stdout
-    assert described.startswith('Parameter name: watchdog_timeout\n  Type: double\n  Description: ')
+    described = ros2(sim, 'param', 'describe', node, 'watchdog_timeout_s').stdout
+    assert described.startswith('Parameter name: watchdog_timeout_s\n  Type: double\n  Description: ')
     assert 'Min value: 0.01' in described and 'Max value: 10.0' in described
-    assert ros2(sim, 'param', 'set', node, 'watchdog_timeout', '0.5').stdout.strip() == 'Set parameter successful'
-    assert ros2(sim, 'param', 'get', node, 'watchdog_timeout').stdout.strip() == 'Double value is: 0.5'
+    assert ros2(sim, 'param', 'set', node, 'watchdog_timeout_s', '0.5').stdout.strip() == 'Set parameter successful'
+    assert ros2(sim, 'param', 'get', node, 'watchdog_timeout_s').stdout.strip() == 'Double value is: 0.5'
     refused = ros2(sim, 'param', 'set', node, 'seed', '3', check=False)
     assert refused.returncode == 1 and 'Setting parameter failed' in refused.stderr and 'read-only' in refused.stderr
     assert '  env.episode_steps' in ros2(sim, 'param', 'list', node).stdout.splitlines()

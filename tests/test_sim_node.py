@@ -246,7 +246,7 @@ def real_time_sim():
     graph.close()
 
 
-WATCHDOG = 0.2           # the sim's default watchdog_timeout [s]
+WATCHDOG = 0.2           # the sim's default watchdog_timeout_s [s]
 PERIOD = 0.05            # its control period [s]
 
 
@@ -290,7 +290,7 @@ def stamped_command(velocity: float, steering: float) -> CarCommand:
 
 
 def test_watchdog_brakes_when_commands_stop(real_time_sim):
-    """Driven by a 20 Hz stream, then silence: the sim brakes at its first control tick after watchdog_timeout
+    """Driven by a 20 Hz stream, then silence: the sim brakes at its first control tick after watchdog_timeout_s
     of silence, never before, and stops the car.
 
     Judged on the sim's own stamps, not on when this process heard of it: the executed command carries the
@@ -334,10 +334,10 @@ def test_watchdog_brakes_when_commands_stop(real_time_sim):
     first_brake = steps[last_driven + 1]
     assert first_brake.command.source == CarCommand.SOURCE_FALLBACK and first_brake.command.velocity == 0.0
     # Never before the timeout: the sim received the last command after its stamp, and decided to brake
-    # (the fallback command's stamp) more than watchdog_timeout after receiving it.
+    # (the fallback command's stamp) more than watchdog_timeout_s after receiving it.
     silence = stamp_seconds(first_brake.command.header.stamp) - stamp_seconds(steps[last_driven].command.header.stamp)
     # (1 ms: the stamps are system time, the watchdog's steady clock may be slewed against it.)
-    assert silence >= WATCHDOG - 0.001, f'braked after {silence:.3f} s of silence (watchdog_timeout {WATCHDOG} s)'
+    assert silence >= WATCHDOG - 0.001, f'braked after {silence:.3f} s of silence (watchdog_timeout_s {WATCHDOG} s)'
     # At the first tick after it: within the timeout the last command is executed at most once per control
     # period of the timer's grid (a tick may run late, never early; missed ticks are not caught up), so a
     # watchdog that waited longer than its timeout would repeat it more often than this.

@@ -36,7 +36,7 @@ def test_every_parameter_has_a_description_and_numbers_have_ranges(context):
     try:
         names = node.list_parameters([], 10).names
         expected = {f'env.{f.name}' for f in fields(CarFlagRunConfig)} | {
-            'real_time', 'watchdog_timeout', 'auto_reset', 'seed', 'odom_frame', 'base_frame'}
+            'real_time', 'watchdog_timeout_s', 'auto_reset', 'seed', 'odom_frame', 'base_frame'}
         assert expected <= set(names)
         for descriptor in node.describe_parameters(sorted(expected)):
             assert len(descriptor.description) > 10, f'{descriptor.name} has no real description'
@@ -49,9 +49,9 @@ def test_every_parameter_has_a_description_and_numbers_have_ranges(context):
         # The defaults are the core's defaults (design.md §1).
         assert node.env.config == CarFlagRunConfig()
         # A dynamic parameter applies at once; a range violation is refused.
-        assert node.set_parameters([Parameter('watchdog_timeout', value=0.5)])[0].successful
-        assert node.watchdog_timeout == 0.5
-        assert not node.set_parameters([Parameter('watchdog_timeout', value=-1.0)])[0].successful
+        assert node.set_parameters([Parameter('watchdog_timeout_s', value=0.5)])[0].successful
+        assert node.watchdog_timeout_s == 0.5
+        assert not node.set_parameters([Parameter('watchdog_timeout_s', value=-1.0)])[0].successful
         assert not node.set_parameters([Parameter('env.episode_steps', value=10)])[0].successful
     finally:
         node.destroy_node()
@@ -80,7 +80,7 @@ def test_yaml_overrides_reach_the_core(context, tmp_path):
 
 @pytest.mark.parametrize('override,message', [
     ('env.goal_region:=circle', "goal_region must be one of 'square', 'ring'"),
-    ('watchdog_timeout:=50.0', 'out of range'),
+    ('watchdog_timeout_s:=50.0', 'out of range'),
     ('env.goal_ring_min_distance:=9.0', 'goal_ring_min_distance'),
     ('real_tim:=true', "node 'sim' has no parameter 'real_tim' (did you mean 'real_time'?)"),
     ('env.episode_step:=50', "node 'sim' has no parameter 'env.episode_step' (did you mean 'env.episode_steps'?)"),

@@ -16,19 +16,19 @@
     # 4611686018427387904])
     first_seed: 0
     # deadline for a plan answer [s]; later -> previous plan shifted (range [0.0005, 10.0])
-    planner_timeout: 0.02
+    planner_timeout_s: 0.02
     # deadline for an act answer [s]; later -> TO only (range [0.0005, 10.0])
-    learner_timeout: 0.02
+    learner_timeout_s: 0.02
     # deadline for the shadow simulation [s]; later -> TO (range [0.0005, 10.0])
-    simulate_timeout: 0.03
+    simulate_timeout_s: 0.03
     # lock-step: deadline for a step or reset answer [s]; later -> sim absent (range [0.001, 60.0])
-    step_timeout: 1.0
+    step_timeout_s: 1.0
     # lock-step: how long to wait for the sim at start (and for planner and learner, per mode, which may also join
     # later) [s] (range [0.0, 3600.0])
-    startup_timeout: 30.0
+    startup_timeout_s: 30.0
     # real-time: the sim's control period [s]; three periods without an observation count as "sim absent" (range
     # [0.001, 10.0])
-    control_period: 0.05
+    control_period_s: 0.05
     # name of this arbiter's transition stream (default: its namespace)
     stream_id: ''
     # frame of the sim's car state and goals (REP 105); a goal stamped in another frame, or in none, is refused and

@@ -13,6 +13,6 @@ arbiter:
   ros__parameters:
     mode: coto
     deterministic: true
-    planner_timeout: 0.05
-    learner_timeout: 0.05
-    simulate_timeout: 0.1
+    planner_timeout_s: 0.05
+    learner_timeout_s: 0.05
+    simulate_timeout_s: 0.1

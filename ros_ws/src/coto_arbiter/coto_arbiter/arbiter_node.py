@@ -203,12 +203,12 @@ class ArbiterNode(Node):
         self.lock_step = bool(p('lock_step').value)
         self.episodes = int(p('episodes').value)
         self.first_seed = int(p('first_seed').value)
-        self.planner_timeout = float(p('planner_timeout').value)
-        self.learner_timeout = float(p('learner_timeout').value)
-        self.simulate_timeout = float(p('simulate_timeout').value)
-        self.step_timeout = float(p('step_timeout').value)
-        self.startup_timeout = float(p('startup_timeout').value)
-        self.control_period = float(p('control_period').value)
+        self.planner_timeout_s = float(p('planner_timeout_s').value)
+        self.learner_timeout_s = float(p('learner_timeout_s').value)
+        self.simulate_timeout_s = float(p('simulate_timeout_s').value)
+        self.step_timeout_s = float(p('step_timeout_s').value)
+        self.startup_timeout_s = float(p('startup_timeout_s').value)
+        self.control_period_s = float(p('control_period_s').value)
         self.stream_id = str(p('stream_id').value) or self.get_namespace()
         self.look_ahead = bool(p('look_ahead').value)
         self.rl_margin = float(p('rl_margin').value)
@@ -280,18 +280,18 @@ class ArbiterNode(Node):
                                      integer=(0, 1_000_000_000)))
         d('first_seed', 0, _descriptor('lock-step: seed of the first episode, episode i uses first_seed + i '
                                        '(-1: unseeded)', integer=(-1, 2**62)))
-        d('planner_timeout', 0.02, _descriptor('deadline for a plan answer [s]; later -> previous plan shifted',
+        d('planner_timeout_s', 0.02, _descriptor('deadline for a plan answer [s]; later -> previous plan shifted',
                                                floating=(0.0005, 10.0)))
-        d('learner_timeout', 0.02, _descriptor('deadline for an act answer [s]; later -> TO only',
+        d('learner_timeout_s', 0.02, _descriptor('deadline for an act answer [s]; later -> TO only',
                                                floating=(0.0005, 10.0)))
-        d('simulate_timeout', 0.03, _descriptor('deadline for the shadow simulation [s]; later -> TO',
+        d('simulate_timeout_s', 0.03, _descriptor('deadline for the shadow simulation [s]; later -> TO',
                                                 floating=(0.0005, 10.0)))
-        d('step_timeout', 1.0, _descriptor('lock-step: deadline for a step or reset answer [s]; later -> sim '
+        d('step_timeout_s', 1.0, _descriptor('lock-step: deadline for a step or reset answer [s]; later -> sim '
                                            'absent', floating=(0.001, 60.0)))
-        d('startup_timeout', 30.0, _descriptor('lock-step: how long to wait for the sim at start (and for planner '
+        d('startup_timeout_s', 30.0, _descriptor('lock-step: how long to wait for the sim at start (and for planner '
                                                'and learner, per mode, which may also join later) [s]',
                                                floating=(0.0, 3600.0)))
-        d('control_period', 0.05, _descriptor('real-time: the sim\'s control period [s]; three periods without '
+        d('control_period_s', 0.05, _descriptor('real-time: the sim\'s control period [s]; three periods without '
                                               'an observation count as "sim absent"', floating=(0.001, 10.0)))
         d('stream_id', '', _descriptor('name of this arbiter\'s transition stream (default: its namespace)'))
         d('odom_frame', 'odom', _descriptor('frame of the sim\'s car state and goals (REP 105); a goal stamped in '
@@ -354,11 +354,11 @@ class ArbiterNode(Node):
     def _wait_for_peers(self) -> bool:
         """Lock-step start: wait (bounded) for the sim, then give planner and learner the same deadline."""
         required = [self._simulate, self._step, self._reset]
-        deadline = time.monotonic() + self.startup_timeout
+        deadline = time.monotonic() + self.startup_timeout_s
         while not all(client.service_is_ready() for client in required):
             if time.monotonic() > deadline:
                 missing = [c.service_name for c in required if not c.service_is_ready()]
-                self.get_logger().error(f'sim services {missing} not available after {self.startup_timeout:.1f} s')
+                self.get_logger().error(f'sim services {missing} not available after {self.startup_timeout_s:.1f} s')
                 return False
             if self._sleep(0.02):
                 return False
@@ -554,9 +554,9 @@ class ArbiterNode(Node):
         planner = PlannerAnswer(None)
         policy = PolicyAnswer(None)
         if plan_call is not None:
-            planner = self._planner_answer(self._await(plan_call, self.planner_timeout, available))
+            planner = self._planner_answer(self._await(plan_call, self.planner_timeout_s, available))
         if act_call is not None:
-            policy = self._policy_answer(self._await(act_call, self.learner_timeout, available))
+            policy = self._policy_answer(self._await(act_call, self.learner_timeout_s, available))
 
         reasons = [problem for problem in (input_problem.text, planner.problem, policy.problem) if problem]
         flags = input_problem.flags | planner.flags | policy.flags
@@ -569,7 +569,7 @@ class ArbiterNode(Node):
             pair = [self._command(planner.candidate.action, Source.TO),
                     self._command(policy.candidate.action, Source.RL)]
             result = self._call(self._simulate, Simulate.Request(candidates=pair if rl_last else pair[::-1]),
-                                self.simulate_timeout)
+                                self.simulate_timeout_s)
             simulate_latency = result.latency_s
             response = result.response
             if response is not None and response.success:
@@ -683,7 +683,7 @@ class ArbiterNode(Node):
         last_episode = 0
         while not self._stop.is_set() and (self.episodes == 0 or episode_index < self.episodes):
             seed = -1 if self.first_seed < 0 else self.first_seed + episode_index
-            reset = self._call(self._reset, Reset.Request(seed=seed), self.step_timeout)
+            reset = self._call(self._reset, Reset.Request(seed=seed), self.step_timeout_s)
             if reset.response is None or not reset.response.success:
                 problem = reset.problem or f'reset refused: {reset.response.message}'
                 if self._stop.is_set():
@@ -725,7 +725,7 @@ class ArbiterNode(Node):
             latency = time.perf_counter() - available
             # While the sim commits, planner and learner already answer for the state it will commit.
             self._look_ahead(arbitration, goal_xy)
-            result = self._await(step_call, self.step_timeout)
+            result = self._await(step_call, self.step_timeout_s)
             if result.response is None or not result.response.success:
                 self._drop_lookahead()
                 if self._stop.is_set():
@@ -823,7 +823,7 @@ class ArbiterNode(Node):
             return complete
 
     def _run_real_time(self) -> None:
-        absent_after = 3.0 * self.control_period
+        absent_after = 3.0 * self.control_period_s
         last_episode = 0
         while not self._stop.is_set():
             inputs = self._next_inputs(absent_after)

@@ -77,14 +77,14 @@ class Degradation(enum.IntFlag):
     NONE = 0
     GOAL_REFUSED = 1 << 0          # the sim's goal was stamped in another frame: the episode's previous one used
     NO_GOAL = 1 << 1               # ... and there was none yet: nothing to plan toward
-    PLANNER_LATE = 1 << 2          # no plan within planner_timeout
+    PLANNER_LATE = 1 << 2          # no plan within planner_timeout_s
     PLANNER_FAILED = 1 << 3        # the planner is absent, refused the request or failed
     PLANNER_SHIFTED = 1 << 4       # the previous plan, shifted by one step, stands in for this step's
     NO_TO_ACTION = 1 << 5          # no TO candidate at all (no plan and none left to shift)
-    LEARNER_LATE = 1 << 6          # no action within learner_timeout
+    LEARNER_LATE = 1 << 6          # no action within learner_timeout_s
     LEARNER_FAILED = 1 << 7        # the learner is absent, refused the request or failed
     NO_POLICY_ACTION = 1 << 8      # no policy candidate where one was wanted
-    SIMULATE_LATE = 1 << 9         # no shadow simulation within simulate_timeout: the TO executed
+    SIMULATE_LATE = 1 << 9         # no shadow simulation within simulate_timeout_s: the TO executed
     SIMULATE_FAILED = 1 << 10      # the sim refused or failed the shadow simulation: the TO executed
     SIMULATE_STALE = 1 << 11       # the shadow simulation answered from another step: the TO executed
     LOOKAHEAD_UNAVAILABLE = 1 << 12  # a look-ahead solve failed: compared on the one-step reward

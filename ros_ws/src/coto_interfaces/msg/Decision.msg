@@ -43,14 +43,14 @@ string degraded_reason      # empty when everything answered in time; otherwise 
 uint32 degraded_flags       # the same as bits, for programs (coto_arbiter.arbitration.Degradation): 0 = none
 uint32 DEGRADED_GOAL_REFUSED=1           # the sim's goal was in another frame: the episode's previous goal used
 uint32 DEGRADED_NO_GOAL=2                # ... and there was none yet: nothing to plan toward
-uint32 DEGRADED_PLANNER_LATE=4           # no plan within planner_timeout
+uint32 DEGRADED_PLANNER_LATE=4           # no plan within planner_timeout_s
 uint32 DEGRADED_PLANNER_FAILED=8         # the planner is absent, refused the request or failed
 uint32 DEGRADED_PLANNER_SHIFTED=16       # the previous plan, shifted by one step, stood in for this step's
 uint32 DEGRADED_NO_TO_ACTION=32          # no TO candidate at all
-uint32 DEGRADED_LEARNER_LATE=64          # no action within learner_timeout
+uint32 DEGRADED_LEARNER_LATE=64          # no action within learner_timeout_s
 uint32 DEGRADED_LEARNER_FAILED=128       # the learner is absent, refused the request or failed
 uint32 DEGRADED_NO_POLICY_ACTION=256     # no policy candidate where one was wanted
-uint32 DEGRADED_SIMULATE_LATE=512        # no shadow simulation within simulate_timeout: the TO executed
+uint32 DEGRADED_SIMULATE_LATE=512        # no shadow simulation within simulate_timeout_s: the TO executed
 uint32 DEGRADED_SIMULATE_FAILED=1024     # the shadow simulation was refused or failed: the TO executed
 uint32 DEGRADED_SIMULATE_STALE=2048      # the shadow simulation answered from another step: the TO executed
 uint32 DEGRADED_LOOKAHEAD_UNAVAILABLE=4096   # a look-ahead solve failed: compared on the one-step reward

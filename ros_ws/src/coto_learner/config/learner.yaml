@@ -10,7 +10,7 @@ learner:
     update_every: 2048         # transitions (RL + TO) between updates
     bc_capacity: 0             # 0: BC dataset cleared after every update
     seed: 0
-    status_period: 1.0         # s
+    status_period_s: 1.0         # s
     obs_dim: 7                 # fresh policy only: CarFlagRun observation / action bounds
     action_low: [-3.0, -0.7]
     action_high: [3.0, 0.7]

@@ -13,8 +13,8 @@ Interface (relative names, see CONTRIBUTING.md):
   Every ``update_every`` transitions, one PPO + BC update runs in a background thread; ``act`` keeps being
   served meanwhile and the new weights are swapped in atomically.
 * publishes ``learner_status`` (coto_interfaces/LearnerStatus, transient local): on every policy change and
-  every ``status_period`` seconds; and ``diagnostics`` (diagnostic_msgs/DiagnosticArray, one status
-  ``learner: input``) every ``status_period``: transitions received, rejected (invalid content), malformed
+  every ``status_period_s`` seconds; and ``diagnostics`` (diagnostic_msgs/DiagnosticArray, one status
+  ``learner: input``) every ``status_period_s``: transitions received, rejected (invalid content), malformed
   (raw data that is no Transition, or larger than one can be: dropped unread), ignored (other sources),
   active and evicted streams, and (one consistent snapshot) buffers, updates, version, update running. WARN until ``REJECTION_LOG_PERIOD_S`` after the last one dropped.
 
@@ -199,7 +199,7 @@ class LearnerNode(Node):
             # Raw: the size and the strings are checked before anything is deserialised.
             self._transition_sub = self.create_subscription(Transition, 'transition', self._on_raw_transition,
                                                             qos, raw=True)
-        self._timer = self.create_timer(float(p('status_period').value), self.publish_status)
+        self._timer = self.create_timer(float(p('status_period_s').value), self.publish_status)
         self.publish_status()
         self.get_logger().info(
             f'serving policy version {version} ({policy.obs_dim} observations, {policy.act_dim} actions)'
@@ -223,7 +223,7 @@ class LearnerNode(Node):
             0, 10**8, integer=True))
         self.declare_parameter('seed', 0, _descriptor(
             'seed of a fresh policy and of minibatch shuffling', 0, 2**62, integer=True))
-        self.declare_parameter('status_period', 1.0, _descriptor(
+        self.declare_parameter('status_period_s', 1.0, _descriptor(
             'period of learner_status [s]', 0.01, 3600.0))
         self.declare_parameter('max_streams', DEFAULT_MAX_STREAMS, _descriptor(
             'training mode: streams (arbiters) whose per-stream state is kept; a new stream beyond this evicts '

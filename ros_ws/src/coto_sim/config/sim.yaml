@@ -5,7 +5,7 @@
 /**:
   ros__parameters:
     real_time: false          # lock-step (step service, /clock) or 20 Hz on a timer with the latest cmd
-    watchdog_timeout: 0.2     # [s] real-time mode: brake (v = 0) after this long without a cmd
+    watchdog_timeout_s: 0.2     # [s] real-time mode: brake (v = 0) after this long without a cmd
     auto_reset: true          # real-time mode: start a new episode when one is truncated
     max_candidates: 16        # simulate: refuse larger requests (each candidate is one control step of physics)
     seed: 0                   # first episode's seed (-1: unseeded)

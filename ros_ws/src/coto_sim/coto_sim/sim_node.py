@@ -6,7 +6,7 @@ Modes (parameter ``real_time``, read-only):
   (0.05 s) per call; ``/clock`` carries the simulated time (monotonic across episodes) and every stamp
   the node writes is simulated time.
 * real-time: a timer steps the simulation every control period (20 Hz) with the latest ``cmd``;
-  when no command has arrived for ``watchdog_timeout`` seconds (default 0.2) it brakes (v = 0, steering
+  when no command has arrived for ``watchdog_timeout_s`` seconds (default 0.2) it brakes (v = 0, steering
   held) and reports the command as ``SOURCE_FALLBACK``. Silence is measured on the steady clock from when
   the sim received the last valid command (never from the command's stamp, which may be another host's or
   simulated time), and judged at each control tick after taking every command already delivered: the brake
@@ -171,7 +171,7 @@ class SimNode(Node):
         self.real_time: bool = self.get_parameter('real_time').value
         self.odom_frame: str = self.get_parameter('odom_frame').value
         self.base_frame: str = self.get_parameter('base_frame').value
-        self.watchdog_timeout: float = self.get_parameter('watchdog_timeout').value
+        self.watchdog_timeout_s: float = self.get_parameter('watchdog_timeout_s').value
         self.auto_reset: bool = self.get_parameter('auto_reset').value
         self.max_candidates: int = self.get_parameter('max_candidates').value
         self.commands_dropped = 0  # real-time cmd messages that failed validation
@@ -229,7 +229,7 @@ class SimNode(Node):
         self.declare_parameter('real_time', False, _descriptor(
             'step at the control rate on a timer with the latest cmd (true) or only through the step service',
             read_only=True))
-        self.declare_parameter('watchdog_timeout', 0.2, _descriptor(
+        self.declare_parameter('watchdog_timeout_s', 0.2, _descriptor(
             'real-time mode: brake (v = 0) when no cmd arrived for this long [s]', 0.01, 10.0))
         self.declare_parameter('auto_reset', True, _descriptor(
             'real-time mode: start a new (unseeded) episode when one is truncated'))
@@ -260,8 +260,8 @@ class SimNode(Node):
 
     def _on_set_parameters(self, parameters) -> SetParametersResult:
         for parameter in parameters:
-            if parameter.name == 'watchdog_timeout':
-                self.watchdog_timeout = float(parameter.value)
+            if parameter.name == 'watchdog_timeout_s':
+                self.watchdog_timeout_s = float(parameter.value)
             elif parameter.name == 'auto_reset':
                 self.auto_reset = bool(parameter.value)
             elif parameter.name == 'max_candidates':
@@ -438,9 +438,9 @@ class SimNode(Node):
         if not self.env.episode_active:
             return  # truncated with auto_reset off: the car stays where it stopped until a reset request
         self._take_delivered_commands()
-        # Judged at the tick: the brake comes at the first tick after watchdog_timeout of silence.
+        # Judged at the tick: the brake comes at the first tick after watchdog_timeout_s of silence.
         fresh = (self._latest_command is not None and self._latest_command_time is not None
-                 and time.monotonic() - self._latest_command_time <= self.watchdog_timeout)
+                 and time.monotonic() - self._latest_command_time <= self.watchdog_timeout_s)
         if fresh:
             command = self._latest_command
             if self._watchdog_tripped:
@@ -452,7 +452,7 @@ class SimNode(Node):
             command = CarCommand(header=Header(stamp=self._now_stamp(), frame_id=self.base_frame), velocity=0.0,
                                  steering_angle=held_steering, source=CarCommand.SOURCE_FALLBACK)
             if not self._watchdog_tripped and self._latest_command is not None:
-                self.get_logger().warning(f'no cmd for {self.watchdog_timeout:.2f} s: braking')
+                self.get_logger().warning(f'no cmd for {self.watchdog_timeout_s:.2f} s: braking')
                 self._watchdog_tripped = True
         try:
             feedback, _ = self._step(command)
