@@ -3,6 +3,7 @@
     python bench/soak.py --minutes 30            # the soak of the reliability issue (on demand, not a CI test)
     python bench/soak.py --minutes 10            # the 10-minute recording: recorded == published per topic
     python bench/soak.py                         # 2 minutes (what `make bench` runs)
+    python bench/soak.py --minutes 10 --hostile  # the same beside bench/hostile.py from the end of the warm-up
 
 Started exactly as a user starts it (`scripts/launch_graph.sh --real-time`), stopped with Ctrl-C (SIGINT to the
 launcher: arbiter first, recorder last). Meanwhile a census node of this process hears every topic of the graph
@@ -201,6 +202,10 @@ def main(argv: list[str] | None = None) -> int:
                         help='launch the control loop at niceness N (launch_graph.sh --control-nice)')
     parser.add_argument('--control-rt', type=int, default=None, metavar='PRIORITY',
                         help='launch the control loop under SCHED_FIFO (launch_graph.sh --control-rt)')
+    parser.add_argument('--hostile', action='store_true',
+                        help='run bench/hostile.py against the graph\'s planner and learner from the end of the '
+                             'warm-up to the end (issue #16: the figures with and without it are the comparison)')
+    parser.add_argument('--hostile-rate', type=float, default=50.0, help='its sends per second (default 50)')
     args = parser.parse_args(argv)
     duration = args.minutes * 60.0
     warmup = args.warmup if args.warmup is not None else min(120.0, 0.1 * duration)
@@ -236,6 +241,8 @@ def main(argv: list[str] | None = None) -> int:
     load_start = os.getloadavg()
     samples: dict[str, list[tuple[float, float]]] = defaultdict(list)
     pids: dict[str, int] = {}
+    hostile: subprocess.Popen | None = None
+    hostile_log = out / 'hostile.log'
     try:
         # Start-up: every process launched and the arbiter deciding with both candidates.
         deadline = time.monotonic() + 180.0
@@ -253,6 +260,14 @@ def main(argv: list[str] | None = None) -> int:
         print(f'[soak] graph up (pids {pids}); soaking {args.minutes:g} min, warm-up {warmup:.0f} s', flush=True)
         next_report = started + 60.0
         while time.monotonic() - started < duration:
+            if args.hostile and hostile is None and time.monotonic() - started >= warmup:
+                with open(hostile_log, 'w') as log:
+                    hostile = subprocess.Popen(
+                        [sys.executable, str(REPO / 'bench' / 'hostile.py'), '--seconds',
+                         f'{max(1.0, duration - warmup):.0f}', '--count', '100000', '--rate', str(args.hostile_rate),
+                         '--planner', '/g0/plan', '--learner-act', '/act', '--learner-transition', '/transition'],
+                        cwd=REPO, stdout=log, stderr=subprocess.STDOUT)
+                print(f'[soak] hostile client started (pid {hostile.pid}, {args.hostile_rate:g} sends/s)', flush=True)
             if launcher.poll() is not None:
                 raise SystemExit(f'the launcher stopped early:\n{launch_log.read_text()[-3000:]}')
             now = time.monotonic()
@@ -266,6 +281,12 @@ def main(argv: list[str] | None = None) -> int:
             time.sleep(min(args.sample, max(0.0, duration - (time.monotonic() - started))))
         stopped_wall = time.time()
         load_end = os.getloadavg()
+        if hostile is not None:
+            try:
+                hostile.wait(timeout=60.0)
+            except subprocess.TimeoutExpired:
+                hostile.send_signal(signal.SIGINT)
+                hostile.wait(timeout=30.0)
         os.killpg(launcher.pid, signal.SIGINT)        # Ctrl-C: arbiter first, recorder last
         try:
             code = launcher.wait(timeout=120.0)
@@ -278,6 +299,9 @@ def main(argv: list[str] | None = None) -> int:
         while time.monotonic() - census.last_arrival < 1.0 and time.monotonic() - quiet_since < 10.0:
             time.sleep(0.1)
     finally:
+        if hostile is not None and hostile.poll() is None:
+            hostile.kill()
+            hostile.wait()
         if launcher.poll() is None:
             os.killpg(launcher.pid, signal.SIGKILL)
             launcher.wait()
@@ -329,6 +353,13 @@ def main(argv: list[str] | None = None) -> int:
         'recorded_equals_published': all(row['equal'] for row in topics.values()), 'topics': topics,
         'recording': str(out / 'record' / 'graph.mcap'),
     }
+    if args.hostile:
+        lines = hostile_log.read_text().strip().splitlines() if hostile_log.exists() else []
+        try:
+            summary['hostile'] = json.loads(lines[-1]) if lines else None
+        except json.JSONDecodeError:
+            summary['hostile'] = {'error': lines[-1][:300]}
+        print(f"hostile client: {summary['hostile']}")
     print(json.dumps(summary))
     return 0
 
