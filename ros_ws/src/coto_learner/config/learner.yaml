@@ -48,3 +48,4 @@ learner:
       bc_min_gap_m: 0.0               # clone the TO only where it won by more than this [m]
       bc_decay: none                  # policy_share: BC learning rate times (1 - policy share)
       ppo_samples: winners            # all: every proposal (needs the counterfactual: in-process training)
+      bc_loss: mode_mse               # nll: the TO action's negative log-likelihood (also narrows the spread)

@@ -13,6 +13,10 @@ from .config import PPOConfig
 from .policy import BetaPolicy
 
 
+#: bc_loss 'nll': targets are kept this far inside the unit box (a Beta density grows without bound at its edge).
+BC_NLL_MARGIN = 0.005
+
+
 def explained_variance(y_pred: np.ndarray, y_true: np.ndarray) -> float:
     """1 - Var[y_true - y_pred] / Var[y_true] (NaN when Var[y_true] == 0), as Baselines."""
     var_y = float(np.var(y_true))
@@ -176,7 +180,11 @@ class PPOAlgorithm:
 
     # --- behavioural cloning ---------------------------------------------------------------------------------
     def bc_loss(self, obs: torch.Tensor, target_unit: torch.Tensor) -> torch.Tensor:
-        """Paper eq. 3: MSE between the target action and the policy's mode, both on the unit box."""
+        """Paper eq. 3: MSE between the target action and the policy's mode, both on the unit box
+        (``bc_loss='mode_mse'``); or the negative log-likelihood of the target under the policy (``'nll'``)."""
+        if self.config.bc_loss == 'nll':
+            target = target_unit.clamp(BC_NLL_MARGIN, 1.0 - BC_NLL_MARGIN)
+            return -self.policy.distribution(obs).log_prob(target).sum(-1).mean()
         return nn.functional.mse_loss(self.policy.mode_unit(obs), target_unit)
 
     def update_bc(self, dataset: BCDataset, policy_share: float = float('nan')) -> dict[str, float]:

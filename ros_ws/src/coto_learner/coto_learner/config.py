@@ -20,6 +20,8 @@ ADVANTAGE_BASELINES = ('value', 'to')
 BC_DECAYS = ('none', 'policy_share')
 #: ppo_samples choices: the policy-won steps only (D_PPO, the paper) or every step's policy proposal.
 PPO_SAMPLES = ('winners', 'all')
+#: bc_loss choices: the paper's MSE of the mode, or the negative log-likelihood of the TO's action.
+BC_LOSSES = ('mode_mse', 'nll')
 
 
 @dataclass
@@ -64,6 +66,11 @@ class PPOConfig:
     # r_TO + gamma * V(s'_TO) there. Needs advantage_baseline 'to'. 'winners': D_PPO = the policy-won steps
     # (the paper). See docs/design.md, "CoTO-PPO's learner options".
     ppo_samples: str = 'winners'
+    # bc_loss 'nll': clone the TO by the negative log-likelihood of its action under the Beta policy (targets kept
+    # 0.5 % inside the box, so the density stays bounded) instead of the MSE of the mode (the paper, eq. 3). The
+    # mode MSE leaves the policy's spread to PPO, which sees few samples under CoTO: its entropy stays near 0 and
+    # its samples lose; the likelihood also narrows the spread around the TO's action.
+    bc_loss: str = 'mode_mse'
     # --- observation normalisation (Baselines VecNormalize: eps 1e-8, clip 10) -----------------------------
     normalize_observation: bool = True
     obs_clip: float = 10.0
@@ -108,6 +115,7 @@ class PPOConfig:
               f'advantage_baseline must be one of {ADVANTAGE_BASELINES}, got {self.advantage_baseline!r}')
         check(self.bc_min_gap_m >= 0, f'bc_min_gap_m must be >= 0 [m], got {self.bc_min_gap_m}')
         check(self.bc_decay in BC_DECAYS, f'bc_decay must be one of {BC_DECAYS}, got {self.bc_decay!r}')
+        check(self.bc_loss in BC_LOSSES, f'bc_loss must be one of {BC_LOSSES}, got {self.bc_loss!r}')
         check(self.ppo_samples in PPO_SAMPLES,
               f'ppo_samples must be one of {PPO_SAMPLES}, got {self.ppo_samples!r}')
         check(self.ppo_samples == 'winners' or self.advantage_baseline == 'to',

@@ -137,6 +137,8 @@ PPO_PARAMETERS: dict[str, tuple[str, Optional[float], Optional[float]]] = {
                      0.0, 1e6),
     'bc_decay': ('BC learning rate: none (constant) or policy_share (times 1 - the rollout policy share)',
                  None, None),
+    'bc_loss': ('behavioural cloning loss: mode_mse (the paper, eq. 3) or nll (log-likelihood of the TO action)',
+                None, None),
     'ppo_samples': ('PPO samples: winners (the policy-won steps, the paper) or all (every proposal; needs the '
                     'TO counterfactual, which Transition messages do not carry)', None, None),
     'normalize_observation': ('running mean/std observation normalisation (fresh policies only)', None, None),

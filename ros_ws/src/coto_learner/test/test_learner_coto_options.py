@@ -170,7 +170,32 @@ def test_all_samples_need_the_to_baseline():
 
 
 @pytest.mark.parametrize('key,value', [('advantage_baseline', 'q'), ('bc_decay', 'linear'),
-                                       ('minibatch_size', -1), ('bc_min_gap_m', -0.1), ('ppo_samples', 'some')])
+                                       ('minibatch_size', -1), ('bc_min_gap_m', -0.1), ('ppo_samples', 'some'),
+                                       ('bc_loss', 'huber')])
 def test_bad_option_values_are_refused_by_name(key, value):
     with pytest.raises(ValueError, match=key):
         PPOConfig.from_dict({key: value})
+
+
+def test_the_likelihood_bc_loss_narrows_the_spread_and_moves_the_mode():
+    """bc_loss 'nll': the policy's mode moves to the TO's action, as with the mode MSE, and its entropy falls by
+    much more (the mode MSE narrows it only as a side effect)."""
+    obs = [[0.1 * k, -0.05 * k, 0.2] for k in range(16)]
+    target = [0.6, -0.35]                      # make_algo's policy acts in [-1, 1] x [-1, 1]
+    results = {}
+    for loss in ('mode_mse', 'nll'):
+        algo = make_algo(bc_loss=loss, anneal_lr=False, bc_epochs=30, bc_minibatches=4, bc_learning_rate=3e-3)
+        dataset = BCDataset()
+        for o in obs:
+            dataset.add(o, target)
+        batch = torch.as_tensor(np.asarray(obs), dtype=torch.float32)
+        with torch.no_grad():
+            entropy_before = float(algo.policy.distribution(batch).entropy().sum(-1).mean())
+        stats = algo.update_bc(dataset)
+        assert stats['bc_loss'] < stats['bc_loss_before']
+        with torch.no_grad():
+            mode = algo.policy.from_unit(algo.policy.mode_unit(batch)).numpy()
+            entropy_after = float(algo.policy.distribution(batch).entropy().sum(-1).mean())
+        results[loss] = (np.abs(mode - target).mean(), entropy_after - entropy_before)
+    assert results['nll'][0] < 0.05 and results['mode_mse'][0] < 0.05      # both clone the action
+    assert results['nll'][1] < results['mode_mse'][1] - 1.0                # the likelihood narrows it, by > 1 nat
