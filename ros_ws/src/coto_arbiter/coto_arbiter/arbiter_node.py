@@ -623,10 +623,11 @@ class ArbiterNode(Node):
         return record
 
     def _transition(self, episode: int, step: int, observation: list[float], arbitration: Arbitration,
-                    reward: float, next_observation: list[float], terminated: bool, truncated: bool) -> Transition:
+                    reward: float, next_observation: list[float], terminated: bool, truncated: bool,
+                    stamp=None) -> Transition:
         verdict, policy = arbitration.verdict, arbitration.policy
         msg = Transition()
-        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.header.stamp = stamp if stamp is not None else self.get_clock().now().to_msg()
         msg.stream_id = self.stream_id
         msg.episode = episode
         msg.step = step
@@ -720,7 +721,9 @@ class ArbiterNode(Node):
             arbitration = self._arbitrate(calls, available, input_problem=goal_problem)
             verdict = arbitration.verdict
             step_index = int(observation_msg.step)
-            command = self._command(verdict.action, verdict.winner)
+            # Lock-step: one time base, the sim's. The command (and with it the decision and the transition) is
+            # stamped with the observation it answers, in the sim's time, not with this process's wall clock.
+            command = self._command(verdict.action, verdict.winner, stamp=observation_msg.header.stamp)
             step_call = self._send(self._step, Step.Request(command=command))
             latency = time.perf_counter() - available
             # While the sim commits, planner and learner already answer for the state it will commit.
@@ -750,14 +753,15 @@ class ArbiterNode(Node):
             self._cmd_pub.publish(command)
             self._decision_pub.publish(self._decision_record(episode, step_index, arbitration, command, latency))
             self._transition_pub.publish(self._transition(episode, step_index, observation, arbitration,
-                                                          feedback.reward, next_observation, terminated, truncated))
+                                                          feedback.reward, next_observation, terminated, truncated,
+                                                          stamp=command.header.stamp))
             episode_return += float(feedback.reward)
             goals = int(feedback.goals_reached)
             steps += 1
             rl_steps += verdict.winner is Source.RL
             observation_msg, observation = response.observation, next_observation
         summary = EpisodeSummary()
-        summary.header.stamp = self.get_clock().now().to_msg()
+        summary.header.stamp = observation_msg.header.stamp       # the episode's last observation, in sim time
         summary.stream_id = self.stream_id
         summary.episode = episode
         summary.seed = seed

@@ -143,9 +143,16 @@ def plan(graph: GraphConfig, node_parameters: dict[str, dict], params_dir: Path,
     if graph.record:
         record_dir = Path(graph.record_dir)
         record_dir = record_dir if record_dir.is_absolute() else repo_root / record_dir
-        processes.append(make('recorder', 'recorder', parameters={
-            'output': str(record_dir / 'graph.mcap'), 'counts_file': str(record_dir / 'counts.json')}))
+        recorder_parameters: dict[str, Any] = {'output': str(record_dir / 'graph.mcap'),
+                                               'counts_file': str(record_dir / 'counts.json')}
+        if graph.lock_step and graph.groups == 1:
+            # One time base: the lock-step sim's /clock, which the group's stamps are in. (With several groups
+            # every sim has a clock of its own, and the log keeps the recorder's wall clock.)
+            recorder_parameters['use_sim_time'] = True
+        processes.append(make('recorder', 'recorder', parameters=recorder_parameters))
     learner_parameters: dict[str, Any] = {'training': graph.train}
+    if graph.lock_step and graph.groups == 1:
+        learner_parameters['use_sim_time'] = True        # its status and diagnostics in the group's time too
     if policy_file:
         learner_parameters['policy_file'] = policy_file
     processes.append(make('learner', 'learner', parameters=learner_parameters))

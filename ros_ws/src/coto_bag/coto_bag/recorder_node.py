@@ -84,7 +84,6 @@ class RecorderNode(Node):
         self._recorded_topics: Dict[str, Subscription] = {}
         self._unrecordable: Set[str] = set()
         self._warned_multiple_types: Set[str] = set()
-        self._waiting_for_clock_logged = False
         self.session = RecordingSession(self.config, warn=self.get_logger().warning)
         try:
             self.get_logger().info(f'recording to {self.session.mcap_path}')
@@ -116,12 +115,9 @@ class RecorderNode(Node):
 
     def discover_topics(self) -> None:
         """Subscribe to every selected topic that has appeared on the graph (with at least one publisher)."""
-        if self._use_sim_time and self.get_clock().now().nanoseconds == 0:
-            # Like rosbag2: with sim time, receive times come from /clock, so record only once it runs.
-            if not self._waiting_for_clock_logged:
-                self._waiting_for_clock_logged = True
-                self.get_logger().info('use_sim_time is set: waiting for /clock before recording')
-            return
+        # With use_sim_time, receive times come from /clock, but the recorder does not wait for it: a lock-step
+        # sim's clock starts at 0 (its reset), which is a time, not "no clock yet"; waiting for a nonzero clock
+        # lost the start of every lock-step log. A message before the first /clock is logged at time 0.
         for name, types in self.get_topic_names_and_types():
             if name in self._recorded_topics or name in self._unrecordable or not self.session.select(name):
                 continue

@@ -29,7 +29,8 @@ and the next one is served, and a node asked to stop (SIGINT, SIGTERM) stops mid
   ends a string at its first NUL when it serialises it (so a client's ``'odom\x00evil'`` is sent as
   ``'odom'``) and again when it deserialises one, so the node only ever receives the part before it.
 * ``state.header.stamp``: any value. The path's pose k is stamped stamp + k*dt in 64-bit arithmetic,
-  saturated to builtin_interfaces/Time's range (sec is int32); a zero stamp means "now".
+  saturated to builtin_interfaces/Time's range (sec is int32). The path is in the state's time, a zero
+  stamp included (the lock-step sim's time starts at 0: its first state is stamped 0, not "unstamped").
 * ``state.x, y, yaw, steering_angle, vx, vy, yaw_rate, steering_rate``: finite; the pose and goal within
   the optimizer's plannable range. yaw_rate and steering_rate are not used by the planning model.
 * ``goal.x, goal.y``: finite, plannable; ``goal.z``: finite, otherwise ignored (the goal is a point on the
@@ -226,13 +227,11 @@ class PlannerNode(Node):
             self.get_logger().warning(shorten(f'plan: {plan.status}'), throttle_duration_sec=REJECTION_LOG_PERIOD_S)
         actions = plan_to_actions(plan, state.steering_angle, planner.config)
 
-        now = self.get_clock().now().to_msg()
         # Normalised (a nanosec field of 1e9 or more carries into sec) and saturated like the poses' stamps.
-        stamp = _add_seconds(state.header.stamp, 0.0) if (state.header.stamp.sec or state.header.stamp.nanosec) \
-            else now
+        stamp = _add_seconds(state.header.stamp, 0.0)
         response.success = True
         response.message = '' if not plan.degraded else plan.status
-        response.commands = [self._command(now, velocity, steering) for velocity, steering in actions]
+        response.commands = [self._command(stamp, velocity, steering) for velocity, steering in actions]
         response.command = response.commands[0]
         response.path = self._path_message(plan, stamp)
         response.cost = float(plan.cost)

@@ -1,0 +1,54 @@
+"""One time base in a lock-step log: the graph of `make demo` (one group), launched as a user launches it, records
+an episode in which every header stamp lies in the sim's clock range, the log's times are that clock too, and
+every topic holds what was published from the very first step (the recorder used to wait for a nonzero /clock
+and miss the start; the arbiter stamped its commands and decisions with wall time, ~1.8e9 s)."""
+from __future__ import annotations
+
+import subprocess
+
+import pytest
+import yaml
+
+from test_graph_support import REPO, make_policy_file
+
+pytest.importorskip('rclpy')
+STEPS = 40
+
+
+def test_a_lock_step_log_has_one_time_base_and_misses_nothing(tmp_path):
+    config = tmp_path / 'graph.yaml'
+    config.write_text(yaml.safe_dump({
+        'graph': {'groups': 1, 'lock_step': True, 'episodes': 2, 'first_seed': 1_000_000_000,
+                  'policy_file': str(make_policy_file(tmp_path / 'policy.pt')), 'record': True,
+                  'record_dir': str(tmp_path / 'record')},
+        'sim': {'ros__parameters': {'env': {'episode_steps': STEPS}}},
+        'arbiter': {'ros__parameters': {'deterministic': True}},
+    }))
+    launched = subprocess.run(['bash', str(REPO / 'scripts' / 'launch_graph.sh'), str(config)], cwd=REPO,
+                              capture_output=True, text=True, timeout=600)
+    assert launched.returncode == 0, launched.stdout[-3000:] + launched.stderr[-3000:]
+
+    from mcap_ros2.reader import read_ros2_messages
+    clock, stamps, log_times, counts = [], {}, [], {}
+    for message in read_ros2_messages(tmp_path / 'record' / 'graph.mcap'):
+        topic, msg = message.channel.topic, message.ros_msg
+        counts[topic] = counts.get(topic, 0) + 1
+        log_times.append(message.log_time_ns)
+        if topic == '/clock':
+            clock.append(msg.clock.sec * 10 ** 9 + msg.clock.nanosec)
+            continue
+        headers = ([msg.header] if hasattr(msg, 'header') else []) + \
+            [t.header for t in getattr(msg, 'transforms', [])]
+        for header in headers:
+            stamps.setdefault(topic, []).append(header.stamp.sec * 10 ** 9 + header.stamp.nanosec)
+    assert clock and min(clock) == 0 and max(clock) == 2 * STEPS * 50_000_000        # 2 episodes x 40 x 0.05 s
+    outside = {topic: (min(values), max(values)) for topic, values in stamps.items()
+               if min(values) < min(clock) or max(values) > max(clock)}
+    assert outside == {}, f'stamps outside the sim clock [0, {max(clock)}] ns: {outside}'
+    assert min(log_times) >= 0 and max(log_times) <= max(clock), (min(log_times), max(log_times))
+    # Nothing lost from the start: a reset and STEPS steps per episode.
+    for topic in ('/g0/odom', '/g0/tf', '/g0/observation', '/g0/car_state'):
+        assert counts[topic] == 2 * (STEPS + 1), (topic, counts[topic])
+    for topic in ('/g0/decision', '/g0/cmd', '/g0/step_feedback', '/transition'):
+        assert counts[topic] == 2 * STEPS, (topic, counts[topic])
+    assert counts['/g0/episode_summary'] == 2 and counts.get('/learner_status', 0) >= 1
