@@ -3,7 +3,7 @@
 # cleanly on Ctrl-C / SIGTERM, or when every arbiter has finished its episodes (lock-step).
 #
 #   scripts/launch_graph.sh [CONFIG.yaml] [--groups K] [--episodes N] [--policy-file F] [--real-time]
-#                           [--train] [--no-record] [--record-dir DIR] [--duration SECONDS] [--control-nice N]
+#                           [--train] [--no-record] [--live-view] [--record-dir DIR] [--duration SECONDS] [--control-nice N]
 #                           [--control-rt PRIORITY]
 #
 # --control-nice N starts the control loop (sim, planner, learner, arbiters) at niceness N (-20..19; below 0
@@ -63,7 +63,7 @@ while [ $# -gt 0 ]; do
     --duration) duration=$2; shift 2 ;;
     --record-dir) record_dir=$2; plan_args+=("$1" "$2"); shift 2 ;;
     --groups|--episodes|--policy-file) plan_args+=("$1" "$2"); shift 2 ;;
-    --real-time|--lock-step|--train|--no-record) plan_args+=("$1"); shift ;;
+    --real-time|--lock-step|--train|--no-record|--live-view) plan_args+=("$1"); shift ;;
     --control-nice)
       case "${2:-}" in -[0-9]|-1[0-9]|-20|[0-9]|1[0-9]) control_nice=$2 ;;
         *) echo "launch_graph: --control-nice takes an integer from -20 to 19, not '${2:-}'" >&2; exit 2 ;; esac

@@ -28,6 +28,7 @@ NODE_MODULES = {
     'learner': 'coto_learner.learner_node',
     'arbiter': 'coto_arbiter.arbiter_node',
     'recorder': 'coto_bag.recorder_node',
+    'live_view': 'coto_bag.live_view_node',
 }
 ROS_VARIABLES = ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_LOG_DIR')
 

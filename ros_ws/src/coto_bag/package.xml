@@ -14,6 +14,8 @@
   <depend>geometry_msgs</depend>
   <depend>rosgraph_msgs</depend>
   <!-- Message definitions are read from share/<pkg>/msg of the AMENT_PREFIX_PATH prefixes, as rosbag2 does. -->
+  <exec_depend>coto_ros</exec_depend>      <!-- the shared main() of its live_view node -->
+  <exec_depend>python3-foxglove-sdk-pip</exec_depend>
   <exec_depend>coto_arbiter</exec_depend>  <!-- its pure arbitration rule, to check recorded decisions -->
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-numpy</exec_depend>

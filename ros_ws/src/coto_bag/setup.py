@@ -23,6 +23,7 @@ setup(
         'console_scripts': [
             'recorder = coto_bag.recorder_node:main',
             'replay = coto_bag.replay_node:main',
+            'live_view = coto_bag.live_view_node:main',
         ],
     },
 )

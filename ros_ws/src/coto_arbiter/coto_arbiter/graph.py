@@ -12,11 +12,13 @@ type plus one `graph:` section::
       policy_file: results/coto-ppo/policy.pt
       train: false        # the learner collects transitions and updates the policy online
       record: true        # start the recorder (every topic to MCAP)
+      live_view: false    # serve every topic to Foxglove (ws://127.0.0.1:8765; coto_bag live_view)
     sim:      {ros__parameters: {...}}
     planner:  {ros__parameters: {...}}
     learner:  {ros__parameters: {...}}
     arbiter:  {ros__parameters: {...}}
     recorder: {ros__parameters: {...}}
+    live_view: {ros__parameters: {...}}
 
 One learner in the root namespace serves every group: each arbiter's `act` and `transition` are remapped to
 `/act` and `/transition`. Run ``python -m coto_arbiter.graph CONFIG [--groups K] ... --params-dir DIR`` to
@@ -33,13 +35,14 @@ from typing import Any, Optional
 
 import yaml
 
-NODE_TYPES = ('recorder', 'learner', 'sim', 'planner', 'arbiter')
+NODE_TYPES = ('recorder', 'live_view', 'learner', 'sim', 'planner', 'arbiter')
 EXECUTABLES = {
     'sim': ('coto_sim', 'sim'),
     'planner': ('coto_planner', 'planner'),
     'learner': ('coto_learner', 'learner'),
     'arbiter': ('coto_arbiter', 'arbiter'),
     'recorder': ('coto_bag', 'recorder'),
+    'live_view': ('coto_bag', 'live_view'),
 }
 SEEDS_PER_GROUP = 100_000
 
@@ -54,6 +57,7 @@ class GraphConfig:
     train: bool = False
     record: bool = True
     record_dir: str = 'runs/graph'
+    live_view: bool = False
 
     def validate(self) -> None:
         if self.groups < 1:
@@ -150,6 +154,8 @@ def plan(graph: GraphConfig, node_parameters: dict[str, dict], params_dir: Path,
             # every sim has a clock of its own, and the log keeps the recorder's wall clock.)
             recorder_parameters['use_sim_time'] = True
         processes.append(make('recorder', 'recorder', parameters=recorder_parameters))
+    if graph.live_view:
+        processes.append(make('live_view', 'live_view'))
     learner_parameters: dict[str, Any] = {'training': graph.train}
     if graph.lock_step and graph.groups == 1:
         learner_parameters['use_sim_time'] = True        # its status and diagnostics in the group's time too
@@ -181,9 +187,10 @@ def main(argv: Optional[list[str]] = None) -> int:
     parser.add_argument('--lock-step', dest='lock_step', action='store_true', default=None)
     parser.add_argument('--train', action='store_true', default=None)
     parser.add_argument('--no-record', dest='record', action='store_false', default=None)
+    parser.add_argument('--live-view', dest='live_view', action='store_true', default=None)
     args = parser.parse_args(argv)
     overrides = {key: getattr(args, key) for key in ('groups', 'episodes', 'policy_file', 'record_dir',
-                                                     'lock_step', 'train', 'record')}
+                                                     'lock_step', 'train', 'record', 'live_view')}
     try:
         graph, node_parameters = load(args.config, overrides)
     except ValueError as error:
