@@ -29,7 +29,7 @@ def test_a_lock_step_log_has_one_time_base_and_misses_nothing(tmp_path):
     assert launched.returncode == 0, launched.stdout[-3000:] + launched.stderr[-3000:]
 
     from mcap_ros2.reader import read_ros2_messages
-    clock, stamps, log_times, counts = [], {}, [], {}
+    clock, stamps, log_times, counts, markers, summaries = [], {}, [], {}, [], []
     for message in read_ros2_messages(tmp_path / 'record' / 'graph.mcap'):
         topic, msg = message.channel.topic, message.ros_msg
         counts[topic] = counts.get(topic, 0) + 1
@@ -37,8 +37,13 @@ def test_a_lock_step_log_has_one_time_base_and_misses_nothing(tmp_path):
         if topic == '/clock':
             clock.append(msg.clock.sec * 10 ** 9 + msg.clock.nanosec)
             continue
+        if topic == '/g0/markers':
+            markers.append(msg)
+        if topic == '/g0/episode_summary':
+            summaries.append(msg)
         headers = ([msg.header] if hasattr(msg, 'header') else []) + \
-            [t.header for t in getattr(msg, 'transforms', [])]
+            [t.header for t in getattr(msg, 'transforms', [])] + \
+            [m.header for m in getattr(msg, 'markers', []) if m.action == 0]      # 0: ADD
         for header in headers:
             stamps.setdefault(topic, []).append(header.stamp.sec * 10 ** 9 + header.stamp.nanosec)
     assert clock and min(clock) == 0 and max(clock) == 2 * STEPS * 50_000_000        # 2 episodes x 40 x 0.05 s
@@ -52,3 +57,13 @@ def test_a_lock_step_log_has_one_time_base_and_misses_nothing(tmp_path):
     for topic in ('/g0/decision', '/g0/cmd', '/g0/step_feedback', '/transition'):
         assert counts[topic] == 2 * STEPS, (topic, counts[topic])
     assert counts['/g0/episode_summary'] == 2 and counts.get('/learner_status', 0) >= 1
+
+    # The markers to watch: one array per step, the car in base_link, and at each episode's last step as many
+    # reached flags as the episode summary counts.
+    assert len(markers) == 2 * STEPS
+    cars = [next(m for m in array.markers if m.id == 0) for array in markers]
+    assert all(car.header.frame_id == 'base_link' and car.frame_locked for car in cars)
+    last_of_episode = [markers[STEPS - 1], markers[2 * STEPS - 1]]
+    reached = [len(next(m for m in array.markers if m.id == 2).points) for array in last_of_episode]
+    assert reached == [summary.goals_reached for summary in summaries], (reached, [s.goals_reached for s in summaries])
+    assert sum(reached) >= 1                 # seeds 1e9 and 1e9 + 1: the first episode reaches a flag (measured)

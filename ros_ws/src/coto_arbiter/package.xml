@@ -11,6 +11,7 @@
   <exec_depend>coto_ros</exec_depend>  <!-- the shared main() of its node -->
   <depend>coto_interfaces</depend>
   <depend>coto_sim</depend>
+  <depend>visualization_msgs</depend>
   <depend>coto_planner</depend>
   <depend>coto_learner</depend>
   <depend>std_msgs</depend>

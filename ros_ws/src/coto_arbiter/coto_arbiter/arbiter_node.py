@@ -74,6 +74,9 @@ from coto_interfaces.msg import CarCommand, CarState, Decision, EpisodeSummary, 
 from coto_interfaces.srv import Act, Plan, Reset, Simulate, Step
 from geometry_msgs.msg import Point, PointStamped
 
+from visualization_msgs.msg import MarkerArray
+
+from coto_arbiter.markers import step_markers
 from coto_arbiter.arbitration import (MAX_TIE_BAND_M, Candidate, Degradation, Mode, Source, Verdict, decide,
                                       needs_simulation)
 from coto_ros.node_main import run_node
@@ -232,6 +235,8 @@ class ArbiterNode(Node):
         self._decision_pub = self.create_publisher(Decision, 'decision', reliable)
         self._transition_pub = self.create_publisher(Transition, 'transition', reliable)
         self._episode_pub = self.create_publisher(EpisodeSummary, 'episode_summary', reliable)
+        self._markers_pub = self.create_publisher(MarkerArray, 'markers', 10)
+        self._reached_flags: list[tuple[float, float]] = []     # this episode's, for the markers
 
         # Real-time inputs: the latest of each, and the latest complete control step (equal stamps).
         self._inputs = threading.Condition()
@@ -647,9 +652,22 @@ class ArbiterNode(Node):
         msg.policy_version = policy.version
         return msg
 
+    def _publish_markers(self, command: CarCommand, arbitration: Arbitration,
+                         step_goal: Optional[tuple[float, float]], goal_reached: bool,
+                         next_goal: Optional[tuple[float, float]]) -> None:
+        """The step for people to watch (coto_arbiter.markers), on ``markers``: ``step_goal`` is the flag this step
+        drove to, ``next_goal`` the one in force after it (None: not known yet)."""
+        if goal_reached and step_goal is not None:
+            self._reached_flags.append(step_goal)
+        outcomes = arbitration.outcomes
+        outcomes_xy = None if outcomes is None else [(o.state.x, o.state.y) for o in outcomes]
+        self._markers_pub.publish(step_markers(command.header.stamp, arbitration.verdict.winner, next_goal,
+                                               self._reached_flags, outcomes_xy, self.odom_frame))
+
     def _start_episode_memory(self) -> None:
         self._drop_lookahead()
         self._plan_commands, self._plan_index, self._last_goal_xy, self._goal_xy = [], 0, None, None
+        self._reached_flags = []
         self._last_winner = Source.TO
 
     def _new_record(self, stamp, episode: int, step: int) -> Decision:
@@ -744,6 +762,7 @@ class ArbiterNode(Node):
             feedback = response.feedback
             terminated, truncated = bool(feedback.terminated), bool(feedback.truncated)
             next_observation = observation_vector(response.observation)
+            step_goal = goal_xy
             if terminated or truncated:
                 self._drop_lookahead()
             else:
@@ -752,6 +771,8 @@ class ArbiterNode(Node):
                 calls = self._candidates_for(next_observation, response.state, goal_xy)
             self._cmd_pub.publish(command)
             self._decision_pub.publish(self._decision_record(episode, step_index, arbitration, command, latency))
+            self._publish_markers(command, arbitration, step_goal, bool(feedback.goal_reached),
+                                  goal_xy if not (terminated or truncated) else step_goal)
             self._transition_pub.publish(self._transition(episode, step_index, observation, arbitration,
                                                           feedback.reward, next_observation, terminated, truncated,
                                                           stamp=command.header.stamp))
@@ -867,6 +888,9 @@ class ArbiterNode(Node):
             # period instead of after it arrives.
             self._look_ahead(arbitration, goal_xy)
             self._decision_pub.publish(self._decision_record(episode, step, arbitration, command, latency))
+            executed = arbitration.executed_outcome()
+            reached = bool(executed is not None and executed.goal_reached)
+            self._publish_markers(command, arbitration, goal_xy, reached, None if reached else goal_xy)
             # The executed candidate's shadow outcome is what the sim does with it from this state.
             outcome = arbitration.executed_outcome()
             if outcome is not None:
