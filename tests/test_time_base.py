@@ -67,3 +67,25 @@ def test_a_lock_step_log_has_one_time_base_and_misses_nothing(tmp_path):
     reached = [len(next(m for m in array.markers if m.id == 2).points) for array in last_of_episode]
     assert reached == [summary.goals_reached for summary in summaries], (reached, [s.goals_reached for s in summaries])
     assert sum(reached) >= 1                 # seeds 1e9 and 1e9 + 1: the first episode reaches a flag (measured)
+
+
+def test_the_foxglove_layout_shows_topics_the_demo_records():
+    """docs/foxglove/coto-layout.json (Foxglove: Layout -> Import from file): valid JSON whose panels and 3D topics
+    name topics and fields the one-group graph publishes."""
+    import json
+    layout = json.loads((REPO / 'docs' / 'foxglove' / 'coto-layout.json').read_text())
+    panels = layout['configById']
+    placed = json.dumps(layout['layout'])
+    assert all(panel_id in placed for panel_id in panels)          # every configured panel is in the layout
+    recorded = {'/g0/markers', '/g0/planned_path', '/g0/goal', '/g0/odom', '/g0/step_feedback', '/g0/decision'}
+    three_d = next(config for panel_id, config in panels.items() if panel_id.startswith('3D!'))
+    assert set(three_d['topics']) <= recorded and three_d['followTf'] == 'base_link'
+    from coto_interfaces.msg import Decision, StepFeedback
+    fields = {'/g0/decision': Decision.get_fields_and_field_types(),
+              '/g0/step_feedback': StepFeedback.get_fields_and_field_types()}
+    for panel_id, config in panels.items():
+        for path in config.get('paths', []):
+            topic, field = path['value'].split('.', 1)
+            assert field in fields[topic], (panel_id, path['value'])
+        if 'topicPath' in config:
+            assert config['topicPath'] in recorded, (panel_id, config['topicPath'])
