@@ -354,11 +354,17 @@ def main(argv: list[str] | None = None) -> int:
         'recording': str(out / 'record' / 'graph.mcap'),
     }
     if args.hostile:
-        lines = hostile_log.read_text().strip().splitlines() if hostile_log.exists() else []
+        # Its summary is its last JSON line (rclpy may print shutdown noise after it).
+        lines = [line for line in (hostile_log.read_text().splitlines() if hostile_log.exists() else [])
+                 if line.startswith('{')]
         try:
             summary['hostile'] = json.loads(lines[-1]) if lines else None
         except json.JSONDecodeError:
             summary['hostile'] = {'error': lines[-1][:300]}
+        # The hostile client writes /transition too: with two writers the census cannot count what was published
+        # there, so the recorded == published check is over the other topics.
+        summary['recorded_equals_published'] = all(row['equal'] for topic, row in topics.items()
+                                                   if topic != '/transition')
         print(f"hostile client: {summary['hostile']}")
     print(json.dumps(summary))
     return 0
