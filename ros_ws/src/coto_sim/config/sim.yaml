@@ -8,6 +8,7 @@
     watchdog_timeout_s: 0.2     # [s] real-time mode: brake (v = 0) after this long without a cmd
     auto_reset: true          # real-time mode: start a new episode when one is truncated
     max_candidates: 16        # simulate: refuse larger requests (each candidate is one control step of physics)
+    service_queue_depth: 10   # reset/step/simulate requests kept waiting while one is served (oldest dropped beyond)
     seed: 0                   # first episode's seed (-1: unseeded)
     odom_frame: odom
     base_frame: base_link

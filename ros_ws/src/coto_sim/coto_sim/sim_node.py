@@ -200,9 +200,12 @@ class SimNode(Node):
         self.feedback_pub = self.create_publisher(StepFeedback, 'step_feedback', 10)
         self.clock_pub = None if self.real_time else self.create_publisher(Clock, '/clock', 10)
 
-        self.create_service(Reset, 'reset', self._handle_reset, callback_group=self._group)
-        self.create_service(Step, 'step', self._handle_step, callback_group=self._group)
-        self.create_service(Simulate, 'simulate', self._handle_simulate, callback_group=self._group)
+        # Requests the middleware keeps waiting while one is served (KEEP_LAST): beyond it the oldest is dropped.
+        queue = QoSProfile(depth=int(self.get_parameter('service_queue_depth').value))
+        self.create_service(Reset, 'reset', self._handle_reset, callback_group=self._group, qos_profile=queue)
+        self.create_service(Step, 'step', self._handle_step, callback_group=self._group, qos_profile=queue)
+        self.create_service(Simulate, 'simulate', self._handle_simulate, callback_group=self._group,
+                            qos_profile=queue)
 
         self.episode = -1  # the start-up reset makes episode 0; the first requested episode is 1
         self.episode_return = 0.0
@@ -236,6 +239,9 @@ class SimNode(Node):
         self.declare_parameter('max_candidates', 16, _descriptor(
             'simulate: refuse requests with more candidates (each costs one control step of physics while the '
             'world is locked, which would stall the real-time loop)', 1, 10_000, integer=True))
+        self.declare_parameter('service_queue_depth', 10, _descriptor(
+            'reset/step/simulate requests the middleware keeps waiting while one is served (KEEP_LAST): beyond it '
+            'the oldest waiting request is dropped without an answer', 1, 10_000, integer=True, read_only=True))
         self.declare_parameter('seed', 0, _descriptor(
             'seed of the first episode, reset at start-up (-1: unseeded)', -1, 2**62, integer=True, read_only=True))
         self.declare_parameter('odom_frame', 'odom', _descriptor('frame of odometry poses and goals',
