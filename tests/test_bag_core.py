@@ -414,7 +414,7 @@ def test_rclpy_qos_conversions_round_trip_and_tolerate_unknown_policies():
 
 
 def test_coto_bag_is_a_standard_ament_python_package():
-    """What `ros2 run coto_bag recorder|replay` on a real Jazzy install needs from the package files."""
+    """What `ros2 run coto_bag recorder|replay|live_view` on a real Jazzy install needs from the package files."""
     import configparser
     import re
 
@@ -431,7 +431,8 @@ def test_coto_bag_is_a_standard_ament_python_package():
     setup_cfg.read(root / 'setup.cfg')
     assert setup_cfg['install']['install_scripts'] == '$base/lib/coto_bag'
     entry_points = re.findall(r"'(\w+) = (coto_bag\.\w+):(\w+)'", (root / 'setup.py').read_text())
-    assert entry_points == [('recorder', 'coto_bag.recorder_node', 'main'), ('replay', 'coto_bag.replay_node', 'main')]
+    assert entry_points == [('recorder', 'coto_bag.recorder_node', 'main'), ('replay', 'coto_bag.replay_node', 'main'),
+                            ('live_view', 'coto_bag.live_view_node', 'main')]
     import importlib
     for _name, module, function in entry_points:
         assert callable(getattr(importlib.import_module(module), function))

@@ -917,10 +917,12 @@ def main(args: Optional[list[str]] = None) -> int:
         node.get_logger().info(f'executor: {node.executor_name}')
         node.start()
 
-    def stop(node: ArbiterNode, _executor: Any) -> None:
+    def stop(node: ArbiterNode, executor: Any) -> None:
         node.stop()
         if rclpy.ok() and not node.flush():
             node.get_logger().warning('some subscribers did not acknowledge the last messages within 2 s')
+        executor.remove_node(node)
+        executor.shutdown()
 
     def executor_of(node: ArbiterNode) -> Any:
         executor, node.executor_name = make_executor(node.executor_kind)

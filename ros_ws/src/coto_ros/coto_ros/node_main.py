@@ -111,10 +111,7 @@ def run_node(program: str, make_node: Callable[[], Node],
     finally:
         if node is not None:
             if started:
-                on_stop(node, executor)
-            if executor is not None:
-                executor.remove_node(node)
-                executor.shutdown()
+                on_stop(node, executor)      # a hook that needs the executor gone (the arbiter) removes it there
             node.destroy_node()
         rclpy.try_shutdown()
     return exit_code(node) if started else 0
