@@ -51,9 +51,11 @@ def test_a_lock_step_log_has_one_time_base_and_misses_nothing(tmp_path):
                if min(values) < min(clock) or max(values) > max(clock)}
     assert outside == {}, f'stamps outside the sim clock [0, {max(clock)}] ns: {outside}'
     assert min(log_times) >= 0 and max(log_times) <= max(clock), (min(log_times), max(log_times))
-    # Nothing lost from the start: a reset and STEPS steps per episode.
+    # Nothing lost from the start: a reset and STEPS steps per episode. The sim also publishes its state once when
+    # it starts (its own start-up reset, before the arbiter's); whether the recorder has subscribed to a topic by
+    # then depends on discovery order, topic by topic, so that one message may or may not be in the log.
     for topic in ('/g0/odom', '/g0/tf', '/g0/observation', '/g0/car_state'):
-        assert counts[topic] == 2 * (STEPS + 1), (topic, counts[topic])
+        assert counts[topic] in (2 * (STEPS + 1), 2 * (STEPS + 1) + 1), (topic, counts[topic])
     for topic in ('/g0/decision', '/g0/cmd', '/g0/step_feedback', '/transition'):
         assert counts[topic] == 2 * STEPS, (topic, counts[topic])
     assert counts['/g0/episode_summary'] == 2 and counts.get('/learner_status', 0) >= 1
