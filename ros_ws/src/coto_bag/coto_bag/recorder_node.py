@@ -30,6 +30,8 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 from rclpy.subscription import Subscription
 
+from coto_ros.node_main import unknown_parameters
+
 from coto_bag.rclpy_conversions import (common_type_hash, import_message_type, qos_profile_from_record,
                                         qos_record_from_rclpy)
 from coto_bag.recording import RecorderConfig, RecordingSession
@@ -105,10 +107,9 @@ class RecorderNode(Node):
             default = spec.default
             values[spec.name] = self.declare_parameter(spec.name, default, _descriptor(spec.name, default)).value
         # rclpy silently ignores overrides of undeclared parameters: a misspelt `-p output_dir:=...` would
-        # record to the default place. Say so (a warning, as shared params files legitimately carry more).
-        # rclpy keeps the overrides in Node._parameter_overrides (Foxy to Jazzy); no public accessor exists.
-        known = set(values) | {'use_sim_time', 'start_type_description_service'}
-        unknown = sorted(set(getattr(self, '_parameter_overrides', {})) - known)
+        # record to the default place. Say so (a warning, as shared params files legitimately carry more; the
+        # other nodes refuse them through coto_ros.node_main.run_node, the same check).
+        unknown = unknown_parameters(self)
         if unknown:
             self.get_logger().warning(f'ignoring unknown parameters {unknown}; the recorder has {sorted(values)}')
         return RecorderConfig(**values)   # raises ValueError on a bad value, with what was wrong
