@@ -164,10 +164,23 @@ class Comparison(enum.Enum):
     ONE_STEP = 'one-step'
     LOOKAHEAD = 'lookahead'
     LOOKAHEAD_BEST = 'lookahead-best'   # the better of the TO's plan and the policy's rollout (continuation.py)
+    # Each candidate continued by its own controller, in the simulator, for the TO's horizon: the TO's action
+    # by the rest of its plan, the policy's by the policy (in_process.horizon_values).
+    HORIZON = 'horizon'
 
     @property
     def looks_ahead(self) -> bool:
         return self is not Comparison.ONE_STEP
+
+    @property
+    def rolls_out_policy(self) -> bool:
+        """The comparison drives the policy beyond the candidate's step, so it needs the policy itself: an
+        evaluation option (the trainer's environment only receives the policy's actions)."""
+        return self in (Comparison.LOOKAHEAD_BEST, Comparison.HORIZON)
+
+    @classmethod
+    def training_choices(cls) -> tuple[str, ...]:
+        return tuple(c.value for c in cls if not c.rolls_out_policy)
 
     @classmethod
     def parse(cls, text: str) -> 'Comparison':

@@ -31,9 +31,10 @@ class CoTOEnv(gymnasium.Wrapper):
         self.planner = planner
         self.rl_margin = rl_margin
         self.comparison = Comparison(comparison)
-        if self.comparison is Comparison.LOOKAHEAD_BEST:
-            raise ValueError("CoTOEnv: arbitration 'lookahead-best' rolls the policy out, and the environment "
-                             "does not hold the policy; use 'one-step' or 'lookahead'")
+        if self.comparison.rolls_out_policy:
+            raise ValueError(f"CoTOEnv: arbitration '{self.comparison.value}' rolls the policy out, and the "
+                             f"environment does not hold the policy; use "
+                             f"{' or '.join(repr(c) for c in Comparison.training_choices())}")
         self._observation: Optional[np.ndarray] = None
         self._last_winner = Source.TO
         self._prepared: Optional[tuple[np.ndarray, dict[str, Any]]] = None

@@ -101,6 +101,74 @@ def lookahead_values(env: Any, planner: Any, outcomes: list[Any],
     return values, aheads
 
 
+#: The TO's continuation under :attr:`Comparison.HORIZON` re-solves from the simulated car every this many
+#: control steps, as the TO itself does every step. Its plans are kinematic with velocity as an input, so
+#: executed open loop they can be far off: a plan that reverses for one stage and then drives forward at full
+#: lock promised +2.4 m over 1 s and made -0.4 m in the car (results/beyond-the-paper.md, section 10).
+HORIZON_REPLAN_STEPS = 1
+
+
+def horizon_values(env: Any, planner: Any, policy: Any, actions: list[np.ndarray], outcomes: list[Any],
+                   likely_winner: Source, replan_steps: int = HORIZON_REPLAN_STEPS) -> list[float]:
+    """``[V_TO, V_RL]`` for :attr:`Comparison.HORIZON`: each candidate continued by its own controller in the
+    simulator (``env.shadow_continuation``) and valued as :func:`coto_arbiter.arbitration.lookahead_value`
+    values a plan, over the same time: the rest of the TO's horizon after the candidate's step.
+
+    The TO's action is continued by the TO, re-solving from the simulated car every ``replan_steps`` steps
+    (in between: the commands of its last plan, :func:`coto_planner.to_controller.plan_to_actions`); the
+    policy's by the policy's mode. So the candidates compete as the paper's do, simulated and then compared,
+    only over the plan's horizon instead of one step: a manoeuvre that gives up millimetres now and pays within
+    the horizon is no longer vetoed, and each controller is judged by what it would itself do next, in the car,
+    not by the TO's model. The TO's warm start is left as it was. A continuation that reaches the flag is
+    credited as a plan that does (``arrival_credit_mps`` for the rest of the horizon).
+    """
+    from coto_planner.to_controller import plan_to_actions
+
+    config = planner.config
+    plan = planner.last_plan
+    if plan is None:
+        raise ValueError("arbitration 'horizon' needs the TO's plan of this step (planner.last_plan)")
+    optimizer = planner.optimizer
+    goal = env.goal
+    steps = config.horizon_steps - 1
+    value_args = dict(goal_radius_m=config.goal_radius_m, step_s=config.step_s,
+                      arrival_credit_mps=config.max_velocity_mps)
+    commands = [plan_to_actions(plan, env.car_state().steering_angle, config), 1]   # [commands, next row]
+
+    def arrived(state: Any) -> bool:
+        return math.hypot(state.x - goal[0], state.y - goal[1]) <= config.goal_radius_m
+
+    def follow_to(k: int, state: Any, observation: np.ndarray) -> Optional[np.ndarray]:
+        if arrived(state):
+            return None
+        if (k + 1) % replan_steps == 0:
+            commands[:] = [plan_to_actions(optimizer.solve(state, goal), state.steering_angle, config), 0]
+        rows, row = commands
+        commands[1] = row + 1
+        return rows[min(row, len(rows) - 1)]
+
+    def follow_policy(k: int, state: Any, observation: np.ndarray) -> Optional[np.ndarray]:
+        if arrived(state):
+            return None
+        if hasattr(policy, 'mode_actions'):
+            return np.asarray(policy.mode_actions(observation), dtype=float).reshape(2)
+        return np.asarray(policy.act(observation, deterministic=True).action, dtype=float).reshape(2)
+
+    values = [math.nan, math.nan]
+    memory = optimizer.warm_start_memory()
+    try:
+        # The world holds the likelier winner's end state (simulate_pair_outcomes): continue that one first.
+        for i in ((1, 0) if likely_winner is Source.RL else (0, 1)):
+            if outcomes[i].goal_reached:
+                values[i] = config.max_velocity_mps * steps * config.step_s   # lookahead_value of arriving at 0
+                continue
+            path = env.shadow_continuation(actions[i], follow_to if i == 0 else follow_policy, steps)
+            values[i] = lookahead_value(path, goal, **value_args)
+    finally:
+        optimizer.restore_warm_start_memory(memory)
+    return values
+
+
 def arbitrate(env: Any, mode: Mode, to: Optional[Candidate], rl: Optional[Candidate], *, planner: Any = None,
               comparison: Comparison = Comparison.ONE_STEP, rl_margin: float = 0.0,
               likely_winner: Source = Source.TO, policy: Any = None) -> tuple[Verdict, Optional[list[Any]]]:
@@ -115,9 +183,11 @@ def arbitrate(env: Any, mode: Mode, to: Optional[Candidate], rl: Optional[Candid
         return decide(mode, to, rl, None, rl_margin=rl_margin), None
     outcomes = simulate_pair_outcomes(env, to.action, rl.action, likely_winner)
     values = aheads = None
-    if comparison.looks_ahead:
-        if comparison is Comparison.LOOKAHEAD_BEST and policy is None:
-            raise ValueError("arbitration 'lookahead-best' needs the policy, to roll it out")
+    if comparison.rolls_out_policy and policy is None:
+        raise ValueError(f"arbitration '{comparison.value}' needs the policy, to roll it out")
+    if comparison is Comparison.HORIZON:
+        values = horizon_values(env, planner, policy, [to.action, rl.action], outcomes, likely_winner)
+    elif comparison.looks_ahead:
         values, aheads = lookahead_values(env, planner, outcomes,
                                           policy if comparison is Comparison.LOOKAHEAD_BEST else None)
     verdict = decide(mode, to, rl, [outcome.reward for outcome in outcomes], rl_margin=rl_margin,

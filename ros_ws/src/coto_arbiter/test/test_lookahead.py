@@ -86,9 +86,65 @@ def test_an_unknown_comparison_is_a_one_line_error():
         make_coto_carflagrun(comparison='two-step')
 
 
-def test_lookahead_best_is_refused_where_no_policy_can_be_rolled_out():
-    with pytest.raises(ValueError, match="'lookahead-best' rolls the policy out"):
-        make_coto_carflagrun(comparison='lookahead-best')
+@pytest.mark.parametrize('comparison', ['lookahead-best', 'horizon'])
+def test_comparisons_that_roll_the_policy_out_are_refused_where_there_is_no_policy(comparison):
+    with pytest.raises(ValueError, match=f"'{comparison}' rolls the policy out.*use 'one-step' or 'lookahead'"):
+        make_coto_carflagrun(comparison=comparison)
+    controller = CoTOController(TOController(progress_planner()), None, Mode.TO_ONLY, comparison=comparison)
+    assert controller.comparison is Comparison(comparison)
+
+
+def test_the_horizon_comparison_lets_the_to_manoeuvre_and_values_each_candidate_by_its_own_continuation(env):
+    """Section 3's collapse under the horizon comparison: each candidate continued in the car by its own
+    controller (the TO replanning) for the rest of the TO's horizon. The TO's reversal pays within that
+    horizon, standing still does not, so the TO wins where the one-step comparison parked the car."""
+    policy, _ = load_policy(UNTRAINED)
+    to_alone = _return(env, TOController(progress_planner())).episode_return
+    controller = CoTOController(TOController(progress_planner()), policy, Mode.COTO, deterministic=True,
+                                comparison=Comparison.HORIZON)
+    horizon = _return(env, controller)
+    assert horizon.episode_return >= to_alone - 0.5, (horizon.episode_return, to_alone)
+    verdict = controller.last_step.verdict
+    assert np.isfinite(verdict.to_value) and np.isfinite(verdict.rl_value)
+    # Each value is a 19-step continuation in the car: bounded by the top speed over that time.
+    assert abs(verdict.rl_value) <= 3.0 * 19 * 0.05 + 1e-9 and abs(verdict.to_value) <= 3.0 * 19 * 0.05 + 1e-9
+
+
+def test_the_horizon_comparisons_continuations_leave_the_real_episode_and_the_tos_warm_start_as_they_were(env):
+    from coto_arbiter.arbitration import Source
+    from coto_arbiter.in_process import horizon_values, simulate_pair_outcomes
+
+    policy, _ = load_policy(UNTRAINED)
+    planner = TOController(progress_planner())
+    observation, _ = env.reset(seed=SEED)
+    planner.reset(env)
+    for _ in range(5):
+        observation, *_ = env.step(planner.act(env, observation)[0])
+    to_action, _ = planner.act(env, observation)
+    rl_action = policy.mode_actions(observation)[0]
+    before_state, before_memory = env.car_state(), planner.optimizer.warm_start_memory()
+    outcomes = simulate_pair_outcomes(env, to_action, rl_action, Source.TO)
+    values = horizon_values(env, planner, policy, [to_action, rl_action], outcomes, Source.TO)
+    assert all(np.isfinite(values)) and values[0] != values[1]
+    assert env.car_state() == before_state
+    after_memory = planner.optimizer.warm_start_memory()
+    assert len(after_memory) == len(before_memory) and all(a is b for a, b in zip(before_memory, after_memory))
+
+
+def test_the_horizon_comparison_needs_the_policy():
+    with pytest.raises(ValueError, match="'horizon' needs the policy"):
+        from coto_arbiter.arbitration import Candidate, Source
+        from coto_arbiter.in_process import arbitrate
+        environment = CarFlagRunEnv()
+        try:
+            environment.reset(seed=SEED)
+            planner = TOController(progress_planner())
+            planner.reset(environment)
+            to_action, _ = planner.act(environment, None)
+            arbitrate(environment, Mode.COTO, Candidate(to_action, Source.TO), Candidate(np.zeros(2), Source.RL),
+                      planner=planner, comparison=Comparison.HORIZON, policy=None)
+        finally:
+            environment.close()
 
 
 def test_the_policys_rollout_follows_its_commands_through_the_model_with_lag_and_bounded_acceleration():

@@ -54,12 +54,16 @@ def add_arbitration_arguments(parser) -> None:
                         help='coto: what the two simulated candidates are compared on: one-step, the one-step '
                              'reward (Algorithm 1 as published); lookahead, the one-step reward plus the progress '
                              'the TO predicts over its horizon from each candidate\'s end state (one more solve per '
-                             'step); lookahead-best (coto evaluate only), the better of the TO\'s plan and the '
-                             'policy\'s own rollout from there (docs/design.md, "What the arbiter compares")')
+                             'step); lookahead-best (evaluation only), the better of the TO\'s plan and the '
+                             'policy\'s own rollout from there; horizon (evaluation only), each candidate '
+                             'continued by its own controller in the simulator for the TO\'s horizon (the TO\'s '
+                             'action by the rest of its plan, the policy\'s by the policy) and valued there '
+                             '(docs/design.md, "What the arbiter compares")')
 
 
-#: --arbitration values (coto_arbiter.arbitration.Comparison); training takes the first two only.
-ARBITRATION_CHOICES = ('one-step', 'lookahead', 'lookahead-best')
+#: --arbitration values (coto_arbiter.arbitration.Comparison); training takes
+#: ``Comparison.training_choices()`` only.
+ARBITRATION_CHOICES = ('one-step', 'lookahead', 'lookahead-best', 'horizon')
 
 
 def _fail(message: str) -> int:

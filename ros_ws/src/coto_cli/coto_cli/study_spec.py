@@ -258,9 +258,9 @@ def parse_variant(name: str, raw: Any, default_algo: str, steps: int) -> Variant
         arbitration = Comparison.parse(data.get('arbitration', 'one-step')).value
     except ValueError as error:
         raise StudyError(f'{where}.arbitration: {error}') from None
-    if arbitration == Comparison.LOOKAHEAD_BEST.value:
-        raise StudyError(f"{where}.arbitration: 'lookahead-best' is an evaluation option (the trainer's environments "
-                         "do not hold the policy); use 'one-step' or 'lookahead'")
+    if Comparison(arbitration).rolls_out_policy:
+        raise StudyError(f"{where}.arbitration: '{arbitration}' is an evaluation option (the trainer's environments "
+                         f"do not hold the policy); use {' or '.join(repr(c) for c in Comparison.training_choices())}")
     ppo_overrides = dict(_mapping(f'{where}.ppo', data.get('ppo')))
     return Variant(
         name=name, algo=algo, ppo=resolve_ppo(where, ppo_overrides, steps), ppo_overrides=ppo_overrides,

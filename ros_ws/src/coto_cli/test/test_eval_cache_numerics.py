@@ -6,6 +6,7 @@ import pytest
 
 from coto_cli import eval_cache
 from coto_cli.eval_cache import cache_path, cached_evaluate, evaluation_args
+from coto_cli.evaluate import ARBITRATION_CHOICES
 
 
 def test_policy_evaluations_carry_the_numerics_and_the_to_keeps_its_old_name(tmp_path):
@@ -25,6 +26,13 @@ def test_the_arbitration_comparison_keys_coto_entries_only_when_it_is_not_the_pa
     assert name() == name(arbitration='one-step')          # every entry cached before the option stays valid
     assert name(arbitration='lookahead') != name() != name(arbitration='lookahead-best')
     assert name(arbitration='lookahead') != name(arbitration='lookahead-best')
+    assert len({name(arbitration=a) for a in ARBITRATION_CHOICES}) == len(ARBITRATION_CHOICES)
+
+
+def test_the_arbitration_flag_offers_every_comparison_the_arbiter_knows():
+    from coto_arbiter.arbitration import Comparison
+
+    assert ARBITRATION_CHOICES == tuple(c.value for c in Comparison)
 
 
 def test_a_cpu_specific_path_gets_a_name_of_its_own(tmp_path, monkeypatch):

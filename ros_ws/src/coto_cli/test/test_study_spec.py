@@ -82,6 +82,9 @@ def test_a_pure_ppo_variant_as_the_reference():
      "'lookahead', 'lookahead-best'"),
     ({'variants': {'a': {'arbitration': 'lookahead-best'}}},
      "variants.a.arbitration: 'lookahead-best' is an evaluation option"),
+    ({'variants': {'a': {'arbitration': 'horizon'}}},
+     "variants.a.arbitration: 'horizon' is an evaluation option (the trainer's environments do not hold the "
+     "policy); use 'one-step' or 'lookahead'"),
     ({'variants': {'a': {'algo': 'ppo', 'arbitration': 'lookahead'}}},
      'variants.a.arbitration: applies to algo coto-ppo only'),
     ({'budget': 2000}, 'budget: 2000 is beyond steps (1000)'),

@@ -71,7 +71,7 @@ from __future__ import annotations
 import math
 import os
 from dataclasses import dataclass, field, fields
-from typing import Any, Literal, Optional, Sequence
+from typing import Any, Callable, Literal, Optional, Sequence
 
 import gymnasium
 import numpy as np
@@ -202,6 +202,11 @@ class _Checkpoint:
     snapshot: int
     owned: bool                      # False for the start snapshot, which every reset reuses
     replay: list[np.ndarray] = field(default_factory=list)
+
+
+#: ``_ShadowCache.world_holds`` after :meth:`CarFlagRunEnv.shadow_continuation`: the world holds a state past
+#: a candidate's end state, neither the real state nor any candidate's (no action's bytes are empty).
+_CONTINUED = b''
 
 
 @dataclass
@@ -402,6 +407,44 @@ class CarFlagRunEnv(gymnasium.Env):
                 shadow.outcomes[key] = outcome
             results.append(outcome)
         return results
+
+    def shadow_continuation(self, action: Any,
+                            next_action: Callable[[int, CarState, np.ndarray], Any], steps: int) -> np.ndarray:
+        """Where the car would go if it took ``action`` now and then ``steps`` control steps chosen by
+        ``next_action``: the centre-of-mass positions [m], shape (steps + 1, 2), row 0 at ``action``'s end state
+        (:meth:`simulate`'s outcome, bit for bit), row k after the k-th following step.
+
+        ``next_action(k, state, observation)`` (k = 0 .. steps - 1; ``observation`` against the current flag,
+        which stays where it is) returns the command of the next step, validated as :meth:`step` validates
+        one, or ``None`` to stop there: the remaining rows then repeat the last position. The real state, the
+        flags, the random stream and the shadow outcomes are untouched; ``step`` with a simulated candidate
+        afterwards re-simulates it from the real state (one control step). The arbiter's horizon comparison
+        (``coto_arbiter.arbitration.Comparison.HORIZON``) values each candidate by this path.
+        """
+        self._require_running('shadow_continuation')
+        action = self.validate_action(action)
+        if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 0:
+            raise ValueError(f'steps must be a whole number >= 0, got {steps!r}')
+        key = action.tobytes()
+        outcome = self.simulate([action])[0]
+        shadow = self._shadow
+        if shadow.world_holds != key:
+            self._return_to_real_state()
+            self._world.control_step(action[0], action[1])
+        shadow.world_holds = _CONTINUED
+        state = outcome.state
+        path = np.empty((int(steps) + 1, 2))
+        path[0] = (state.x, state.y)
+        for k in range(int(steps)):
+            command = next_action(k, state, observation_from_state(state, self._goal))
+            if command is None:
+                path[k + 1:] = path[k]
+                break
+            command = self.validate_action(command)
+            self._world.control_step(command[0], command[1])
+            state = self._world.read_state()
+            path[k + 1] = (state.x, state.y)
+        return path
 
     def validate_action(self, action: Any) -> np.ndarray:
         """``action`` as a fresh float64 array of shape (2,), clipped or rejected per the config.

@@ -383,3 +383,55 @@ def test_observation_is_the_papers_seven_numbers(env):
     assert np.array_equal(observation[2:], [state.steering_angle, state.vx, state.vy, state.yaw_rate,
                                              state.steering_rate])
     assert -math.pi <= observation[1] <= math.pi
+
+
+@pytest.mark.parametrize('checkpoint_interval', [1, 2])
+def test_shadow_continuation_predicts_the_steps_it_simulates_and_leaves_the_episode_exact(checkpoint_interval):
+    """The path is what stepping those commands gives, row 0 is simulate's outcome, and every way of
+    executing afterwards (the continued candidate, the other one, none of them) equals the plain run."""
+    shadowed, plain = CarFlagRunEnv(shadow_checkpoint_interval=checkpoint_interval), CarFlagRunEnv()
+    shadowed.reset(seed=5)
+    plain.reset(seed=5)
+    history = []
+    for step in range(12):
+        candidates = list(random_actions(2000 + step, 2))
+        commands = random_actions(3000 + step, 6)
+        outcomes = shadowed.simulate(candidates)
+        before = shadowed.car_state()
+        continued = step % 2
+        path = shadowed.shadow_continuation(candidates[continued], lambda k, state, obs, commands=commands: commands[k], 6)
+        assert shadowed.car_state() == before, 'a continuation must not change the real state'
+        assert (path[0] == [outcomes[continued].state.x, outcomes[continued].state.y]).all()
+        # What the path claims: the same commands stepped for real from the same state.
+        probe = CarFlagRunEnv()
+        probe.reset(seed=5)
+        for action in history + [candidates[continued]]:
+            probe.step(action)
+        expected = [probe.car_state()]
+        for command in commands:
+            probe.step(command)
+            expected.append(probe.car_state())
+        probe.close()
+        assert np.array_equal(path, np.array([[s.x, s.y] for s in expected])), f'at step {step}'
+        chosen = [candidates[0], candidates[1], random_actions(4000 + step, 1)[0]][step % 3]
+        result_s, result_p = shadowed.step(chosen), plain.step(chosen)
+        history.append(np.asarray(chosen))
+        assert_snapshots_equal(snapshot(shadowed, result_s[0], result_s[1], result_s[4]),
+                               snapshot(plain, result_p[0], result_p[1], result_p[4]), f'at step {step}')
+    shadowed.close()
+    plain.close()
+
+
+def test_shadow_continuation_stops_on_none_and_rejects_bad_commands_without_harm(env):
+    env.reset(seed=7)
+    path = env.shadow_continuation([1.0, 0.0], lambda k, state, obs: [3.0, 0.0] if k < 2 else None, 5)
+    assert path.shape == (6, 2) and (path[3:] == path[2]).all() and path[2, 0] > path[0, 0]
+    with pytest.raises(ValueError, match='action must be finite'):
+        env.shadow_continuation([1.0, 0.0], lambda k, state, obs: [math.nan, 0.0], 3)
+    with pytest.raises(ValueError, match='steps must be a whole number'):
+        env.shadow_continuation([1.0, 0.0], lambda k, state, obs: [1.0, 0.0], -1)
+    observation, reward, *_ = env.step([1.0, 0.0])                # the env is still usable, and exact
+    fresh = CarFlagRunEnv()
+    fresh.reset(seed=7)
+    assert np.array_equal(fresh.step([1.0, 0.0])[0], observation)
+    fresh.close()
