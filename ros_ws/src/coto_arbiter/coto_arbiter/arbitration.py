@@ -216,6 +216,27 @@ def lookahead_value(path_xy: np.ndarray, goal_xy: Sequence[float], *, goal_radiu
     return float(max(distances[0] - goal_radius_m, 0.0) + arrival_credit_mps * (horizon_s - arrival_s))
 
 
+def horizon_value(path_xy: np.ndarray, goal_xy: Sequence[float], distance_to_go_m: float, *, goal_radius_m: float,
+                  step_s: float, arrival_credit_mps: float) -> float:
+    """:func:`lookahead_value` of a continuation, with what is left after its horizon counted too [m].
+
+    A path that reaches the goal is valued as :func:`lookahead_value` values it. One that does not is charged
+    ``distance_to_go_m`` from its end, the length of the shortest way to the goal the car could still drive
+    from there (``coto_planner.time_to_goal.turn_then_straight_time`` times the top speed): the value is the
+    distance given up to the goal's edge minus what remains, ``d_0 - r - distance_to_go``. For a car that
+    ends pointing at the goal that is exactly the progress ``d_0 - d_N``; one that ends beside the goal inside
+    its turning circle, or facing away, is charged the turn it still needs. So a controller cannot win by
+    parking where the manoeuvre that pays starts after the horizon (standing still makes no progress, but
+    neither does it shorten the way left), and arriving sooner is still worth more.
+    """
+    path_xy = np.asarray(path_xy, dtype=float)
+    distances = np.hypot(path_xy[:, 0] - float(goal_xy[0]), path_xy[:, 1] - float(goal_xy[1]))
+    if np.any(distances <= goal_radius_m):
+        return lookahead_value(path_xy, goal_xy, goal_radius_m=goal_radius_m, step_s=step_s,
+                               arrival_credit_mps=arrival_credit_mps)
+    return float(distances[0] - goal_radius_m - distance_to_go_m)
+
+
 def needs_simulation(mode: Mode, to: Optional[Candidate], rl: Optional[Candidate]) -> bool:
     """Shadow simulation only pays when there is a choice to make."""
     return mode is Mode.COTO and to is not None and rl is not None

@@ -21,8 +21,8 @@ from typing import Any, Optional
 
 import numpy as np
 
-from coto_arbiter.arbitration import (Candidate, Comparison, Mode, Source, Verdict, decide, lookahead_value,
-                                      needs_simulation)
+from coto_arbiter.arbitration import (Candidate, Comparison, Mode, Source, Verdict, decide, horizon_value,
+                                      lookahead_value, needs_simulation)
 
 
 @dataclass
@@ -122,6 +122,7 @@ def horizon_values(env: Any, planner: Any, policy: Any, actions: list[np.ndarray
     not by the TO's model. The TO's warm start is left as it was. A continuation that reaches the flag is
     credited as a plan that does (``arrival_credit_mps`` for the rest of the horizon).
     """
+    from coto_planner.time_to_goal import turn_then_straight_time
     from coto_planner.to_controller import plan_to_actions
 
     config = planner.config
@@ -154,6 +155,15 @@ def horizon_values(env: Any, planner: Any, policy: Any, actions: list[np.ndarray
             return np.asarray(policy.mode_actions(observation), dtype=float).reshape(2)
         return np.asarray(policy.act(observation, deterministic=True).action, dtype=float).reshape(2)
 
+    def distance_to_go_m(state: Any) -> float:
+        # The turn-then-straight way from the end state, steering taken as instant: a geometric length, with
+        # no term that depends on where the hinge happens to be (that would rank end states by it).
+        q = (state.x, state.y, state.yaw, state.steering_angle)
+        return config.max_velocity_mps * turn_then_straight_time(
+            q, goal, wheelbase=config.wheelbase_m, rear_axle_to_com=config.rear_axle_to_com_m,
+            max_velocity=config.max_velocity_mps, max_steering=config.max_steering_rad,
+            max_steering_rate=math.inf, goal_radius=config.goal_radius_m)
+
     values = [math.nan, math.nan]
     memory = optimizer.warm_start_memory()
     try:
@@ -162,8 +172,8 @@ def horizon_values(env: Any, planner: Any, policy: Any, actions: list[np.ndarray
             if outcomes[i].goal_reached:
                 values[i] = config.max_velocity_mps * steps * config.step_s   # lookahead_value of arriving at 0
                 continue
-            path = env.shadow_continuation(actions[i], follow_to if i == 0 else follow_policy, steps)
-            values[i] = lookahead_value(path, goal, **value_args)
+            path, last = env.shadow_continuation(actions[i], follow_to if i == 0 else follow_policy, steps)
+            values[i] = horizon_value(path, goal, distance_to_go_m(last), **value_args)
     finally:
         optimizer.restore_warm_start_memory(memory)
     return values

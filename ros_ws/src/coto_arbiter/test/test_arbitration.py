@@ -177,3 +177,39 @@ def test_the_decision_message_carries_the_same_bits():
     constants = {name[len('DEGRADED_'):]: getattr(Decision, name) for name in dir(Decision)
                  if name.startswith('DEGRADED_')}
     assert constants == {member.name: member.value for member in Degradation if member}
+
+
+# --- the horizon comparison's value (Comparison.HORIZON) ---------------------------------------------------------
+def _distance_to_go(yaw, position=(0.3, 0.0), goal=(2.0, 0.0)):
+    from coto_planner.config import PlannerConfig
+    from coto_planner.time_to_goal import turn_then_straight_time
+
+    c = PlannerConfig()
+    return c.max_velocity_mps * turn_then_straight_time(
+        (position[0], position[1], yaw, 0.0), goal, wheelbase=c.wheelbase_m, rear_axle_to_com=c.rear_axle_to_com_m,
+        max_velocity=c.max_velocity_mps, max_steering=c.max_steering_rad, max_steering_rate=math.inf,
+        goal_radius=0.2)
+
+
+def test_horizon_value_is_the_progress_for_a_car_that_ends_on_the_line_to_the_goal():
+    from coto_arbiter.arbitration import horizon_value
+
+    path = np.array([[0.0, 0.0], [0.1, 0.0], [0.3, 0.0]])
+    assert _distance_to_go(0.0) == pytest.approx(2.0 - 0.3 - 0.2)            # straight on: the line, no arc
+    assert _distance_to_go(math.pi) == pytest.approx(2.0 - 0.3 - 0.2)        # straight back: reversing is free
+    assert horizon_value(path, [2.0, 0.0], _distance_to_go(0.0), **VALUE) == pytest.approx(
+        lookahead_value(path, [2.0, 0.0], **VALUE))
+
+
+def test_horizon_value_charges_the_turn_still_needed_and_leaves_arrivals_as_lookahead_values_them():
+    from coto_arbiter.arbitration import horizon_value
+
+    path = np.array([[0.0, 0.0], [0.1, 0.0], [0.3, 0.0]])
+    across = horizon_value(path, [2.0, 0.0], _distance_to_go(math.pi / 2), **VALUE)
+    assert across < 0.3 - 0.02, across                                     # the same progress, a quarter turn left
+    # Parked: the same position at both ends, the goal abeam inside the turning circle.
+    parked = np.array([[0.0, 0.0], [0.0, 0.0]])
+    beside = _distance_to_go(0.0, position=(0.0, 0.0), goal=(0.0, 0.4))
+    assert horizon_value(parked, [0.0, 0.4], beside, **VALUE) < -0.3       # standing still is charged the loop
+    arriving = np.array([[0.0, 0.0], [0.9, 0.0], [0.9, 0.0]])
+    assert horizon_value(arriving, [1.0, 0.0], 123.0, **VALUE) == lookahead_value(arriving, [1.0, 0.0], **VALUE)

@@ -408,11 +408,11 @@ class CarFlagRunEnv(gymnasium.Env):
             results.append(outcome)
         return results
 
-    def shadow_continuation(self, action: Any,
-                            next_action: Callable[[int, CarState, np.ndarray], Any], steps: int) -> np.ndarray:
+    def shadow_continuation(self, action: Any, next_action: Callable[[int, CarState, np.ndarray], Any],
+                            steps: int) -> tuple[np.ndarray, CarState]:
         """Where the car would go if it took ``action`` now and then ``steps`` control steps chosen by
         ``next_action``: the centre-of-mass positions [m], shape (steps + 1, 2), row 0 at ``action``'s end state
-        (:meth:`simulate`'s outcome, bit for bit), row k after the k-th following step.
+        (:meth:`simulate`'s outcome, bit for bit), row k after the k-th following step; and the last state.
 
         ``next_action(k, state, observation)`` (k = 0 .. steps - 1; ``observation`` against the current flag,
         which stays where it is) returns the command of the next step, validated as :meth:`step` validates
@@ -444,7 +444,7 @@ class CarFlagRunEnv(gymnasium.Env):
             self._world.control_step(command[0], command[1])
             state = self._world.read_state()
             path[k + 1] = (state.x, state.y)
-        return path
+        return path, state
 
     def validate_action(self, action: Any) -> np.ndarray:
         """``action`` as a fresh float64 array of shape (2,), clipped or rejected per the config.

@@ -399,7 +399,9 @@ def test_shadow_continuation_predicts_the_steps_it_simulates_and_leaves_the_epis
         outcomes = shadowed.simulate(candidates)
         before = shadowed.car_state()
         continued = step % 2
-        path = shadowed.shadow_continuation(candidates[continued], lambda k, state, obs, commands=commands: commands[k], 6)
+        path, last = shadowed.shadow_continuation(
+            candidates[continued], lambda k, state, obs, commands=commands: commands[k], 6)
+        assert (path[-1] == [last.x, last.y]).all()
         assert shadowed.car_state() == before, 'a continuation must not change the real state'
         assert (path[0] == [outcomes[continued].state.x, outcomes[continued].state.y]).all()
         # What the path claims: the same commands stepped for real from the same state.
@@ -424,7 +426,7 @@ def test_shadow_continuation_predicts_the_steps_it_simulates_and_leaves_the_epis
 
 def test_shadow_continuation_stops_on_none_and_rejects_bad_commands_without_harm(env):
     env.reset(seed=7)
-    path = env.shadow_continuation([1.0, 0.0], lambda k, state, obs: [3.0, 0.0] if k < 2 else None, 5)
+    path, _ = env.shadow_continuation([1.0, 0.0], lambda k, state, obs: [3.0, 0.0] if k < 2 else None, 5)
     assert path.shape == (6, 2) and (path[3:] == path[2]).all() and path[2, 0] > path[0, 0]
     with pytest.raises(ValueError, match='action must be finite'):
         env.shadow_continuation([1.0, 0.0], lambda k, state, obs: [math.nan, 0.0], 3)
