@@ -1,0 +1,605 @@
+"""Everything the `arbiter` node decides per control step, without ROS: Algorithm 1 over the graph's answers.
+
+The node (``arbiter_node``) moves messages and keeps time; this core takes plain values (the answers that
+came, whether one came late, the episode and step it heard) and says what to ask, what to execute and what
+to record. It never reads a clock: when a request is due is :func:`answer_deadline` of times the node passes.
+
+Per control step the planner (``plan``) and the learner (``act``) are asked concurrently, both candidates are
+shadow-simulated in one ``simulate`` request, and :func:`coto_arbiter.arbitration.decide` (``rl_margin``,
+default 0, the rule the in-process trainer uses) picks the better one (ties to the TO). Degraded paths:
+
+* planner late or failed -> the previous plan's next command (shifted by one step), flagged degraded;
+  with no previous plan left, no TO candidate (CoTO then executes the policy's and says so);
+* learner absent or late -> TO only;
+* simulation late, failed or stale (real time: answered from another step) -> TO (the bounded side);
+* sim absent -> no command, and a decision record (winner UNKNOWN) says so (:meth:`ArbiterCore.sim_absent_record`).
+
+Candidate ordering: the shadow simulation lists the previous step's winner last (:func:`simulation_order`, the
+rule of the in-process ``simulate_pair_outcomes``): the sim's world then already holds that candidate's end
+state and commits it without simulating it again when it wins again (winners come in runs).
+
+Look-ahead (``look_ahead``): the executed candidate's shadow outcome is exactly the state the sim commits
+(CarFlagRun's shadow simulation is bit-exact), so as soon as a command is sent the next step's plan and act
+requests may leave for that predicted state (:meth:`ArbiterCore.prediction`). They are used only if the real
+next observation, state and goal equal the prediction bit for bit (otherwise they are dropped and asked
+again); never when the flag was reached (the new flag is not known before the step). The deadline of a
+request sent ahead runs from the moment its step's observation arrives.
+
+Goals: a goal is used only in the frame the car state is in, ``odom_frame`` (REP 105: ``odom``). A goal
+stamped in another frame - or in none: an empty frame_id says nothing about where the point is, and the sim
+always stamps its own - is refused (counted in ``goals_refused``): the previous valid goal of the episode
+stays in force and is planned for, and the decision record says so; with no valid goal yet in the episode the
+planner is not asked (no TO candidate).
+
+Real time, stale steps: a step of an episode that is over is dropped - no command, decision record or
+transition for a state that no longer exists (counted in ``stale_steps_dropped``): the observation heard last
+is of another episode (at an automatic reset the sim publishes the old episode's last observation and the new
+one's first back to back; a restarted sim starts over), checked before the step is decided and again before
+its command goes out, or its shadow simulation was answered from another episode. Arrival order, not stamps:
+a clock that jumps, or one observation stamped far ahead, cannot make every later step look stale.
+
+Requests in flight are the node's (``calls``): the core keeps the look-ahead's without looking into them and
+hands back those whose answers are no longer wanted, for the node to abandon.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Generic, Optional, Sequence, TypeVar
+
+import numpy as np
+
+from coto_arbiter.arbitration import Candidate, Degradation, Mode, Source, Verdict, decide, needs_simulation
+
+#: Real time: without a complete observation for this many control periods the sim counts as absent.
+SIM_ABSENT_PERIODS = 3.0
+
+GoalXY = tuple[float, float]
+Step = tuple[int, int]            # (episode, step)
+Reply = TypeVar('Reply')
+
+
+def answer_deadline(sent_s: float, step_began_s: float, timeout_s: float) -> float:
+    """When an answer is due: ``timeout_s`` after its request left, or after its step began when that is later
+    (a look-ahead request is early; its answer is due ``timeout_s`` after its step's observation arrived)."""
+    return max(sent_s, step_began_s) + timeout_s
+
+
+def simulation_order(likely_winner: Source) -> tuple[Source, Source]:
+    """The order the two candidates are shadow-simulated in: the likely winner (the previous step's) last."""
+    return (Source.TO, Source.RL) if likely_winner is Source.RL else (Source.RL, Source.TO)
+
+
+# ---------------------------------------------------------------------------------------------------- inputs
+@dataclass(frozen=True)
+class CarStateValues:
+    """A car state of the sim (coto_interfaces/CarState): SI units, odom frame; with its stamp, so a request
+    for a predicted state carries the stamp the sim gave it."""
+
+    x: float = 0.0                  # [m]
+    y: float = 0.0                  # [m]
+    yaw: float = 0.0                # [rad]
+    steering_angle: float = 0.0     # [rad]
+    vx: float = 0.0                 # [m/s]
+    vy: float = 0.0                 # [m/s]
+    yaw_rate: float = 0.0           # [rad/s]
+    steering_rate: float = 0.0      # [rad/s]
+    stamp: tuple[int, int] = (0, 0)   # (sec, nanosec)
+    frame_id: str = ''
+
+
+STATE_FIELDS = ('x', 'y', 'yaw', 'steering_angle', 'vx', 'vy', 'yaw_rate', 'steering_rate')
+
+
+def same_state(a: CarStateValues, b: CarStateValues) -> bool:
+    """Bit-for-bit equal planar states (stamp and frame are not compared)."""
+    return all(getattr(a, name) == getattr(b, name) for name in STATE_FIELDS)
+
+
+@dataclass(frozen=True)
+class Answer(Generic[Reply]):
+    """What came back for one request: the reply, or (``reply`` None) why not."""
+
+    reply: Optional[Reply] = None
+    latency_s: float = math.nan     # request -> answer delivered (or -> given up)
+    problem: str = ''               # why there is no reply (service absent, no answer in time, an error)
+    late: bool = False              # the problem is that no answer came in time (else: absent or failed)
+
+
+@dataclass(frozen=True)
+class PlanReply:
+    """A ``plan`` response: ``action`` is this step's [v, delta], ``planned_actions[k]`` the one k steps on."""
+
+    success: bool
+    message: str = ''
+    action: tuple[float, float] = (0.0, 0.0)
+    planned_actions: tuple[tuple[float, float], ...] = ()
+    degraded: bool = False
+    solver_success: bool = False
+    solve_time_s: float = math.nan
+    time_to_goal_s: float = math.inf
+
+
+@dataclass(frozen=True)
+class ActReply:
+    """An ``act`` response."""
+
+    success: bool
+    message: str = ''
+    action: tuple[float, ...] = ()
+    log_prob: float = math.nan
+    value: float = math.nan
+    policy_version: int = 0
+
+
+@dataclass(frozen=True)
+class ShadowOutcome:
+    """One candidate's simulated step (coto_interfaces/SimulatedOutcome)."""
+
+    reward: float
+    goal_reached: bool
+    observation: tuple[float, ...]
+    state: CarStateValues
+
+
+@dataclass(frozen=True)
+class SimulateReply:
+    """A ``simulate`` response: ``outcomes`` in the order the candidates were sent."""
+
+    success: bool
+    message: str = ''
+    episode: int = 0
+    step: int = 0
+    outcomes: tuple[ShadowOutcome, ...] = ()
+
+
+@dataclass(frozen=True)
+class Problem:
+    """What was wrong with a step's input, in words and as flags (``bool`` is whether anything was)."""
+
+    text: str = ''
+    flags: Degradation = Degradation.NONE
+
+    def __bool__(self) -> bool:
+        return bool(self.text)
+
+
+NO_PROBLEM = Problem()
+
+
+# ---------------------------------------------------------------------------------------------------- outputs
+@dataclass(frozen=True)
+class GoalGate:
+    """The goal in force for a step, and why it is not the sim's (``problem``; ``refusal`` for the log)."""
+
+    goal_xy: Optional[GoalXY]
+    problem: Problem = NO_PROBLEM
+    refusal: str = ''
+
+
+@dataclass(frozen=True)
+class PlanQuestion:
+    state: CarStateValues
+    goal_xy: GoalXY
+    cold_start: bool
+
+
+@dataclass(frozen=True)
+class ActQuestion:
+    observation: tuple[float, ...]
+    deterministic: bool
+
+
+@dataclass(frozen=True)
+class Questions:
+    """The requests of one control step (None: not asked)."""
+
+    plan: Optional[PlanQuestion]
+    act: Optional[ActQuestion]
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """The next control step as the executed candidate's shadow outcome predicts it."""
+
+    observation: tuple[float, ...]
+    state: CarStateValues
+    goal_xy: Optional[GoalXY]
+
+
+@dataclass(frozen=True)
+class PlannerAnswer:
+    candidate: Optional[Candidate]
+    success: bool = False
+    solve_time_s: float = math.nan
+    time_to_goal_s: float = math.inf
+    latency_s: float = math.nan
+    problem: str = ''
+    flags: Degradation = Degradation.NONE
+
+
+@dataclass(frozen=True)
+class PolicyAnswer:
+    candidate: Optional[Candidate]
+    version: int = 0
+    latency_s: float = math.nan
+    problem: str = ''
+    flags: Degradation = Degradation.NONE
+
+
+@dataclass(frozen=True)
+class Proposal:
+    """Both candidates of a step, and the order to shadow-simulate them in (None: no simulation needed)."""
+
+    planner: PlannerAnswer
+    policy: PolicyAnswer
+    input_problem: Problem
+    simulation_order: Optional[tuple[Source, Source]]
+
+    def action_of(self, source: Source) -> np.ndarray:
+        answer = self.planner if source is Source.TO else self.policy
+        return answer.candidate.action
+
+
+@dataclass(frozen=True)
+class Arbitration:
+    """One decided control step, before its command is executed."""
+
+    verdict: Verdict
+    planner: PlannerAnswer
+    policy: PolicyAnswer
+    outcomes: Optional[tuple[ShadowOutcome, ShadowOutcome]]   # [TO's, RL's], None when not simulated
+    simulate_latency_s: float = math.nan
+    simulated_from: Optional[Step] = None     # (episode, step) the sim answered simulate from
+
+    def executed_outcome(self) -> Optional[ShadowOutcome]:
+        """The shadow outcome of the executed candidate (None when not simulated or a fallback won)."""
+        if self.outcomes is None or self.verdict.winner not in (Source.TO, Source.RL):
+            return None
+        return self.outcomes[0] if self.verdict.winner is Source.TO else self.outcomes[1]
+
+
+@dataclass(frozen=True)
+class DecisionRecord:
+    """A decision record's fields (coto_interfaces/Decision, same names) but its header, stream and commands:
+    ``to_action``, ``rl_action`` and ``executed_action`` are [v, delta] (None: no such command)."""
+
+    episode: int
+    step: int
+    mode: int
+    deterministic: bool
+    rl_margin: float
+    winner: int
+    to_action: Optional[np.ndarray] = None
+    rl_action: Optional[np.ndarray] = None
+    executed_action: Optional[np.ndarray] = None
+    to_available: bool = False
+    rl_available: bool = False
+    to_reward: float = math.nan
+    rl_reward: float = math.nan
+    rl_log_prob: float = math.nan
+    rl_value: float = math.nan
+    planner_success: bool = False
+    planner_degraded: bool = False
+    planner_solve_time: float = math.nan      # [s]
+    time_to_goal: float = math.inf            # [s]
+    policy_version: int = 0
+    planner_latency: float = math.nan         # [s]
+    learner_latency: float = math.nan         # [s]
+    simulate_latency: float = math.nan        # [s]
+    decision_latency: float = math.nan        # [s]
+    degraded_reason: str = ''
+    degraded_flags: int = 0
+
+
+
+@dataclass(frozen=True)
+class TransitionRecord:
+    """A transition's fields (coto_interfaces/Transition, same names) but its header and stream."""
+
+    episode: int
+    step: int
+    source: int
+    observation: tuple[float, ...]
+    action: tuple[float, ...]
+    reward: float
+    next_observation: tuple[float, ...]
+    terminated: bool
+    truncated: bool
+    log_prob: float
+    value: float
+    policy_version: int
+
+
+
+@dataclass
+class EpisodeTally:
+    """A lock-step episode's totals, for its summary (coto_interfaces/EpisodeSummary, same names)."""
+
+    episode: int
+    seed: int
+    episode_return: float = 0.0
+    goals_reached: int = 0
+    steps: int = 0
+    rl_steps: int = 0
+
+    def add(self, reward: float, goals_reached: int, winner: Source) -> None:
+        self.episode_return += float(reward)
+        self.goals_reached = int(goals_reached)
+        self.steps += 1
+        self.rl_steps += winner is Source.RL
+
+    def rl_share(self, mode: Mode) -> float:
+        """The share of steps the policy drove (NaN outside CoTO, where it is not a choice)."""
+        return self.rl_steps / self.steps if mode is Mode.COTO and self.steps else math.nan
+
+
+def episode_seed(first_seed: int, episode_index: int) -> int:
+    """Lock-step: the seed of the ``episode_index``-th episode (-1, unseeded, stays unseeded)."""
+    return -1 if first_seed < 0 else first_seed + episode_index
+
+
+@dataclass(frozen=True)
+class ArbiterConfig:
+    mode: Mode = Mode.COTO
+    deterministic: bool = False
+    rl_margin: float = 0.0
+    odom_frame: str = 'odom'
+    look_ahead: bool = True
+
+
+@dataclass
+class _Lookahead:
+    prediction: Prediction
+    calls: Any
+
+
+# ---------------------------------------------------------------------------------------------------- the core
+@dataclass
+class _EpisodeMemory:
+    """What the core remembers within one episode."""
+
+    plan_actions: tuple[tuple[float, float], ...] = ()   # the last plan: [k] is its command k steps on
+    plan_index: int = 0
+    asked_goal_xy: Optional[GoalXY] = None               # the goal of the last plan request (warm start)
+    goal_xy: Optional[GoalXY] = None                     # the valid goal in force
+    last_winner: Source = Source.TO
+    reached_flags: list[GoalXY] = field(default_factory=list)
+
+
+class ArbiterCore:
+    """The arbiter's decisions and memory (see the module docstring); one per node, driven by one thread."""
+
+    def __init__(self, config: ArbiterConfig) -> None:
+        if not config.odom_frame:
+            raise ValueError('odom_frame must not be empty (the frame of the car state and goals, REP 105: odom)')
+        self.config = config
+        self._memory = _EpisodeMemory()
+        self._ahead: Optional[_Lookahead] = None
+        self._heard_episode: Optional[int] = None     # real time: the episode of the observation heard last
+        self._memory_episode: Optional[int] = None    # real time: the episode the memory belongs to
+        self.goals_refused = 0
+        self.lookahead_hits = 0
+        self.lookahead_misses = 0
+        self.stale_steps_dropped = 0
+
+    # ------------------------------------------------------------------ episode memory
+    def start_episode(self) -> Any:
+        """Forget the previous episode; returns the look-ahead calls to abandon (None: none)."""
+        self._memory = _EpisodeMemory()
+        return self.drop_lookahead()
+
+    @property
+    def reached_flags(self) -> list[GoalXY]:
+        """The flags reached so far in this episode (for the markers)."""
+        return self._memory.reached_flags
+
+    def note_flag(self, step_goal: Optional[GoalXY], goal_reached: bool) -> None:
+        if goal_reached and step_goal is not None:
+            self._memory.reached_flags.append(step_goal)
+
+    # ------------------------------------------------------------------ goals
+    def gate_goal(self, frame_id: str, goal_xy: GoalXY) -> GoalGate:
+        """The goal in force for a step whose sim goal is ``goal_xy`` stamped in ``frame_id``: that one only in
+        ``odom_frame``, else the episode's previous valid goal (None when there is none yet)."""
+        odom_frame = self.config.odom_frame
+        if frame_id == odom_frame:
+            self._memory.goal_xy = (float(goal_xy[0]), float(goal_xy[1]))
+            return GoalGate(self._memory.goal_xy)
+        self.goals_refused += 1
+        stamped = f'stamped in frame {frame_id!r}' if frame_id else 'without a frame_id'
+        refusal = f'goal {stamped} refused: the car state is in {odom_frame!r}'
+        if self._memory.goal_xy is None:
+            return GoalGate(None, Problem(refusal + '; no valid goal in this episode yet: no plan',
+                                          Degradation.GOAL_REFUSED | Degradation.NO_GOAL), refusal)
+        return GoalGate(self._memory.goal_xy, Problem(refusal + '; planning toward the previous goal',
+                                                      Degradation.GOAL_REFUSED), refusal)
+
+    # ------------------------------------------------------------------ requests and the look-ahead
+    def questions_for(self, observation: Sequence[float], state: CarStateValues,
+                      goal_xy: Optional[GoalXY]) -> Questions:
+        """The plan and act requests of one control step; no plan request without a valid goal. A plan for a
+        goal other than the last one asked about starts cold."""
+        plan = act = None
+        if self.config.mode.needs_planner and goal_xy is not None:
+            plan = PlanQuestion(state, goal_xy, cold_start=self._memory.asked_goal_xy != goal_xy)
+            self._memory.asked_goal_xy = goal_xy
+        if self.config.mode.needs_policy:
+            act = ActQuestion(tuple(observation), self.config.deterministic)
+        return Questions(plan, act)
+
+    def prediction(self, arbitration: Arbitration, goal_xy: Optional[GoalXY]) -> Optional[Prediction]:
+        """The next step to ask about ahead (None: look-ahead off, nothing simulated, or the flag moves)."""
+        outcome = arbitration.executed_outcome() if self.config.look_ahead else None
+        if outcome is None or outcome.goal_reached:
+            return None
+        return Prediction(outcome.observation, outcome.state, goal_xy)
+
+    def hold_lookahead(self, prediction: Prediction, calls: Any) -> None:
+        """Keep the requests sent for ``prediction`` until the real step is known."""
+        self._ahead = _Lookahead(prediction, calls)
+
+    def take_lookahead(self, observation: Sequence[float], state: CarStateValues,
+                       goal_xy: Optional[GoalXY]) -> tuple[Any, Any]:
+        """(calls to use, calls to abandon) for this step: the look-ahead's if it predicted exactly this."""
+        ahead, self._ahead = self._ahead, None
+        if ahead is None:
+            return None, None
+        predicted = ahead.prediction
+        if (predicted.observation == tuple(observation) and predicted.goal_xy == goal_xy
+                and same_state(predicted.state, state)):
+            self.lookahead_hits += 1
+            return ahead.calls, None
+        self.lookahead_misses += 1
+        return None, ahead.calls
+
+    def drop_lookahead(self) -> Any:
+        """Forget the look-ahead; returns its calls to abandon (None: none)."""
+        ahead, self._ahead = self._ahead, None
+        return None if ahead is None else ahead.calls
+
+    # ------------------------------------------------------------------ one decision
+    def planner_answer(self, answer: Answer[PlanReply]) -> PlannerAnswer:
+        """This step's TO candidate from the planner's answer; late or failed: the previous plan shifted by one
+        more step, while one is left."""
+        reply = answer.reply
+        memory = self._memory
+        if reply is not None and reply.success:
+            memory.plan_actions = tuple(reply.planned_actions) or (reply.action,)
+            memory.plan_index = 0
+            candidate = Candidate(np.array(reply.action), Source.TO, degraded=bool(reply.degraded))
+            return PlannerAnswer(candidate, bool(reply.solver_success), float(reply.solve_time_s),
+                                 float(reply.time_to_goal_s), answer.latency_s)
+        problem = answer.problem or f'planner rejected the request: {reply.message}'
+        flags = Degradation.PLANNER_LATE if answer.late else Degradation.PLANNER_FAILED
+        memory.plan_index += 1
+        if memory.plan_index < len(memory.plan_actions):
+            candidate = Candidate(np.array(memory.plan_actions[memory.plan_index]), Source.TO, degraded=True)
+            return PlannerAnswer(candidate, latency_s=answer.latency_s, problem=problem, flags=flags)
+        return PlannerAnswer(None, latency_s=answer.latency_s, problem=problem + '; no previous plan left',
+                             flags=flags)
+
+    @staticmethod
+    def policy_answer(answer: Answer[ActReply]) -> PolicyAnswer:
+        reply = answer.reply
+        if reply is not None and reply.success and len(reply.action) == 2:
+            candidate = Candidate(np.array(reply.action, dtype=np.float64), Source.RL,
+                                  log_prob=float(reply.log_prob), value=float(reply.value))
+            return PolicyAnswer(candidate, int(reply.policy_version), answer.latency_s)
+        problem = answer.problem or f'learner rejected the request: {getattr(reply, "message", "")}'
+        return PolicyAnswer(None, latency_s=answer.latency_s, problem=problem,
+                            flags=Degradation.LEARNER_LATE if answer.late else Degradation.LEARNER_FAILED)
+
+    def propose(self, plan: Optional[Answer[PlanReply]], act: Optional[Answer[ActReply]],
+                input_problem: Problem = NO_PROBLEM) -> Proposal:
+        """Both candidates of a step from the answers (None: not asked) and whether, in which order, to
+        shadow-simulate them. ``input_problem``: what was wrong with the step's inputs (a refused goal)."""
+        planner = PlannerAnswer(None) if plan is None else self.planner_answer(plan)
+        policy = PolicyAnswer(None) if act is None else self.policy_answer(act)
+        simulate = needs_simulation(self.config.mode, planner.candidate, policy.candidate)
+        return Proposal(planner, policy, input_problem,
+                        simulation_order(self._memory.last_winner) if simulate else None)
+
+    def decide(self, proposal: Proposal, simulation: Optional[Answer[SimulateReply]] = None,
+               expected_step: Optional[Step] = None) -> Arbitration:
+        """The verdict of a step. ``simulation``: the answer to the shadow simulation the proposal asked for.
+        ``expected_step`` (real time only): the step the candidates are for; a simulation answered from
+        another step is stale and not used."""
+        planner, policy, input_problem = proposal.planner, proposal.policy, proposal.input_problem
+        reasons = [problem for problem in (input_problem.text, planner.problem, policy.problem) if problem]
+        flags = input_problem.flags | planner.flags | policy.flags
+        outcomes = None
+        simulate_latency_s = math.nan
+        simulated_from = None
+        if proposal.simulation_order is not None:
+            simulation = simulation if simulation is not None else Answer(problem='simulate: not asked')
+            simulate_latency_s = simulation.latency_s
+            reply = simulation.reply
+            if reply is not None and reply.success:
+                simulated_from = (int(reply.episode), int(reply.step))
+            if reply is None or not reply.success or len(reply.outcomes) != 2:
+                reasons.append(simulation.problem or f'simulate failed: {reply.message}')
+                flags |= Degradation.SIMULATE_LATE if simulation.late else Degradation.SIMULATE_FAILED
+            elif expected_step is not None and simulated_from != tuple(expected_step):
+                reasons.append(f'simulate answered from episode {reply.episode} step {reply.step}, not '
+                               f'{expected_step[0]} step {expected_step[1]} (stale)')
+                flags |= Degradation.SIMULATE_STALE
+            else:
+                by_source = dict(zip(proposal.simulation_order, reply.outcomes))
+                outcomes = (by_source[Source.TO], by_source[Source.RL])
+        rewards = None if outcomes is None else [outcomes[0].reward, outcomes[1].reward]
+        verdict = decide(self.config.mode, planner.candidate, policy.candidate, rewards, reasons,
+                         self.config.rl_margin, missing_flags=flags)
+        if verdict.winner in (Source.TO, Source.RL):
+            self._memory.last_winner = verdict.winner
+        return Arbitration(verdict, planner, policy, outcomes, simulate_latency_s, simulated_from)
+
+    # ------------------------------------------------------------------ records
+    def decision_record(self, episode: int, step: int, arbitration: Arbitration,
+                        decision_latency_s: float) -> DecisionRecord:
+        verdict, planner, policy = arbitration.verdict, arbitration.planner, arbitration.policy
+        to, rl = planner.candidate, policy.candidate
+        return DecisionRecord(
+            episode, step, int(self.config.mode), self.config.deterministic, float(self.config.rl_margin),
+            int(verdict.winner),
+            to_action=None if to is None else to.action, rl_action=None if rl is None else rl.action,
+            executed_action=verdict.action, to_available=to is not None, rl_available=rl is not None,
+            to_reward=float(verdict.to_reward), rl_reward=float(verdict.rl_reward),
+            rl_log_prob=math.nan if rl is None else rl.log_prob, rl_value=math.nan if rl is None else rl.value,
+            planner_success=planner.success, planner_degraded=to is not None and to.degraded,
+            planner_solve_time=float(planner.solve_time_s), time_to_goal=float(planner.time_to_goal_s),
+            policy_version=policy.version, planner_latency=float(planner.latency_s),
+            learner_latency=float(policy.latency_s), simulate_latency=float(arbitration.simulate_latency_s),
+            decision_latency=float(decision_latency_s), degraded_reason=verdict.degraded_reason,
+            degraded_flags=int(verdict.flags))
+
+    def sim_absent_record(self, episode: int, step: int, reason: str) -> DecisionRecord:
+        """The record of a step no command could be given for: the sim is absent."""
+        return DecisionRecord(episode, step, int(self.config.mode), self.config.deterministic,
+                              float(self.config.rl_margin), int(Source.UNKNOWN), degraded_reason=reason,
+                              degraded_flags=int(Degradation.SIM_ABSENT))
+
+    @staticmethod
+    def transition(episode: int, step: int, observation: Sequence[float], arbitration: Arbitration,
+                   reward: float, next_observation: Sequence[float], terminated: bool = False,
+                   truncated: bool = False) -> TransitionRecord:
+        verdict, policy = arbitration.verdict, arbitration.policy
+        by_policy = verdict.winner is Source.RL and policy.candidate is not None
+        return TransitionRecord(episode, step, int(verdict.winner), tuple(observation),
+                                tuple(float(a) for a in verdict.action), float(reward), tuple(next_observation),
+                                bool(terminated), bool(truncated),
+                                policy.candidate.log_prob if by_policy else math.nan,
+                                policy.candidate.value if by_policy else math.nan, policy.version)
+
+    # ------------------------------------------------------------------ real time: steps of an episode that is over
+    def hear_observation(self, episode: int) -> None:
+        """Real time: an observation of ``episode`` was heard (any step, decided or not)."""
+        self._heard_episode = int(episode)
+
+    def episode_over(self, episode: int) -> bool:
+        """Whether an observation of another episode was heard since one of ``episode``: its state is gone."""
+        return self._heard_episode is not None and self._heard_episode != episode
+
+    def take_up(self, episode: int, step: int) -> tuple[Optional[str], Any]:
+        """Real time, before a step is decided: (why it is dropped or None, look-ahead calls to abandon). A
+        step of a new episode starts the episode's memory: nothing planned or asked for the old one is used."""
+        if self.episode_over(episode):
+            return 'the sim has moved on to another episode', self.drop_step()
+        if step == 0 or episode != self._memory_episode:
+            self._memory_episode = episode
+            return None, self.start_episode()
+        return None, None
+
+    def stale_after_deciding(self, episode: int, arbitration: Arbitration) -> Optional[str]:
+        """Real time, before a decided step's command goes out: why it is dropped (None: it is not)."""
+        simulated = arbitration.simulated_from
+        if simulated is not None and simulated[0] != episode:
+            return f'the sim answered the shadow simulation from episode {simulated[0]}'
+        if self.episode_over(episode):
+            return 'the sim moved on to another episode while it was decided'
+        return None
+
+    def drop_step(self) -> Any:
+        """Count a dropped step; returns the look-ahead calls to abandon."""
+        self.stale_steps_dropped += 1
+        return self.drop_lookahead()
