@@ -1,37 +1,31 @@
-"""The `arbiter` node: Algorithm 1 over the ROS graph; what it decides is ``coto_arbiter.arbiter_core``'s.
+"""The `arbiter` node: Algorithm 1 over the ROS graph. What it decides is ``coto_arbiter.arbiter_core``'s (whose
+docstring has every rule: degraded paths, goal frames, look-ahead, stale steps); the node holds the parameters,
+clients and publishers, converts messages, keeps time (``coto_arbiter.service_calls``) and runs one of two drivers.
 
-Per control step it asks the planner (`plan`) and the learner (`act`) concurrently, sends both candidates in
-one `simulate` request to the sim, and executes the better one (ties to the TO) — through the sim's `step`
-service in lock-step mode, or by publishing `cmd` in real-time mode. Every step it publishes the executed
-command (`cmd`), a decision record (`decision`), its markers (`markers`) and, where a reward is known, the
-transition for the learner (`transition`); in lock-step mode an `episode_summary` after every complete episode.
-The rules (degraded paths, goal frames, look-ahead, stale steps) are the core's module docstring; this node
-holds the parameters, clients and publishers, converts messages, keeps time and runs one of two drivers:
+Every step it publishes the executed command (`cmd`), a decision record (`decision`), markers (`markers`) and,
+where a reward is known, the transition for the learner (`transition`).
 
-Lock-step: an episode starts with `reset(first_seed + i)`; each step's response carries the next observation,
-state and goal, and this step's records are published while the next step's questions are answered (with
-look-ahead, they left while the sim executed `step`). Sim absent (a reset or step without an answer): the
-episode in progress is abandoned (the sim's state is unknown) and restarted with the same seed once the sim is
-back. Records are stamped with the observation they answer, in the sim's time: one time base.
+Lock-step: an episode starts with `reset(first_seed + i)`; a command is executed through the sim's `step`, whose
+response carries the next observation, state and goal; this step's records are published while the next step's
+questions are answered, and stamped with the observation they answer (the sim's time: one time base); an
+`episode_summary` follows every complete episode. Sim absent (a reset or step without an answer): the episode
+in progress is abandoned (the sim's state is unknown) and restarted with the same seed once the sim is back.
 
 Real time: a decision starts when the sim's `observation`, `car_state` and `goal` of one control step (equal
-header stamps) have all arrived; each step is decided once. Sim absent: no complete observation for
-`SIM_ABSENT_PERIODS` control periods.
+header stamps) have all arrived, each step is decided once, and its command is published on `cmd`. Sim absent:
+no complete observation for `SIM_ABSENT_PERIODS` control periods.
 
-Threads: the decision loop runs on a worker thread that sends requests with `call_async` and blocks on a
-`threading.Event` set by each future's done callback; the executor (the C++ `EventsExecutor` of
+Threads: the decision loop runs on a worker thread; the executor (the C++ `EventsExecutor` of
 `rclpy.experimental` when available, parameter `executor`) delivers responses and subscriptions on the main
-thread; waiting for an answer never polls. Shutdown (Ctrl-C, SIGTERM: rclpy shuts the context down) wakes every
-wait at once.
+thread. Shutdown (Ctrl-C, SIGTERM: rclpy shuts the context down) wakes every wait at once.
 """
 from __future__ import annotations
 
-import math
 import sys
 import threading
 import time
-from dataclasses import dataclass, fields
-from typing import Any, Callable, Optional
+from dataclasses import fields
+from typing import Any, Optional
 
 import numpy as np
 import rclpy
@@ -47,12 +41,13 @@ from coto_interfaces.srv import Act, Plan, Reset, Simulate, Step
 from geometry_msgs.msg import Point, PointStamped
 from visualization_msgs.msg import MarkerArray
 
-from coto_arbiter.arbiter_core import (NO_PROBLEM, SIM_ABSENT_PERIODS, STATE_FIELDS, ActReply, Answer, ArbiterConfig,
+from coto_arbiter.arbiter_core import (NO_PROBLEM, SIM_ABSENT_PERIODS, STATE_FIELDS, ActReply, ArbiterConfig,
                                        ArbiterCore, Arbitration, CarStateValues, DecisionRecord, EpisodeTally,
                                        PlanReply, Problem, ShadowOutcome, SimulateReply, TransitionRecord,
-                                       answer_deadline, episode_seed)
+                                       episode_seed)
 from coto_arbiter.arbitration import MAX_TIE_BAND_M, Mode, Source
 from coto_arbiter.markers import step_markers
+from coto_arbiter.service_calls import ServiceCalls
 from coto_ros.node_main import run_node
 
 OBSERVATION_FIELDS = ('distance_to_goal', 'heading_error', 'steering_angle', 'vx', 'vy', 'yaw_rate',
@@ -104,18 +99,6 @@ def simulate_reply(response: Simulate.Response) -> SimulateReply:
 
 def _stamp_key(msg: Any) -> tuple[int, int]:
     return msg.header.stamp.sec, msg.header.stamp.nanosec
-
-
-@dataclass
-class PendingCall:
-    """A request in flight: its future, when it left, and the event its done callback sets."""
-
-    client: Any
-    future: Any
-    started: float
-    event: Optional[threading.Event]
-    problem: str = ''          # why nothing was sent (service absent)
-    answered: float = math.nan  # perf_counter() when the answer was delivered
 
 
 def _descriptor(description: str, floating: Optional[tuple[float, float]] = None,
@@ -184,8 +167,7 @@ class ArbiterNode(Node):
             self.create_subscription(Observation, 'observation', self._on_observation, 10, callback_group=group)
 
         self._stop = threading.Event()
-        self._waits_lock = threading.Lock()
-        self._waits: set[threading.Event] = set()
+        self._calls = ServiceCalls(self._stop)
         self.finished = threading.Event()
         self.failed = False            # the loop could not run (sim never appeared) or crashed
         self.episodes_done = 0
@@ -245,9 +227,7 @@ class ArbiterNode(Node):
     def stop(self) -> None:
         """Ask the loop to stop, wake every wait, and join it."""
         self._stop.set()
-        with self._waits_lock:
-            for event in self._waits:
-                event.set()
+        self._calls.wake_all()
         with self._inputs:
             self._inputs.notify_all()
         if self._worker.is_alive():
@@ -320,67 +300,22 @@ class ArbiterNode(Node):
             self._act.remove_pending_request(future)      # a late answer to it is dropped, never taken for a step
         self.get_logger().warning(f'{self._act.service_name} never answered a first act: step 1 may be TO only')
 
-    # ------------------------------------------------------------------ calls with deadlines
-    def _send(self, client, request) -> PendingCall:
-        """Start a call (never blocks)."""
-        started = time.perf_counter()
-        if not client.service_is_ready():
-            return PendingCall(client, None, started, None, f'{client.service_name}: service absent')
-        call = PendingCall(client, client.call_async(request), started, threading.Event())
-
-        def answered(_future) -> None:
-            call.answered = time.perf_counter()
-            call.event.set()
-        call.future.add_done_callback(answered)
-        return call
-
-    def _await(self, call: PendingCall, timeout: float, needed_from: float = -math.inf,
-               reply: Callable[[Any], Any] = lambda response: response) -> Answer:
-        """The call's response (as ``reply`` of it) if it arrives by :func:`answer_deadline`; else why not."""
-        if call.future is None:
-            return Answer(problem=call.problem)
-        deadline = answer_deadline(call.started, needed_from, timeout)
-        with self._waits_lock:
-            self._waits.add(call.event)
-        try:
-            if not self._stop.is_set():
-                call.event.wait(max(deadline - time.perf_counter(), 0.0))
-        finally:
-            with self._waits_lock:
-                self._waits.discard(call.event)
-        future = call.future
-        if not future.done():
-            latency = time.perf_counter() - call.started
-            call.client.remove_pending_request(future)   # a late answer is dropped, never mistaken for the next
-            if self._stop.is_set():
-                return Answer(latency_s=latency, problem=f'{call.client.service_name}: arbiter stopping')
-            return Answer(latency_s=latency, late=True,
-                          problem=f'{call.client.service_name}: no answer within {timeout * 1e3:.1f} ms')
-        # Request -> answer delivered (a look-ahead answer may have waited for its step since).
-        latency = (call.answered if math.isfinite(call.answered) else time.perf_counter()) - call.started
-        if future.exception() is not None:
-            return Answer(latency_s=latency, problem=f'{call.client.service_name}: {future.exception()!r}')
-        return Answer(reply(future.result()), latency)
-
-    def _abandon(self, calls) -> None:
-        """Forget requests whose answers are no longer wanted (a late answer is then dropped on arrival)."""
-        for call in calls or ():
-            if call is not None and call.future is not None and not call.future.done():
-                call.client.remove_pending_request(call.future)
-
     # ------------------------------------------------------------------ one decision
+    def _call(self, client, request, timeout_s: float, reply=lambda response: response):
+        return self._calls.answer(self._calls.send(client, request), timeout_s, reply=reply)
+
     def _request_candidates(self, observation, state: CarStateValues, goal_xy) -> tuple:
         """Send the plan and act requests the core asks for (both in flight at once)."""
         questions = self.core.questions_for(observation, state, goal_xy)
         plan_call = act_call = None
         if questions.plan is not None:
             x, y = questions.plan.goal_xy
-            plan_call = self._send(self._plan, Plan.Request(state=state_msg(questions.plan.state),
-                                                            goal=Point(x=x, y=y, z=0.0),
-                                                            cold_start=questions.plan.cold_start))
+            plan_call = self._calls.send(self._plan, Plan.Request(state=state_msg(questions.plan.state),
+                                                                  goal=Point(x=x, y=y, z=0.0),
+                                                                  cold_start=questions.plan.cold_start))
         if questions.act is not None:
-            act_call = self._send(self._act, Act.Request(observation=list(questions.act.observation),
-                                                         deterministic=questions.act.deterministic))
+            act_call = self._calls.send(self._act, Act.Request(observation=list(questions.act.observation),
+                                                               deterministic=questions.act.deterministic))
         return plan_call, act_call
 
     def _look_ahead(self, arbitration: Arbitration, goal_xy) -> None:
@@ -393,7 +328,7 @@ class ArbiterNode(Node):
         """The plan and act requests for this control step: the look-ahead's if it predicted exactly this."""
         values = state_values(state)
         calls, abandoned = self.core.take_lookahead(observation, values, goal_xy)
-        self._abandon(abandoned)
+        self._calls.abandon(abandoned)
         return calls if calls is not None else self._request_candidates(observation, values, goal_xy)
 
     def _goal_of(self, goal: PointStamped) -> tuple[Optional[tuple[float, float]], Problem]:
@@ -408,14 +343,15 @@ class ArbiterNode(Node):
         """Collect both candidates (due from ``available``, when the step's observation arrived), shadow-simulate
         them, choose (``expected_step``: real time, the step the simulation must be answered from)."""
         plan_call, act_call = calls
-        plan = None if plan_call is None else self._await(plan_call, self.planner_timeout_s, available, plan_reply)
-        act = None if act_call is None else self._await(act_call, self.learner_timeout_s, available, act_reply)
+        answer = self._calls.answer
+        plan = None if plan_call is None else answer(plan_call, self.planner_timeout_s, available, plan_reply)
+        act = None if act_call is None else answer(act_call, self.learner_timeout_s, available, act_reply)
         proposal = self.core.propose(plan, act, input_problem)
         simulation = None
         if proposal.simulation_order is not None:
             pair = [self._command(proposal.action_of(source), source) for source in proposal.simulation_order]
-            simulation = self._await(self._send(self._simulate, Simulate.Request(candidates=pair)),
-                                     self.simulate_timeout_s, reply=simulate_reply)
+            simulation = self._call(self._simulate, Simulate.Request(candidates=pair), self.simulate_timeout_s,
+                                    simulate_reply)
         return self.core.decide(proposal, simulation, expected_step)
 
     # ------------------------------------------------------------------ what is published
@@ -465,7 +401,7 @@ class ArbiterNode(Node):
         last_episode = 0
         while not self._stop.is_set() and (self.episodes == 0 or episode_index < self.episodes):
             seed = episode_seed(self.first_seed, episode_index)
-            reset = self._await(self._send(self._reset, Reset.Request(seed=seed)), self.step_timeout_s)
+            reset = self._call(self._reset, Reset.Request(seed=seed), self.step_timeout_s)
             if reset.reply is None or not reset.reply.success:
                 problem = reset.problem or f'reset refused: {reset.reply.message}'
                 if self._stop.is_set():
@@ -487,7 +423,7 @@ class ArbiterNode(Node):
 
     def _run_episode(self, tally: EpisodeTally, reset: Reset.Response) -> bool:
         """One lock-step episode; False when it was abandoned (sim absent or refusing, or stopping)."""
-        self._abandon(self.core.start_episode())
+        self._calls.abandon(self.core.start_episode())
         episode, observation_msg = tally.episode, reset.observation
         observation = observation_vector(observation_msg)
         goal_xy, goal_problem = self._goal_of(reset.goal)
@@ -496,21 +432,21 @@ class ArbiterNode(Node):
         truncated = terminated = False
         while not (truncated or terminated):
             if self._stop.is_set():
-                self._abandon(calls)
+                self._calls.abandon(calls)
                 return False
             arbitration = self._arbitrate(calls, available, input_problem=goal_problem)
             verdict = arbitration.verdict
             step = int(observation_msg.step)
             # One time base, the sim's: the command (and its records) is stamped with the observation it answers.
             command = self._command(verdict.action, verdict.winner, stamp=observation_msg.header.stamp)
-            step_call = self._send(self._step, Step.Request(command=command))
+            step_call = self._calls.send(self._step, Step.Request(command=command))
             latency = time.perf_counter() - available
             # While the sim commits, planner and learner already answer for the state it will commit.
             self._look_ahead(arbitration, goal_xy)
-            result = self._await(step_call, self.step_timeout_s)
+            result = self._calls.answer(step_call, self.step_timeout_s)
             response = result.reply
             if response is None or not response.success:
-                self._abandon(self.core.drop_lookahead())
+                self._calls.abandon(self.core.drop_lookahead())
                 if self._stop.is_set():
                     return False
                 problem = result.problem or f'step refused: {response.message}'
@@ -525,7 +461,7 @@ class ArbiterNode(Node):
             next_observation = observation_vector(response.observation)
             step_goal = goal_xy
             if terminated or truncated:
-                self._abandon(self.core.drop_lookahead())
+                self._calls.abandon(self.core.drop_lookahead())
             else:
                 # The next step's questions leave (or have left) before this step's records are published.
                 goal_xy, goal_problem = self._goal_of(response.goal)
@@ -594,7 +530,7 @@ class ArbiterNode(Node):
 
     def _dropped(self, episode: int, step: int, why: Optional[str], abandoned=None) -> bool:
         """Abandon ``abandoned``; when ``why`` (the step is stale), say it was dropped. True when it was."""
-        self._abandon(abandoned)
+        self._calls.abandon(abandoned)
         if why:
             self.get_logger().info(f'episode {episode} step {step} dropped, no command: {why} '
                                    f'({self.stale_steps_dropped} dropped so far)', throttle_duration_sec=2.0)
@@ -608,7 +544,7 @@ class ArbiterNode(Node):
             if self._stop.is_set():
                 return
             if inputs is None:
-                self._abandon(self.core.drop_lookahead())
+                self._calls.abandon(self.core.drop_lookahead())
                 self._publish_sim_absent(last_episode, 0, f'sim absent: no observation for '
                                                           f'{absent_after * 1e3:.0f} ms; no command published')
                 continue
