@@ -24,7 +24,6 @@ from __future__ import annotations
 import sys
 import threading
 import time
-from dataclasses import fields
 from typing import Any, Optional
 
 import numpy as np
@@ -41,60 +40,18 @@ from coto_interfaces.srv import Act, Plan, Reset, Simulate, Step
 from geometry_msgs.msg import Point, PointStamped
 from visualization_msgs.msg import MarkerArray
 
-from coto_arbiter.arbiter_core import (NO_PROBLEM, SIM_ABSENT_PERIODS, STATE_FIELDS, ActReply, ArbiterConfig,
-                                       ArbiterCore, Arbitration, CarStateValues, DecisionRecord, EpisodeTally,
-                                       PlanReply, Problem, ShadowOutcome, SimulateReply, TransitionRecord,
+from coto_arbiter.arbiter_core import (NO_PROBLEM, SIM_ABSENT_PERIODS, ArbiterConfig, ArbiterCore, Arbitration,
+                                       CarStateValues, DecisionRecord, EpisodeTally, Problem, TransitionRecord,
                                        episode_seed)
+from coto_arbiter.arbiter_messages import (OBSERVATION_FIELDS, act_reply, command_msg, decision_msg,
+                                           observation_vector, plan_reply, simulate_reply, state_msg, state_values,
+                                           summary_msg, transition_msg)
 from coto_arbiter.arbitration import MAX_TIE_BAND_M, Mode, Source
 from coto_arbiter.markers import step_markers
 from coto_arbiter.service_calls import ServiceCalls
 from coto_ros.node_main import run_node
 
-OBSERVATION_FIELDS = ('distance_to_goal', 'heading_error', 'steering_angle', 'vx', 'vy', 'yaw_rate',
-                      'steering_rate')
 EXECUTORS = ('auto', 'events', 'single')
-#: The decision record's commands: core field -> (Decision field, source; None: the record's winner).
-RECORD_COMMANDS = {'to_action': ('to_command', Source.TO), 'rl_action': ('rl_command', Source.RL),
-                   'executed_action': ('executed', None)}
-
-
-# ------------------------------------------------------------------ messages <-> the core's values
-def observation_vector(msg: Observation) -> tuple[float, ...]:
-    """The paper's 7 numbers, in the order the learner expects."""
-    return tuple(float(getattr(msg, name)) for name in OBSERVATION_FIELDS)
-
-
-def state_values(msg: CarState) -> CarStateValues:
-    return CarStateValues(*(getattr(msg, name) for name in STATE_FIELDS),
-                          stamp=(msg.header.stamp.sec, msg.header.stamp.nanosec), frame_id=msg.header.frame_id)
-
-
-def state_msg(values: CarStateValues) -> CarState:
-    msg = CarState(**{name: getattr(values, name) for name in STATE_FIELDS})
-    msg.header.stamp.sec, msg.header.stamp.nanosec = values.stamp
-    msg.header.frame_id = values.frame_id
-    return msg
-
-
-def _action(command: CarCommand) -> tuple[float, float]:
-    return command.velocity, command.steering_angle
-
-
-def plan_reply(response: Plan.Response) -> PlanReply:
-    return PlanReply(response.success, response.message, _action(response.command),
-                     tuple(_action(c) for c in response.commands), response.degraded, response.solver_success,
-                     response.solve_time, response.time_to_goal)
-
-
-def act_reply(response: Act.Response) -> ActReply:
-    return ActReply(response.success, response.message, tuple(response.action), response.log_prob,
-                    response.value, response.policy_version)
-
-
-def simulate_reply(response: Simulate.Response) -> SimulateReply:
-    outcomes = tuple(ShadowOutcome(o.reward, o.goal_reached, observation_vector(o.observation),
-                                   state_values(o.state)) for o in response.outcomes)
-    return SimulateReply(response.success, response.message, response.episode, response.step, outcomes)
 
 
 def _stamp_key(msg: Any) -> tuple[int, int]:
@@ -356,30 +313,13 @@ class ArbiterNode(Node):
 
     # ------------------------------------------------------------------ what is published
     def _command(self, action: np.ndarray, source: Source, stamp=None) -> CarCommand:
-        command = CarCommand()
-        command.header.stamp = stamp if stamp is not None else self.get_clock().now().to_msg()
-        command.header.frame_id = 'base_link'
-        command.velocity = float(action[0])
-        command.steering_angle = float(action[1])
-        command.source = int(source)
-        return command
+        return command_msg(action, source, self.get_clock().now().to_msg() if stamp is None else stamp)
 
     def _publish_decision(self, record: DecisionRecord, stamp) -> None:
-        msg = Decision(stream_id=self.stream_id)
-        msg.header.stamp, msg.header.frame_id = stamp, self.odom_frame
-        for item in fields(record):
-            value = getattr(record, item.name)
-            if item.name not in RECORD_COMMANDS:
-                setattr(msg, item.name, value)
-            elif value is not None:
-                name, source = RECORD_COMMANDS[item.name]
-                setattr(msg, name, self._command(value, source or Source(record.winner), stamp))
-        self._decision_pub.publish(msg)
+        self._decision_pub.publish(decision_msg(record, stamp, self.odom_frame, self.stream_id))
 
     def _publish_transition(self, record: TransitionRecord, stamp) -> None:
-        msg = Transition(stream_id=self.stream_id, **{item.name: getattr(record, item.name) for item in fields(record)})
-        msg.header.stamp = stamp
-        self._transition_pub.publish(msg)
+        self._transition_pub.publish(transition_msg(record, stamp, self.stream_id))
 
     def _publish_markers(self, command: CarCommand, arbitration: Arbitration, step_goal, goal_reached: bool,
                          next_goal) -> None:
@@ -479,11 +419,7 @@ class ArbiterNode(Node):
         return True
 
     def _publish_summary(self, tally: EpisodeTally, stamp) -> None:
-        summary = EpisodeSummary(stream_id=self.stream_id, episode=tally.episode, seed=tally.seed,
-                                 episode_return=tally.episode_return, goals_reached=tally.goals_reached,
-                                 steps=tally.steps, rl_share=tally.rl_share(self.mode))
-        summary.header.stamp = stamp
-        self._episode_pub.publish(summary)
+        self._episode_pub.publish(summary_msg(tally, tally.rl_share(self.mode), stamp, self.stream_id))
         self.get_logger().info(f'episode {tally.episode} (seed {tally.seed}): return {tally.episode_return:.2f}, '
                                f'{tally.goals_reached} flags, '
                                f'{100.0 * tally.rl_steps / max(tally.steps, 1):.0f}% policy actions; '
