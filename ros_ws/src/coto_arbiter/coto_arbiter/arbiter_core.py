@@ -348,6 +348,34 @@ class ArbiterConfig:
     look_ahead: bool = True
 
 
+class ControlStepInputs:
+    """Real time: the latest observation, car state and goal heard. A control step is complete when all three
+    carry one stamp; the latest complete step is handed over (:meth:`take`) once - its observation is then
+    forgotten, so a state or goal heard again does not make it complete a second time."""
+
+    PARTS = ('observation', 'state', 'goal')
+
+    def __init__(self) -> None:
+        self._latest: dict[str, tuple[tuple[int, int], Any]] = {}      # part -> (stamp, what was heard)
+        self.complete: Optional[tuple[Any, Any, Any]] = None           # (observation, state, goal) heard
+
+    def hear(self, part: str, stamp: tuple[int, int], heard: Any) -> bool:
+        """Note the latest ``part`` (one of PARTS), stamped ``stamp``; True when that completed a step."""
+        if part not in self.PARTS:
+            raise ValueError(f'{part!r} is not one of {self.PARTS}')
+        self._latest[part] = (stamp, heard)
+        if len(self._latest) < len(self.PARTS) or len({stamp for stamp, _ in self._latest.values()}) != 1:
+            return False
+        self.complete = tuple(self._latest[name][1] for name in self.PARTS)
+        del self._latest['observation']         # each control step is decided once
+        return True
+
+    def take(self) -> Optional[tuple[Any, Any, Any]]:
+        """The latest complete step, once (None: none since the last take)."""
+        complete, self.complete = self.complete, None
+        return complete
+
+
 @dataclass
 class _Lookahead:
     prediction: Prediction
@@ -590,14 +618,15 @@ class ArbiterCore:
             return None, self.start_episode()
         return None, None
 
-    def stale_after_deciding(self, episode: int, arbitration: Arbitration) -> Optional[str]:
-        """Real time, before a decided step's command goes out: why it is dropped (None: it is not)."""
+    def stale_after_deciding(self, episode: int, arbitration: Arbitration) -> tuple[Optional[str], Any]:
+        """Real time, before a decided step's command goes out: (why it is dropped or None, look-ahead calls to
+        abandon)."""
         simulated = arbitration.simulated_from
         if simulated is not None and simulated[0] != episode:
-            return f'the sim answered the shadow simulation from episode {simulated[0]}'
+            return f'the sim answered the shadow simulation from episode {simulated[0]}', self.drop_step()
         if self.episode_over(episode):
-            return 'the sim moved on to another episode while it was decided'
-        return None
+            return 'the sim moved on to another episode while it was decided', self.drop_step()
+        return None, None
 
     def drop_step(self) -> Any:
         """Count a dropped step; returns the look-ahead calls to abandon."""

@@ -41,8 +41,8 @@ from geometry_msgs.msg import Point, PointStamped
 from visualization_msgs.msg import MarkerArray
 
 from coto_arbiter.arbiter_core import (NO_PROBLEM, SIM_ABSENT_PERIODS, ArbiterConfig, ArbiterCore, Arbitration,
-                                       CarStateValues, DecisionRecord, EpisodeTally, Problem, TransitionRecord,
-                                       episode_seed)
+                                       CarStateValues, ControlStepInputs, DecisionRecord, EpisodeTally, Problem,
+                                       TransitionRecord, episode_seed)
 from coto_arbiter.arbiter_messages import (OBSERVATION_FIELDS, act_reply, command_msg, decision_msg,
                                            observation_vector, plan_reply, simulate_reply, state_msg, state_values,
                                            summary_msg, transition_msg)
@@ -52,10 +52,6 @@ from coto_arbiter.service_calls import ServiceCalls
 from coto_ros.node_main import run_node
 
 EXECUTORS = ('auto', 'events', 'single')
-
-
-def _stamp_key(msg: Any) -> tuple[int, int]:
-    return msg.header.stamp.sec, msg.header.stamp.nanosec
 
 
 def _descriptor(description: str, floating: Optional[tuple[float, float]] = None,
@@ -112,12 +108,9 @@ class ArbiterNode(Node):
         self._episode_pub = self.create_publisher(EpisodeSummary, 'episode_summary', reliable)
         self._markers_pub = self.create_publisher(MarkerArray, 'markers', 10)
 
-        # Real-time inputs: the latest of each, and the latest complete control step (equal stamps).
+        # Real-time inputs, heard on the executor's thread, taken up by the worker's.
         self._inputs = threading.Condition()
-        self._latest_state: Optional[CarState] = None
-        self._latest_goal: Optional[PointStamped] = None
-        self._latest_observation: Optional[tuple[Observation, float]] = None   # (message, arrival time)
-        self._complete: Optional[tuple[Observation, float, CarState, PointStamped]] = None
+        self._step_inputs = ControlStepInputs()
         if not self.lock_step:
             self.create_subscription(CarState, 'car_state', self._on_state, 10, callback_group=group)
             self.create_subscription(PointStamped, 'goal', self._on_goal, 10, callback_group=group)
@@ -214,26 +207,18 @@ class ArbiterNode(Node):
         finally:
             self.finished.set()
 
-    def _sleep(self, seconds: float) -> bool:
-        """Wait ``seconds`` unless stopped first; True when stopped."""
-        return self._stop.wait(seconds)
-
     def _wait_for_peers(self) -> bool:
         """Lock-step start: wait (bounded) for the sim, then give planner and learner the same deadline."""
-        required = [self._simulate, self._step, self._reset]
         deadline = time.monotonic() + self.startup_timeout_s
-        while not all(client.service_is_ready() for client in required):
-            if time.monotonic() > deadline:
-                missing = [c.service_name for c in required if not c.service_is_ready()]
-                self.get_logger().error(f'sim services {missing} not available after {self.startup_timeout_s:.1f} s')
-                return False
-            if self._sleep(0.02):
-                return False
+        missing = self._calls.wait_ready([self._simulate, self._step, self._reset], deadline)
+        if missing and not self._stop.is_set():
+            self.get_logger().error(f'sim services {missing} not available after {self.startup_timeout_s:.1f} s')
+        if missing or self._stop.is_set():
+            return False
         optional = ([self._plan] if self.mode.needs_planner else []) + ([self._act] if self.mode.needs_policy else [])
-        while not all(client.service_is_ready() for client in optional) and time.monotonic() < deadline:
-            if self._sleep(0.02):
-                return False
-        missing = [c.service_name for c in optional if not c.service_is_ready()]
+        missing = self._calls.wait_ready(optional, deadline)
+        if self._stop.is_set():
+            return False
         if missing:
             self.get_logger().warning(f'starting without {missing}: degraded until they appear')
         elif self.mode.needs_policy:
@@ -246,16 +231,9 @@ class ArbiterNode(Node):
         response reader: either way step 1 would be decided without the policy. A deterministic act is pure (no
         random draw, no state), so asking it again until answered changes nothing the episode sees."""
         request = Act.Request(observation=[0.0] * len(OBSERVATION_FIELDS), deterministic=True)
-        deadline = min(deadline, time.monotonic() + 5.0)     # a learner that is just slow costs at most this
-        while time.monotonic() < deadline and not self._stop.is_set():
-            answered = threading.Event()
-            future = self._act.call_async(request)
-            # Bound now: an answer to an earlier attempt, arriving late, must not count as this one's.
-            future.add_done_callback(lambda _f, answered=answered: answered.set())
-            if answered.wait(min(1.0, max(0.0, deadline - time.monotonic()))) or self._stop.is_set():
-                return
-            self._act.remove_pending_request(future)      # a late answer to it is dropped, never taken for a step
-        self.get_logger().warning(f'{self._act.service_name} never answered a first act: step 1 may be TO only')
+        # A learner that is just slow costs at most 5 s.
+        if not self._calls.first_answer(self._act, request, min(deadline, time.monotonic() + 5.0)):
+            self.get_logger().warning(f'{self._act.service_name} never answered a first act: step 1 may be TO only')
 
     # ------------------------------------------------------------------ one decision
     def _call(self, client, request, timeout_s: float, reply=lambda response: response):
@@ -359,7 +337,7 @@ class ArbiterNode(Node):
 
     def _wait_for_service(self, client) -> None:
         while not self._stop.is_set() and not client.service_is_ready():
-            self._sleep(0.05)
+            self._stop.wait(0.05)
 
     def _run_episode(self, tally: EpisodeTally, reset: Reset.Response) -> bool:
         """One lock-step episode; False when it was abandoned (sim absent or refusing, or stopping)."""
@@ -427,45 +405,35 @@ class ArbiterNode(Node):
 
     # ------------------------------------------------------------------ real-time
     def _on_state(self, msg: CarState) -> None:
-        with self._inputs:
-            self._latest_state = msg
-            self._match_inputs()
+        self._heard_input('state', msg, msg)
 
     def _on_goal(self, msg: PointStamped) -> None:
-        with self._inputs:
-            self._latest_goal = msg
-            self._match_inputs()
+        self._heard_input('goal', msg, msg)
 
     def _on_observation(self, msg: Observation) -> None:
-        with self._inputs:
-            self._latest_observation = (msg, time.perf_counter())
-            self.core.hear_observation(int(msg.episode))
-            self._match_inputs()
+        self._heard_input('observation', msg, (msg, time.perf_counter()))
 
-    def _match_inputs(self) -> None:
-        """(Under the lock.) When the latest observation, state and goal are of one control step, hand them over."""
-        if self._latest_observation is None or self._latest_state is None or self._latest_goal is None:
-            return
-        observation, received = self._latest_observation
-        key = _stamp_key(observation)
-        if _stamp_key(self._latest_state) == key and _stamp_key(self._latest_goal) == key:
-            self._complete = (observation, received, self._latest_state, self._latest_goal)
-            self._latest_observation = None       # each control step is decided once
-            self._inputs.notify()
+    def _heard_input(self, part: str, msg: Any, item: Any) -> None:
+        with self._inputs:
+            if part == 'observation':
+                self.core.hear_observation(int(msg.episode))
+            if self._step_inputs.hear(part, (msg.header.stamp.sec, msg.header.stamp.nanosec), item):
+                self._inputs.notify()
 
     def _next_inputs(self, timeout: float) -> Optional[tuple[Observation, float, CarState, PointStamped]]:
+        """The next complete control step (observation, its arrival time, state, goal); None after ``timeout``."""
         deadline = time.monotonic() + timeout
         with self._inputs:
-            while self._complete is None and not self._stop.is_set():
+            while self._step_inputs.complete is None and not self._stop.is_set():
                 remaining = deadline - time.monotonic()
                 if remaining <= 0.0:
                     return None
                 self._inputs.wait(remaining)
-            complete, self._complete = self._complete, None
-            return complete
+            complete = self._step_inputs.take()
+        return None if complete is None else (*complete[0], complete[1], complete[2])
 
-    def _dropped(self, episode: int, step: int, why: Optional[str], abandoned=None) -> bool:
-        """Abandon ``abandoned``; when ``why`` (the step is stale), say it was dropped. True when it was."""
+    def _dropped(self, episode: int, step: int, why: Optional[str], abandoned) -> bool:
+        """Abandon the calls the core handed back; True (and logged) when the core dropped the step, ``why``."""
         self._calls.abandon(abandoned)
         if why:
             self.get_logger().info(f'episode {episode} step {step} dropped, no command: {why} '
@@ -496,8 +464,8 @@ class ArbiterNode(Node):
             arbitration = self._arbitrate(self._candidates_for(observation, state, goal_xy), received,
                                           (episode, step), goal_problem)
             with self._inputs:
-                why = self.core.stale_after_deciding(episode, arbitration)
-            if why and self._dropped(episode, step, why, self.core.drop_step()):
+                why, abandoned = self.core.stale_after_deciding(episode, arbitration)
+            if self._dropped(episode, step, why, abandoned):
                 continue
             verdict = arbitration.verdict
             command = self._command(verdict.action, verdict.winner)

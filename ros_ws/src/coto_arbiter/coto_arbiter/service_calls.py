@@ -84,6 +84,29 @@ class ServiceCalls:
             if call is not None and call.future is not None and not call.future.done():
                 call.client.remove_pending_request(call.future)
 
+    def wait_ready(self, clients: Iterable[Any], deadline_s: float, poll_s: float = 0.02) -> list[str]:
+        """Wait until every client's service is ready, ``time.monotonic()`` passes ``deadline_s`` or the caller
+        stops; returns the names of the services still absent."""
+        clients = list(clients)
+        while not all(client.service_is_ready() for client in clients) and time.monotonic() < deadline_s:
+            if self._stop.wait(poll_s):
+                break
+        return [client.service_name for client in clients if not client.service_is_ready()]
+
+    def first_answer(self, client: Any, request: Any, deadline_s: float, attempt_s: float = 1.0) -> bool:
+        """Ask ``request`` again every ``attempt_s`` until one attempt is answered (True) or ``time.monotonic()``
+        passes ``deadline_s`` (False); for a request that changes nothing, whose first answer may be lost. True
+        too when the caller stops meanwhile."""
+        while time.monotonic() < deadline_s and not self._stop.is_set():
+            answered = threading.Event()
+            future = client.call_async(request)
+            # Bound now: an answer to an earlier attempt, arriving late, must not count as this one's.
+            future.add_done_callback(lambda _f, answered=answered: answered.set())
+            if answered.wait(min(attempt_s, max(0.0, deadline_s - time.monotonic()))) or self._stop.is_set():
+                return True
+            client.remove_pending_request(future)      # a late answer to it is dropped
+        return False
+
     def wake_all(self) -> None:
         """End every wait now (the caller is stopping)."""
         with self._lock:

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from coto_arbiter.arbiter_core import (NO_PROBLEM, ActReply, Answer, ArbiterConfig, ArbiterCore, CarStateValues,
+                                       ControlStepInputs,
                                        EpisodeTally, PlanReply, ShadowOutcome, SimulateReply, answer_deadline,
                                        episode_seed, simulation_order)
 from coto_arbiter.arbitration import Degradation as D, Mode, Source
@@ -338,19 +339,38 @@ def test_a_lookahead_answer_is_due_from_its_steps_observation():
     assert answer_deadline(sent_s=10.5, step_began_s=-math.inf, timeout_s=1.0) == 11.5
 
 
+# ------------------------------------------------------------------ real time: complete steps
+def test_a_step_is_complete_when_observation_state_and_goal_carry_one_stamp_and_is_taken_once():
+    inputs = ControlStepInputs()
+    assert not inputs.hear('state', (1, 0), 's1') and not inputs.hear('observation', (1, 0), 'o1')
+    assert not inputs.hear('goal', (0, 9), 'g0')                   # another step's goal
+    assert inputs.take() is None
+    assert inputs.hear('goal', (1, 0), 'g1')
+    assert inputs.take() == ('o1', 's1', 'g1') and inputs.take() is None
+    assert not inputs.hear('goal', (1, 0), 'g1 again')             # decided once: its observation is gone
+    assert not inputs.hear('state', (2, 0), 's2') and not inputs.hear('goal', (2, 0), 'g2')
+    assert inputs.hear('observation', (2, 0), 'o2')
+    assert not inputs.hear('state', (3, 0), 's3') and not inputs.hear('goal', (3, 0), 'g3')
+    assert inputs.hear('observation', (3, 0), 'o3')                # not taken in time: the latest step wins
+    assert inputs.take() == ('o3', 's3', 'g3')
+    with pytest.raises(ValueError):
+        inputs.hear('odom', (3, 0), 'x')
+
+
 # ------------------------------------------------------------------ real time: stale steps
 def test_a_step_of_an_episode_that_is_over_is_dropped_before_and_after_deciding():
     arbiter = core()
     arbiter.hear_observation(1)
     assert arbiter.take_up(1, 4) == (None, None)
     arbiter.hear_observation(2)                           # the sim reset meanwhile
-    assert arbiter.stale_after_deciding(1, step(arbiter, plan_ok(), act_ok())) is not None
-    why, _ = arbiter.take_up(1, 5)
+    why, _ = arbiter.stale_after_deciding(1, step(arbiter, plan_ok(), act_ok()))
     assert why is not None and arbiter.stale_steps_dropped == 1
+    why, _ = arbiter.take_up(1, 5)
+    assert why is not None and arbiter.stale_steps_dropped == 2
     assert arbiter.take_up(2, 0) == (None, None)
     proposal = arbiter.propose(plan_ok(), act_ok())
     arbitration = arbiter.decide(proposal, simulated(proposal, 0.1, 0.2, episode=2, step=0), expected_step=(2, 0))
-    assert arbiter.stale_after_deciding(2, arbitration) is None
+    assert arbiter.stale_after_deciding(2, arbitration) == (None, None) and arbiter.stale_steps_dropped == 2
 
 
 def test_a_simulation_answered_from_another_episode_drops_the_step():
@@ -360,7 +380,9 @@ def test_a_simulation_answered_from_another_episode_drops_the_step():
     proposal = arbiter.propose(plan_ok(), act_ok())
     arbitration = arbiter.decide(proposal, simulated(proposal, 0.1, 0.2, episode=1, step=0), expected_step=(2, 0))
     assert arbitration.verdict.flags == D.SIMULATE_STALE
-    assert arbiter.stale_after_deciding(2, arbitration) is not None
+    arbiter.hold_lookahead(arbiter.prediction(step(arbiter, plan_ok(), act_ok()), GOAL), 'ahead')
+    why, abandoned = arbiter.stale_after_deciding(2, arbitration)
+    assert why is not None and abandoned == 'ahead' and arbiter.stale_steps_dropped == 1
 
 
 def test_a_new_episode_in_real_time_starts_the_memory_afresh():

@@ -101,3 +101,26 @@ def test_abandoned_calls_are_removed_unless_answered():
     calls.abandon((pending, None, answered))
     calls.abandon(None)
     assert client.removed == [client.futures[0]]
+
+
+def test_waiting_for_services_returns_those_still_absent():
+    calls = ServiceCalls(threading.Event())
+    ready, absent = FakeClient(), FakeClient(ready=False)
+    absent.service_name = '/g0/step'
+    assert calls.wait_ready([ready], time.monotonic() + 10.0) == []
+    threading.Timer(0.05, lambda: setattr(absent, 'ready', True)).start()
+    assert calls.wait_ready([ready, absent], time.monotonic() + 10.0) == []          # it appeared in time
+    assert calls.wait_ready([FakeClient(ready=False)], time.monotonic() + 0.05) == ['/g0/plan']
+
+
+def test_a_first_answer_is_asked_again_until_one_comes():
+    class ThirdTimeLucky(FakeClient):
+        def call_async(self, request) -> FakeFuture:
+            future = super().call_async(request)
+            if len(self.futures) == 3:
+                threading.Timer(0.01, future.finish, args=('answer',)).start()
+            return future
+    client, calls = ThirdTimeLucky(), ServiceCalls(threading.Event())
+    assert calls.first_answer(client, 'request', time.monotonic() + 10.0, attempt_s=0.02)
+    assert len(client.futures) == 3 and client.removed == client.futures[:2]         # earlier attempts dropped
+    assert not calls.first_answer(FakeClient(), 'request', time.monotonic() + 0.05, attempt_s=0.02)
