@@ -70,6 +70,17 @@ def simulation_order(likely_winner: Source) -> tuple[Source, Source]:
     return (Source.TO, Source.RL) if likely_winner is Source.RL else (Source.RL, Source.TO)
 
 
+@dataclass(frozen=True)
+class ArbiterConfig:
+    """What the core is told once: the node's parameters of the same names."""
+
+    mode: Mode = Mode.COTO
+    deterministic: bool = False       # the policy's candidate is its distribution's mode
+    rl_margin: float = 0.0            # [m] see coto_arbiter.arbitration.rl_wins
+    odom_frame: str = 'odom'          # the frame of car states and valid goals
+    look_ahead: bool = True
+
+
 # ---------------------------------------------------------------------------------------------------- inputs
 @dataclass(frozen=True)
 class CarStateValues:
@@ -292,7 +303,6 @@ class DecisionRecord:
     degraded_flags: int = 0
 
 
-
 @dataclass(frozen=True)
 class TransitionRecord:
     """A transition's fields (coto_interfaces/Transition, same names) but its header and stream."""
@@ -309,7 +319,6 @@ class TransitionRecord:
     log_prob: float
     value: float
     policy_version: int
-
 
 
 @dataclass
@@ -339,15 +348,7 @@ def episode_seed(first_seed: int, episode_index: int) -> int:
     return -1 if first_seed < 0 else first_seed + episode_index
 
 
-@dataclass(frozen=True)
-class ArbiterConfig:
-    mode: Mode = Mode.COTO
-    deterministic: bool = False
-    rl_margin: float = 0.0
-    odom_frame: str = 'odom'
-    look_ahead: bool = True
-
-
+# ---------------------------------------------------------------------------------------------------- real time
 class ControlStepInputs:
     """Real time: the latest observation, car state and goal heard. A control step is complete when all three
     carry one stamp; the latest complete step is handed over (:meth:`take`) once - its observation is then
@@ -376,13 +377,15 @@ class ControlStepInputs:
         return complete
 
 
+# ---------------------------------------------------------------------------------------------------- the core
 @dataclass
 class _Lookahead:
+    """Requests sent ahead (the node's ``calls``) and the step they were sent for."""
+
     prediction: Prediction
     calls: Any
 
 
-# ---------------------------------------------------------------------------------------------------- the core
 @dataclass
 class _EpisodeMemory:
     """What the core remembers within one episode."""
@@ -396,7 +399,9 @@ class _EpisodeMemory:
 
 
 class ArbiterCore:
-    """The arbiter's decisions and memory (see the module docstring); one per node, driven by one thread."""
+    """The arbiter's decisions and memory (see the module docstring); one per node, driven by its worker thread
+    (the node calls :meth:`hear_observation` from its subscription, under the lock it takes for :meth:`take_up`
+    and :meth:`stale_after_deciding`)."""
 
     def __init__(self, config: ArbiterConfig) -> None:
         if not config.odom_frame:
