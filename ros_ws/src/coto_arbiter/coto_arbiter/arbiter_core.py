@@ -49,7 +49,8 @@ from typing import Any, Generic, Optional, Sequence, TypeVar
 
 import numpy as np
 
-from coto_arbiter.arbitration import Candidate, Degradation, Mode, Source, Verdict, decide, needs_simulation
+from coto_arbiter.arbitration import (Candidate, Degradation, Mode, Source, Verdict, decide, needs_simulation,
+                                      simulation_order)
 
 #: Real time: without a complete observation for this many control periods the sim counts as absent.
 SIM_ABSENT_PERIODS = 3.0
@@ -63,11 +64,6 @@ def answer_deadline(sent_s: float, step_began_s: float, timeout_s: float) -> flo
     """When an answer is due: ``timeout_s`` after its request left, or after its step began when that is later
     (a look-ahead request is early; its answer is due ``timeout_s`` after its step's observation arrived)."""
     return max(sent_s, step_began_s) + timeout_s
-
-
-def simulation_order(likely_winner: Source) -> tuple[Source, Source]:
-    """The order the two candidates are shadow-simulated in: the likely winner (the previous step's) last."""
-    return (Source.TO, Source.RL) if likely_winner is Source.RL else (Source.RL, Source.TO)
 
 
 @dataclass(frozen=True)

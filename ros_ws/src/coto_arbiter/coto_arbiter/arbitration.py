@@ -237,6 +237,17 @@ def horizon_value(path_xy: np.ndarray, goal_xy: Sequence[float], distance_to_go_
     return float(distances[0] - goal_radius_m - distance_to_go_m)
 
 
+def simulation_order(likely_winner: Source) -> tuple[Source, Source]:
+    """The order the two candidates are shadow-simulated in: the likely winner (the previous step's) last.
+
+    CarFlagRun's world is left holding the last simulated candidate's end state, so executing that one costs
+    nothing more; winners come in runs (the TO early in training, the policy later). The in-process step
+    (``coto_arbiter.in_process.simulate_pair_outcomes``) and the graph's arbiter (``arbiter_core``) both order
+    by this rule.
+    """
+    return (Source.TO, Source.RL) if likely_winner is Source.RL else (Source.RL, Source.TO)
+
+
 def needs_simulation(mode: Mode, to: Optional[Candidate], rl: Optional[Candidate]) -> bool:
     """Shadow simulation only pays when there is a choice to make."""
     return mode is Mode.COTO and to is not None and rl is not None

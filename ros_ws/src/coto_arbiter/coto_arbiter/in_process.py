@@ -22,7 +22,7 @@ from typing import Any, Optional
 import numpy as np
 
 from coto_arbiter.arbitration import (Candidate, Comparison, Mode, Source, Verdict, decide, horizon_value,
-                                      lookahead_value, needs_simulation)
+                                      lookahead_value, needs_simulation, simulation_order)
 
 
 @dataclass
@@ -56,11 +56,10 @@ def simulate_pair_outcomes(env: Any, to_action: np.ndarray, rl_action: np.ndarra
     afterwards costs nothing, while executing the other one re-simulates it. Winners come in runs (the TO
     early in training, the policy later), so the side that won the previous step is simulated last.
     """
-    if likely_winner is Source.RL:
-        outcomes = env.simulate([to_action, rl_action])
-        return [outcomes[0], outcomes[1]]
-    outcomes = env.simulate([rl_action, to_action])
-    return [outcomes[1], outcomes[0]]
+    order = simulation_order(likely_winner)
+    actions = {Source.TO: to_action, Source.RL: rl_action}
+    by_source = dict(zip(order, env.simulate([actions[source] for source in order])))
+    return [by_source[Source.TO], by_source[Source.RL]]
 
 
 def lookahead_values(env: Any, planner: Any, outcomes: list[Any],

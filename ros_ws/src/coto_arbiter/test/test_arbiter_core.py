@@ -6,10 +6,9 @@ import numpy as np
 import pytest
 
 from coto_arbiter.arbiter_core import (NO_PROBLEM, ActReply, Answer, ArbiterConfig, ArbiterCore, CarStateValues,
-                                       ControlStepInputs,
-                                       EpisodeTally, PlanReply, ShadowOutcome, SimulateReply, answer_deadline,
-                                       episode_seed, simulation_order)
-from coto_arbiter.arbitration import Degradation as D, Mode, Source
+                                       ControlStepInputs, EpisodeTally, PlanReply, ShadowOutcome, SimulateReply,
+                                       answer_deadline, episode_seed)
+from coto_arbiter.arbitration import Degradation as D, Mode, Source, simulation_order
 from coto_arbiter.in_process import simulate_pair_outcomes
 
 GOAL = (3.0, 1.0)
