@@ -351,7 +351,7 @@ def evaluation_plan(study: Study, group: str):
     modes, trials = study.evaluation.deterministic, study.evaluation.trials
     if variant is not None and variant.algo == 'coto-ppo':
         return EvaluationPlan('coto', trials, modes, str(planner_file(study.state_dir, variant.planner)),
-                              variant.rl_margin, variant.arbitration)
+                              variant.rl_margin, variant.deploy_arbitration)
     return EvaluationPlan('ppo', trials, modes)
 
 

@@ -20,7 +20,8 @@ A study YAML (see studies/screen.yaml)::
         planner_preset: paper    # coto_planner/presets/NAME.yaml (coto-ppo only)
         planner: {...}           # PlannerConfig fields over the preset (coto-ppo only)
         rl_margin: 0.0           # metres (coto-ppo only; down to -0.01, a tie band: coto_arbiter.arbitration)
-        arbitration: one-step    # or lookahead (coto-ppo only; coto_arbiter.arbitration.Comparison)
+        arbitration: one-step    # or lookahead: the rule it trains with (coto-ppo only; arbitration.Comparison)
+        deploy_arbitration: horizon   # the rule its policies are evaluated with (default: arbitration)
         ppo: {...}               # PPOConfig fields
         env: {...}               # CarFlagRunConfig fields of the training environment
 
@@ -98,7 +99,8 @@ class Variant:
     planner: Optional[dict[str, Any]]       # resolved PlannerConfig fields (coto-ppo); None for ppo
     rl_margin: float
     env: dict[str, Any]                     # CarFlagRunConfig overrides of the training environment
-    arbitration: str = 'one-step'           # coto_arbiter.arbitration.Comparison (coto-ppo only)
+    arbitration: str = 'one-step'           # coto_arbiter.arbitration.Comparison (coto-ppo only): training
+    deploy_arbitration: str = 'one-step'    # the comparison its policies are evaluated with (any Comparison)
 
     @property
     def to_planner(self) -> dict[str, Any]:
@@ -172,8 +174,8 @@ class Study:
 
 TOP_KEYS = ('name', 'out', 'algo', 'steps', 'budget', 'snapshot_every', 'seeds', 'evaluation', 'references',
             'resources', 'variants', 'cache_dir')
-VARIANT_KEYS = ('algo', 'planner_preset', 'planner', 'rl_margin', 'arbitration', 'ppo', 'env')
-PLANNER_ONLY_KEYS = ('planner_preset', 'planner', 'rl_margin', 'arbitration')
+VARIANT_KEYS = ('algo', 'planner_preset', 'planner', 'rl_margin', 'arbitration', 'deploy_arbitration', 'ppo', 'env')
+PLANNER_ONLY_KEYS = ('planner_preset', 'planner', 'rl_margin', 'arbitration', 'deploy_arbitration')
 
 
 def default_planner() -> dict[str, Any]:
@@ -261,13 +263,17 @@ def parse_variant(name: str, raw: Any, default_algo: str, steps: int) -> Variant
     if Comparison(arbitration).rolls_out_policy:
         raise StudyError(f"{where}.arbitration: '{arbitration}' is an evaluation option (the trainer's environments "
                          f"do not hold the policy); use {' or '.join(repr(c) for c in Comparison.training_choices())}")
+    try:
+        deploy_arbitration = Comparison.parse(data.get('deploy_arbitration', arbitration)).value
+    except ValueError as error:
+        raise StudyError(f'{where}.deploy_arbitration: {error}') from None
     ppo_overrides = dict(_mapping(f'{where}.ppo', data.get('ppo')))
     return Variant(
         name=name, algo=algo, ppo=resolve_ppo(where, ppo_overrides, steps), ppo_overrides=ppo_overrides,
         planner_preset=preset if algo == 'coto-ppo' else None, planner_overrides=planner_overrides,
         planner=resolve_planner(where, preset, planner_overrides) if algo == 'coto-ppo' else None,
         rl_margin=float(rl_margin), env=resolve_env(where, _mapping(f'{where}.env', data.get('env'))),
-        arbitration=arbitration)
+        arbitration=arbitration, deploy_arbitration=deploy_arbitration)
 
 
 def parse_evaluation(raw: Any) -> Evaluation:

@@ -87,6 +87,10 @@ def test_a_pure_ppo_variant_as_the_reference():
      "policy); use 'one-step' or 'lookahead'"),
     ({'variants': {'a': {'algo': 'ppo', 'arbitration': 'lookahead'}}},
      'variants.a.arbitration: applies to algo coto-ppo only'),
+    ({'variants': {'a': {'deploy_arbitration': 'horizn'}}},
+     "variants.a.deploy_arbitration: unknown arbitration comparison 'horizn'"),
+    ({'variants': {'a': {'algo': 'ppo', 'deploy_arbitration': 'horizon'}}},
+     'variants.a.deploy_arbitration: applies to algo coto-ppo only'),
     ({'budget': 2000}, 'budget: 2000 is beyond steps (1000)'),
     ({'seeds': [0, 0]}, 'seeds: [0, 0] repeats a seed'),
     ({'evaluation': {'trials': 0}}, 'evaluation.trials: must be >= 1'),
@@ -109,6 +113,18 @@ def test_the_lookahead_comparison_reaches_the_trainers_env_kwargs_only_when_chos
     chosen = study(variants={'a': {'arbitration': 'lookahead'}, 'b': {}})
     assert chosen.variants['a'].env_kwargs()['comparison'] == 'lookahead'
     assert 'comparison' not in chosen.variants['b'].env_kwargs()   # runs made before the option resume as they are
+
+
+def test_a_variant_deploys_with_its_training_comparison_unless_it_names_another():
+    from coto_cli.study import evaluation_plan
+
+    chosen = study(variants={'a': {'arbitration': 'lookahead', 'deploy_arbitration': 'horizon'},
+                             'b': {'arbitration': 'lookahead'}})
+    a, b = chosen.variants['a'], chosen.variants['b']
+    assert (a.arbitration, a.deploy_arbitration, b.deploy_arbitration) == ('lookahead', 'horizon', 'lookahead')
+    assert a.env_kwargs()['comparison'] == 'lookahead'                       # the trainer's rule is unchanged
+    assert evaluation_plan(chosen, 'a').arbitration == 'horizon'
+    assert evaluation_plan(chosen, 'b').arbitration == 'lookahead'
 
 
 def test_closest_key_always_names_one():
