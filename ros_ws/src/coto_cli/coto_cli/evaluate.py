@@ -56,9 +56,9 @@ def add_arbitration_arguments(parser) -> None:
                              'the TO predicts over its horizon from each candidate\'s end state (one more solve per '
                              'step); lookahead-best (evaluation only), the better of the TO\'s plan and the '
                              'policy\'s own rollout from there; horizon (evaluation only), each candidate '
-                             'continued by its own controller in the simulator for the TO\'s horizon (the TO\'s '
-                             'action by the rest of its plan, the policy\'s by the policy) and valued there '
-                             '(docs/design.md, "What the arbiter compares")')
+                             'continued by its own controller in the simulator for the TO\'s horizon (the TO '
+                             'replanning every step, the policy\'s mode), valued by the progress made minus the '
+                             'way still to drive (docs/design.md, "What the arbiter compares")')
 
 
 #: --arbitration values (coto_arbiter.arbitration.Comparison); training takes
