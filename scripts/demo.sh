@@ -2,6 +2,8 @@
 # The main job (`make demo`): the node graph (sim, planner, learner, arbiter, recorder) drives CarFlagRun in
 # lock-step for a few episodes with the shipped CoTO-PPO policy, records every topic to MCAP, then prints
 # the report of that log (per-episode reward, share of policy actions, solve times, latencies; PNG plots).
+# Then the beyond-the-paper configuration (results/coto-horizon/README.md) drives the same episodes in
+# process: its policy and the `progress` TO under the horizon comparison, which the graph does not offer.
 #   scripts/demo.sh [--episodes N] [--groups K] [--policy-file F] [--out DIR]
 set -euo pipefail
 repo=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
@@ -28,3 +30,12 @@ log="$out/mcap/graph.mcap"
 if [ ! -s "$log" ]; then echo "demo: no MCAP file was written under $out/mcap" >&2; exit 1; fi
 echo "== report of $log"
 coto report "$log" --out "$out/report"
+echo "== beyond the paper, in process: results/coto-horizon/policy.pt with the progress TO, arbitration horizon"
+coto evaluate --mode coto --policy "$repo/results/coto-horizon/policy.pt" --deterministic --planner-preset progress \
+  --arbitration horizon --trials "$episodes" --out "$out/horizon" --no-progress
+python - "$out/horizon/episodes.csv" <<'PY'
+import csv, sys
+for row in csv.DictReader(open(sys.argv[1])):
+    print(f"episode {int(row['episode']) + 1} (seed {row['seed']}): {float(row['episode_return']):.3f} m, "
+          f"{row['goals_reached']} flags, policy share {float(row['rl_share']):.3f}")
+PY

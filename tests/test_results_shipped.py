@@ -181,3 +181,31 @@ def test_this_cpus_own_kernels_differ_from_table1_only_by_noise(tmp_path):
     print(f'CNR off vs Table 1, {len(differences)} episodes: {len(nonzero)} differ, {positive} higher; '
           f'mean difference {sum(differences) / len(differences):+.4f} m; sign test p = {p:.3g}')
     assert p >= SIGN_TEST_ALPHA, differences
+
+
+# --- beyond the paper (issue #14): the horizon configuration, results/coto-horizon/ --------------------------------
+HORIZON = RESULTS / 'coto-horizon'
+
+
+def test_the_main_job_also_runs_the_beyond_the_paper_configuration():
+    demo = (REPO / 'scripts' / 'demo.sh').read_text()
+    line = next(line for line in demo.replace('\\\n', ' ').splitlines() if 'coto-horizon/policy.pt' in line
+                and line.lstrip().startswith('coto evaluate'))
+    for option in ('--mode coto', '--deterministic', '--planner-preset progress', '--arbitration horizon'):
+        assert option in line, (option, line)
+
+
+def test_the_horizon_policy_is_the_300k_snapshot_of_seed_0_of_the_lookahead_runs():
+    snapshot = RESULTS / 'lookahead' / 'progress-la-cfbc-s0' / 'snapshots' / 'policy-00301056.pt'
+    assert sha256_of(HORIZON / 'policy.pt') == sha256_of(snapshot)
+
+
+def test_evaluating_the_horizon_configuration_again_gives_its_first_episodes_exactly(tmp_path):
+    from coto_cli.evaluate import evaluate
+
+    committed = read_episodes(HORIZON / 'episodes.csv')[:2]
+    evaluate(evaluation_args('coto', policy=HORIZON / 'policy.pt', trials=2, deterministic=True, out=tmp_path,
+                             no_progress=True, planner_preset='progress', arbitration='horizon'))
+    again = read_episodes(tmp_path / 'episodes.csv')
+    _print_side_by_side(again, committed)
+    assert _as_stored(again) == _as_stored(committed)
