@@ -12,8 +12,10 @@ Topics are found by message type, never by name, so renamed and namespaced graph
 =====================================  ========================================================
 
 Several sim + arbiter groups in one log (``/g1/...``, ``/g2/...``) are told apart by namespace: the shallowest
-namespace depth at which no group has two topics of the same coto type. All times are the recorder's receive
-times (one clock for every topic), in seconds since the log's first message.
+namespace depth at which no group has two topics of the same coto type. Plots are against the messages' header
+stamps: sim time [s] in lock-step (the sim's clock; the arbiter stamps a decision with its observation's
+stamp), seconds since the first stamp for wall-clock stamps, and the recorder's receive times (seconds since the
+log's first message) only for a log whose messages carry no stamps. Every time axis marks the episodes.
 
 :func:`report` returns the figures as a dict and writes ``path.png`` (the car's path with the flags),
 ``reward.png`` (reward over time) and ``choices.png`` (who chose each step). :func:`add_report_arguments` and
@@ -66,6 +68,8 @@ class _Step:
     goals_reached: int
     done: bool
     source: int
+    stamp: float = 0.0      # header stamp [s]: sim time in lock-step (the sim's clock), else wall clock
+    goal_reached: bool = False
 
 
 @dataclass
@@ -84,6 +88,7 @@ class _Decision:
     degraded_reason: str
     timings: Dict[str, float]
     degraded_flags: int = 0
+    stamp: float = 0.0      # header stamp [s]: the observation's, i.e. the start of the step
 
 
 @dataclass
@@ -95,6 +100,9 @@ class _Group:
     summaries: Dict[int, dict] = field(default_factory=dict)
     odometry: List[Tuple[float, float, float]] = field(default_factory=list)   # (t, x, y)
     goals: List[Tuple[float, float, float]] = field(default_factory=list)
+    odometry_stamps: List[float] = field(default_factory=list)
+    goal_stamps: List[float] = field(default_factory=list)
+    time_label: str = 'time since the log started [s]'
 
 
 _TIMING_FIELDS = ('planner_solve_time', 'decision_latency', 'planner_latency', 'learner_latency',
@@ -185,6 +193,8 @@ def _load(reader: Rosbag2McapReader, groups: Mapping[str, Mapping[str, str]]) ->
         except AttributeError as error:
             raise ValueError(f'{message.channel.topic} [{message.channel.schema_name}] lacks a field the report '
                              f'needs ({error}): the log was recorded with another coto_interfaces') from None
+    for group in data.values():
+        _use_stamps(group)
     return data
 
 
@@ -197,18 +207,25 @@ def _flag_counts(decisions: Sequence[_Decision]) -> Dict[str, int]:
     return {name: counts[name] for name in sorted(counts, key=lambda n: Degradation[n.upper()].value)}
 
 
+def _header_stamp(msg) -> float:
+    stamp = msg.header.stamp
+    return float(stamp.sec) + float(stamp.nanosec) * 1e-9
+
+
 def _collect(group: _Group, role: str, t: float, msg) -> None:
     """Append one decoded message to its group's series (``t``: seconds since the log started)."""
     if role == 'step_feedback':
         group.steps.append(_Step(t, int(msg.episode), int(msg.step), float(msg.reward),
                                  float(msg.episode_return), int(msg.goals_reached),
-                                 bool(msg.terminated or msg.truncated), int(msg.command.source)))
+                                 bool(msg.terminated or msg.truncated), int(msg.command.source),
+                                 _header_stamp(msg), bool(msg.goal_reached)))
     elif role == 'decision':
         group.decisions.append(_Decision(
             t, int(msg.episode), int(msg.step), int(msg.mode), int(msg.winner), float(msg.to_reward),
             float(msg.rl_reward), float(msg.rl_margin), bool(msg.to_available), bool(msg.rl_available),
             bool(msg.planner_degraded), str(msg.degraded_reason),
-            {name_: float(getattr(msg, name_)) for name_ in _TIMING_FIELDS}, int(msg.degraded_flags)))
+            {name_: float(getattr(msg, name_)) for name_ in _TIMING_FIELDS}, int(msg.degraded_flags),
+            _header_stamp(msg)))
     elif role == 'episode_summary':
         group.summaries[int(msg.episode)] = {
             'return': float(msg.episode_return), 'goals_reached': int(msg.goals_reached),
@@ -216,8 +233,40 @@ def _collect(group: _Group, role: str, t: float, msg) -> None:
     elif role == 'odometry':
         position = msg.pose.pose.position
         group.odometry.append((t, float(position.x), float(position.y)))
+        group.odometry_stamps.append(_header_stamp(msg))
     elif role == 'goal':
         group.goals.append((t, float(msg.point.x), float(msg.point.y)))
+        group.goal_stamps.append(_header_stamp(msg))
+
+
+# Stamps above this are wall-clock (seconds since 1970); the sim's clock counts from 0 at its start.
+WALL_CLOCK_STAMP_S = 1e8
+
+
+def _use_stamps(group: _Group) -> None:
+    """Put every series of ``group`` on the time axis of its header stamps, when the coto messages carry any.
+
+    The sim stamps everything with its own clock (sim time in lock-step, where the recorder's receive times
+    say nothing about the simulation), the arbiter stamps a decision with its observation's stamp: the
+    report plots against those. Wall-clock stamps (real-time mode) count from the group's first stamp. A log
+    without stamps (all zero) keeps the receive times. Series are re-sorted by stamp (ties keep receive order).
+    """
+    stamps = [s.stamp for s in group.steps] + [d.stamp for d in group.decisions]
+    if not any(stamps):
+        return
+    wall = max(stamps) > WALL_CLOCK_STAMP_S
+    every = stamps + [s for s in group.odometry_stamps + group.goal_stamps if s]
+    origin = min(s for s in every if s) if wall else 0.0
+    group.time_label = 'time since the first stamp [s] (wall clock)' if wall else 'sim time [s]'
+    for item in group.steps + group.decisions:
+        item.t = item.stamp - origin
+    group.steps.sort(key=lambda s: s.t)
+    group.decisions.sort(key=lambda d: d.t)
+    for series, series_stamps in (('odometry', group.odometry_stamps), ('goals', group.goal_stamps)):
+        samples = getattr(group, series)
+        if samples and any(series_stamps):
+            moved = [(stamp - origin, x, y) for stamp, (_, x, y) in zip(series_stamps, samples)]
+            setattr(group, series, sorted(moved, key=lambda sample: sample[0]))
 
 
 def _share(numerator: int, denominator: int) -> Optional[float]:
@@ -318,14 +367,16 @@ def _json_safe(value):
 # Plots (matplotlib's object API with the Agg canvas: no pyplot, no global backend, safe in any process)
 # ------------------------------------------------------------------------------------------------------------
 
-def _figure(n_groups: int, rows: int, width: float = 6.0, height: float = 4.0):
+def _figure(n_groups: int, rows: int, width: float = 6.0, height: float = 4.0, sharex: bool = False,
+            height_ratios: Optional[Sequence[float]] = None):
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
     columns = max(1, n_groups)
     figure = Figure(figsize=(width * columns, height * rows), layout='constrained')
     FigureCanvasAgg(figure)
-    axes = figure.subplots(rows, columns, squeeze=False)
+    axes = figure.subplots(rows, columns, squeeze=False, sharex='col' if sharex else False,
+                           gridspec_kw={'height_ratios': height_ratios} if height_ratios else None)
     return figure, axes
 
 
@@ -335,124 +386,302 @@ def _no_data(axis, text: str) -> None:
     axis.set_yticks([])
 
 
-def _episode_starts(group: _Group) -> Tuple[List[float], List[int]]:
-    first: Dict[int, float] = {}
-    for step in group.steps:
-        first[step.episode] = min(first.get(step.episode, step.t), step.t)
-    ordered = sorted(first.items(), key=lambda item: item[1])
-    return [t for _, t in ordered], [e for e, _ in ordered]
+def _episode_colour(index: int) -> str:
+    return f'C{index % 10}'
 
 
-def _plot_path(groups: Sequence[_Group], path: Path) -> None:
-    figure, axes = _figure(len(groups), 1, width=5.5, height=5.5)
+# gid of the artists that mark episodes on a time axis (tests find them by it).
+EPISODE_MARK_GID = 'episode-boundary'
+
+
+@dataclass
+class _EpisodeSpan:
+    episode: int
+    start: float             # the episode's first decision (its reset observation), on the group's time axis
+    end: float               # its last step feedback (or last decision)
+    last_decision: Optional[float]
+    goals_reached: Optional[int]
+
+
+def _episode_spans(group: _Group) -> List[_EpisodeSpan]:
+    """The episodes of ``group`` in time order, each from its reset to its last step."""
+    decisions: Dict[int, List[float]] = defaultdict(list)
+    for d in group.decisions:
+        decisions[d.episode].append(d.t)
+    steps: Dict[int, List[_Step]] = defaultdict(list)
+    for s in group.steps:
+        steps[s.episode].append(s)
+    times = sorted(s.t for s in group.steps)
+    interval = float(np.median(np.diff(times))) if len(times) > 1 else 0.0
+    spans = []
+    for episode in sorted(set(decisions) | set(steps)):
+        feedback = sorted(steps.get(episode, []), key=lambda s: s.t)
+        if decisions.get(episode):
+            start, last_decision = min(decisions[episode]), max(decisions[episode])
+        else:
+            start, last_decision = feedback[0].t - interval, None
+        end = feedback[-1].t if feedback else last_decision
+        goals = group.summaries.get(episode, {}).get('goals_reached')
+        if goals is None and feedback:
+            goals = max(s.goals_reached for s in feedback)
+        spans.append(_EpisodeSpan(episode, start, max(start, end), last_decision, goals))
+    spans.sort(key=lambda span: span.start)
+    return spans
+
+
+def _episode_index(spans: Sequence[_EpisodeSpan], t: float) -> int:
+    """Index in ``spans`` of the episode a sample at ``t`` belongs to: the last one started at or before it
+    (one before the first episode: the first)."""
+    return max(0, bisect.bisect_right([span.start for span in spans], t) - 1)
+
+
+def _sample_episodes(spans: Sequence[_EpisodeSpan], times: Sequence[float]) -> List[int]:
+    """Index in ``spans`` of each of a time-sorted series' samples (odometry, goals: they carry no episode).
+
+    A reset is stamped like the step that ended the previous episode: of the samples stamped exactly at an
+    episode's start, the last (the reset's) is the new episode's and the ones before are the previous one's.
+    """
+    index = [_episode_index(spans, t) for t in times]
+    for i, t in enumerate(times):
+        if index[i] > 0 and abs(t - spans[index[i]].start) < 1e-9 and i + 1 < len(times) and \
+                abs(times[i + 1] - t) < 1e-9:
+            index[i] -= 1
+    return index
+
+
+def _span_of_episode(spans: Sequence[_EpisodeSpan]) -> Dict[int, int]:
+    return {span.episode: i for i, span in enumerate(spans)}
+
+
+def _mark_episodes(axis, spans: Sequence[_EpisodeSpan], name_them: bool = False) -> None:
+    """Shade every other episode and draw a dashed line at each episode's start; ``name_them`` writes each
+    episode's number at the top of the axis."""
+    from matplotlib.transforms import blended_transform_factory
+
+    for i, span in enumerate(spans):
+        if i % 2 == 1:
+            axis.axvspan(span.start, span.end, color='grey', alpha=0.08, linewidth=0, gid=EPISODE_MARK_GID)
+        axis.axvline(span.start, color='grey', linestyle='--', linewidth=0.8, gid=EPISODE_MARK_GID,
+                     label='episode start' if i == 0 else None)
+        if name_them:
+            axis.text(span.start, 0.98, f' ep {span.episode}', transform=blended_transform_factory(
+                axis.transData, axis.transAxes), ha='left', va='top', fontsize='small', color='dimgrey')
+
+
+def _flags_by_episode(group: _Group, spans: Sequence[_EpisodeSpan]) -> List[List[Tuple[float, float, bool]]]:
+    """Per episode (as ``spans``), its flags in order as ``(x, y, reached)``: the goals the car was steering
+    for at its decisions; every flag but the last was reached, the last is pending when the episode ended (all
+    are reached when the flag drawn on the episode's last step is not in the log). A goal stamped at a reset
+    is also the previous episode's final one: the episode keeps the last goals_reached + 1 of its flags."""
+    samples: List[List[Tuple[float, float]]] = [[] for _ in spans]
+    indices = _sample_episodes(spans, [t for t, _, _ in group.goals])
+    for (t, x, y), index in zip(group.goals, indices):
+        span = spans[index]
+        cutoff = span.last_decision if span.last_decision is not None else span.end
+        if t > cutoff + 1e-9:
+            continue
+        flags = samples[index]
+        if not flags or math.hypot(x - flags[-1][0], y - flags[-1][1]) > 1e-6:
+            flags.append((x, y))
+    result = []
+    for span, flags in zip(spans, samples):
+        goals = span.goals_reached
+        if goals is not None and len(flags) > goals + 1:
+            flags = flags[len(flags) - (goals + 1):]
+        all_reached = goals is not None and len(flags) <= goals
+        result.append([(x, y, all_reached or i < len(flags) - 1) for i, (x, y) in enumerate(flags)])
+    return result
+
+
+def _plot_path(groups: Sequence[_Group]):
+    from matplotlib.lines import Line2D
+
+    figure, axes = _figure(len(groups), 1, width=9.0, height=5.2)
     for axis, group in zip(axes[0], groups):
-        axis.set_title(f'{group.name}: path and flags')
-        if not group.odometry:
+        axis.set_title(f'{group.name}: path and flags, by episode')
+        if not group.odometry and not group.goals:
             _no_data(axis, 'no odometry in this log')
             continue
-        starts, episodes = _episode_starts(group)
-        colours = [f'C{i % 10}' for i in range(max(1, len(episodes)))]
-        points = np.asarray([(x, y) for _, x, y in group.odometry])
-        times = [t for t, _, _ in group.odometry]
-        # Episode of each sample: the last episode started at or before it (reset samples: the new one).
-        index = [max(0, bisect.bisect_right(starts, t) - 1) for t in times] if starts else [0] * len(times)
-        jumps = np.linalg.norm(np.diff(points, axis=0), axis=1) > PATH_BREAK_M if len(points) > 1 else []
-        segment_start = 0
-        labelled = set()
-        for i in range(1, len(points) + 1):
-            if i == len(points) or jumps[i - 1] or index[i] != index[segment_start]:
-                episode_index = index[segment_start]
-                label = None
-                if episodes and episode_index not in labelled and len(labelled) < 10:
-                    label = f'episode {episodes[episode_index]}'
-                    labelled.add(episode_index)
-                segment = points[segment_start:i]
-                axis.plot(segment[:, 0], segment[:, 1], color=colours[episode_index % len(colours)],
-                          linewidth=1.2, label=label)
-                segment_start = i
-        axis.plot(points[0, 0], points[0, 1], 'o', color='green', markersize=7, label='start')
-        flags = []
-        for _, x, y in group.goals:
-            if not flags or math.hypot(x - flags[-1][0], y - flags[-1][1]) > 1e-6:
-                flags.append((x, y))
-        if flags:
-            flag_array = np.asarray(flags)
-            axis.plot(flag_array[:, 0], flag_array[:, 1], marker='^', linestyle='none', color='red',
-                      markersize=8, label=f'flags ({len(flags)})')
+        spans = _episode_spans(group)
+        handles = []
+        if group.odometry:
+            points = np.asarray([(x, y) for _, x, y in group.odometry])
+            index = _sample_episodes(spans, [t for t, _, _ in group.odometry]) if spans else [0] * len(points)
+            jumps = np.linalg.norm(np.diff(points, axis=0), axis=1) > PATH_BREAK_M if len(points) > 1 else []
+            segment_start = 0
+            for i in range(1, len(points) + 1):
+                if i == len(points) or jumps[i - 1] or index[i] != index[segment_start]:
+                    segment = points[segment_start:i]
+                    axis.plot(segment[:, 0], segment[:, 1], color=_episode_colour(index[segment_start]),
+                              linewidth=1.2)
+                    segment_start = i
+            starts = {}
+            for i, point in enumerate(points):
+                if index[i] not in starts and (i == 0 or index[i] != index[i - 1] or jumps[i - 1]):
+                    starts[index[i]] = point
+            if not starts:
+                starts[0] = points[0]
+            start_array = np.unique(np.round(np.asarray(list(starts.values())), 3), axis=0)
+            axis.plot(start_array[:, 0], start_array[:, 1], 'o', color='black', markersize=6, zorder=4)
+        flags = _flags_by_episode(group, spans) if spans else [[(x, y, False) for _, x, y in group.goals[-1:]]]
+        for index, episode_flags in enumerate(flags):
+            colour = _episode_colour(index)
+            for x, y, reached in episode_flags:
+                axis.plot(x, y, marker='^', linestyle='none', markersize=9, markeredgewidth=1.6,
+                          color=colour, markerfacecolor=colour if reached else 'white', zorder=5,
+                          gid=f'flag-{"reached" if reached else "pending"}-{index}')
+        for index, span in enumerate(spans[:10]):
+            reached = sum(r for _, _, r in flags[index]) if index < len(flags) else 0
+            handles.append(Line2D([], [], color=_episode_colour(index), linewidth=1.5,
+                                  label=f'episode {span.episode}: {reached} flag{"s" * (reached != 1)} reached'))
+        if len(spans) > 10:
+            handles.append(Line2D([], [], color='none', label=f'... {len(spans) - 10} more episodes'))
+        handles += [
+            Line2D([], [], marker='^', linestyle='none', color='dimgrey', markersize=9, label='flag reached (filled)'),
+            Line2D([], [], marker='^', linestyle='none', color='dimgrey', markerfacecolor='white',
+                   markeredgewidth=1.6, markersize=9, label='flag pending at the episode end (hollow)'),
+        ]
+        if group.odometry:
+            handles.append(Line2D([], [], marker='o', linestyle='none', color='black', markersize=6,
+                                  label='start (reset position)'))
         axis.set_xlabel('x [m]')
         axis.set_ylabel('y [m]')
-        axis.set_aspect('equal', adjustable='datalim')
+        axis.set_aspect('equal', adjustable='box')
         axis.grid(True, alpha=0.3)
-        axis.legend(loc='best', fontsize='small')
-    figure.savefig(path, dpi=110)
+        axis.legend(handles=handles, loc='upper left', bbox_to_anchor=(1.01, 1.0), fontsize='small',
+                    borderaxespad=0.0)
+    return figure
 
 
-def _plot_reward(groups: Sequence[_Group], path: Path) -> None:
-    figure, axes = _figure(len(groups), 2, width=7.0, height=3.2)
+def _plot_reward(groups: Sequence[_Group]):
+    figure, axes = _figure(len(groups), 3, width=8.0, height=2.7, sharex=True)
+    winner_style = {SOURCE_RL: ('C1', 'PPO executed'), SOURCE_TO: ('C0', 'TO executed')}
     for column, group in enumerate(groups):
-        top, bottom = axes[0][column], axes[1][column]
-        top.set_title(f'{group.name}: one-step reward')
-        if group.decisions:
-            top.plot([d.t for d in group.decisions], [d.to_reward for d in group.decisions], '.', markersize=3,
-                     color='C0', alpha=0.6, label='TO candidate')
-            top.plot([d.t for d in group.decisions], [d.rl_reward for d in group.decisions], '.', markersize=3,
-                     color='C1', alpha=0.6, label='PPO candidate')
-        if group.steps:
-            top.plot([s.t for s in group.steps], [s.reward for s in group.steps], '-', linewidth=0.8,
-                     color='black', label='executed')
-        if group.steps or group.decisions:
-            top.set_ylabel('reward [m]')
-            top.grid(True, alpha=0.3)
-            top.legend(loc='best', fontsize='small')
+        difference, executed, returns = axes[0][column], axes[1][column], axes[2][column]
+        spans = _episode_spans(group)
+        compared = [d for d in group.decisions if math.isfinite(d.rl_reward) and math.isfinite(d.to_reward)]
+        difference.set_title(f'{group.name}: PPO minus TO candidate, one-step reward (simulated one step ahead)')
+        if compared:
+            for source, (colour, label) in winner_style.items():
+                chosen = [d for d in compared if d.winner == source]
+                if chosen:
+                    difference.plot([d.t for d in chosen], [1e3 * (d.rl_reward - d.to_reward) for d in chosen],
+                                    '.', markersize=4, color=colour, label=f'{label} ({len(chosen)})')
+            others = [d for d in compared if d.winner not in winner_style]
+            if others:
+                difference.plot([d.t for d in others], [1e3 * (d.rl_reward - d.to_reward) for d in others], 'x',
+                                markersize=4, color='black', label=f'other executed ({len(others)})')
+            difference.axhline(0.0, color='black', linewidth=0.8)
+            margins = sorted({d.rl_margin for d in compared if math.isfinite(d.rl_margin) and d.rl_margin})
+            if len(margins) == 1:
+                difference.axhline(1e3 * margins[0], color='C1', linestyle=':', linewidth=1.0,
+                                   label=f'rl_margin {1e3 * margins[0]:g} mm (PPO wins above)')
+            difference.set_ylabel('PPO - TO [mm]')
+            difference.grid(True, alpha=0.3)
+            _mark_episodes(difference, spans, name_them=True)
+            difference.legend(loc='upper left', bbox_to_anchor=(1.01, 1.0), fontsize='small', borderaxespad=0.0)
         else:
-            _no_data(top, 'no step feedback or decisions in this log')
-        bottom.set_title(f'{group.name}: episode return')
+            _no_data(difference, 'no decision with both candidates simulated in this log')
+        executed.set_title(f'{group.name}: executed one-step reward')
+        span_of = _span_of_episode(spans)
         if group.steps:
-            by_episode: Dict[int, List[_Step]] = defaultdict(list)
+            by_index: Dict[int, List[_Step]] = defaultdict(list)
             for step in group.steps:
-                by_episode[step.episode].append(step)
-            for i, (episode, steps) in enumerate(sorted(by_episode.items())):
-                bottom.plot([s.t for s in steps], [s.episode_return for s in steps], color=f'C{i % 10}',
-                            label=f'episode {episode}' if i < 10 else None)
-            bottom.set_xlabel('time since the log started [s]')
-            bottom.set_ylabel('return [m]')
-            bottom.grid(True, alpha=0.3)
-            bottom.legend(loc='best', fontsize='small')
+                by_index[span_of.get(step.episode, 0)].append(step)
+            for index, steps in sorted(by_index.items()):
+                executed.plot([s.t for s in steps], [s.reward for s in steps], color='black', linewidth=0.9,
+                              label='executed step' if index == min(by_index) else None)
+            executed.set_ylabel('reward [m]')
+            executed.grid(True, alpha=0.3)
+            _mark_episodes(executed, spans)
+            executed.legend(loc='upper left', bbox_to_anchor=(1.01, 1.0), fontsize='small', borderaxespad=0.0)
         else:
-            _no_data(bottom, 'no step feedback in this log')
-    figure.savefig(path, dpi=110)
+            _no_data(executed, 'no step feedback in this log')
+        returns.set_title(f'{group.name}: episode return so far')
+        if group.steps:
+            by_index = defaultdict(list)
+            for step in group.steps:
+                by_index[span_of.get(step.episode, 0)].append(step)
+            for index, steps in sorted(by_index.items()):
+                returns.plot([s.t for s in steps], [s.episode_return for s in steps], color=_episode_colour(index),
+                             label=f'episode {spans[index].episode}' if index < 10 and spans else None)
+            returns.set_ylabel('return [m]')
+            returns.grid(True, alpha=0.3)
+            _mark_episodes(returns, spans)
+            returns.legend(loc='upper left', bbox_to_anchor=(1.01, 1.0), fontsize='small', borderaxespad=0.0)
+        else:
+            _no_data(returns, 'no step feedback in this log')
+        axes[-1][column].set_xlabel(group.time_label)
+    return figure
 
 
-def _plot_choices(groups: Sequence[_Group], path: Path, window: int = 20) -> None:
-    figure, axes = _figure(len(groups), 1, width=7.0, height=3.2)
-    levels = {SOURCE_TO: (0, 'TO'), SOURCE_RL: (1, 'PPO'), SOURCE_FALLBACK: (2, 'fallback')}
-    for axis, group in zip(axes[0], groups):
-        axis.set_title(f'{group.name}: who chose each step')
-        choices = [(d.t, d.winner) for d in group.decisions] or [(s.t, s.source) for s in group.steps]
+def _plot_choices(groups: Sequence[_Group], window: int = 20):
+    figure, axes = _figure(len(groups), 2, width=8.0, height=2.4, sharex=True)
+    names = {SOURCE_TO: 'TO', SOURCE_RL: 'PPO', SOURCE_FALLBACK: 'fallback'}
+    for column, group in enumerate(groups):
+        who, share = axes[0][column], axes[1][column]
+        spans = _episode_spans(group)
+        who.set_title(f'{group.name}: who chose each executed step')
+        share.set_title(f'{group.name}: PPO share of executed steps')
+        choices = [(d.t, d.winner, d.episode) for d in group.decisions] or \
+            [(s.t, s.source, s.episode) for s in group.steps]
         if not choices:
-            _no_data(axis, 'no decisions or step feedback in this log')
+            _no_data(who, 'no decisions or step feedback in this log')
+            _no_data(share, 'no decisions or step feedback in this log')
             continue
-        for source, (level, label) in levels.items():
-            times = [t for t, who in choices if who == source]
-            if times:
-                axis.plot(times, [level] * len(times), '|', markersize=10, color=f'C{level}',
-                          label=f'{label} ({len(times)})')
-        axis.set_yticks([level for level, _ in levels.values()], [label for _, label in levels.values()])
-        axis.set_ylim(-0.5, 2.5)
-        axis.set_xlabel('time since the log started [s]')
-        share_axis = axis.twinx()
-        picks = np.asarray([who == SOURCE_RL for _, who in choices], dtype=float)
-        # A window of a few steps at least, and several windows per plot even for a short log.
-        width = max(1, min(window, len(picks) // 4))
-        rolling = np.convolve(picks, np.ones(width) / width, mode='valid')
-        share_axis.plot([t for t, _ in choices][width - 1:], rolling, color='grey', linewidth=1.0,
-                        label=f'PPO share (last {width} steps)')
-        share_axis.set_ylim(-0.05, 1.05)
-        share_axis.set_ylabel('PPO share')
-        if axis.get_legend_handles_labels()[0]:   # none when every step's source is 'unknown'
-            axis.legend(loc='upper left', fontsize='small')
-        share_axis.legend(loc='upper right', fontsize='small')
-    figure.savefig(path, dpi=110)
+        present = [source for source in (SOURCE_TO, SOURCE_RL, SOURCE_FALLBACK)
+                   if any(w == source for _, w, _ in choices)]
+        present += sorted({w for _, w, _ in choices} - set(present) - {0})
+        for level, source in enumerate(present):
+            times = [t for t, w, _ in choices if w == source]
+            who.plot(times, [level] * len(times), '|', markersize=12, color=f'C{[0, 1, 3][level % 3]}'
+                     if source in names else 'black', label=f'{names.get(source, SOURCE_NAMES.get(source, source))}'
+                     f' ({len(times)})')
+        if present:
+            who.set_yticks(range(len(present)), [names.get(s, SOURCE_NAMES.get(s, str(s))) for s in present])
+            who.set_ylim(-0.6, len(present) - 0.4)
+        else:
+            who.set_yticks([])
+        unknown = sum(w == 0 for _, w, _ in choices)
+        if unknown:
+            who.text(0.5, 0.5, f'{unknown} steps of unknown source', transform=who.transAxes, ha='center',
+                     color='grey')
+        who.set_ylabel('executed')
+        _mark_episodes(who, spans, name_them=True)
+        who.legend(loc='upper left', bbox_to_anchor=(1.01, 1.0), fontsize='small', borderaxespad=0.0)
+        # Rolling PPO share within each episode (a window never spans a reset), and each episode's share.
+        by_index: Dict[int, List[Tuple[float, int]]] = defaultdict(list)
+        span_of = _span_of_episode(spans)
+        for t, w, episode in choices:
+            by_index[span_of.get(episode, 0)].append((t, w))
+        width = max(1, min(window, len(choices) // 4))
+        for n, (_index, members) in enumerate(sorted(by_index.items())):
+            members.sort()
+            picks = np.asarray([w == SOURCE_RL for _, w in members], dtype=float)
+            if len(picks) >= width:
+                rolling = np.convolve(picks, np.ones(width) / width, mode='valid')
+                share.plot([t for t, _ in members][width - 1:], rolling, color='C1', linewidth=1.0,
+                           label=f'last {width} steps' if n == 0 else None)
+            share.hlines(picks.mean(), members[0][0], members[-1][0], color='black', linewidth=1.8,
+                         label='episode mean' if n == 0 else None)
+        share.set_ylim(-0.05, 1.05)
+        share.set_ylabel('PPO share [fraction]')
+        share.grid(True, alpha=0.3)
+        _mark_episodes(share, spans)
+        share.legend(loc='upper left', bbox_to_anchor=(1.01, 1.0), fontsize='small', borderaxespad=0.0)
+        share.set_xlabel(group.time_label)
+    return figure
+
+
+PLOTS = (('path', _plot_path), ('reward', _plot_reward), ('choices', _plot_choices))
+
+
+def report_figures(path) -> dict:
+    """The report's matplotlib Figures of a log, ``{'path', 'reward', 'choices': Figure}``, not saved."""
+    reader = Rosbag2McapReader(path)
+    groups = _load(reader, group_topics(reader.channels().values()))
+    ordered = [groups[name] for name in sorted(groups)]
+    return {kind: plot(ordered) for kind, plot in PLOTS} if ordered else {}
 
 
 # ------------------------------------------------------------------------------------------------------------
@@ -495,9 +724,9 @@ def report(path, out_dir=None, plots: bool = True) -> dict:
             raise ValueError(f'cannot write the plots to {out}: {error.strerror} (--out must be a directory '
                              'that can be created)') from None
         ordered = [groups[name] for name in sorted(groups)]
-        for kind, plot in (('path', _plot_path), ('reward', _plot_reward), ('choices', _plot_choices)):
+        for kind, plot in PLOTS:
             target = out / f'{kind}.png'
-            plot(ordered, target)
+            plot(ordered).savefig(target, dpi=110)
             result['plots'][kind] = str(target)
     return _json_safe(result)
 
