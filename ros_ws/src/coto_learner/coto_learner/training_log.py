@@ -102,17 +102,53 @@ def read_csv(path: str | Path) -> list[dict[str, str]]:
         return list(csv.DictReader(f))
 
 
-def plot_learning_curve(csv_path: str | Path, png_path: str | Path, title: str = 'pure PPO on CarFlagRun',
-                        references: Iterable[tuple[str, float]] = ()) -> Path:
-    """The training log as a 3 x 3 grid, one quantity per axis, against environment steps.
+# Episodes in the running mean of ep_reward_mean_100 (train_ppo.EpisodeTracker's window).
+RUNNING_WINDOW = 100
 
-    Return [m] (per update and the running mean over up to 100 episodes, with ``references`` such as the TO
-    alone as dashed lines), the policy share [%] (CoTO-PPO runs only), entropy, value and policy loss,
-    explained variance, approximate KL, clip fraction and BC loss.
+# (column, y label with its unit, colour, scale, factor): one panel each, after the return panel.
+_PANELS = (
+    ('policy_share', "policy's share of executed actions [%]", 'tab:blue', 'linear', 100.0),
+    ('entropy', 'policy entropy [nats, summed over actions]', 'tab:green', 'linear', 1.0),
+    ('value_loss', 'value loss [m^2]', 'tab:orange', 'log', 1.0),
+    ('policy_loss', 'clipped surrogate loss [-]', 'tab:red', 'linear', 1.0),
+    ('explained_variance', 'explained variance of the returns [-]', 'tab:brown', 'linear', 1.0),
+    ('approx_kl', 'approximate KL per update [nats]', 'tab:red', 'log', 1.0),
+    ('clip_fraction', 'clipped share of ratios [-]', 'tab:purple', 'linear', 1.0),
+    ('bc_loss', 'BC loss after the update [unit box^2]', 'tab:olive', 'log', 1.0),
+)
+
+# Legend entry of a CoTO-PPO run's return panel when no TO reference is given: progress.csv records the
+# arbitration's returns only (the TO's candidate reward is that of a step the mixed controller drove to).
+NO_TO_REFERENCE = 'TO alone: return not in this run\'s log (no reference line)'
+
+
+def _running_mean_label(episodes: list[float], steps: list[float]) -> str:
+    """What ep_reward_mean_100 averaged, from the run's episode counts: the last 100 episodes, or all of them
+    while fewer had finished (the only thing it ever was when the run ended with fewer than 100)."""
+    counts = [int(e) for e in episodes if math.isfinite(e)]
+    if not counts:
+        return f'running mean, last {RUNNING_WINDOW} episodes'
+    total = counts[-1]
+    if total < RUNNING_WINDOW:
+        return f'running mean of all {total} episodes so far\n(fewer than {RUNNING_WINDOW} in the whole run)'
+    first_full = next(s for s, e in zip(steps, episodes) if math.isfinite(e) and e >= RUNNING_WINDOW)
+    return (f'running mean of the last {RUNNING_WINDOW} episodes\n(of every episode so far until '
+            f'{first_full:,.0f} steps; {total} episodes in all)')
+
+
+def learning_curve_figure(csv_path: str | Path, title: str = 'pure PPO on CarFlagRun',
+                          references: Iterable[tuple[str, float]] = ()):
+    """The training log as a matplotlib Figure, one quantity per axis, against environment steps.
+
+    First the episode return [m] (per update and the running mean, with the window it really had), with
+    ``references`` such as the TO alone as dashed lines; a CoTO-PPO run without a TO reference says so in the
+    legend. Then one panel per logged quantity (policy share [%], entropy [nats], value and policy loss,
+    explained variance [-], approximate KL [nats], clip fraction [-], BC loss); a quantity the run did not
+    log has no panel.
     """
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    from matplotlib.lines import Line2D
 
     rows = read_csv(csv_path)
     if not rows:
@@ -122,36 +158,36 @@ def plot_learning_curve(csv_path: str | Path, png_path: str | Path, title: str =
         return [float(r[name]) if r.get(name, '') not in ('', None) else math.nan for r in rows]
 
     steps = col('env_steps')
-    fig, axes = plt.subplots(3, 3, figsize=(15, 10.5))
-    ax = axes[0, 0]
-    ax.plot(steps, col('ep_reward_mean'), color='tab:blue', alpha=0.35, lw=1, label="episodes of each update")
-    ax.plot(steps, col('ep_reward_mean_100'), color='tab:blue', lw=2,
-            label='running mean, last 100 episodes\n(all of them while fewer)')
+    panels = [panel for panel in _PANELS if panel[0] in rows[0]]
+    n_cols = 3
+    n_rows = 1 + math.ceil(len(panels) / n_cols)
+    fig = Figure(figsize=(5 * n_cols, 3.3 * n_rows), layout='constrained')
+    FigureCanvasAgg(fig)
+    grid = fig.add_gridspec(n_rows, n_cols)
+    # The return across the whole first row (its legend beside it), then one panel per quantity.
+    axes = [fig.add_subplot(grid[0, :])] + [fig.add_subplot(grid[1 + i // n_cols, i % n_cols])
+                                            for i in range(len(panels))]
+    missing = [name for name in ('policy_share', 'bc_loss') if name not in rows[0]]
+    fig.suptitle(title + (f" (not logged: {', '.join(missing)})" if missing else ''))
+
+    ax = axes[0]
+    episodes = col('episodes') if 'episodes' in rows[0] else []
+    per_update = [b - a for a, b in zip([0.0] + episodes[:-1], episodes) if math.isfinite(a) and math.isfinite(b)]
+    typical = f' (~{round(sum(per_update) / len(per_update))} each)' if per_update else ''
+    ax.plot(steps, col('ep_reward_mean'), color='tab:blue', alpha=0.35, lw=1,
+            label=f'mean of the episodes finished in each update{typical}')
+    ax.plot(steps, col('ep_reward_mean_100'), color='tab:blue', lw=2, label=_running_mean_label(episodes, steps))
+    references = list(references)
     for label, value in references:
         ax.axhline(value, ls='--', lw=1.2, color='black', label=label)
+    handles, labels = ax.get_legend_handles_labels()
+    if 'policy_share' in rows[0] and not references:
+        handles.append(Line2D([], [], color='none'))
+        labels.append(NO_TO_REFERENCE)
     ax.set_ylabel('episode return [m towards the flags]')
-    ax.set_title(title)
-    ax.legend(loc='lower right', fontsize=8)
-    # (axis, column, y label, colour, scale, factor)
-    panels = (
-        (axes[0, 1], 'policy_share', "policy's share of executed actions [%]", 'tab:blue', 'linear', 100.0),
-        (axes[0, 2], 'entropy', 'policy entropy [nats, summed over actions]', 'tab:green', 'linear', 1.0),
-        (axes[1, 0], 'value_loss', 'value loss [m^2]', 'tab:orange', 'log', 1.0),
-        (axes[1, 1], 'policy_loss', 'clipped surrogate loss [-]', 'tab:red', 'linear', 1.0),
-        (axes[1, 2], 'explained_variance', 'explained variance of the returns [-]', 'tab:brown', 'linear', 1.0),
-        (axes[2, 0], 'approx_kl', 'approximate KL per update [nats]', 'tab:red', 'log', 1.0),
-        (axes[2, 1], 'clip_fraction', 'clipped share of ratios [-]', 'tab:purple', 'linear', 1.0),
-        (axes[2, 2], 'bc_loss', 'BC loss after the update [unit box^2]', 'tab:olive', 'log', 1.0),
-    )
-    for ax, name, ylabel, colour, scale, factor in panels:
-        if name not in rows[0]:
-            ax.text(0.5, 0.5, f'no {name} in this run' + (' (pure PPO)' if name in ('policy_share', 'bc_loss')
-                                                           else ''),
-                    ha='center', va='center', transform=ax.transAxes, color='grey')
-            ax.set_ylabel(ylabel)
-            ax.set_xticks([])
-            ax.set_yticks([])
-            continue
+    ax.set_title('episode return')
+    ax.legend(handles, labels, loc='upper left', bbox_to_anchor=(1.01, 1.0), fontsize=8, borderaxespad=0.0)
+    for ax, (name, ylabel, colour, scale, factor) in zip(axes[1:], panels):
         values = [v * factor for v in col(name)]
         if scale == 'log':  # zeros cannot be drawn on a log axis
             values = [v if v > 0 else math.nan for v in values]
@@ -159,12 +195,16 @@ def plot_learning_curve(csv_path: str | Path, png_path: str | Path, title: str =
         if scale == 'log':
             ax.set_yscale('log')
         ax.set_ylabel(ylabel)
-    for ax in axes.flat:
-        if ax.get_xticks().size:
-            ax.set_xlabel('environment steps')
-            ax.grid(alpha=0.3)
-    fig.tight_layout()
+        ax.set_title(name.replace('_', ' '))
+    for ax in axes:
+        ax.set_xlabel('environment steps')
+        ax.grid(alpha=0.3)
+    return fig
+
+
+def plot_learning_curve(csv_path: str | Path, png_path: str | Path, title: str = 'pure PPO on CarFlagRun',
+                        references: Iterable[tuple[str, float]] = ()) -> Path:
+    """Write :func:`learning_curve_figure` of ``csv_path`` to ``png_path``."""
     png_path = Path(png_path)
-    fig.savefig(png_path, dpi=100)
-    plt.close(fig)
+    learning_curve_figure(csv_path, title, references).savefig(png_path, dpi=100)
     return png_path
