@@ -20,7 +20,8 @@ from nav_msgs.msg import Odometry  # noqa: E402
 from std_msgs.msg import String  # noqa: E402
 
 from coto_bag.message_definitions import MessageDefinitionSource  # noqa: E402
-from coto_bag.report import add_report_arguments, group_topics, report, run_report  # noqa: E402
+from coto_bag.report import (EPISODE_MARK_GID, add_report_arguments, group_topics, report,  # noqa: E402
+                             report_figures, run_report)
 from coto_bag.rosbag2_mcap import (McapStorageOptions, Rosbag2McapReader, Rosbag2McapWriter,  # noqa: E402
                                    TopicMetadata)
 
@@ -43,6 +44,7 @@ class LogBuilder:
         self.writer = Rosbag2McapWriter(path, McapStorageOptions(chunk_size=chunk_size))
         self.definitions = MessageDefinitionSource()
         self.time_ns = T0_NS
+        self.sim_ns = 0          # the sim's clock: header stamps (one control step = DT_NS), never reset
 
     def topic(self, name: str, type_name: str) -> None:
         self.writer.create_topic(TopicMetadata(name, type_name), self.definitions.get(type_name))
@@ -50,6 +52,11 @@ class LogBuilder:
     def write(self, name: str, message) -> None:
         self.writer.write(name, serialization.serialize_message(message), self.time_ns, self.time_ns)
         self.time_ns += 1_000   # keep every receive time distinct and ordered
+
+
+def _stamped(message, ns: int):
+    message.header.stamp.sec, message.header.stamp.nanosec = divmod(ns, 1_000_000_000)
+    return message
 
 
 def _odometry(x: float, y: float) -> Odometry:
@@ -81,12 +88,14 @@ def write_episode(log: LogBuilder, topics: Dict[str, str], episode: int, steps: 
         expected.latencies_s.setdefault(group, []).append(latency)
         flag = flags[min(len(flags) - 1, (k - 1) * len(flags) // steps)]
         expected.flags.setdefault(group, set()).add(flag)
-        log.write(topics['goal'], _point(*flag))
+        start_ns, end_ns = log.sim_ns, log.sim_ns + DT_NS       # the step's observation, its outcome
+        log.write(topics['goal'], _stamped(_point(*flag), start_ns))
         decision = Decision(stream_id=group, episode=episode, step=k, mode=Decision.MODE_COTO, to_reward=to_reward,
                             rl_reward=rl_reward, to_available=True, rl_available=True, winner=winner,
                             planner_success=True, planner_solve_time=solve_time, decision_latency=latency,
                             planner_latency=solve_time + 0.0002, learner_latency=0.0004, simulate_latency=0.003)
         decision.executed.source = winner
+        _stamped(decision, start_ns)
         if k % 4 == 0:          # every 4th step degraded: the planner late, its previous plan shifted
             decision.degraded_flags = Decision.DEGRADED_PLANNER_LATE | Decision.DEGRADED_PLANNER_SHIFTED
             decision.degraded_reason = 'plan: no answer within 20.0 ms; planner degraded: previous plan shifted'
@@ -97,9 +106,10 @@ def write_episode(log: LogBuilder, topics: Dict[str, str], episode: int, steps: 
         feedback = StepFeedback(episode=episode, step=k, reward=executed_reward, episode_return=episode_return,
                                 goals_reached=goals, goal_reached=goal_reached, truncated=done and k == steps)
         feedback.command.source = winner
-        log.write(topics['step_feedback'], feedback)
-        log.write(topics['odometry'], _odometry(0.15 * k, 0.05 * episode))
+        log.write(topics['step_feedback'], _stamped(feedback, end_ns))
+        log.write(topics['odometry'], _stamped(_odometry(0.15 * k, 0.05 * episode), end_ns))
         log.time_ns += DT_NS
+        log.sim_ns = end_ns
     if summary:
         log.write(topics['episode_summary'], EpisodeSummary(stream_id=group, episode=episode,
                                                             episode_return=episode_return, goals_reached=goals,
@@ -297,3 +307,98 @@ def test_a_log_with_an_older_message_layout_is_refused_with_a_reason(tmp_path, c
     add_report_arguments(parser)
     assert run_report(parser.parse_args([str(tmp_path / 'old.mcap'), '--no-plots'])) == 2
     assert 'another coto_interfaces' in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------------------------------------------------
+# The figures themselves (matplotlib Figure objects, not pixels)
+# ------------------------------------------------------------------------------------------------------------
+
+@pytest.fixture(scope='module')
+def two_group_figures(two_group_log):
+    root, _expected, _figures = two_group_log
+    return report_figures(root / 'run.mcap')
+
+
+def _episode_starts_drawn(axis) -> List[float]:
+    return sorted(line.get_xdata()[0] for line in axis.get_lines() if line.get_gid() == EPISODE_MARK_GID)
+
+
+def _time_axes(figure):
+    return [axis for axis in figure.axes if axis.get_title() and 'path' not in axis.get_title()]
+
+
+def test_time_axes_are_sim_time_and_mark_every_episode(two_group_figures):
+    """g1: episodes 0 and 1 (10 steps each) start at sim time 0 and 0.5 s; g2's episode starts at 1.0 s."""
+    for kind in ('reward', 'choices'):
+        figure = two_group_figures[kind]
+        columns = {'/g1': [], '/g2': []}
+        for axis in _time_axes(figure):
+            columns[axis.get_title().split(':')[0]].append(axis)
+        for group, starts in (('/g1', [0.0, 0.5]), ('/g2', [1.0])):
+            assert columns[group], (kind, group)
+            for axis in columns[group]:
+                assert _episode_starts_drawn(axis) == pytest.approx(starts), (kind, axis.get_title())
+            assert columns[group][-1].get_xlabel() == 'sim time [s]'
+
+
+def test_reward_plots_the_candidates_difference_in_mm_by_winner(two_group_figures):
+    figure = two_group_figures['reward']
+    (difference,) = [a for a in figure.axes if a.get_title().startswith('/g1: PPO minus TO')]
+    assert difference.get_ylabel() == 'PPO - TO [mm]'
+    dots = {line.get_label().split(' (')[0]: line for line in difference.get_lines()
+            if line.get_linestyle() == 'None'}
+    assert set(dots) == {'PPO executed', 'TO executed'}
+    # write_episode: PPO leads by 20 mm (+1 mm per episode) on every third step, else trails by 20 mm.
+    assert sorted(set(np.round(dots['PPO executed'].get_ydata(), 6))) == pytest.approx([20.0, 21.0])
+    assert sorted(set(np.round(dots['TO executed'].get_ydata(), 6))) == pytest.approx([-20.0, -19.0])
+    assert dots['PPO executed'].get_color() != dots['TO executed'].get_color()
+    labels = [a.get_ylabel() for a in figure.axes if a.get_title().startswith('/g1')]
+    assert labels == ['PPO - TO [mm]', 'reward [m]', 'return [m]']
+
+
+def test_path_flags_take_their_episode_colour_reached_filled_pending_hollow(two_group_figures):
+    from matplotlib.colors import to_rgba
+
+    (axis,) = [a for a in two_group_figures['path'].axes if a.get_title().startswith('/g1')]
+    flags = [line for line in axis.get_lines() if (line.get_gid() or '').startswith('flag-')]
+    seen = {(tuple(np.round([line.get_xdata()[0], line.get_ydata()[0]], 6)), line.get_gid()): line for line in flags}
+    # Episode 0 reached its first flag (2, 1) at step 5 and was heading for (-1, 3); episode 1 never reached
+    # (0, -2). Only those three, though every step republished its goal.
+    assert set(seen) == {((2.0, 1.0), 'flag-reached-0'), ((-1.0, 3.0), 'flag-pending-0'),
+                         ((0.0, -2.0), 'flag-pending-1')}
+    paths = [line for line in axis.get_lines() if line.get_gid() is None and line.get_linestyle() == '-']
+    episode_colours = [to_rgba(f'C{i}') for i in (0, 1)]
+    assert {to_rgba(line.get_color()) for line in paths} == set(episode_colours)
+    for (_, gid), line in seen.items():
+        colour = episode_colours[int(gid.rsplit('-', 1)[1])]
+        assert to_rgba(line.get_markeredgecolor()) == colour
+        face = to_rgba(line.get_markerfacecolor())
+        assert face == (colour if 'reached' in gid else to_rgba('white')), gid
+    legend = [text.get_text() for text in axis.get_legend().get_texts()]
+    assert 'flag reached (filled)' in legend and 'flag pending at the episode end (hollow)' in legend
+    assert 'episode 0: 1 flag reached' in legend and 'episode 1: 0 flags reached' in legend
+
+
+def test_choices_has_a_row_per_source_that_occurred_only(two_group_figures):
+    figure = two_group_figures['choices']
+    for axis in figure.axes:
+        if 'who chose' in axis.get_title():
+            assert [t.get_text() for t in axis.get_yticklabels()] == ['TO', 'PPO']     # no empty fallback row
+            assert axis.get_ylabel() == 'executed'
+        else:
+            assert axis.get_ylabel() == 'PPO share [fraction]'
+            assert axis.get_ylim()[0] < 0 < 1 < axis.get_ylim()[1]
+
+
+def test_a_log_without_stamps_falls_back_to_receive_times(tmp_path):
+    log = LogBuilder(tmp_path / 'unstamped.mcap')
+    log.topic(G2['step_feedback'], TYPES['step_feedback'])
+    for k in range(1, 5):
+        log.write(G2['step_feedback'], StepFeedback(episode=0, step=k, reward=0.1, episode_return=0.1 * k))
+        log.time_ns += DT_NS
+    log.writer.close()
+    figure = report_figures(tmp_path / 'unstamped.mcap')['reward']
+    (executed,) = [a for a in figure.axes if 'executed' in a.get_title()]
+    (line,) = [line for line in executed.get_lines() if line.get_gid() is None]
+    assert line.get_xdata() == pytest.approx([0.0, 0.05, 0.1, 0.15], abs=1e-5)
+    assert figure.axes[-1].get_xlabel() == 'time since the log started [s]'
