@@ -368,7 +368,10 @@ def test_path_flags_take_their_episode_colour_reached_filled_pending_hollow(two_
                          ((0.0, -2.0), 'flag-pending-1')}
     paths = [line for line in axis.get_lines() if line.get_gid() is None and line.get_linestyle() == '-']
     episode_colours = [to_rgba(f'C{i}') for i in (0, 1)]
-    assert {to_rgba(line.get_color()) for line in paths} == set(episode_colours)
+    assert [to_rgba(line.get_color()) for line in paths] == episode_colours      # one unbroken line each
+    # Episode 0's last pose is stamped like episode 1's start: it ends episode 0's line, not starts episode 1's.
+    assert paths[0].get_xdata()[-1] == pytest.approx(1.5) and paths[0].get_ydata()[-1] == pytest.approx(0.0)
+    assert paths[1].get_xdata()[0] == pytest.approx(0.15) and paths[1].get_ydata()[0] == pytest.approx(0.05)
     for (_, gid), line in seen.items():
         colour = episode_colours[int(gid.rsplit('-', 1)[1])]
         assert to_rgba(line.get_markeredgecolor()) == colour

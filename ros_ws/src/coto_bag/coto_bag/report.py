@@ -439,13 +439,15 @@ def _sample_episodes(spans: Sequence[_EpisodeSpan], times: Sequence[float]) -> L
     """Index in ``spans`` of each of a time-sorted series' samples (odometry, goals: they carry no episode).
 
     A reset is stamped like the step that ended the previous episode: of the samples stamped exactly at an
-    episode's start, the last (the reset's) is the new episode's and the ones before are the previous one's.
+    episode's start, the first is the previous episode's last (when that episode ran up to then) and the
+    ones after it (the reset's) are the new episode's.
     """
     index = [_episode_index(spans, t) for t in times]
     for i, t in enumerate(times):
-        if index[i] > 0 and abs(t - spans[index[i]].start) < 1e-9 and i + 1 < len(times) and \
-                abs(times[i + 1] - t) < 1e-9:
-            index[i] -= 1
+        e = index[i]
+        if e > 0 and abs(t - spans[e].start) < 1e-9 and spans[e - 1].end >= t - 1e-9 and \
+                (i == 0 or abs(times[i - 1] - t) >= 1e-9):
+            index[i] = e - 1
     return index
 
 
