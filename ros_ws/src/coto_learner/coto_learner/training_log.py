@@ -168,7 +168,8 @@ def learning_curve_figure(csv_path: str | Path, title: str = 'pure PPO on CarFla
     axes = [fig.add_subplot(grid[0, :])] + [fig.add_subplot(grid[1 + i // n_cols, i % n_cols])
                                             for i in range(len(panels))]
     missing = [name for name in ('policy_share', 'bc_loss') if name not in rows[0]]
-    fig.suptitle(title + (f" (not logged: {', '.join(missing)})" if missing else ''))
+    fig.suptitle(title + (f" (this log has no {' or '.join(m.replace('_', ' ').replace('bc ', 'BC ') for m in missing)})"
+                          if missing else ''))
 
     ax = axes[0]
     episodes = col('episodes') if 'episodes' in rows[0] else []
