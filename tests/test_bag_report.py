@@ -405,3 +405,19 @@ def test_a_log_without_stamps_falls_back_to_receive_times(tmp_path):
     (line,) = [line for line in executed.get_lines() if line.get_gid() is None]
     assert line.get_xdata() == pytest.approx([0.0, 0.05, 0.1, 0.15], abs=1e-5)
     assert figure.axes[-1].get_xlabel() == 'time since the log started [s]'
+
+
+def test_wall_clock_stamps_count_from_the_first_stamp(tmp_path):
+    """Real-time mode stamps with the wall clock: the axis starts at the group's first stamp, and says so."""
+    log = LogBuilder(tmp_path / 'wall.mcap')
+    log.topic(G2['step_feedback'], TYPES['step_feedback'])
+    for k in range(1, 5):
+        feedback = StepFeedback(episode=0, step=k, reward=0.1, episode_return=0.1 * k)
+        log.write(G2['step_feedback'], _stamped(feedback, T0_NS + 3 * DT_NS + k * DT_NS))
+        log.time_ns += DT_NS
+    log.writer.close()
+    figure = report_figures(tmp_path / 'wall.mcap')['reward']
+    (executed,) = [a for a in figure.axes if 'executed' in a.get_title()]
+    (line,) = [line for line in executed.get_lines() if line.get_gid() is None]
+    assert line.get_xdata() == pytest.approx([0.0, 0.05, 0.1, 0.15], abs=1e-6)
+    assert figure.axes[-1].get_xlabel() == 'time since the first stamp [s] (wall clock)'

@@ -455,9 +455,13 @@ def _span_of_episode(spans: Sequence[_EpisodeSpan]) -> Dict[int, int]:
     return {span.episode: i for i, span in enumerate(spans)}
 
 
+# More episodes than this on one axis: their numbers are not written (the lines and shading still are).
+NAMED_EPISODES_MAX = 20
+
+
 def _mark_episodes(axis, spans: Sequence[_EpisodeSpan], name_them: bool = False) -> None:
     """Shade every other episode and draw a dashed line at each episode's start; ``name_them`` writes each
-    episode's number at the top of the axis."""
+    episode's number at the top of the axis (up to NAMED_EPISODES_MAX episodes)."""
     from matplotlib.transforms import blended_transform_factory
 
     for i, span in enumerate(spans):
@@ -465,7 +469,7 @@ def _mark_episodes(axis, spans: Sequence[_EpisodeSpan], name_them: bool = False)
             axis.axvspan(span.start, span.end, color='grey', alpha=0.08, linewidth=0, gid=EPISODE_MARK_GID)
         axis.axvline(span.start, color='grey', linestyle='--', linewidth=0.8, gid=EPISODE_MARK_GID,
                      label='episode start' if i == 0 else None)
-        if name_them:
+        if name_them and len(spans) <= NAMED_EPISODES_MAX:
             axis.text(span.start, 0.98, f' ep {span.episode}', transform=blended_transform_factory(
                 axis.transData, axis.transAxes), ha='left', va='top', fontsize='small', color='dimgrey')
 
