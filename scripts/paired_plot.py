@@ -52,7 +52,7 @@ def main(argv: list[str] | None = None) -> int:
     except (OSError, KeyError, ValueError) as error:
         print(f'paired_plot: {error}', file=sys.stderr)
         return 2
-    figure, axes = plt.subplots(figsize=(7.5, 0.75 * len(rows) + 1.6))
+    figure, axes = plt.subplots(figsize=(9.5, 0.75 * len(rows) + 1.8))
     positions = list(range(len(rows)))[::-1]
     for y, (_, mean, half) in zip(positions, rows):
         colour = 'tab:green' if mean - half > 0 else 'tab:red' if mean + half < 0 else 'tab:gray'
@@ -62,10 +62,11 @@ def main(argv: list[str] | None = None) -> int:
     axes.axvline(0.0, color='black', linewidth=0.8)
     axes.set_yticks(positions, [r[0] for r in rows], fontsize=8)
     axes.set_ylim(-0.7, len(rows) - 0.3)
-    axes.set_xlabel(f'mean return minus {reference_label}, same episodes [m] (95 % interval)')
+    axes.set_xlabel(f'mean return minus {reference_label} [m]\n(paired on the same episodes, 95 % interval)')
     axes.grid(axis='x', alpha=0.3)
     if args.title:
-        axes.set_title(args.title, fontsize=10)
+        import textwrap
+        axes.set_title('\n'.join(textwrap.wrap(args.title, 80)), fontsize=10)
     figure.tight_layout()
     args.out.parent.mkdir(parents=True, exist_ok=True)
     figure.savefig(args.out, dpi=110)
