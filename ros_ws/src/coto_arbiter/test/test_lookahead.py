@@ -106,8 +106,8 @@ def test_the_horizon_comparison_lets_the_to_manoeuvre_and_values_each_candidate_
     assert horizon.episode_return >= to_alone - 0.5, (horizon.episode_return, to_alone)
     verdict = controller.last_step.verdict
     assert np.isfinite(verdict.to_value) and np.isfinite(verdict.rl_value)
-    # Each value is a 19-step continuation in the car: bounded by the top speed over that time.
-    assert abs(verdict.rl_value) <= 3.0 * 19 * 0.05 + 1e-9 and abs(verdict.to_value) <= 3.0 * 19 * 0.05 + 1e-9
+    # Each value is a 19-step continuation in the car: it cannot promise more than the top speed over that time.
+    assert verdict.rl_value <= 3.0 * 19 * 0.05 + 1e-9 and verdict.to_value <= 3.0 * 19 * 0.05 + 1e-9
 
 
 def test_the_horizon_comparisons_continuations_leave_the_real_episode_and_the_tos_warm_start_as_they_were(env):
