@@ -393,6 +393,14 @@ def test_choices_has_a_row_per_source_that_occurred_only(two_group_figures):
             assert axis.get_ylim()[0] < 0 < 1 < axis.get_ylim()[1]
 
 
+def _executed_reward_line(log_path):
+    """The reward figure of a one-episode log, and its executed-reward line (the one curve of that panel)."""
+    figure = report_figures(log_path)['reward']
+    (executed,) = [a for a in figure.axes if 'executed' in a.get_title()]
+    (line,) = [line for line in executed.get_lines() if line.get_gid() is None]
+    return figure, line
+
+
 def test_a_log_without_stamps_falls_back_to_receive_times(tmp_path):
     log = LogBuilder(tmp_path / 'unstamped.mcap')
     log.topic(G2['step_feedback'], TYPES['step_feedback'])
@@ -400,9 +408,7 @@ def test_a_log_without_stamps_falls_back_to_receive_times(tmp_path):
         log.write(G2['step_feedback'], StepFeedback(episode=0, step=k, reward=0.1, episode_return=0.1 * k))
         log.time_ns += DT_NS
     log.writer.close()
-    figure = report_figures(tmp_path / 'unstamped.mcap')['reward']
-    (executed,) = [a for a in figure.axes if 'executed' in a.get_title()]
-    (line,) = [line for line in executed.get_lines() if line.get_gid() is None]
+    figure, line = _executed_reward_line(tmp_path / 'unstamped.mcap')
     assert line.get_xdata() == pytest.approx([0.0, 0.05, 0.1, 0.15], abs=1e-5)
     assert figure.axes[-1].get_xlabel() == 'time since the log started [s]'
 
@@ -416,8 +422,6 @@ def test_wall_clock_stamps_count_from_the_first_stamp(tmp_path):
         log.write(G2['step_feedback'], _stamped(feedback, T0_NS + 3 * DT_NS + k * DT_NS))
         log.time_ns += DT_NS
     log.writer.close()
-    figure = report_figures(tmp_path / 'wall.mcap')['reward']
-    (executed,) = [a for a in figure.axes if 'executed' in a.get_title()]
-    (line,) = [line for line in executed.get_lines() if line.get_gid() is None]
+    figure, line = _executed_reward_line(tmp_path / 'wall.mcap')
     assert line.get_xdata() == pytest.approx([0.0, 0.05, 0.1, 0.15], abs=1e-6)
     assert figure.axes[-1].get_xlabel() == 'time since the first stamp [s] (wall clock)'

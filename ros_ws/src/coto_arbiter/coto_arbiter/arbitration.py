@@ -165,7 +165,7 @@ class Comparison(enum.Enum):
     LOOKAHEAD = 'lookahead'
     LOOKAHEAD_BEST = 'lookahead-best'   # the better of the TO's plan and the policy's rollout (continuation.py)
     # Each candidate continued by its own controller, in the simulator, for the TO's horizon: the TO's action
-    # by the rest of its plan, the policy's by the policy (in_process.horizon_values).
+    # by the TO replanning, the policy's by the policy (in_process.horizon_values, horizon_value).
     HORIZON = 'horizon'
 
     @property

@@ -23,6 +23,18 @@ import numpy as np
 ROLLOUT_ACCELERATION_MPS2 = 6.0
 
 
+def mode_actions(policy: Any, observations: np.ndarray) -> np.ndarray:
+    """The policy's deterministic actions for a batch of observations, shape (n, 2): ``mode_actions`` where the
+    policy has it (``coto_learner.policy.BetaPolicy``, without the log-prob and the critic), else the ``action``
+    of ``act(..., deterministic=True)``."""
+    observations = np.asarray(observations, dtype=float).reshape(-1, np.shape(observations)[-1])
+    if hasattr(policy, 'mode_actions'):
+        actions = policy.mode_actions(observations)
+    else:
+        actions = policy.act(observations, deterministic=True).action
+    return np.asarray(actions, dtype=float).reshape(len(observations), 2)
+
+
 def policy_rollout_paths(policy: Any, states: Sequence[Any], goal: Sequence[float], config: Any) -> np.ndarray:
     """Centre-of-mass paths of the policy's deterministic rollout from each CarState, shape (len, N+1, 2).
 
@@ -43,11 +55,7 @@ def policy_rollout_paths(policy: Any, states: Sequence[Any], goal: Sequence[floa
     paths = np.empty((count, steps + 1, 2))
     paths[:, 0] = q[:, :2]
     for k in range(steps):
-        observations = np.stack([observation_from_state(s, goal) for s in current])
-        if hasattr(policy, 'mode_actions'):
-            actions = np.asarray(policy.mode_actions(observations), dtype=float).reshape(count, 2)
-        else:
-            actions = np.asarray(policy.act(observations, deterministic=True).action, dtype=float).reshape(count, 2)
+        actions = mode_actions(policy, np.stack([observation_from_state(s, goal) for s in current]))
         next_current = []
         for i in range(count):
             speed[i] += float(np.clip(actions[i, 0] - speed[i], -max_dv, max_dv))

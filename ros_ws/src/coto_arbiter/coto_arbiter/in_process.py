@@ -121,6 +121,7 @@ def horizon_values(env: Any, planner: Any, policy: Any, actions: list[np.ndarray
     not by the TO's model. The TO's warm start is left as it was. A continuation that reaches the flag is
     credited as a plan that does (``arrival_credit_mps`` for the rest of the horizon).
     """
+    from coto_arbiter.continuation import mode_actions
     from coto_planner.time_to_goal import turn_then_straight_time
     from coto_planner.to_controller import plan_to_actions
 
@@ -133,26 +134,24 @@ def horizon_values(env: Any, planner: Any, policy: Any, actions: list[np.ndarray
     steps = config.horizon_steps - 1
     value_args = dict(goal_radius_m=config.goal_radius_m, step_s=config.step_s,
                       arrival_credit_mps=config.max_velocity_mps)
-    commands = [plan_to_actions(plan, env.car_state().steering_angle, config), 1]   # [commands, next row]
+    # The TO's commands being followed, and the row of the next one (row 0 of this step's plan is a_TO).
+    rows, row = plan_to_actions(plan, env.car_state().steering_angle, config), 1
 
     def arrived(state: Any) -> bool:
         return math.hypot(state.x - goal[0], state.y - goal[1]) <= config.goal_radius_m
 
     def follow_to(k: int, state: Any, observation: np.ndarray) -> Optional[np.ndarray]:
+        nonlocal rows, row
         if arrived(state):
             return None
         if (k + 1) % replan_steps == 0:
-            commands[:] = [plan_to_actions(optimizer.solve(state, goal), state.steering_angle, config), 0]
-        rows, row = commands
-        commands[1] = row + 1
-        return rows[min(row, len(rows) - 1)]
+            rows, row = plan_to_actions(optimizer.solve(state, goal), state.steering_angle, config), 0
+        command = rows[min(row, len(rows) - 1)]
+        row += 1
+        return command
 
     def follow_policy(k: int, state: Any, observation: np.ndarray) -> Optional[np.ndarray]:
-        if arrived(state):
-            return None
-        if hasattr(policy, 'mode_actions'):
-            return np.asarray(policy.mode_actions(observation), dtype=float).reshape(2)
-        return np.asarray(policy.act(observation, deterministic=True).action, dtype=float).reshape(2)
+        return None if arrived(state) else mode_actions(policy, observation)[0]
 
     def distance_to_go_m(state: Any) -> float:
         # The turn-then-straight way from the end state, steering taken as instant: a geometric length, with
@@ -166,12 +165,14 @@ def horizon_values(env: Any, planner: Any, policy: Any, actions: list[np.ndarray
     values = [math.nan, math.nan]
     memory = optimizer.warm_start_memory()
     try:
-        # The world holds the likelier winner's end state (simulate_pair_outcomes): continue that one first.
-        for i in ((1, 0) if likely_winner is Source.RL else (0, 1)):
+        # The world holds the end state of the candidate simulated last (simulation_order): continue it first.
+        for source in reversed(simulation_order(likely_winner)):
+            i = 0 if source is Source.TO else 1
             if outcomes[i].goal_reached:
                 values[i] = config.max_velocity_mps * steps * config.step_s   # lookahead_value of arriving at 0
                 continue
-            path, last = env.shadow_continuation(actions[i], follow_to if i == 0 else follow_policy, steps)
+            path, last = env.shadow_continuation(actions[i], follow_to if source is Source.TO else follow_policy,
+                                                 steps)
             values[i] = horizon_value(path, goal, distance_to_go_m(last), **value_args)
     finally:
         optimizer.restore_warm_start_memory(memory)
