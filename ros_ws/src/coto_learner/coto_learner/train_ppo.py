@@ -35,7 +35,7 @@ from .checkpoint import CheckpointError, Checkpointer, restore_rng
 from .config import PPOConfig
 from .envs import ARBITRATION_KEY, EnvFactory, EnvRunner, EnvSlot, make_carflagrun  # noqa: F401 (re-exported for the CoTO trainer)
 from .policy import BetaPolicy
-from .training_log import PNG_NAME, TrainingLogger, plot_learning_curve
+from .training_log import PNG_NAME, RUNNING_WINDOW, TrainingLogger, plot_learning_curve
 
 log = logging.getLogger(__name__)
 
@@ -48,7 +48,7 @@ def episode_seed(train_seed: int, episode_index: int) -> int:
 class EpisodeTracker:
     """Finished-episode statistics: those of the current update and a Baselines-style last-100 window."""
 
-    def __init__(self, window: int = 100) -> None:
+    def __init__(self, window: int = RUNNING_WINDOW) -> None:
         self.recent_returns: deque[float] = deque(maxlen=window)
         self.recent_goals: deque[float] = deque(maxlen=window)
         self.update_returns: list[float] = []

@@ -102,7 +102,8 @@ def read_csv(path: str | Path) -> list[dict[str, str]]:
         return list(csv.DictReader(f))
 
 
-# Episodes in the running mean of ep_reward_mean_100 (train_ppo.EpisodeTracker's window).
+# Episodes in the running mean of ep_reward_mean_100: train_ppo.EpisodeTracker's window, and what the
+# learning curve says it averaged.
 RUNNING_WINDOW = 100
 
 # (column, y label with its unit, colour, scale, factor): one panel each, after the return panel.
