@@ -6,6 +6,7 @@ stays fast and a broken optional dependency only breaks its own sub-command:
   coto evaluate   run 100-trial evaluations of TO, PPO, CoTO-PPO, policy-only (coto_cli.evaluate)
   coto train      train pure PPO or CoTO-PPO in process, with resume (coto_learner / coto_arbiter)
   coto report     numbers and plots from an MCAP log (coto_bag.report)
+  coto training-audit  a graph training run's log: every transition learned from, every version served
   coto table1     the paper's Table 1: train both, evaluate five rows, write results/table1.md
   coto figures    the paper's Fig. 4 and 5 (reward and policy share vs steps, over seeds) from training logs
   coto never-worse  CoTO-PPO's snapshots of one run against the TO on the same evaluation episodes
@@ -27,6 +28,9 @@ SUBCOMMANDS: dict[str, tuple[str, str, str, str]] = {
               'train pure PPO or CoTO-PPO in process (resumable)'),
     'report': ('coto_bag.report', 'add_report_arguments', 'run_report',
                'per-episode numbers and PNG plots from a coto MCAP log'),
+    'training-audit': ('coto_bag.training_audit', 'add_arguments', 'run',
+                       "a graph training run's recording: every transition learned from, every policy version "
+                       'served (coto_bag.training_audit)'),
     'table1': ('coto_cli.table1', 'add_arguments', 'run',
                "the paper's Table 1 from our own training runs and evaluations (resumable)"),
     'figures': ('coto_cli.figures', 'add_arguments', 'run',

@@ -9,6 +9,8 @@ learner:
     resume: true               # training: continue from out_dir/checkpoint.pt if it exists
     update_every: 2048         # transitions (RL + TO) between updates
     bc_capacity: 0             # 0: BC dataset cleared after every update
+    snapshot_every: 0          # training: keep the policy every this many transitions in out_dir/snapshots/ (0: none)
+    tensorboard: true          # training: TensorBoard events in out_dir/tb/ beside progress.csv
     seed: 0
     status_period_s: 1.0         # s
     obs_dim: 7                 # fresh policy only: CarFlagRun observation / action bounds

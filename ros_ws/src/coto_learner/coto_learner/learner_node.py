@@ -173,12 +173,14 @@ class LearnerNode(Node):
         training = bool(p('training').value)
         out_dir = str(p('out_dir').value)
         checkpointer = Checkpointer(out_dir) if training and out_dir else None
-        policy, algo_state, version = self._initial_policy(config, checkpointer)
+        policy, algo_state, trainer_state, version = self._initial_policy(config, checkpointer)
         self.core = OnlineLearner(policy, config, training=training, update_every=int(p('update_every').value),
                                   checkpointer=checkpointer, seed=int(p('seed').value),
                                   bc_capacity=int(p('bc_capacity').value), policy_version=version,
-                                  algorithm_state=algo_state, on_update=self._on_update,
-                                  max_streams=int(p('max_streams').value))
+                                  algorithm_state=algo_state, trainer_state=trainer_state,
+                                  on_update=self._on_update, max_streams=int(p('max_streams').value),
+                                  snapshot_every=int(p('snapshot_every').value),
+                                  tensorboard=bool(p('tensorboard').value))
         self._max_bytes = max_transition_bytes(policy.obs_dim, policy.act_dim)
         self._rejected = RejectionLog(self.get_logger().warning)      # valid CDR, invalid content
         self._malformed = RejectionLog(self.get_logger().warning)     # not a Transition, or too large
@@ -223,6 +225,11 @@ class LearnerNode(Node):
         self.declare_parameter('bc_capacity', 0, _descriptor(
             'training mode: BC pairs kept across updates (0: the dataset is cleared after every update)',
             0, 10**8, integer=True))
+        self.declare_parameter('snapshot_every', 0, _descriptor(
+            'training mode: also keep the policy every this many transitions in out_dir/snapshots/ (0: none), as '
+            'coto train --snapshot-every', 0, 10**12, integer=True))
+        self.declare_parameter('tensorboard', True, _descriptor(
+            'training mode: TensorBoard events in out_dir/tb/ beside progress.csv (one row per update)'))
         self.declare_parameter('seed', 0, _descriptor(
             'seed of a fresh policy and of minibatch shuffling', 0, 2**62, integer=True))
         self.declare_parameter('status_period_s', 1.0, _descriptor(
@@ -256,7 +263,9 @@ class LearnerNode(Node):
         return PPOConfig.from_dict(values)
 
     def _initial_policy(self, config: PPOConfig, checkpointer: Optional[Checkpointer]
-                        ) -> tuple[BetaPolicy, Optional[dict[str, Any]], int]:
+                        ) -> tuple[BetaPolicy, Optional[dict[str, Any]], Optional[dict[str, Any]], int]:
+        """The policy to serve, the algorithm's and the trainer's state to continue from (a checkpoint's, or
+        None), and its version."""
         p = self.get_parameter
         path = str(p('policy_file').value)
         if checkpointer is not None and bool(p('resume').value) and checkpointer.exists():
@@ -265,14 +274,16 @@ class LearnerNode(Node):
             data = read_archive(Path(path))
             policy = policy_from_archive(data, path)
             self._check_policy_fits_the_car(policy, path)
-            algo_state = data.get('algorithm') if data['kind'] == 'checkpoint' else None
+            checkpoint = data['kind'] == 'checkpoint'
+            algo_state = data.get('algorithm') if checkpoint else None
+            trainer_state = data.get('trainer') if checkpoint else None
             self.get_logger().info(f'loaded {data["kind"]} {path}')
-            return policy, algo_state, int(data.get('policy_version', 0))
+            return policy, algo_state, trainer_state, int(data.get('policy_version', 0))
         torch.manual_seed(int(p('seed').value))
         policy = BetaPolicy(int(p('obs_dim').value), list(p('action_low').value), list(p('action_high').value),
                             hidden_sizes=config.hidden_sizes, obs_clip=config.obs_clip,
                             action_eps=config.action_eps, normalize_observation=config.normalize_observation)
-        return policy, None, 0
+        return policy, None, None, 0
 
     def _check_policy_fits_the_car(self, policy: BetaPolicy, path: str) -> None:
         """A loaded policy must be made for the car the parameters describe (obs_dim, action_low/high; the
@@ -351,7 +362,7 @@ class LearnerNode(Node):
                 observation=list(msg.observation), action=list(msg.action), reward=float(msg.reward),
                 next_observation=list(msg.next_observation), terminated=bool(msg.terminated),
                 truncated=bool(msg.truncated), log_prob=float(msg.log_prob), value=float(msg.value),
-                episode=int(msg.episode), step=int(msg.step))
+                episode=int(msg.episode), step=int(msg.step), policy_version=int(msg.policy_version))
         except ValueError as exc:
             self._rejected(f'transition from stream {quote(msg.stream_id)} rejected: {exc}')
 
@@ -412,6 +423,8 @@ class LearnerNode(Node):
     def destroy_node(self) -> None:
         if not self.core.wait_for_update(timeout=60.0):
             self.get_logger().warning('an update was still running at shutdown; its checkpoint may be missing')
+        else:
+            self.core.close()
         super().destroy_node()
 
 

@@ -11,6 +11,12 @@ reordered message, or a new episode). After ``update_every`` transitions (RL + T
 for empty ones and one update (PPO, then BC, then the normaliser) runs in the background; the new weights are
 published atomically with ``policy_version + 1`` and a checkpoint is written.
 
+With a checkpointer the learner also keeps the in-process trainer's logs in its run directory: one row per
+update in ``progress.csv`` (and TensorBoard under ``tb/``; the same columns as ``coto train`` where they mean
+the same, plus ``policy_version`` and ``stale_ppo_samples``, the policy-won samples an older version than the
+one being updated produced while the previous update ran), and a policy snapshot every ``snapshot_every``
+transitions in ``snapshots/``. A restarted learner continues both from its checkpoint.
+
 Bounded memory whatever the senders do: a stream id is at most ``MAX_STREAM_ID_LENGTH`` characters and
 has no NUL (checked before anything is stored), and per-stream state (the last step seen, the running
 episode return) is kept for at most ``max_streams`` streams. A transition of a new stream beyond that
@@ -37,6 +43,7 @@ from .buffer import BCDataset, RolloutBuffer, route_step
 from .checkpoint import Checkpointer, save_policy_file
 from .config import PPOConfig
 from .policy import ActResult, BetaPolicy, PolicyServer
+from .training_log import EpisodeTracker, TrainingLogger
 
 log = logging.getLogger(__name__)
 
@@ -83,13 +90,16 @@ class OnlineLearner:
                  checkpointer: Checkpointer | None = None, seed: int = 0, bc_capacity: int = 0,
                  policy_version: int = 0, algorithm_state: dict[str, Any] | None = None,
                  on_update: Callable[[int, dict[str, float]], None] | None = None,
-                 max_streams: int = DEFAULT_MAX_STREAMS) -> None:
+                 max_streams: int = DEFAULT_MAX_STREAMS, trainer_state: dict[str, Any] | None = None,
+                 snapshot_every: int = 0, tensorboard: bool = True) -> None:
         if update_every < 1:
             raise ValueError(f'update_every must be >= 1, got {update_every}')
         if bc_capacity < 0:
             raise ValueError(f'bc_capacity must be >= 0 (0: cleared after every update), got {bc_capacity}')
         if max_streams < 1:
             raise ValueError(f'max_streams must be >= 1, got {max_streams}')
+        if snapshot_every < 0:
+            raise ValueError(f'snapshot_every must be >= 0 (0: no snapshots), got {snapshot_every}')
         self.max_streams = int(max_streams)
         self.policy = policy.eval()
         self.config = config
@@ -122,6 +132,21 @@ class OnlineLearner:
         self.last_stats: dict[str, float] = {}
         self.last_error = ''
         self.checkpoint_path = ''
+        # The run's log, as the in-process trainer keeps it (only with a checkpointer: it names the directory).
+        trainer_state = dict(trainer_state or {})
+        self.snapshot_every = int(snapshot_every)
+        self._tracker = EpisodeTracker(goals=False)
+        if 'episodes' in trainer_state:
+            self._tracker.load_state(trainer_state['episodes'])
+        self.transitions_received = int(trainer_state.get('transitions_received', 0))
+        self._stale_pending = 0
+        self._wall_before = float(trainer_state.get('wall_time', 0.0))
+        self._started = time.perf_counter()
+        self._rollout_started = self._started
+        self._logger = None
+        if checkpointer is not None and training:
+            self._logger = TrainingLogger(checkpointer.run_dir, tensorboard=tensorboard,
+                                          resume_update=self.algorithm.ppo_updates if algorithm_state else None)
 
     # --- acting ----------------------------------------------------------------------------------------------
     def act(self, observation: Any, deterministic: bool = False) -> tuple[ActResult, int]:
@@ -151,13 +176,16 @@ class OnlineLearner:
     # --- transitions -----------------------------------------------------------------------------------------
     def add_transition(self, stream: Hashable, chosen_by_rl: bool, observation: Any, action: Any, reward: float,
                        next_observation: Any, terminated: bool, truncated: bool, log_prob: float = math.nan,
-                       value: float = math.nan, episode: int | None = None, step: int | None = None) -> bool:
+                       value: float = math.nan, episode: int | None = None, step: int | None = None,
+                       policy_version: int | None = None) -> bool:
         """Route one executed transition. Returns True when it started an update. Raises ValueError on a
         malformed transition (a stream id too long or with a NUL, wrong sizes, non-finite numbers, an RL
-        step without log-prob/value); a rejected transition changes nothing but ``rejected``."""
+        step without log-prob/value); a rejected transition changes nothing but ``rejected``.
+        ``policy_version``: the version that produced an RL step's log-prob and value (counted as stale
+        when older than the version the next update starts from)."""
         try:
             return self._add_transition(stream, chosen_by_rl, observation, action, reward, next_observation,
-                                        terminated, truncated, log_prob, value, episode, step)
+                                        terminated, truncated, log_prob, value, episode, step, policy_version)
         except ValueError:
             with self._lock:
                 self.rejected += 1
@@ -165,7 +193,7 @@ class OnlineLearner:
 
     def _add_transition(self, stream: Hashable, chosen_by_rl: bool, observation: Any, action: Any, reward: float,
                         next_observation: Any, terminated: bool, truncated: bool, log_prob: float, value: float,
-                        episode: int | None, step: int | None) -> bool:
+                        episode: int | None, step: int | None, policy_version: int | None) -> bool:
         check_stream_id(stream)     # first: nothing of an oversized id is kept, not even in a message
         if not self.training:
             raise ValueError('the learner is not in training mode (parameter training:=true)')
@@ -206,10 +234,14 @@ class OnlineLearner:
                        truncated, log_prob=log_prob, value=value, bc_min_gap_m=self.config.bc_min_gap_m,
                        ppo_samples=self.config.ppo_samples)
             self._rl_pending += bool(chosen_by_rl)
+            if chosen_by_rl and policy_version is not None and policy_version < self.server.version:
+                self._stale_pending += 1
             self._new_obs.append(obs)
             self._episode_returns[stream] = self._episode_returns.get(stream, 0.0) + float(reward)
             if terminated or truncated:
-                self._finished_returns.append(self._episode_returns.pop(stream))
+                finished = self._episode_returns.pop(stream)
+                self._finished_returns.append(finished)
+                self._tracker.add({'return': finished})
                 self._last_step.pop(stream, None)
                 self._streams.pop(stream, None)
             self._pending += 1
@@ -246,16 +278,23 @@ class OnlineLearner:
         else:
             dataset, self._dataset = self._dataset, BCDataset()
         new_obs, self._new_obs = self._new_obs, []
-        n, rl = self._pending, self._rl_pending
-        self._pending = self._rl_pending = 0
+        n, rl, stale = self._pending, self._rl_pending, self._stale_pending
+        self._pending = self._rl_pending = self._stale_pending = 0
         returns, self._finished_returns = self._finished_returns, []
         self.last_rl_share = rl / n if n else math.nan
         self.last_episode_return_mean = float(np.mean(returns)) if returns else math.nan
-        self._thread = threading.Thread(target=self._run_update, args=(buffer, dataset, np.stack(new_obs), n),
+        now = time.perf_counter()
+        row = {**self._tracker.row(), 'transitions': n, 'policy_share': self.last_rl_share, 'ppo_samples': len(buffer),
+               'bc_samples': len(dataset), 'stale_ppo_samples': stale, 'rollout_seconds': now - self._rollout_started,
+               'fps': n / (now - self._rollout_started) if now > self._rollout_started else math.nan}
+        self._rollout_started = now
+        self._thread = threading.Thread(target=self._run_update,
+                                        args=(buffer, dataset, np.stack(new_obs), n, row),
                                         name='learner-update', daemon=True)
         self._thread.start()
 
-    def _run_update(self, buffer: RolloutBuffer, dataset: BCDataset, new_obs: np.ndarray, n: int) -> None:
+    def _run_update(self, buffer: RolloutBuffer, dataset: BCDataset, new_obs: np.ndarray, n: int,
+                    row: dict[str, Any]) -> None:
         t0 = time.perf_counter()
         done: tuple[int, dict[str, float]] | None = None
         try:
@@ -266,9 +305,7 @@ class OnlineLearner:
             stats['rl_share'] = self.last_rl_share
             self.last_stats = stats
             if self.checkpointer is not None:
-                self.checkpointer.save(self.policy, self.algorithm, self.config,
-                                       trainer={'transitions_received': self.transitions_received},
-                                       policy_version=version, metadata={'algo': 'online', 'node': 'learner'})
+                self._log_update(version, stats, row, time.perf_counter() - t0)
                 self.checkpoint_path = str(self.checkpointer.checkpoint_path)
             self.last_error = ''
             done = (version, stats)
@@ -283,6 +320,36 @@ class OnlineLearner:
                 self._thread = None
                 if self._pending >= self.update_every:
                     self._start_update_locked()
+
+    def _log_update(self, version: int, stats: dict[str, float], row: dict[str, Any], update_seconds: float) -> None:
+        """The update's log row, its snapshot when one is due, then the checkpoint (update thread; in this order,
+        as the in-process trainer: a kill between two files never skips a row or a snapshot for good)."""
+        steps = self.algorithm.env_steps
+        log_row = {'update': self.algorithm.ppo_updates, 'env_steps': steps, 'policy_version': version,
+                   **{k: row[k] for k in ('episodes', 'ep_reward_mean', 'ep_reward_mean_100')}}
+        log_row.update({k: stats.get(k, math.nan) for k in ('policy_loss', 'value_loss', 'entropy', 'approx_kl',
+                                                             'clip_fraction', 'explained_variance', 'learning_rate')})
+        log_row.update({k: row[k] for k in ('policy_share', 'ppo_samples', 'bc_samples')})
+        log_row['bc_loss'] = stats.get('bc_loss', math.nan)
+        log_row['stale_ppo_samples'] = row['stale_ppo_samples']
+        log_row.update({'time_elapsed': self._wall_before + time.perf_counter() - self._started, 'fps': row['fps'],
+                        'rollout_seconds': row['rollout_seconds'], 'update_seconds': update_seconds})
+        if self._logger is not None:
+            self._logger.log(steps, log_row)
+        metadata = {'algo': 'online', 'node': 'learner'}
+        if self.snapshot_every and steps // self.snapshot_every > (steps - row['transitions']) // self.snapshot_every:
+            self.checkpointer.save_snapshot(self.policy, steps, policy_version=version, metadata=metadata)
+        with self._lock:
+            trainer = {'transitions_received': self.transitions_received, 'episodes': self._tracker.state(),
+                       'wall_time': log_row['time_elapsed']}
+        self.checkpointer.save(self.policy, self.algorithm, self.config, trainer=trainer,
+                               policy_version=version, metadata=metadata)
+
+    def close(self) -> None:
+        """Wait for a running update, then close the log (TensorBoard files)."""
+        self.wait_for_update()
+        if self._logger is not None:
+            self._logger.close()
 
     def wait_for_update(self, timeout: float | None = None) -> bool:
         """Block until no update is running (tests, shutdown). Returns False on timeout."""

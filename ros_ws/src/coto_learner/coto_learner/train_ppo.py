@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import logging
 import time
-from collections import deque
 from pathlib import Path
 from typing import Any, Callable
 
@@ -35,7 +34,7 @@ from .checkpoint import CheckpointError, Checkpointer, restore_rng
 from .config import PPOConfig
 from .envs import ARBITRATION_KEY, EnvFactory, EnvRunner, EnvSlot, make_carflagrun  # noqa: F401 (re-exported for the CoTO trainer)
 from .policy import BetaPolicy
-from .training_log import PNG_NAME, RUNNING_WINDOW, TrainingLogger, plot_learning_curve
+from .training_log import PNG_NAME, EpisodeTracker, TrainingLogger, plot_learning_curve  # noqa: F401 (EpisodeTracker re-exported)
 
 log = logging.getLogger(__name__)
 
@@ -43,48 +42,6 @@ log = logging.getLogger(__name__)
 def episode_seed(train_seed: int, episode_index: int) -> int:
     from coto_sim.rollout import training_episode_seed
     return training_episode_seed(train_seed, episode_index)
-
-
-class EpisodeTracker:
-    """Finished-episode statistics: those of the current update and a Baselines-style last-100 window."""
-
-    def __init__(self, window: int = RUNNING_WINDOW) -> None:
-        self.recent_returns: deque[float] = deque(maxlen=window)
-        self.recent_goals: deque[float] = deque(maxlen=window)
-        self.update_returns: list[float] = []
-        self.update_goals: list[float] = []
-        self.episodes = 0
-
-    def add(self, episode: dict[str, Any]) -> None:
-        self.recent_returns.append(float(episode['return']))
-        self.recent_goals.append(float(episode['goals']))
-        self.update_returns.append(float(episode['return']))
-        self.update_goals.append(float(episode['goals']))
-        self.episodes += 1
-
-    def row(self) -> dict[str, float]:
-        """Statistics for the log row of this update; then starts a new update."""
-        nan = float('nan')
-        row = {
-            'episodes': self.episodes,
-            'ep_reward_mean': float(np.mean(self.update_returns)) if self.update_returns else nan,
-            'ep_reward_mean_100': float(np.mean(self.recent_returns)) if self.recent_returns else nan,
-            'ep_goals_mean': float(np.mean(self.update_goals)) if self.update_goals else nan,
-        }
-        self.update_returns, self.update_goals = [], []
-        return row
-
-    def state(self) -> dict[str, Any]:
-        return {'recent_returns': list(self.recent_returns), 'recent_goals': list(self.recent_goals),
-                'update_returns': list(self.update_returns), 'update_goals': list(self.update_goals),
-                'episodes': self.episodes}
-
-    def load_state(self, state: dict[str, Any]) -> None:
-        self.recent_returns.extend(state['recent_returns'])
-        self.recent_goals.extend(state['recent_goals'])
-        self.update_returns = list(state['update_returns'])
-        self.update_goals = list(state['update_goals'])
-        self.episodes = int(state['episodes'])
 
 
 # --- the trainer ---------------------------------------------------------------------------------------------

@@ -10,8 +10,11 @@ from __future__ import annotations
 import csv
 import math
 import os
+from collections import deque
 from pathlib import Path
 from typing import Any, Iterable, Mapping
+
+import numpy as np
 
 CSV_NAME = 'progress.csv'
 TB_DIR = 'tb'
@@ -102,9 +105,58 @@ def read_csv(path: str | Path) -> list[dict[str, str]]:
         return list(csv.DictReader(f))
 
 
-# Episodes in the running mean of ep_reward_mean_100: train_ppo.EpisodeTracker's window, and what the
+# Episodes in the running mean of ep_reward_mean_100: EpisodeTracker's window, and what the
 # learning curve says it averaged.
 RUNNING_WINDOW = 100
+
+
+class EpisodeTracker:
+    """Finished-episode statistics: those of the current update and a Baselines-style last-100 window.
+
+    Shared by the in-process trainers and the learner node. ``goals=False`` for a source that does not know the
+    flags reached (the learner node sees transitions, not flags): its rows have no ``ep_goals_mean``.
+    """
+
+    def __init__(self, window: int = RUNNING_WINDOW, goals: bool = True) -> None:
+        self.goals = bool(goals)
+        self.recent_returns: deque[float] = deque(maxlen=window)
+        self.recent_goals: deque[float] = deque(maxlen=window)
+        self.update_returns: list[float] = []
+        self.update_goals: list[float] = []
+        self.episodes = 0
+
+    def add(self, episode: dict[str, Any]) -> None:
+        self.recent_returns.append(float(episode['return']))
+        self.update_returns.append(float(episode['return']))
+        if self.goals:
+            self.recent_goals.append(float(episode['goals']))
+            self.update_goals.append(float(episode['goals']))
+        self.episodes += 1
+
+    def row(self) -> dict[str, float]:
+        """Statistics for the log row of this update; then starts a new update."""
+        nan = float('nan')
+        row = {
+            'episodes': self.episodes,
+            'ep_reward_mean': float(np.mean(self.update_returns)) if self.update_returns else nan,
+            'ep_reward_mean_100': float(np.mean(self.recent_returns)) if self.recent_returns else nan,
+        }
+        if self.goals:
+            row['ep_goals_mean'] = float(np.mean(self.update_goals)) if self.update_goals else nan
+        self.update_returns, self.update_goals = [], []
+        return row
+
+    def state(self) -> dict[str, Any]:
+        return {'recent_returns': list(self.recent_returns), 'recent_goals': list(self.recent_goals),
+                'update_returns': list(self.update_returns), 'update_goals': list(self.update_goals),
+                'episodes': self.episodes}
+
+    def load_state(self, state: dict[str, Any]) -> None:
+        self.recent_returns.extend(state['recent_returns'])
+        self.recent_goals.extend(state['recent_goals'])
+        self.update_returns = list(state['update_returns'])
+        self.update_goals = list(state['update_goals'])
+        self.episodes = int(state['episodes'])
 
 # (column, y label with its unit, colour, scale, factor): one panel each, after the return panel.
 _PANELS = (

@@ -121,3 +121,62 @@ def test_shipped_yaml_holds_the_defaults():
     from pathlib import Path
     path = Path(__file__).resolve().parents[1] / 'config' / 'learner.yaml'
     assert PPOConfig.from_dict(load_yaml_overrides(path)) == PPOConfig()
+
+
+def feed_episode(learner, stream, episode, steps, version=None, reward=0.5, rl_every=2):
+    """One whole episode of ``steps`` transitions (each worth ``reward``), the last one truncated."""
+    obs = np.zeros(3)
+    for t in range(steps):
+        last = t == steps - 1
+        if t % rl_every == 0:
+            res, served = learner.act(obs)
+            learner.add_transition(stream, True, obs, res.action, reward, obs, False, last, res.log_prob, res.value,
+                                   episode=episode, step=t, policy_version=served if version is None else version)
+        else:
+            learner.add_transition(stream, False, obs, [0.5, -0.5], reward, obs, False, last, episode=episode, step=t)
+        if learner.update_running:
+            assert learner.wait_for_update(timeout=60)
+
+
+def test_training_log_snapshots_and_restart_continue_like_the_in_process_trainer(tmp_path):
+    """progress.csv gets one row per update with the in-process trainer's columns (plus the version and the
+    stale samples), snapshots fall where due, and a learner started again from the checkpoint goes on with the
+    next row, the episode count and the version where the first one stopped."""
+    from coto_learner.training_log import read_csv
+
+    learner = make(tmp_path, update_every=40, snapshot_every=80, tensorboard=False)
+    for episode in range(4):                       # 4 episodes x 20 steps = 80 transitions: 2 updates
+        feed_episode(learner, 'a', episode, 20, reward=0.5 + episode)
+    assert learner.wait_for_update(timeout=60)
+    rows = read_csv(tmp_path / 'progress.csv')
+    assert [int(r['update']) for r in rows] == [1, 2] and [int(r['env_steps']) for r in rows] == [40, 80]
+    assert [int(r['policy_version']) for r in rows] == [1, 2]
+    assert [int(r['episodes']) for r in rows] == [2, 4]
+    assert [float(r['ep_reward_mean']) for r in rows] == pytest.approx([20 * 1.0, 20 * 3.0])   # mean of 10, 30; 50, 70
+    assert float(rows[1]['ep_reward_mean_100']) == pytest.approx(20 * 2.0)
+    assert [float(r['policy_share']) for r in rows] == [0.5, 0.5]
+    assert [int(r['stale_ppo_samples']) for r in rows] == [0, 0]      # every update waited for here
+    assert 'ep_goals_mean' not in rows[0]                              # transitions do not say which flags
+    assert [steps for steps, _ in Checkpointer(tmp_path).snapshots()] == [80]
+    learner.close()
+
+    data = Checkpointer(tmp_path).load()
+    again = make(tmp_path, update_every=40, snapshot_every=80, tensorboard=False, policy_version=data['policy_version'],
+                 algorithm_state=data['algorithm'], trainer_state=data['trainer'])
+    assert again.transitions_received == 80 and again.policy_version == 2
+    feed_episode(again, 'a', 4, 20, version=0)                 # produced by a version older than the one served
+    feed_episode(again, 'a', 5, 20)
+    feed_episode(again, 'a', 6, 20)
+    feed_episode(again, 'a', 7, 20)
+    assert again.wait_for_update(timeout=60)
+    rows = read_csv(tmp_path / 'progress.csv')
+    assert [int(r['update']) for r in rows] == [1, 2, 3, 4]
+    assert [int(r['episodes']) for r in rows] == [2, 4, 6, 8]
+    assert [int(r['stale_ppo_samples']) for r in rows[2:]] == [10, 0]   # the 10 policy steps of episode 4
+    assert [steps for steps, _ in Checkpointer(tmp_path).snapshots()] == [80, 160]
+    again.close()
+
+
+def test_a_negative_snapshot_interval_is_refused():
+    with pytest.raises(ValueError, match='snapshot_every must be >= 0'):
+        make(snapshot_every=-1)

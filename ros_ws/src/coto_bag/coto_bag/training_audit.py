@@ -1,0 +1,199 @@
+"""``coto training-audit LOG.mcap``: did the learner of a graph training run learn from every transition, and
+was every policy version it published served? (no rclpy needed)
+
+A recording of ``scripts/launch_graph.sh --train`` holds every group's ``Decision`` stream, every
+``Transition`` the arbiters sent and the learner's ``LearnerStatus``. From those alone this checks:
+
+* **transitions**: per stream, one transition per executed step of the arbiter's decisions (each executed
+  RL or TO step of a group has exactly one, same episode and step), and within a stream consecutive steps of
+  each episode in order: none lost, duplicated or reordered on the way to the recorder;
+* **learned from**: the learner's last status counts every one of them received and none rejected;
+* **versions**: the versions the decisions' policy candidates came from run 0, 1, ... without a gap up to the
+  last version the learner published (the very last may come after the last decision), and no decision used
+  a version the learner had not published.
+
+With ``--learner-dir`` (the learner's ``out_dir``) it also reads ``progress.csv``: updates done, transitions
+consumed by them, and the policy-won samples of an older version than the one each update started from
+(``stale_ppo_samples``). The last printed line is one JSON object; the exit code is 0 when every check holds,
+1 when one fails, 2 for a log that cannot be read.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import sys
+from collections import Counter, defaultdict
+from pathlib import Path
+from typing import Any, Dict, List, Optional
+
+from coto_bag.rosbag2_mcap import Rosbag2McapReader
+
+TRANSITION = 'coto_interfaces/msg/Transition'
+DECISION = 'coto_interfaces/msg/Decision'
+LEARNER_STATUS = 'coto_interfaces/msg/LearnerStatus'
+#: CarCommand.SOURCE_RL / SOURCE_TO: the executed sources a learner learns from.
+LEARNED_SOURCES = (1, 2)
+
+
+def _stream_order(steps: List[tuple]) -> Dict[str, int]:
+    """One stream's (episode, step) keys in arrival order: ``lost``, the steps missing below the last step
+    seen of each episode (every episode starts at step 0); ``duplicated``, keys that came again;
+    ``reordered``, keys that arrived after a later key of the stream."""
+    seen: set = set()
+    duplicated = reordered = 0
+    latest: Optional[tuple] = None
+    for key in steps:
+        if key in seen:
+            duplicated += 1
+            continue
+        seen.add(key)
+        if latest is not None and key < latest:
+            reordered += 1
+        latest = key if latest is None else max(latest, key)
+    last_step: Dict[int, int] = {}
+    for episode, step in seen:
+        last_step[episode] = max(step, last_step.get(episode, step))
+    lost = sum(last + 1 for last in last_step.values()) - len(seen)
+    return {'lost': lost, 'duplicated': duplicated, 'reordered': reordered}
+
+
+def audit(path, learner_dir=None) -> Dict[str, Any]:
+    """The audit of a graph training log as a dict (see the module docstring). Raises FileNotFoundError or
+    ValueError for a log that cannot be read."""
+    reader = Rosbag2McapReader(path)
+    wanted = {channel.topic: channel.schema_name for channel in reader.channels().values()
+              if channel.schema_name in (TRANSITION, DECISION, LEARNER_STATUS)}
+    transitions: Dict[str, List[tuple]] = defaultdict(list)          # (episode, step), in arrival order
+    learnable_steps: Dict[str, set] = defaultdict(set)
+    transition_sources: Dict[str, Counter] = defaultdict(Counter)
+    executed: Dict[str, set] = defaultdict(set)
+    decisions: Counter = Counter()
+    versions_used: Counter = Counter()
+    published: List[int] = []
+    last_status = None
+    for message, msg in reader.decoded_messages(topic_filter=lambda topic: topic in wanted):
+        kind = wanted[message.channel.topic]
+        if kind == TRANSITION:
+            key = (int(msg.episode), int(msg.step))
+            transitions[msg.stream_id].append(key)
+            transition_sources[msg.stream_id][int(msg.source)] += 1
+            if int(msg.source) in LEARNED_SOURCES:
+                learnable_steps[msg.stream_id].add(key)
+        elif kind == DECISION:
+            decisions[msg.stream_id] += 1
+            if int(msg.executed.source) in LEARNED_SOURCES:
+                executed[msg.stream_id].add((int(msg.episode), int(msg.step)))
+            if msg.rl_available:
+                versions_used[int(msg.policy_version)] += 1
+        else:
+            published.append(int(msg.policy_version))
+            last_status = msg
+    if not decisions or not transitions:
+        raise ValueError(f'{path}: no Decision and Transition messages: not a recording of a graph training run')
+
+    streams = {}
+    for stream in sorted(set(transitions) | set(decisions)):
+        got = transitions.get(stream, [])
+        order = _stream_order(got)
+        missing = len(executed.get(stream, set()) - learnable_steps.get(stream, set()))
+        extra = len(learnable_steps.get(stream, set()) - executed.get(stream, set()))
+        streams[stream] = {'decisions': decisions.get(stream, 0), 'executed_rl_or_to': len(executed.get(stream, ())),
+                           'transitions': len(got),
+                           'transitions_rl': transition_sources[stream].get(1, 0),
+                           'transitions_to': transition_sources[stream].get(2, 0),
+                           'executed_without_transition': missing, 'transition_without_decision': extra, **order}
+    learnable = sum(transition_sources[s].get(source, 0) for s in transition_sources for source in LEARNED_SOURCES)
+    final_version = max(published) if published else 0
+    used = sorted(versions_used)
+    gaps = [v for v in range(0, max(used) + 1) if v not in versions_used] if used else []
+    unpublished = [v for v in used if v > final_version]
+    result: Dict[str, Any] = {
+        'log': str(reader.path), 'finalized': reader.finalized,
+        'streams': streams,
+        'transitions': sum(len(v) for v in transitions.values()), 'transitions_learnable': learnable,
+        'learner': None if last_status is None else {
+            'transitions_received': int(last_status.transitions_received), 'updates': int(last_status.updates),
+            'policy_version': int(last_status.policy_version)},
+        'versions': {'published_last': final_version, 'served_first': used[0] if used else None,
+                     'served_last': used[-1] if used else None, 'served_count': len(used),
+                     'not_served': gaps, 'served_but_not_published': unpublished,
+                     'decisions_per_version_min': min(versions_used.values()) if used else 0},
+    }
+    checks = {
+        'every executed step has its transition': all(s['executed_without_transition'] == 0
+                                                      and s['transition_without_decision'] == 0
+                                                      for s in streams.values()),
+        'no transition lost, duplicated or reordered': all(s['lost'] == s['duplicated'] == s['reordered'] == 0
+                                                           for s in streams.values()),
+        'the learner received every transition': last_status is not None
+        and int(last_status.transitions_received) == learnable,
+        'every published version was served (the last may come after the last decision)':
+            bool(used) and not gaps and not unpublished and used[-1] >= final_version - 1,
+    }
+    if learner_dir is not None:
+        progress = Path(learner_dir) / 'progress.csv'
+        if not progress.is_file():
+            raise FileNotFoundError(f'{progress}: no progress.csv (--learner-dir is the learner\'s out_dir)')
+        with progress.open(newline='') as f:
+            rows = list(csv.DictReader(f))
+        consumed = int(float(rows[-1]['env_steps'])) if rows else 0
+        result['progress'] = {'updates': len(rows), 'transitions_consumed': consumed,
+                              'stale_ppo_samples': sum(int(float(r.get('stale_ppo_samples') or 0)) for r in rows),
+                              'ppo_samples': sum(int(float(r['ppo_samples'])) for r in rows)}
+        checks['the updates consumed only transitions the log holds'] = consumed <= learnable
+        checks['one policy version per update'] = len(rows) == final_version
+    result['checks'] = checks
+    result['ok'] = all(checks.values())
+    return result
+
+
+def summary_lines(result: Dict[str, Any]) -> List[str]:
+    lines = [f"log {result['log']}" + ('' if result['finalized'] else ' (not finalised)')]
+    for stream, s in result['streams'].items():
+        lines.append(f"stream {stream}: {s['decisions']} decisions, {s['transitions']} transitions "
+                     f"({s['transitions_rl']} policy, {s['transitions_to']} TO); lost {s['lost']}, duplicated "
+                     f"{s['duplicated']}, reordered {s['reordered']}; executed without transition "
+                     f"{s['executed_without_transition']}")
+    learner = result['learner']
+    if learner is not None:
+        lines.append(f"learner: {learner['transitions_received']} of {result['transitions_learnable']} learnable "
+                     f"transitions received, {learner['updates']} updates, version {learner['policy_version']}")
+    v = result['versions']
+    lines.append(f"versions served by decisions: {v['served_first']}..{v['served_last']} ({v['served_count']}, at "
+                 f"least {v['decisions_per_version_min']} decisions each); not served {v['not_served'] or 'none'}")
+    if 'progress' in result:
+        p = result['progress']
+        lines.append(f"progress.csv: {p['updates']} updates consumed {p['transitions_consumed']} transitions; "
+                     f"{p['stale_ppo_samples']} of {p['ppo_samples']} policy samples from an older version")
+    for name, ok in result['checks'].items():
+        lines.append(f"  {'ok  ' if ok else 'FAIL'} {name}")
+    return lines
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument('log', help='the recording of a graph training run: an .mcap file or a bag directory')
+    parser.add_argument('--learner-dir', default=None,
+                        help="the learner's out_dir: also check its progress.csv against the log")
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        result = audit(args.log, args.learner_dir)
+    except (FileNotFoundError, ValueError) as error:
+        print(f'training-audit: {error}', file=sys.stderr)
+        return 2
+    for line in summary_lines(result):
+        print(line)
+    print(json.dumps(result, sort_keys=True), flush=True)
+    return 0 if result['ok'] else 1
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    parser = argparse.ArgumentParser(prog='python -m coto_bag.training_audit', description=__doc__.split('\n\n')[0])
+    add_arguments(parser)
+    return run(parser.parse_args(argv))
+
+
+if __name__ == '__main__':
+    sys.exit(main())
