@@ -140,13 +140,14 @@ class OnlineLearner:
             self._tracker.load_state(trainer_state['episodes'])
         self.transitions_received = int(trainer_state.get('transitions_received', 0))
         self._stale_pending = 0
+        self.updates_logged = int(trainer_state.get('updates_logged', 0))    # rows of progress.csv
         self._wall_before = float(trainer_state.get('wall_time', 0.0))
         self._started = time.perf_counter()
         self._rollout_started = self._started
         self._logger = None
         if checkpointer is not None and training:
             self._logger = TrainingLogger(checkpointer.run_dir, tensorboard=tensorboard,
-                                          resume_update=self.algorithm.ppo_updates if algorithm_state else None)
+                                          resume_update=self.updates_logged if trainer_state else None)
 
     # --- acting ----------------------------------------------------------------------------------------------
     def act(self, observation: Any, deterministic: bool = False) -> tuple[ActResult, int]:
@@ -325,7 +326,8 @@ class OnlineLearner:
         """The update's log row, its snapshot when one is due, then the checkpoint (update thread; in this order,
         as the in-process trainer: a kill between two files never skips a row or a snapshot for good)."""
         steps = self.algorithm.env_steps
-        log_row = {'update': self.algorithm.ppo_updates, 'env_steps': steps, 'policy_version': version,
+        self.updates_logged += 1      # every update, also one without PPO samples (ppo_updates counts those not)
+        log_row = {'update': self.updates_logged, 'env_steps': steps, 'policy_version': version,
                    **{k: row[k] for k in ('episodes', 'ep_reward_mean', 'ep_reward_mean_100')}}
         log_row.update({k: stats.get(k, math.nan) for k in ('policy_loss', 'value_loss', 'entropy', 'approx_kl',
                                                              'clip_fraction', 'explained_variance', 'learning_rate')})
@@ -341,7 +343,7 @@ class OnlineLearner:
             self.checkpointer.save_snapshot(self.policy, steps, policy_version=version, metadata=metadata)
         with self._lock:
             trainer = {'transitions_received': self.transitions_received, 'episodes': self._tracker.state(),
-                       'wall_time': log_row['time_elapsed']}
+                       'wall_time': log_row['time_elapsed'], 'updates_logged': self.updates_logged}
         self.checkpointer.save(self.policy, self.algorithm, self.config, trainer=trainer,
                                policy_version=version, metadata=metadata)
 
