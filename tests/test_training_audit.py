@@ -44,7 +44,7 @@ def write_log(path, steps=(0, 1, 2, 3, 4, 5), versions=(0, 0, 1, 1, 2, 2), drop=
             order[i], order[j] = order[j], order[i]
         for step in steps:
             decision = Decision(stream_id=stream, episode=0, step=step, rl_available=True,
-                                policy_version=versions[step])
+                                to_available=step != 0, policy_version=versions[step])
             decision.executed.source = CarCommand.SOURCE_RL if step % 2 else CarCommand.SOURCE_TO
             write(f'{stream}/decision', decision)
         for step in order:
@@ -66,6 +66,7 @@ def test_a_clean_run_passes_every_check(tmp_path):
     result = audit(write_log(tmp_path / 'clean.mcap'))
     assert result['ok'], result['checks']
     assert result['streams']['/g0'] == {'decisions': 6, 'executed_rl_or_to': 6, 'transitions': 6,
+                                        'decisions_without_policy': 0, 'decisions_without_plan': 1,
                                         'transitions_rl': 3, 'transitions_to': 3, 'executed_without_transition': 0,
                                         'transition_without_decision': 0, 'lost': 0, 'duplicated': 0, 'reordered': 0}
     assert result['versions']['not_served'] == [] and result['versions']['served_last'] == 2
@@ -112,7 +113,7 @@ def test_progress_csv_is_checked_against_the_log(tmp_path, capsys):
         w.writeheader()
         w.writerows([{'update': 1, 'env_steps': 6, 'ppo_samples': 3, 'stale_ppo_samples': 1},
                      {'update': 2, 'env_steps': 12, 'ppo_samples': 3, 'stale_ppo_samples': 0}])
-    assert run(argparse.Namespace(log=str(log), learner_dir=str(learner))) == 0
+    assert run(argparse.Namespace(log=str(log), learner_dir=str(learner), update_every=2048)) == 0
     out = capsys.readouterr().out
     result = json.loads(out.splitlines()[-1])
     assert result['progress'] == {'updates': 2, 'transitions_consumed': 12, 'stale_ppo_samples': 1,
@@ -122,9 +123,24 @@ def test_progress_csv_is_checked_against_the_log(tmp_path, capsys):
 
 def test_an_unreadable_log_or_one_without_training_is_one_line_and_code_2(tmp_path, capsys):
     (tmp_path / 'text.mcap').write_text('not a log')
-    assert run(argparse.Namespace(log=str(tmp_path / 'text.mcap'), learner_dir=None)) == 2
-    assert run(argparse.Namespace(log=str(tmp_path / 'absent.mcap'), learner_dir=None)) == 2
+    assert run(argparse.Namespace(log=str(tmp_path / 'text.mcap'), learner_dir=None, update_every=2048)) == 2
+    assert run(argparse.Namespace(log=str(tmp_path / 'absent.mcap'), learner_dir=None, update_every=2048)) == 2
     log = write_log(tmp_path / 'log.mcap')
-    assert run(argparse.Namespace(log=str(log), learner_dir=str(tmp_path / 'nowhere'))) == 2
+    assert run(argparse.Namespace(log=str(log), learner_dir=str(tmp_path / 'nowhere'), update_every=2048)) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 3 and all(line.startswith('training-audit: ') for line in err)
+
+
+def test_stale_draws_count_samples_older_than_their_updates_version():
+    from coto_bag.training_audit import stale_draws
+    # blocks of 4: update 1 starts from version 0, update 2 from version 1; None is a TO-won step
+    draws = [0, None, 0, 0,   0, 1, None, 0,   1]
+    assert stale_draws(draws, 4) == {'stale': 2, 'policy_samples': 6}     # the two 0s of block 1; the tail is no rollout
+
+
+def test_the_log_order_estimate_is_in_the_audit(tmp_path):
+    result = audit(write_log(tmp_path / 'log.mcap'), update_every=4)
+    # odd steps are the policy's (drawn by 0, 1, 2 at steps 1, 3, 5); /g0's six transitions, then /g1's:
+    # blocks [TO, 0, TO, 1] [TO, 2, TO, 0] [TO, 1, TO, 2] start from versions 0, 1, 2: the 0 of block 1 and
+    # the 1 of block 2 are stale
+    assert result['stale_from_log'] == {'stale': 2, 'policy_samples': 6}

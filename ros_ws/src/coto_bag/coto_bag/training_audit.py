@@ -8,13 +8,15 @@ A recording of ``scripts/launch_graph.sh --train`` holds every group's ``Decisio
   RL or TO step of a group has exactly one, same episode and step), and within a stream consecutive steps of
   each episode in order: none lost, duplicated or reordered on the way to the recorder;
 * **learned from**: the learner's last status counts every one of them received and none rejected;
+* **degraded steps** (counted, not checked): decisions without the policy's candidate (the learner did not
+  answer in time: the TO alone drove, and the step is learned from as a TO-won one) or without a plan;
 * **versions**: the versions the decisions' policy candidates came from run 0, 1, ... without a gap up to the
   last version the learner published (the very last may come after the last decision), and no decision used
   a version the learner had not published.
 
 With ``--learner-dir`` (the learner's ``out_dir``) it also reads ``progress.csv``: updates done, transitions
 consumed by them, and the policy-won samples of an older version than the one each update started from
-(``stale_ppo_samples``). The last printed line is one JSON object; the exit code is 0 when every check holds,
+(``stale_ppo_samples``). The same count is estimated from the log alone (``stale_from_log``). The last printed line is one JSON object; the exit code is 0 when every check holds,
 1 when one fails, 2 for a log that cannot be read.
 """
 from __future__ import annotations
@@ -58,7 +60,20 @@ def _stream_order(steps: List[tuple]) -> Dict[str, int]:
     return {'lost': lost, 'duplicated': duplicated, 'reordered': reordered}
 
 
-def audit(path, learner_dir=None) -> Dict[str, Any]:
+def stale_draws(policy_draws: List[Optional[int]], update_every: int) -> Dict[str, int]:
+    """Policy-won samples drawn by an older version than the one their update starts from, with the log's order
+    as the learner's: the k-th block of ``update_every`` learnable transitions (k = 0, 1, ...) is the rollout of
+    the update that starts from version k (exact while every update ends before its successor's block is full,
+    which the learner's own ``stale_ppo_samples`` column does not need)."""
+    stale = total = 0
+    for k in range(len(policy_draws) // update_every):
+        block = [v for v in policy_draws[k * update_every:(k + 1) * update_every] if v is not None]
+        total += len(block)
+        stale += sum(v < k for v in block)
+    return {'stale': stale, 'policy_samples': total}
+
+
+def audit(path, learner_dir=None, update_every: int = 2048) -> Dict[str, Any]:
     """The audit of a graph training log as a dict (see the module docstring). Raises FileNotFoundError or
     ValueError for a log that cannot be read."""
     reader = Rosbag2McapReader(path)
@@ -67,8 +82,11 @@ def audit(path, learner_dir=None) -> Dict[str, Any]:
     transitions: Dict[str, List[tuple]] = defaultdict(list)          # (episode, step), in arrival order
     learnable_steps: Dict[str, set] = defaultdict(set)
     transition_sources: Dict[str, Counter] = defaultdict(Counter)
+    policy_draws: List[Optional[int]] = []     # per learnable transition in log order: the drawing version (RL)
     executed: Dict[str, set] = defaultdict(set)
     decisions: Counter = Counter()
+    without_policy: Counter = Counter()       # decisions the learner did not answer in time (TO alone)
+    without_plan: Counter = Counter()
     versions_used: Counter = Counter()
     published: List[int] = []
     last_status = None
@@ -80,8 +98,11 @@ def audit(path, learner_dir=None) -> Dict[str, Any]:
             transition_sources[msg.stream_id][int(msg.source)] += 1
             if int(msg.source) in LEARNED_SOURCES:
                 learnable_steps[msg.stream_id].add(key)
+                policy_draws.append(int(msg.policy_version) if int(msg.source) == 1 else None)
         elif kind == DECISION:
             decisions[msg.stream_id] += 1
+            without_policy[msg.stream_id] += not msg.rl_available
+            without_plan[msg.stream_id] += not msg.to_available
             if int(msg.executed.source) in LEARNED_SOURCES:
                 executed[msg.stream_id].add((int(msg.episode), int(msg.step)))
             if msg.rl_available:
@@ -99,6 +120,8 @@ def audit(path, learner_dir=None) -> Dict[str, Any]:
         missing = len(executed.get(stream, set()) - learnable_steps.get(stream, set()))
         extra = len(learnable_steps.get(stream, set()) - executed.get(stream, set()))
         streams[stream] = {'decisions': decisions.get(stream, 0), 'executed_rl_or_to': len(executed.get(stream, ())),
+                           'decisions_without_policy': without_policy.get(stream, 0),
+                           'decisions_without_plan': without_plan.get(stream, 0),
                            'transitions': len(got),
                            'transitions_rl': transition_sources[stream].get(1, 0),
                            'transitions_to': transition_sources[stream].get(2, 0),
@@ -119,6 +142,7 @@ def audit(path, learner_dir=None) -> Dict[str, Any]:
                      'served_last': used[-1] if used else None, 'served_count': len(used),
                      'not_served': gaps, 'served_but_not_published': unpublished,
                      'decisions_per_version_min': min(versions_used.values()) if used else 0},
+        'stale_from_log': stale_draws(policy_draws, update_every),
     }
     checks = {
         'every executed step has its transition': all(s['executed_without_transition'] == 0
@@ -154,7 +178,8 @@ def summary_lines(result: Dict[str, Any]) -> List[str]:
         lines.append(f"stream {stream}: {s['decisions']} decisions, {s['transitions']} transitions "
                      f"({s['transitions_rl']} policy, {s['transitions_to']} TO); lost {s['lost']}, duplicated "
                      f"{s['duplicated']}, reordered {s['reordered']}; executed without transition "
-                     f"{s['executed_without_transition']}")
+                     f"{s['executed_without_transition']}; {s['decisions_without_policy']} decisions without the "
+                     f"policy's candidate, {s['decisions_without_plan']} without a plan")
     learner = result['learner']
     if learner is not None:
         lines.append(f"learner: {learner['transitions_received']} of {result['transitions_learnable']} learnable "
@@ -162,6 +187,9 @@ def summary_lines(result: Dict[str, Any]) -> List[str]:
     v = result['versions']
     lines.append(f"versions served by decisions: {v['served_first']}..{v['served_last']} ({v['served_count']}, at "
                  f"least {v['decisions_per_version_min']} decisions each); not served {v['not_served'] or 'none'}")
+    st = result['stale_from_log']
+    lines.append(f"from the log's order: {st['stale']} of {st['policy_samples']} policy samples of full rollouts "
+                 "drawn by an older version than their update's")
     if 'progress' in result:
         p = result['progress']
         lines.append(f"progress.csv: {p['updates']} updates consumed {p['transitions_consumed']} transitions; "
@@ -175,11 +203,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('log', help='the recording of a graph training run: an .mcap file or a bag directory')
     parser.add_argument('--learner-dir', default=None,
                         help="the learner's out_dir: also check its progress.csv against the log")
+    parser.add_argument('--update-every', type=int, default=2048,
+                        help="the learner's update_every (transitions per update; default 2048)")
 
 
 def run(args: argparse.Namespace) -> int:
     try:
-        result = audit(args.log, args.learner_dir)
+        if args.update_every < 1:
+            raise ValueError(f'--update-every must be >= 1, got {args.update_every}')
+        result = audit(args.log, args.learner_dir, args.update_every)
     except (FileNotFoundError, ValueError) as error:
         print(f'training-audit: {error}', file=sys.stderr)
         return 2

@@ -31,7 +31,7 @@ import logging
 import math
 import threading
 import time
-from collections import OrderedDict
+from collections import Counter, OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Hashable
@@ -139,7 +139,7 @@ class OnlineLearner:
         if 'episodes' in trainer_state:
             self._tracker.load_state(trainer_state['episodes'])
         self.transitions_received = int(trainer_state.get('transitions_received', 0))
-        self._stale_pending = 0
+        self._rl_versions: Counter[int] = Counter()  # this rollout's policy-won samples, by the version that drew them
         self.updates_logged = int(trainer_state.get('updates_logged', 0))    # rows of progress.csv
         self._wall_before = float(trainer_state.get('wall_time', 0.0))
         self._started = time.perf_counter()
@@ -183,7 +183,7 @@ class OnlineLearner:
         malformed transition (a stream id too long or with a NUL, wrong sizes, non-finite numbers, an RL
         step without log-prob/value); a rejected transition changes nothing but ``rejected``.
         ``policy_version``: the version that produced an RL step's log-prob and value (counted as stale
-        when older than the version the next update starts from)."""
+        when older than the version the update that learns from it starts from)."""
         try:
             return self._add_transition(stream, chosen_by_rl, observation, action, reward, next_observation,
                                         terminated, truncated, log_prob, value, episode, step, policy_version)
@@ -235,8 +235,8 @@ class OnlineLearner:
                        truncated, log_prob=log_prob, value=value, bc_min_gap_m=self.config.bc_min_gap_m,
                        ppo_samples=self.config.ppo_samples)
             self._rl_pending += bool(chosen_by_rl)
-            if chosen_by_rl and policy_version is not None and policy_version < self.server.version:
-                self._stale_pending += 1
+            if chosen_by_rl and policy_version is not None:
+                self._rl_versions[int(policy_version)] += 1
             self._new_obs.append(obs)
             self._episode_returns[stream] = self._episode_returns.get(stream, 0.0) + float(reward)
             if terminated or truncated:
@@ -279,8 +279,11 @@ class OnlineLearner:
         else:
             dataset, self._dataset = self._dataset, BCDataset()
         new_obs, self._new_obs = self._new_obs, []
-        n, rl, stale = self._pending, self._rl_pending, self._stale_pending
-        self._pending = self._rl_pending = self._stale_pending = 0
+        n, rl = self._pending, self._rl_pending
+        self._pending = self._rl_pending = 0
+        # Stale: drawn by an older version than the one this update starts from (the latest published).
+        stale = sum(count for version, count in self._rl_versions.items() if version < self.server.version)
+        self._rl_versions = Counter()
         returns, self._finished_returns = self._finished_returns, []
         self.last_rl_share = rl / n if n else math.nan
         self.last_episode_return_mean = float(np.mean(returns)) if returns else math.nan

@@ -180,3 +180,32 @@ def test_training_log_snapshots_and_restart_continue_like_the_in_process_trainer
 def test_a_negative_snapshot_interval_is_refused():
     with pytest.raises(ValueError, match='snapshot_every must be >= 0'):
         make(snapshot_every=-1)
+
+
+def test_samples_drawn_during_an_update_are_stale_for_the_next_one(tmp_path):
+    """The arbiters keep driving while an update runs: what version 0 drew meanwhile is learned from by the
+    update of version 1, and counted as stale there (not when it arrived, while version 0 was still served)."""
+    from coto_learner.training_log import read_csv
+
+    learner = make(tmp_path, update_every=40, tensorboard=False)
+    obs = np.zeros(3)
+
+    def send(step, version, rl):
+        if rl:
+            res, _ = learner.act(obs)
+            learner.add_transition('a', True, obs, res.action, 0.1, obs, False, False, res.log_prob, res.value,
+                                   episode=0, step=step, policy_version=version)
+        else:
+            learner.add_transition('a', False, obs, [0.5, -0.5], 0.1, obs, False, False, episode=0, step=step)
+
+    for step in range(40):
+        send(step, 0, step % 2 == 0)                 # the 40th starts update 1 (version 0 -> 1)
+    for step in range(40, 60):
+        send(step, 0, step % 2 == 0)                 # drawn by version 0 (during the update, or just after it)
+    assert learner.wait_for_update(timeout=60) and learner.policy_version == 1
+    for step in range(60, 80):
+        send(step, 1, step % 2 == 0)                 # update 2 (version 1 -> 2)
+    assert learner.wait_for_update(timeout=60)
+    rows = read_csv(tmp_path / 'progress.csv')
+    assert [int(r['stale_ppo_samples']) for r in rows] == [0, 10]
+    learner.close()
