@@ -155,12 +155,14 @@ started=$SECONDS
 while true; do
   arbiters_left=0
   for i in "${!names[@]}"; do
-    if ! alive "${pids[$i]}"; then
+    # pid 0: already reaped (an arbiter done with its episodes, or a process that died). `wait 0` would answer
+    # 127 and fail a graph whose first arbiter finished before the others.
+    if [ "${pids[$i]}" != 0 ] && ! alive "${pids[$i]}"; then
       if [[ ${names[$i]} == */arbiter ]]; then
         wait "${pids[$i]}"; rc=$?
         [ "$rc" -ne 0 ] && { echo "[launch] ${names[$i]} exited with $rc" >&2; status=1; }
         pids[$i]=0
-      elif [ "${pids[$i]}" != 0 ]; then
+      else
         echo "[launch] ${names[$i]} died; last lines of its log:" >&2
         tail -n 20 "$run_dir/logs/${names[$i]//\//_}.log" >&2
         pids[$i]=0; status=1

@@ -338,7 +338,7 @@ def test_time_axes_are_sim_time_and_mark_every_episode(two_group_figures):
             assert columns[group], (kind, group)
             for axis in columns[group]:
                 assert _episode_starts_drawn(axis) == pytest.approx(starts), (kind, axis.get_title())
-            assert columns[group][-1].get_xlabel() == 'sim time [s]'
+            assert columns[group][-1].get_xlabel() == f'{group} sim time [s]'      # each group's own clock
 
 
 def test_reward_plots_the_candidates_difference_in_mm_by_winner(two_group_figures):

@@ -21,8 +21,10 @@ type plus one `graph:` section::
     live_view: {ros__parameters: {...}}
 
 One learner in the root namespace serves every group: each arbiter's `act` and `transition` are remapped to
-`/act` and `/transition`. Run ``python -m coto_arbiter.graph CONFIG [--groups K] ... --params-dir DIR`` to
-print one process per line: ``<name>\\t<command>``.
+`/act` and `/transition`. In lock-step every group node runs on its sim's clock (``use_sim_time``): ``/clock``
+with one group (the recorder and learner too), ``/g<i>/clock`` per group with several (the recorder and learner,
+shared, keep the wall clock); see :func:`plan`. Run ``python -m coto_arbiter.graph CONFIG [--groups K] ...
+--params-dir DIR`` to print one process per line: ``<name>\\t<command>``.
 """
 from __future__ import annotations
 
@@ -45,6 +47,12 @@ EXECUTABLES = {
     'live_view': ('coto_bag', 'live_view'),
 }
 SEEDS_PER_GROUP = 100_000
+CLOCK_TOPIC = '/clock'
+
+
+def group_clock_topic(group: int) -> str:
+    """Where group ``group``'s lock-step sim publishes its clock when the graph has several groups."""
+    return f'/g{group}/clock'
 
 
 @dataclass
@@ -143,34 +151,45 @@ def plan(graph: GraphConfig, node_parameters: dict[str, dict], params_dir: Path,
         policy = Path(graph.policy_file)
         policy_file = str(policy if policy.is_absolute() else repo_root / policy)
 
+    # Time bases in lock-step: each group's sim is its group's clock, and every node of the group runs on it
+    # (use_sim_time). With one group that clock is /clock and the whole graph is on it: the recorder logs in
+    # it, the learner stamps its status with it. With several groups each sim publishes on its own /g<i>/clock
+    # (the group's sim, planner and arbiter remap /clock there, rclpy's TimeSource included), so no node sees
+    # two interleaved clocks; the recorder and the learner, shared by the groups, keep the wall clock (the log
+    # times are receive times; every group message carries its group's sim time in its header).
+    lock_step_sim_time = graph.lock_step
+    shared_sim_time = graph.lock_step and graph.groups == 1
+
     processes: list[Process] = []
     if graph.record:
         record_dir = Path(graph.record_dir)
         record_dir = record_dir if record_dir.is_absolute() else repo_root / record_dir
         recorder_parameters: dict[str, Any] = {'output': str(record_dir / 'graph.mcap'),
                                                'counts_file': str(record_dir / 'counts.json')}
-        if graph.lock_step and graph.groups == 1:
-            # One time base: the lock-step sim's /clock, which the group's stamps are in. (With several groups
-            # every sim has a clock of its own, and the log keeps the recorder's wall clock.)
+        if shared_sim_time:
             recorder_parameters['use_sim_time'] = True
         processes.append(make('recorder', 'recorder', parameters=recorder_parameters))
     if graph.live_view:
         processes.append(make('live_view', 'live_view'))
     learner_parameters: dict[str, Any] = {'training': graph.train}
-    if graph.lock_step and graph.groups == 1:
+    if shared_sim_time:
         learner_parameters['use_sim_time'] = True        # its status and diagnostics in the group's time too
     if policy_file:
         learner_parameters['policy_file'] = policy_file
     processes.append(make('learner', 'learner', parameters=learner_parameters))
     for group in range(graph.groups):
         namespace = f'/g{group}'
-        processes.append(make(f'g{group}/sim', 'sim', namespace, parameters={'real_time': not graph.lock_step}))
-        processes.append(make(f'g{group}/planner', 'planner', namespace))
+        clock: dict[str, Any] = {'use_sim_time': True} if lock_step_sim_time else {}
+        clock_remap = {CLOCK_TOPIC: group_clock_topic(group)} if lock_step_sim_time and graph.groups > 1 else {}
+        processes.append(make(f'g{group}/sim', 'sim', namespace,
+                              parameters={'real_time': not graph.lock_step, **clock}, remaps=dict(clock_remap)))
+        processes.append(make(f'g{group}/planner', 'planner', namespace, parameters=dict(clock),
+                              remaps=dict(clock_remap)))
         processes.append(make(
             f'g{group}/arbiter', 'arbiter', namespace,
             parameters={'lock_step': graph.lock_step, 'episodes': graph.episodes if graph.lock_step else 0,
-                        'first_seed': graph.first_seed + SEEDS_PER_GROUP * group},
-            remaps={'act': '/act', 'transition': '/transition'}))
+                        'first_seed': graph.first_seed + SEEDS_PER_GROUP * group, **clock},
+            remaps={'act': '/act', 'transition': '/transition', **clock_remap}))
     return processes
 
 

@@ -13,9 +13,10 @@ Topics are found by message type, never by name, so renamed and namespaced graph
 
 Several sim + arbiter groups in one log (``/g1/...``, ``/g2/...``) are told apart by namespace: the shallowest
 namespace depth at which no group has two topics of the same coto type. Plots are against the messages' header
-stamps: sim time [s] in lock-step (the sim's clock; the arbiter stamps a decision with its observation's
-stamp), seconds since the first stamp for wall-clock stamps, and the recorder's receive times (seconds since the
-log's first message) only for a log whose messages carry no stamps. Every time axis marks the episodes.
+stamps: sim time [s] in lock-step (the group's sim's clock, one per group, each on its own axis; the arbiter
+stamps a decision with its observation's stamp), seconds since the first stamp for wall-clock stamps, and the
+recorder's receive times (seconds since the log's first message) only for a log whose messages carry no stamps.
+Every time axis marks the episodes.
 
 :func:`report` returns the figures as a dict and writes ``path.png`` (the car's path with the flags),
 ``reward.png`` (reward over time) and ``choices.png`` (who chose each step). :func:`add_report_arguments` and
@@ -257,7 +258,9 @@ def _use_stamps(group: _Group) -> None:
     wall = max(stamps) > WALL_CLOCK_STAMP_S
     every = stamps + [s for s in group.odometry_stamps + group.goal_stamps if s]
     origin = min(s for s in every if s) if wall else 0.0
-    group.time_label = 'time since the first stamp [s] (wall clock)' if wall else 'sim time [s]'
+    # Each group's sim is a clock of its own (with several lock-step groups, /g<i>/clock): its axis says whose.
+    clock_of = '' if group.name == '/' else f'{group.name} '
+    group.time_label = 'time since the first stamp [s] (wall clock)' if wall else f'{clock_of}sim time [s]'
     for item in group.steps + group.decisions:
         item.t = item.stamp - origin
     group.steps.sort(key=lambda s: s.t)
