@@ -13,6 +13,8 @@
 # CAP_SYS_NICE, checked before anything starts): it preempts every ordinary process the moment it is ready.
 # The sims, the graph's clocks, run one above, so no planner or learner of equal priority holds them back.
 # The kernel's RT throttling (sched_rt_runtime_us) still leaves the rest of the machine 5% of each second.
+# --live-view serves every topic to Foxglove on ws://127.0.0.1:8765 (coto_bag live_view); if it cannot start
+# (the port is taken) the launcher says so in one line and the graph runs without it.
 # Default config: ros_ws/src/coto_arbiter/config/graph.yaml. Each process logs to RUN_DIR/logs/<name>.log.
 # Nothing is left behind: processes get SIGINT (arbiters first, recorder last), then SIGKILL after a grace
 # period, and Fast DDS shared-memory files that no live process holds are removed.
@@ -72,7 +74,7 @@ while [ $# -gt 0 ]; do
       case "${2:-}" in [1-9]|[1-8][0-9]|9[0-8]) control_rt=$2 ;;
         *) echo "launch_graph: --control-rt takes a priority from 1 to 98, not '${2:-}'" >&2; exit 2 ;; esac
       shift 2 ;;
-    -h|--help) sed -n '2,18p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,21p' "$0"; exit 0 ;;
     *) echo "launch_graph: unknown argument $1" >&2; exit 2 ;;
   esac
 done
@@ -162,6 +164,11 @@ while true; do
         wait "${pids[$i]}"; rc=$?
         [ "$rc" -ne 0 ] && { echo "[launch] ${names[$i]} exited with $rc" >&2; status=1; }
         pids[$i]=0
+      elif [ "${names[$i]}" = live_view ]; then
+        # Only for people to watch: the graph carries on without it (e.g. its port was taken meanwhile).
+        echo "[launch] live_view stopped, the graph carries on without the live view:" \
+             "$(grep -v '^\s*$' "$run_dir/logs/live_view.log" | tail -n 1)" >&2
+        wait "${pids[$i]}" 2>/dev/null; pids[$i]=0
       else
         echo "[launch] ${names[$i]} died; last lines of its log:" >&2
         tail -n 20 "$run_dir/logs/${names[$i]//\//_}.log" >&2

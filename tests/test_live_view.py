@@ -1,13 +1,17 @@
 """The live view (``ros2 run coto_bag live_view``): a running sim's topics reach a plain WebSocket client that speaks
 the Foxglove protocol (subprotocol foxglove.sdk.v1), as Foxglove does: advertised with their ROS type and full
-ros2msg schema, subscribed, received as CDR that decodes to the sim's messages; the server listens on loopback."""
+ros2msg schema, subscribed, received as CDR that decodes to the sim's messages; the server listens on loopback.
+A port already taken is one line and exit 2, and the launcher's graph carries on without its live view."""
 from __future__ import annotations
 
 import asyncio
 import json
 import os
 import re
+import signal
+import socket
 import struct
+import subprocess
 import time
 
 import pytest
@@ -21,6 +25,7 @@ from nav_msgs.msg import Odometry  # noqa: E402
 from tf2_msgs.msg import TFMessage  # noqa: E402
 
 from graph_harness import NodeProcess, node_environment  # noqa: E402
+from test_graph_support import REPO, make_policy_file  # noqa: E402
 
 NAMESPACE = f'/live_{os.getpid()}'
 TIMEOUT_S = 60.0
@@ -115,3 +120,66 @@ def test_a_foxglove_client_receives_the_graphs_topics_live(graph):
     assert (odometry.header.frame_id, odometry.child_frame_id) == ('odom', 'base_link')
     assert transforms.transforms[0].child_frame_id == 'base_link'
     assert '/rosout' not in got['channels']             # only the selected topics
+
+
+@pytest.fixture
+def taken_port():
+    """A loopback TCP port this test listens on, as another live view or Foxglove server would."""
+    with socket.socket() as holder:
+        holder.bind(('127.0.0.1', 0))
+        holder.listen()
+        yield holder.getsockname()[1]
+
+
+def test_a_taken_port_is_one_line_and_exit_2(tmp_path, taken_port):
+    view = NodeProcess('live_view', 'live_view', ['-p', f'port:={taken_port}'], tmp_path).start()
+    try:
+        code = view.process.wait(timeout=TIMEOUT_S)
+    finally:
+        if view.alive:
+            view.process.kill()
+    lines = [line for line in view.log().splitlines() if line.strip()]
+    assert code == 2 and len(lines) == 1, view.log()[-3000:]
+    assert f'ws://127.0.0.1:{taken_port}' in lines[0] and 'port:=' in lines[0], lines[0]
+
+
+def test_the_graph_carries_on_when_its_live_view_cannot_start(tmp_path, taken_port):
+    """launch_graph.sh with the live view on a taken port: one line says so, the episodes go on, Ctrl-C stops it."""
+    import yaml
+    config = tmp_path / 'graph.yaml'
+    config.write_text(yaml.safe_dump({
+        'graph': {'groups': 1, 'lock_step': True, 'episodes': 0, 'first_seed': 1_000_000_000,
+                  'policy_file': str(make_policy_file(tmp_path / 'policy.pt')), 'record': False, 'live_view': True},
+        'sim': {'ros__parameters': {'env': {'episode_steps': 20}}},
+        'live_view': {'ros__parameters': {'port': taken_port}},
+    }))
+    output = tmp_path / 'launch.log'
+    with open(output, 'w') as log:
+        launcher = subprocess.Popen(['bash', str(REPO / 'scripts' / 'launch_graph.sh'), str(config)], stdout=log,
+                                    stderr=subprocess.STDOUT, start_new_session=True, cwd=REPO)
+    try:
+        def arbiter_log() -> str:
+            found = re.search(r'--params-file (\S+)/params/', output.read_text())
+            path = found and os.path.join(found.group(1), 'logs', 'g0_arbiter.log')
+            return open(path).read() if path and os.path.exists(path) else ''
+
+        def episodes_done() -> int:
+            return len(re.findall(r'\]: episode \d+ \(seed', arbiter_log(), re.M))
+
+        def wait_for(condition) -> None:
+            deadline = time.monotonic() + 3 * TIMEOUT_S
+            while launcher.poll() is None and time.monotonic() < deadline and not condition():
+                time.sleep(0.1)             # the launcher's output and the arbiter's log: no event to wait on
+            assert condition() and launcher.poll() is None, output.read_text()[-3000:] + arbiter_log()[-2000:]
+
+        wait_for(lambda: 'live_view stopped' in output.read_text())
+        stopped = [line for line in output.read_text().splitlines() if 'live_view stopped' in line]
+        assert len(stopped) == 1 and f'ws://127.0.0.1:{taken_port}' in stopped[0], stopped
+        done = episodes_done()
+        wait_for(lambda: episodes_done() > done)            # the graph went on without its live view
+        os.killpg(launcher.pid, signal.SIGINT)
+        assert launcher.wait(timeout=TIMEOUT_S) == 130, output.read_text()[-3000:]
+    finally:
+        if launcher.poll() is None:
+            os.killpg(launcher.pid, signal.SIGKILL)
+            launcher.wait()

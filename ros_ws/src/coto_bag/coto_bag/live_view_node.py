@@ -67,7 +67,12 @@ class LiveViewNode(Node):
         self._served_subscriptions: Dict[str, Any] = {}
         self._skipped: Set[str] = set()
         self.messages_forwarded = 0
-        self.server = foxglove.start_server(name='coto', host=str(values['host']), port=int(values['port']))
+        try:
+            self.server = foxglove.start_server(name='coto', host=str(values['host']), port=int(values['port']))
+        except RuntimeError as error:     # foxglove's FoxgloveError, e.g. "Failed to bind port: Address in use"
+            raise ValueError(f"cannot serve ws://{values['host']}:{values['port']} ({error}); is another live "
+                             'view or Foxglove server running? Choose another port: -p port:=N (0: any free '
+                             'port)') from None
         self.port = int(self.server.port)
         self.get_logger().info(f"Foxglove WebSocket server on ws://{values['host']}:{self.port} "
                                '(Foxglove: Open connection -> Foxglove WebSocket)')
