@@ -116,3 +116,68 @@ def test_train_refuses_the_evaluation_only_comparison_in_one_line_before_making_
     err = capsys.readouterr().err.strip()
     assert "'lookahead-best' rolls the policy out" in err and len(err.splitlines()) == 1, err
     assert not out.exists()
+
+
+def _tiny_coto_run(tmp_path, *extra):
+    """A CoTO-PPO run of 2 updates of 64 steps on 20-step episodes: argv for coto train."""
+    env_config = tmp_path / 'env.yaml'
+    env_config.write_text('episode_steps: 20\n')
+    return ['train', '--algo', 'coto-ppo', '--steps', '128', '--num-envs', '1', '--seed', '5', '--set', 'n_steps=64',
+            '--set', 'n_minibatches=4', '--set', 'n_epochs=2', '--train-env-config', str(env_config),
+            '--out', str(tmp_path / 'run'), '--no-progress', '--no-tensorboard', *extra]
+
+
+@pytest.mark.slow
+def test_coto_training_draws_the_to_alone_on_the_same_footing(tmp_path, capsys):
+    """learning_curve.png gets the TO alone's return: the run's planner and environment (20-step episodes) on the
+    seeds of its first training episodes, the same numbers as an evaluation of that TO made here; cached, and
+    evaluated again only for another episode count."""
+    import io
+
+    from coto_cli import train
+    from coto_cli.evaluate import build_controller
+    from coto_sim.car_flag_run import CarFlagRunConfig, CarFlagRunEnv
+    from coto_sim.rollout import run_episodes, training_episode_seed
+
+    assert main(_tiny_coto_run(tmp_path, '--to-reference-episodes', '2')) == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])       # the JSON line stays last
+    run = tmp_path / 'run'
+    reference = json.loads((run / train.TO_REFERENCE_FILE).read_text())
+    seeds = [training_episode_seed(5, i) for i in range(2)]
+    env = CarFlagRunEnv(CarFlagRunConfig(episode_steps=20))
+    try:
+        import argparse
+        expected = [r.episode_return for r in run_episodes(
+            env, build_controller(argparse.Namespace(mode='to')), seeds, progress=False)]
+    finally:
+        env.close()
+    assert (reference['episodes'], reference['seeds'], reference['returns']) == (2, seeds, expected)
+    assert reference['mean_return'] == pytest.approx(sum(expected) / 2)
+    assert reference['env_config'] == {'episode_steps': 20}
+    # What coto train wrote is the learning curve with that line (the figure drawn here, byte for byte).
+    from coto_learner.training_log import learning_curve_figure
+    drawn = io.BytesIO()
+    figure = learning_curve_figure(run / 'progress.csv', 'CoTO-PPO on CarFlagRun',
+                                   references=[(train.reference_label(reference), reference['mean_return'])])
+    figure.savefig(drawn, format='png', dpi=100)
+    assert (run / 'learning_curve.png').read_bytes() == drawn.getvalue() and summary['learning_curve']
+    (line,) = [line for line in figure.axes[0].get_lines() if line.get_linestyle() == '--']
+    assert set(line.get_ydata()) == {reference['mean_return']} and 'TO alone' in line.get_label()
+
+    cached = (run / train.TO_REFERENCE_FILE).stat().st_mtime_ns
+    assert main(['train', '--resume', str(run), '--to-reference-episodes', '2', '--no-progress']) == 0
+    assert (run / train.TO_REFERENCE_FILE).stat().st_mtime_ns == cached          # nothing evaluated again
+    assert main(['train', '--resume', str(run), '--to-reference-episodes', '3', '--no-progress']) == 0
+    three = json.loads((run / train.TO_REFERENCE_FILE).read_text())
+    assert three['episodes'] == 3 and three['returns'][:2] == expected          # the TO is deterministic
+
+
+def test_the_to_reference_is_refused_where_it_cannot_be_drawn(tmp_path, capsys):
+    assert main(['train', '--algo', 'ppo', '--steps', '64', '--out', str(tmp_path / 'ppo'), '--no-progress',
+                 '--to-reference-episodes', '2']) == 2
+    err = capsys.readouterr().err.strip()
+    assert '--to-reference-episodes is for --algo coto-ppo' in err and len(err.splitlines()) == 1, err
+    assert main(_tiny_coto_run(tmp_path, '--to-reference-episodes', '-1')) == 2
+    err = capsys.readouterr().err.strip()
+    assert 'must be >= 0' in err and len(err.splitlines()) == 1, err
+    assert not (tmp_path / 'ppo').exists() and not (tmp_path / 'run').exists()
