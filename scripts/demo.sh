@@ -6,7 +6,7 @@
 # process: its policy and the `progress` TO under the horizon comparison, which the graph does not offer.
 # While the graph runs, every topic is served live to Foxglove (coto_bag live_view): the address to open is printed
 # first; if its port is taken the demo says so and runs without it (--no-live-view: never start it).
-#   scripts/demo.sh [--episodes N] [--groups K] [--policy-file F] [--out DIR] [--no-live-view]
+#   scripts/demo.sh [--episodes N] [--groups K] [--policy-file F] [--out DIR] [--live-view-port P] [--no-live-view]
 set -euo pipefail
 repo=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 # shellcheck disable=SC1091
@@ -23,6 +23,7 @@ while [ $# -gt 0 ]; do
     --policy-file) policy=$2; shift 2 ;;
     --out) out=$2; shift 2 ;;
     --no-live-view) live_view=0; shift ;;
+    --live-view-port) LIVE_VIEW_PORT=$2; shift 2 ;;
     *) echo "demo: unknown argument $1" >&2; exit 2 ;;
   esac
 done
@@ -41,7 +42,7 @@ with socket.socket() as probe:
         sys.exit(1)
 PY
   then
-    live_args=(--live-view)
+    live_args=(--live-view-port "$LIVE_VIEW_PORT")
     echo "== live view: in Foxglove, Open connection -> Foxglove WebSocket -> ws://$LIVE_VIEW_HOST:$LIVE_VIEW_PORT" \
          "(layout: docs/foxglove/coto-layout.json)"
   else

@@ -3,7 +3,8 @@
 # cleanly on Ctrl-C / SIGTERM, or when every arbiter has finished its episodes (lock-step).
 #
 #   scripts/launch_graph.sh [CONFIG.yaml] [--groups K] [--episodes N] [--policy-file F] [--real-time]
-#                           [--train] [--no-record] [--live-view] [--record-dir DIR] [--duration SECONDS] [--control-nice N]
+#                           [--train] [--no-record] [--live-view] [--live-view-port PORT] [--record-dir DIR]
+#                           [--duration SECONDS] [--control-nice N]
 #                           [--control-rt PRIORITY]
 #
 # --control-nice N starts the control loop (sim, planner, learner, arbiters) at niceness N (-20..19; below 0
@@ -13,8 +14,8 @@
 # CAP_SYS_NICE, checked before anything starts): it preempts every ordinary process the moment it is ready.
 # The sims, the graph's clocks, run one above, so no planner or learner of equal priority holds them back.
 # The kernel's RT throttling (sched_rt_runtime_us) still leaves the rest of the machine 5% of each second.
-# --live-view serves every topic to Foxglove on ws://127.0.0.1:8765 (coto_bag live_view); if it cannot start
-# (the port is taken) the launcher says so in one line and the graph runs without it.
+# --live-view serves every topic to Foxglove on ws://127.0.0.1:8765 (coto_bag live_view; --live-view-port: another
+# port); if it cannot start (the port is taken) the launcher says so in one line and the graph runs without it.
 # Default config: ros_ws/src/coto_arbiter/config/graph.yaml. Each process logs to RUN_DIR/logs/<name>.log.
 # Nothing is left behind: processes get SIGINT (arbiters first, recorder last), then SIGKILL after a grace
 # period, and Fast DDS shared-memory files that no live process holds are removed.
@@ -64,7 +65,7 @@ while [ $# -gt 0 ]; do
   case "$1" in
     --duration) duration=$2; shift 2 ;;
     --record-dir) record_dir=$2; plan_args+=("$1" "$2"); shift 2 ;;
-    --groups|--episodes|--policy-file) plan_args+=("$1" "$2"); shift 2 ;;
+    --groups|--episodes|--policy-file|--live-view-port) plan_args+=("$1" "$2"); shift 2 ;;
     --real-time|--lock-step|--train|--no-record|--live-view) plan_args+=("$1"); shift ;;
     --control-nice)
       case "${2:-}" in -[0-9]|-1[0-9]|-20|[0-9]|1[0-9]) control_nice=$2 ;;
@@ -74,7 +75,7 @@ while [ $# -gt 0 ]; do
       case "${2:-}" in [1-9]|[1-8][0-9]|9[0-8]) control_rt=$2 ;;
         *) echo "launch_graph: --control-rt takes a priority from 1 to 98, not '${2:-}'" >&2; exit 2 ;; esac
       shift 2 ;;
-    -h|--help) sed -n '2,21p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,22p' "$0"; exit 0 ;;
     *) echo "launch_graph: unknown argument $1" >&2; exit 2 ;;
   esac
 done

@@ -149,13 +149,13 @@ def test_the_graph_carries_on_when_its_live_view_cannot_start(tmp_path, taken_po
     config = tmp_path / 'graph.yaml'
     config.write_text(yaml.safe_dump({
         'graph': {'groups': 1, 'lock_step': True, 'episodes': 0, 'first_seed': 1_000_000_000,
-                  'policy_file': str(make_policy_file(tmp_path / 'policy.pt')), 'record': False, 'live_view': True},
+                  'policy_file': str(make_policy_file(tmp_path / 'policy.pt')), 'record': False},
         'sim': {'ros__parameters': {'env': {'episode_steps': 20}}},
-        'live_view': {'ros__parameters': {'port': taken_port}},
     }))
     output = tmp_path / 'launch.log'
     with open(output, 'w') as log:
-        launcher = subprocess.Popen(['bash', str(REPO / 'scripts' / 'launch_graph.sh'), str(config)], stdout=log,
+        launcher = subprocess.Popen(['bash', str(REPO / 'scripts' / 'launch_graph.sh'), str(config),
+                                     '--live-view-port', str(taken_port)], stdout=log,
                                     stderr=subprocess.STDOUT, start_new_session=True, cwd=REPO)
     try:
         def arbiter_log() -> str:

@@ -13,6 +13,7 @@ type plus one `graph:` section::
       train: false        # the learner collects transitions and updates the policy online
       record: true        # start the recorder (every topic to MCAP)
       live_view: false    # serve every topic to Foxglove (ws://127.0.0.1:8765; coto_bag live_view)
+      live_view_port: null  # its TCP port (null: the live_view node's own, 8765); setting it turns it on
     sim:      {ros__parameters: {...}}
     planner:  {ros__parameters: {...}}
     learner:  {ros__parameters: {...}}
@@ -66,12 +67,15 @@ class GraphConfig:
     record: bool = True
     record_dir: str = 'runs/graph'
     live_view: bool = False
+    live_view_port: Optional[int] = None
 
     def validate(self) -> None:
         if self.groups < 1:
             raise ValueError(f'graph.groups must be >= 1, got {self.groups}')
         if self.episodes < 0:
             raise ValueError(f'graph.episodes must be >= 0, got {self.episodes}')
+        if self.live_view_port is not None and not 1 <= self.live_view_port <= 65535:
+            raise ValueError(f'graph.live_view_port must be in [1, 65535], got {self.live_view_port}')
 
 
 @dataclass
@@ -169,8 +173,9 @@ def plan(graph: GraphConfig, node_parameters: dict[str, dict], params_dir: Path,
         if shared_sim_time:
             recorder_parameters['use_sim_time'] = True
         processes.append(make('recorder', 'recorder', parameters=recorder_parameters))
-    if graph.live_view:
-        processes.append(make('live_view', 'live_view'))
+    if graph.live_view or graph.live_view_port is not None:
+        port = {} if graph.live_view_port is None else {'port': graph.live_view_port}
+        processes.append(make('live_view', 'live_view', parameters=port))
     learner_parameters: dict[str, Any] = {'training': graph.train}
     if shared_sim_time:
         learner_parameters['use_sim_time'] = True        # its status and diagnostics in the group's time too
@@ -207,9 +212,11 @@ def main(argv: Optional[list[str]] = None) -> int:
     parser.add_argument('--train', action='store_true', default=None)
     parser.add_argument('--no-record', dest='record', action='store_false', default=None)
     parser.add_argument('--live-view', dest='live_view', action='store_true', default=None)
+    parser.add_argument('--live-view-port', type=int)
     args = parser.parse_args(argv)
     overrides = {key: getattr(args, key) for key in ('groups', 'episodes', 'policy_file', 'record_dir',
-                                                     'lock_step', 'train', 'record', 'live_view')}
+                                                     'lock_step', 'train', 'record', 'live_view',
+                                                     'live_view_port')}
     try:
         graph, node_parameters = load(args.config, overrides)
     except ValueError as error:
