@@ -7,6 +7,7 @@ on one /clock gave every node on sim time two interleaved clocks); the shared re
 clock."""
 from __future__ import annotations
 
+import json
 import subprocess
 import time
 
@@ -172,6 +173,8 @@ def test_each_lock_step_group_is_a_time_base_of_its_own(tmp_path):
         assert len(stamps[(g, f'/transition#/g{g}')]) == 2 * STEPS
         assert counts[f'/g{g}/episode_summary'] == 2
     assert counts['/transition'] == GROUPS * 2 * STEPS
+    recorder = json.loads((log.parent / 'counts.json').read_text())     # what the recorder says it took
+    assert recorder['finalized'] and not recorder['messages_lost'] and recorder['message_counts'] == counts
 
 
 def test_each_group_node_reads_its_group_clock_with_the_launchers_arguments(tmp_path):
