@@ -13,6 +13,7 @@ type plus one `graph:` section::
       train: false        # the learner collects transitions and updates the policy online
       record: true        # start the recorder (every topic to MCAP)
       live_view: false    # serve every topic to Foxglove (ws://127.0.0.1:8765; coto_bag live_view)
+      live_view_port: null  # its TCP port (null: the live_view node's own, 8765); setting it turns it on
     sim:      {ros__parameters: {...}}
     planner:  {ros__parameters: {...}}
     learner:  {ros__parameters: {...}}
@@ -21,8 +22,10 @@ type plus one `graph:` section::
     live_view: {ros__parameters: {...}}
 
 One learner in the root namespace serves every group: each arbiter's `act` and `transition` are remapped to
-`/act` and `/transition`. Run ``python -m coto_arbiter.graph CONFIG [--groups K] ... --params-dir DIR`` to
-print one process per line: ``<name>\\t<command>``.
+`/act` and `/transition`. In lock-step every group node runs on its sim's clock (``use_sim_time``): ``/clock``
+with one group (the recorder and learner too), ``/g<i>/clock`` per group with several (the recorder and learner,
+shared, keep the wall clock); see :func:`plan`. Run ``python -m coto_arbiter.graph CONFIG [--groups K] ...
+--params-dir DIR`` to print one process per line: ``<name>\\t<command>``.
 """
 from __future__ import annotations
 
@@ -45,6 +48,12 @@ EXECUTABLES = {
     'live_view': ('coto_bag', 'live_view'),
 }
 SEEDS_PER_GROUP = 100_000
+CLOCK_TOPIC = '/clock'
+
+
+def group_clock_topic(group: int) -> str:
+    """Where group ``group``'s lock-step sim publishes its clock when the graph has several groups."""
+    return f'/g{group}/clock'
 
 
 @dataclass
@@ -58,12 +67,15 @@ class GraphConfig:
     record: bool = True
     record_dir: str = 'runs/graph'
     live_view: bool = False
+    live_view_port: Optional[int] = None
 
     def validate(self) -> None:
         if self.groups < 1:
             raise ValueError(f'graph.groups must be >= 1, got {self.groups}')
         if self.episodes < 0:
             raise ValueError(f'graph.episodes must be >= 0, got {self.episodes}')
+        if self.live_view_port is not None and not 1 <= self.live_view_port <= 65535:
+            raise ValueError(f'graph.live_view_port must be in [1, 65535], got {self.live_view_port}')
 
 
 @dataclass
@@ -143,34 +155,46 @@ def plan(graph: GraphConfig, node_parameters: dict[str, dict], params_dir: Path,
         policy = Path(graph.policy_file)
         policy_file = str(policy if policy.is_absolute() else repo_root / policy)
 
+    # Time bases in lock-step: each group's sim is its group's clock, and every node of the group runs on it
+    # (use_sim_time). With one group that clock is /clock and the whole graph is on it: the recorder logs in
+    # it, the learner stamps its status with it. With several groups each sim publishes on its own /g<i>/clock
+    # (the group's sim, planner and arbiter remap /clock there, rclpy's TimeSource included), so no node sees
+    # two interleaved clocks; the recorder and the learner, shared by the groups, keep the wall clock (the log
+    # times are receive times; every group message carries its group's sim time in its header).
+    lock_step_sim_time = graph.lock_step
+    shared_sim_time = graph.lock_step and graph.groups == 1
+
     processes: list[Process] = []
     if graph.record:
         record_dir = Path(graph.record_dir)
         record_dir = record_dir if record_dir.is_absolute() else repo_root / record_dir
         recorder_parameters: dict[str, Any] = {'output': str(record_dir / 'graph.mcap'),
                                                'counts_file': str(record_dir / 'counts.json')}
-        if graph.lock_step and graph.groups == 1:
-            # One time base: the lock-step sim's /clock, which the group's stamps are in. (With several groups
-            # every sim has a clock of its own, and the log keeps the recorder's wall clock.)
+        if shared_sim_time:
             recorder_parameters['use_sim_time'] = True
         processes.append(make('recorder', 'recorder', parameters=recorder_parameters))
-    if graph.live_view:
-        processes.append(make('live_view', 'live_view'))
+    if graph.live_view or graph.live_view_port is not None:
+        port = {} if graph.live_view_port is None else {'port': graph.live_view_port}
+        processes.append(make('live_view', 'live_view', parameters=port))
     learner_parameters: dict[str, Any] = {'training': graph.train}
-    if graph.lock_step and graph.groups == 1:
+    if shared_sim_time:
         learner_parameters['use_sim_time'] = True        # its status and diagnostics in the group's time too
     if policy_file:
         learner_parameters['policy_file'] = policy_file
     processes.append(make('learner', 'learner', parameters=learner_parameters))
     for group in range(graph.groups):
         namespace = f'/g{group}'
-        processes.append(make(f'g{group}/sim', 'sim', namespace, parameters={'real_time': not graph.lock_step}))
-        processes.append(make(f'g{group}/planner', 'planner', namespace))
+        clock: dict[str, Any] = {'use_sim_time': True} if lock_step_sim_time else {}
+        clock_remap = {CLOCK_TOPIC: group_clock_topic(group)} if lock_step_sim_time and graph.groups > 1 else {}
+        processes.append(make(f'g{group}/sim', 'sim', namespace,
+                              parameters={'real_time': not graph.lock_step, **clock}, remaps=dict(clock_remap)))
+        processes.append(make(f'g{group}/planner', 'planner', namespace, parameters=dict(clock),
+                              remaps=dict(clock_remap)))
         processes.append(make(
             f'g{group}/arbiter', 'arbiter', namespace,
             parameters={'lock_step': graph.lock_step, 'episodes': graph.episodes if graph.lock_step else 0,
-                        'first_seed': graph.first_seed + SEEDS_PER_GROUP * group},
-            remaps={'act': '/act', 'transition': '/transition'}))
+                        'first_seed': graph.first_seed + SEEDS_PER_GROUP * group, **clock},
+            remaps={'act': '/act', 'transition': '/transition', **clock_remap}))
     return processes
 
 
@@ -188,9 +212,11 @@ def main(argv: Optional[list[str]] = None) -> int:
     parser.add_argument('--train', action='store_true', default=None)
     parser.add_argument('--no-record', dest='record', action='store_false', default=None)
     parser.add_argument('--live-view', dest='live_view', action='store_true', default=None)
+    parser.add_argument('--live-view-port', type=int)
     args = parser.parse_args(argv)
     overrides = {key: getattr(args, key) for key in ('groups', 'episodes', 'policy_file', 'record_dir',
-                                                     'lock_step', 'train', 'record', 'live_view')}
+                                                     'lock_step', 'train', 'record', 'live_view',
+                                                     'live_view_port')}
     try:
         graph, node_parameters = load(args.config, overrides)
     except ValueError as error:
