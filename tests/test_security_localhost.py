@@ -198,9 +198,17 @@ def test_the_launcher_refuses_any_other_discovery_range(tmp_path, value):
 
 
 def test_the_demo_stays_local_even_with_the_opt_in(tmp_path):
-    command = ['bash', str(REPO / 'scripts' / 'demo.sh'), '--out', str(tmp_path / 'demo')]
-    started, output = run_with_fake_ros2(tmp_path, command, 5, COTO_DISCOVERY_RANGE='SUBNET')
+    import socket
+    with socket.socket() as probe:          # a port free now, so that the demo's live view is started too
+        probe.bind(('127.0.0.1', 0))
+        port = probe.getsockname()[1]
+    command = ['bash', str(REPO / 'scripts' / 'demo.sh'), '--out', str(tmp_path / 'demo'),
+               '--live-view-port', str(port)]
+    # recorder, live view, learner, sim, planner, arbiter
+    started, output = run_with_fake_ros2(tmp_path, command, 6, COTO_DISCOVERY_RANGE='SUBNET')
     assert set(started.values()) == {'LOCALHOST'}, started
+    assert 'coto_bag live_view' in started, started
+    assert f'ws://127.0.0.1:{port}' in output, output
     assert '[launch] warning' not in output, output
 
 
