@@ -2,7 +2,8 @@
 """What K arbiter groups buy: CoTO-PPO training throughput in the graph against the in-process trainer, side
 by side in one run.
 
-Usage: ``.venv/bin/python bench/graph_training.py [--groups 1 2 3] [--updates 3] [--record] [--out FILE.json]``
+Usage: ``.venv/bin/python bench/graph_training.py [--groups 1 2 3] [--updates 3] [--no-recording-variants]
+[--out FILE.json]``
 
 Per configuration, one short training run of ``--updates`` + 1 updates of 2048 transitions, with the settings
 of ``ros_ws/src/coto_arbiter/config/graph-train.yaml`` (the paper's TO, one-step arbitration, PPOConfig's
@@ -10,15 +11,16 @@ defaults, a fresh policy of seed 0), in this order so that the machine's state d
 
 * **in process**: ``coto train --algo coto-ppo --num-envs E`` for E = 1 and 2 (2: one worker process per
   environment, both cores);
-* **graph**: ``scripts/launch_graph.sh`` with K lock-step groups (sim + planner + arbiter each) and the
-  learner in training mode, for each K of ``--groups`` (with ``--record``, the recorder too, as a user
-  records a training run).
+* **graph**: ``scripts/launch_graph.sh`` with K lock-step groups (sim + planner + arbiter each), the learner
+  in training mode and the recorder as graph-train.yaml sets it (every topic but those made for watching:
+  markers, /tf, planned paths), for each K of ``--groups``; then, for the first K, the same graph recording
+  every topic (what graph-train.yaml did before) and not recording at all: what the recording costs.
 
 Throughput = transitions learned per second of wall time, from each run's own ``progress.csv`` (one row per
 update): the median of the rows after the first (the first holds the start-up). In process an update stops
 the rollout; in the graph the arbiters keep driving while the learner updates. The ratios are to the
-in-process E = 2 run of the same bench run. With ``--record``, the decision records also give where the time of
-a graph step goes (median plan, act and simulate round trips, solve time, decision latency per step).
+in-process E = 2 run of the same bench run. The recorded runs' decision records also give where the time of a
+graph step goes (median plan, act and simulate round trips, solve time, decision latency per step).
 
 Everything runs on this machine only (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, a ROS_DOMAIN_ID of its own); the
 figures depend on the machine and its load (printed): only the ratios of one run mean anything. The last line
@@ -50,7 +52,7 @@ TARGET_RATIO = 0.6          # issue #15: graph lock-step training at 0.6x in pro
 def environment() -> dict[str, str]:
     env = dict(os.environ)
     env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-    env['ROS_DOMAIN_ID'] = env.get('COTO_BENCH_DOMAIN_ID', '61')
+    env['ROS_DOMAIN_ID'] = env.get('COTO_BENCH_DOMAIN_ID', '101')   # tests draw 1-100 (conftest)
     return env
 
 
@@ -88,12 +90,16 @@ def decision_timings(mcap: Path) -> dict[str, float]:
     return {f'{name}_ms_p50': round(1e3 * statistics.median(v), 3) for name, v in values.items() if v}
 
 
-def graph(groups: int, updates: int, record: bool, directory: Path) -> dict[str, Any]:
-    run = directory / f'graph-k{groups}'
+def graph(groups: int, updates: int, recording: str, directory: Path) -> dict[str, Any]:
+    """``recording``: 'training' (graph-train.yaml's recorder), 'everything' (no topic excluded) or 'none'."""
+    run = directory / f'graph-k{groups}-{recording}'
     config = yaml.safe_load(GRAPH_TRAIN_CONFIG.read_text())
     transitions = UPDATE_TRANSITIONS * (updates + 1)
+    record = recording != 'none'
     config['graph'].update(groups=groups, episodes=-(-transitions // (EPISODE_STEPS * groups)), record=record,
                            record_dir=str(run / 'recording'))
+    if recording == 'everything':
+        config['recorder']['ros__parameters']['exclude_regex'] = ''
     config['learner']['ros__parameters'].update(out_dir=str(run / 'learner'), snapshot_every=0, tensorboard=False)
     run.mkdir(parents=True)
     (run / 'graph.yaml').write_text(yaml.safe_dump(config, sort_keys=False))
@@ -101,7 +107,8 @@ def graph(groups: int, updates: int, record: bool, directory: Path) -> dict[str,
     with (run / 'launch.log').open('w') as log:
         subprocess.run(['bash', str(REPO / 'scripts' / 'launch_graph.sh'), str(run / 'graph.yaml')], check=True,
                        env=environment(), cwd=REPO, stdout=log, stderr=subprocess.STDOUT)
-    result = {'what': f'graph, K = {groups}', 'wall_s': round(time.perf_counter() - started, 1),
+    what = f'graph, K = {groups}' + {'training': '', 'everything': ', every topic', 'none': ', no recorder'}[recording]
+    result = {'what': what, 'recording': recording, 'wall_s': round(time.perf_counter() - started, 1),
               **throughput(run / 'learner' / 'progress.csv')}
     if record:
         result.update(decision_timings(run / 'recording' / 'graph.mcap'))
@@ -112,7 +119,8 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('--groups', type=int, nargs='+', default=[1, 2, 3], help='K values to run (default 1 2 3)')
     parser.add_argument('--updates', type=int, default=3, help='updates measured per run, after the first')
-    parser.add_argument('--record', action='store_true', help='record the graph runs (and time their steps)')
+    parser.add_argument('--no-recording-variants', action='store_true',
+                        help='skip the first K recording every topic and recording none')
     parser.add_argument('--out', default=None, help='also write the JSON here')
     args = parser.parse_args()
     if any(k < 1 for k in args.groups) or args.updates < 1:
@@ -124,17 +132,21 @@ def main() -> int:
         rows.append(in_process(1, args.updates, directory))
         print(rows[-1], flush=True)
         for k in args.groups:
-            rows.append(graph(k, args.updates, args.record, directory))
+            rows.append(graph(k, args.updates, 'training', directory))
             print(rows[-1], flush=True)
             if k == args.groups[0]:
                 rows.append(in_process(2, args.updates, directory))
                 print(rows[-1], flush=True)
+        if not args.no_recording_variants:
+            for recording in ('everything', 'none'):
+                rows.append(graph(args.groups[0], args.updates, recording, directory))
+                print(rows[-1], flush=True)
     reference = next(r for r in rows if r['what'] == 'in process, 2 env')['transitions_per_s']
-    print(f"\n{'run':<22}{'transitions/s':>15}{'vs in process (2 env)':>24}")
+    print(f"\n{'run':<36}{'transitions/s':>15}{'vs in process (2 env)':>24}")
     for row in rows:
         row['ratio'] = round(row['transitions_per_s'] / reference, 3) if row['transitions_per_s'] else None
-        print(f"{row['what']:<22}{row['transitions_per_s']:>15.1f}{row['ratio']:>24.2f}")
-    result = {'bench': 'graph_training', 'updates': args.updates, 'record': args.record, 'runs': rows,
+        print(f"{row['what']:<36}{row['transitions_per_s']:>15.1f}{row['ratio']:>24.2f}")
+    result = {'bench': 'graph_training', 'updates': args.updates, 'runs': rows,
               'target_ratio': TARGET_RATIO, 'load_average_end': round(os.getloadavg()[0], 2),
               'cores': os.cpu_count()}
     if args.out:

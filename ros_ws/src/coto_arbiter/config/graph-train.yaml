@@ -23,6 +23,13 @@ learner:
     ppo:
       total_steps: 100000       # the learning-rate schedule's length (coto train sets it to --steps)
 
+recorder:
+  ros__parameters:
+    # What a training run is checked and plotted from (coto training-audit, coto report) is all recorded; the
+    # topics made for watching (the arbiter's markers, /tf, the planned paths) are not: over 500 episodes they
+    # would be half the log and a share of the graph's CPU (bench/graph_training.py). Remove this to keep them.
+    exclude_regex: '.*/(markers|tf|planned_path)'
+
 arbiter:
   ros__parameters:
     mode: coto

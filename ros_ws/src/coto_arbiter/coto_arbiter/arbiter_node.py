@@ -304,6 +304,8 @@ class ArbiterNode(Node):
         """The step for people to watch (coto_arbiter.markers): ``step_goal`` is the flag this step drove to,
         ``next_goal`` the one in force after it (None: not known yet)."""
         self.core.note_flag(step_goal, goal_reached)
+        if self._markers_pub.get_subscription_count() == 0:
+            return      # nobody watches: a message published now would reach no one (volatile), skip building it
         outcomes = arbitration.outcomes
         outcomes_xy = None if outcomes is None else [(o.state.x, o.state.y) for o in outcomes]
         self._markers_pub.publish(step_markers(command.header.stamp, arbitration.verdict.winner, next_goal,
