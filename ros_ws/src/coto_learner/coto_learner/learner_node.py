@@ -367,6 +367,8 @@ class LearnerNode(Node):
             self._rejected(f'transition from stream {quote(msg.stream_id)} rejected: {exc}')
 
     def _on_update(self, version: int, stats: dict[str, float]) -> None:
+        if not self.context.ok():
+            return      # shutting down (SIGINT mid-update): nothing to publish to; the checkpoint is written
         self.get_logger().info(
             f'policy version {version}: ppo {int(stats.get("ppo_samples", 0))} samples, '
             f'bc {int(stats.get("bc_samples", 0))} pairs, rl share {stats.get("rl_share", math.nan):.2f}, '

@@ -318,12 +318,16 @@ class OnlineLearner:
             self.last_error = f'{type(exc).__name__}: {exc}'
         finally:
             self.last_update_duration = time.perf_counter() - t0
-            if done is not None and self.on_update is not None:
-                self.on_update(*done)
-            with self._lock:  # transitions kept arriving meanwhile: the next update may be due already
-                self._thread = None
-                if self._pending >= self.update_every:
-                    self._start_update_locked()
+            try:
+                if done is not None and self.on_update is not None:
+                    self.on_update(*done)
+            except Exception:   # e.g. the node's context already shut down: the learner must not stay "updating"
+                log.exception('learner on_update callback failed')
+            finally:
+                with self._lock:  # transitions kept arriving meanwhile: the next update may be due already
+                    self._thread = None
+                    if self._pending >= self.update_every:
+                        self._start_update_locked()
 
     def _log_update(self, version: int, stats: dict[str, float], row: dict[str, Any], update_seconds: float) -> None:
         """The update's log row, its snapshot when one is due, then the checkpoint (update thread; in this order,

@@ -209,3 +209,17 @@ def test_samples_drawn_during_an_update_are_stale_for_the_next_one(tmp_path):
     rows = read_csv(tmp_path / 'progress.csv')
     assert [int(r['stale_ppo_samples']) for r in rows] == [0, 10]
     learner.close()
+
+
+def test_a_failing_update_callback_does_not_leave_the_learner_updating_for_ever(tmp_path):
+    """Found with a node stopped mid-update: publishing its status raised (context shut down), the update thread
+    never cleared, shutdown waited its whole timeout and no update could ever start again."""
+    def on_update(version, stats):
+        raise RuntimeError('publisher context is invalid')
+
+    learner = make(tmp_path, update_every=40, tensorboard=False, on_update=on_update)
+    feed_episode(learner, 'a', 0, 40)
+    assert learner.wait_for_update(timeout=60) and not learner.update_running
+    feed_episode(learner, 'a', 1, 40)
+    assert learner.wait_for_update(timeout=60) and learner.policy_version == 2
+    learner.close()
