@@ -3,7 +3,7 @@
 by side in one run.
 
 Usage: ``.venv/bin/python bench/graph_training.py [--groups 1 2 3] [--updates 3] [--no-recording-variants]
-[--out FILE.json]``
+[--netns] [--out FILE.json]``
 
 Per configuration, one short training run of ``--updates`` + 1 updates of 2048 transitions, with the settings
 of ``ros_ws/src/coto_arbiter/config/graph-train.yaml`` (the paper's TO, one-step arbitration, PPOConfig's
@@ -17,7 +17,11 @@ defaults, a fresh policy of seed 0), in this order so that the machine's state d
   every topic (what graph-train.yaml did before) and not recording at all: what the recording costs.
 
 Throughput = transitions learned per second of wall time, from each run's own ``progress.csv`` (one row per
-update): the median of the rows after the first (the first holds the start-up). In process an update stops
+update): the median of the rows after the first (the first holds the start-up). With ``--netns`` (root), two more: K = 1 with the learner
+in a network namespace of its own, joined to the robot's by a veth pair (two hosts, as tests/test_graph_netns.py
+makes them), and the same nodes on one host, both UDP only and without recorder: what a network hop costs.
+
+In process an update stops
 the rollout; in the graph the arbiters keep driving while the learner updates. The ratios are to the
 in-process E = 2 run of the same bench run. The recorded runs' decision records also give where the time of a
 graph step goes (median plan, act and simulate round trips, solve time, decision latency per step).
@@ -53,6 +57,7 @@ def environment() -> dict[str, str]:
     env = dict(os.environ)
     env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     env['ROS_DOMAIN_ID'] = env.get('COTO_BENCH_DOMAIN_ID', '101')   # tests draw 1-100 (conftest)
+    env.setdefault('ROS_LOG_DIR', str(Path(tempfile.gettempdir()) / 'coto-bench-ros-log'))
     return env
 
 
@@ -115,12 +120,61 @@ def graph(groups: int, updates: int, recording: str, directory: Path) -> dict[st
     return result
 
 
+def graph_hosts(updates: int, two_hosts: bool, directory: Path) -> dict[str, Any]:
+    """K = 1 started node by node (UDP only, no recorder): the learner on a host of its own (a network namespace
+    joined by a veth pair, SUBNET discovery) or on the robot's."""
+    sys.path.insert(0, str(REPO / 'tests'))
+    import test_graph_netns as netns
+    from graph_harness import NodeProcess, node_environment, wait_until
+
+    run = directory / ('graph-k1-two-hosts' if two_hosts else 'graph-k1-one-host')
+    episodes = -(-UPDATE_TRANSITIONS * (updates + 1) // EPISODE_STEPS)
+    os.environ.update(environment())
+    if two_hosts:
+        netns.make_namespaces()
+    try:
+        robot_ns, learner_ns = (netns.ROBOT_NS, netns.LEARNER_NS) if two_hosts else (None, None)
+
+        def node(name, executable, ns, args):
+            env = node_environment(udp_only=True, ROS_AUTOMATIC_DISCOVERY_RANGE='SUBNET' if two_hosts else 'LOCALHOST')
+            process = NodeProcess(name, executable, args, run / 'logs', env=env)
+            if ns is not None:
+                process.argv = ['ip', 'netns', 'exec', ns, *process.argv]
+            return process
+        group = ['-r', '__ns:=/g0']
+        nodes = [node('learner', 'learner', learner_ns, ['-p', 'training:=true', '-p', f'out_dir:={run / "learner"}',
+                                                         '-p', 'tensorboard:=false', '-p', 'ppo.total_steps:=100000']),
+                 node('sim', 'sim', robot_ns, group + ['-p', 'real_time:=false']),
+                 node('planner', 'planner', robot_ns, group),
+                 node('arbiter', 'arbiter', robot_ns, group + [
+                     '-r', 'act:=/act', '-r', 'transition:=/transition', '-p', 'lock_step:=true',
+                     '-p', f'episodes:={episodes}', '-p', 'first_seed:=0', '-p', 'deterministic:=false',
+                     '-p', 'learner_timeout_s:=0.2', '-p', 'planner_timeout_s:=0.2', '-p', 'simulate_timeout_s:=0.2'])]
+        started = time.perf_counter()
+        for process in nodes:
+            process.start()
+        try:
+            if not wait_until(lambda: not nodes[-1].alive, 3600.0, poll=0.5):
+                raise RuntimeError('the arbiter did not finish its episodes within an hour')
+        finally:
+            for process in reversed(nodes):
+                process.interrupt(timeout=60.0)
+        what = 'graph, K = 1, learner on another host' if two_hosts else 'graph, K = 1, one host, UDP only'
+        return {'what': what, 'wall_s': round(time.perf_counter() - started, 1),
+                **throughput(run / 'learner' / 'progress.csv')}
+    finally:
+        if two_hosts:
+            netns.remove_namespaces()
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('--groups', type=int, nargs='+', default=[1, 2, 3], help='K values to run (default 1 2 3)')
     parser.add_argument('--updates', type=int, default=3, help='updates measured per run, after the first')
     parser.add_argument('--no-recording-variants', action='store_true',
                         help='skip the first K recording every topic and recording none')
+    parser.add_argument('--netns', action='store_true',
+                        help='also K = 1 with the learner on another host (network namespaces; needs root)')
     parser.add_argument('--out', default=None, help='also write the JSON here')
     args = parser.parse_args()
     if any(k < 1 for k in args.groups) or args.updates < 1:
@@ -140,6 +194,10 @@ def main() -> int:
         if not args.no_recording_variants:
             for recording in ('everything', 'none'):
                 rows.append(graph(args.groups[0], args.updates, recording, directory))
+                print(rows[-1], flush=True)
+        if args.netns:
+            for two_hosts in (False, True):
+                rows.append(graph_hosts(args.updates, two_hosts, directory))
                 print(rows[-1], flush=True)
     reference = next(r for r in rows if r['what'] == 'in process, 2 env')['transitions_per_s']
     print(f"\n{'run':<36}{'transitions/s':>15}{'vs in process (2 env)':>24}")
