@@ -144,3 +144,22 @@ def test_the_log_order_estimate_is_in_the_audit(tmp_path):
     # blocks [TO, 0, TO, 1] [TO, 2, TO, 0] [TO, 1, TO, 2] start from versions 0, 1, 2: the 0 of block 1 and
     # the 1 of block 2 are stale
     assert result['stale_from_log'] == {'stale': 2, 'policy_samples': 6}
+
+
+def test_the_learners_final_status_file_is_its_last_word(tmp_path):
+    """The log's last learner_status may predate the end (the learner stops with the graph): with --learner-dir
+    the audit takes the count the learner wrote as it stopped."""
+    log = write_log(tmp_path / 'log.mcap', received=11, published=(0, 1))     # the last status came too early
+    assert not audit(log)['checks']['the learner received every transition']
+    learner = tmp_path / 'learner'
+    learner.mkdir()
+    (learner / 'status.json').write_text(json.dumps({'transitions_received': 12, 'updates': 2,
+                                                     'policy_version': 2, 'training': True}))
+    with (learner / 'progress.csv').open('w', newline='') as f:
+        w = csv.DictWriter(f, fieldnames=['update', 'env_steps', 'ppo_samples', 'stale_ppo_samples'])
+        w.writeheader()
+        w.writerows([{'update': 1, 'env_steps': 6, 'ppo_samples': 3, 'stale_ppo_samples': 0},
+                     {'update': 2, 'env_steps': 12, 'ppo_samples': 3, 'stale_ppo_samples': 0}])
+    result = audit(log, learner)
+    assert result['ok'], result['checks']
+    assert result['learner']['from'] == str(learner / 'status.json') and result['versions']['published_last'] == 2

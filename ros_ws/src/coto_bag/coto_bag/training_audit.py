@@ -7,7 +7,9 @@ A recording of ``scripts/launch_graph.sh --train`` holds every group's ``Decisio
 * **transitions**: per stream, one transition per executed step of the arbiter's decisions (each executed
   RL or TO step of a group has exactly one, same episode and step), and within a stream consecutive steps of
   each episode in order: none lost, duplicated or reordered on the way to the recorder;
-* **learned from**: the learner's last status counts every one of them received and none rejected;
+* **learned from**: the learner's final count of transitions received equals them (its ``status.json``, written
+  as it stopped, with ``--learner-dir``; else its last ``learner_status`` in the log, which may be up to a status
+  period older than the end);
 * **degraded steps** (counted, not checked): decisions without the policy's candidate (the learner did not
   answer in time: the TO alone drove, and the step is learned from as a TO-won one) or without a plan;
 * **versions**: the versions the decisions' policy candidates came from run 0, 1, ... without a gap up to the
@@ -127,6 +129,17 @@ def audit(path, learner_dir=None, update_every: int = 2048) -> Dict[str, Any]:
                            'transitions_to': transition_sources[stream].get(2, 0),
                            'executed_without_transition': missing, 'transition_without_decision': extra, **order}
     learnable = sum(transition_sources[s].get(source, 0) for s in transition_sources for source in LEARNED_SOURCES)
+    learner = None if last_status is None else {
+        'transitions_received': int(last_status.transitions_received), 'updates': int(last_status.updates),
+        'policy_version': int(last_status.policy_version), 'from': 'the last learner_status in the log'}
+    final_status = Path(learner_dir) / 'status.json' if learner_dir is not None else None
+    if final_status is not None and final_status.is_file():
+        # Written as the learner stopped: the log's last status may be up to a status period older.
+        final = json.loads(final_status.read_text())
+        learner = {key: int(final[key]) for key in ('transitions_received', 'updates', 'policy_version')}
+        learner['from'] = str(final_status)
+    if learner is not None:
+        published.append(learner['policy_version'])
     final_version = max(published) if published else 0
     used = sorted(versions_used)
     gaps = [v for v in range(0, max(used) + 1) if v not in versions_used] if used else []
@@ -135,9 +148,7 @@ def audit(path, learner_dir=None, update_every: int = 2048) -> Dict[str, Any]:
         'log': str(reader.path), 'finalized': reader.finalized,
         'streams': streams,
         'transitions': sum(len(v) for v in transitions.values()), 'transitions_learnable': learnable,
-        'learner': None if last_status is None else {
-            'transitions_received': int(last_status.transitions_received), 'updates': int(last_status.updates),
-            'policy_version': int(last_status.policy_version)},
+        'learner': learner,
         'versions': {'published_last': final_version, 'served_first': used[0] if used else None,
                      'served_last': used[-1] if used else None, 'served_count': len(used),
                      'not_served': gaps, 'served_but_not_published': unpublished,
@@ -150,8 +161,8 @@ def audit(path, learner_dir=None, update_every: int = 2048) -> Dict[str, Any]:
                                                       for s in streams.values()),
         'no transition lost, duplicated or reordered': all(s['lost'] == s['duplicated'] == s['reordered'] == 0
                                                            for s in streams.values()),
-        'the learner received every transition': last_status is not None
-        and int(last_status.transitions_received) == learnable,
+        'the learner received every transition': learner is not None
+        and learner['transitions_received'] == learnable,
         'every published version was served (the last may come after the last decision)':
             bool(used) and not gaps and not unpublished and used[-1] >= final_version - 1,
     }
@@ -183,7 +194,8 @@ def summary_lines(result: Dict[str, Any]) -> List[str]:
     learner = result['learner']
     if learner is not None:
         lines.append(f"learner: {learner['transitions_received']} of {result['transitions_learnable']} learnable "
-                     f"transitions received, {learner['updates']} updates, version {learner['policy_version']}")
+                     f"transitions received, {learner['updates']} updates, version {learner['policy_version']} "
+                     f"({learner['from']})")
     v = result['versions']
     lines.append(f"versions served by decisions: {v['served_first']}..{v['served_last']} ({v['served_count']}, at "
                  f"least {v['decisions_per_version_min']} decisions each); not served {v['not_served'] or 'none'}")

@@ -423,10 +423,8 @@ class LearnerNode(Node):
         self._diagnostics_pub.publish(array)
 
     def destroy_node(self) -> None:
-        if not self.core.wait_for_update(timeout=60.0):
+        if not self.core.close(timeout=60.0):
             self.get_logger().warning('an update was still running at shutdown; its checkpoint may be missing')
-        else:
-            self.core.close()
         super().destroy_node()
 
 

@@ -27,8 +27,11 @@ afresh. The rollout and BC data themselves are bounded by ``update_every`` (and 
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import logging
 import math
+import os
 import threading
 import time
 from collections import Counter, OrderedDict
@@ -52,6 +55,8 @@ log = logging.getLogger(__name__)
 MAX_TRANSITION_MAGNITUDE = 1e6
 #: Longest stream id accepted [characters]: an arbiter's name, with room to spare.
 MAX_STREAM_ID_LENGTH = 256
+#: The learner's final status in its run directory, written when it stops (OnlineLearner.close).
+STATUS_NAME = 'status.json'
 #: Default cap on the streams whose per-stream state is kept (several arbiters per learner, not thousands).
 DEFAULT_MAX_STREAMS = 64
 
@@ -354,11 +359,21 @@ class OnlineLearner:
         self.checkpointer.save(self.policy, self.algorithm, self.config, trainer=trainer,
                                policy_version=version, metadata=metadata)
 
-    def close(self) -> None:
-        """Wait for a running update, then close the log (TensorBoard files)."""
-        self.wait_for_update()
+    def close(self, timeout: float | None = None) -> bool:
+        """Wait for a running update (at most ``timeout`` s), close the log (TensorBoard files) and, with a
+        checkpointer, write the final status to ``status.json`` beside it: what the learner received and served
+        up to its very end, which a recording's last ``learner_status`` (up to a status period earlier) may not
+        hold. Returns False when the update was still running."""
+        finished = self.wait_for_update(timeout)
         if self._logger is not None:
             self._logger.close()
+        if self.checkpointer is not None and self.training:
+            status = dataclasses.asdict(self.status())
+            path = self.checkpointer.run_dir / STATUS_NAME
+            tmp = path.with_suffix('.json.tmp')
+            tmp.write_text(json.dumps(status, indent=1, default=float) + '\n')
+            os.replace(tmp, path)
+        return finished
 
     def wait_for_update(self, timeout: float | None = None) -> bool:
         """Block until no update is running (tests, shutdown). Returns False on timeout."""

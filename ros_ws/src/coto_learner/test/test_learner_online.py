@@ -158,7 +158,10 @@ def test_training_log_snapshots_and_restart_continue_like_the_in_process_trainer
     assert [int(r['stale_ppo_samples']) for r in rows] == [0, 0]      # every update waited for here
     assert 'ep_goals_mean' not in rows[0]                              # transitions do not say which flags
     assert [steps for steps, _ in Checkpointer(tmp_path).snapshots()] == [80]
-    learner.close()
+    assert learner.close()
+    import json
+    final = json.loads((tmp_path / 'status.json').read_text())       # the learner's last word, for an audit
+    assert (final['transitions_received'], final['policy_version'], final['updates']) == (80, 2, 2)
 
     data = Checkpointer(tmp_path).load()
     again = make(tmp_path, update_every=40, snapshot_every=80, tensorboard=False, policy_version=data['policy_version'],
