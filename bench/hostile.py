@@ -53,8 +53,9 @@ def percentile(values: list[float], q: float) -> float:
     return ordered[min(len(ordered) - 1, int(round(q / 100.0 * (len(ordered) - 1))))]
 
 
-def plan_requests(max_string: int):
-    """Endless hostile plan requests (the issue's warm sequence first, then the rest in turn)."""
+def plan_requests(max_string: int, kinds: frozenset[str] | None = None):
+    """Endless hostile plan requests (the issue's warm sequence first, then the rest in turn); only ``kinds``
+    (names of PLAN_KINDS) if given."""
     from coto_interfaces.srv import Plan
 
     def make(cold=False, frame='odom', stamp=None, goal_z=0.0, **changes):
@@ -77,10 +78,16 @@ def plan_requests(max_string: int):
         ('stamp_extremes', lambda: [make(stamp=2 ** 31 - 1), make(stamp=-(2 ** 31))]),
         ('ordinary', lambda: [make()]),
     ]
+    variants = [(kind, build) for kind, build in variants if kinds is None or kind in kinds]
     while True:
         for kind, build in variants:
             for request in build():
                 yield kind, request
+
+
+#: The kinds of plan request plan_requests makes, in its order.
+PLAN_KINDS = ('warm_far_1e6', 'warm_far_117126', 'long_frame_id', 'frame_id_nul', 'non_finite', 'goal_z',
+              'stamp_extremes', 'ordinary')
 
 
 def act_requests():
@@ -122,6 +129,8 @@ def main() -> int:
     parser.add_argument('--answer-timeout', type=float, default=5.0, help='a request unanswered this long counts '
                                                                           'as timed out [s]')
     parser.add_argument('--planner', default='/g0/plan', help="plan service ('' to skip)")
+    parser.add_argument('--plan-kinds', default=','.join(PLAN_KINDS),
+                        help='comma-separated plan request kinds to send, of: ' + ', '.join(PLAN_KINDS))
     parser.add_argument('--learner-act', default='/g0/act', help="act service ('' to skip)")
     parser.add_argument('--learner-transition', default='/transition', help="transition topic ('' to skip)")
     args = parser.parse_args()
@@ -134,6 +143,11 @@ def main() -> int:
         if not 0 < value <= cap:
             print(f'hostile.py: {name} must be in (0, {cap:g}], got {value:g}', file=sys.stderr)
             return 2
+    plan_kinds = frozenset(kind for kind in args.plan_kinds.split(',') if kind)
+    if not plan_kinds or not plan_kinds <= set(PLAN_KINDS):
+        print(f'hostile.py: --plan-kinds must name some of {", ".join(PLAN_KINDS)}, got {args.plan_kinds!r}',
+              file=sys.stderr)
+        return 2
 
     import rclpy
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -152,7 +166,7 @@ def main() -> int:
     pending: list[tuple[str, object, object, float]] = []
     sources = []
     if args.planner:
-        sources.append(('plan', node.create_client(Plan, args.planner), plan_requests(args.max_string)))
+        sources.append(('plan', node.create_client(Plan, args.planner), plan_requests(args.max_string, plan_kinds)))
     if args.learner_act:
         sources.append(('act', node.create_client(Act, args.learner_act), act_requests()))
     publisher = None
