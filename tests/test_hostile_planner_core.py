@@ -307,3 +307,82 @@ def bounded_for_property():
         yield planner
     finally:
         planner.close()
+
+
+# ------------------------------------------------------------------ the failure limit
+class FakeClock:
+    def __init__(self) -> None:
+        self.now = 1000.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+def test_the_failure_limit_counts_failures_in_a_sliding_window():
+    from coto_planner.admission import PAUSED_STATUS, FailureLimit
+    clock = FakeClock()
+    limit = FailureLimit(2, 10.0, clock=clock)
+    assert not limit.reached()
+    limit.record()
+    clock.now += 4.0
+    assert not limit.reached()
+    limit.record()
+    assert limit.reached()
+    reason = limit.pause_reason()
+    assert reason.startswith(PAUSED_STATUS) and 'failed_solve_limit=2' in reason and 'in 6.0 s' in reason, reason
+    assert limit.reached()
+    clock.now += 6.0     # the first failure leaves the window
+    assert not limit.reached()
+    limit.record()
+    assert limit.reached()    # the second (4 s ago) and this one
+    for _ in range(10_000):  # memory: at most `limit` timestamps, whatever the failures
+        limit.record()
+    assert len(limit._failures) == 2
+    unlimited = FailureLimit(0, 10.0, clock=clock)
+    for _ in range(100):
+        unlimited.record()
+    assert not unlimited.reached()
+    with pytest.raises(ValueError):
+        FailureLimit(-1, 10.0)
+
+
+def test_past_the_failure_limit_a_plan_is_answered_at_once_without_a_solve():
+    """Every solve late (a time budget of a microsecond): two late plans within the window, then the planner
+    answers from the previous plan without asking its worker, until the window has passed. Refused input
+    never counts."""
+    config = PlannerConfig(time_budget_s=1e-6, failed_solve_limit=2, failed_solve_window_s=10.0)
+    with BoundedPlanner(config) as planner:
+        from coto_planner.admission import PAUSED_STATUS, FailureLimit
+        clock = FakeClock()
+        planner.failures = FailureLimit(2, 10.0, clock=clock)
+        solves = []
+        solve = planner._solve
+
+        def counted(*args, **kwargs):
+            solves.append(args[0])
+            return solve(*args, **kwargs)
+        planner._solve = counted
+        for _ in range(5):     # refused: never a failure of the solver
+            with pytest.raises(ValueError):
+                planner.plan(State(**dict(RESET_SEED_1_STATE, y=math.nan)), RESET_SEED_1_GOAL)
+        assert not planner.failures.reached()
+        late = [planner.plan(State(**RESET_SEED_1_STATE), RESET_SEED_1_GOAL) for _ in range(2)]
+        assert all(plan.degraded and not plan.abandoned for plan in late), [plan.status for plan in late]
+        assert len(solves) == 2 and planner.failures.reached()
+        paused = planner.plan(State(**RESET_SEED_1_STATE), RESET_SEED_1_GOAL)
+        assert len(solves) == 2, 'the worker was asked to solve past the failure limit'
+        assert paused.degraded and paused.abandoned and paused.status.startswith(PAUSED_STATUS), paused.status
+        np.testing.assert_array_equal(paused.states[:-1], late[-1].states[1:])     # the previous plan shifted
+        assert planner.paused_answers == 1 and planner.restarts == 0
+        clock.now += 10.0
+        planner.plan(State(**RESET_SEED_1_STATE), RESET_SEED_1_GOAL)
+        assert len(solves) == 3, 'the window passed, yet the planner did not solve'
+        # The limit changes without a new worker; 0 is no limit.
+        worker = planner.worker_pid
+        planner.set_failure_limit(config.replace(failed_solve_limit=0))
+        for _ in range(3):
+            assert not planner.plan(State(**RESET_SEED_1_STATE), RESET_SEED_1_GOAL).status.startswith(PAUSED_STATUS)
+        assert planner.worker_pid == worker and len(solves) == 6
+        with pytest.raises(ValueError, match='failure limit only'):
+            planner.set_failure_limit(config.replace(horizon_steps=10))
+

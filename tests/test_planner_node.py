@@ -119,6 +119,33 @@ def test_parameter_change_rebuilds_the_optimizer_and_invalid_ones_are_refused(gr
     assert _call(executor, client, _request()).success
 
 
+def test_past_the_failure_limit_requests_are_answered_degraded_without_a_solve(graph):
+    """A time budget of a microsecond makes every solve late: after failed_solve_limit of them the node
+    answers from the previous plan with the "solver paused" status; a run-time change of the limit takes
+    effect without a new worker."""
+    planner, _, client, executor = graph
+    worker = planner._planner.worker_pid
+    changes = [Parameter('time_budget_s', value=1e-6), Parameter('failed_solve_limit', value=2),
+               Parameter('failed_solve_window_s', value=3600.0)]
+    assert planner.set_parameters(changes)[0].successful
+    worker = planner._planner.worker_pid     # time_budget_s is a solver option: a new worker
+    for _ in range(2):
+        late = _call(executor, client, _request())
+        assert late.success and late.degraded and 'solver paused' not in late.status, late.status
+    for _ in range(3):
+        paused = _call(executor, client, _request())
+        assert paused.success and paused.degraded and not paused.solver_success, paused.status
+        assert paused.status.startswith('solver paused') and 'failed_solve_limit=2' in paused.message
+        assert paused.iterations == 0 and len(paused.commands) == planner.config.horizon_steps
+    assert planner.paused_answers == 3
+    assert planner.set_parameters([Parameter('failed_solve_limit', value=0)])[0].successful
+    assert planner._planner.worker_pid == worker       # the limit alone: the same worker serves on
+    resumed = _call(executor, client, _request())
+    assert resumed.success and not resumed.status.startswith('solver paused'), resumed.status
+    assert planner.paused_answers == 3
+    assert not planner.set_parameters([Parameter('failed_solve_window_s', value=0.0)])[0].successful
+
+
 def _node_environment():
     env = dict(os.environ)
     src = REPO / 'ros_ws' / 'src'

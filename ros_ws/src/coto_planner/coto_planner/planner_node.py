@@ -22,7 +22,12 @@ Hostile input. Every plan has a hard bound: the optimizer runs in a worker proce
 (:class:`~coto_planner.solver_worker.BoundedPlanner`) that is killed and replaced when a solve runs past
 ``max(solve_timeout_s, time_budget_s)``; that request is answered with the previous plan shifted (degraded)
 and the next one is served, and a node asked to stop (SIGINT, SIGTERM) stops mid-solve within a poll of
-``solver_worker.POLL_S``. Every request field is validated or ignored by design:
+``solver_worker.POLL_S``. Requests that cost solver CPU for nothing are limited: once ``failed_solve_limit``
+plans within ``failed_solve_window_s`` were late or abandoned, requests are answered at once with the previous
+plan shifted (``degraded``, ``status`` "solver paused: ..."), without solving, until the window holds fewer
+(:mod:`coto_planner.admission`; a global limit: rclpy does not tell a callback which client asked). Every
+request field is validated, before any solver work and without counting towards that limit, or ignored by
+design:
 
 * ``state.header.frame_id``: at most ``MAX_FRAME_ID_LENGTH`` characters (checked first, before the string
   is compared, stored or logged), then empty or ``frame_id``. An embedded NUL cannot be seen here: rclpy
@@ -75,6 +80,8 @@ from coto_planner.trajectory_optimizer import PlanResult
 
 #: CarState fields that must be finite for a request to be planned.
 _STATE_FIELDS = ('x', 'y', 'yaw', 'steering_angle', 'vx', 'vy', 'yaw_rate', 'steering_rate')
+#: PlannerConfig fields a running planner takes without a new solver (BoundedPlanner.set_failure_limit).
+_LIMIT_FIELDS = ('failed_solve_limit', 'failed_solve_window_s')
 #: builtin_interfaces/Time: sec is int32, nanosec < 1e9.
 _STAMP_MIN_NS = -(2 ** 31) * 1_000_000_000
 _STAMP_MAX_NS = (2 ** 31 - 1) * 1_000_000_000 + 999_999_999
@@ -149,6 +156,7 @@ class PlannerNode(Node):
         self.get_logger().info(
             f'planner ready: solver {config.solver}, N={config.horizon_steps}, dt={config.step_s} s, '
             f'time budget {config.time_budget_s * 1e3:.1f} ms, hard bound {self._planner.bound_s:g} s, '
+            f'failure limit {config.failed_solve_limit} per {config.failed_solve_window_s:g} s, '
             f'frame {self._frame_id}, queue {depth}')
 
     @property
@@ -159,6 +167,11 @@ class PlannerNode(Node):
     def restarts(self) -> int:
         """Solver workers abandoned (past the hard bound) and replaced so far."""
         return self._planner.restarts
+
+    @property
+    def paused_answers(self) -> int:
+        """Plan requests answered without solving because of the failure limit so far."""
+        return self._planner.paused_answers
 
     @property
     def rejected(self) -> int:
@@ -175,12 +188,19 @@ class PlannerNode(Node):
         if changes:
             try:
                 config = PlannerConfig.from_dict({**self.config.to_dict(), **changes})
-                planner = BoundedPlanner(config)  # builds the solver; the old one serves until this succeeds
-            except (ValueError, RuntimeError) as error:
+            except ValueError as error:
                 return SetParametersResult(successful=False, reason=str(error))
-            old, self._planner = self._planner, planner
-            old.close()
-            self.get_logger().info(f'planner rebuilt after parameter change: {sorted(changes)}')
+            if all(name in _LIMIT_FIELDS for name in changes):   # no new solver needed
+                self._planner.set_failure_limit(config)
+                self.get_logger().info(f'failure limit changed: {sorted(changes)}')
+            else:
+                try:
+                    planner = BoundedPlanner(config)  # builds the solver; the old one serves until this succeeds
+                except (ValueError, RuntimeError) as error:
+                    return SetParametersResult(successful=False, reason=str(error))
+                old, self._planner = self._planner, planner
+                old.close()
+                self.get_logger().info(f'planner rebuilt after parameter change: {sorted(changes)}')
         if frame is not None:
             self._frame_id = frame
         return SetParametersResult(successful=True)

@@ -37,6 +37,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
+from coto_planner.admission import FailureLimit
 from coto_planner.config import PlannerConfig
 from coto_planner.trajectory_optimizer import PlanResult, plan_inputs, shifted_plan
 
@@ -179,8 +180,11 @@ class BoundedPlanner:
 
     ``plan(state, goal, cold_start=False)`` is ``TOController.plan`` (``ValueError`` for what the optimizer
     refuses) run in a worker process; past ``bound_s`` the worker is replaced and the answer is degraded.
-    ``restarts`` counts the workers abandoned so far. Not thread-safe: one caller at a time (a node's
-    service callback).
+    ``restarts`` counts the workers abandoned so far. Once ``failed_solve_limit`` plans within
+    ``failed_solve_window_s`` took the time budget without a solution, requests are answered at once with the
+    previous plan shifted, without solving (:class:`~coto_planner.admission.FailureLimit`; counted in
+    ``paused_answers``).
+    Not thread-safe: one caller at a time (a node's service callback).
     """
 
     def __init__(self, config: PlannerConfig | None = None, *, startup_timeout_s: float = STARTUP_TIMEOUT_S) -> None:
@@ -188,6 +192,8 @@ class BoundedPlanner:
         self.config.validate()
         self.startup_timeout_s = float(startup_timeout_s)
         self.restarts = 0
+        self.failures = FailureLimit(self.config.failed_solve_limit, self.config.failed_solve_window_s)
+        self.paused_answers = 0
         self._number = 0
         self._outstanding = False     # a request was sent and its answer not read: the worker is busy
         self._previous: PlanResult | None = None
@@ -225,17 +231,43 @@ class BoundedPlanner:
         worker.kill()
         return False
 
+    def set_failure_limit(self, config: PlannerConfig) -> None:
+        """Take ``config``'s failed_solve_limit and failed_solve_window_s (a new, empty window) without
+        replacing the worker; every other field must equal the current configuration's."""
+        others = {name: value for name, value in config.to_dict().items() if not name.startswith('failed_solve_')}
+        if others != {name: value for name, value in self.config.to_dict().items()
+                      if not name.startswith('failed_solve_')}:
+            raise ValueError('set_failure_limit changes the failure limit only: build a new BoundedPlanner')
+        self.config = config
+        self.failures = FailureLimit(config.failed_solve_limit, config.failed_solve_window_s)
+
     def plan(self, state: Any, goal: Sequence[float], cold_start: bool = False,
              should_stop: Callable[[], bool] = lambda: False) -> PlanResult:
         """Plan from ``state`` (a CarState-like object) to ``goal``, within :attr:`bound_s` of the solve's start.
 
         ``should_stop`` is polled while waiting: when it returns True (the node is shutting down) the solve
-        is abandoned as if late. Raises ``ValueError`` for input the optimizer refuses.
+        is abandoned as if late. Raises ``ValueError`` for input the optimizer refuses (checked first, and
+        never counted as a failure). Past the failure limit the answer is the previous plan shifted, at once.
         """
         started = time.perf_counter()
         q0, goal_vector = plan_inputs(state, goal)   # refused here, before any worker is involved
         if cold_start:
             self._previous = None
+        if self.failures.reached():
+            self.paused_answers += 1
+            return self._fallback(q0, goal_vector, started, self.failures.pause_reason())
+        restarts = self.restarts
+        plan = self._solve(state, goal, q0, goal_vector, cold_start, should_stop, started)
+        # What cost solver CPU for nothing: a worker killed (the hard bound, then a new interpreter and NLP),
+        # or a solve the worker finished late. Not a wait for a worker still starting (no solver ran).
+        late = not plan.abandoned and plan.degraded and plan.solve_time_s >= self.config.time_budget_s
+        if self.restarts > restarts or late:
+            self.failures.record()
+        return plan
+
+    def _solve(self, state: Any, goal: Sequence[float], q0: np.ndarray, goal_vector: np.ndarray,
+               cold_start: bool, should_stop: Callable[[], bool], started: float) -> PlanResult:
+        """The solve of :meth:`plan`, in the worker (started or replaced as needed)."""
         if not self._ready(lambda: should_stop() or time.perf_counter() - started > self.bound_s):
             return self._fallback(q0, goal_vector, started, self._start_failure)
         self._number += 1
