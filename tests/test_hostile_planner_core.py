@@ -386,3 +386,53 @@ def test_past_the_failure_limit_a_plan_is_answered_at_once_without_a_solve():
         with pytest.raises(ValueError, match='failure limit only'):
             planner.set_failure_limit(config.replace(horizon_steps=10))
 
+
+
+# ------------------------------------------------------------------ what a replaced worker leaves behind
+RESTART_CYCLES = 6
+#: Stated bound: after the second cycle, abandoning and replacing a worker RESTART_CYCLES - 2 more times adds at
+#: most this much to the parent's resident memory [bytes] (a leaked socket or unreaped worker per cycle is
+#: smaller than that: those are counted exactly).
+RESTART_RSS_BOUND = 2 * 1024 * 1024
+
+
+def own_resources() -> dict:
+    """This process's open file descriptors, threads and child processes (zombies included). (Not a count of
+    Python objects: in a test run it drifts by a few per cycle whatever the planner does.)"""
+    import gc
+    gc.collect()    # a dropped worker's socket is closed now, not whenever the collector runs
+    task = '/proc/self/task'
+    return dict(fds=len(os.listdir('/proc/self/fd')), threads=len(os.listdir(task)),
+                children=sum(len(open(f'{task}/{t}/children').read().split()) for t in os.listdir(task)))
+
+
+def own_rss() -> int:
+    with open('/proc/self/status') as status:
+        return next(int(line.split()[1]) * 1024 for line in status if line.startswith('VmRSS:'))
+
+
+@pytest.mark.slow
+def test_a_worker_abandoned_and_replaced_again_and_again_leaves_nothing_behind():
+    """The hostile sequence that ends in a restart (a cold plan, then the warm plan that spins fatrop past the
+    hard bound), RESTART_CYCLES times: every killed worker is reaped and its socket closed; the parent's
+    descriptors, threads and children are the same after each cycle (from the second on), its memory within a
+    bound."""
+    config = PlannerConfig(warm_start_max_offset_m=1e7, solve_timeout_s=0.3, time_budget_s=0.3,
+                           failed_solve_limit=0)
+    with BoundedPlanner(config) as planner:
+        seen = []
+        for cycle in range(RESTART_CYCLES):
+            # The replacement of the last cycle may still be starting: served degraded until it is up.
+            assert wait_for(lambda: planner.plan(State(**RESET_SEED_1_STATE), RESET_SEED_1_GOAL,
+                                                 cold_start=True).success, SUBPROCESS_TIMEOUT_S)
+            killed = planner.worker_pid
+            assert planner.plan(State(**HOSTILE_STATES[0]), RESET_SEED_1_GOAL).abandoned
+            assert planner.restarts == cycle + 1 and planner.worker_pid != killed
+            assert wait_for(lambda pid=killed: not pid_alive(pid), 10.0)
+            seen.append((own_resources(), own_rss()))
+        # From the second cycle on (the first one fills caches: imports, the first fallback plan).
+        reference, rss_reference = seen[1]
+        for cycle, (resources, _) in enumerate(seen[2:], start=3):
+            assert resources == reference, f'cycle {cycle} left more behind than cycle 2: {resources} vs {reference}'
+        growth = seen[-1][1] - rss_reference
+        assert growth < RESTART_RSS_BOUND, f'{RESTART_CYCLES} restarts grew RSS by {growth / 1024:.0f} KiB'
