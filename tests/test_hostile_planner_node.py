@@ -7,7 +7,7 @@
   and the node serves on. SIGINT or SIGTERM mid-solve stops the node at once (the bound is ten minutes
   there: the node does not wait for it), and its worker with it.
 * A flood of long frame ids costs one short warning per period, not a copy of each: the log stays small
-  and the node's memory within a stated bound.
+  and the node's memory within a stated bound; bursts of 1 MiB frame ids raise it to a plateau, not more.
 * Smaller fields: a stamp at the end of int32 saturates instead of wrapping, goal.z must be finite, an
   embedded NUL never reaches the node (rclpy ends the string there), ``service_queue_depth`` is read-only.
 """
@@ -202,6 +202,40 @@ def test_a_flood_of_long_frame_ids_costs_one_short_line_per_period(planner_facto
     assert 'more rejected' in log or log.count('rejected') >= 1
     rss_growth = rss_bytes(planner.node.pid) - rss_before
     assert rss_growth < RSS_GROWTH_BOUND, f'RSS grew by {rss_growth / MiB:.0f} MiB'
+    assert planner.node.interrupt() == 0, planner.node.log()[-3000:]
+
+
+#: The sequence that grew the planner's memory in the 10-minute hostile soak (results/soak/README-session6.md):
+#: plan requests with 1 MiB frame ids, several in flight at once. Without them the planner's RSS stays flat
+#: under the same client (bench/hostile.py --plan-kinds, issue #16).
+BURST = 10                     # requests in flight at once (the default service_queue_depth)
+BURSTS = 24
+#: Stated bound: once the first half of the bursts has been answered, the second half adds at most this much
+#: to the planner's resident memory. What the first half adds (a few MiB, more on a loaded machine) is the
+#: high-water mark of the buffers below rclpy that held the largest requests at once, reused afterwards; a
+#: planner that kept anything per request (a frame id, a message, a log record) would add 120 MiB here.
+PLATEAU_BOUND = 4 * MiB
+#: ... and the high-water mark itself is at most two copies of a burst (measured: one, +10 MiB).
+HIGH_WATER_BOUND = 2 * BURST * MiB
+
+
+def test_bursts_of_megabyte_frame_ids_raise_memory_to_a_plateau_not_without_bound(planner_factory):
+    planner = planner_factory()
+    assert_served(planner.call(request(RESET_SEED_1_STATE, cold_start=True)))
+    message = request(RESET_SEED_1_STATE, frame='x' * MiB)
+    before = rss_bytes(planner.node.pid)
+    rss = []
+    for _ in range(BURSTS):
+        futures = [planner.client.call_async(message) for _ in range(BURST)]
+        assert wait_until(lambda burst=futures: all(future.done() for future in burst), ANSWER_TIMEOUT_S), \
+            f'a burst of {BURST} was not answered:\n{planner.node.log()[-3000:]}'
+        assert all(not future.result().success and 'frame_id' in future.result().message for future in futures)
+        rss.append(rss_bytes(planner.node.pid))
+    assert_served(planner.call(request(RESET_SEED_1_STATE)))
+    second_half = rss[-1] - rss[BURSTS // 2 - 1]
+    trace = f'RSS before, then after each burst [MiB]: {[round(value / MiB, 1) for value in [before] + rss]}'
+    assert second_half < PLATEAU_BOUND, trace
+    assert rss[-1] - before < HIGH_WATER_BOUND + PLATEAU_BOUND, trace
     assert planner.node.interrupt() == 0, planner.node.log()[-3000:]
 
 
