@@ -346,15 +346,17 @@ def test_the_failure_limit_counts_failures_in_a_sliding_window():
         FailureLimit(-1, 10.0)
 
 
+@pytest.mark.slow
 def test_past_the_failure_limit_a_plan_is_answered_at_once_without_a_solve():
-    """Every solve late (a time budget of a microsecond): two late plans within the window, then the planner
-    answers from the previous plan without asking its worker, until the window has passed. Refused input
-    never counts."""
-    config = PlannerConfig(time_budget_s=1e-6, failed_solve_limit=2, failed_solve_window_s=10.0)
+    """Two solves abandoned at the hard bound (the warm plan that spins fatrop, the offset rule off) within the
+    window, then the planner answers from the previous plan without asking a worker, until the window has
+    passed. Refused input and late solves never count."""
+    from coto_planner.admission import PAUSED_STATUS, FailureLimit
+    config = PlannerConfig(warm_start_max_offset_m=1e7, solve_timeout_s=2.0, time_budget_s=2.0,
+                           failed_solve_limit=2, failed_solve_window_s=30.0)
     with BoundedPlanner(config) as planner:
-        from coto_planner.admission import PAUSED_STATUS, FailureLimit
         clock = FakeClock()
-        planner.failures = FailureLimit(2, 10.0, clock=clock)
+        planner.failures = FailureLimit(2, 30.0, clock=clock)
         solves = []
         solve = planner._solve
 
@@ -365,28 +367,39 @@ def test_past_the_failure_limit_a_plan_is_answered_at_once_without_a_solve():
         for _ in range(5):     # refused: never a failure of the solver
             with pytest.raises(ValueError):
                 planner.plan(State(**dict(RESET_SEED_1_STATE, y=math.nan)), RESET_SEED_1_GOAL)
-        assert not planner.failures.reached()
-        late = [planner.plan(State(**RESET_SEED_1_STATE), RESET_SEED_1_GOAL) for _ in range(2)]
-        assert all(plan.degraded and not plan.abandoned for plan in late), [plan.status for plan in late]
-        assert len(solves) == 2 and planner.failures.reached()
+        for _ in range(2):
+            assert wait_for(lambda: planner.plan(State(**RESET_SEED_1_STATE), RESET_SEED_1_GOAL,
+                                                 cold_start=True).success, SUBPROCESS_TIMEOUT_S)
+            assert not planner.failures.reached()
+            hung = planner.plan(State(**HOSTILE_STATES[0]), RESET_SEED_1_GOAL)
+            assert hung.abandoned and 'hard bound' in hung.status, hung.status
+        assert planner.restarts == 2 and planner.failures.reached()
+        solved = len(solves)
         paused = planner.plan(State(**RESET_SEED_1_STATE), RESET_SEED_1_GOAL)
-        assert len(solves) == 2, 'the worker was asked to solve past the failure limit'
+        assert len(solves) == solved, 'the worker was asked to solve past the failure limit'
         assert paused.degraded and paused.abandoned and paused.status.startswith(PAUSED_STATUS), paused.status
-        np.testing.assert_array_equal(paused.states[:-1], late[-1].states[1:])     # the previous plan shifted
-        assert planner.paused_answers == 1 and planner.restarts == 0
-        clock.now += 10.0
-        planner.plan(State(**RESET_SEED_1_STATE), RESET_SEED_1_GOAL)
-        assert len(solves) == 3, 'the window passed, yet the planner did not solve'
+        assert 'failed_solve_limit=2' in paused.status, paused.status
+        np.testing.assert_array_equal(paused.states[:-1], hung.states[1:])     # the previous plan shifted
+        assert planner.paused_answers == 1 and planner.restarts == 2
+        clock.now += 30.0
+        assert wait_for(lambda: planner.plan(State(**RESET_SEED_1_STATE), RESET_SEED_1_GOAL).success,
+                        SUBPROCESS_TIMEOUT_S), 'the window passed, yet the planner did not solve'
+        assert len(solves) > solved and planner.paused_answers == 1
         # The limit changes without a new worker; 0 is no limit.
         worker = planner.worker_pid
         planner.set_failure_limit(config.replace(failed_solve_limit=0))
-        for _ in range(3):
-            assert not planner.plan(State(**RESET_SEED_1_STATE), RESET_SEED_1_GOAL).status.startswith(PAUSED_STATUS)
-        assert planner.worker_pid == worker and len(solves) == 6
+        assert planner.worker_pid == worker and not planner.failures.reached()
         with pytest.raises(ValueError, match='failure limit only'):
             planner.set_failure_limit(config.replace(horizon_steps=10))
 
 
+def test_late_solves_do_not_count_towards_the_failure_limit():
+    """A time budget of a microsecond: every solve is late (degraded), none is abandoned, none pauses."""
+    config = PlannerConfig(time_budget_s=1e-6, failed_solve_limit=1, failed_solve_window_s=3600.0)
+    with BoundedPlanner(config) as planner:
+        plans = [planner.plan(State(**RESET_SEED_1_STATE), RESET_SEED_1_GOAL) for _ in range(4)]
+        assert all(plan.degraded and not plan.abandoned for plan in plans), [plan.status for plan in plans]
+        assert not planner.failures.reached() and planner.paused_answers == 0
 
 # ------------------------------------------------------------------ what a replaced worker leaves behind
 RESTART_CYCLES = 6
@@ -417,17 +430,17 @@ def test_a_worker_abandoned_and_replaced_again_and_again_leaves_nothing_behind()
     hard bound), RESTART_CYCLES times: every killed worker is reaped and its socket closed; the parent's
     descriptors, threads and children are the same after each cycle (from the second on), its memory within a
     bound."""
-    config = PlannerConfig(warm_start_max_offset_m=1e7, solve_timeout_s=0.3, time_budget_s=0.3,
+    config = PlannerConfig(warm_start_max_offset_m=1e7, solve_timeout_s=2.0, time_budget_s=2.0,
                            failed_solve_limit=0)
     with BoundedPlanner(config) as planner:
         seen = []
-        for cycle in range(RESTART_CYCLES):
+        for _ in range(RESTART_CYCLES):
             # The replacement of the last cycle may still be starting: served degraded until it is up.
             assert wait_for(lambda: planner.plan(State(**RESET_SEED_1_STATE), RESET_SEED_1_GOAL,
                                                  cold_start=True).success, SUBPROCESS_TIMEOUT_S)
-            killed = planner.worker_pid
+            killed, restarts = planner.worker_pid, planner.restarts
             assert planner.plan(State(**HOSTILE_STATES[0]), RESET_SEED_1_GOAL).abandoned
-            assert planner.restarts == cycle + 1 and planner.worker_pid != killed
+            assert planner.restarts > restarts and planner.worker_pid != killed
             assert wait_for(lambda pid=killed: not pid_alive(pid), 10.0)
             seen.append((own_resources(), own_rss()))
         # From the second cycle on (the first one fills caches: imports, the first fallback plan).

@@ -19,6 +19,7 @@ from rclpy.parameter import Parameter  # noqa: E402
 
 from coto_planner.planner_node import PlannerNode  # noqa: E402
 from graph_harness import call_idempotent, interrupt_and_read  # noqa: E402
+from test_hostile_planner_core import RESET_SEED_1_GOAL, RESET_SEED_1_STATE  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 PLANNER_YAML = REPO / 'ros_ws' / 'src' / 'coto_planner' / 'config' / 'planner.yaml'
@@ -119,32 +120,40 @@ def test_parameter_change_rebuilds_the_optimizer_and_invalid_ones_are_refused(gr
     assert _call(executor, client, _request()).success
 
 
+@pytest.mark.slow
 def test_past_the_failure_limit_requests_are_answered_degraded_without_a_solve(graph):
-    """A time budget of a microsecond makes every solve late: after failed_solve_limit of them the node
-    answers from the previous plan with the "solver paused" status; a run-time change of the limit takes
-    effect without a new worker."""
+    """With the warm-start rule off, the far warm plan spins fatrop past the hard bound: after
+    failed_solve_limit such abandoned solves the node answers from the previous plan with the "solver paused"
+    status; a run-time change of the limit takes effect without a new worker."""
     planner, _, client, executor = graph
-    worker = planner._planner.worker_pid
-    changes = [Parameter('time_budget_s', value=1e-6), Parameter('failed_solve_limit', value=2),
+    changes = [Parameter('warm_start_max_offset_m', value=1e7), Parameter('solve_timeout_s', value=2.0),
+               Parameter('time_budget_s', value=2.0), Parameter('failed_solve_limit', value=2),
                Parameter('failed_solve_window_s', value=3600.0)]
-    assert planner.set_parameters(changes)[0].successful
-    worker = planner._planner.worker_pid     # time_budget_s is a solver option: a new worker
+    assert all(result.successful for result in planner.set_parameters(changes))
+    def seed_1(cold_start=False, **changes):    # the reset(seed=1) car, every field (the hang needs them)
+        request = _request(goal=RESET_SEED_1_GOAL, cold_start=cold_start)
+        for name, value in dict(RESET_SEED_1_STATE, **changes).items():
+            setattr(request.state, name, float(value))
+        return request
     for _ in range(2):
-        late = _call(executor, client, _request())
-        assert late.success and late.degraded and 'solver paused' not in late.status, late.status
+        deadline = time.monotonic() + 120.0      # served by a (replacement) worker again
+        while not _call(executor, client, seed_1(cold_start=True)).solver_success:
+            assert time.monotonic() < deadline, 'no worker served a plan again'
+        hung = _call(executor, client, seed_1(x=1e6))
+        assert hung.success and hung.degraded and 'hard bound' in hung.status, hung.status
     for _ in range(3):
-        paused = _call(executor, client, _request())
+        paused = _call(executor, client, seed_1())
         assert paused.success and paused.degraded and not paused.solver_success, paused.status
         assert paused.status.startswith('solver paused') and 'failed_solve_limit=2' in paused.message
         assert paused.iterations == 0 and len(paused.commands) == planner.config.horizon_steps
-    assert planner.paused_answers == 3
+    assert planner.paused_answers == 3 and planner.restarts == 2
+    worker = planner._planner.worker_pid
     assert planner.set_parameters([Parameter('failed_solve_limit', value=0)])[0].successful
     assert planner._planner.worker_pid == worker       # the limit alone: the same worker serves on
-    resumed = _call(executor, client, _request())
+    resumed = _call(executor, client, seed_1())
     assert resumed.success and not resumed.status.startswith('solver paused'), resumed.status
     assert planner.paused_answers == 3
     assert not planner.set_parameters([Parameter('failed_solve_window_s', value=0.0)])[0].successful
-
 
 def _node_environment():
     env = dict(os.environ)

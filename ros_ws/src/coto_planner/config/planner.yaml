@@ -72,14 +72,14 @@
     # is abandoned, its worker process killed and replaced, and the previous plan, shifted, is returned
     # (degraded) [s]; fatrop has no wall-time limit of its own (range [0.001, 600.0])
     solve_timeout_s: 0.5
-    # planner node: at most this many plans in any failed_solve_window_s may take the time budget without a
-    # solution (late, or abandoned at the hard bound with a worker replaced, about a second of CPU); once
-    # this many have, each request is answered at once with the previous plan shifted (degraded, status
-    # "solver paused: ...") without solving, until the oldest leaves the window [count]; 0 = no limit.
-    # Requests that fail validation are not counted (they cost no solve) (range [0, 1000])
+    # planner node: at most this many solves in any failed_solve_window_s may run past the hard bound (each
+    # costs solve_timeout_s of solver CPU and a new worker, about a second of CPU in all); once this many
+    # have, each request is answered at once with the previous plan shifted (degraded, status "solver
+    # paused: ...") without solving, until the oldest leaves the window [count]; 0 = no limit. Late solves
+    # and requests that fail validation are not counted (they cost at most the time budget) (range [0, 1000])
     failed_solve_limit: 3
     # planner node: the sliding window of failed_solve_limit [s] (range [0.1, 3600.0])
-    failed_solve_window_s: 10.0
+    failed_solve_window_s: 30.0
     # how the planned steering becomes the steering target: planned (delta_1 as is), end_lag_compensated
     # (the hinge reaches delta_1 at the end of the step) or mean_lag_compensated (its mean angle over the
     # step is delta_1, as backward Euler assumes)

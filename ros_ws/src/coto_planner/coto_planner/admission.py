@@ -1,13 +1,15 @@
 """What a plan request may cost when plans keep failing: a limit on expensive failures (rclpy-free).
 
-A request the planner cannot solve in time costs the machine the whole time budget, or, past the hard bound,
-``solve_timeout_s`` of solver CPU plus a new worker process (a fresh interpreter that imports CasADi and builds
-the NLP: about a second of CPU). On a machine whose cores the 20 Hz control loop needs, a client that keeps
-sending such requests takes that CPU from the loop. :class:`FailureLimit` counts these failures (a plan that
-took at least ``time_budget_s`` and gave no solution: late, or abandoned at the hard bound) in a sliding window;
+A request whose solve runs past the hard bound costs the machine ``solve_timeout_s`` of solver CPU plus a new
+worker process (a fresh interpreter that imports CasADi and builds the NLP), about half a second to a second of
+CPU in all. On a machine whose cores the 20 Hz control loop needs, a client that keeps sending such requests
+takes that CPU from the loop (and, with a worker restarting after each, leaves the planner answering almost
+nothing). :class:`FailureLimit` counts these failures (a worker abandoned and replaced) in a sliding window;
 once ``failed_solve_limit`` of them fall within ``failed_solve_window_s``, requests are answered at once with
 the previous plan shifted (degraded, ``status`` starting with :data:`PAUSED_STATUS`), without solving and
-without risking another worker, until the oldest of them leaves the window.
+without risking another worker, until the oldest of them leaves the window. A solve that is merely late
+(past ``time_budget_s``, answered by the solver) is not counted: it costs at most the budget, and a loaded
+machine has them without any hostile client.
 
 The limit is global, not per client: rclpy hands a service callback the request only (its
 ``rmw_request_id_t`` carries a sequence number, not the client's identity). Requests that fail validation
@@ -51,6 +53,6 @@ class FailureLimit:
     def pause_reason(self) -> str:
         """Why an answer is given without solving (when :meth:`reached`)."""
         resume = max(self.window_s - (self._clock() - self._failures[0]), 0.0)
-        return (f'{PAUSED_STATUS}: {self.limit} plans in the last {self.window_s:g} s took the time budget '
-                f'without a solution (failed_solve_limit={self.limit} per failed_solve_window_s='
+        return (f'{PAUSED_STATUS}: {self.limit} solves in the last {self.window_s:g} s ran past the hard bound '
+                f'and their workers were replaced (failed_solve_limit={self.limit} per failed_solve_window_s='
                 f'{self.window_s:g} s); solving again in {resume:.1f} s')

@@ -98,14 +98,14 @@ class PlannerConfig:
              'the previous plan, shifted, is returned (degraded) [s]; fatrop has no wall-time limit of its own. '
              'Ignored by the in-process optimizer, which cannot interrupt its solver', 1e-3, 600.0)
     failed_solve_limit: int = _option(
-        3, 'planner node: at most this many plans in any failed_solve_window_s may take the time budget '
-           'without a solution (late, or abandoned at the hard bound with a worker replaced, about a second '
-           'of CPU); once this many have, each request is answered at once with the previous plan shifted '
-           '(degraded, status "solver paused: ...") without solving, until the oldest leaves the window '
-           '[count]; 0 = no limit. Requests that fail validation are not counted (they cost no solve). '
-           'Ignored by the in-process optimizer', 0, 1000)
+        3, 'planner node: at most this many solves in any failed_solve_window_s may run past the hard bound '
+           '(each costs solve_timeout_s of solver CPU and a new worker, about a second of CPU in all); once '
+           'this many have, each request is answered at once with the previous plan shifted (degraded, '
+           'status "solver paused: ...") without solving, until the oldest leaves the window [count]; '
+           '0 = no limit. Late solves and requests that fail validation are not counted (they cost at most '
+           'the time budget). Ignored by the in-process optimizer', 0, 1000)
     failed_solve_window_s: float = _option(
-        10.0, 'planner node: the sliding window of failed_solve_limit [s]', 0.1, 3600.0)
+        30.0, 'planner node: the sliding window of failed_solve_limit [s]', 0.1, 3600.0)
 
     escape_attempts: int = _option(
         2, 'when a solve fails or its plan closes less than stall_progress_ratio of the distance the '

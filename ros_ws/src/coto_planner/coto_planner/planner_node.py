@@ -23,7 +23,7 @@ Hostile input. Every plan has a hard bound: the optimizer runs in a worker proce
 ``max(solve_timeout_s, time_budget_s)``; that request is answered with the previous plan shifted (degraded)
 and the next one is served, and a node asked to stop (SIGINT, SIGTERM) stops mid-solve within a poll of
 ``solver_worker.POLL_S``. Requests that cost solver CPU for nothing are limited: once ``failed_solve_limit``
-plans within ``failed_solve_window_s`` were late or abandoned, requests are answered at once with the previous
+solves within ``failed_solve_window_s`` were abandoned at the hard bound, requests are answered at once with the previous
 plan shifted (``degraded``, ``status`` "solver paused: ..."), without solving, until the window holds fewer
 (:mod:`coto_planner.admission`; a global limit: rclpy does not tell a callback which client asked). Every
 request field is validated, before any solver work and without counting towards that limit, or ignored by
@@ -47,6 +47,11 @@ A rejection is answered with a one-line message and logged as a warning, at most
 strings from the request appear in messages cut to ``QUOTE_CHARS`` characters, so no input is echoed
 at its own size. Requests arriving while ``service_queue_depth`` are already waiting are dropped by the
 middleware without an answer (the client sees its own timeout).
+
+Memory: the node keeps nothing per request (the previous plan and at most ``failed_solve_limit`` timestamps);
+a replaced worker leaves no descriptor, thread or child behind. Requests carrying megabytes (a 1 MiB frame id)
+raise the process's RSS once, by about what was in flight at once (buffers below rclpy, reused afterwards),
+and no further.
 
 All the work is in the rclpy-free core (:mod:`coto_planner.trajectory_optimizer`,
 :mod:`coto_planner.to_controller`, :mod:`coto_planner.solver_worker`); this module maps messages and

@@ -180,8 +180,8 @@ class BoundedPlanner:
 
     ``plan(state, goal, cold_start=False)`` is ``TOController.plan`` (``ValueError`` for what the optimizer
     refuses) run in a worker process; past ``bound_s`` the worker is replaced and the answer is degraded.
-    ``restarts`` counts the workers abandoned so far. Once ``failed_solve_limit`` plans within
-    ``failed_solve_window_s`` took the time budget without a solution, requests are answered at once with the
+    ``restarts`` counts the workers abandoned so far. Once ``failed_solve_limit`` workers were abandoned
+    within ``failed_solve_window_s``, requests are answered at once with the
     previous plan shifted, without solving (:class:`~coto_planner.admission.FailureLimit`; counted in
     ``paused_answers``).
     Not thread-safe: one caller at a time (a node's service callback).
@@ -258,10 +258,10 @@ class BoundedPlanner:
             return self._fallback(q0, goal_vector, started, self.failures.pause_reason())
         restarts = self.restarts
         plan = self._solve(state, goal, q0, goal_vector, cold_start, should_stop, started)
-        # What cost solver CPU for nothing: a worker killed (the hard bound, then a new interpreter and NLP),
-        # or a solve the worker finished late. Not a wait for a worker still starting (no solver ran).
-        late = not plan.abandoned and plan.degraded and plan.solve_time_s >= self.config.time_budget_s
-        if self.restarts > restarts or late:
+        # What cost CPU for nothing: a worker killed (the hard bound of solver time, then a new interpreter and
+        # NLP). Not a late solve (at most the time budget, and common on a loaded machine), nor a wait for a
+        # worker still starting (no solver ran).
+        if self.restarts > restarts:
             self.failures.record()
         return plan
 
