@@ -307,3 +307,145 @@ def bounded_for_property():
         yield planner
     finally:
         planner.close()
+
+
+# ------------------------------------------------------------------ the failure limit
+class FakeClock:
+    def __init__(self) -> None:
+        self.now = 1000.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+def test_the_failure_limit_counts_failures_in_a_sliding_window():
+    from coto_planner.admission import PAUSED_STATUS, FailureLimit
+    clock = FakeClock()
+    limit = FailureLimit(2, 10.0, clock=clock)
+    assert not limit.reached()
+    limit.record()
+    clock.now += 4.0
+    assert not limit.reached()
+    limit.record()
+    assert limit.reached()
+    reason = limit.pause_reason()
+    assert reason.startswith(PAUSED_STATUS) and 'failed_solve_limit=2' in reason and 'in 6.0 s' in reason, reason
+    assert limit.reached()
+    clock.now += 6.0     # the first failure leaves the window
+    assert not limit.reached()
+    limit.record()
+    assert limit.reached()    # the second (4 s ago) and this one
+    for _ in range(10_000):  # memory: at most `limit` timestamps, whatever the failures
+        limit.record()
+    assert len(limit._failures) == 2
+    unlimited = FailureLimit(0, 10.0, clock=clock)
+    for _ in range(100):
+        unlimited.record()
+    assert not unlimited.reached()
+    with pytest.raises(ValueError):
+        FailureLimit(-1, 10.0)
+
+
+@pytest.mark.slow
+def test_past_the_failure_limit_a_plan_is_answered_at_once_without_a_solve():
+    """Two solves abandoned at the hard bound (the warm plan that spins fatrop, the offset rule off) within the
+    window, then the planner answers from the previous plan without asking a worker, until the window has
+    passed. Refused input and late solves never count."""
+    from coto_planner.admission import PAUSED_STATUS, FailureLimit
+    config = PlannerConfig(warm_start_max_offset_m=1e7, solve_timeout_s=2.0, time_budget_s=2.0,
+                           failed_solve_limit=2, failed_solve_window_s=30.0)
+    with BoundedPlanner(config) as planner:
+        clock = FakeClock()
+        planner.failures = FailureLimit(2, 30.0, clock=clock)
+        solves = []
+        solve = planner._solve
+
+        def counted(*args, **kwargs):
+            solves.append(args[0])
+            return solve(*args, **kwargs)
+        planner._solve = counted
+        for _ in range(5):     # refused: never a failure of the solver
+            with pytest.raises(ValueError):
+                planner.plan(State(**dict(RESET_SEED_1_STATE, y=math.nan)), RESET_SEED_1_GOAL)
+        for _ in range(2):
+            assert wait_for(lambda: planner.plan(State(**RESET_SEED_1_STATE), RESET_SEED_1_GOAL,
+                                                 cold_start=True).success, SUBPROCESS_TIMEOUT_S)
+            assert not planner.failures.reached()
+            hung = planner.plan(State(**HOSTILE_STATES[0]), RESET_SEED_1_GOAL)
+            assert hung.abandoned and 'hard bound' in hung.status, hung.status
+        assert planner.restarts == 2 and planner.failures.reached()
+        solved = len(solves)
+        paused = planner.plan(State(**RESET_SEED_1_STATE), RESET_SEED_1_GOAL)
+        assert len(solves) == solved, 'the worker was asked to solve past the failure limit'
+        assert paused.degraded and paused.abandoned and paused.status.startswith(PAUSED_STATUS), paused.status
+        assert 'failed_solve_limit=2' in paused.status, paused.status
+        np.testing.assert_array_equal(paused.states[:-1], hung.states[1:])     # the previous plan shifted
+        assert planner.paused_answers == 1 and planner.restarts == 2
+        clock.now += 30.0
+        assert wait_for(lambda: planner.plan(State(**RESET_SEED_1_STATE), RESET_SEED_1_GOAL).success,
+                        SUBPROCESS_TIMEOUT_S), 'the window passed, yet the planner did not solve'
+        assert len(solves) > solved and planner.paused_answers == 1
+        # The limit changes without a new worker; 0 is no limit.
+        worker = planner.worker_pid
+        planner.set_failure_limit(config.replace(failed_solve_limit=0))
+        assert planner.worker_pid == worker and not planner.failures.reached()
+        with pytest.raises(ValueError, match='failure limit only'):
+            planner.set_failure_limit(config.replace(horizon_steps=10))
+
+
+def test_late_solves_do_not_count_towards_the_failure_limit():
+    """A time budget of a microsecond: every solve is late (degraded), none is abandoned, none pauses."""
+    config = PlannerConfig(time_budget_s=1e-6, failed_solve_limit=1, failed_solve_window_s=3600.0)
+    with BoundedPlanner(config) as planner:
+        plans = [planner.plan(State(**RESET_SEED_1_STATE), RESET_SEED_1_GOAL) for _ in range(4)]
+        assert all(plan.degraded and not plan.abandoned for plan in plans), [plan.status for plan in plans]
+        assert not planner.failures.reached() and planner.paused_answers == 0
+
+# ------------------------------------------------------------------ what a replaced worker leaves behind
+RESTART_CYCLES = 6
+#: Stated bound: after the second cycle, abandoning and replacing a worker RESTART_CYCLES - 2 more times adds at
+#: most this much to the parent's resident memory [bytes] (a leaked socket or unreaped worker per cycle is
+#: smaller than that: those are counted exactly).
+RESTART_RSS_BOUND = 2 * 1024 * 1024
+
+
+def own_resources() -> dict:
+    """This process's open file descriptors, threads and child processes (zombies included). (Not a count of
+    Python objects: in a test run it drifts by a few per cycle whatever the planner does.)"""
+    import gc
+    gc.collect()    # a dropped worker's socket is closed now, not whenever the collector runs
+    task = '/proc/self/task'
+    return dict(fds=len(os.listdir('/proc/self/fd')), threads=len(os.listdir(task)),
+                children=sum(len(open(f'{task}/{t}/children').read().split()) for t in os.listdir(task)))
+
+
+def own_rss() -> int:
+    with open('/proc/self/status') as status:
+        return next(int(line.split()[1]) * 1024 for line in status if line.startswith('VmRSS:'))
+
+
+@pytest.mark.slow
+def test_a_worker_abandoned_and_replaced_again_and_again_leaves_nothing_behind():
+    """The hostile sequence that ends in a restart (a cold plan, then the warm plan that spins fatrop past the
+    hard bound), RESTART_CYCLES times: every killed worker is reaped and its socket closed; the parent's
+    descriptors, threads and children are the same after each cycle (from the second on), its memory within a
+    bound."""
+    config = PlannerConfig(warm_start_max_offset_m=1e7, solve_timeout_s=2.0, time_budget_s=2.0,
+                           failed_solve_limit=0)
+    with BoundedPlanner(config) as planner:
+        seen = []
+        for _ in range(RESTART_CYCLES):
+            # The replacement of the last cycle may still be starting: served degraded until it is up.
+            assert wait_for(lambda: planner.plan(State(**RESET_SEED_1_STATE), RESET_SEED_1_GOAL,
+                                                 cold_start=True).success, SUBPROCESS_TIMEOUT_S)
+            killed, restarts = planner.worker_pid, planner.restarts
+            assert planner.plan(State(**HOSTILE_STATES[0]), RESET_SEED_1_GOAL).abandoned
+            assert planner.restarts > restarts and planner.worker_pid != killed
+            assert wait_for(lambda pid=killed: not pid_alive(pid), 10.0)
+            seen.append((own_resources(), own_rss()))
+        # From the second cycle on (the first one fills caches: imports, the first fallback plan).
+        reference, rss_reference = seen[1]
+        for cycle, (resources, _) in enumerate(seen[2:], start=3):
+            assert resources == reference, f'cycle {cycle} left more behind than cycle 2: {resources} vs {reference}'
+        growth = seen[-1][1] - rss_reference
+        assert growth < RESTART_RSS_BOUND, f'{RESTART_CYCLES} restarts grew RSS by {growth / 1024:.0f} KiB'
