@@ -16,11 +16,31 @@ os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 # ... also in what the tests launch: scripts/launch_graph.sh takes the multi-host opt-in from this variable.
 os.environ['COTO_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
-# A domain of our own per test run (0..101 are valid with Fast DDS on Linux; 0 is everyone's default).
+# A domain of our own per test run (0..101 are valid with Fast DDS on Linux; 0 is everyone's default), and one
+# no running graph uses: a test's nodes in the domain of a user's training graph would feed its learner and step
+# its sims (seen: a 100k-step graph run whose learner got another graph's transitions, found by coto
+# training-audit). A Fast DDS participant binds its unicast discovery port 7400 + 250 d + 10 + 2 i (participant
+# index i): a domain with one of the first ones taken is in use.
+def _domain_in_use(domain: int) -> bool:
+    import socket
+    for index in range(4):
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+            try:
+                probe.bind(('0.0.0.0', 7400 + 250 * domain + 10 + 2 * index))
+            except OSError:
+                return True
+    return False
+
+
+def _free_domain(start: int) -> int:
+    candidates = [1 + (start + k) % 100 for k in range(100)]
+    return next((domain for domain in candidates if not _domain_in_use(domain)), candidates[0])
+
+
 if 'COTO_TEST_DOMAIN_ID' in os.environ:
     os.environ['ROS_DOMAIN_ID'] = os.environ['COTO_TEST_DOMAIN_ID']
 else:
-    os.environ['ROS_DOMAIN_ID'] = str(1 + os.getpid() % 100)
+    os.environ['ROS_DOMAIN_ID'] = str(_free_domain(os.getpid()))
 os.environ.setdefault('ROS_LOG_DIR', tempfile.mkdtemp(prefix='coto-test-roslog-'))
 # Tests put several rclpy contexts (DDS participants) in this one process - a probe, fake peers, an in-process
 # node - which the graph's own processes never do. Fast DDS then hands discovery and data between them by
