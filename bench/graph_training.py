@@ -13,8 +13,9 @@ defaults, a fresh policy of seed 0), in this order so that the machine's state d
   environment, both cores);
 * **graph**: ``scripts/launch_graph.sh`` with K lock-step groups (sim + planner + arbiter each), the learner
   in training mode and the recorder as graph-train.yaml sets it (every topic but those made for watching:
-  markers, /tf, planned paths), for each K of ``--groups``; then, for the first K, the same graph recording
-  every topic (what graph-train.yaml did before) and not recording at all: what the recording costs.
+  markers, /tf, planned paths), for each K of ``--groups``; then, for K = ``--variants-groups`` (2), the same
+  graph recording every topic (what graph-train.yaml did before) and not recording at all: what the recording
+  costs.
 
 Throughput = transitions learned per second of wall time, from each run's own ``progress.csv`` (one row per
 update): the median of the rows after the first (the first holds the start-up). With ``--netns`` (root), two more: K = 1 with the learner
@@ -172,7 +173,9 @@ def main() -> int:
     parser.add_argument('--groups', type=int, nargs='+', default=[1, 2, 3], help='K values to run (default 1 2 3)')
     parser.add_argument('--updates', type=int, default=3, help='updates measured per run, after the first')
     parser.add_argument('--no-recording-variants', action='store_true',
-                        help='skip the first K recording every topic and recording none')
+                        help='skip the graph recording every topic and recording none')
+    parser.add_argument('--variants-groups', type=int, default=2,
+                        help='K of the recording variants (default 2: the machine is busy, recording costs CPU)')
     parser.add_argument('--netns', action='store_true',
                         help='also K = 1 with the learner on another host (network namespaces; needs root)')
     parser.add_argument('--out', default=None, help='also write the JSON here')
@@ -193,7 +196,7 @@ def main() -> int:
                 print(rows[-1], flush=True)
         if not args.no_recording_variants:
             for recording in ('everything', 'none'):
-                rows.append(graph(args.groups[0], args.updates, recording, directory))
+                rows.append(graph(args.variants_groups, args.updates, recording, directory))
                 print(rows[-1], flush=True)
         if args.netns:
             for two_hosts in (False, True):
