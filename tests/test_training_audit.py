@@ -163,3 +163,29 @@ def test_the_learners_final_status_file_is_its_last_word(tmp_path):
     result = audit(log, learner)
     assert result['ok'], result['checks']
     assert result['learner']['from'] == str(learner / 'status.json') and result['versions']['published_last'] == 2
+
+
+def test_without_a_status_file_the_last_checkpoints_count_is_taken_when_later(tmp_path):
+    """A learner that wrote no status.json (stopped before, or an older one): its last checkpoint also counts
+    what it received, and is later than the log's last status when the run ended during its last update."""
+    import torch
+
+    from coto_learner.algorithm import PPOAlgorithm
+    from coto_learner.checkpoint import Checkpointer
+    from coto_learner.config import PPOConfig
+    from coto_learner.policy import BetaPolicy
+
+    log = write_log(tmp_path / 'log.mcap', received=11, published=(0, 1))
+    learner = tmp_path / 'learner'
+    torch.manual_seed(0)
+    policy = BetaPolicy(7, [-3.0, -0.7], [3.0, 0.7])
+    Checkpointer(learner).save(policy, PPOAlgorithm(policy, PPOConfig()), PPOConfig(),
+                               trainer={'transitions_received': 12}, policy_version=2)
+    with (learner / 'progress.csv').open('w', newline='') as f:
+        w = csv.DictWriter(f, fieldnames=['update', 'env_steps', 'ppo_samples', 'stale_ppo_samples'])
+        w.writeheader()
+        w.writerows([{'update': u, 'env_steps': 6 * u, 'ppo_samples': 3, 'stale_ppo_samples': 0} for u in (1, 2)])
+    result = audit(log, learner)
+    assert result['learner']['transitions_received'] == 12 and result['learner']['policy_version'] == 2
+    assert result['checks']['the learner received every transition']
+    assert 'checkpoint.pt' in result['learner']['from']

@@ -7,9 +7,9 @@ A recording of ``scripts/launch_graph.sh --train`` holds every group's ``Decisio
 * **transitions**: per stream, one transition per executed step of the arbiter's decisions (each executed
   RL or TO step of a group has exactly one, same episode and step), and within a stream consecutive steps of
   each episode in order: none lost, duplicated or reordered on the way to the recorder;
-* **learned from**: the learner's final count of transitions received equals them (its ``status.json``, written
-  as it stopped, with ``--learner-dir``; else its last ``learner_status`` in the log, which may be up to a status
-  period older than the end);
+* **learned from**: the learner's final count of transitions received equals them (with ``--learner-dir``, its
+  ``status.json``, written as it stopped, or else the later of its last checkpoint's count and its last
+  ``learner_status`` in the log, which may be up to a status period older than the end);
 * **degraded steps** (counted, not checked): decisions without the policy's candidate (the learner did not
   answer in time: the TO alone drove, and the step is learned from as a TO-won one) or without a plan;
 * **versions**: the versions the decisions' policy candidates came from run 0, 1, ... without a gap up to the
@@ -133,11 +133,21 @@ def audit(path, learner_dir=None, update_every: int = 2048) -> Dict[str, Any]:
         'transitions_received': int(last_status.transitions_received), 'updates': int(last_status.updates),
         'policy_version': int(last_status.policy_version), 'from': 'the last learner_status in the log'}
     final_status = Path(learner_dir) / 'status.json' if learner_dir is not None else None
+    checkpoint = Path(learner_dir) / 'checkpoint.pt' if learner_dir is not None else None
     if final_status is not None and final_status.is_file():
         # Written as the learner stopped: the log's last status may be up to a status period older.
         final = json.loads(final_status.read_text())
         learner = {key: int(final[key]) for key in ('transitions_received', 'updates', 'policy_version')}
         learner['from'] = str(final_status)
+    elif checkpoint is not None and checkpoint.is_file():
+        # A learner without status.json (stopped before it wrote one, or older): its last checkpoint's count is
+        # also a count of transitions it received; the larger of the two is the later.
+        from coto_learner.checkpoint import read_archive
+        data = read_archive(checkpoint, kinds=('checkpoint',))
+        received = int(data.get('trainer', {}).get('transitions_received', 0))
+        if learner is None or received > learner['transitions_received']:
+            learner = {'transitions_received': received, 'updates': int(data['algorithm']['ppo_updates']),
+                       'policy_version': int(data['policy_version']), 'from': f'{checkpoint} (its last update)'}
     if learner is not None:
         published.append(learner['policy_version'])
     final_version = max(published) if published else 0
