@@ -88,7 +88,7 @@ def main(argv: list[str] | None = None) -> int:
     for ax in axes:
         ax.set_xlabel('environment steps')
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=8, loc='lower right')
+        ax.legend(fontsize=8, loc='best')
     fig.suptitle(args.title)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
