@@ -68,8 +68,9 @@ def test_learner_killed_mid_training_continues_from_its_checkpoint(tmp_path):
     try:
         for node in nodes.values():
             node.start()
-        # Two updates done and checkpointed, then the kill: no chance to write anything more.
-        assert wait_until(lambda: len(progress_rows(out)) >= 2 or not all(n.alive for n in nodes.values()),
+        # Three log rows: the second update's checkpoint is written (each row comes before its own update's
+        # checkpoint, after the previous one's), then the kill: no chance to write anything more.
+        assert wait_until(lambda: len(progress_rows(out)) >= 3 or not all(n.alive for n in nodes.values()),
                           4 * START_TIMEOUT, poll=0.1) and all(n.alive for n in nodes.values()), logs_text()
         killed_at = learner.kill()
         checkpoint = read_archive(out / 'checkpoint.pt', kinds=('checkpoint',))

@@ -22,9 +22,9 @@ type plus one `graph:` section::
     live_view: {ros__parameters: {...}}
 
 One learner in the root namespace serves every group: each arbiter's `act` and `transition` are remapped to
-`/act` and `/transition`. In lock-step every group node runs on its sim's clock (``use_sim_time``): ``/clock``
-with one group (the recorder and learner too), ``/g<i>/clock`` per group with several (the recorder and learner,
-shared, keep the wall clock); see :func:`plan`. Run ``python -m coto_arbiter.graph CONFIG [--groups K] ...
+`/act` and `/transition`. In lock-step each group's sim is its clock: ``/clock`` with one group (the recorder
+and learner on ``use_sim_time``), ``/g<i>/clock`` per group with several (each group's nodes on it, the recorder
+and learner, shared, on the wall clock); see :func:`plan`. Run ``python -m coto_arbiter.graph CONFIG [--groups K] ...
 --params-dir DIR`` to print one process per line: ``<name>\\t<command>``.
 """
 from __future__ import annotations
@@ -155,9 +155,9 @@ def plan(graph: GraphConfig, node_parameters: dict[str, dict], params_dir: Path,
         policy = Path(graph.policy_file)
         policy_file = str(policy if policy.is_absolute() else repo_root / policy)
 
-    # Time bases in lock-step: each group's sim is its group's clock, and every node of the group runs on it
-    # (use_sim_time). With one group that clock is /clock and the whole graph is on it: the recorder logs in
-    # it, the learner stamps its status with it. With several groups each sim publishes on its own /g<i>/clock
+    # Time bases in lock-step: each group's sim is its group's clock. With one group that clock is /clock: the
+    # recorder logs in it, the learner stamps its status with it (the group's nodes stamp with the sim's stamps
+    # and keep the wall clock for their own timing, see below). With several groups each sim publishes on its own /g<i>/clock
     # (the group's sim, planner and arbiter remap /clock there, rclpy's TimeSource included), so no node sees
     # two interleaved clocks; the recorder and the learner, shared by the groups, keep the wall clock (the log
     # times are receive times; every group message carries its group's sim time in its header).
@@ -184,7 +184,10 @@ def plan(graph: GraphConfig, node_parameters: dict[str, dict], params_dir: Path,
     processes.append(make('learner', 'learner', parameters=learner_parameters))
     for group in range(graph.groups):
         namespace = f'/g{group}'
-        clock: dict[str, Any] = {'use_sim_time': True} if lock_step_sim_time else {}
+        # With one group its nodes keep the wall clock for their own timing, as before the per-group clocks:
+        # with use_sim_time on them the recorder missed the first steps of a fast lock-step run (1 run in 4 of
+        # tests/test_time_base.py; cause not found). Their stamps are the sim's either way.
+        clock: dict[str, Any] = {'use_sim_time': True} if lock_step_sim_time and graph.groups > 1 else {}
         clock_remap = {CLOCK_TOPIC: group_clock_topic(group)} if lock_step_sim_time and graph.groups > 1 else {}
         processes.append(make(f'g{group}/sim', 'sim', namespace,
                               parameters={'real_time': not graph.lock_step, **clock}, remaps=dict(clock_remap)))
