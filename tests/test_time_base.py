@@ -174,7 +174,10 @@ def test_each_lock_step_group_is_a_time_base_of_its_own(tmp_path):
         assert counts[f'/g{g}/episode_summary'] == 2
     assert counts['/transition'] == GROUPS * 2 * STEPS
     recorder = json.loads((log.parent / 'counts.json').read_text())     # what the recorder says it took
-    assert recorder['finalized'] and not recorder['messages_lost'] and recorder['message_counts'] == counts
+    # A topic the recorder subscribed to but got nothing on (/parameter_events, when it was discovered in time) is
+    # in its counts with 0 and in the log as a channel without messages.
+    taken = {topic: count for topic, count in recorder['message_counts'].items() if count}
+    assert recorder['finalized'] and not recorder['messages_lost'] and taken == counts
 
 
 def test_each_group_node_reads_its_group_clock_with_the_launchers_arguments(tmp_path):
