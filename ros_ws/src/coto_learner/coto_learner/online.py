@@ -127,7 +127,6 @@ class OnlineLearner:
         self._episode_returns: dict[Hashable, float] = {}
         self._streams: OrderedDict[Hashable, None] = OrderedDict()   # per-stream state's keys, least recent first
         self.streams_evicted = 0
-        self._finished_returns: list[float] = []
         self._thread: threading.Thread | None = None
         self.transitions_received = 0
         self.rejected = 0
@@ -245,9 +244,7 @@ class OnlineLearner:
             self._new_obs.append(obs)
             self._episode_returns[stream] = self._episode_returns.get(stream, 0.0) + float(reward)
             if terminated or truncated:
-                finished = self._episode_returns.pop(stream)
-                self._finished_returns.append(finished)
-                self._tracker.add({'return': finished})
+                self._tracker.add({'return': self._episode_returns.pop(stream)})
                 self._last_step.pop(stream, None)
                 self._streams.pop(stream, None)
             self._pending += 1
@@ -289,11 +286,11 @@ class OnlineLearner:
         # Stale: drawn by an older version than the one this update starts from (the latest published).
         stale = sum(count for version, count in self._rl_versions.items() if version < self.server.version)
         self._rl_versions = Counter()
-        returns, self._finished_returns = self._finished_returns, []
         self.last_rl_share = rl / n if n else math.nan
-        self.last_episode_return_mean = float(np.mean(returns)) if returns else math.nan
+        episodes = self._tracker.row()        # the episodes finished in this rollout, and the running window
+        self.last_episode_return_mean = episodes['ep_reward_mean']
         now = time.perf_counter()
-        row = {**self._tracker.row(), 'transitions': n, 'policy_share': self.last_rl_share, 'ppo_samples': len(buffer),
+        row = {**episodes, 'transitions': n, 'policy_share': self.last_rl_share, 'ppo_samples': len(buffer),
                'bc_samples': len(dataset), 'stale_ppo_samples': stale, 'rollout_seconds': now - self._rollout_started,
                'fps': n / (now - self._rollout_started) if now > self._rollout_started else math.nan}
         self._rollout_started = now
