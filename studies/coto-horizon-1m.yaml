@@ -5,8 +5,10 @@
 # Run: coto study studies/coto-horizon-1m.yaml      (~4 h of training per seed on a 2-core machine, two trials
 # at a time; stop it anywhere and run it again: every trial resumes from its checkpoint). Evaluating a horizon
 # policy costs ~22 s per episode: 4 points x 3 seeds x 50 episodes is about 3.7 h more.
+# The trials live in results/ (not runs/): their checkpoints are committed as they advance, so the study resumes
+# from them on any checkout.
 name: coto-horizon-1m
-out: runs/coto-horizon-1m
+out: results/coto-horizon-1m
 algo: coto-ppo
 steps: 1000000
 snapshot_every: 250000

@@ -39,6 +39,8 @@ pytestmark = pytest.mark.slow
 
 LAUNCH = REPO / 'scripts' / 'launch_graph.sh'
 START_TIMEOUT = 90.0
+#: Control steps the finalised recording must hold in the window all its topics were recorded in.
+MIN_STEPS = 40
 #: Every topic of a one-group real-time graph (the learner, in the root namespace, serves the groups' remapped
 #: act and takes their transitions on /transition).
 GRAPH_TOPICS = {f'/g0/{name}' for name in ('odom', 'goal', 'observation', 'car_state', 'step_feedback', 'cmd',
@@ -110,8 +112,14 @@ def test_real_time_graph_recording_survives_ctrl_c_and_sigkill(tmp_path):
         assert not wait_until(lambda: not victim.alive, random.uniform(0.0, 1.0)), victim.log()[-2000:]
         before_kill = readable(killed_path)
         victim.kill()
-        # The graph runs on for a while (it must: a recorder dying is no reason to stop), then Ctrl-C.
-        assert not wait_until(lambda: launcher.poll() is not None, 1.0), output.read_text()[-4000:]
+        # The graph runs on (it must: a recorder dying is no reason to stop) until the launcher's recorder holds
+        # enough steps to compare (counted, not timed: a slow machine takes longer), then Ctrl-C.
+        def recorded_steps() -> int:
+            topics = [m.channel.topic for m in readable(main_path)]
+            return min(topics.count('/g0/cmd'), topics.count('/g0/observation'))
+        assert wait_until(lambda: launcher.poll() is not None or recorded_steps() >= MIN_STEPS + 20,
+                          START_TIMEOUT, poll=0.25), output.read_text()[-4000:]
+        assert launcher.poll() is None, output.read_text()[-4000:]
         os.killpg(launcher.pid, signal.SIGINT)
         code = launcher.wait(timeout=90.0)
     finally:
@@ -140,7 +148,7 @@ def test_real_time_graph_recording_survives_ctrl_c_and_sigkill(tmp_path):
 
     decoded = decode(main_path, set(SIM_TOPICS) | {'/g0/step_feedback', '/g0/cmd', '/g0/decision'})
     window = common_window({topic: [stamp_seconds(m.header.stamp) for m in decoded[topic]] for topic in SIM_TOPICS})
-    assert len(window['/g0/observation']) >= 40
+    assert len(window['/g0/observation']) >= MIN_STEPS
     assert all(values == window['/g0/observation'] for values in window.values()), \
         {topic: len(values) for topic, values in window.items()}
     feedback = decoded['/g0/step_feedback']
@@ -151,7 +159,7 @@ def test_real_time_graph_recording_survives_ctrl_c_and_sigkill(tmp_path):
     commands = common_window({
         'cmd': [stamp_seconds(c.header.stamp) for c in decoded['/g0/cmd']],
         'decision': [stamp_seconds(d.executed.header.stamp) for d in decoded['/g0/decision'] if d.winner != 0]})
-    assert len(commands['cmd']) >= 40
+    assert len(commands['cmd']) >= MIN_STEPS
     assert commands['cmd'] == commands['decision'], (len(commands['cmd']), len(commands['decision']))
 
     # ---- the killed recording
