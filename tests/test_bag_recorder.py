@@ -396,3 +396,48 @@ def test_with_sim_time_receive_times_come_from_clock(tmp_path):
     last_tick_ns = sim_start_ns + ticks[0] * 10_000_000
     assert all(sim_start_ns < m.log_time_ns <= last_tick_ns for m in messages)
     assert all(m.publish_time_ns > 1_600_000_000 * 1_000_000_000 for m in messages)   # wall clock
+
+
+def test_ready_answers_once_every_asked_topic_is_recorded_and_nothing_after_it_is_missed(tmp_path):
+    """The lock-step start handshake (an arbiter's recorder_node): ``/recorder/ready`` answers ready only when the
+    recorder holds a subscription to every asked topic it records, matched with each of its publishers, and says
+    which it lacks until then; a topic its rules leave out is named as excluded, never waited for. A message
+    published once that answer came and the publisher has matched in turn (as the arbiter checks of its own
+    publishers) is in the file."""
+    from coto_interfaces.srv import RecordingReady
+    output_path = tmp_path / 'ready.mcap'
+    graph = Publishers('bag_test_ready')
+    client = graph.node.create_client(RecordingReady, '/recorder/ready')
+    recorder = start_recorder(output_path, 'topic_polling_interval:=30.0')   # only the handshake discovers
+    asked = ['/bag_test/first', '/bag_test/second', '/elsewhere']
+    try:
+        assert wait_until(client.service_is_ready, START_TIMEOUT, graph.spin), 'no /recorder/ready'
+
+        def ask() -> RecordingReady.Response:
+            future = client.call_async(RecordingReady.Request(topics=asked))
+            assert wait_until(future.done, DISCOVERY_TIMEOUT, graph.spin), 'no answer from /recorder/ready'
+            return future.result()
+        answer = ask()     # nothing published yet: both recorded topics pending, the third excluded
+        assert (answer.ready, list(answer.pending), list(answer.excluded)) == \
+            (False, asked[:2], ['/elsewhere']), answer
+        assert answer.message == 'not yet: /bag_test/first, /bag_test/second'
+        first = graph.add(String, '/bag_test/first', 10)
+        second = graph.add(Decision, '/bag_test/second', 50)
+        deadline = time.monotonic() + DISCOVERY_TIMEOUT
+        while not answer.ready:
+            assert time.monotonic() < deadline, answer.message
+            answer = ask()
+            assert set(answer.pending) <= set(asked[:2]) and list(answer.excluded) == ['/elsewhere'], answer
+        assert answer.message == 'recording 2 of the 3 topics asked'
+        graph.wait_for_subscribers()
+        first.publish(String(data='right after ready'))
+        second.publish(make_decision(1))
+        graph.wait_for_acks()
+        output = stop(recorder, signal.SIGINT)
+    finally:
+        if recorder.poll() is None:
+            recorder.kill()
+            recorder.communicate()
+        graph.close()
+    assert recorder.returncode == 0, output
+    assert Rosbag2McapReader(output_path).message_counts() == {'/bag_test/first': 1, '/bag_test/second': 1}

@@ -30,7 +30,10 @@ def launch(tmp_path, groups: int, episodes: int):
                   'policy_file': str(make_policy_file(tmp_path / 'policy.pt')), 'record': True,
                   'record_dir': str(tmp_path / 'record')},
         'sim': {'ros__parameters': {'env': {'episode_steps': STEPS}}},
-        'arbiter': {'ros__parameters': {'deterministic': True}},
+        # Deadlines no loaded machine misses: every step decided as on an idle one, so the episodes (and the flag
+        # the first one reaches) do not depend on the machine's speed or load.
+        'arbiter': {'ros__parameters': {'deterministic': True, 'planner_timeout_s': 5.0, 'learner_timeout_s': 5.0,
+                                        'simulate_timeout_s': 5.0}},
     }))
     launched = subprocess.run(['bash', str(REPO / 'scripts' / 'launch_graph.sh'), str(config)], cwd=REPO,
                               capture_output=True, text=True, timeout=600)

@@ -23,6 +23,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "srv/Plan.srv"
   "srv/Act.srv"
   "srv/SavePolicy.srv"
+  "srv/RecordingReady.srv"
   DEPENDENCIES std_msgs geometry_msgs nav_msgs
 )
 

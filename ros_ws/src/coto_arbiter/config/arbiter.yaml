@@ -41,6 +41,10 @@
     # ask planner and learner about the next control step as soon as the executed candidate's shadow outcome
     # predicts it (used only when the real next state equals the prediction bit for bit)
     look_ahead: true
+    # lock-step: the recorder (full node name) that must record this group from its first message: before the first
+    # reset, wait (within startup_timeout_s) until its ~/ready says it records every topic of the group ('': start
+    # without; the launcher sets /recorder when it records)
+    recorder_node: ''
     # executor of the node: 'events' (rclpy.experimental.EventsExecutor, lowest latency), 'single'
     # (SingleThreadedExecutor) or 'auto' (events when this rclpy has it)
     executor: auto

@@ -36,7 +36,7 @@ from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from coto_interfaces.msg import CarCommand, CarState, Decision, EpisodeSummary, Observation, Transition
-from coto_interfaces.srv import Act, Plan, Reset, Simulate, Step
+from coto_interfaces.srv import Act, Plan, RecordingReady, Reset, Simulate, Step
 from geometry_msgs.msg import Point, PointStamped
 from visualization_msgs.msg import MarkerArray
 
@@ -87,6 +87,7 @@ class ArbiterNode(Node):
         self.stream_id = str(p('stream_id').value) or self.get_namespace()
         self.rl_margin = float(p('rl_margin').value)
         self.odom_frame = str(p('odom_frame').value)
+        self.recorder_node = str(p('recorder_node').value).rstrip('/')
         self.core = ArbiterCore(ArbiterConfig(self.mode, self.deterministic, self.rl_margin, self.odom_frame,
                                               bool(p('look_ahead').value)))
         self.executor_kind = str(p('executor').value).strip().lower()
@@ -100,6 +101,9 @@ class ArbiterNode(Node):
         self._simulate = self.create_client(Simulate, 'simulate', callback_group=group)
         self._step = self.create_client(Step, 'step', callback_group=group)
         self._reset = self.create_client(Reset, 'reset', callback_group=group)
+        self._recorder_ready = (self.create_client(RecordingReady, f'{self.recorder_node}/ready',
+                                                   callback_group=group)
+                                if self.lock_step and self.recorder_node else None)
 
         reliable = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
         self._cmd_pub = self.create_publisher(CarCommand, 'cmd', 10)
@@ -166,6 +170,11 @@ class ArbiterNode(Node):
         d('look_ahead', True, _descriptor('ask planner and learner about the next control step as soon as the '
                                           'executed candidate\'s shadow outcome predicts it (used only when the '
                                           'real next state equals the prediction bit for bit)'))
+        d('recorder_node', '', _descriptor("lock-step: the recorder (full node name) that must record this group "
+                                           "from its first message: before the first reset, wait (within "
+                                           "startup_timeout_s) until its ~/ready says it records every topic "
+                                           "of the group ('': start without; the launcher sets /recorder when "
+                                           "it records)"))
         d('executor', 'auto', _descriptor("executor of the node: 'events' (rclpy.experimental.EventsExecutor, "
                                           "lowest latency), 'single' (SingleThreadedExecutor) or 'auto' (events "
                                           "when this rclpy has it)"))
@@ -223,7 +232,54 @@ class ArbiterNode(Node):
             self.get_logger().warning(f'starting without {missing}: degraded until they appear')
         elif self.mode.needs_policy:
             self._warm_up_learner(deadline)
+        if self._recorder_ready is not None and not self._stop.is_set():
+            self._wait_for_recorder(deadline)
         return not self._stop.is_set()
+
+    def _own_publishers(self) -> tuple:
+        return (self._cmd_pub, self._decision_pub, self._transition_pub, self._episode_pub, self._markers_pub)
+
+    def _group_topics(self) -> list[str]:
+        """The topics this group publishes: this node's own and those of every node in its namespace (the sim's,
+        the planner's, /clock included), as the graph shows them now."""
+        namespace = self.get_namespace()
+        topics = {publisher.topic_name for publisher in self._own_publishers()}
+        for name, _types in self.get_topic_names_and_types():
+            if any(info.node_namespace == namespace for info in self.get_publishers_info_by_topic(name)):
+                topics.add(name)
+        return sorted(topics)
+
+    def _unmatched_publishers(self) -> list[str]:
+        """This node's topics whose publisher has not yet matched every subscription the graph shows."""
+        return [p.topic_name for p in self._own_publishers()
+                if p.get_subscription_count() < len(self.get_subscriptions_info_by_topic(p.topic_name))]
+
+    def _wait_for_recorder(self, deadline: float) -> None:
+        """Lock-step start: before the first reset the recorder has subscribed to every topic of this group, its
+        subscriptions matched with the publishers (its ``~/ready``), and this node's publishers have matched the
+        recorder's subscriptions in turn (a DDS match is seen on each side on its own); without it the log would
+        start at whichever step discovery finished. A recorder that never gets there (absent, or a topic it
+        cannot match) costs at most the start-up deadline, with a warning: driving is not held hostage to
+        recording."""
+        client, message = self._recorder_ready, 'not available'
+        while time.monotonic() < deadline and not self._stop.is_set():
+            if not client.service_is_ready():
+                self._stop.wait(0.02)
+                continue
+            call = self._call(client, RecordingReady.Request(topics=self._group_topics()),
+                              max(0.0, min(1.0, deadline - time.monotonic())))
+            if call.reply is not None and call.reply.ready:
+                unmatched = self._unmatched_publishers()
+                if not unmatched:
+                    self.get_logger().info(f'{client.service_name}: {call.reply.message}')
+                    return
+                message = f"recording, but not yet matched here: {', '.join(unmatched)}"
+            else:
+                message = call.reply.message if call.reply is not None else call.problem
+            self._stop.wait(0.02)
+        if not self._stop.is_set():
+            self.get_logger().warning(f'{client.service_name}: {message} after {self.startup_timeout_s:.1f} s; '
+                                      f'starting anyway, the recording may miss the first steps')
 
     def _warm_up_learner(self, deadline: float) -> None:
         """One answered act before the first step. A learner's first answer is slow (torch's first forward, the

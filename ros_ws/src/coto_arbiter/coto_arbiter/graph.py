@@ -49,6 +49,8 @@ EXECUTABLES = {
 }
 SEEDS_PER_GROUP = 100_000
 CLOCK_TOPIC = '/clock'
+#: The recorder's node name (coto_bag recorder, in the root namespace): lock-step arbiters wait for its ~/ready.
+RECORDER_NODE = '/recorder'
 
 
 def group_clock_topic(group: int) -> str:
@@ -155,12 +157,12 @@ def plan(graph: GraphConfig, node_parameters: dict[str, dict], params_dir: Path,
         policy = Path(graph.policy_file)
         policy_file = str(policy if policy.is_absolute() else repo_root / policy)
 
-    # Time bases in lock-step: each group's sim is its group's clock. With one group that clock is /clock: the
-    # recorder logs in it, the learner stamps its status with it (the group's nodes stamp with the sim's stamps
-    # and keep the wall clock for their own timing, see below). With several groups each sim publishes on its own /g<i>/clock
-    # (the group's sim, planner and arbiter remap /clock there, rclpy's TimeSource included), so no node sees
-    # two interleaved clocks; the recorder and the learner, shared by the groups, keep the wall clock (the log
-    # times are receive times; every group message carries its group's sim time in its header).
+    # Time bases in lock-step: each group's sim is its group's clock, and the group's sim, planner and arbiter
+    # run on it (use_sim_time). With one group that clock is /clock, and the recorder logs in it and the learner
+    # stamps its status with it too. With several groups each sim publishes on its own /g<i>/clock (the group's
+    # nodes remap /clock there, rclpy's TimeSource included), so no node sees two interleaved clocks; the
+    # recorder and the learner, shared by the groups, keep the wall clock (the log times are receive times;
+    # every group message carries its group's sim time in its header).
     lock_step_sim_time = graph.lock_step
     shared_sim_time = graph.lock_step and graph.groups == 1
 
@@ -184,19 +186,19 @@ def plan(graph: GraphConfig, node_parameters: dict[str, dict], params_dir: Path,
     processes.append(make('learner', 'learner', parameters=learner_parameters))
     for group in range(graph.groups):
         namespace = f'/g{group}'
-        # With one group its nodes keep the wall clock for their own timing, as before the per-group clocks:
-        # with use_sim_time on them the recorder missed the first steps of a fast lock-step run (1 run in 4 of
-        # tests/test_time_base.py; cause not found). Their stamps are the sim's either way.
-        clock: dict[str, Any] = {'use_sim_time': True} if lock_step_sim_time and graph.groups > 1 else {}
+        clock: dict[str, Any] = {'use_sim_time': True} if lock_step_sim_time else {}
         clock_remap = {CLOCK_TOPIC: group_clock_topic(group)} if lock_step_sim_time and graph.groups > 1 else {}
         processes.append(make(f'g{group}/sim', 'sim', namespace,
                               parameters={'real_time': not graph.lock_step, **clock}, remaps=dict(clock_remap)))
         processes.append(make(f'g{group}/planner', 'planner', namespace, parameters=dict(clock),
                               remaps=dict(clock_remap)))
+        # A lock-step arbiter drives its group as fast as it can: it starts once the recorder records everything
+        # (the handshake; nothing a group publishes goes by unrecorded, whichever discovery finishes last).
+        handshake = {'recorder_node': RECORDER_NODE} if graph.record and graph.lock_step else {}
         processes.append(make(
             f'g{group}/arbiter', 'arbiter', namespace,
             parameters={'lock_step': graph.lock_step, 'episodes': graph.episodes if graph.lock_step else 0,
-                        'first_seed': graph.first_seed + SEEDS_PER_GROUP * group, **clock},
+                        'first_seed': graph.first_seed + SEEDS_PER_GROUP * group, **handshake, **clock},
             remaps={'act': '/act', 'transition': '/transition', **clock_remap}))
     return processes
 

@@ -18,7 +18,7 @@ import sys
 import threading
 import time
 from dataclasses import fields
-from typing import Dict, List, Optional, Set
+from typing import Dict, Iterable, List, Optional, Set
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
@@ -30,6 +30,7 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 from rclpy.subscription import Subscription
 
+from coto_interfaces.srv import RecordingReady
 from coto_ros.node_main import unknown_parameters
 
 from coto_bag.rclpy_conversions import (common_type_hash, import_message_type, qos_profile_from_record,
@@ -97,6 +98,9 @@ class RecorderNode(Node):
             self._flush_timer = (self.create_timer(self.config.flush_interval, self.session.flush, clock=steady)
                                  if self.config.flush_interval > 0 else None)
             self.discover_topics()
+            # The start handshake of a lock-step graph: an arbiter asks before its first reset (its recorder_node
+            # parameter), so nothing its group publishes can go by unrecorded.
+            self._ready_service = self.create_service(RecordingReady, '~/ready', self._on_ready)
         except BaseException:
             self.session.close()   # never leave a file without its summary behind
             raise
@@ -134,6 +138,32 @@ class RecorderNode(Node):
             except Exception as error:  # noqa: BLE001 - one odd topic must not stop the recording of the rest
                 self._unrecordable.add(name)
                 self.get_logger().error(f'not recording {name} [{types[0]}]: {error!r}')
+
+    def pending_topics(self, topics: Iterable[str]) -> tuple[List[str], List[str]]:
+        """Of ``topics``: those the recorder would miss a message of now (it records them but has no subscription
+        yet, or one not yet matched with every publisher the graph shows, or sees no publisher at all yet), and
+        those its include/exclude rules leave out. Both sorted."""
+        pending, excluded = set(), set()
+        for name in topics:
+            if name in self._unrecordable or not self.session.select(name):
+                excluded.add(name)
+                continue
+            publishers = len(self.get_publishers_info_by_topic(name))
+            subscription = self._recorded_topics.get(name)
+            if not publishers or subscription is None or subscription.get_publisher_count() < publishers:
+                pending.add(name)
+        return sorted(pending), sorted(excluded)
+
+    def _on_ready(self, request: RecordingReady.Request, response: RecordingReady.Response
+                  ) -> RecordingReady.Response:
+        """``~/ready``: are the asked topics recorded from now on (see ``RecordingReady.srv``)?"""
+        self.discover_topics()
+        response.pending, response.excluded = self.pending_topics(request.topics)
+        response.ready = not response.pending
+        shown = ', '.join(response.pending[:8]) + (' ...' if len(response.pending) > 8 else '')
+        response.message = (f'recording {len(request.topics) - len(response.excluded)} of the '
+                            f'{len(request.topics)} topics asked' if response.ready else f'not yet: {shown}')
+        return response
 
     def _subscribe(self, name: str, type_name: str, publishers) -> None:
         try:
