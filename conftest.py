@@ -16,31 +16,18 @@ os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 # ... also in what the tests launch: scripts/launch_graph.sh takes the multi-host opt-in from this variable.
 os.environ['COTO_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
-# A domain of our own per test run (0..101 are valid with Fast DDS on Linux; 0 is everyone's default), and one
-# no running graph uses: a test's nodes in the domain of a user's training graph would feed its learner and step
-# its sims (seen: a 100k-step graph run whose learner got another graph's transitions, found by coto
-# training-audit). A Fast DDS participant binds its unicast discovery port 7400 + 250 d + 10 + 2 i (participant
-# index i): a domain with one of the first ones taken is in use.
-def _domain_in_use(domain: int) -> bool:
-    import socket
-    for index in range(4):
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-            try:
-                probe.bind(('0.0.0.0', 7400 + 250 * domain + 10 + 2 * index))
-            except OSError:
-                return True
-    return False
+# Source checkouts import the package cores without a colcon build.
+for package_dir in sorted((REPO_ROOT / 'ros_ws' / 'src').glob('*/setup.py')):
+    if str(package_dir.parent) not in sys.path:
+        sys.path.insert(0, str(package_dir.parent))
 
-
-def _free_domain(start: int) -> int:
-    candidates = [1 + (start + k) % 100 for k in range(100)]
-    return next((domain for domain in candidates if not _domain_in_use(domain)), candidates[0])
-
+# A domain of our own per test run, one no running graph on this machine uses (coto_ros.domain says why).
+from coto_ros.domain import free_domain  # noqa: E402
 
 if 'COTO_TEST_DOMAIN_ID' in os.environ:
     os.environ['ROS_DOMAIN_ID'] = os.environ['COTO_TEST_DOMAIN_ID']
 else:
-    os.environ['ROS_DOMAIN_ID'] = str(_free_domain(os.getpid()))
+    os.environ['ROS_DOMAIN_ID'] = str(free_domain(os.getpid()))
 os.environ.setdefault('ROS_LOG_DIR', tempfile.mkdtemp(prefix='coto-test-roslog-'))
 # Tests put several rclpy contexts (DDS participants) in this one process - a probe, fake peers, an in-process
 # node - which the graph's own processes never do. Fast DDS then hands discovery and data between them by
@@ -49,11 +36,6 @@ os.environ.setdefault('ROS_LOG_DIR', tempfile.mkdtemp(prefix='coto-test-roslog-'
 # in-process arbiter). The profile makes them use the transport and its reliable protocol, as processes do.
 os.environ['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(REPO_ROOT / 'tests' / 'fastdds_profile.xml')
 os.environ.setdefault('MPLBACKEND', 'Agg')
-
-# Source checkouts import the package cores without a colcon build.
-for package_dir in sorted((REPO_ROOT / 'ros_ws' / 'src').glob('*/setup.py')):
-    if str(package_dir.parent) not in sys.path:
-        sys.path.insert(0, str(package_dir.parent))
 
 
 # Modules whose tests start ROS nodes (in this process or as subprocesses) or a whole launched graph.

@@ -13,6 +13,9 @@ repo=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 source "$repo/setup.bash"
 # The demo runs on this machine: it does not take the multi-host opt-in (the launcher would, from this variable).
 export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST COTO_DISCOVERY_RANGE=LOCALHOST
+# A domain of its own unless you chose one: a free one here (coto_ros.domain), never another graph's.
+ROS_DOMAIN_ID=${ROS_DOMAIN_ID:-$(python -m coto_ros.domain)}
+export ROS_DOMAIN_ID
 
 episodes=3; groups=1; policy="results/coto-ppo/policy.pt"; out="$repo/runs/demo"; live_view=1
 LIVE_VIEW_HOST=127.0.0.1; LIVE_VIEW_PORT=8765           # coto_bag live_view's defaults
@@ -28,7 +31,7 @@ while [ $# -gt 0 ]; do
   esac
 done
 rm -rf "$out"; mkdir -p "$out"
-echo "== coto demo: $groups group(s) x $episodes episode(s), policy $policy, output $out"
+echo "== coto demo: $groups group(s) x $episodes episode(s), policy $policy, output $out, ROS_DOMAIN_ID=$ROS_DOMAIN_ID"
 live_args=()
 if [ "$live_view" = 1 ]; then
   # Free if a server could bind it now (SO_REUSEADDR, as servers bind: a closed connection's TIME_WAIT is no owner).
