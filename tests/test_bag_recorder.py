@@ -80,6 +80,14 @@ def stop(process: subprocess.Popen, signum: int) -> str:
     return output
 
 
+def clean_up(recorder: subprocess.Popen, graph: 'Publishers') -> None:
+    """After a test, passed or failed: a recorder still running is killed, the test's own node closed."""
+    if recorder.poll() is None:
+        recorder.kill()
+        recorder.communicate()
+    graph.close()
+
+
 class Publishers:
     """A node of our own in its own context, publishing the test topics."""
 
@@ -171,10 +179,7 @@ def recording(tmp_path_factory) -> Recording:
         output = stop(recorder, signal.SIGINT)
         stopped_ns = time.time_ns()
     finally:
-        if recorder.poll() is None:
-            recorder.kill()
-            recorder.communicate()
-        graph.close()
+        clean_up(recorder, graph)
     assert recorder.returncode == 0, output
     return Recording(bag_dir, counts_file, output, published, started_ns, stopped_ns)
 
@@ -307,10 +312,7 @@ def test_sigterm_finalises_and_topics_appearing_later_are_recorded(tmp_path):
         graph.wait_for_acks()
         output = stop(recorder, signal.SIGTERM)
     finally:
-        if recorder.poll() is None:
-            recorder.kill()
-            recorder.communicate()
-        graph.close()
+        clean_up(recorder, graph)
     assert recorder.returncode == 0, output
     assert "ignoring unknown parameters ['output_dir']" in output
     reader = Rosbag2McapReader(tmp_path / 'late.mcap')
@@ -341,10 +343,7 @@ def test_sigkill_leaves_a_file_readable_up_to_its_last_complete_chunk(tmp_path):
         recorder.kill()
         recorder.communicate(timeout=EXIT_TIMEOUT)
     finally:
-        if recorder.poll() is None:
-            recorder.kill()
-            recorder.communicate()
-        graph.close()
+        clean_up(recorder, graph)
     assert recorder.returncode == -signal.SIGKILL
     reader = Rosbag2McapReader(path)
     assert not reader.finalized
@@ -385,10 +384,7 @@ def test_with_sim_time_receive_times_come_from_clock(tmp_path):
         graph.wait_for_acks()
         output = stop(recorder, signal.SIGINT)
     finally:
-        if recorder.poll() is None:
-            recorder.kill()
-            recorder.communicate()
-        graph.close()
+        clean_up(recorder, graph)
     assert recorder.returncode == 0, output
     messages = list(Rosbag2McapReader(tmp_path / 'sim.mcap').messages(lambda topic: topic == '/bag_test/sim_chatter'))
     # Compare decoded: the middleware pads CDR payloads to 4 bytes, and the recorder keeps the bytes as received.
@@ -435,9 +431,6 @@ def test_ready_answers_once_every_asked_topic_is_recorded_and_nothing_after_it_i
         graph.wait_for_acks()
         output = stop(recorder, signal.SIGINT)
     finally:
-        if recorder.poll() is None:
-            recorder.kill()
-            recorder.communicate()
-        graph.close()
+        clean_up(recorder, graph)
     assert recorder.returncode == 0, output
     assert Rosbag2McapReader(output_path).message_counts() == {'/bag_test/first': 1, '/bag_test/second': 1}
