@@ -6,8 +6,10 @@ import torch
 
 from coto_learner.checkpoint import read_archive
 from coto_learner.config import PPOConfig
+from coto_learner.envs import EnvRunner
+from coto_learner.policy import BetaPolicy
 from coto_learner.toy_env import PointGoalEnv
-from coto_learner.train_ppo import train
+from coto_learner.train_ppo import collect_rollout, train
 from coto_learner.training_log import TIMING_COLUMNS, read_csv
 
 from coto_arbiter.coto_env import make_coto_carflagrun
@@ -51,6 +53,26 @@ def test_taken_over_steps_become_bc_pairs_and_cut_the_ppo_stretches(tmp_path):
         assert float(row['policy_share']) == pytest.approx(ppo / 64)
         assert np.isfinite(float(row['bc_loss']))
     assert read_archive(tmp_path / 'run' / 'policy.pt')['metadata']['algo'] == 'coto-ppo'
+
+
+@pytest.mark.parametrize('factory', [toy_arbitrated_env, PointGoalEnv])
+def test_collect_rollout_counts_what_it_routed(factory):
+    runner = EnvRunner(factory, {}, 1, lambda k: toy_seed(0, k))
+    try:
+        runner.start()
+        torch.manual_seed(0)
+        policy = BetaPolicy(2, runner.action_space.low, runner.action_space.high)
+        rollout = collect_rollout(runner, policy, SMALL)
+    finally:
+        runner.close()
+    if factory is PointGoalEnv:   # nothing arbitrates: every step is the policy's, and no share is claimed
+        assert (rollout.arbitrated_steps, len(rollout.buffer), len(rollout.bc_pairs)) == (0, 64, 0)
+        assert np.isnan(rollout.policy_share)
+    else:
+        assert rollout.arbitrated_steps == 64
+        assert rollout.policy_steps == len(rollout.buffer) == 64 - len(rollout.bc_pairs) == 64 - 21
+        assert rollout.policy_share == pytest.approx(43 / 64)
+    assert rollout.observations is None and rollout.stacked_observations() is None   # ppo_samples 'winners'
 
 
 def algorithmic(rows):

@@ -7,7 +7,7 @@ from coto_learner.checkpoint import CheckpointError, Checkpointer, load_policy, 
 from coto_learner.config import PPOConfig
 from coto_learner.policy import BetaPolicy
 from coto_learner.toy_env import PointGoalEnv
-from coto_learner.train_ppo import train
+from coto_learner.train_ppo import RunControl, train
 from coto_learner.training_log import TIMING_COLUMNS, read_csv
 
 SMALL = PPOConfig(n_steps=64, n_minibatches=4, n_epochs=3)
@@ -149,3 +149,17 @@ def test_snapshots_are_kept_at_each_multiple_of_snapshot_every_across_a_resume(t
         assert torch.equal(value, last_snapshot.state_dict()[key]), key
     with pytest.raises(ValueError, match='snapshot_every'):
         train(SMALL, tmp_path / 'bad', steps=64, env_factory=PointGoalEnv, progress=False, snapshot_every=-1)
+
+
+def test_run_control_stops_at_the_first_limit_reached_and_snapshots_on_passing_a_multiple():
+    assert not RunControl().should_stop(10**6, 10.0**6, 10**9)        # no limit: only the step budget ends a run
+    assert RunControl(stop_after_updates=2).should_stop(2, 0.0, 0)
+    assert not RunControl(stop_after_updates=2).should_stop(1, 0.0, 0)
+    assert RunControl(stop_after_seconds=5.0).should_stop(0, 5.0, 0)
+    at_100 = RunControl(stop_at_steps=100)
+    assert at_100.should_stop(0, 0.0, 128) and not at_100.should_stop(0, 0.0, 64)
+    every_100 = RunControl(snapshot_every=100)
+    assert [steps for steps in range(64, 64 * 6, 64) if every_100.snapshot_due(steps, 64)] == [128, 256, 320]
+    assert not RunControl().snapshot_due(128, 64)
+    with pytest.raises(ValueError, match='snapshot_every'):
+        RunControl(snapshot_every=-1)
