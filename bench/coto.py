@@ -124,7 +124,7 @@ class InProcessRound:
     commit_s: list = field(default_factory=list)
     solve_s: list = field(default_factory=list)
     resimulated: int = 0
-    rl_wins: int = 0
+    policy_wins: int = 0
 
 
 class PlainLoop:
@@ -184,7 +184,7 @@ class CoTOLoop:
             into.simulate_s.append(step.timings.simulate_s)
             into.solve_s.append(float(step.planner_info.get('to_solve_time_s', math.nan)))
             into.resimulated += bool(resimulate)
-            into.rl_wins += step.chose_rl
+            into.policy_wins += step.chose_policy
 
 
 class InProcessBench:
@@ -219,7 +219,7 @@ class InProcessBench:
             'plain_ms': plain_ms, 'coto_ms': coto_ms, 'planner_ms': planner_ms,
             'policy_ms': policy_ms, 'solve_ms': mean_ms(r.solve_s), 'simulate_ms': mean_ms(r.simulate_s),
             'commit_ms': mean_ms(r.commit_s), 'floor_ms': 2.0 * plain_ms + planner_ms + policy_ms,
-            'resimulated_share': r.resimulated / r.coto_steps, 'rl_share': r.rl_wins / r.coto_steps,
+            'resimulated_share': r.resimulated / r.coto_steps, 'policy_share': r.policy_wins / r.coto_steps,
             'steps': r.coto_steps,
         })
 
@@ -431,7 +431,7 @@ def bench_graph(policy_file: Path, deterministic: bool, rounds: int, first_seed:
             'simulate_rtt_ms': median_ms('simulate_latency'), 'solve_ms': median_ms('planner_solve_time'),
             'decision_ms': median_ms('decision_latency'),
             'degraded_steps': sum(bool(d.degraded_reason) for d in decisions),
-            'rl_share': float(np.mean([d.winner == 1 for d in decisions])) if decisions else math.nan,
+            'policy_share': float(np.mean([d.winner == 1 for d in decisions])) if decisions else math.nan,
         })
     return results
 
@@ -629,7 +629,7 @@ def bench_realtime(policy_file: Path, deterministic: bool, seconds: float, workd
         'plan_rtt_ms': percentiles_ms(d.planner_latency for d in decided),
         'act_rtt_ms': percentiles_ms(d.learner_latency for d in decided),
         'simulate_rtt_ms': percentiles_ms(d.simulate_latency for d in decided),
-        'rl_share': float(np.mean([d.winner == 1 for d in decided])) if decided else math.nan,
+        'policy_share': float(np.mean([d.winner == 1 for d in decided])) if decided else math.nan,
     }
 
 
@@ -687,7 +687,7 @@ def main() -> int:
             for label, value in rows:
                 print(f'  {label:<58} {value:8.3f}')
             print(f'  CoTO / floor {inproc["coto_vs_floor"]:.3f} (target <= {TARGET_FLOOR_RATIO}), '
-                  f'CoTO / plain {inproc["coto_vs_plain"]:.2f}, policy share {inproc["rl_share"]:.2f}')
+                  f'CoTO / plain {inproc["coto_vs_plain"]:.2f}, policy share {inproc["policy_share"]:.2f}')
 
         if graph is not None:
             print(f'\n(b) ROS graph lock-step (sim + planner + learner + arbiter processes), {args.rounds} rounds x '

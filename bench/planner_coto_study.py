@@ -128,7 +128,7 @@ def run_mode(config: PlannerConfig, seeds: list[int], coto: bool) -> dict[str, A
         'returns': returns.round(4).tolist(),
     }
     if coto:
-        figures['policy_share'] = float(np.mean([r.info['rl_share'] for r in results]))
+        figures['policy_share'] = float(np.mean([r.info['policy_share'] for r in results]))
     return figures
 
 

@@ -106,7 +106,7 @@ def child(trials: int, stochastic: bool) -> dict:
                 'mode': mode, 'algo': algo, 'deterministic': deterministic or mode == 'to',
                 'episodes': [{'seed': int(r.seed), 'episode_return': float(r.episode_return),
                               'goals_reached': int(r.goals_reached), 'steps': int(r.steps),
-                              'rl_share': r.info.get('rl_share')} for r in results]}
+                              'policy_share': r.info.get('policy_share')} for r in results]}
     return {'mkl_branch': numerics.current_branch(torch), 'numerics': numerics.fingerprint(torch),
             'aten_capability': torch.backends.cpu.get_cpu_capability(), 'cells': cells}
 

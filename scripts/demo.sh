@@ -62,5 +62,5 @@ python - "$out/horizon/episodes.csv" <<'PY'
 import csv, sys
 for row in csv.DictReader(open(sys.argv[1])):
     print(f"episode {int(row['episode']) + 1} (seed {row['seed']}): {float(row['episode_return']):.3f} m, "
-          f"{row['goals_reached']} flags, policy share {float(row['rl_share']):.3f}")
+          f"{row['goals_reached']} flags, policy share {float(row['policy_share']):.3f}")
 PY

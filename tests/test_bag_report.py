@@ -33,7 +33,7 @@ PNG_MAGIC = b'\x89PNG\r\n\x1a\n'
 @dataclass
 class Expected:
     returns: Dict[str, List[float]] = field(default_factory=dict)
-    ppo_share: Dict[str, List[float]] = field(default_factory=dict)
+    policy_share: Dict[str, List[float]] = field(default_factory=dict)
     solve_times_s: Dict[str, List[float]] = field(default_factory=dict)
     latencies_s: Dict[str, List[float]] = field(default_factory=dict)
     flags: Dict[str, set] = field(default_factory=dict)
@@ -74,7 +74,7 @@ def _point(x: float, y: float) -> PointStamped:
 def write_episode(log: LogBuilder, topics: Dict[str, str], episode: int, steps: int, expected: Expected,
                   group: str, done: bool, summary: bool, wrong_pick_at: int = -1,
                   flags: tuple = ((2.0, 1.0),)) -> None:
-    episode_return, goals, rl_picks = 0.0, 0, 0
+    episode_return, goals, policy_picks = 0.0, 0, 0
     for k in range(1, steps + 1):
         to_reward = 0.10 + 0.01 * k
         rl_reward = to_reward + (0.02 if k % 3 == 0 else -0.02) + 0.001 * episode
@@ -82,7 +82,7 @@ def write_episode(log: LogBuilder, topics: Dict[str, str], episode: int, steps: 
         if k == wrong_pick_at:
             winner = CarCommand.SOURCE_TO if winner == CarCommand.SOURCE_RL else CarCommand.SOURCE_RL
         executed_reward = rl_reward if winner == CarCommand.SOURCE_RL else to_reward
-        rl_picks += winner == CarCommand.SOURCE_RL
+        policy_picks += winner == CarCommand.SOURCE_RL
         solve_time, latency = 0.0005 * k + 0.0001 * episode, 0.002 + 0.0003 * k
         expected.solve_times_s.setdefault(group, []).append(solve_time)
         expected.latencies_s.setdefault(group, []).append(latency)
@@ -113,9 +113,9 @@ def write_episode(log: LogBuilder, topics: Dict[str, str], episode: int, steps: 
     if summary:
         log.write(topics['episode_summary'], EpisodeSummary(stream_id=group, episode=episode,
                                                             episode_return=episode_return, goals_reached=goals,
-                                                            steps=steps, rl_share=rl_picks / steps))
+                                                            steps=steps, policy_share=policy_picks / steps))
     expected.returns.setdefault(group, []).append(episode_return)
-    expected.ppo_share.setdefault(group, []).append(rl_picks / steps)
+    expected.policy_share.setdefault(group, []).append(policy_picks / steps)
 
 
 G1 = {'step_feedback': '/g1/sim/step_feedback', 'odometry': '/g1/sim/odom', 'goal': '/g1/sim/goal',
@@ -172,13 +172,13 @@ def test_topics_are_grouped_by_namespace_and_type(two_group_log):
     assert list(group_topics(flat)) == ['/g2']
 
 
-def test_per_episode_reward_and_ppo_share(two_group_log):
+def test_per_episode_reward_and_policy_share(two_group_log):
     _root, expected, figures = two_group_log
     g1, g2 = figures['groups']['/g1'], figures['groups']['/g2']
     assert [e['episode'] for e in g1['episodes']] == [0, 1]
     for got, want in zip(g1['episodes'], expected.returns['/g1']):
         assert math.isclose(got['return'], want, rel_tol=1e-12)
-    assert [e['ppo_share'] for e in g1['episodes']] == pytest.approx(expected.ppo_share['/g1'])
+    assert [e['policy_share'] for e in g1['episodes']] == pytest.approx(expected.policy_share['/g1'])
     assert [e['goals_reached'] for e in g1['episodes']] == [1, 0]
     assert [e['steps'] for e in g1['episodes']] == [10, 10]
     assert all(e['complete'] for e in g1['episodes'])
@@ -188,8 +188,8 @@ def test_per_episode_reward_and_ppo_share(two_group_log):
     assert figures['episodes'] == 3 and figures['complete_episodes'] == 2
     assert math.isclose(figures['mean_return'], float(np.mean(expected.returns['/g1'])), rel_tol=1e-12)
     all_shares = [3 / 10, 3 / 10, (2 + 1) / 8]   # k = 3, 6 picked PPO in g2, plus the flipped step 4
-    assert expected.ppo_share['/g1'] + expected.ppo_share['/g2'] == pytest.approx(all_shares)
-    assert figures['ppo_share'] == pytest.approx((3 + 3 + 3) / 28)
+    assert expected.policy_share['/g1'] + expected.policy_share['/g2'] == pytest.approx(all_shares)
+    assert figures['policy_share'] == pytest.approx((3 + 3 + 3) / 28)
 
 
 def test_timing_percentiles(two_group_log):
@@ -389,7 +389,7 @@ def test_choices_has_a_row_per_source_that_occurred_only(two_group_figures):
             assert [t.get_text() for t in axis.get_yticklabels()] == ['TO', 'PPO']     # no empty fallback row
             assert axis.get_ylabel() == 'executed'
         else:
-            assert axis.get_ylabel() == 'PPO share [fraction]'
+            assert axis.get_ylabel() == 'policy share [fraction]'
             assert axis.get_ylim()[0] < 0 < 1 < axis.get_ylim()[1]
 
 

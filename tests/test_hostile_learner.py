@@ -50,7 +50,7 @@ def core(**kwargs) -> OnlineLearner:
 
 
 def add(learner: OnlineLearner, stream, step: int = 0, terminated: bool = False, **changes) -> None:
-    values = dict(chosen_by_rl=False, observation=[0.1] * 7, action=[1.0, 0.1], reward=0.5,
+    values = dict(chose_policy=False, observation=[0.1] * 7, action=[1.0, 0.1], reward=0.5,
                   next_observation=[0.2] * 7, terminated=terminated, truncated=False, episode=1, step=step)
     values.update(changes)
     learner.add_transition(stream, **values)

@@ -139,7 +139,7 @@ def test_training_mode_learns_from_transitions_and_publishes_the_new_version(pol
             [s.policy_version for s in statuses]
         status = statuses[-1]
         assert status.updates == 1 and status.training
-        assert status.rl_share == pytest.approx(42 / 64)
+        assert status.policy_share == pytest.approx(42 / 64)
         assert status.checkpoint_path == str(out / 'checkpoint.pt')
         assert read_archive(out / 'checkpoint.pt')['policy_version'] == 6
         response = _call(executor, client_node.create_client(Act, 'act'), obs)

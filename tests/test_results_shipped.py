@@ -27,7 +27,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from coto_cli.eval_cache import cache_path, evaluation_args, read_episodes, sha256_of
+from coto_cli.eval_cache import cache_path, evaluation_args, read_cache_file, read_episodes, sha256_of
 
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / 'results'
@@ -90,7 +90,7 @@ def _committed_cell(mode: str, algo: str | None, deterministic: bool) -> Path:
 
 def _as_stored(episodes):
     """What episodes.csv keeps of each episode: seed, return to 1e-6 m, flags, steps, policy share."""
-    return [(e['seed'], f"{e['episode_return']:.6f}", e['goals_reached'], e['steps'], e.get('rl_share'))
+    return [(e['seed'], f"{e['episode_return']:.6f}", e['goals_reached'], e['steps'], e.get('policy_share'))
             for e in episodes]
 
 
@@ -209,3 +209,18 @@ def test_evaluating_the_horizon_configuration_again_gives_its_first_episodes_exa
     again = read_episodes(tmp_path / 'episodes.csv')
     _print_side_by_side(again, committed)
     assert _as_stored(again) == _as_stored(committed)
+
+
+def test_the_committed_evaluations_written_with_the_older_names_of_the_policy_share_read_as_policy_share():
+    # The never-worse caches and their episodes.csv were written when the share was ppo_action_share / rl_share.
+    caches = sorted((RESULTS / 'never-worse' / 'eval').glob('coto-det-30-*.json'))
+    assert caches, 'results/never-worse/eval holds no cached CoTO evaluation'
+    for cache in caches:
+        summary = read_cache_file(cache)
+        assert 0.0 <= summary['policy_share'] <= 1.0 and 'ppo_action_share' not in summary, cache.name
+        from_csv = read_episodes(cache.with_suffix('') / 'episodes.csv')
+        assert [e['policy_share'] for e in summary['episodes']] == [e['policy_share'] for e in from_csv]
+        assert all('rl_share' not in e for e in summary['episodes'] + from_csv), cache.name
+        steps = sum(e['steps'] for e in from_csv)
+        pooled = sum(e['policy_share'] * e['steps'] for e in from_csv) / steps
+        assert summary['policy_share'] == pytest.approx(pooled, abs=1e-3), cache.name

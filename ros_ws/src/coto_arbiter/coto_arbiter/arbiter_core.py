@@ -326,17 +326,17 @@ class EpisodeTally:
     episode_return: float = 0.0
     goals_reached: int = 0
     steps: int = 0
-    rl_steps: int = 0
+    policy_steps: int = 0
 
     def add(self, reward: float, goals_reached: int, winner: Source) -> None:
         self.episode_return += float(reward)
         self.goals_reached = int(goals_reached)
         self.steps += 1
-        self.rl_steps += winner is Source.RL
+        self.policy_steps += winner is Source.RL
 
-    def rl_share(self, mode: Mode) -> float:
+    def policy_share(self, mode: Mode) -> float:
         """The share of steps the policy drove (NaN outside CoTO, where it is not a choice)."""
-        return self.rl_steps / self.steps if mode is Mode.COTO and self.steps else math.nan
+        return self.policy_steps / self.steps if mode is Mode.COTO and self.steps else math.nan
 
 
 def episode_seed(first_seed: int, episode_index: int) -> int:

@@ -88,9 +88,9 @@ def transition_msg(record: TransitionRecord, stamp: Time, stream_id: str) -> Tra
     return msg
 
 
-def summary_msg(tally: EpisodeTally, rl_share: float, stamp: Time, stream_id: str) -> EpisodeSummary:
+def summary_msg(tally: EpisodeTally, policy_share: float, stamp: Time, stream_id: str) -> EpisodeSummary:
     msg = EpisodeSummary(stream_id=stream_id, episode=tally.episode, seed=tally.seed,
                          episode_return=tally.episode_return, goals_reached=tally.goals_reached, steps=tally.steps,
-                         rl_share=rl_share)
+                         policy_share=policy_share)
     msg.header.stamp = stamp
     return msg

@@ -399,10 +399,10 @@ class ArbiterNode(Node):
         return True
 
     def _publish_summary(self, tally: EpisodeTally, stamp) -> None:
-        self._episode_pub.publish(summary_msg(tally, tally.rl_share(self.mode), stamp, self.stream_id))
+        self._episode_pub.publish(summary_msg(tally, tally.policy_share(self.mode), stamp, self.stream_id))
         self.get_logger().info(f'episode {tally.episode} (seed {tally.seed}): return {tally.episode_return:.2f}, '
                                f'{tally.goals_reached} flags, '
-                               f'{100.0 * tally.rl_steps / max(tally.steps, 1):.0f}% policy actions; '
+                               f'{100.0 * tally.policy_steps / max(tally.steps, 1):.0f}% policy actions; '
                                f'look-ahead used {self.lookahead_hits}, missed {self.lookahead_misses} so far')
 
     # ------------------------------------------------------------------ real-time

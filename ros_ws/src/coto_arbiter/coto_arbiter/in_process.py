@@ -45,7 +45,7 @@ class CoTOStep:
     timings: StepTimings = field(default_factory=StepTimings)
 
     @property
-    def chose_rl(self) -> bool:
+    def chose_policy(self) -> bool:
         return self.verdict.winner is Source.RL
 
 
@@ -291,7 +291,7 @@ class CoTOController:
         info: dict[str, Any] = {'to_reward': step.verdict.to_reward, 'rl_reward': step.verdict.rl_reward}
         if self.mode is Mode.COTO:
             # Averaged per episode by run_episodes: the share of executed actions that came from the policy.
-            info['rl_share'] = step.chose_rl
+            info['policy_share'] = step.chose_policy
         if 'to_solve_time_s' in step.planner_info:
             info['planner_solve_time_s'] = float(step.planner_info['to_solve_time_s'])
         if step.to is not None:

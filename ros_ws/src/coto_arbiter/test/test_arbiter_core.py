@@ -403,9 +403,9 @@ def test_the_episode_tally_and_seeds():
     tally = EpisodeTally(episode=3, seed=1000)
     for reward, goals, winner in ((0.5, 0, Source.TO), (0.25, 1, Source.RL), (-0.125, 1, Source.RL)):
         tally.add(reward, goals, winner)
-    assert (tally.episode_return, tally.goals_reached, tally.steps, tally.rl_steps) == (0.625, 1, 3, 2)
-    assert tally.rl_share(Mode.COTO) == 2 / 3 and math.isnan(tally.rl_share(Mode.POLICY_ONLY))
-    assert math.isnan(EpisodeTally(0, 0).rl_share(Mode.COTO))
+    assert (tally.episode_return, tally.goals_reached, tally.steps, tally.policy_steps) == (0.625, 1, 3, 2)
+    assert tally.policy_share(Mode.COTO) == 2 / 3 and math.isnan(tally.policy_share(Mode.POLICY_ONLY))
+    assert math.isnan(EpisodeTally(0, 0).policy_share(Mode.COTO))
     assert (episode_seed(100, 2), episode_seed(-1, 2)) == (102, -1)
 
 

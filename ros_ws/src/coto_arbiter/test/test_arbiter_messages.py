@@ -73,7 +73,7 @@ def test_a_sim_absent_record_leaves_the_commands_empty():
 
 
 def test_the_summary():
-    tally = EpisodeTally(5, -1, episode_return=1.5, goals_reached=2, steps=200, rl_steps=50)
+    tally = EpisodeTally(5, -1, episode_return=1.5, goals_reached=2, steps=200, policy_steps=50)
     msg = summary_msg(tally, 0.25, STAMP, '/g0')
-    assert (msg.episode, msg.seed, msg.episode_return, msg.goals_reached, msg.steps, msg.rl_share) == (
+    assert (msg.episode, msg.seed, msg.episode_return, msg.goals_reached, msg.steps, msg.policy_share) == (
         5, -1, 1.5, 2, 200, 0.25)

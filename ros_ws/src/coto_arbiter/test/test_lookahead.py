@@ -54,7 +54,7 @@ def test_the_one_step_comparison_parks_the_car_and_the_lookahead_lets_the_to_man
     assert to_alone > 15.0
     assert one_step < to_alone - 10.0, (one_step, to_alone)                       # the veto
     assert lookahead.episode_return >= to_alone - 0.5, (lookahead.episode_return, to_alone)
-    assert lookahead.info['rl_share'] < 0.05
+    assert lookahead.info['policy_share'] < 0.05
 
 
 def test_coto_env_reports_both_values_and_stays_a_function_of_seed_and_actions():

@@ -228,9 +228,10 @@ def _collect(group: _Group, role: str, t: float, msg) -> None:
             {name_: float(getattr(msg, name_)) for name_ in _TIMING_FIELDS}, int(msg.degraded_flags),
             _header_stamp(msg)))
     elif role == 'episode_summary':
+        from coto_arbiter.legacy_names import message_policy_share   # also reads an older log's rl_share
         group.summaries[int(msg.episode)] = {
             'return': float(msg.episode_return), 'goals_reached': int(msg.goals_reached),
-            'steps': int(msg.steps), 'rl_share': float(msg.rl_share)}
+            'steps': int(msg.steps), 'policy_share': message_policy_share(msg)}
     elif role == 'odometry':
         position = msg.pose.pose.position
         group.odometry.append((t, float(position.x), float(position.y)))
@@ -313,14 +314,14 @@ def _group_figures(group: _Group) -> dict:
         else:
             episode_return, goals, n_steps = None, None, len(decisions)
         if decisions:
-            ppo_share = _share(sum(d.winner == SOURCE_RL for d in decisions), len(decisions))
+            policy_share = _share(sum(d.winner == SOURCE_RL for d in decisions), len(decisions))
         elif steps:
-            ppo_share = _share(sum(s.source == SOURCE_RL for s in steps), len(steps))
+            policy_share = _share(sum(s.source == SOURCE_RL for s in steps), len(steps))
         else:
-            ppo_share = summary['rl_share'] if summary and math.isfinite(summary['rl_share']) else None
+            policy_share = summary['policy_share'] if summary and math.isfinite(summary['policy_share']) else None
         episodes.append({
             'episode': episode, 'return': episode_return, 'steps': n_steps, 'goals_reached': goals,
-            'ppo_share': ppo_share,
+            'policy_share': policy_share,
             'complete': summary is not None or any(s.done for s in steps),
         })
     winners = Counter(SOURCE_NAMES.get(d.winner, str(d.winner)) for d in group.decisions)
@@ -336,7 +337,7 @@ def _group_figures(group: _Group) -> dict:
         'mean_return': float(np.mean(complete_returns)) if complete_returns else None,
         'steps': len(group.steps),
         'decisions': len(group.decisions),
-        'ppo_share': _share(winners.get('rl', 0), executed),
+        'policy_share': _share(winners.get('rl', 0), executed),
         'winners': dict(sorted(winners.items())),
         'planner_solve_time_ms': timings['planner_solve_time'],
         'decision_latency_ms': timings['decision_latency'],
@@ -631,7 +632,7 @@ def _plot_choices(groups: Sequence[_Group], window: int = 20):
         who, share = axes[0][column], axes[1][column]
         spans = _episode_spans(group)
         who.set_title(f'{group.name}: who chose each executed step')
-        share.set_title(f'{group.name}: PPO share of executed steps')
+        share.set_title(f'{group.name}: policy share of executed steps')
         choices = [(d.t, d.winner, d.episode) for d in group.decisions] or \
             [(s.t, s.source, s.episode) for s in group.steps]
         if not choices:
@@ -658,7 +659,7 @@ def _plot_choices(groups: Sequence[_Group], window: int = 20):
         who.set_ylabel('executed')
         _mark_episodes(who, spans, name_them=True)
         who.legend(loc='upper left', bbox_to_anchor=(1.01, 1.0), fontsize='small', borderaxespad=0.0)
-        # Rolling PPO share within each episode (a window never spans a reset), and each episode's share.
+        # Rolling policy share within each episode (a window never spans a reset), and each episode's share.
         by_index: Dict[int, List[Tuple[float, int]]] = defaultdict(list)
         span_of = _span_of_episode(spans)
         for t, w, episode in choices:
@@ -674,7 +675,7 @@ def _plot_choices(groups: Sequence[_Group], window: int = 20):
             share.hlines(picks.mean(), members[0][0], members[-1][0], color='black', linewidth=1.8,
                          label='episode mean' if n == 0 else None)
         share.set_ylim(-0.05, 1.05)
-        share.set_ylabel('PPO share [fraction]')
+        share.set_ylabel('policy share [fraction]')
         share.grid(True, alpha=0.3)
         _mark_episodes(share, spans)
         share.legend(loc='upper left', bbox_to_anchor=(1.01, 1.0), fontsize='small', borderaxespad=0.0)
@@ -719,7 +720,7 @@ def report(path, out_dir=None, plots: bool = True) -> dict:
         'episodes': len(all_episodes),
         'complete_episodes': len(complete_returns),
         'mean_return': float(np.mean(complete_returns)) if complete_returns else None,
-        'ppo_share': _share(winners.get('rl', 0), sum(winners.values())),
+        'policy_share': _share(winners.get('rl', 0), sum(winners.values())),
         'planner_solve_time_ms': percentiles_ms(d.timings['planner_solve_time'] for d in all_decisions),
         'decision_latency_ms': percentiles_ms(d.timings['decision_latency'] for d in all_decisions),
         'arbitration_violations': sum(f['arbitration_violations'] for f in figures.values()),
@@ -759,10 +760,10 @@ def summary_lines(figures: dict) -> List[str]:
     for name, group in figures['groups'].items():
         lines.append(f"group {name}: {group['steps']} steps, {group['decisions']} decisions, "
                      f"topics {', '.join(f'{r}={t}' for r, t in group['topics'].items())}")
-        lines.append('  episode    return  steps  goals  ppo_share  complete')
+        lines.append('  episode    return  steps  goals  policy_share  complete')
         for e in group['episodes']:
             lines.append(f"  {e['episode']:>7}  {_fmt(e['return'], '8.3f'):>8}  {_fmt(e['steps'], 'd'):>5}  "
-                         f"{_fmt(e['goals_reached'], 'd'):>5}  {_fmt(e['ppo_share'], '9.3f'):>9}  "
+                         f"{_fmt(e['goals_reached'], 'd'):>5}  {_fmt(e['policy_share'], '12.3f'):>12}  "
                          f"{'yes' if e['complete'] else 'no':>8}")
         for key, label in (('planner_solve_time_ms', 'planner solve time'),
                            ('decision_latency_ms', 'decision latency')):
@@ -776,7 +777,7 @@ def summary_lines(figures: dict) -> List[str]:
         if group['arbitration_violations']:
             lines.append(f"  WARNING: {group['arbitration_violations']} steps executed the worse candidate")
     lines.append(f"episodes {figures['episodes']} ({figures['complete_episodes']} complete), mean return "
-                 f"{_fmt(figures['mean_return'])}, PPO share {_fmt(figures['ppo_share'])}")
+                 f"{_fmt(figures['mean_return'])}, policy share {_fmt(figures['policy_share'])}")
     for kind, target in figures['plots'].items():
         lines.append(f'plot {kind}: {target}')
     return lines

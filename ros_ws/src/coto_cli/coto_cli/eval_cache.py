@@ -99,16 +99,32 @@ def numerics_tag() -> str:
 
 
 def read_episodes(csv_path: Path) -> list[dict[str, Any]]:
-    """Per-episode rows of an evaluation's episodes.csv (seed, return in m, goals, steps, rl_share if any)."""
+    """Per-episode rows of an evaluation's episodes.csv (seed, return in m, goals, steps, policy_share if any).
+
+    An episodes.csv written before the policy share had one name calls its column ``rl_share``: read as
+    ``policy_share`` (:mod:`coto_arbiter.legacy_names`)."""
+    from coto_arbiter.legacy_names import with_policy_share
+
     episodes = []
     with Path(csv_path).open(newline='') as handle:
-        for row in csv.DictReader(handle):
+        for row in map(with_policy_share, csv.DictReader(handle)):
             episode = {'seed': int(row['seed']), 'episode_return': float(row['episode_return']),
                        'goals_reached': int(row['goals_reached']), 'steps': int(row['steps'])}
-            if row.get('rl_share', '') != '':
-                episode['rl_share'] = float(row['rl_share'])
+            if row.get('policy_share', '') != '':
+                episode['policy_share'] = float(row['policy_share'])
             episodes.append(episode)
     return episodes
+
+
+def read_cache_file(path: Path) -> dict[str, Any]:
+    """A cache file's summary, with the policy share under its current name in the summary and in each
+    episode however old the file (:mod:`coto_arbiter.legacy_names`)."""
+    from coto_arbiter.legacy_names import with_policy_share
+
+    summary = with_policy_share(json.loads(Path(path).read_text()))
+    if summary.get('episodes') is not None:
+        summary['episodes'] = [with_policy_share(episode) for episode in summary['episodes']]
+    return summary
 
 
 def cached_evaluate(cache_dir: Path, args: argparse.Namespace, label: Optional[str] = None,
@@ -126,7 +142,7 @@ def cached_evaluate(cache_dir: Path, args: argparse.Namespace, label: Optional[s
     path = cache_path(cache_dir, args, label, digest or 'none')
     out_dir = path.with_suffix('')
     if path.is_file():
-        summary = json.loads(path.read_text())
+        summary = read_cache_file(path)
         if summary.get('episodes') is None:  # written before episodes were kept in the cache file
             episodes_csv = out_dir / 'episodes.csv'
             summary['episodes'] = read_episodes(episodes_csv) if episodes_csv.is_file() else None

@@ -99,11 +99,11 @@ def summarise(mode: str, deterministic: bool, results) -> dict:
         'reward_std': float(returns.std()) if len(returns) else math.nan,
         'goals_mean': float(goals.mean()) if len(goals) else math.nan,
     }
-    shares = [r.info['rl_share'] for r in results if 'rl_share' in r.info]
+    shares = [r.info['policy_share'] for r in results if 'policy_share' in r.info]
     if shares:
         # Pooled over every step of every episode, as the paper's "percent PPO actions".
-        steps = np.array([r.steps for r in results if 'rl_share' in r.info], dtype=float)
-        summary['ppo_action_share'] = float(np.dot(shares, steps) / steps.sum())
+        steps = np.array([r.steps for r in results if 'policy_share' in r.info], dtype=float)
+        summary['policy_share'] = float(np.dot(shares, steps) / steps.sum())
     return summary
 
 

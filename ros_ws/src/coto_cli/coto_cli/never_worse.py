@@ -114,12 +114,12 @@ def compare(coto: dict[str, Any], to: dict[str, Any]) -> dict[str, Any]:
         'difference_se': float(difference.std(ddof=1) / math.sqrt(n)) if n > 1 else math.nan,
         'wins': int((difference > TIE_TOLERANCE_M).sum()), 'ties': int((abs(difference) <= TIE_TOLERANCE_M).sum()),
         'losses': int((difference < -TIE_TOLERANCE_M).sum()),
-        'ppo_share': coto.get('ppo_action_share', math.nan),
+        'policy_share': coto.get('policy_share', math.nan),
     }
 
 
 COLUMNS = ('env_steps', 'policy_sha256', 'policy', 'source', 'trials', 'coto_mean', 'coto_std', 'to_mean',
-           'to_std', 'difference', 'difference_se', 'wins', 'ties', 'losses', 'ppo_share', 'below_to')
+           'to_std', 'difference', 'difference_se', 'wins', 'ties', 'losses', 'policy_share', 'below_to')
 
 
 def write_csv(path: Path, rows: Sequence[dict[str, Any]]) -> None:

@@ -154,7 +154,7 @@ def render_episode(args: argparse.Namespace) -> dict:
 
     def on_step(record) -> None:
         car = env.car_state()
-        by_policy = bool(record.controller_info.get('rl_share', args.mode in ('ppo', 'policy-only')))
+        by_policy = bool(record.controller_info.get('policy_share', args.mode in ('ppo', 'policy-only')))
         totals['return'] += record.reward
         totals['policy_steps'] += by_policy
         if not path:

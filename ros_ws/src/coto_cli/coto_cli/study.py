@@ -418,7 +418,7 @@ def build_report(study: Study, points: list, policy_jobs: dict, to_jobs: dict, s
         summary = summaries[policy_jobs[point][det]]
         run_dir = Path(point.policy).parent.parent if not point.final else Path(point.policy).parent
         return RunEvaluation(point.seed, point.env_steps, summary['reward_mean'], episode_returns(summary),
-                             summary.get('ppo_action_share', math.nan), wall_time_at(run_dir, point.env_steps))
+                             summary.get('policy_share', math.nan), wall_time_at(run_dir, point.env_steps))
 
     to_eval = {name: RunEvaluation(None, 0, summaries[job]['reward_mean'], episode_returns(summaries[job]))
                for name, job in to_jobs.items()}

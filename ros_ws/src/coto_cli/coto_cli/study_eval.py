@@ -196,7 +196,7 @@ def episode_returns(summary: dict[str, Any]) -> dict[int, float]:
 
 def job_record(job: EvalJob, summary: dict[str, Any]) -> dict[str, Any]:
     return {**dataclasses.asdict(job), 'reward_mean': summary['reward_mean'], 'reward_std': summary['reward_std'],
-            'ppo_action_share': summary.get('ppo_action_share'), 'cache': summary.get('cache')}
+            'policy_share': summary.get('policy_share'), 'cache': summary.get('cache')}
 
 
 def write_json(path: Path, data: Any) -> None:

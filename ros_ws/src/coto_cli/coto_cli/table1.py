@@ -135,7 +135,7 @@ def write_table(cells: dict, training: dict, args: argparse.Namespace) -> tuple[
     csv_path, md_path = args.out / 'table1.csv', args.out / 'table1.md'
     with csv_path.open('w', newline='') as handle:
         writer = csv.writer(handle)
-        writer.writerow(['algorithm', 'evaluation', 'reward_mean', 'reward_std', 'goals_mean', 'ppo_action_share',
+        writer.writerow(['algorithm', 'evaluation', 'reward_mean', 'reward_std', 'goals_mean', 'policy_share',
                          'trials', 'paper_reward_mean', 'paper_ppo_percent'])
         for row in ROWS:
             (paper_rewards, paper_shares) = PAPER[row.name]
@@ -145,7 +145,7 @@ def write_table(cells: dict, training: dict, args: argparse.Namespace) -> tuple[
                     continue
                 writer.writerow([row.name, 'deterministic' if deterministic else 'stochastic',
                                  f"{summary['reward_mean']:.4f}", f"{summary['reward_std']:.4f}",
-                                 f"{summary['goals_mean']:.4f}", summary.get('ppo_action_share', ''),
+                                 f"{summary['goals_mean']:.4f}", summary.get('policy_share', ''),
                                  summary['trials'], paper_rewards[index] if paper_rewards[index] is not None else '',
                                  paper_shares[index] if paper_shares else ''])
     lines = ['# Table 1: ours beside the paper\'s', '',
@@ -163,7 +163,7 @@ def write_table(cells: dict, training: dict, args: argparse.Namespace) -> tuple[
             out.append(f'{ours} [{_fmt(paper_rewards[index])}]')
         for index, deterministic in enumerate((False, True)):
             summary = cells.get((row.name, deterministic))
-            share = None if summary is None or 'ppo_action_share' not in summary else 100 * summary['ppo_action_share']
+            share = None if summary is None or 'policy_share' not in summary else 100 * summary['policy_share']
             paper = '-' if not paper_shares else str(paper_shares[index])
             out.append(f'{_fmt(share, 0)} [{paper}]' if paper_shares else '-')
         lines.append('| ' + ' | '.join(out) + ' |')

@@ -61,7 +61,7 @@ def test_never_worse_evaluates_each_snapshot_once_and_names_every_point_below_th
         assert int(row['wins']) + int(row['ties']) + int(row['losses']) == 2
         assert float(row['to_mean']) == float(rows[0]['to_mean'])  # one TO evaluation for every point
         assert float(row['difference']) == pytest.approx(float(row['coto_mean']) - float(row['to_mean']), abs=2e-6)
-        assert 0.0 <= float(row['ppo_share']) <= 1.0
+        assert 0.0 <= float(row['policy_share']) <= 1.0
         assert (row['below_to'] == 'True') == (float(row['coto_mean']) < float(row['to_mean']))
         # Every point below the TO is in the printed summary, none is left out.
         assert (f"{int(row['env_steps']):>9,} steps (" in out) == (row['below_to'] == 'True')

@@ -7,4 +7,4 @@ int64 seed                 # -1 when the episode was not seeded
 float64 episode_return
 uint32 goals_reached
 uint32 steps
-float64 rl_share           # share of executed commands chosen from the policy (NaN if not arbitrated)
+float64 policy_share       # share of executed commands chosen from the policy (NaN if not arbitrated)

@@ -1,4 +1,4 @@
-# One executed control step, as the learner needs it (Algorithm 1: RL-chosen steps go to D_PPO,
+# One executed control step, as the learner needs it (Algorithm 1: policy-chosen steps go to D_PPO,
 # TO-chosen steps to D_SL). Observations are the raw (unnormalised) 7 numbers; actions are in physical units.
 
 std_msgs/Header header

@@ -204,7 +204,7 @@ class BCDataset:
         return np.stack(self._actions) if self._actions else np.zeros((0, 0))
 
 
-def route_step(buffer: RolloutBuffer, dataset: BCDataset, stream: Hashable, chosen_by_policy: bool, obs: Any,
+def route_step(buffer: RolloutBuffer, dataset: BCDataset, stream: Hashable, chose_policy: bool, obs: Any,
                action: Any, reward: float, next_obs: Any, terminated: bool, truncated: bool, *,
                log_prob: float = float('nan'), value: float = float('nan'), to_action: Any = None,
                to_reward: float = float('nan'), rl_reward: float = float('nan'), to_next_obs: Any = None,
@@ -222,7 +222,7 @@ def route_step(buffer: RolloutBuffer, dataset: BCDataset, stream: Hashable, chos
     (``rl_reward``, ``rl_next_obs``) against the executed TO step (``reward``, ``next_obs``), when all of them,
     ``log_prob`` and ``value`` are known; otherwise (the graph's transitions) the step is routed as with 'winners'.
     """
-    if chosen_by_policy:
+    if chose_policy:
         buffer.add(obs, action, log_prob, value, reward, next_obs, terminated, truncated, stream=stream,
                    baseline_reward=to_reward, baseline_next_obs=to_next_obs)
         return

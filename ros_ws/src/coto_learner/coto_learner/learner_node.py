@@ -358,7 +358,7 @@ class LearnerNode(Node):
             return
         try:
             self.core.add_transition(
-                stream=msg.stream_id, chosen_by_rl=msg.source == CarCommand.SOURCE_RL,
+                stream=msg.stream_id, chose_policy=msg.source == CarCommand.SOURCE_RL,
                 observation=list(msg.observation), action=list(msg.action), reward=float(msg.reward),
                 next_observation=list(msg.next_observation), terminated=bool(msg.terminated),
                 truncated=bool(msg.truncated), log_prob=float(msg.log_prob), value=float(msg.value),
@@ -371,7 +371,7 @@ class LearnerNode(Node):
             return      # shutting down (SIGINT mid-update): nothing to publish to; the checkpoint is written
         self.get_logger().info(
             f'policy version {version}: ppo {int(stats.get("ppo_samples", 0))} samples, '
-            f'bc {int(stats.get("bc_samples", 0))} pairs, rl share {stats.get("rl_share", math.nan):.2f}, '
+            f'bc {int(stats.get("bc_samples", 0))} pairs, policy share {stats.get("policy_share", math.nan):.2f}, '
             f'approx_kl {stats.get("approx_kl", math.nan):.4f}, bc_loss {stats.get("bc_loss", math.nan):.4f}')
         self.publish_status()
 
@@ -386,7 +386,7 @@ class LearnerNode(Node):
         msg.bc_buffer_size = s.bc_buffer_size
         msg.updates = s.updates
         msg.last_update_duration = float(s.last_update_duration)
-        msg.rl_share = float(s.rl_share)
+        msg.policy_share = float(s.policy_share)
         msg.episode_return_mean = float(s.episode_return_mean)
         msg.checkpoint_path = s.checkpoint_path
         self._status_pub.publish(msg)

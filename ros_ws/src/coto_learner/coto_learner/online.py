@@ -80,7 +80,7 @@ class LearnerStatusData:
     bc_buffer_size: int
     updates: int
     last_update_duration: float
-    rl_share: float
+    policy_share: float
     episode_return_mean: float
     checkpoint_path: str
     update_running: bool
@@ -122,7 +122,7 @@ class OnlineLearner:
         self._dataset = BCDataset(capacity=bc_capacity or None)
         self._new_obs: list[np.ndarray] = []         # observations of this rollout (for the normaliser)
         self._pending = 0                            # transitions since the last update started
-        self._rl_pending = 0
+        self._policy_pending = 0
         self._last_step: dict[Hashable, tuple[int, int]] = {}
         self._episode_returns: dict[Hashable, float] = {}
         self._streams: OrderedDict[Hashable, None] = OrderedDict()   # per-stream state's keys, least recent first
@@ -131,7 +131,7 @@ class OnlineLearner:
         self.transitions_received = 0
         self.rejected = 0
         self.last_update_duration = math.nan
-        self.last_rl_share = math.nan
+        self.last_policy_share = math.nan
         self.last_episode_return_mean = math.nan
         self.last_stats: dict[str, float] = {}
         self.last_error = ''
@@ -143,7 +143,7 @@ class OnlineLearner:
         if 'episodes' in trainer_state:
             self._tracker.load_state(trainer_state['episodes'])
         self.transitions_received = int(trainer_state.get('transitions_received', 0))
-        self._rl_versions: Counter[int] = Counter()  # this rollout's policy-won samples, by the version that drew them
+        self._policy_versions: Counter[int] = Counter()  # this rollout's policy-won samples, by drawing version
         self.updates_logged = int(trainer_state.get('updates_logged', 0))    # rows of progress.csv
         self._wall_before = float(trainer_state.get('wall_time', 0.0))
         self._started = time.perf_counter()
@@ -179,7 +179,7 @@ class OnlineLearner:
         return version
 
     # --- transitions -----------------------------------------------------------------------------------------
-    def add_transition(self, stream: Hashable, chosen_by_rl: bool, observation: Any, action: Any, reward: float,
+    def add_transition(self, stream: Hashable, chose_policy: bool, observation: Any, action: Any, reward: float,
                        next_observation: Any, terminated: bool, truncated: bool, log_prob: float = math.nan,
                        value: float = math.nan, episode: int | None = None, step: int | None = None,
                        policy_version: int | None = None) -> bool:
@@ -189,14 +189,14 @@ class OnlineLearner:
         ``policy_version``: the version that produced an RL step's log-prob and value (counted as stale
         when older than the version the update that learns from it starts from)."""
         try:
-            return self._add_transition(stream, chosen_by_rl, observation, action, reward, next_observation,
+            return self._add_transition(stream, chose_policy, observation, action, reward, next_observation,
                                         terminated, truncated, log_prob, value, episode, step, policy_version)
         except ValueError:
             with self._lock:
                 self.rejected += 1
             raise
 
-    def _add_transition(self, stream: Hashable, chosen_by_rl: bool, observation: Any, action: Any, reward: float,
+    def _add_transition(self, stream: Hashable, chose_policy: bool, observation: Any, action: Any, reward: float,
                         next_observation: Any, terminated: bool, truncated: bool, log_prob: float, value: float,
                         episode: int | None, step: int | None, policy_version: int | None) -> bool:
         check_stream_id(stream)     # first: nothing of an oversized id is kept, not even in a message
@@ -213,13 +213,13 @@ class OnlineLearner:
             raise ValueError(f'action must be {self.policy.act_dim} finite numbers, got {act.tolist()}')
         if not math.isfinite(reward):
             raise ValueError(f'reward is not finite: {reward}')
-        if chosen_by_rl and not (math.isfinite(log_prob) and math.isfinite(value)):
-            raise ValueError('an RL-chosen transition needs the finite log_prob and value of its policy')
+        if chose_policy and not (math.isfinite(log_prob) and math.isfinite(value)):
+            raise ValueError('a policy-chosen transition needs the finite log_prob and value of its policy')
         # Finite is not enough to learn from: one reward of 1e300 overflows the advantages and the observation
         # normaliser, and every later action would be NaN (found by fuzzing). No real step comes near this.
         magnitudes = {'observation': np.max(np.abs(obs)), 'next_observation': np.max(np.abs(next_obs)),
                       'reward': abs(reward)}
-        if chosen_by_rl:
+        if chose_policy:
             magnitudes.update({'log_prob': abs(log_prob), 'value': abs(value)})
         for name, magnitude in magnitudes.items():
             if magnitude > MAX_TRANSITION_MAGNITUDE:
@@ -235,12 +235,12 @@ class OnlineLearner:
                     if prev is None or prev[0] != episode:
                         self._episode_returns[stream] = 0.0
                 self._last_step[stream] = (episode, step)
-            route_step(self._buffer, self._dataset, stream, chosen_by_rl, obs, act, reward, next_obs, terminated,
+            route_step(self._buffer, self._dataset, stream, chose_policy, obs, act, reward, next_obs, terminated,
                        truncated, log_prob=log_prob, value=value, bc_min_gap_m=self.config.bc_min_gap_m,
                        ppo_samples=self.config.ppo_samples)
-            self._rl_pending += bool(chosen_by_rl)
-            if chosen_by_rl and policy_version is not None:
-                self._rl_versions[int(policy_version)] += 1
+            self._policy_pending += bool(chose_policy)
+            if chose_policy and policy_version is not None:
+                self._policy_versions[int(policy_version)] += 1
             self._new_obs.append(obs)
             self._episode_returns[stream] = self._episode_returns.get(stream, 0.0) + float(reward)
             if terminated or truncated:
@@ -281,16 +281,16 @@ class OnlineLearner:
         else:
             dataset, self._dataset = self._dataset, BCDataset()
         new_obs, self._new_obs = self._new_obs, []
-        n, rl = self._pending, self._rl_pending
-        self._pending = self._rl_pending = 0
+        n, policy_chosen = self._pending, self._policy_pending
+        self._pending = self._policy_pending = 0
         # Stale: drawn by an older version than the one this update starts from (the latest published).
-        stale = sum(count for version, count in self._rl_versions.items() if version < self.server.version)
-        self._rl_versions = Counter()
-        self.last_rl_share = rl / n if n else math.nan
+        stale = sum(count for version, count in self._policy_versions.items() if version < self.server.version)
+        self._policy_versions = Counter()
+        self.last_policy_share = policy_chosen / n if n else math.nan
         episodes = self._tracker.row()        # the episodes finished in this rollout, and the running window
         self.last_episode_return_mean = episodes['ep_reward_mean']
         now = time.perf_counter()
-        row = {**episodes, 'transitions': n, 'policy_share': self.last_rl_share, 'ppo_samples': len(buffer),
+        row = {**episodes, 'transitions': n, 'policy_share': self.last_policy_share, 'ppo_samples': len(buffer),
                'bc_samples': len(dataset), 'stale_ppo_samples': stale, 'rollout_seconds': now - self._rollout_started,
                'fps': n / (now - self._rollout_started) if now > self._rollout_started else math.nan}
         self._rollout_started = now
@@ -305,10 +305,10 @@ class OnlineLearner:
         done: tuple[int, dict[str, float]] | None = None
         try:
             stats = self.algorithm.update(buffer, dataset if len(dataset) else None, env_steps=n,
-                                          observations=new_obs, policy_share=self.last_rl_share)
+                                          observations=new_obs, policy_share=self.last_policy_share)
             version = self.server.version + 1
             self.server.publish(self.policy, version)   # atomic swap: act() sees old or new weights, never a mix
-            stats['rl_share'] = self.last_rl_share
+            stats['policy_share'] = self.last_policy_share
             self.last_stats = stats
             if self.checkpointer is not None:
                 self._log_update(version, stats, row, time.perf_counter() - t0)
@@ -390,7 +390,7 @@ class OnlineLearner:
                 policy_version=self.server.version, training=self.training,
                 transitions_received=self.transitions_received, ppo_buffer_size=len(self._buffer),
                 bc_buffer_size=len(self._dataset), updates=self.algorithm.ppo_updates,
-                last_update_duration=self.last_update_duration, rl_share=self.last_rl_share,
+                last_update_duration=self.last_update_duration, policy_share=self.last_policy_share,
                 episode_return_mean=self.last_episode_return_mean, checkpoint_path=self.checkpoint_path,
                 update_running=self.update_running, last_stats=dict(self.last_stats),
                 transitions_rejected=self.rejected, streams_active=len(self._streams),

@@ -53,7 +53,7 @@ def test_routing_cuts_and_update(tmp_path):
     assert learner.wait_for_update(timeout=60)
     st = learner.status()
     assert st.policy_version == 1 and st.updates == 1 and st.ppo_buffer_size == 0 and st.bc_buffer_size == 0
-    assert st.rl_share == pytest.approx((15 + 34) / 64)
+    assert st.policy_share == pytest.approx((15 + 34) / 64)
     assert st.last_stats['ppo_samples'] == 49 and st.last_stats['bc_samples'] == 15
     after, version = learner.act(np.ones(3), deterministic=True)
     assert version == 1 and not np.allclose(after.action, before)

@@ -18,8 +18,8 @@ training episodes use ``training_episode_seed(train_seed, episode_index)``, whic
 ``[0, EVALUATION_SEED_BASE)``, so no training episode ever replays an evaluation episode.
 
 ``EpisodeResult.info`` holds, for every key whose per-step controller-info values are numbers or
-booleans, their mean over the episode (e.g. an arbiter reporting ``{'chose_rl': bool}`` each step gets
-the share of RL picks as ``info['chose_rl']``), then whatever ``controller.episode_info()`` returns.
+booleans, their mean over the episode (e.g. an arbiter reporting ``{'chose_policy': bool}`` each step gets
+the policy's share of the steps as ``info['chose_policy']``), then whatever ``controller.episode_info()`` returns.
 """
 
 from __future__ import annotations
