@@ -16,8 +16,8 @@ path it supports, in one subprocess per run, and compares. The runs:
   the TO's linear algebra);
 * ``lowest``: all of these at their lowest level at once;
 * ``control-cnr-off`` (not part of the verdict; ``--no-control`` skips it): torch computes before coto_learner
-  is imported, so MKL stays on its CPU-specific kernels (coto before issue #10). On a CPU where that path
-  differs from the portable one it must give other numbers than Table 1, which shows the comparison can fail.
+  is imported, so MKL stays on its CPU-specific kernels. On a CPU where that path differs from the portable
+  one it must give other numbers than Table 1, which shows the comparison can fail.
 
 Each run evaluates, deterministically, Table 1's policy cells ``ppo``/``ppo``, ``policy-only``/``coto-ppo``,
 ``coto``/``coto-ppo``, ``coto``/``ppo`` and the TO, over the first ``--trials`` evaluation seeds through

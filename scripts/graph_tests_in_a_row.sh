@@ -1,6 +1,6 @@
 #!/bin/bash
 # Run the ROS-graph tests (every test that starts nodes) N times in a row, no reruns, and stop at the first
-# failure: the evidence of issue #10 that they hold on a loaded 2-core machine. Load is the caller's business,
+# failure: the evidence that they hold on a loaded machine with few cores. Load is the caller's business,
 # e.g. two busy loops (`nice python -c 'while True: pass' &` twice) or a training run.
 #   scripts/graph_tests_in_a_row.sh 5 [LOG_DIR]
 set -u

@@ -11,7 +11,7 @@ resolved CarFlagRun and planner configurations, the arbitration margin - and is 
 at their defaults, so caches written before settings were part of the key stay valid. The numerics tag
 (:func:`coto_learner.numerics.fingerprint`: ``cnr1`` for MKL's portable branch, the same on every x86-64
 CPU; otherwise the MKL branch and this CPU) is part of every evaluation that runs a policy, so results
-computed with other floating-point kernels (before issue #10, or on a CPU-specific path) are never reused; the
+computed with other floating-point kernels (a CPU-specific path, or a cache file without the tag) are never reused; the
 TO alone runs no policy and is the same on every CPU, so its name has no tag. A cache file is written
 atomically after its evaluation has finished, so an interrupted command redoes only what is missing.
 """

@@ -16,11 +16,10 @@ below the TO's. Each evaluation is cached in ``CACHE`` (default ``OUT/eval``) by
 the settings and the numerics (coto_cli.eval_cache, shared with `coto table1`): a rerun, or the rest of an
 interrupted run, evaluates only what is missing.
 
-Cost, measured on the 2-core development machine while two training runs shared it (load average 4.7 to
-6.6): one CoTO-PPO deterministic episode (200 steps of 0.05 s, each a planner solve, a policy forward pass and
-a two-candidate shadow simulation) takes 1.4 s of CPU and 1.2 to 3.3 s of wall time (10 episodes: 1.7 s
-each; 30 episodes: 99 s at the higher load); the TO alone 0.5 s of CPU per episode. So ``--trials 30`` costs
-about 40 s of CPU per snapshot, 1 to 2 minutes on a loaded machine, and the TO once about 15 s.
+Cost: one CoTO-PPO deterministic episode is 200 steps of 0.05 s, each a planner solve, a policy forward pass
+and a two-candidate shadow simulation; a TO-alone episode, a planner solve and one control step a step,
+takes about a third of that CPU. So ``--trials 30`` costs 30 CoTO episodes per snapshot and 30 TO episodes
+once (docs/design.md, section 6, has one machine's figures).
 """
 from __future__ import annotations
 
@@ -56,7 +55,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.description, parser.formatter_class = __doc__, argparse.RawDescriptionHelpFormatter
     parser.add_argument('run', type=Path, metavar='RUN', help='a CoTO-PPO training run directory')
     parser.add_argument('--trials', type=int, default=30,
-                        help='evaluation episodes per point (default 30; a CoTO-PPO episode takes about 1.4 s of CPU)')
+                        help='evaluation episodes per point (default 30; what one costs: see above)')
     parser.add_argument('--policy', action='append', default=[], metavar='FILE@STEPS',
                         help='also evaluate this policy or checkpoint file, trained for STEPS environment steps '
                              '(repeatable)')

@@ -4,9 +4,9 @@ Why: torch's float32 matrix products run in Intel MKL, which picks a kernel for 
 AVX2, AVX-512, AMX, ...). The kernels sum in different orders, so the last bits of a policy's output differ
 between CPUs, and 200 closed-loop control steps amplify that to decimetres of an episode's return. MKL's
 Conditional Numerical Reproducibility (CNR) in its ``COMPATIBLE`` branch makes MKL use one code path on every
-x86-64 CPU (Intel's or AMD's), so results are the same everywhere. Cost, measured by
-``bench/policy_numerics.py`` (a first figure, on a loaded machine): one observation's act as fast as on MKL's
-own AVX2 kernel (0.93x), a forward and backward pass over 2048 rows 1.36x slower (SSE2 products).
+x86-64 CPU (Intel's or AMD's), so results are the same everywhere. Cost (``bench/policy_numerics.py``
+measures it, ``results/bench/policy_numerics.json``): one observation's act about as fast as on MKL's own
+kernel for the CPU, a batched forward and backward pass (a PPO update) slower (SSE2 products).
 
 How: MKL reads ``MKL_CBWR`` when it is loaded, so :data:`ENV_VAR` is set to ``COMPATIBLE`` by
 ``coto_learner/__init__.py`` before any module of this package imports torch; :func:`ensure_portable` (called

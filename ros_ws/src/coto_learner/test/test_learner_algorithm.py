@@ -47,7 +47,7 @@ def test_ppo_learns_point_goal():
         assert np.isfinite([stats[k] for k in ('policy_loss', 'value_loss', 'entropy', 'approx_kl')]).all()
     after = evaluate(policy, envs[0])
     # Optimum 0.5 (E|g|); the initial policy is centred and gets ~0. 0.35 needs a policy that drives to the
-    # goal at (nearly) full speed and stops there (measured here: 0.42 after these 8k steps).
+    # goal at (nearly) full speed and stops there, which these 8k steps reach with a margin.
     assert before < 0.1
     assert after > 0.35, (before, after)
     assert stats['explained_variance'] > 0.5

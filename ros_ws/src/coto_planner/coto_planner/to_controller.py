@@ -52,7 +52,7 @@ whose TO velocity has the opposite sign of the previous step's)::
   per episode (-1.61 +- 0.20, paired): a_max = 5 m/s^2 is below what the racecar does (5.5-7 m/s^2
   measured, from rest and reversing), so the plan accelerates more slowly than the car could.
   Commanding the next stage's speed does not help (last row). Solve time: +27% median (bench/planner.py,
-  ``fatrop_accel_once_warm`` 1.40 ms vs 1.10 ms on the same states, load 6.6 on 2 cores), 100% success.
+  ``fatrop_accel_once_warm`` against ``fatrop_once_warm`` on the same states), 100% success.
 * The running cost (hypothesis 2) lifts both rows, but CoTO stays 3.6 below its TO: better flag
   approaches do not stop the random picks from hurting. It changes the paper's cost (design.md §2), so it is a preset, not the default.
 * What breaks CoTO here is mostly the arbitration, not the plan: from one state, any two actions move
@@ -73,7 +73,7 @@ and it lowers the TO's fail-safe level; ``stage_distance_weight`` stays off by d
 The fix belongs to the arbiter (a tie margin, or a comparison over more than one step).
 
 Warm start across goals: when the flag moves, the shifted plan aims at the old flag; a cold start is as
-good for the return and shortens the solve-time tail (measured on 30 seeds: p99 1.5 ms vs ~5 ms), so
+good for the return and shortens the solve-time tail (on 30 seeds its p99 about a third of the warm start's), so
 :class:`TOController` starts cold on a new goal by default (``cold_start_on_new_goal``).
 """
 

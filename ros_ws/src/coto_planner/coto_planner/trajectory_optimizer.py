@@ -271,8 +271,8 @@ def shifted_plan(config: PlannerConfig, previous: 'PlanResult | None', q0: np.nd
 class TrajectoryOptimizer:
     """Kinematic-bicycle trajectory optimizer, built once, solved every control step::
 
-        optimizer = TrajectoryOptimizer(PlannerConfig())      # builds the NLP and its solvers (~40 ms)
-        plan = optimizer.solve([x, y, yaw, steering], [gx, gy])  # ~0.6 ms warm with fatrop
+        optimizer = TrajectoryOptimizer(PlannerConfig())      # builds the NLP and its solvers: once
+        plan = optimizer.solve([x, y, yaw, steering], [gx, gy])  # each step; warm-started (bench/planner.py)
         plan.action, plan.states, plan.time_to_goal_s
         optimizer.reset()                                     # next solve starts cold
     """

@@ -58,10 +58,11 @@ def freeze_start_up_objects() -> None:
     """Move every object alive now (the imports: our modules, rclpy, torch, CasADi, PyBullet - by far the
     most) out of the cyclic garbage collector's reach.
 
-    Python's full collections walk every tracked object: 20 ms in the sim, 70-80 ms in the learner (torch)
-    on this machine, at moments nobody chooses - a missed control period. Imported modules live as long as
-    the process, so nothing is lost by never scanning them again; what is allocated afterwards (the node
-    included) is collected as usual, and a full collection then takes well under a millisecond.
+    Python's full collections walk every tracked object, and with torch imported one can last longer than a
+    control period, at a moment nobody chooses - a missed control period (docs/design.md, section 6, has one
+    machine's figures). Imported modules live as long as the process, so nothing is lost by never scanning
+    them again; what is allocated afterwards (the node included) is collected as usual, and a full collection
+    then walks only those few objects.
     """
     gc.collect()
     gc.freeze()
@@ -82,7 +83,7 @@ def run_node(program: str, make_node: Callable[[], Node],
     shutdown came from inside), ``exit_code`` gives the code of a node that ran.
     """
     # Before the node exists: a node that its peers have discovered but that does not spin yet (a collection
-    # of the learner's start-up objects takes ~80 ms) makes their first requests late.
+    # of the learner's start-up objects outlasts a control period) makes their first requests late.
     freeze_start_up_objects()
     try:
         rclpy.init(args=args)

@@ -22,18 +22,18 @@ API summary (everything in SI units, world frame = odom frame, start of every ep
 * same seed -> bit-identical episode: every reset restores one snapshot of the settled car taken at
   construction, and goals come only from the seeded ``np_random`` (``simulate`` never draws).
 
-Shadow simulation -- what it costs and why it is done this way. Measured on this machine (2 cores,
-pybullet 3.2.7, this car, 100 Hz physics): one control step (5 physics steps) ~0.7-1.0 ms;
-``saveState`` ~1.4-2.0 ms (it serialises the whole world, contact manifolds included, and parses the
-result back: more than a control step, and not reducible from Python); ``restoreState`` ~0.03 ms;
-``removeState`` ~0.01 ms; PyBullet holds the GIL throughout, so a save cannot hide behind other work in
-the same process. Saves are therefore what to avoid, and the strategy is:
+Shadow simulation -- what it costs and why it is done this way (``bench/sim.py`` measures the costs;
+docs/design.md, section 6, has one machine's figures). ``saveState`` costs more than a control step (5
+physics steps): it serialises the whole world, contact manifolds included, and parses the result back,
+which cannot be made cheaper from Python; ``restoreState`` and ``removeState`` cost a small fraction of a
+control step; PyBullet holds the GIL throughout, so a save cannot hide behind other work in the same
+process. Saves are therefore what to avoid, and the strategy is:
 
 1. ``simulate`` needs a way back to the real state before its second candidate. It keeps a
    *checkpoint*: a snapshot of a recent real state plus the actions committed since. Going back =
    restore + replay those actions (deterministic, so bit-exact). A new snapshot is taken only when
    the checkpoint is ``shadow_checkpoint_interval`` (default 2) or more steps old, so with the default
-   every other CoTO step saves and the others replay one control step (0.7 ms < 1.5 ms). After a
+   every other CoTO step saves and the others replay one control step (cheaper than a save). After a
    reset the start snapshot is the checkpoint: the first step saves nothing. Plain ``step`` calls
    never save. (Optimal interval ~ sqrt(2 * save / (returns per step * control step)): 2 here; use 1
    when a control step costs more than a save, e.g. with 240 Hz physics.)
@@ -48,17 +48,16 @@ the same process. Saves are therefore what to avoid, and the strategy is:
 Per two-candidate CoTO step: 2 control steps + 0.5 save + 0.5 replayed control step on average (+1
 return and 1 control step only when the first candidate wins), versus 2 saves + 3 control steps for
 the naive save/step/restore per candidate. Order candidates so that the likelier winner comes last.
-``bench/sim.py`` measures it side by side; one run here (ms per executed step): plain 0.83, best 4.30
-(last candidate wins: 3.46), the same saving every step 4.83, naive 6.31, snapshotting every end state
-7.39.
+``bench/sim.py`` measures these strategies side by side: this one is the cheapest of them (its figures in
+docs/design.md, section 6).
 
-Tricks tried and rejected (measured here):
+Tricks tried and rejected:
 
 * capturing the state by hand (base pose/twist + every joint's q, qdot) and putting it back with the
-  ``reset*`` calls costs ~0.1 ms instead of a save, but the contact manifolds are not part of it: the
+  ``reset*`` calls costs a fraction of a save, but the contact manifolds are not part of it: the
   continuation differs by 1e-11 after one control step and by metres after 30. Not exact, not used.
 * a leaner copy of the URDF (no collision shapes on the internal gear and sensor links, fixed links
-  merged) cuts saveState only to ~0.9 ms, and departs from the specified model. Not used.
+  merged) only halves saveState, and departs from the specified model. Not used.
 * the remaining saves cannot run concurrently with the planner or policy in the same process
   (PyBullet keeps the GIL); a multi-process trainer can overlap them.
 

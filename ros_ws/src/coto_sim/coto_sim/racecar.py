@@ -225,11 +225,12 @@ class RacecarWorld:
 
     # ------------------------------------------------------------------ snapshots
     def save(self) -> int:
-        """Snapshot bodies and contact manifolds (not motor targets) in memory; ~1.5-2 ms with this car."""
+        """Snapshot bodies and contact manifolds (not motor targets) in memory; costs more than a control step
+        (see :mod:`coto_sim.car_flag_run` for how the shadow simulation saves as few as it can)."""
         return self._call(pybullet.saveState)
 
     def restore(self, state_id: int) -> None:
-        """Return to a snapshot (~0.05 ms). Motor targets are NOT restored: re-issue the command."""
+        """Return to a snapshot (cheap, unlike :meth:`save`). Motor targets are NOT restored: re-issue the command."""
         self._call(pybullet.restoreState, stateId=state_id)
 
     def remove(self, state_id: int) -> None:
