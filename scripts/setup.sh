@@ -90,13 +90,19 @@ fi
 pth="$venv/lib/python3.11/site-packages/coto-workspace.pth"
 find "$repo/ros_ws/src" -mindepth 2 -maxdepth 2 -name setup.py -printf '%h\n' | sort > "$pth.new"
 if ! cmp -s "$pth.new" "$pth"; then mv "$pth.new" "$pth"; else rm -f "$pth.new"; fi
-if [ -d ros_ws/src/coto_cli ] && [ ! -x "$venv/bin/coto" ]; then
-  cat > "$venv/bin/coto" <<WRAP
+# The guard matters: worker processes that re-import the main script (multiprocessing's spawn and forkserver,
+# `coto train --num-envs 2`) must not run the command again. An older wrapper without it is rewritten.
+if [ -d ros_ws/src/coto_cli ]; then
+  cat > "$venv/bin/coto.new" <<WRAP
 #!$venv/bin/python
 import sys
+
 from coto_cli.main import main
-sys.exit(main())
+
+if __name__ == '__main__':
+    sys.exit(main())
 WRAP
-  chmod +x "$venv/bin/coto"
+  if cmp -s "$venv/bin/coto.new" "$venv/bin/coto"; then rm -f "$venv/bin/coto.new"
+  else chmod +x "$venv/bin/coto.new" && mv "$venv/bin/coto.new" "$venv/bin/coto"; fi
 fi
 log "ready: source setup.bash"
