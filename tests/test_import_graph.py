@@ -2,7 +2,9 @@
 above it. Read from the source (ast), so it fails on the commit that breaks it, whatever the tests import.
 
 Layers, bottom up: coto_ros (plumbing) < coto_sim < coto_planner, coto_learner (not each other) < coto_arbiter
-< coto_bag < coto_cli. ROS is for the nodes: ``*_node.py``, coto_ros, and coto_bag's message conversions.
+< coto_bag < coto_cli. ROS is for the nodes: ``*_node.py``, coto_ros, and coto_bag's message conversions. The one exception is
+``coto_ros.config_fields``, the option metadata every configuration dataclass carries: pure Python, so the cores
+state their settings the way the nodes declare them, and checked here to stay free of rclpy.
 """
 from __future__ import annotations
 
@@ -17,16 +19,19 @@ LAYER = {'coto_ros': 0, 'coto_sim': 1, 'coto_planner': 2, 'coto_learner': 2, 'co
 #: Modules that are ROS-side although their name does not end in _node.py.
 ROS_MODULES = {'coto_bag/rclpy_conversions.py'}
 ROS_IMPORTS = ('rclpy', 'coto_ros')
+#: Modules of coto_ros that are pure Python, which the cores may import.
+PURE_ROS_MODULES = {'coto_ros.config_fields'}
 
 
 def imports(path: Path) -> set[str]:
+    """The top-level packages ``path`` imports (a pure coto_ros module does not count as coto_ros)."""
     names: set[str] = set()
     for node in ast.walk(ast.parse(path.read_text(), str(path))):
         if isinstance(node, ast.Import):
             names.update(alias.name for alias in node.names)
         elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
             names.add(node.module)
-    return {name.split('.')[0] for name in names}
+    return {name.split('.')[0] for name in names if name not in PURE_ROS_MODULES}
 
 
 def modules(package: str) -> list[Path]:
@@ -51,6 +56,12 @@ def test_no_package_imports_one_above_it(package):
                  for other in sorted((imports(path) & set(LAYER)) - {package})
                  if LAYER[other] >= LAYER[package]]
     assert offenders == []
+
+
+def test_the_pure_coto_ros_modules_import_no_ros():
+    for module in sorted(PURE_ROS_MODULES):
+        path = SRC / 'coto_ros' / (module.replace('.', '/') + '.py')
+        assert not imports(path) & {'rclpy', 'rcl_interfaces'} and 'coto_ros' not in imports(path), path
 
 
 def test_every_package_is_placed():

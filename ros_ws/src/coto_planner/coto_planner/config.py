@@ -8,10 +8,11 @@ unit and valid range as metadata, so the command line (``coto_planner.evaluation
 from __future__ import annotations
 
 import dataclasses
-import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping
+
+from coto_ros.config_fields import check_options, option, option_fields
 
 from coto_planner.car_model import RACECAR_REAR_AXLE_TO_COM_M, RACECAR_WHEELBASE_M
 
@@ -24,9 +25,9 @@ STEERING_COMMANDS = ('planned', 'end_lag_compensated', 'mean_lag_compensated')
 
 def _option(default: Any, description: str, low: float | None = None, high: float | None = None,
             choices: tuple[str, ...] | None = None) -> Any:
-    """A dataclass field with the metadata the CLI, the ROS parameters and validation share."""
-    return field(default=default, metadata={'description': description, 'range': (low, high),
-                                            'choices': choices})
+    """A PlannerConfig field: the shared option metadata (coto_ros.config_fields). Every field may change
+    while the planner node runs (it rebuilds its optimizer), hence ``runtime``."""
+    return option(default, description, low=low, high=high, choices=choices, runtime=True)
 
 
 @dataclass
@@ -135,21 +136,7 @@ class PlannerConfig:
 
     def validate(self) -> None:
         """Raise ``ValueError`` naming the first field that is out of range or of the wrong type."""
-        for spec in dataclasses.fields(self):
-            value = getattr(self, spec.name)
-            expected = type(spec.default)
-            if expected is float and isinstance(value, int) and not isinstance(value, bool):
-                value = float(value)
-                setattr(self, spec.name, value)
-            if type(value) is not expected:
-                raise ValueError(f'PlannerConfig.{spec.name} must be {expected.__name__}, got {value!r}')
-            if expected in (int, float):
-                low, high = spec.metadata['range']
-                if not math.isfinite(value) or value < low or value > high:
-                    raise ValueError(f'PlannerConfig.{spec.name} must be in [{low}, {high}], got {value!r}')
-            choices = spec.metadata['choices']
-            if choices is not None and value not in choices:
-                raise ValueError(f'PlannerConfig.{spec.name} must be one of {choices}, got {value!r}')
+        check_options(self)
         if self.rear_axle_to_com_m > self.wheelbase_m:
             raise ValueError('PlannerConfig.rear_axle_to_com_m must not exceed wheelbase_m '
                              f'({self.rear_axle_to_com_m} > {self.wheelbase_m})')
@@ -205,5 +192,5 @@ class PlannerConfig:
 
 
 def option_specs() -> list[dataclasses.Field]:
-    """The fields of :class:`PlannerConfig` with their metadata (description, range, choices)."""
-    return list(dataclasses.fields(PlannerConfig))
+    """The fields of :class:`PlannerConfig` with their metadata (``coto_ros.config_fields.option_of``)."""
+    return option_fields(PlannerConfig)

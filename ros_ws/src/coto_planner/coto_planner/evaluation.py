@@ -20,24 +20,29 @@ import dataclasses
 from pathlib import Path
 from typing import Any, Mapping, Union
 
-from coto_planner.config import PlannerConfig, option_specs
+from coto_ros.config_fields import add_arguments, changes_from_arguments
+
+from coto_planner.config import PlannerConfig
 from coto_planner.to_controller import TOController
 
-#: PlannerConfig fields with a command-line option of their own: (field, flag, metavar).
-#: The rest are reachable through --planner-config YAML.
-_FLAGS = (
-    ('solver', '--planner-solver', None),
-    ('horizon_steps', '--planner-horizon', 'N'),
-    ('step_s', '--planner-dt', 'SECONDS'),
-    ('time_budget_s', '--planner-time-budget', 'SECONDS'),
-    ('weight_x', '--planner-alpha', 'WEIGHT'),
-    ('weight_y', '--planner-beta', 'WEIGHT'),
-    ('weight_heading', '--planner-gamma', 'WEIGHT'),
-    ('max_steering_rate_radps', '--planner-max-steering-rate', 'RAD_PER_S'),
-    ('max_acceleration_mps2', '--planner-max-acceleration', 'M_PER_S2'),
-    ('stage_distance_weight', '--planner-stage-distance-weight', 'WEIGHT'),
-    ('steering_command', '--planner-steering-command', None),
-)
+#: PlannerConfig fields with a command-line option of their own: field -> (flag, metavar); type, help (with
+#: unit, range or choices) and validation come from the field's metadata. The rest are reachable through
+#: --planner-config YAML.
+_FLAGS = {
+    'solver': ('--planner-solver', None),
+    'horizon_steps': ('--planner-horizon', 'N'),
+    'step_s': ('--planner-dt', 'SECONDS'),
+    'time_budget_s': ('--planner-time-budget', 'SECONDS'),
+    'weight_x': ('--planner-alpha', 'WEIGHT'),
+    'weight_y': ('--planner-beta', 'WEIGHT'),
+    'weight_heading': ('--planner-gamma', 'WEIGHT'),
+    'max_steering_rate_radps': ('--planner-max-steering-rate', 'RAD_PER_S'),
+    'max_acceleration_mps2': ('--planner-max-acceleration', 'M_PER_S2'),
+    'stage_distance_weight': ('--planner-stage-distance-weight', 'WEIGHT'),
+    'steering_command': ('--planner-steering-command', None),
+}
+#: Where argparse keeps a planner option: ``planner_<field>``.
+_DEST_PREFIX = 'planner_'
 
 
 PRESET_DIR = Path(__file__).resolve().parent / 'presets'
@@ -63,12 +68,11 @@ def load_preset(name: str) -> dict[str, Any]:
 
 
 def _dest(field_name: str) -> str:
-    return f'planner_{field_name}'
+    return f'{_DEST_PREFIX}{field_name}'
 
 
 def add_planner_arguments(parser: Union[argparse.ArgumentParser, Any]) -> None:
     """Add the planner options to ``parser`` (an ArgumentParser or an argument group)."""
-    specs = {spec.name: spec for spec in option_specs()}
     parser.add_argument('--planner-preset', dest='planner_preset', choices=preset_names(), default=None,
                         help=f'named trajectory optimizer settings (coto_planner/presets/NAME.yaml; '
                              f'default: {PAPER_PRESET}, the paper\'s); --planner-config and --planner-* '
@@ -76,17 +80,7 @@ def add_planner_arguments(parser: Union[argparse.ArgumentParser, Any]) -> None:
     parser.add_argument('--planner-config', dest='planner_config', type=Path, metavar='YAML',
                         help='trajectory optimizer settings (PlannerConfig fields, flat or ROS '
                              'ros__parameters layout, e.g. coto_planner/config/planner.yaml)')
-    for name, flag, metavar in _FLAGS:
-        spec = specs[name]
-        default = spec.default
-        low, high = spec.metadata['range']
-        help_text = spec.metadata['description']
-        if spec.metadata['choices'] is not None:
-            parser.add_argument(flag, dest=_dest(name), choices=spec.metadata['choices'], default=None,
-                                help=f'{help_text} (default: {default})')
-        else:
-            parser.add_argument(flag, dest=_dest(name), type=type(default), default=None, metavar=metavar,
-                                help=f'{help_text}; in [{low}, {high}] (default: {default})')
+    add_arguments(parser, PlannerConfig, _FLAGS, dest_prefix=_DEST_PREFIX)
     parser.add_argument('--planner-cold-start-only', dest=_dest('cold_only'), action='store_true',
                         help='start every solve cold (no warm start), to measure what warm-starting buys')
 
@@ -106,7 +100,7 @@ def planner_config_from_args(args: Union[argparse.Namespace, Mapping[str, Any], 
         config = PlannerConfig.from_yaml(path, base=base) if path else base
     except OSError as error:
         raise ValueError(f'cannot read planner config {path}: {error}') from error
-    changes = {name: values[_dest(name)] for name, _, _ in _FLAGS if values.get(_dest(name)) is not None}
+    changes = changes_from_arguments(values, _FLAGS, dest_prefix=_DEST_PREFIX)
     if values.get(_dest('cold_only')):
         changes['warm_start'] = False
     return dataclasses.replace(config, **changes) if changes else config
@@ -117,7 +111,7 @@ def planner_flags_given(args: Union[argparse.Namespace, Mapping[str, Any]]) -> l
     values = vars(args) if isinstance(args, argparse.Namespace) else dict(args)
     flags = [('planner_preset', '--planner-preset'), ('planner_config', '--planner-config'),
              (_dest('cold_only'), '--planner-cold-start-only')]
-    flags += [(_dest(name), flag) for name, flag, _ in _FLAGS]
+    flags += [(_dest(name), flag) for name, (flag, _) in _FLAGS.items()]
     return [flag for dest, flag in flags if values.get(dest) not in (None, False)]
 
 

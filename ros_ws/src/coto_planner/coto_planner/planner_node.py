@@ -60,8 +60,8 @@ parameters onto it.
 
 from __future__ import annotations
 
-import dataclasses
 import math
+from dataclasses import dataclass
 import sys
 from typing import Any, Optional
 
@@ -71,14 +71,15 @@ from coto_interfaces.msg import CarCommand
 from coto_interfaces.srv import Plan
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Path
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType, SetParametersResult
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
+from coto_ros.config_fields import check_options, option
 from coto_ros.node_main import run_node
+from coto_ros.parameters import declare_config
 from coto_ros.rejection_log import (MAX_FRAME_ID_LENGTH, MAX_LOG_CHARS, QUOTE_CHARS,  # noqa: F401
                                     REJECTION_LOG_PERIOD_S, RejectionLog, quote, shorten)
 
-from coto_planner.config import PlannerConfig, option_specs
+from coto_planner.config import PlannerConfig
 from coto_planner.solver_worker import BoundedPlanner
 from coto_planner.to_controller import plan_to_actions
 from coto_planner.trajectory_optimizer import PlanResult
@@ -92,24 +93,20 @@ _STAMP_MIN_NS = -(2 ** 31) * 1_000_000_000
 _STAMP_MAX_NS = (2 ** 31 - 1) * 1_000_000_000 + 999_999_999
 
 
-def _descriptor(spec: dataclasses.Field) -> ParameterDescriptor:
-    """The ROS parameter descriptor of a PlannerConfig field: description, type and range."""
-    default = spec.default
-    descriptor = ParameterDescriptor(name=spec.name, description=spec.metadata['description'])
-    low, high = spec.metadata['range']
-    if isinstance(default, bool):
-        descriptor.type = ParameterType.PARAMETER_BOOL
-    elif isinstance(default, int):
-        descriptor.type = ParameterType.PARAMETER_INTEGER
-        descriptor.integer_range = [IntegerRange(from_value=int(low), to_value=int(high), step=1)]
-    elif isinstance(default, float):
-        descriptor.type = ParameterType.PARAMETER_DOUBLE
-        descriptor.floating_point_range = [FloatingPointRange(from_value=float(low), to_value=float(high), step=0.0)]
-    else:
-        descriptor.type = ParameterType.PARAMETER_STRING
-        if spec.metadata['choices'] is not None:
-            descriptor.additional_constraints = 'one of: ' + ', '.join(spec.metadata['choices'])
-    return descriptor
+@dataclass(frozen=True)
+class PlannerNodeConfig:
+    """The planner node's own parameters, beside every :class:`~coto_planner.config.PlannerConfig` field."""
+
+    frame_id: str = option('odom', f'fixed frame of states, goals and planned paths (REP 105: odom); at most '
+                                   f'{MAX_FRAME_ID_LENGTH} characters', runtime=True)
+    service_queue_depth: int = option(
+        10, 'plan requests the middleware keeps waiting while one is served (KEEP_LAST): beyond it the oldest '
+            'waiting request is dropped without an answer', low=1, high=10000)
+
+    def __post_init__(self) -> None:
+        check_options(self)
+        if not self.frame_id or len(self.frame_id) > MAX_FRAME_ID_LENGTH:
+            raise ValueError(f'frame_id must be 1 to {MAX_FRAME_ID_LENGTH} characters, got {quote(self.frame_id)}')
 
 
 def _yaw_quaternion(yaw: float) -> tuple[float, float, float, float]:
@@ -129,23 +126,11 @@ class PlannerNode(Node):
 
     def __init__(self, node_name: str = 'planner', **node_options: Any) -> None:
         super().__init__(node_name, **node_options)
-        self._specs = {spec.name: spec for spec in option_specs()}
-        for spec in self._specs.values():
-            self.declare_parameter(spec.name, spec.default, _descriptor(spec))
-        self.declare_parameter('frame_id', 'odom', ParameterDescriptor(
-            type=ParameterType.PARAMETER_STRING,
-            description=f'fixed frame of states, goals and planned paths (REP 105: odom); at most '
-                        f'{MAX_FRAME_ID_LENGTH} characters'))
-        self.declare_parameter('service_queue_depth', 10, ParameterDescriptor(
-            type=ParameterType.PARAMETER_INTEGER, read_only=True,
-            integer_range=[IntegerRange(from_value=1, to_value=10000, step=1)],
-            description='plan requests the middleware keeps waiting while one is served (KEEP_LAST): '
-                        'beyond it the oldest waiting request is dropped without an answer'))
-        self._frame_id = self.get_parameter('frame_id').value
-        if not self._frame_id or len(self._frame_id) > MAX_FRAME_ID_LENGTH:
-            raise ValueError(f'frame_id must be 1 to {MAX_FRAME_ID_LENGTH} characters, got {quote(self._frame_id)}')
+        # The node's own parameters first: a bad frame is refused before a solver is built.
+        node_config = declare_config(self, PlannerNodeConfig, on_change=self._on_node_config_change)
+        self._frame_id = node_config.frame_id
         try:
-            config = PlannerConfig.from_dict({name: self.get_parameter(name).value for name in self._specs})
+            config = declare_config(self, PlannerConfig, on_change=self._on_planner_config_change)
         except ValueError as error:
             # Each parameter passed its range check at declaration; this is a cross-field error.
             raise ValueError(f'planner parameters are inconsistent: {error}') from error
@@ -154,9 +139,8 @@ class PlannerNode(Node):
         except RuntimeError as error:   # the worker could not build this configuration's NLP
             raise ValueError(f'planner cannot start its solver: {error}') from error
         self._rejections = RejectionLog(self.get_logger().warning)
-        self.add_on_set_parameters_callback(self._on_set_parameters)
         self._path_publisher = self.create_publisher(Path, 'planned_path', QoSProfile(depth=10))
-        depth = int(self.get_parameter('service_queue_depth').value)
+        depth = node_config.service_queue_depth
         self._service = self.create_service(Plan, 'plan', self._on_plan, qos_profile=QoSProfile(depth=depth))
         self.get_logger().info(
             f'planner ready: solver {config.solver}, N={config.horizon_steps}, dt={config.step_s} s, '
@@ -184,31 +168,23 @@ class PlannerNode(Node):
         return self._rejections.total
 
     # ------------------------------------------------------------------ parameters
-    def _on_set_parameters(self, parameters: list) -> SetParametersResult:
-        changes = {p.name: p.value for p in parameters if p.name in self._specs}
-        frame = next((p.value for p in parameters if p.name == 'frame_id'), None)
-        if frame is not None and not (frame and len(frame) <= MAX_FRAME_ID_LENGTH):
-            return SetParametersResult(successful=False,
-                                       reason=f'frame_id must be 1 to {MAX_FRAME_ID_LENGTH} characters')
-        if changes:
-            try:
-                config = PlannerConfig.from_dict({**self.config.to_dict(), **changes})
-            except ValueError as error:
-                return SetParametersResult(successful=False, reason=str(error))
-            if all(name in _LIMIT_FIELDS for name in changes):   # no new solver needed
-                self._planner.set_failure_limit(config)
-                self.get_logger().info(f'failure limit changed: {sorted(changes)}')
-            else:
-                try:
-                    planner = BoundedPlanner(config)  # builds the solver; the old one serves until this succeeds
-                except (ValueError, RuntimeError) as error:
-                    return SetParametersResult(successful=False, reason=str(error))
-                old, self._planner = self._planner, planner
-                old.close()
-                self.get_logger().info(f'planner rebuilt after parameter change: {sorted(changes)}')
-        if frame is not None:
-            self._frame_id = frame
-        return SetParametersResult(successful=True)
+    def _on_node_config_change(self, config: PlannerNodeConfig, changed: frozenset[str]) -> None:
+        self._frame_id = config.frame_id
+
+    def _on_planner_config_change(self, config: PlannerConfig, changed: frozenset[str]) -> None:
+        """Apply a validated PlannerConfig change: the failure limit in place, anything else by a new solver
+        (built before the old one is dropped, so a configuration it cannot build is refused, ValueError)."""
+        if changed <= set(_LIMIT_FIELDS):   # no new solver needed
+            self._planner.set_failure_limit(config)
+            self.get_logger().info(f'failure limit changed: {sorted(changed)}')
+            return
+        try:
+            planner = BoundedPlanner(config)  # builds the solver; the old one serves until this succeeds
+        except (ValueError, RuntimeError) as error:
+            raise ValueError(str(error)) from error
+        old, self._planner = self._planner, planner
+        old.close()
+        self.get_logger().info(f'planner rebuilt after parameter change: {sorted(changed)}')
 
     # ------------------------------------------------------------------ service
     def _reject(self, response: Plan.Response, message: str) -> Plan.Response:

@@ -1,0 +1,180 @@
+"""The one way a coto component states its settings: a dataclass whose fields carry :func:`option` metadata.
+
+Each field says what it means (description), in which unit, within which range or among which choices, and
+whether a running node may take a new value (``runtime``). The ROS parameters (:mod:`coto_ros.parameters`,
+``declare_config``), the command line (:func:`add_arguments`, :func:`changes_from_arguments`) and validation
+(:func:`check_options`) all read these numbers, so they cannot drift apart::
+
+    @dataclass
+    class WatchdogConfig:
+        timeout_s: float = option(0.2, 'brake when no command arrived for this long', unit='s', low=0.01,
+                                  high=10.0, runtime=True)
+
+Pure Python: the cores import it (a planner, a trainer, a test) without rclpy; only the standard library.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import difflib
+import math
+from dataclasses import dataclass
+from typing import Any, Iterable, Mapping, Optional, Sequence
+
+__all__ = ['Option', 'option', 'option_of', 'option_fields', 'describe', 'check_value', 'check_options',
+           'closest_name', 'refuse_unknown_names', 'value_type', 'add_arguments', 'changes_from_arguments',
+           'flatten_parameters']
+
+#: The key of a field's :class:`Option` in its ``dataclasses.Field.metadata``.
+METADATA_KEY = 'coto_option'
+
+
+@dataclass(frozen=True)
+class Option:
+    """What a setting means and which values it takes (a field's metadata, see :func:`option`)."""
+
+    description: str
+    unit: str = ''                                 # SI unit ('s', 'm', 'm/s'); '' for counts, names, switches
+    low: Optional[float] = None                    # inclusive numeric range, both or neither
+    high: Optional[float] = None
+    choices: Optional[tuple[str, ...]] = None      # the only values a string setting takes
+    runtime: bool = False                          # a running node applies a new value (else read-only)
+
+    def __post_init__(self) -> None:
+        if (self.low is None) != (self.high is None):
+            raise ValueError(f'an option has both range ends or neither, got [{self.low}, {self.high}]')
+
+
+def option(default: Any, description: str, *, unit: str = '', low: Optional[float] = None,
+           high: Optional[float] = None, choices: Optional[Sequence[str]] = None, runtime: bool = False) -> Any:
+    """A ``dataclasses.field`` with its :class:`Option` metadata. A list or tuple default is copied for each
+    instance (as ``default_factory``), so no two configurations share one."""
+    metadata = {METADATA_KEY: Option(description, unit, low, high, tuple(choices) if choices else None, runtime)}
+    if isinstance(default, (list, dict, set)):
+        return dataclasses.field(default_factory=lambda: type(default)(default), metadata=metadata)
+    return dataclasses.field(default=default, metadata=metadata)
+
+
+def option_of(spec: dataclasses.Field) -> Option:
+    """The :class:`Option` of a field made by :func:`option` (KeyError for any other field)."""
+    return spec.metadata[METADATA_KEY]
+
+
+def option_fields(config_class: type) -> list[dataclasses.Field]:
+    """The fields of ``config_class`` that are options (in declaration order)."""
+    return [spec for spec in dataclasses.fields(config_class) if METADATA_KEY in spec.metadata]
+
+
+def default_of(spec: dataclasses.Field) -> Any:
+    """The default value of a field (a fresh copy for a ``default_factory`` one)."""
+    return spec.default_factory() if spec.default is dataclasses.MISSING else spec.default
+
+
+def value_type(spec: dataclasses.Field) -> type:
+    """The Python type of a field's values: that of its default (bool, int, float, str, list or tuple)."""
+    return type(default_of(spec))
+
+
+def describe(spec: dataclasses.Field) -> str:
+    """The description of a field with its unit, ``... [s]``, unless the text already names it."""
+    meta = option_of(spec)
+    if meta.unit and f'[{meta.unit}]' not in meta.description:
+        return f'{meta.description} [{meta.unit}]'
+    return meta.description
+
+
+def check_value(owner: str, spec: dataclasses.Field, value: Any) -> Any:
+    """``value`` for field ``spec`` of ``owner`` (a class name, for the message), as the field's type
+    (an int where a float is expected becomes a float); ValueError naming the field when it is of another
+    type, outside the range or not one of the choices."""
+    expected, meta = value_type(spec), option_of(spec)
+    if expected is float and isinstance(value, int) and not isinstance(value, bool):
+        value = float(value)
+    if expected in (list, tuple):
+        if not isinstance(value, (list, tuple)):
+            raise ValueError(f'{owner}.{spec.name} must be a list, got {value!r}')
+    elif type(value) is not expected:
+        raise ValueError(f'{owner}.{spec.name} must be {expected.__name__}, got {value!r}')
+    if meta.low is not None and expected in (int, float):
+        if not math.isfinite(value) or value < meta.low or value > meta.high:
+            raise ValueError(f'{owner}.{spec.name} must be in [{meta.low}, {meta.high}], got {value!r}')
+    if meta.choices is not None and value not in meta.choices:
+        raise ValueError(f'{owner}.{spec.name} must be one of {meta.choices}, got {value!r}')
+    return value
+
+
+def check_options(config: Any) -> None:
+    """Check every option of the dataclass instance ``config`` (type, range, choices) in place: the first
+    bad one raises ValueError. Call it from ``__post_init__``."""
+    owner = type(config).__name__
+    for spec in option_fields(type(config)):
+        checked = check_value(owner, spec, getattr(config, spec.name))
+        if checked is not getattr(config, spec.name):
+            object.__setattr__(config, spec.name, checked)     # works on frozen dataclasses too
+
+
+def closest_name(name: str, names: Iterable[str]) -> Optional[str]:
+    """The valid name a misspelt ``name`` most likely meant, or None when none is close."""
+    close = difflib.get_close_matches(name, sorted(names), n=1, cutoff=0.6)
+    return close[0] if close else None
+
+
+def refuse_unknown_names(owner: str, given: Iterable[str], known: Iterable[str]) -> None:
+    """ValueError in one line naming each of ``given`` that is not in ``known``, with the closest valid one."""
+    known = set(known)
+    unknown = sorted(set(given) - known)
+    if not unknown:
+        return
+    parts = []
+    for name in unknown:
+        close = closest_name(name, known)
+        parts.append(f'{name!r}' + (f' (did you mean {close!r}?)' if close else ''))
+    raise ValueError(f"{owner} has no parameter {', '.join(parts)}")
+
+
+def flatten_parameters(values: Mapping[str, Any], prefix: str = '') -> dict[str, Any]:
+    """A params file's nested ``ros__parameters`` mapping as ROS names it: ``{'env': {'physics_dt': x}}`` ->
+    ``{'env.physics_dt': x}``."""
+    flat: dict[str, Any] = {}
+    for key, value in values.items():
+        if isinstance(value, Mapping):
+            flat.update(flatten_parameters(value, f'{prefix}{key}.'))
+        else:
+            flat[f'{prefix}{key}'] = value
+    return flat
+
+
+# ---------------------------------------------------------------------------------------------- command line
+def _flag_help(spec: dataclasses.Field) -> str:
+    meta, default = option_of(spec), default_of(spec)
+    if meta.choices is not None:
+        return f'{describe(spec)} (default: {default})'
+    if meta.low is not None:
+        return f'{describe(spec)}; in [{meta.low}, {meta.high}] (default: {default})'
+    return f'{describe(spec)} (default: {default})'
+
+
+def add_arguments(parser: Any, config_class: type, flags: Mapping[str, tuple[str, Optional[str]]],
+                  dest_prefix: str = '') -> None:
+    """Add one option per entry of ``flags`` (field name -> (flag, metavar)) to ``parser`` (an
+    ArgumentParser or an argument group): typed as the field, its help the field's description with unit,
+    range or choices and default. Each option defaults to None, "not given", so that a config file or preset
+    below it is not overridden by a default (see :func:`changes_from_arguments`)."""
+    specs = {spec.name: spec for spec in option_fields(config_class)}
+    for name, (flag, metavar) in flags.items():
+        spec = specs[name]
+        meta = option_of(spec)
+        if meta.choices is not None:
+            parser.add_argument(flag, dest=dest_prefix + name, choices=meta.choices, default=None,
+                                help=_flag_help(spec))
+        else:
+            parser.add_argument(flag, dest=dest_prefix + name, type=value_type(spec), default=None,
+                                metavar=metavar, help=_flag_help(spec))
+
+
+def changes_from_arguments(arguments: argparse.Namespace | Mapping[str, Any], names: Iterable[str],
+                           dest_prefix: str = '') -> dict[str, Any]:
+    """The fields among ``names`` that the parsed ``arguments`` (from :func:`add_arguments`) set:
+    field name -> value, for ``dataclasses.replace`` over whatever the defaults, a file or a preset gave."""
+    values = vars(arguments) if isinstance(arguments, argparse.Namespace) else dict(arguments)
+    return {name: values[dest_prefix + name] for name in names if values.get(dest_prefix + name) is not None}
