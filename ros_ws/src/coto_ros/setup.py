@@ -14,6 +14,7 @@ setup(
     zip_safe=True,
     maintainer='coto developers',
     maintainer_email='coto@example.com',
-    description="The ROS 2 plumbing every coto node shares: one main() and the background node.",
+    description="The ROS 2 plumbing every coto node shares: one main(), its parameters from one configuration "
+                "mechanism, and the background node.",
     license='Apache-2.0',
 )

@@ -24,11 +24,11 @@ from __future__ import annotations
 import sys
 import threading
 import time
+from dataclasses import dataclass
 from typing import Any, Optional
 
 import numpy as np
 import rclpy
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.duration import Duration
 from rclpy.executors import SingleThreadedExecutor
@@ -49,21 +49,56 @@ from coto_arbiter.arbiter_messages import (OBSERVATION_FIELDS, act_reply, comman
 from coto_arbiter.arbitration import MAX_TIE_BAND_M, Mode, Source
 from coto_arbiter.markers import step_markers
 from coto_arbiter.service_calls import ServiceCalls
+from coto_ros.config_fields import check_options, option
 from coto_ros.node_main import run_node
+from coto_ros.parameters import declare_config
 
 EXECUTORS = ('auto', 'events', 'single')
 
 
-def _descriptor(description: str, floating: Optional[tuple[float, float]] = None,
-                integer: Optional[tuple[int, int]] = None) -> ParameterDescriptor:
-    # Read-only: the node reads its parameters once, at start-up, so a change at run time is refused
-    # (set_parameters answers successful=False) instead of being accepted and ignored.
-    descriptor = ParameterDescriptor(description=description, read_only=True)
-    if floating is not None:
-        descriptor.floating_point_range = [FloatingPointRange(from_value=floating[0], to_value=floating[1])]
-    if integer is not None:
-        descriptor.integer_range = [IntegerRange(from_value=integer[0], to_value=integer[1], step=1)]
-    return descriptor
+@dataclass(frozen=True)
+class ArbiterNodeConfig:
+    """The arbiter's parameters. All read-only: the node reads them once, at start-up, so a change at run time
+    is refused (set_parameters answers successful=False) instead of being accepted and ignored."""
+
+    mode: str = option('coto', "'coto' (Algorithm 1), 'to-only' or 'policy-only'")
+    deterministic: bool = option(False, "policy candidate is the Beta distribution's mode, not a sample")
+    lock_step: bool = option(True, 'drive the sim through its reset/step services (true) or react to its '
+                                   'observations at its own rate (false, real-time)')
+    episodes: int = option(0, 'lock-step: complete episodes to run before the node exits (0: run forever)',
+                           low=0, high=1_000_000_000)
+    first_seed: int = option(0, 'lock-step: seed of the first episode, episode i uses first_seed + i '
+                                '(-1: unseeded)', low=-1, high=2**62)
+    planner_timeout_s: float = option(0.02, 'deadline for a plan answer [s]; later -> previous plan shifted',
+                                      unit='s', low=0.0005, high=10.0)
+    learner_timeout_s: float = option(0.02, 'deadline for an act answer [s]; later -> TO only',
+                                      unit='s', low=0.0005, high=10.0)
+    simulate_timeout_s: float = option(0.03, 'deadline for the shadow simulation [s]; later -> TO',
+                                       unit='s', low=0.0005, high=10.0)
+    step_timeout_s: float = option(1.0, 'lock-step: deadline for a step or reset answer [s]; later -> sim '
+                                        'absent', unit='s', low=0.001, high=60.0)
+    startup_timeout_s: float = option(30.0, 'lock-step: how long to wait for the sim at start (and for planner '
+                                            'and learner, per mode, which may also join later) [s]',
+                                      unit='s', low=0.0, high=3600.0)
+    control_period_s: float = option(0.05, 'real-time: the sim\'s control period [s]; three periods without '
+                                           'an observation count as "sim absent"', unit='s', low=0.001, high=10.0)
+    stream_id: str = option('', 'name of this arbiter\'s transition stream (default: its namespace)')
+    odom_frame: str = option('odom', 'frame of the sim\'s car state and goals (REP 105); a goal stamped in '
+                                     'another frame, or in none, is refused and the previous valid goal of '
+                                     'the episode stays in force')
+    rl_margin: float = option(0.0, 'the policy wins only by more than this simulated reward [m] (0: Algorithm 1; '
+                                   'negative: a tie band that weakens "never worse than the TO" by up to '
+                                   'that much per step; the in-process trainer\'s --rl-margin)',
+                              unit='m', low=-MAX_TIE_BAND_M, high=1.0)
+    look_ahead: bool = option(True, 'ask planner and learner about the next control step as soon as the '
+                                    'executed candidate\'s shadow outcome predicts it (used only when the '
+                                    'real next state equals the prediction bit for bit)')
+    executor: str = option('auto', "executor of the node: 'events' (rclpy.experimental.EventsExecutor, "
+                                   "lowest latency), 'single' (SingleThreadedExecutor) or 'auto' (events "
+                                   "when this rclpy has it)")
+
+    def __post_init__(self) -> None:
+        check_options(self)
 
 
 class ArbiterNode(Node):
@@ -71,25 +106,24 @@ class ArbiterNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('arbiter', **kwargs)
-        self._declare_parameters()
-        p = self.get_parameter
-        self.mode = Mode.parse(p('mode').value)
-        self.deterministic = bool(p('deterministic').value)
-        self.lock_step = bool(p('lock_step').value)
-        self.episodes = int(p('episodes').value)
-        self.first_seed = int(p('first_seed').value)
-        self.planner_timeout_s = float(p('planner_timeout_s').value)
-        self.learner_timeout_s = float(p('learner_timeout_s').value)
-        self.simulate_timeout_s = float(p('simulate_timeout_s').value)
-        self.step_timeout_s = float(p('step_timeout_s').value)
-        self.startup_timeout_s = float(p('startup_timeout_s').value)
-        self.control_period_s = float(p('control_period_s').value)
-        self.stream_id = str(p('stream_id').value) or self.get_namespace()
-        self.rl_margin = float(p('rl_margin').value)
-        self.odom_frame = str(p('odom_frame').value)
+        config = declare_config(self, ArbiterNodeConfig)
+        self.mode = Mode.parse(config.mode)
+        self.deterministic = config.deterministic
+        self.lock_step = config.lock_step
+        self.episodes = config.episodes
+        self.first_seed = config.first_seed
+        self.planner_timeout_s = config.planner_timeout_s
+        self.learner_timeout_s = config.learner_timeout_s
+        self.simulate_timeout_s = config.simulate_timeout_s
+        self.step_timeout_s = config.step_timeout_s
+        self.startup_timeout_s = config.startup_timeout_s
+        self.control_period_s = config.control_period_s
+        self.stream_id = config.stream_id or self.get_namespace()
+        self.rl_margin = config.rl_margin
+        self.odom_frame = config.odom_frame
         self.core = ArbiterCore(ArbiterConfig(self.mode, self.deterministic, self.rl_margin, self.odom_frame,
-                                              bool(p('look_ahead').value)))
-        self.executor_kind = str(p('executor').value).strip().lower()
+                                              config.look_ahead))
+        self.executor_kind = config.executor.strip().lower()
         self.executor_name = ''        # the executor actually used ('events' or 'single'), set by main()
         if self.executor_kind not in EXECUTORS:
             raise ValueError(f"executor must be one of {', '.join(EXECUTORS)}, got {self.executor_kind!r}")
@@ -130,45 +164,6 @@ class ArbiterNode(Node):
     stale_steps_dropped = property(lambda self: self.core.stale_steps_dropped)
     lookahead_hits = property(lambda self: self.core.lookahead_hits)
     lookahead_misses = property(lambda self: self.core.lookahead_misses)
-
-    # ------------------------------------------------------------------ parameters
-    def _declare_parameters(self) -> None:
-        d = self.declare_parameter
-        d('mode', 'coto', _descriptor("'coto' (Algorithm 1), 'to-only' or 'policy-only'"))
-        d('deterministic', False, _descriptor("policy candidate is the Beta distribution's mode, not a sample"))
-        d('lock_step', True, _descriptor('drive the sim through its reset/step services (true) or react to its '
-                                         'observations at its own rate (false, real-time)'))
-        d('episodes', 0, _descriptor('lock-step: complete episodes to run before the node exits (0: run forever)',
-                                     integer=(0, 1_000_000_000)))
-        d('first_seed', 0, _descriptor('lock-step: seed of the first episode, episode i uses first_seed + i '
-                                       '(-1: unseeded)', integer=(-1, 2**62)))
-        d('planner_timeout_s', 0.02, _descriptor('deadline for a plan answer [s]; later -> previous plan shifted',
-                                               floating=(0.0005, 10.0)))
-        d('learner_timeout_s', 0.02, _descriptor('deadline for an act answer [s]; later -> TO only',
-                                               floating=(0.0005, 10.0)))
-        d('simulate_timeout_s', 0.03, _descriptor('deadline for the shadow simulation [s]; later -> TO',
-                                                floating=(0.0005, 10.0)))
-        d('step_timeout_s', 1.0, _descriptor('lock-step: deadline for a step or reset answer [s]; later -> sim '
-                                           'absent', floating=(0.001, 60.0)))
-        d('startup_timeout_s', 30.0, _descriptor('lock-step: how long to wait for the sim at start (and for planner '
-                                               'and learner, per mode, which may also join later) [s]',
-                                               floating=(0.0, 3600.0)))
-        d('control_period_s', 0.05, _descriptor('real-time: the sim\'s control period [s]; three periods without '
-                                              'an observation count as "sim absent"', floating=(0.001, 10.0)))
-        d('stream_id', '', _descriptor('name of this arbiter\'s transition stream (default: its namespace)'))
-        d('odom_frame', 'odom', _descriptor('frame of the sim\'s car state and goals (REP 105); a goal stamped in '
-                                            'another frame, or in none, is refused and the previous valid goal of '
-                                            'the episode stays in force'))
-        d('rl_margin', 0.0, _descriptor('the policy wins only by more than this simulated reward [m] (0: Algorithm 1; '
-                                        'negative: a tie band that weakens "never worse than the TO" by up to '
-                                        'that much per step; the in-process trainer\'s --rl-margin)',
-                                        floating=(-MAX_TIE_BAND_M, 1.0)))
-        d('look_ahead', True, _descriptor('ask planner and learner about the next control step as soon as the '
-                                          'executed candidate\'s shadow outcome predicts it (used only when the '
-                                          'real next state equals the prediction bit for bit)'))
-        d('executor', 'auto', _descriptor("executor of the node: 'events' (rclpy.experimental.EventsExecutor, "
-                                          "lowest latency), 'single' (SingleThreadedExecutor) or 'auto' (events "
-                                          "when this rclpy has it)"))
 
     # ------------------------------------------------------------------ life cycle
     def start(self) -> None:

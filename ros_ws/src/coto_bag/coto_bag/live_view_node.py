@@ -15,30 +15,38 @@ which is the user's decision (the project never talks off the machine by default
 """
 from __future__ import annotations
 
+import dataclasses
 import re
 import sys
+from dataclasses import dataclass
 import time
 from typing import Any, Dict, Optional, Set
 
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
+from coto_ros.config_fields import check_options, option
 from coto_ros.node_main import run_node
+from coto_ros.parameters import declare_config
 
 from coto_bag.message_definitions import MessageDefinitionSource
 from coto_bag.rclpy_conversions import import_message_type, qos_profile_from_record, qos_record_from_rclpy
 from coto_bag.recording import adapt_request_to_offers
 
-#: Parameters: name -> (default, description). All read at start-up (read-only).
-PARAMETERS: Dict[str, tuple[Any, str]] = {
-    'host': ('127.0.0.1', 'address the WebSocket server binds to (127.0.0.1: this machine only)'),
-    'port': (8765, 'TCP port of the WebSocket server (0: any free port, logged at start)'),
-    'include_regex': ('.*', 'serve the topics whose full name matches this regular expression'),
-    'exclude_regex': ('^/rosout$|^/parameter_events$', 'and not this one (empty: exclude nothing)'),
-    'topic_polling_interval_s': (1.0, 'how often to look for new topics [s]'),
-    'qos_depth': (10, 'depth of each subscription queue'),
-}
+@dataclass(frozen=True)
+class LiveViewConfig:
+    """The live view's parameters, all read at start-up (read-only). The port, the polling interval and the
+    depth are checked by the node, with messages that say what to do."""
+
+    host: str = option('127.0.0.1', 'address the WebSocket server binds to (127.0.0.1: this machine only)')
+    port: int = option(8765, 'TCP port of the WebSocket server (0: any free port, logged at start)')
+    include_regex: str = option('.*', 'serve the topics whose full name matches this regular expression')
+    exclude_regex: str = option('^/rosout$|^/parameter_events$', 'and not this one (empty: exclude nothing)')
+    topic_polling_interval_s: float = option(1.0, 'how often to look for new topics [s]', unit='s')
+    qos_depth: int = option(10, 'depth of each subscription queue')
+
+    def __post_init__(self) -> None:
+        check_options(self)
 
 
 class LiveViewNode(Node):
@@ -46,8 +54,7 @@ class LiveViewNode(Node):
 
     def __init__(self, node_name: str = 'live_view', **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
-        values = {name: self.declare_parameter(name, default, ParameterDescriptor(
-            description=description, read_only=True)).value for name, (default, description) in PARAMETERS.items()}
+        values = dataclasses.asdict(declare_config(self, LiveViewConfig))
         try:
             self._include = re.compile(values['include_regex'])
             self._exclude = re.compile(values['exclude_regex']) if values['exclude_regex'] else None

@@ -17,11 +17,9 @@ import signal
 import sys
 import threading
 import time
-from dataclasses import fields
 from typing import Dict, List, Optional, Set
 
 import rclpy
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
 from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import QoSMessageLostInfo, SubscriptionEventCallbacks
 from rclpy.exceptions import ParameterException
@@ -31,50 +29,11 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.subscription import Subscription
 
 from coto_ros.node_main import unknown_parameters
+from coto_ros.parameters import declare_config, parameter_defaults
 
 from coto_bag.rclpy_conversions import (common_type_hash, import_message_type, qos_profile_from_record,
                                         qos_record_from_rclpy)
 from coto_bag.recording import RecorderConfig, RecordingSession
-
-_DESCRIPTIONS = {
-    'output': "Where to write: a path ending in .mcap is that one file; any other path is a rosbag2 bag "
-              "directory (<dir>/<dir>_0.mcap + metadata.yaml), which must not exist yet; '' creates "
-              "rosbag2_<date>-<time>/ in the working directory.",
-    'include_regex': 'Record topics whose full name matches this regular expression (Python re, full match).',
-    'exclude_regex': "Never record topics whose full name matches this regular expression ('' = none).",
-    'include_hidden_topics': "Also record hidden topics (a name component starting with '_').",
-    'topic_polling_interval': 'Period of graph polling [s]: new topics are subscribed within this time.',
-    'qos_depth': 'Queue depth (keep-last) of each subscription; QoS reliability and durability follow the '
-                 'publishers (reliable / transient_local only if every publisher offers it).',
-    'chunk_size': 'MCAP chunk size [bytes]: a chunk is written out when it grows past this.',
-    'compression': 'Chunk compression: none (rosbag2 default), lz4 or zstd.',
-    'flush_interval': 'The open chunk is written out at least this often [s] (0 = only when full); bounds '
-                      'what a SIGKILL can lose.',
-    'fsync': 'fsync the file on each periodic flush (also survives power loss; costs a disk sync).',
-    'counts_file': "Write a JSON summary (messages per topic, path, duration) here at the end ('' = none).",
-}
-_INTEGER_RANGES = {'qos_depth': (1, 100000), 'chunk_size': (1024, 1 << 30)}
-_FLOAT_RANGES = {'topic_polling_interval': (0.01, 60.0), 'flush_interval': (0.0, 3600.0)}
-
-
-def _descriptor(name: str, default) -> ParameterDescriptor:
-    descriptor = ParameterDescriptor(name=name, description=_DESCRIPTIONS[name], read_only=True)
-    if isinstance(default, bool):
-        descriptor.type = ParameterType.PARAMETER_BOOL
-    elif isinstance(default, int):
-        descriptor.type = ParameterType.PARAMETER_INTEGER
-        low, high = _INTEGER_RANGES[name]
-        descriptor.integer_range = [IntegerRange(from_value=low, to_value=high, step=1)]
-    elif isinstance(default, float):
-        descriptor.type = ParameterType.PARAMETER_DOUBLE
-        low, high = _FLOAT_RANGES[name]
-        descriptor.floating_point_range = [FloatingPointRange(from_value=low, to_value=high, step=0.0)]
-    else:
-        descriptor.type = ParameterType.PARAMETER_STRING
-    if name == 'compression':
-        descriptor.additional_constraints = 'one of: none, lz4, zstd'
-    return descriptor
-
 
 class RecorderNode(Node):
     """Discovers topics, subscribes raw, hands bytes to a :class:`RecordingSession`."""
@@ -102,17 +61,15 @@ class RecorderNode(Node):
             raise
 
     def _declare_config(self) -> RecorderConfig:
-        values = {}
-        for spec in fields(RecorderConfig):
-            default = spec.default
-            values[spec.name] = self.declare_parameter(spec.name, default, _descriptor(spec.name, default)).value
+        config = declare_config(self, RecorderConfig)   # raises ValueError on a bad value, with what was wrong
         # rclpy silently ignores overrides of undeclared parameters: a misspelt `-p output_dir:=...` would
         # record to the default place. Say so (a warning, as shared params files legitimately carry more; the
         # other nodes refuse them through coto_ros.node_main.run_node, the same check).
         unknown = unknown_parameters(self)
         if unknown:
-            self.get_logger().warning(f'ignoring unknown parameters {unknown}; the recorder has {sorted(values)}')
-        return RecorderConfig(**values)   # raises ValueError on a bad value, with what was wrong
+            self.get_logger().warning(f'ignoring unknown parameters {unknown}; the recorder has '
+                                      f'{sorted(parameter_defaults(RecorderConfig))}')
+        return config
 
     def discover_topics(self) -> None:
         """Subscribe to every selected topic that has appeared on the graph (with at least one publisher)."""

@@ -12,6 +12,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Callable, Dict, Optional, Sequence
 
+from coto_ros.config_fields import option
+
 from coto_bag.message_definitions import MessageDefinitionSource
 from coto_bag.qos_profiles import QosProfileRecord, adapt_request_to_offers
 from coto_bag.rosbag2_mcap import (DEFAULT_CHUNK_SIZE, McapStorageOptions, Rosbag2McapWriter, TopicMetadata,
@@ -23,20 +25,37 @@ _ALWAYS_EXCLUDED = ('/events/write_split',)
 
 @dataclass(frozen=True)
 class RecorderConfig:
-    """Recorder settings (the ROS parameters of ``coto_bag recorder``, same names)."""
+    """Recorder settings (the ROS parameters of ``coto_bag recorder``, same names; all read-only: a recording
+    keeps its settings from start to end)."""
 
-    output: str = ''                      # .mcap file, or bag directory; '' = rosbag2_<date-time>/ here
-    include_regex: str = '.*'             # record topics whose full name matches (re.fullmatch)
-    exclude_regex: str = ''               # never record topics whose full name matches ('' = none)
-    include_hidden_topics: bool = False   # topics with a component starting with '_' (service events, ...)
-    topic_polling_interval: float = 0.1   # [s] graph polling period: new topics are picked up this fast
-    qos_depth: int = 100                  # subscription queue depth (keep-last)
-    chunk_size: int = DEFAULT_CHUNK_SIZE  # [bytes] a chunk is written out when it grows past this
-    compression: str = 'none'             # per chunk: none | lz4 | zstd
-    flush_interval: float = 1.0           # [s] the open chunk is written out at least this often (0 = only
-                                          # when full): after a SIGKILL at most this much is lost
-    fsync: bool = False                   # fsync on each periodic flush (survives power loss, costs a sync)
-    counts_file: str = ''                 # JSON summary written at the end ('' = none)
+    output: str = option(
+        '', "Where to write: a path ending in .mcap is that one file; any other path is a rosbag2 bag directory "
+            "(<dir>/<dir>_0.mcap + metadata.yaml), which must not exist yet; '' creates rosbag2_<date>-<time>/ in "
+            "the working directory.")
+    include_regex: str = option(
+        '.*', 'Record topics whose full name matches this regular expression (Python re, full match).')
+    exclude_regex: str = option(
+        '', "Never record topics whose full name matches this regular expression ('' = none).")
+    include_hidden_topics: bool = option(
+        False, "Also record hidden topics (a name component starting with '_').")   # service events, ...
+    topic_polling_interval: float = option(
+        0.1, 'Period of graph polling [s]: new topics are subscribed within this time.', unit='s', low=0.01,
+        high=60.0)
+    qos_depth: int = option(
+        100, 'Queue depth (keep-last) of each subscription; QoS reliability and durability follow the '
+             'publishers (reliable / transient_local only if every publisher offers it).', low=1, high=100000)
+    chunk_size: int = option(
+        DEFAULT_CHUNK_SIZE, 'MCAP chunk size [bytes]: a chunk is written out when it grows past this.',
+        unit='bytes', low=1024, high=1 << 30)
+    compression: str = option('none', 'Chunk compression: none (rosbag2 default), lz4 or zstd.',
+                              choices=('none', 'lz4', 'zstd'))
+    flush_interval: float = option(
+        1.0, 'The open chunk is written out at least this often [s] (0 = only when full); bounds what a '
+             'SIGKILL can lose.', unit='s', low=0.0, high=3600.0)
+    fsync: bool = option(False, 'fsync the file on each periodic flush (also survives power loss; costs a disk '
+                                'sync).')
+    counts_file: str = option('', "Write a JSON summary (messages per topic, path, duration) here at the end "
+                                  "('' = none).")
 
     def __post_init__(self) -> None:
         for name in ('include_regex', 'exclude_regex'):

@@ -13,6 +13,8 @@ from typing import Any, Mapping
 
 import yaml
 
+from coto_ros.config_fields import option
+
 
 #: advantage_baseline choices: V(s) (PPO, the paper) or the TO's counterfactual r_TO + gamma V(s'_TO).
 ADVANTAGE_BASELINES = ('value', 'to')
@@ -27,62 +29,95 @@ BC_LOSSES = ('mode_mse', 'nll')
 @dataclass
 class PPOConfig:
     # --- rollout / GAE ---------------------------------------------------------------------------------------
-    n_steps: int = 2048                 # environment steps per update (all environments together)
-    gamma: float = 0.99
-    gae_lambda: float = 0.95
+    # environment steps per update (all environments together)
+    n_steps: int = option(
+        2048,
+        'environment steps per update in the in-process trainer (the node uses update_every)', low=1, high=10**8)
+    gamma: float = option(0.99, 'discount factor', low=0.0, high=1.0)
+    gae_lambda: float = option(0.95, 'GAE lambda', low=0.0, high=1.0)
     # --- optimisation ----------------------------------------------------------------------------------------
-    n_epochs: int = 10
-    n_minibatches: int = 32
-    learning_rate: float = 3e-4
-    anneal_lr: bool = True              # lr * (1 - steps_done / total_steps), as Baselines' linear schedule
-    total_steps: int = 1_000_000        # horizon of the annealing schedule (the trainer sets it to --steps)
-    adam_eps: float = 1e-5
-    max_grad_norm: float = 0.5
-    clip_range: float = 0.2
-    clip_value: bool = True             # Baselines clips the value prediction with the same range
-    ent_coef: float = 0.0
-    vf_coef: float = 0.5
-    normalize_advantage: bool = True    # per minibatch, as Baselines
+    n_epochs: int = option(10, 'PPO epochs per update', low=0, high=1000)
+    n_minibatches: int = option(32, 'PPO minibatches per epoch', low=1, high=10**6)
+    learning_rate: float = option(
+        3e-4,
+        'Adam learning rate of PPO (annealed linearly when anneal_lr)', low=1e-08, high=1.0)
+    # lr * (1 - steps_done / total_steps), as Baselines' linear schedule
+    anneal_lr: bool = option(True, 'anneal both learning rates linearly to 0 over total_steps')
+    # horizon of the annealing schedule (the trainer sets it to --steps)
+    total_steps: int = option(1_000_000, 'environment steps of the annealing schedule', low=1, high=10**12)
+    adam_eps: float = option(1e-5, 'Adam epsilon', low=1e-12, high=1.0)
+    max_grad_norm: float = option(0.5, 'global gradient-norm clip', low=1e-06, high=1e6)
+    clip_range: float = option(0.2, 'PPO ratio clip (and value clip) range', low=0.0001, high=0.999)
+    # Baselines clips the value prediction with the same range
+    clip_value: bool = option(True, 'clip the value prediction like Baselines PPO2')
+    ent_coef: float = option(0.0, 'entropy bonus coefficient', low=0.0, high=100.0)
+    vf_coef: float = option(0.5, 'value loss coefficient', low=0.0, high=100.0)
+    normalize_advantage: bool = option(True, 'normalise advantages per minibatch')  # per minibatch, as Baselines
     # --- CoTO-PPO learner options (each default is the paper-faithful / Baselines setting) ------------------
     # minibatch_size > 0: minibatches of that many samples (Baselines' defaults give 2048 / 32 = 64), however
     # many PPO samples the TO left; 0: n_minibatches equal parts of whatever the rollout holds.
-    minibatch_size: int = 0
+    minibatch_size: int = option(
+        0,
+        'PPO minibatches of this many samples (0: n_minibatches equal parts)', low=0, high=10**8)
     # advantage_centering False: normalise advantages by their root mean square only (no mean subtracted),
     # so a minibatch of winners-only advantages keeps its sign.
-    advantage_centering: bool = True
+    advantage_centering: bool = option(
+        True,
+        'subtract the mean when normalising advantages (false: root mean square only)')
     # advantage_baseline 'to': the advantage of a policy-won step is taken against the TO's counterfactual,
     # A = r_RL - r_TO + gamma * (V(s'_RL) - V(s'_TO)) + the GAE tail, which the shadow simulation provides;
     # 'value': against V(s), as plain PPO (the paper). See docs/design.md, "CoTO-PPO's learner options".
-    advantage_baseline: str = 'value'
+    advantage_baseline: str = option(
+        'value',
+        'baseline of a policy-won step: value (V(s), the paper) or to (the TO counterfactual)',
+        choices=ADVANTAGE_BASELINES)
     # bc_min_gap_m > 0: clone the TO only on steps it won by more than this one-step reward [m]; 0: every
     # TO-won step (the paper), ties included.
-    bc_min_gap_m: float = 0.0
+    bc_min_gap_m: float = option(
+        0.0,
+        'clone the TO only on steps it won by more than this one-step reward [m] (0: every one)', unit='m',
+        low=0.0, high=1e6)
     # bc_decay 'policy_share': the BC learning rate is multiplied by (1 - the rollout's policy share), so BC
     # fades as the policy wins; 'none': constant (the paper).
-    bc_decay: str = 'none'
+    bc_decay: str = option(
+        'none',
+        'BC learning rate: none (constant) or policy_share (times 1 - the rollout policy share)', choices=BC_DECAYS)
     # ppo_samples 'all': every step's policy proposal is a PPO sample. A TO-won step's proposal was simulated
     # too (the shadow step), so it is trained with the one-step counterfactual advantage
     # A = r_RL - r_TO + gamma * (V(s'_RL) - V(s'_TO)), and the critic learns the executed step's TD target
     # r_TO + gamma * V(s'_TO) there. Needs advantage_baseline 'to'. 'winners': D_PPO = the policy-won steps
     # (the paper). See docs/design.md, "CoTO-PPO's learner options".
-    ppo_samples: str = 'winners'
+    ppo_samples: str = option(
+        'winners',
+        'PPO samples: winners (the policy-won steps, the paper) or all (every proposal; needs the TO '
+        'counterfactual, which Transition messages do not carry)', choices=PPO_SAMPLES)
     # bc_loss 'nll': clone the TO by the negative log-likelihood of its action under the Beta policy (targets kept
     # 0.5 % inside the box, so the density stays bounded) instead of the MSE of the mode (the paper, eq. 3). The
     # mode MSE leaves the policy's spread to PPO, which sees few samples under CoTO: its entropy stays near 0 and
     # its samples lose; the likelihood also narrows the spread around the TO's action.
-    bc_loss: str = 'mode_mse'
+    bc_loss: str = option(
+        'mode_mse',
+        'behavioural cloning loss: mode_mse (the paper, eq. 3) or nll (log-likelihood of the TO '
+        'action)', choices=BC_LOSSES)
     # --- observation normalisation (Baselines VecNormalize: eps 1e-8, clip 10) -----------------------------
-    normalize_observation: bool = True
-    obs_clip: float = 10.0
+    normalize_observation: bool = option(True, 'running mean/std observation normalisation (fresh policies only)')
+    obs_clip: float = option(10.0, 'clip of normalised observations (fresh policies only)', low=0.001, high=1e6)
     # --- networks (Baselines mlp: 2 x 64 tanh, orthogonal init; value_network='copy' -> separate nets) -------
-    hidden_sizes: tuple[int, ...] = (64, 64)
-    action_eps: float = 1e-6            # Beta samples are clamped to [eps, 1 - eps] (not a Baselines setting)
+    hidden_sizes: tuple[int, ...] = option((64, 64), 'hidden layer widths of both MLPs (fresh policies only)')
+    # Beta samples are clamped to [eps, 1 - eps] (not a Baselines setting)
+    action_eps: float = option(
+        1e-6,
+        'Beta samples are clamped to [eps, 1 - eps] (fresh policies only)', low=1e-09, high=0.49)
     # --- behavioural cloning (paper eq. 3), on (state, TO action) pairs --------------------------------------
-    bc_epochs: int = 10
-    bc_minibatches: int = 32
-    bc_learning_rate: float = 3e-4      # own Adam on the actor parameters, annealed like learning_rate
+    bc_epochs: int = option(10, 'behavioural-cloning epochs per update', low=0, high=1000)
+    bc_minibatches: int = option(32, 'behavioural-cloning minibatches per epoch', low=1, high=10**6)
+    # own Adam on the actor parameters, annealed like learning_rate
+    bc_learning_rate: float = option(
+        3e-4,
+        'Adam learning rate of behavioural cloning (actor only)', low=1e-08, high=1.0)
     # --- compute ---------------------------------------------------------------------------------------------
-    torch_threads: int = 1              # measured: the 2x64 nets do not gain from more threads (see README)
+    # measured: the 2x64 nets do not gain from more threads (see README)
+    torch_threads: int = option(1, 'torch intra-op threads', low=1, high=256)
 
     def __post_init__(self) -> None:
         self.hidden_sizes = tuple(int(h) for h in self.hidden_sizes)

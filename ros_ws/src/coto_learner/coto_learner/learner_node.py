@@ -37,11 +37,11 @@ by the middleware (KEEP_LAST), unanswered for ``act``.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import struct
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Optional
 
@@ -50,12 +50,13 @@ import torch
 from coto_interfaces.msg import CarCommand, LearnerStatus, Transition
 from coto_interfaces.srv import Act, SavePolicy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
+from coto_ros.config_fields import check_options, option
 from coto_ros.node_main import run_node
+from coto_ros.parameters import declare_config
 from coto_ros.rejection_log import MAX_FRAME_ID_LENGTH, QUOTE_CHARS, REJECTION_LOG_PERIOD_S, RejectionLog, quote, shorten  # noqa: F401
 
 from .checkpoint import CheckpointError, Checkpointer, read_archive, policy_from_archive
@@ -63,7 +64,7 @@ from .config import PPOConfig
 from .online import DEFAULT_MAX_STREAMS, MAX_STREAM_ID_LENGTH, OnlineLearner
 from .policy import BetaPolicy
 
-__all__ = ['LearnerNode', 'main', 'PPO_PARAMETERS', 'max_transition_bytes', 'check_transition_head']
+__all__ = ['LearnerNode', 'LearnerNodeConfig', 'main', 'max_transition_bytes', 'check_transition_head']
 
 #: Longest header.frame_id of a transition [characters]: every node's limit.
 MAX_STRING_LENGTH = MAX_FRAME_ID_LENGTH
@@ -111,76 +112,64 @@ def check_transition_head(data: bytes) -> Optional[tuple[str, bool]]:
     return problem
 
 
-# name -> (description, low, high) for every PPOConfig field (exposed read-only as ``ppo.<name>``).
-PPO_PARAMETERS: dict[str, tuple[str, Optional[float], Optional[float]]] = {
-    'n_steps': ('environment steps per update in the in-process trainer (the node uses update_every)', 1, 10**8),
-    'gamma': ('discount factor', 0.0, 1.0),
-    'gae_lambda': ('GAE lambda', 0.0, 1.0),
-    'n_epochs': ('PPO epochs per update', 0, 1000),
-    'n_minibatches': ('PPO minibatches per epoch', 1, 10**6),
-    'learning_rate': ('Adam learning rate of PPO (annealed linearly when anneal_lr)', 1e-8, 1.0),
-    'anneal_lr': ('anneal both learning rates linearly to 0 over total_steps', None, None),
-    'total_steps': ('environment steps of the annealing schedule', 1, 10**12),
-    'adam_eps': ('Adam epsilon', 1e-12, 1.0),
-    'max_grad_norm': ('global gradient-norm clip', 1e-6, 1e6),
-    'clip_range': ('PPO ratio clip (and value clip) range', 1e-4, 0.999),
-    'clip_value': ('clip the value prediction like Baselines PPO2', None, None),
-    'ent_coef': ('entropy bonus coefficient', 0.0, 100.0),
-    'vf_coef': ('value loss coefficient', 0.0, 100.0),
-    'normalize_advantage': ('normalise advantages per minibatch', None, None),
-    'minibatch_size': ('PPO minibatches of this many samples (0: n_minibatches equal parts)', 0, 10**8),
-    'advantage_centering': ('subtract the mean when normalising advantages (false: root mean square only)',
-                            None, None),
-    'advantage_baseline': ('baseline of a policy-won step: value (V(s), the paper) or to (the TO counterfactual)',
-                           None, None),
-    'bc_min_gap_m': ('clone the TO only on steps it won by more than this one-step reward [m] (0: every one)',
-                     0.0, 1e6),
-    'bc_decay': ('BC learning rate: none (constant) or policy_share (times 1 - the rollout policy share)',
-                 None, None),
-    'bc_loss': ('behavioural cloning loss: mode_mse (the paper, eq. 3) or nll (log-likelihood of the TO action)',
-                None, None),
-    'ppo_samples': ('PPO samples: winners (the policy-won steps, the paper) or all (every proposal; needs the '
-                    'TO counterfactual, which Transition messages do not carry)', None, None),
-    'normalize_observation': ('running mean/std observation normalisation (fresh policies only)', None, None),
-    'obs_clip': ('clip of normalised observations (fresh policies only)', 1e-3, 1e6),
-    'hidden_sizes': ('hidden layer widths of both MLPs (fresh policies only)', None, None),
-    'action_eps': ('Beta samples are clamped to [eps, 1 - eps] (fresh policies only)', 1e-9, 0.49),
-    'bc_epochs': ('behavioural-cloning epochs per update', 0, 1000),
-    'bc_minibatches': ('behavioural-cloning minibatches per epoch', 1, 10**6),
-    'bc_learning_rate': ('Adam learning rate of behavioural cloning (actor only)', 1e-8, 1.0),
-    'torch_threads': ('torch intra-op threads', 1, 256),
-}
+@dataclass(frozen=True)
+class LearnerNodeConfig:
+    """The learner node's own parameters; every :class:`PPOConfig` field is parameter ``ppo.<field>`` beside
+    them. All read-only: the node reads them once, at start-up."""
 
+    policy_file: str = option('', 'policy file or checkpoint to serve (empty: a freshly initialised policy, '
+                                  'from seed)')
+    training: bool = option(False, 'collect transitions and update the policy (PPO on RL steps, BC on TO steps)')
+    out_dir: str = option('runs/learner', 'training mode: directory of checkpoint.pt and policy.pt (written '
+                                          'after every update)')
+    resume: bool = option(True, 'training mode: continue from out_dir/checkpoint.pt when it exists (instead of '
+                                'policy_file)')
+    update_every: int = option(2048, 'training mode: transitions (RL + TO) between updates', low=1, high=10**8)
+    bc_capacity: int = option(0, 'training mode: BC pairs kept across updates (0: the dataset is cleared after '
+                                 'every update)', low=0, high=10**8)
+    snapshot_every: int = option(0, 'training mode: also keep the policy every this many transitions in '
+                                    'out_dir/snapshots/ (0: none), as coto train --snapshot-every', low=0,
+                                 high=10**12)
+    tensorboard: bool = option(True, 'training mode: TensorBoard events in out_dir/tb/ beside progress.csv (one '
+                                     'row per update)')
+    seed: int = option(0, 'seed of a fresh policy and of minibatch shuffling', low=0, high=2**62)
+    status_period_s: float = option(1.0, 'period of learner_status [s]', unit='s', low=0.01, high=3600.0)
+    max_streams: int = option(
+        DEFAULT_MAX_STREAMS, 'training mode: streams (arbiters) whose per-stream state is kept; a new stream '
+                             'beyond this evicts the one heard from least recently (its stretch is cut, its '
+                             'unfinished episode return dropped)', low=1, high=10**6)
+    transition_queue_depth: int = option(
+        10000, 'training mode: transitions the middleware keeps waiting (KEEP_LAST, reliable); beyond it the '
+               'oldest waiting one is dropped', low=1, high=10**6)
+    service_queue_depth: int = option(
+        10, 'act requests the middleware keeps waiting while one is served (KEEP_LAST): beyond it the oldest '
+            'waiting request is dropped without an answer', low=1, high=10000)
+    obs_dim: int = option(7, 'fresh policy: observation size', low=1, high=10**6)
+    action_low: list = option([-3.0, -0.7], 'fresh policy: lower action bounds (CarFlagRun: v [m/s], steering '
+                                            '[rad])')
+    action_high: list = option([3.0, 0.7], 'fresh policy: upper action bounds')
 
-def _descriptor(description: str, low: Optional[float] = None, high: Optional[float] = None,
-                integer: bool = False, read_only: bool = True) -> ParameterDescriptor:
-    d = ParameterDescriptor(description=description, read_only=read_only)
-    if low is not None and high is not None:
-        if integer:
-            d.integer_range = [IntegerRange(from_value=int(low), to_value=int(high), step=1)]
-        else:
-            d.floating_point_range = [FloatingPointRange(from_value=float(low), to_value=float(high), step=0.0)]
-    return d
+    def __post_init__(self) -> None:
+        check_options(self)
 
 
 class LearnerNode(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('learner', **kwargs)
-        self._declare_parameters()
-        p = self.get_parameter
-        config = self._config_from_parameters()
+        self.node_config = node_config = declare_config(self, LearnerNodeConfig)
+        config = declare_config(self, PPOConfig, prefix='ppo.', build=PPOConfig.from_dict)
         torch.set_num_threads(config.torch_threads)
-        training = bool(p('training').value)
-        out_dir = str(p('out_dir').value)
+        training = node_config.training
+        out_dir = node_config.out_dir
         checkpointer = Checkpointer(out_dir) if training and out_dir else None
         policy, algo_state, trainer_state, version = self._initial_policy(config, checkpointer)
-        self.core = OnlineLearner(policy, config, training=training, update_every=int(p('update_every').value),
-                                  checkpointer=checkpointer, seed=int(p('seed').value),
-                                  bc_capacity=int(p('bc_capacity').value), policy_version=version,
+        self.core = OnlineLearner(policy, config, training=training, update_every=node_config.update_every,
+                                  checkpointer=checkpointer, seed=node_config.seed,
+                                  bc_capacity=node_config.bc_capacity, policy_version=version,
                                   algorithm_state=algo_state, trainer_state=trainer_state,
-                                  on_update=self._on_update, max_streams=int(p('max_streams').value),
-                                  snapshot_every=int(p('snapshot_every').value),
-                                  tensorboard=bool(p('tensorboard').value))
+                                  on_update=self._on_update, max_streams=node_config.max_streams,
+                                  snapshot_every=node_config.snapshot_every,
+                                  tensorboard=node_config.tensorboard)
         self._max_bytes = max_transition_bytes(policy.obs_dim, policy.act_dim)
         self._rejected = RejectionLog(self.get_logger().warning)      # valid CDR, invalid content
         self._malformed = RejectionLog(self.get_logger().warning)     # not a Transition, or too large
@@ -193,82 +182,30 @@ class LearnerNode(Node):
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self._status_pub = self.create_publisher(LearnerStatus, 'learner_status', latched)
         self._act_srv = self.create_service(Act, 'act', self._on_act,
-                                            qos_profile=QoSProfile(depth=int(p('service_queue_depth').value)))
+                                            qos_profile=QoSProfile(depth=node_config.service_queue_depth))
         # Deployment at any point of training: the served policy, written to a file on request.
         self._save_srv = self.create_service(SavePolicy, '~/save_policy', self._on_save_policy)
         if training:
             # Deep reliable queue: an arbiter publishes one transition per control step, bursts must not drop.
-            qos = QoSProfile(depth=int(p('transition_queue_depth').value), history=HistoryPolicy.KEEP_LAST,
+            qos = QoSProfile(depth=node_config.transition_queue_depth, history=HistoryPolicy.KEEP_LAST,
                              reliability=ReliabilityPolicy.RELIABLE)
             # Raw: the size and the strings are checked before anything is deserialised.
             self._transition_sub = self.create_subscription(Transition, 'transition', self._on_raw_transition,
                                                             qos, raw=True)
-        self._timer = self.create_timer(float(p('status_period_s').value), self.publish_status)
+        self._timer = self.create_timer(node_config.status_period_s, self.publish_status)
         self.publish_status()
         self.get_logger().info(
             f'serving policy version {version} ({policy.obs_dim} observations, {policy.act_dim} actions)'
             + (f'; training, update every {self.core.update_every} transitions, checkpoints in {out_dir}'
                if training else ''))
 
-    # --- parameters ------------------------------------------------------------------------------------------
-    def _declare_parameters(self) -> None:
-        self.declare_parameter('policy_file', '', _descriptor(
-            'policy file or checkpoint to serve (empty: a freshly initialised policy, from seed)'))
-        self.declare_parameter('training', False, _descriptor(
-            'collect transitions and update the policy (PPO on RL steps, BC on TO steps)'))
-        self.declare_parameter('out_dir', 'runs/learner', _descriptor(
-            'training mode: directory of checkpoint.pt and policy.pt (written after every update)'))
-        self.declare_parameter('resume', True, _descriptor(
-            'training mode: continue from out_dir/checkpoint.pt when it exists (instead of policy_file)'))
-        self.declare_parameter('update_every', 2048, _descriptor(
-            'training mode: transitions (RL + TO) between updates', 1, 10**8, integer=True))
-        self.declare_parameter('bc_capacity', 0, _descriptor(
-            'training mode: BC pairs kept across updates (0: the dataset is cleared after every update)',
-            0, 10**8, integer=True))
-        self.declare_parameter('snapshot_every', 0, _descriptor(
-            'training mode: also keep the policy every this many transitions in out_dir/snapshots/ (0: none), as '
-            'coto train --snapshot-every', 0, 10**12, integer=True))
-        self.declare_parameter('tensorboard', True, _descriptor(
-            'training mode: TensorBoard events in out_dir/tb/ beside progress.csv (one row per update)'))
-        self.declare_parameter('seed', 0, _descriptor(
-            'seed of a fresh policy and of minibatch shuffling', 0, 2**62, integer=True))
-        self.declare_parameter('status_period_s', 1.0, _descriptor(
-            'period of learner_status [s]', 0.01, 3600.0))
-        self.declare_parameter('max_streams', DEFAULT_MAX_STREAMS, _descriptor(
-            'training mode: streams (arbiters) whose per-stream state is kept; a new stream beyond this evicts '
-            'the one heard from least recently (its stretch is cut, its unfinished episode return dropped)',
-            1, 10**6, integer=True))
-        self.declare_parameter('transition_queue_depth', 10000, _descriptor(
-            'training mode: transitions the middleware keeps waiting (KEEP_LAST, reliable); beyond it the '
-            'oldest waiting one is dropped', 1, 10**6, integer=True))
-        self.declare_parameter('service_queue_depth', 10, _descriptor(
-            'act requests the middleware keeps waiting while one is served (KEEP_LAST): beyond it the oldest '
-            'waiting request is dropped without an answer', 1, 10000, integer=True))
-        self.declare_parameter('obs_dim', 7, _descriptor('fresh policy: observation size', 1, 10**6, integer=True))
-        self.declare_parameter('action_low', [-3.0, -0.7], _descriptor(
-            'fresh policy: lower action bounds (CarFlagRun: v [m/s], steering [rad])'))
-        self.declare_parameter('action_high', [3.0, 0.7], _descriptor('fresh policy: upper action bounds'))
-        defaults = PPOConfig()
-        for name, (description, low, high) in PPO_PARAMETERS.items():
-            default = getattr(defaults, name)
-            if isinstance(default, tuple):
-                default = list(default)
-            integer = isinstance(default, int) and not isinstance(default, bool)
-            self.declare_parameter(f'ppo.{name}', default, _descriptor(description, low, high, integer=integer))
-
-    def _config_from_parameters(self) -> PPOConfig:
-        values = {name: self.get_parameter(f'ppo.{name}').value for name in PPO_PARAMETERS}
-        missing = {f.name for f in dataclasses.fields(PPOConfig)} - set(values)
-        assert not missing, missing
-        return PPOConfig.from_dict(values)
-
     def _initial_policy(self, config: PPOConfig, checkpointer: Optional[Checkpointer]
                         ) -> tuple[BetaPolicy, Optional[dict[str, Any]], Optional[dict[str, Any]], int]:
         """The policy to serve, the algorithm's and the trainer's state to continue from (a checkpoint's, or
         None), and its version."""
-        p = self.get_parameter
-        path = str(p('policy_file').value)
-        if checkpointer is not None and bool(p('resume').value) and checkpointer.exists():
+        node_config = self.node_config
+        path = node_config.policy_file
+        if checkpointer is not None and node_config.resume and checkpointer.exists():
             path = str(checkpointer.checkpoint_path)
         if path:
             data = read_archive(Path(path))
@@ -279,8 +216,8 @@ class LearnerNode(Node):
             trainer_state = data.get('trainer') if checkpoint else None
             self.get_logger().info(f'loaded {data["kind"]} {path}')
             return policy, algo_state, trainer_state, int(data.get('policy_version', 0))
-        torch.manual_seed(int(p('seed').value))
-        policy = BetaPolicy(int(p('obs_dim').value), list(p('action_low').value), list(p('action_high').value),
+        torch.manual_seed(node_config.seed)
+        policy = BetaPolicy(node_config.obs_dim, list(node_config.action_low), list(node_config.action_high),
                             hidden_sizes=config.hidden_sizes, obs_clip=config.obs_clip,
                             action_eps=config.action_eps, normalize_observation=config.normalize_observation)
         return policy, None, None, 0
@@ -290,10 +227,10 @@ class LearnerNode(Node):
         CarFlagRun racecar by default): one made for other bounds would be rescaled silently and act wrongly."""
         from types import SimpleNamespace
 
-        p = self.get_parameter
-        low, high = np.asarray(p('action_low').value, float), np.asarray(p('action_high').value, float)
+        node_config = self.node_config
+        low, high = np.asarray(node_config.action_low, float), np.asarray(node_config.action_high, float)
         try:
-            policy.check_spaces(SimpleNamespace(shape=(int(p('obs_dim').value),)),
+            policy.check_spaces(SimpleNamespace(shape=(node_config.obs_dim,)),
                                 SimpleNamespace(low=low, high=high))
         except ValueError as error:
             raise ValueError(f'policy_file {path}: {error} (parameters obs_dim, action_low, action_high describe the '

@@ -1,4 +1,11 @@
-"""The ROS 2 plumbing every coto node shares (the cores of the other packages never import it).
+"""The ROS 2 plumbing every coto node shares (the cores of the other packages never import it, but for its one
+pure module, the option metadata of their configuration dataclasses).
+
+* :mod:`coto_ros.config_fields` - pure Python: ``option(default, description, unit=, low=, high=, choices=,
+  runtime=)`` for the fields of a component's configuration dataclass, their checks, and the command-line flags
+  built from them (``coto train``, ``coto evaluate``).
+* :mod:`coto_ros.parameters` - ``declare_config(node, ConfigClass)``: every field a ROS parameter with its
+  full descriptor, the configuration built from them, and run-time changes applied or refused.
 
 * :mod:`coto_ros.node_main` - one ``main()`` for a node: init (a bad params file is one line, exit 2), build,
   refuse unknown parameter names, spin until shut down, exit cleanly.

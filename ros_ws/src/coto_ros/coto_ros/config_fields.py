@@ -22,7 +22,8 @@ from dataclasses import dataclass
 from typing import Any, Iterable, Mapping, Optional, Sequence
 
 __all__ = ['Option', 'option', 'option_of', 'option_fields', 'describe', 'check_value', 'check_options',
-           'closest_name', 'refuse_unknown_names', 'value_type', 'add_arguments', 'changes_from_arguments',
+           'closest_name', 'refuse_unknown_names', 'value_type', 'add_arguments', 'check_arguments',
+           'changes_from_arguments',
            'flatten_parameters']
 
 #: The key of a field's :class:`Option` in its ``dataclasses.Field.metadata``.
@@ -35,21 +36,23 @@ class Option:
 
     description: str
     unit: str = ''                                 # SI unit ('s', 'm', 'm/s'); '' for counts, names, switches
-    low: Optional[float] = None                    # inclusive numeric range, both or neither
-    high: Optional[float] = None
+    low: Optional[float] = None                    # inclusive numeric range; None: unbounded on that side
+    high: Optional[float] = None                   # (a ROS parameter gets a range only with both ends)
     choices: Optional[tuple[str, ...]] = None      # the only values a string setting takes
     runtime: bool = False                          # a running node applies a new value (else read-only)
-
-    def __post_init__(self) -> None:
-        if (self.low is None) != (self.high is None):
-            raise ValueError(f'an option has both range ends or neither, got [{self.low}, {self.high}]')
+    kind: Optional[type] = None                    # the value type where the default (None) does not say it
 
 
 def option(default: Any, description: str, *, unit: str = '', low: Optional[float] = None,
-           high: Optional[float] = None, choices: Optional[Sequence[str]] = None, runtime: bool = False) -> Any:
-    """A ``dataclasses.field`` with its :class:`Option` metadata. A list or tuple default is copied for each
-    instance (as ``default_factory``), so no two configurations share one."""
-    metadata = {METADATA_KEY: Option(description, unit, low, high, tuple(choices) if choices else None, runtime)}
+           high: Optional[float] = None, choices: Optional[Sequence[str]] = None, runtime: bool = False,
+           kind: Optional[type] = None) -> Any:
+    """A ``dataclasses.field`` with its :class:`Option` metadata. A list default is copied for each instance
+    (as ``default_factory``), so no two configurations share one. ``kind``: the type of an option whose default
+    is None ("not given"), which then takes None or a value of that type."""
+    if default is None and kind is None:
+        raise ValueError(f'option {description!r} defaults to None: give its kind')
+    metadata = {METADATA_KEY: Option(description, unit, low, high, tuple(choices) if choices else None, runtime,
+                                     kind)}
     if isinstance(default, (list, dict, set)):
         return dataclasses.field(default_factory=lambda: type(default)(default), metadata=metadata)
     return dataclasses.field(default=default, metadata=metadata)
@@ -71,8 +74,9 @@ def default_of(spec: dataclasses.Field) -> Any:
 
 
 def value_type(spec: dataclasses.Field) -> type:
-    """The Python type of a field's values: that of its default (bool, int, float, str, list or tuple)."""
-    return type(default_of(spec))
+    """The Python type of a field's values: its ``kind``, else that of its default (bool, int, float, str, list or
+    tuple)."""
+    return option_of(spec).kind or type(default_of(spec))
 
 
 def describe(spec: dataclasses.Field) -> str:
@@ -88,6 +92,8 @@ def check_value(owner: str, spec: dataclasses.Field, value: Any) -> Any:
     (an int where a float is expected becomes a float); ValueError naming the field when it is of another
     type, outside the range or not one of the choices."""
     expected, meta = value_type(spec), option_of(spec)
+    if value is None and meta.kind is not None:
+        return value                                   # "not given"
     if expected is float and isinstance(value, int) and not isinstance(value, bool):
         value = float(value)
     if expected in (list, tuple):
@@ -95,12 +101,26 @@ def check_value(owner: str, spec: dataclasses.Field, value: Any) -> Any:
             raise ValueError(f'{owner}.{spec.name} must be a list, got {value!r}')
     elif type(value) is not expected:
         raise ValueError(f'{owner}.{spec.name} must be {expected.__name__}, got {value!r}')
-    if meta.low is not None and expected in (int, float):
-        if not math.isfinite(value) or value < meta.low or value > meta.high:
-            raise ValueError(f'{owner}.{spec.name} must be in [{meta.low}, {meta.high}], got {value!r}')
+    if expected in (int, float) and not in_range(meta, value):
+        raise ValueError(f'{owner}.{spec.name} must be {range_text(meta)}, got {value!r}')
     if meta.choices is not None and value not in meta.choices:
         raise ValueError(f'{owner}.{spec.name} must be one of {meta.choices}, got {value!r}')
     return value
+
+
+def in_range(meta: Option, value: float) -> bool:
+    """``value`` is finite and within the option's range (an open end bounds nothing)."""
+    return math.isfinite(value) and (meta.low is None or value >= meta.low) and \
+        (meta.high is None or value <= meta.high)
+
+
+def range_text(meta: Option) -> str:
+    """'in [low, high]', '>= low', '<= high' or 'finite'."""
+    if meta.low is not None and meta.high is not None:
+        return f'in [{meta.low}, {meta.high}]'
+    if meta.low is not None:
+        return f'>= {meta.low}'
+    return f'<= {meta.high}' if meta.high is not None else 'finite'
 
 
 def check_options(config: Any) -> None:
@@ -146,12 +166,13 @@ def flatten_parameters(values: Mapping[str, Any], prefix: str = '') -> dict[str,
 
 # ---------------------------------------------------------------------------------------------- command line
 def _flag_help(spec: dataclasses.Field) -> str:
+    """The description with unit, the range and the default (an option whose default is None, "not given",
+    says in its description what that means)."""
     meta, default = option_of(spec), default_of(spec)
-    if meta.choices is not None:
-        return f'{describe(spec)} (default: {default})'
-    if meta.low is not None:
-        return f'{describe(spec)}; in [{meta.low}, {meta.high}] (default: {default})'
-    return f'{describe(spec)} (default: {default})'
+    text = describe(spec)
+    if meta.choices is None and (meta.low is not None or meta.high is not None):
+        text += f'; {range_text(meta)}'
+    return text if default is None else f'{text} (default: {default})'
 
 
 def add_arguments(parser: Any, config_class: type, flags: Mapping[str, tuple[str, Optional[str]]],
@@ -170,6 +191,18 @@ def add_arguments(parser: Any, config_class: type, flags: Mapping[str, tuple[str
         else:
             parser.add_argument(flag, dest=dest_prefix + name, type=value_type(spec), default=None,
                                 metavar=metavar, help=_flag_help(spec))
+
+
+def check_arguments(arguments: argparse.Namespace | Mapping[str, Any], config_class: type,
+                    flags: Mapping[str, tuple[str, Optional[str]]], dest_prefix: str = '') -> None:
+    """ValueError in the command line's terms (``--steps must be >= 1, got 0``) for the first option given in
+    ``arguments`` outside its field's range."""
+    values = vars(arguments) if isinstance(arguments, argparse.Namespace) else dict(arguments)
+    specs = {spec.name: spec for spec in option_fields(config_class)}
+    for name, (flag, _) in flags.items():
+        value, meta = values.get(dest_prefix + name), option_of(specs[name])
+        if isinstance(value, (int, float)) and not isinstance(value, bool) and not in_range(meta, value):
+            raise ValueError(f'{flag} must be {range_text(meta)}, got {value}')
 
 
 def changes_from_arguments(arguments: argparse.Namespace | Mapping[str, Any], names: Iterable[str],

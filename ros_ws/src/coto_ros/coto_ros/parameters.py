@@ -20,7 +20,7 @@ from typing import Any, Callable, Optional, TypeVar
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
 
-from coto_ros.config_fields import check_value, default_of, describe, option_fields, option_of, value_type
+from coto_ros.config_fields import default_of, describe, option_fields, option_of, value_type
 
 __all__ = ['declare_config', 'descriptor_of', 'parameter_defaults']
 
@@ -31,10 +31,10 @@ def descriptor_of(spec: dataclasses.Field, description_prefix: str = '') -> Para
     """The ROS parameter descriptor of an option: description with unit, range, choices, read-only."""
     meta = option_of(spec)
     descriptor = ParameterDescriptor(description=description_prefix + describe(spec), read_only=not meta.runtime)
-    kind = value_type(spec)
-    if meta.low is not None and kind is int:
+    kind, bounded = value_type(spec), meta.low is not None and meta.high is not None   # ROS has no open range
+    if bounded and kind is int:
         descriptor.integer_range = [IntegerRange(from_value=int(meta.low), to_value=int(meta.high), step=1)]
-    elif meta.low is not None and kind is float:
+    elif bounded and kind is float:
         descriptor.floating_point_range = [FloatingPointRange(from_value=float(meta.low),
                                                               to_value=float(meta.high), step=0.0)]
     if meta.choices is not None:
@@ -52,29 +52,37 @@ def _to_ros(value: Any) -> Any:
 
 
 def _from_ros(spec: dataclasses.Field, value: Any) -> Any:
-    """A parameter's value as the field holds it: ROS gives arrays as array.array or list."""
+    """A parameter's value as the field holds it: ROS gives arrays as array.array or list, and a float field
+    may be given an integer by a caller of set_parameters that bypassed the type check (it is not here).
+    Whether the value is valid is the dataclass's to say (its ``__post_init__``), with its own messages."""
     if isinstance(value, (array.array, list, tuple)):
         return value_type(spec)(value.tolist() if isinstance(value, array.array) else value)
+    if value_type(spec) is float and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
     return value
 
 
 def declare_config(node: Node, config_class: type[T], *, prefix: str = '', description_prefix: str = '',
-                   on_change: Optional[Callable[[T, frozenset[str]], None]] = None) -> T:
+                   on_change: Optional[Callable[[T, frozenset[str]], None]] = None,
+                   build: Optional[Callable[[dict[str, Any]], T]] = None) -> T:
     """Declare every option of ``config_class`` on ``node`` as parameter ``prefix + name`` and return the
     configuration the parameters give (defaults, params files, ``-p``), built and validated by the class.
 
-    Raises ValueError naming the option for a value the class refuses. When the class has runtime options, a
+    Raises ValueError naming the option for a value the class refuses (its ``__post_init__`` checks them:
+    ``check_options`` for the metadata's types, ranges and choices, and whatever else it needs). When the class has runtime options, a
     set-parameters callback checks a change of them, builds the new configuration and passes it, with the
     names of the changed fields, to ``on_change`` (which may refuse it by raising ValueError); without
-    ``on_change`` runtime options are not allowed (they would be accepted and ignored).
+    ``on_change`` runtime options are not allowed (they would be accepted and ignored). ``build`` makes the
+    configuration from field name -> value where the class has a loader of its own (``from_dict``, with its
+    conversions and messages); the default is the class itself.
     """
+    build = build or (lambda values: config_class(**values))
     specs = {spec.name: spec for spec in option_fields(config_class)}
     owner = config_class.__name__
     for name, spec in specs.items():
         node.declare_parameter(prefix + name, _to_ros(default_of(spec)), descriptor_of(spec, description_prefix))
-    values = {name: check_value(owner, spec, _from_ros(spec, node.get_parameter(prefix + name).value))
-              for name, spec in specs.items()}
-    current = [config_class(**values)]
+    values = {name: _from_ros(spec, node.get_parameter(prefix + name).value) for name, spec in specs.items()}
+    current = [build(values)]
     runtime = {prefix + name: name for name, spec in specs.items() if option_of(spec).runtime}
     if not runtime:
         return current[0]
@@ -88,9 +96,8 @@ def declare_config(node: Node, config_class: type[T], *, prefix: str = '', descr
         if not changes:
             return SetParametersResult(successful=True)
         try:
-            changes = {name: check_value(owner, specs[name], _from_ros(specs[name], value))
-                       for name, value in changes.items()}
-            changed = dataclasses.replace(current[0], **changes)     # the class's own checks run here
+            changes = {name: _from_ros(specs[name], value) for name, value in changes.items()}
+            changed = build({**{name: getattr(current[0], name) for name in specs}, **changes})   # checked there
             on_change(changed, frozenset(changes))
         except ValueError as error:
             return SetParametersResult(successful=False, reason=str(error))

@@ -77,6 +77,8 @@ import gymnasium
 import numpy as np
 from gymnasium import spaces
 
+from coto_ros.config_fields import option
+
 from .config import load_dataclass
 from .racecar import CarState, RacecarPhysics, RacecarWorld
 
@@ -95,28 +97,45 @@ ACTION_NAMES = ('velocity', 'steering_angle')
 class CarFlagRunConfig:
     """Every parameter of CarFlagRun, with the defaults of design.md §1 (SI units)."""
 
-    physics_dt: float = 0.01                 # s, one PyBullet step
-    physics_steps_per_control: int = 5       # one control step = 0.05 s (20 Hz)
-    episode_steps: int = 200                 # 10 s episodes, then truncated
-    max_velocity: float = 3.0                # m/s, |v| bound of the action
-    max_steering: float = 0.7                # rad, |delta| bound of the action
-    wheel_radius: float = 0.05               # m, maps v to the ring's angular velocity
-    goal_radius: float = 0.2                 # m, flag reached when the COM is this close
-    goal_region: GoalRegion = 'square'       # 'square' (the paper) or 'ring' around the start
-    goal_square_size: float = 10.0           # m, side of the square centred on the start
-    goal_ring_min_distance: float = 1.0      # m, ring region: uniform over the annulus' area
-    goal_ring_max_distance: float = 5.0      # m
-    reward_gamma: float = 1.0                # gamma_s of the potential-based reward
-    action_out_of_range: ActionOutOfRange = 'clip'  # 'clip' to the bounds or 'error' (ValueError)
-    drive_motor_max_torque: float = 20.0     # N·m per differential ring: reaches 3 m/s in ~1 s
-    steering_motor_max_torque: float = 10.0  # N·m per hinge (the URDF's effort limit)
-    steering_position_gain: float = 0.3      # PyBullet POSITION_CONTROL gains: 0.7 rad step in ~0.1 s
-    steering_velocity_gain: float = 1.0
-    gear_constraint_erp: float = 0.8         # stiffness of the differential gears (see racecar.py)
-    solver_iterations: int = 50              # Bullet's default
-    settle_duration: float = 0.5             # s the car rests before the start snapshot is taken
-    shadow_checkpoint_interval: int = 2      # simulate() snapshots the real state at most every this many
-                                             # steps and replays the steps since (see the module docstring)
+    # Each field's metadata is what the sim node declares as parameter ``env.<field>`` (read-only: a change
+    # needs a new world); the comments say where a default comes from.
+    physics_dt: float = option(0.01, 'PyBullet time step [s]', unit='s', low=0.001, high=0.05)
+    physics_steps_per_control: int = option(5, 'physics steps per control step', low=1, high=100)  # 0.05 s, 20 Hz
+    episode_steps: int = option(200, 'control steps per episode, then truncated', low=1, high=1_000_000)  # 10 s
+    max_velocity: float = option(3.0, 'bound of the commanded body velocity |v| [m/s]', unit='m/s', low=0.1,
+                                 high=10.0)
+    max_steering: float = option(0.7, 'bound of the commanded steering angle |delta| [rad]', unit='rad',
+                                 low=0.05, high=1.0)
+    wheel_radius: float = option(0.05, 'wheel radius mapping v to the ring speed [m]', unit='m', low=0.01,
+                                 high=0.5)
+    goal_radius: float = option(0.2, 'the flag is reached within this distance of the COM [m]', unit='m',
+                                low=0.01, high=100.0)
+    goal_region: GoalRegion = option('square', "where flags are drawn: 'square' or 'ring' around the start",
+                                     choices=('square', 'ring'))            # 'square': the paper
+    goal_square_size: float = option(10.0, 'side of the square goal region [m]', unit='m', low=0.1,
+                                     high=1000.0)                           # centred on the start
+    goal_ring_min_distance: float = option(1.0, 'inner radius of the ring goal region [m]', unit='m', low=0.0,
+                                           high=1000.0)                     # uniform over the annulus' area
+    goal_ring_max_distance: float = option(5.0, 'outer radius of the ring goal region [m]', unit='m',
+                                           low=0.01, high=1000.0)
+    reward_gamma: float = option(1.0, "gamma_s of the reward gamma_s * Phi(s') - Phi(s)", low=0.01, high=1.0)
+    action_out_of_range: ActionOutOfRange = option(
+        'clip', "out-of-range commands: 'clip' to the bounds or 'error'", choices=('clip', 'error'))
+    drive_motor_max_torque: float = option(20.0, 'maximum torque of each differential ring motor [N m]',
+                                           unit='N m', low=0.1, high=1000.0)   # reaches 3 m/s in ~1 s
+    steering_motor_max_torque: float = option(10.0, 'maximum torque of each steering hinge motor [N m]',
+                                              unit='N m', low=0.1, high=1000.0)  # the URDF's effort limit
+    steering_position_gain: float = option(0.3, 'steering POSITION_CONTROL position gain', low=0.001,
+                                           high=10.0)                       # a 0.7 rad step in ~0.1 s
+    steering_velocity_gain: float = option(1.0, 'steering POSITION_CONTROL velocity gain', low=0.0, high=10.0)
+    gear_constraint_erp: float = option(0.8, 'error reduction of the differential gear constraints', low=0.01,
+                                        high=1.0)                           # see racecar.py
+    solver_iterations: int = option(50, 'Bullet constraint solver iterations', low=1, high=1000)  # Bullet's
+    settle_duration: float = option(0.5, 'time the car rests before the start snapshot [s]', unit='s',
+                                    low=0.0, high=10.0)
+    shadow_checkpoint_interval: int = option(   # see the module docstring
+        2, 'simulate: snapshot the real state at most every this many steps, replay the steps since', low=1,
+        high=100)
 
     def __post_init__(self) -> None:
         positive = ('physics_dt', 'max_velocity', 'max_steering', 'wheel_radius', 'goal_radius',

@@ -37,7 +37,7 @@ import math
 import sys
 import threading
 import time
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import Any, Callable, Optional
 
 import numpy as np
@@ -48,67 +48,44 @@ from geometry_msgs.msg import PointStamped
 from nav_msgs.msg import Odometry
 from tf2_msgs.msg import TFMessage
 from geometry_msgs.msg import TransformStamped
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Header
 
+from coto_ros.config_fields import check_options, option
 from coto_ros.node_main import run_node
+from coto_ros.parameters import declare_config
 from coto_ros.rejection_log import MAX_FRAME_ID_LENGTH, RejectionLog, quote, shorten
 from .car_flag_run import CarFlagRunConfig, CarFlagRunEnv, CarState, ShadowOutcome
 
-__all__ = ['SimNode', 'main', 'ENV_PARAMETERS']
+__all__ = ['SimNode', 'SimNodeConfig', 'main']
 
 
 @dataclass(frozen=True)
-class _EnvParameter:
-    description: str
-    low: Optional[float] = None   # numeric range (inclusive); None for strings
-    high: Optional[float] = None
-    choices: tuple[str, ...] = ()
+class SimNodeConfig:
+    """The sim node's own parameters; every :class:`CarFlagRunConfig` field is parameter ``env.<field>`` beside
+    them (read-only: a new value needs a new world). The three runtime ones apply to the next step."""
 
+    real_time: bool = option(False, 'step at the control rate on a timer with the latest cmd (true) or only '
+                                    'through the step service')
+    watchdog_timeout_s: float = option(0.2, 'real-time mode: brake (v = 0) when no cmd arrived for this long '
+                                            '[s]', unit='s', low=0.01, high=10.0, runtime=True)
+    auto_reset: bool = option(True, 'real-time mode: start a new (unseeded) episode when one is truncated',
+                              runtime=True)
+    max_candidates: int = option(
+        16, 'simulate: refuse requests with more candidates (each costs one control step of physics while the '
+            'world is locked, which would stall the real-time loop)', low=1, high=10_000, runtime=True)
+    service_queue_depth: int = option(
+        10, 'reset/step/simulate requests the middleware keeps waiting while one is served (KEEP_LAST): beyond '
+            'it the oldest waiting request is dropped without an answer', low=1, high=10_000)
+    seed: int = option(0, 'seed of the first episode, reset at start-up (-1: unseeded)', low=-1, high=2**62)
+    odom_frame: str = option('odom', 'frame of odometry poses and goals')
+    base_frame: str = option('base_link', 'child frame of the odometry')
 
-#: Every CarFlagRunConfig field, exposed read-only as parameter ``env.<field>``.
-ENV_PARAMETERS: dict[str, _EnvParameter] = {
-    'physics_dt': _EnvParameter('PyBullet time step [s]', 0.001, 0.05),
-    'physics_steps_per_control': _EnvParameter('physics steps per control step', 1, 100),
-    'episode_steps': _EnvParameter('control steps per episode, then truncated', 1, 1_000_000),
-    'max_velocity': _EnvParameter('bound of the commanded body velocity |v| [m/s]', 0.1, 10.0),
-    'max_steering': _EnvParameter('bound of the commanded steering angle |delta| [rad]', 0.05, 1.0),
-    'wheel_radius': _EnvParameter('wheel radius mapping v to the ring speed [m]', 0.01, 0.5),
-    'goal_radius': _EnvParameter('the flag is reached within this distance of the COM [m]', 0.01, 100.0),
-    'goal_region': _EnvParameter("where flags are drawn: 'square' or 'ring' around the start",
-                                 choices=('square', 'ring')),
-    'goal_square_size': _EnvParameter('side of the square goal region [m]', 0.1, 1000.0),
-    'goal_ring_min_distance': _EnvParameter('inner radius of the ring goal region [m]', 0.0, 1000.0),
-    'goal_ring_max_distance': _EnvParameter('outer radius of the ring goal region [m]', 0.01, 1000.0),
-    'reward_gamma': _EnvParameter('gamma_s of the reward gamma_s * Phi(s\') - Phi(s)', 0.01, 1.0),
-    'action_out_of_range': _EnvParameter("out-of-range commands: 'clip' to the bounds or 'error'",
-                                         choices=('clip', 'error')),
-    'drive_motor_max_torque': _EnvParameter('maximum torque of each differential ring motor [N m]', 0.1, 1000.0),
-    'steering_motor_max_torque': _EnvParameter('maximum torque of each steering hinge motor [N m]', 0.1, 1000.0),
-    'steering_position_gain': _EnvParameter('steering POSITION_CONTROL position gain', 0.001, 10.0),
-    'steering_velocity_gain': _EnvParameter('steering POSITION_CONTROL velocity gain', 0.0, 10.0),
-    'gear_constraint_erp': _EnvParameter('error reduction of the differential gear constraints', 0.01, 1.0),
-    'solver_iterations': _EnvParameter('Bullet constraint solver iterations', 1, 1000),
-    'settle_duration': _EnvParameter('time the car rests before the start snapshot [s]', 0.0, 10.0),
-    'shadow_checkpoint_interval': _EnvParameter(
-        'simulate: snapshot the real state at most every this many steps, replay the steps since', 1, 100),
-}
-
-
-def _descriptor(description: str, low: Optional[float] = None, high: Optional[float] = None, integer: bool = False,
-                read_only: bool = False) -> ParameterDescriptor:
-    descriptor = ParameterDescriptor(description=description, read_only=read_only)
-    if low is not None and high is not None:
-        if integer:
-            descriptor.integer_range = [IntegerRange(from_value=int(low), to_value=int(high), step=1)]
-        else:
-            descriptor.floating_point_range = [FloatingPointRange(from_value=float(low), to_value=float(high),
-                                                                  step=0.0)]
-    return descriptor
+    def __post_init__(self) -> None:
+        check_options(self)
 
 
 def _stamp(seconds: float) -> TimeMsg:
@@ -167,23 +144,26 @@ class SimNode(Node):
 
     def __init__(self, node_name: str = 'sim', **node_kwargs: Any) -> None:
         super().__init__(node_name, **node_kwargs)
-        self._declare_parameters()
-        self.real_time: bool = self.get_parameter('real_time').value
-        self.odom_frame: str = self.get_parameter('odom_frame').value
-        self.base_frame: str = self.get_parameter('base_frame').value
-        self.watchdog_timeout_s: float = self.get_parameter('watchdog_timeout_s').value
-        self.auto_reset: bool = self.get_parameter('auto_reset').value
-        self.max_candidates: int = self.get_parameter('max_candidates').value
+        config = declare_config(self, SimNodeConfig, on_change=self._on_config_change)
+        self.real_time: bool = config.real_time
+        self.odom_frame: str = config.odom_frame
+        self.base_frame: str = config.base_frame
+        self.watchdog_timeout_s: float = config.watchdog_timeout_s
+        self.auto_reset: bool = config.auto_reset
+        self.max_candidates: int = config.max_candidates
         self.commands_dropped = 0  # real-time cmd messages that failed validation
         # Rejected requests and dropped commands: one short line per period whatever their size and rate.
         self._rejections = RejectionLog(self.get_logger().warning)
-        self.add_on_set_parameters_callback(self._on_set_parameters)
 
         self._env_lock = threading.Lock()
         self._closing = False
-        config = self._env_config_from_parameters()
-        self.env = CarFlagRunEnv(config)
-        self.control_period = config.control_dt
+        try:
+            env_config = declare_config(self, CarFlagRunConfig, prefix='env.', description_prefix='CarFlagRun: ',
+                                        build=CarFlagRunConfig.from_dict)
+        except ValueError as error:
+            raise ValueError(f'invalid env.* parameters: {error}') from error
+        self.env = CarFlagRunEnv(env_config)
+        self.control_period = env_config.control_dt
 
         # One exclusive group: services, timer and command callbacks never touch the env concurrently,
         # even under a MultiThreadedExecutor.
@@ -201,7 +181,7 @@ class SimNode(Node):
         self.clock_pub = None if self.real_time else self.create_publisher(Clock, '/clock', 10)
 
         # Requests the middleware keeps waiting while one is served (KEEP_LAST): beyond it the oldest is dropped.
-        queue = QoSProfile(depth=int(self.get_parameter('service_queue_depth').value))
+        queue = QoSProfile(depth=config.service_queue_depth)
         self.create_service(Reset, 'reset', self._handle_reset, callback_group=self._group, qos_profile=queue)
         self.create_service(Step, 'step', self._handle_step, callback_group=self._group, qos_profile=queue)
         self.create_service(Simulate, 'simulate', self._handle_simulate, callback_group=self._group,
@@ -221,58 +201,17 @@ class SimNode(Node):
                                                          callback_group=self._group)
             self.timer = self.create_timer(self.control_period, self._on_timer, callback_group=self._group)
 
-        seed = self.get_parameter('seed').value
-        self._reset(seed if seed >= 0 else None)
+        self._reset(config.seed if config.seed >= 0 else None)
         self.get_logger().info(
             f'CarFlagRun ready ({"real-time 20 Hz" if self.real_time else "lock-step"} mode, '
-            f'control period {self.control_period:.3f} s, goals in a {config.goal_region})')
+            f'control period {self.control_period:.3f} s, goals in a {env_config.goal_region})')
 
     # ------------------------------------------------------------------ parameters
-    def _declare_parameters(self) -> None:
-        self.declare_parameter('real_time', False, _descriptor(
-            'step at the control rate on a timer with the latest cmd (true) or only through the step service',
-            read_only=True))
-        self.declare_parameter('watchdog_timeout_s', 0.2, _descriptor(
-            'real-time mode: brake (v = 0) when no cmd arrived for this long [s]', 0.01, 10.0))
-        self.declare_parameter('auto_reset', True, _descriptor(
-            'real-time mode: start a new (unseeded) episode when one is truncated'))
-        self.declare_parameter('max_candidates', 16, _descriptor(
-            'simulate: refuse requests with more candidates (each costs one control step of physics while the '
-            'world is locked, which would stall the real-time loop)', 1, 10_000, integer=True))
-        self.declare_parameter('service_queue_depth', 10, _descriptor(
-            'reset/step/simulate requests the middleware keeps waiting while one is served (KEEP_LAST): beyond it '
-            'the oldest waiting request is dropped without an answer', 1, 10_000, integer=True, read_only=True))
-        self.declare_parameter('seed', 0, _descriptor(
-            'seed of the first episode, reset at start-up (-1: unseeded)', -1, 2**62, integer=True, read_only=True))
-        self.declare_parameter('odom_frame', 'odom', _descriptor('frame of odometry poses and goals',
-                                                                 read_only=True))
-        self.declare_parameter('base_frame', 'base_link', _descriptor('child frame of the odometry',
-                                                                      read_only=True))
-        defaults = CarFlagRunConfig()
-        for name, spec in ENV_PARAMETERS.items():
-            default = getattr(defaults, name)
-            integer = isinstance(default, int) and not isinstance(default, bool)
-            description = f'CarFlagRun: {spec.description}' + (
-                f" (one of: {', '.join(spec.choices)})" if spec.choices else '')
-            self.declare_parameter(f'env.{name}', default, _descriptor(description, spec.low, spec.high,
-                                                                      integer=integer, read_only=True))
-
-    def _env_config_from_parameters(self) -> CarFlagRunConfig:
-        values = {f.name: self.get_parameter(f'env.{f.name}').value for f in fields(CarFlagRunConfig)}
-        try:
-            return CarFlagRunConfig.from_dict(values)
-        except ValueError as error:
-            raise ValueError(f'invalid env.* parameters: {error}') from error
-
-    def _on_set_parameters(self, parameters) -> SetParametersResult:
-        for parameter in parameters:
-            if parameter.name == 'watchdog_timeout_s':
-                self.watchdog_timeout_s = float(parameter.value)
-            elif parameter.name == 'auto_reset':
-                self.auto_reset = bool(parameter.value)
-            elif parameter.name == 'max_candidates':
-                self.max_candidates = int(parameter.value)
-        return SetParametersResult(successful=True)
+    def _on_config_change(self, config: SimNodeConfig, changed: frozenset[str]) -> None:
+        """The runtime parameters, taken by the next step (the others are read-only)."""
+        self.watchdog_timeout_s = config.watchdog_timeout_s
+        self.auto_reset = config.auto_reset
+        self.max_candidates = config.max_candidates
 
     # ------------------------------------------------------------------ stamps and publishing
     @property
