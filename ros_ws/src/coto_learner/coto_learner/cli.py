@@ -14,8 +14,11 @@ import argparse
 import json
 import logging
 import sys
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Optional
+
+from coto_ros.config_fields import add_arguments, check_arguments, option
 
 from .checkpoint import CheckpointError
 from .config import PPOConfig, load_yaml_overrides, parse_overrides
@@ -24,15 +27,41 @@ from .controller import make_policy_controller
 DEFAULT_STEPS = 1_000_000  # the paper's training budget
 DEFAULT_SNAPSHOT_EVERY = 100_000
 
-__all__ = ['add_train_arguments', 'resolve_train_args', 'run_train', 'make_policy_controller', 'DEFAULT_STEPS']
+__all__ = ['add_train_arguments', 'resolve_train_args', 'run_train', 'make_policy_controller', 'DEFAULT_STEPS',
+           'TrainRunOptions']
+
+
+@dataclass(frozen=True)
+class TrainRunOptions:
+    """The numbers of a training run that ``coto train`` takes as flags. None: not given, and what that means
+    (a default, or a resumed run's own value) is :func:`resolve_train_args`'s to say."""
+
+    steps: Optional[int] = option(None, f'total environment steps (default {DEFAULT_STEPS:,}; on --resume: the '
+                                        'run\'s own total)', low=1, kind=int)
+    seed: Optional[int] = option(None, 'run seed: weights, sampling and episode seeds (default 0; a resumed run '
+                                       'keeps its own)', kind=int)
+    num_envs: Optional[int] = option(None, 'environments stepped in lock step, one worker process each when > 1 '
+                                           '(default 1)', low=1, kind=int)
+    stop_at: Optional[int] = option(None, 'stop, resumably, once the run has STEPS environment steps; the '
+                                          'learning-rate schedule still follows --steps (compare seeds at a '
+                                          'budget, extend them later with --resume)', low=1, kind=int)
+    snapshot_every: Optional[int] = option(
+        None, f'also keep the policy every STEPS environment steps in DIR/snapshots/ (default '
+              f'{DEFAULT_SNAPSHOT_EVERY:,}; 0: none) to evaluate the run along its way', low=0, kind=int)
+
+
+#: TrainRunOptions field -> (flag, metavar); the flags' types, help and checks come from the fields.
+_RUN_FLAGS = {'steps': ('--steps', None), 'seed': ('--seed', None), 'num_envs': ('--num-envs', None),
+              'stop_at': ('--stop-at', 'STEPS'), 'snapshot_every': ('--snapshot-every', 'STEPS')}
+
+
+def _run_flags(*names: str) -> dict[str, tuple[str, Optional[str]]]:
+    return {name: _RUN_FLAGS[name] for name in names}
 
 
 def add_train_arguments(parser: argparse.ArgumentParser) -> None:
     g = parser.add_argument_group('training (coto_learner)')
-    g.add_argument('--steps', type=int, default=None,
-                   help=f'total environment steps (default {DEFAULT_STEPS:,}; on --resume: the run\'s own total)')
-    g.add_argument('--seed', type=int, default=None,
-                   help='run seed: weights, sampling and episode seeds (default 0; a resumed run keeps its own)')
+    add_arguments(g, TrainRunOptions, _run_flags('steps', 'seed'))
     g.add_argument('--out', type=Path, default=None, help='run directory (logs, checkpoint.pt, policy.pt)')
     g.add_argument('--resume', type=Path, default=None, metavar='DIR',
                    help='continue the run saved in DIR exactly where it stopped (its seed, config, number of '
@@ -42,16 +71,10 @@ def add_train_arguments(parser: argparse.ArgumentParser) -> None:
                    help='YAML with PPOConfig overrides (flat, or a ROS parameter file such as config/learner.yaml)')
     g.add_argument('--set', dest='overrides', action='append', default=[], metavar='KEY=VALUE',
                    help='override one PPOConfig field, e.g. --set n_steps=1024 (repeatable; after --config)')
-    g.add_argument('--num-envs', type=int, default=None,
-                   help='environments stepped in lock step, one worker process each when > 1 (default 1)')
+    add_arguments(g, TrainRunOptions, _run_flags('num_envs'))
     g.add_argument('--train-env-config', type=Path, default=None, metavar='FILE',
                    help='YAML with CarFlagRunConfig overrides for training')
-    g.add_argument('--stop-at', type=int, default=None, metavar='STEPS',
-                   help='stop, resumably, once the run has STEPS environment steps; the learning-rate schedule '
-                        'still follows --steps (compare seeds at a budget, extend them later with --resume)')
-    g.add_argument('--snapshot-every', type=int, default=None, metavar='STEPS',
-                   help='also keep the policy every STEPS environment steps in DIR/snapshots/ (default 100,000; '
-                        '0: none) to evaluate the run along its way')
+    add_arguments(g, TrainRunOptions, _run_flags('stop_at', 'snapshot_every'))
     g.add_argument('--no-progress', dest='progress', action='store_false', help='no progress bar')
     g.add_argument('--no-tensorboard', dest='tensorboard', action='store_false', help='CSV log only')
 
@@ -78,17 +101,10 @@ def resolve_train_args(args: argparse.Namespace) -> dict[str, Any]:
     if args.config is not None:
         config = PPOConfig.from_dict(load_yaml_overrides(args.config), base=config)
     config = PPOConfig.from_dict(parse_overrides(args.overrides), base=config)
+    check_arguments(args, TrainRunOptions, _RUN_FLAGS)       # --steps must be >= 1, ...
     steps = args.steps
-    if steps is not None and steps < 1:
-        raise ValueError(f'--steps must be >= 1, got {steps}')
-    if args.num_envs is not None and args.num_envs < 1:
-        raise ValueError(f'--num-envs must be >= 1, got {args.num_envs}')
     stop_at = getattr(args, 'stop_at', None)
-    if stop_at is not None and stop_at < 1:
-        raise ValueError(f'--stop-at must be >= 1, got {stop_at}')
     snapshot_every = getattr(args, 'snapshot_every', None)
-    if snapshot_every is not None and snapshot_every < 0:
-        raise ValueError(f'--snapshot-every must be >= 0 (0: no snapshots), got {args.snapshot_every}')
     env_kwargs: dict[str, Any] = {}
     if getattr(args, 'train_env_config', None) is not None:
         import yaml
