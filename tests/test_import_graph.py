@@ -2,9 +2,9 @@
 above it. Read from the source (ast), so it fails on the commit that breaks it, whatever the tests import.
 
 Layers, bottom up: coto_ros (plumbing) < coto_sim < coto_planner, coto_learner (not each other) < coto_arbiter
-< coto_bag < coto_cli. ROS is for the nodes: ``*_node.py``, coto_ros, and coto_bag's message conversions. The one exception is
-``coto_ros.config_fields``, the option metadata every configuration dataclass carries: pure Python, so the cores
-state their settings the way the nodes declare them, and checked here to stay free of rclpy.
+< coto_bag < coto_cli. ROS is for the nodes: ``*_node.py``, coto_ros, and coto_bag's message conversions. The
+one exception is ``coto_ros.config_fields``, the option metadata every configuration dataclass carries: pure
+Python, so the cores state their settings the way the nodes declare them, and checked here to stay free of rclpy.
 """
 from __future__ import annotations
 

@@ -97,3 +97,22 @@ def test_a_misspelt_name_or_a_bad_value_is_refused_by_name():
         load_into_configs('sim', {'env': {'physics_dt': 0.5}})
     with pytest.raises(ValueError, match=r"PPOConfig\.bc_loss must be one of \('mode_mse', 'nll'\)"):
         load_into_configs('learner', {'ppo': {'bc_loss': 'mse'}})
+
+
+@pytest.mark.parametrize('module', ['coto_bag.recorder_node', 'coto_bag.live_view_node'])
+@pytest.mark.parametrize('content', ['recorder: [ros__parameters:\n  x: {\n', None])     # malformed; no such file
+def test_a_bad_params_file_is_one_line_and_exit_2_for_the_bag_nodes_too(tmp_path, module, content):
+    """The recorder has a main() of its own (it finalises its file after the context is gone): its params-file
+    errors are one line and exit 2 like every other node's, not rcl's traceback."""
+    import subprocess
+    import sys
+    params = tmp_path / 'params.yaml'
+    if content is not None:
+        params.write_text(content)
+    result = subprocess.run([sys.executable, '-m', module, '--ros-args', '--params-file', str(params)],
+                            capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert result.returncode == 2, result.stderr
+    program = module.rsplit('.', 1)[-1].removesuffix('_node')
+    ours = [line for line in result.stderr.splitlines() if line.startswith(f'{program}: invalid configuration: ')]
+    assert len(ours) == 1 and "Couldn't parse params file" in ours[0], result.stderr
+    assert 'Traceback' not in result.stderr

@@ -28,7 +28,7 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 from rclpy.subscription import Subscription
 
-from coto_ros.node_main import unknown_parameters
+from coto_ros.node_main import init_error, unknown_parameters
 from coto_ros.parameters import declare_config, parameter_defaults
 
 from coto_bag.rclpy_conversions import (common_type_hash, import_message_type, qos_profile_from_record,
@@ -147,7 +147,11 @@ def main(args: Optional[List[str]] = None) -> int:
     # SIGINT (Ctrl-C, launch) and SIGTERM (docker stop, systemd, kill) only set a flag, checked between two
     # spin_once calls: a signal can never interrupt a write, and the context stays up long enough to take the
     # messages already delivered to our subscriptions before the file is finalised.
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    except Exception as error:  # noqa: BLE001 - rclpy raises its RCLError for a params file rcl cannot parse
+        print(f'recorder: invalid configuration: {init_error(error)}', file=sys.stderr)   # one line, as every node
+        return 2
     stop_requested = threading.Event()
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda _signum, _frame: stop_requested.set())

@@ -7,9 +7,9 @@ Each option becomes a parameter ``<prefix><field>`` with its default and a full 
 (with its unit), the range as ``floating_point_range`` / ``integer_range``, the choices as
 ``additional_constraints``, and ``read_only`` unless the option is ``runtime``. rclpy refuses out-of-range
 values and any change of a read-only parameter ("Trying to set a read-only parameter: <name>.") by itself;
-a change of a runtime option is checked again here (type, choices, the dataclass's own cross-field checks)
-and handed to the node's ``on_change``, which applies it or refuses it by raising ValueError (the reason the
-caller of set_parameters reads). So no parameter is ever accepted and then ignored.
+a change of a runtime option builds a new configuration (so the dataclass checks it: type, choices,
+cross-field rules) and is handed to the node's ``on_change``, which applies it or refuses it by raising
+ValueError (the reason the caller of set_parameters reads). So no parameter is ever accepted and then ignored.
 """
 from __future__ import annotations
 
@@ -69,9 +69,10 @@ def declare_config(node: Node, config_class: type[T], *, prefix: str = '', descr
     configuration the parameters give (defaults, params files, ``-p``), built and validated by the class.
 
     Raises ValueError naming the option for a value the class refuses (its ``__post_init__`` checks them:
-    ``check_options`` for the metadata's types, ranges and choices, and whatever else it needs). When the class has runtime options, a
-    set-parameters callback checks a change of them, builds the new configuration and passes it, with the
-    names of the changed fields, to ``on_change`` (which may refuse it by raising ValueError); without
+    ``check_options`` for the metadata's types, ranges and choices, and whatever else it needs). When the
+    class has runtime options, a set-parameters callback builds the configuration a change of them gives and
+    passes it, with the names of the changed fields, to ``on_change`` (which may refuse it by raising
+    ValueError); without
     ``on_change`` runtime options are not allowed (they would be accepted and ignored). ``build`` makes the
     configuration from field name -> value where the class has a loader of its own (``from_dict``, with its
     conversions and messages); the default is the class itself.

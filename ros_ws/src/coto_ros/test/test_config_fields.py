@@ -7,8 +7,9 @@ from dataclasses import dataclass
 
 import pytest
 
-from coto_ros.config_fields import (add_arguments, changes_from_arguments, check_arguments, check_options, check_value, describe,
-                                    flatten_parameters, option, option_fields, option_of, refuse_unknown_names)
+from coto_ros.config_fields import (add_arguments, changes_from_arguments, check_arguments, check_options,
+                                    check_value, describe, flatten_parameters, option, option_fields, option_of,
+                                    refuse_unknown_names)
 
 
 @dataclass(frozen=True)
