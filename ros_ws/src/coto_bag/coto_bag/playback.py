@@ -11,6 +11,8 @@ import argparse
 from dataclasses import dataclass
 from typing import Dict, Iterator, List, Optional, Sequence
 
+from coto_ros.config_fields import add_arguments, option
+
 from coto_bag.qos_profiles import QosProfileRecord, adapt_offer_to_recorded_offers
 from coto_bag.recording import TopicSelector
 from coto_bag.rosbag2_mcap import RecordedChannel, RecordedMessage, Rosbag2McapReader
@@ -18,19 +20,21 @@ from coto_bag.rosbag2_mcap import RecordedChannel, RecordedMessage, Rosbag2McapR
 
 @dataclass(frozen=True)
 class ReplayConfig:
-    """Replay settings (the command-line options of ``coto_bag replay``)."""
+    """Replay settings (the command-line options of ``coto_bag replay``, the same names)."""
 
-    bag: str                          # .mcap file or rosbag2 bag directory
-    rate: float = 1.0                 # playback speed factor (2 = twice as fast)
-    include_regex: str = '.*'         # replay topics whose full name matches
-    exclude_regex: str = ''           # never replay topics whose full name matches
-    include_hidden_topics: bool = False
-    loop: bool = False                # start over at the end until interrupted
-    start_offset: float = 0.0         # [s] skip this much of the log's beginning
-    wait_for_subscribers: bool = False  # before playing, wait until every replayed topic has a subscriber
-    wait_timeout: float = 10.0        # [s] ... but no longer than this (then play anyway, with a warning)
-    qos_depth: int = 100              # keep-last depth of the publishers
-    ack_timeout: float = 5.0          # [s] at the end, wait this long for reliable subscribers to acknowledge
+    bag: str                          # .mcap file or rosbag2 bag directory (the command's argument)
+    rate: float = option(1.0, 'playback speed factor (2 = twice as fast)')
+    include_regex: str = option('.*', 'replay only topics whose full name matches')
+    exclude_regex: str = option('', 'never replay topics whose full name matches')
+    include_hidden_topics: bool = option(False, "also replay hidden ('_') topics")
+    loop: bool = option(False, 'start over at the end until interrupted')
+    start_offset: float = option(0.0, "skip this much of the log's beginning", unit='s')
+    wait_for_subscribers: bool = option(False, 'before playing, wait until every replayed topic has at least one '
+                                               'subscriber')
+    wait_timeout: float = option(10.0, 'longest wait for subscribers (then play anyway, with a warning)', unit='s')
+    qos_depth: int = option(100, 'keep-last depth of the publishers')
+    ack_timeout: float = option(5.0, 'at the end, wait this long for reliable subscribers to acknowledge',
+                                unit='s')
 
     def __post_init__(self) -> None:
         if not self.rate > 0:
@@ -44,30 +48,28 @@ class ReplayConfig:
         TopicSelector(self.include_regex, self.exclude_regex)  # validates the expressions
 
 
+#: ReplayConfig field -> (flags, metavar) of ``coto_bag replay``; help and type come from the fields.
+_REPLAY_FLAGS = {
+    'rate': (('-r', '--rate'), None),
+    'include_regex': (('--include-regex', '--topics-regex'), None),
+    'exclude_regex': ('--exclude-regex', None),
+    'include_hidden_topics': ('--include-hidden-topics', None),
+    'loop': (('-l', '--loop'), None),
+    'start_offset': ('--start-offset', None),
+    'wait_for_subscribers': ('--wait-for-subscribers', None),
+    'wait_timeout': ('--wait-timeout', None),
+    'qos_depth': ('--qos-depth', None),
+    'ack_timeout': ('--ack-timeout', None),
+}
+
+
 def add_replay_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('bag', help='log to replay: an .mcap file or a rosbag2 bag directory')
-    parser.add_argument('-r', '--rate', type=float, default=1.0, help='playback speed factor (default 1.0)')
-    parser.add_argument('--include-regex', '--topics-regex', dest='include_regex', default='.*',
-                        help='replay only topics whose full name matches (default: all)')
-    parser.add_argument('--exclude-regex', default='', help='never replay topics whose full name matches')
-    parser.add_argument('--include-hidden-topics', action='store_true', help="also replay hidden ('_') topics")
-    parser.add_argument('-l', '--loop', action='store_true', help='start over at the end until interrupted')
-    parser.add_argument('--start-offset', type=float, default=0.0, help='skip this many seconds of the log')
-    parser.add_argument('--wait-for-subscribers', action='store_true',
-                        help='before playing, wait until every replayed topic has at least one subscriber')
-    parser.add_argument('--wait-timeout', type=float, default=10.0,
-                        help='longest wait for subscribers [s] (then play anyway; default 10)')
-    parser.add_argument('--qos-depth', type=int, default=100, help='keep-last depth of the publishers')
-    parser.add_argument('--ack-timeout', type=float, default=5.0,
-                        help='at the end, wait this long for reliable subscribers to acknowledge [s]')
+    add_arguments(parser, ReplayConfig, _REPLAY_FLAGS, defaults=True)
 
 
 def config_from_arguments(args: argparse.Namespace) -> ReplayConfig:
-    return ReplayConfig(bag=args.bag, rate=args.rate, include_regex=args.include_regex,
-                        exclude_regex=args.exclude_regex, include_hidden_topics=args.include_hidden_topics,
-                        loop=args.loop, start_offset=args.start_offset,
-                        wait_for_subscribers=args.wait_for_subscribers, wait_timeout=args.wait_timeout,
-                        qos_depth=args.qos_depth, ack_timeout=args.ack_timeout)
+    return ReplayConfig(bag=args.bag, **{name: getattr(args, name) for name in _REPLAY_FLAGS})
 
 
 @dataclass(frozen=True)

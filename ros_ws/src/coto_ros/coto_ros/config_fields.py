@@ -172,24 +172,33 @@ def _flag_help(spec: dataclasses.Field) -> str:
     text = describe(spec)
     if meta.choices is None and (meta.low is not None or meta.high is not None):
         text += f'; {range_text(meta)}'
-    return text if default is None else f'{text} (default: {default})'
+    return text if default is None else f"{text} (default: {default if default != '' else repr('')})"
 
 
-def add_arguments(parser: Any, config_class: type, flags: Mapping[str, tuple[str, Optional[str]]],
-                  dest_prefix: str = '') -> None:
-    """Add one option per entry of ``flags`` (field name -> (flag, metavar)) to ``parser`` (an
+def add_arguments(parser: Any, config_class: type, flags: Mapping[str, tuple[str | tuple[str, ...], Optional[str]]],
+                  dest_prefix: str = '', defaults: bool = False) -> None:
+    """Add one option per entry of ``flags`` (field name -> (flag or flags, metavar)) to ``parser`` (an
     ArgumentParser or an argument group): typed as the field, its help the field's description with unit,
-    range or choices and default. Each option defaults to None, "not given", so that a config file or preset
-    below it is not overridden by a default (see :func:`changes_from_arguments`)."""
+    range or choices and default; a bool field that defaults to False is a switch (``store_true``).
+
+    Each option defaults to None, "not given", so that a config file or preset below it is not overridden by a
+    default (see :func:`changes_from_arguments`); with ``defaults`` to the field's default instead, for a
+    command whose options are the whole configuration."""
     specs = {spec.name: spec for spec in option_fields(config_class)}
     for name, (flag, metavar) in flags.items():
         spec = specs[name]
-        meta = option_of(spec)
-        if meta.choices is not None:
-            parser.add_argument(flag, dest=dest_prefix + name, choices=meta.choices, default=None,
+        meta, names = option_of(spec), (flag,) if isinstance(flag, str) else tuple(flag)
+        default = default_of(spec) if defaults else None
+        if value_type(spec) is bool:
+            if default_of(spec) is not False:
+                raise ValueError(f'{config_class.__name__}.{name}: a switch must default to False')
+            parser.add_argument(*names, dest=dest_prefix + name, action='store_true',
+                                default=False if defaults else None, help=describe(spec))
+        elif meta.choices is not None:
+            parser.add_argument(*names, dest=dest_prefix + name, choices=meta.choices, default=default,
                                 help=_flag_help(spec))
         else:
-            parser.add_argument(flag, dest=dest_prefix + name, type=value_type(spec), default=None,
+            parser.add_argument(*names, dest=dest_prefix + name, type=value_type(spec), default=default,
                                 metavar=metavar, help=_flag_help(spec))
 
 

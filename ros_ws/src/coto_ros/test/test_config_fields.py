@@ -110,3 +110,22 @@ def test_flags_take_type_help_and_choices_from_the_metadata_and_default_to_not_g
     with pytest.raises(ValueError, match=r'^--watchdog-timeout must be in \[0\.01, 10\.0\], got 99\.0$'):
         check_arguments(parser.parse_args(['--watchdog-timeout', '99']), WatchdogConfig, flags, dest_prefix='w_')
     check_arguments(given, WatchdogConfig, flags, dest_prefix='w_')       # in range: nothing raised
+
+
+def test_a_command_whose_flags_are_its_whole_configuration_gets_the_defaults_and_switches():
+    parser = argparse.ArgumentParser()
+    flags = {'timeout_s': (('-t', '--timeout'), None), 'region': ('--region', None), 'limit': ('--limit', None)}
+    add_arguments(parser, WatchdogConfig, flags, defaults=True)
+    assert vars(parser.parse_args([])) == {'timeout_s': 0.2, 'region': 'square', 'limit': 16}
+    assert parser.parse_args(['-t', '3']).timeout_s == 3.0
+
+    @dataclass
+    class Replay:
+        loop: bool = option(False, 'start over at the end')
+        always: bool = option(True, 'no way to turn this off with a switch')
+
+    switches = argparse.ArgumentParser()
+    add_arguments(switches, Replay, {'loop': (('-l', '--loop'), None)}, defaults=True)
+    assert switches.parse_args([]).loop is False and switches.parse_args(['-l']).loop is True
+    with pytest.raises(ValueError, match='a switch must default to False'):
+        add_arguments(argparse.ArgumentParser(), Replay, {'always': ('--always', None)})
