@@ -21,10 +21,9 @@ import math
 from dataclasses import dataclass
 from typing import Any, Iterable, Mapping, Optional, Sequence
 
-__all__ = ['Option', 'option', 'option_of', 'option_fields', 'describe', 'check_value', 'check_options',
-           'closest_name', 'refuse_unknown_names', 'value_type', 'add_arguments', 'check_arguments',
-           'changes_from_arguments',
-           'flatten_parameters']
+__all__ = ['Option', 'option', 'option_of', 'option_fields', 'default_of', 'value_type', 'describe', 'check_value',
+           'check_options', 'in_range', 'range_text', 'closest_name', 'refuse_unknown_names', 'flatten_parameters',
+           'add_arguments', 'check_arguments', 'changes_from_arguments']
 
 #: The key of a field's :class:`Option` in its ``dataclasses.Field.metadata``.
 METADATA_KEY = 'coto_option'
