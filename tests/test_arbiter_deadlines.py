@@ -28,7 +28,8 @@ from rclpy.callback_groups import ReentrantCallbackGroup  # noqa: E402
 from rclpy.executors import ExternalShutdownException  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 
-from coto_arbiter.arbiter_node import ArbiterNode, make_executor  # noqa: E402
+from coto_arbiter.arbiter_node import ArbiterNode  # noqa: E402
+from coto_ros.executors import make_executor  # noqa: E402
 from coto_ros.background_node import BackgroundNode  # noqa: E402
 from coto_interfaces.msg import CarCommand, Decision, Observation, StepFeedback, Transition  # noqa: E402
 from coto_interfaces.srv import Act, Plan, Reset, Simulate, Step  # noqa: E402

@@ -21,7 +21,8 @@ from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor  # 
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 
-from coto_arbiter.arbiter_node import ArbiterNode, make_executor  # noqa: E402
+from coto_arbiter.arbiter_node import ArbiterNode  # noqa: E402
+from coto_ros.executors import make_executor  # noqa: E402
 from coto_interfaces.msg import CarCommand, CarState, Decision, Observation  # noqa: E402
 from coto_interfaces.srv import Act  # noqa: E402
 from geometry_msgs.msg import PointStamped  # noqa: E402

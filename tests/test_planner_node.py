@@ -91,6 +91,28 @@ def test_plan_request_is_answered_with_command_and_path(graph):
     assert received and len(received[0].poses) == n + 1
 
 
+def test_omit_path_leaves_the_answer_without_a_path_and_every_plan_is_still_published(graph):
+    """A caller that does not read the path (the arbiter) asks for none; viewers still get every plan's path,
+    in the order of the plans, each as it would have been in the answer."""
+    planner, client_node, client, executor = graph
+    received = []
+    client_node.create_subscription(PathMsg, 'planned_path', received.append, 10)
+    with_path = _call(executor, client, _request(goal=(3.0, 1.0), cold_start=True))
+    request = _request(goal=(3.0, 1.0), cold_start=True)
+    request.omit_path = True
+    without_path = _call(executor, client, request)
+    assert with_path.success and without_path.success, (with_path.message, without_path.message)
+    assert len(with_path.path.poses) == planner.config.horizon_steps + 1
+    assert len(without_path.path.poses) == 0 and without_path.path.header.frame_id == ''
+    assert [c.velocity for c in without_path.commands] == [c.velocity for c in with_path.commands]
+    deadline = time.monotonic() + TIMEOUT_S
+    while len(received) < 2 and time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.1)
+    assert len(received) == 2, f'{len(received)} planned paths published for 2 plans'
+    for published in received:     # the same cold plan twice: the same path, that of the first answer
+        assert published == with_path.path
+
+
 @pytest.mark.parametrize('request_kwargs, complaint', [
     (dict(yaw=float('nan')), 'yaw'),
     (dict(x=float('inf')), 'x'),

@@ -31,7 +31,6 @@ import numpy as np
 import rclpy
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.duration import Duration
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
@@ -50,11 +49,9 @@ from coto_arbiter.arbitration import MAX_TIE_BAND_M, Mode, Source
 from coto_arbiter.markers import step_markers
 from coto_arbiter.service_calls import ServiceCalls
 from coto_ros.config_fields import check_options, option
+from coto_ros.executors import executor_option, node_executor
 from coto_ros.node_main import run_node
 from coto_ros.parameters import declare_config
-
-EXECUTORS = ('auto', 'events', 'single')
-
 
 @dataclass(frozen=True)
 class ArbiterNodeConfig:
@@ -97,9 +94,7 @@ class ArbiterNodeConfig:
                                     "its first message: before the first reset, wait (within startup_timeout_s) "
                                     "until its ~/ready says it records every topic of the group ('': start "
                                     "without; the launcher sets /recorder when it records)")
-    executor: str = option('auto', "executor of the node: 'events' (rclpy.experimental.EventsExecutor, "
-                                   "lowest latency), 'single' (SingleThreadedExecutor) or 'auto' (events "
-                                   "when this rclpy has it)")
+    executor: str = executor_option('auto')
 
     def __post_init__(self) -> None:
         check_options(self)
@@ -128,10 +123,8 @@ class ArbiterNode(Node):
         self.recorder_node = config.recorder_node.rstrip('/')
         self.core = ArbiterCore(ArbiterConfig(self.mode, self.deterministic, self.rl_margin, self.odom_frame,
                                               config.look_ahead))
-        self.executor_kind = config.executor.strip().lower()
+        self.executor_kind = config.executor
         self.executor_name = ''        # the executor actually used ('events' or 'single'), set by main()
-        if self.executor_kind not in EXECUTORS:
-            raise ValueError(f"executor must be one of {', '.join(EXECUTORS)}, got {self.executor_kind!r}")
 
         group = ReentrantCallbackGroup()
         self._plan = self.create_client(Plan, 'plan', callback_group=group)
@@ -297,7 +290,8 @@ class ArbiterNode(Node):
             x, y = questions.plan.goal_xy
             plan_call = self._calls.send(self._plan, Plan.Request(state=state_msg(questions.plan.state),
                                                                   goal=Point(x=x, y=y, z=0.0),
-                                                                  cold_start=questions.plan.cold_start))
+                                                                  cold_start=questions.plan.cold_start,
+                                                                  omit_path=True))   # never read here
         if questions.act is not None:
             act_call = self._calls.send(self._act, Act.Request(observation=list(questions.act.observation),
                                                                deterministic=questions.act.deterministic))
@@ -538,22 +532,8 @@ class ArbiterNode(Node):
                                          self.get_clock().now().to_msg())
 
 
-def make_executor(kind: str, context=None):
-    """The executor ``kind`` names ('auto', 'events', 'single'); returns (executor, name actually used)."""
-    if kind in ('auto', 'events'):
-        try:
-            from rclpy.experimental import EventsExecutor
-        except ImportError:
-            if kind == 'events':
-                raise ValueError('executor=events: this rclpy has no rclpy.experimental.EventsExecutor') from None
-        else:
-            return EventsExecutor(context=context), 'events'
-    return SingleThreadedExecutor(context=context), 'single'
-
-
 def main(args: Optional[list[str]] = None) -> int:
     def start(node: ArbiterNode, executor: Any) -> None:
-        node.get_logger().info(f'executor: {node.executor_name}')
         node.start()
 
     def stop(node: ArbiterNode, executor: Any) -> None:
@@ -563,11 +543,7 @@ def main(args: Optional[list[str]] = None) -> int:
         executor.remove_node(node)
         executor.shutdown()
 
-    def executor_of(node: ArbiterNode) -> Any:
-        executor, node.executor_name = make_executor(node.executor_kind)
-        return executor
-
-    return run_node('arbiter', ArbiterNode, args=args, make_executor=executor_of, on_start=start,
+    return run_node('arbiter', ArbiterNode, args=args, make_executor=node_executor, on_start=start,
                     finished=lambda node: node.finished.is_set(), on_stop=stop,
                     exit_code=lambda node: 1 if node.failed else 0)
 

@@ -178,7 +178,11 @@ def plan(graph: GraphConfig, node_parameters: dict[str, dict], params_dir: Path,
     if graph.live_view or graph.live_view_port is not None:
         port = {} if graph.live_view_port is None else {'port': graph.live_view_port}
         processes.append(make('live_view', 'live_view', parameters=port))
-    learner_parameters: dict[str, Any] = {'training': graph.train}
+    # A lock-step step is a chain of service calls (plan and act, simulate, step): on the C++ EventsExecutor
+    # each hop costs far less than on the SingleThreadedExecutor (docs/design.md, section 5, "Executors").
+    # Real time keeps each node's default, the executor its 20 Hz loop was soaked with.
+    executor: dict[str, Any] = {'executor': 'events'} if graph.lock_step else {}
+    learner_parameters: dict[str, Any] = {'training': graph.train, **executor}
     if shared_sim_time:
         learner_parameters['use_sim_time'] = True        # its status and diagnostics in the group's time too
     if policy_file:
@@ -189,8 +193,9 @@ def plan(graph: GraphConfig, node_parameters: dict[str, dict], params_dir: Path,
         clock: dict[str, Any] = {'use_sim_time': True} if lock_step_sim_time else {}
         clock_remap = {CLOCK_TOPIC: group_clock_topic(group)} if lock_step_sim_time and graph.groups > 1 else {}
         processes.append(make(f'g{group}/sim', 'sim', namespace,
-                              parameters={'real_time': not graph.lock_step, **clock}, remaps=dict(clock_remap)))
-        processes.append(make(f'g{group}/planner', 'planner', namespace, parameters=dict(clock),
+                              parameters={'real_time': not graph.lock_step, **clock, **executor},
+                              remaps=dict(clock_remap)))
+        processes.append(make(f'g{group}/planner', 'planner', namespace, parameters={**clock, **executor},
                               remaps=dict(clock_remap)))
         # A lock-step arbiter drives its group as fast as it can: it starts once the recorder records everything
         # (the handshake; nothing a group publishes goes by unrecorded, whichever discovery finishes last).

@@ -55,6 +55,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 from coto_ros.config_fields import check_options, option
+from coto_ros.executors import executor_option, node_executor
 from coto_ros.node_main import run_node
 from coto_ros.parameters import declare_config
 from coto_ros.rejection_log import MAX_FRAME_ID_LENGTH, QUOTE_CHARS, REJECTION_LOG_PERIOD_S, RejectionLog, quote, shorten  # noqa: F401
@@ -148,6 +149,7 @@ class LearnerNodeConfig:
     action_low: list = option([-3.0, -0.7], 'fresh policy: lower action bounds (CarFlagRun: v [m/s], steering '
                                             '[rad])')
     action_high: list = option([3.0, 0.7], 'fresh policy: upper action bounds')
+    executor: str = executor_option('single')   # the launcher's lock-step graphs: events
 
     def __post_init__(self) -> None:
         check_options(self)
@@ -157,6 +159,7 @@ class LearnerNode(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('learner', **kwargs)
         self.node_config = node_config = declare_config(self, LearnerNodeConfig)
+        self.executor_kind, self.executor_name = node_config.executor, ''   # the one used: set by main()
         config = declare_config(self, PPOConfig, prefix='ppo.', build=PPOConfig.from_dict)
         torch.set_num_threads(config.torch_threads)
         training = node_config.training
@@ -366,7 +369,8 @@ class LearnerNode(Node):
 
 
 def main(args: Optional[list[str]] = None) -> int:
-    return run_node('learner', LearnerNode, (ValueError, CheckpointError, ParameterException), args=args)
+    return run_node('learner', LearnerNode, (ValueError, CheckpointError, ParameterException), args=args,
+                    make_executor=node_executor)
 
 
 if __name__ == '__main__':

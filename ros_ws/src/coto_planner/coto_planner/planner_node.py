@@ -11,7 +11,10 @@
   degraded flag, time-to-goal upper bound [s], iterations and solver status.
   A malformed request (NaN/inf in the state or goal, a state in another frame) gets ``success=false`` and
   a message saying what was wrong; the node keeps serving.
-* topic ``planned_path`` (nav_msgs/Path): every plan, for viewers (RViz/Foxglove).
+* topic ``planned_path`` (nav_msgs/Path): every plan, for viewers (RViz/Foxglove). Published after the
+  answer is sent (a one-shot timer of the node's executor), never before it: a caller's control step waits
+  on the answer, and building, converting and sending a path of N + 1 poses costs more than the
+  answer without it.
 * parameters: every :class:`~coto_planner.config.PlannerConfig` field (N = ``horizon_steps``, dt =
   ``step_s``, weights, ``solver``, ``time_budget_s``, ``solve_timeout_s``, ...) declared with its description
   and range, plus ``frame_id`` and ``service_queue_depth``. Loadable from ``config/planner.yaml``; changing
@@ -71,9 +74,11 @@ from coto_interfaces.msg import CarCommand
 from coto_interfaces.srv import Plan
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Path
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from coto_ros.config_fields import check_options, option
+from coto_ros.executors import executor_option, node_executor
 from coto_ros.node_main import run_node
 from coto_ros.parameters import declare_config
 from coto_ros.rejection_log import (MAX_FRAME_ID_LENGTH, MAX_LOG_CHARS, QUOTE_CHARS,  # noqa: F401
@@ -102,6 +107,7 @@ class PlannerNodeConfig:
     service_queue_depth: int = option(
         10, 'plan requests the middleware keeps waiting while one is served (KEEP_LAST): beyond it the oldest '
             'waiting request is dropped without an answer', low=1, high=10000)
+    executor: str = executor_option('single')   # the launcher's lock-step graphs: events
 
     def __post_init__(self) -> None:
         check_options(self)
@@ -129,6 +135,7 @@ class PlannerNode(Node):
         # The node's own parameters first: a bad frame is refused before a solver is built.
         node_config = declare_config(self, PlannerNodeConfig, on_change=self._on_node_config_change)
         self._frame_id = node_config.frame_id
+        self.executor_kind, self.executor_name = node_config.executor, ''   # the one used: set by main()
         try:
             config = declare_config(self, PlannerConfig, on_change=self._on_planner_config_change)
         except ValueError as error:
@@ -140,6 +147,12 @@ class PlannerNode(Node):
             raise ValueError(f'planner cannot start its solver: {error}') from error
         self._rejections = RejectionLog(self.get_logger().warning)
         self._path_publisher = self.create_publisher(Path, 'planned_path', QoSProfile(depth=10))
+        # Plans whose path is still to be published, in order; emptied by a one-shot timer that each plan starts
+        # (steady clock: sim time may stand still) and that the executor runs once the plan callback has
+        # returned and its answer is sent. A timer, not a guard condition: every executor runs timers.
+        self._paths_to_publish: list[tuple[PlanResult, Time]] = []
+        self._path_timer = self.create_timer(0.0, self._publish_paths, clock=Clock(clock_type=ClockType.STEADY_TIME),
+                                             autostart=False)
         depth = node_config.service_queue_depth
         self._service = self.create_service(Plan, 'plan', self._on_plan, qos_profile=QoSProfile(depth=depth))
         self.get_logger().info(
@@ -234,7 +247,8 @@ class PlannerNode(Node):
         response.message = '' if not plan.degraded else plan.status
         response.commands = [self._command(stamp, velocity, steering) for velocity, steering in actions]
         response.command = response.commands[0]
-        response.path = self._path_message(plan, stamp)
+        if not request.omit_path:
+            response.path = self._path_message(plan, stamp)
         response.cost = float(plan.cost)
         response.solve_time = float(plan.solve_time_s)
         response.solver_success = bool(plan.success)
@@ -242,8 +256,16 @@ class PlannerNode(Node):
         response.time_to_goal = float(plan.time_to_goal_s)
         response.iterations = max(int(plan.iterations), 0)
         response.status = plan.status
-        self._path_publisher.publish(response.path)
+        self._paths_to_publish.append((plan, stamp))
+        self._path_timer.reset()
         return response
+
+    def _publish_paths(self) -> None:
+        """Publish the planned path of every plan answered since the last call, oldest first."""
+        self._path_timer.cancel()
+        pending, self._paths_to_publish = self._paths_to_publish, []
+        for plan, stamp in pending:
+            self._path_publisher.publish(self._path_message(plan, stamp))
 
     @staticmethod
     def _command(stamp: Time, velocity: float, steering: float) -> CarCommand:
@@ -278,7 +300,7 @@ class PlannerNode(Node):
 
 
 def main(args: Optional[list[str]] = None) -> int:
-    return run_node('planner', PlannerNode, args=args)
+    return run_node('planner', PlannerNode, args=args, make_executor=node_executor)
 
 
 if __name__ == '__main__':

@@ -55,6 +55,7 @@ from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Header
 
 from coto_ros.config_fields import check_options, option
+from coto_ros.executors import executor_option, node_executor
 from coto_ros.node_main import run_node
 from coto_ros.parameters import declare_config
 from coto_ros.rejection_log import MAX_FRAME_ID_LENGTH, RejectionLog, quote, shorten
@@ -83,6 +84,7 @@ class SimNodeConfig:
     seed: int = option(0, 'seed of the first episode, reset at start-up (-1: unseeded)', low=-1, high=2**62)
     odom_frame: str = option('odom', 'frame of odometry poses and goals')
     base_frame: str = option('base_link', 'child frame of the odometry')
+    executor: str = executor_option('single')   # the launcher's lock-step graphs: events
 
     def __post_init__(self) -> None:
         check_options(self)
@@ -148,6 +150,7 @@ class SimNode(Node):
         self.real_time: bool = config.real_time
         self.odom_frame: str = config.odom_frame
         self.base_frame: str = config.base_frame
+        self.executor_kind, self.executor_name = config.executor, ''   # the one used: set by main()
         self.watchdog_timeout_s: float = config.watchdog_timeout_s
         self.auto_reset: bool = config.auto_reset
         self.max_candidates: int = config.max_candidates
@@ -420,7 +423,7 @@ class SimNode(Node):
 
 
 def main(args: Optional[list[str]] = None) -> int:
-    return run_node('sim', SimNode, args=args)
+    return run_node('sim', SimNode, args=args, make_executor=node_executor)
 
 
 if __name__ == '__main__':
