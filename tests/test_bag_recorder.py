@@ -299,8 +299,7 @@ def test_replay_republishes_the_recorded_counts(recording):
 def test_sigterm_finalises_and_topics_appearing_later_are_recorded(tmp_path):
     graph = Publishers('bag_test_late_publisher')
     graph.add(String, '/bag_test/early', 20)
-    # A misspelt parameter (rclpy ignores undeclared overrides) must at least be reported.
-    recorder = start_recorder(tmp_path / 'late.mcap', 'flush_interval:=0.2', 'output_dir:=/nowhere')
+    recorder = start_recorder(tmp_path / 'late.mcap', 'flush_interval:=0.2')
     try:
         graph.wait_for_subscribers()
         graph.publishers['/bag_test/early'].publish(String(data='early'))
@@ -314,10 +313,20 @@ def test_sigterm_finalises_and_topics_appearing_later_are_recorded(tmp_path):
     finally:
         clean_up(recorder, graph)
     assert recorder.returncode == 0, output
-    assert "ignoring unknown parameters ['output_dir']" in output
     reader = Rosbag2McapReader(tmp_path / 'late.mcap')
     assert reader.finalized
     assert reader.message_counts() == {'/bag_test/early': 1, '/bag_test/late_odom': 5}
+
+
+def test_a_misspelt_parameter_is_refused_in_one_line_before_any_file_is_opened(tmp_path):
+    """rclpy ignores undeclared overrides: `-p output_dir:=...` would record to the default place unnoticed."""
+    recorder = start_recorder(tmp_path / 'refused.mcap', 'output_dir:=/nowhere')
+    output, _ = recorder.communicate(timeout=EXIT_TIMEOUT)
+    assert recorder.returncode == 2, output
+    assert ("recorder: invalid configuration: node 'recorder' has no parameter 'output_dir' "
+            "(did you mean 'output'?)") in output.splitlines(), output
+    assert 'Traceback' not in output
+    assert not (tmp_path / 'refused.mcap').exists()
 
 
 def test_sigkill_leaves_a_file_readable_up_to_its_last_complete_chunk(tmp_path):

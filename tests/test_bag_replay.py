@@ -176,3 +176,12 @@ def test_replay_refuses_a_missing_log(tmp_path):
     replay = start_replay(tmp_path / 'nothing.mcap')
     output, _ = replay.communicate(timeout=TIMEOUT)
     assert replay.returncode == 2 and 'no such log' in output
+
+
+def test_replay_refuses_a_parameter_it_does_not_have_in_one_line(synthetic_log):
+    replay = start_replay(synthetic_log, '--ros-args', '-p', 'use_sim_tim:=true')
+    output, _ = replay.communicate(timeout=TIMEOUT)
+    assert replay.returncode == 2, output
+    assert ("replay: invalid configuration: node 'replay' has no parameter 'use_sim_tim' "
+            "(did you mean 'use_sim_time'?)") in output.splitlines(), output
+    assert 'Traceback' not in output

@@ -102,8 +102,8 @@ def test_a_misspelt_name_or_a_bad_value_is_refused_by_name():
 @pytest.mark.parametrize('module', ['coto_bag.recorder_node', 'coto_bag.live_view_node'])
 @pytest.mark.parametrize('content', ['recorder: [ros__parameters:\n  x: {\n', None])     # malformed; no such file
 def test_a_bad_params_file_is_one_line_and_exit_2_for_the_bag_nodes_too(tmp_path, module, content):
-    """The recorder has a main() of its own (it finalises its file after the context is gone): its params-file
-    errors are one line and exit 2 like every other node's, not rcl's traceback."""
+    """The recorder runs run_node with its own signal handling (a flag, so that it can finalise its file): its
+    params-file errors are one line and exit 2 like every other node's, not rcl's traceback."""
     import subprocess
     import sys
     params = tmp_path / 'params.yaml'

@@ -9,11 +9,11 @@ middleware's reception timestamp (the node's clock with ``use_sim_time``), publi
 
 Ctrl-C (SIGINT) and SIGTERM both end the recording cleanly: messages already delivered are taken, the file
 gets its summary and index, and the message counts per topic are logged (and written to ``counts_file`` if set). After a SIGKILL the file is
-readable up to its last complete chunk, which is at most ``flush_interval`` old.
+readable up to its last complete chunk, which is at most ``flush_interval`` old. A parameter the recorder does
+not have (``-p output_dir:=...``) is refused, as by every node, before any file is opened.
 """
 from __future__ import annotations
 
-import signal
 import sys
 import threading
 import time
@@ -22,15 +22,13 @@ from typing import Dict, Iterable, List, Optional, Set
 import rclpy
 from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import QoSMessageLostInfo, SubscriptionEventCallbacks
-from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import Executor
 from rclpy.node import Node
-from rclpy.signals import SignalHandlerOptions
 from rclpy.subscription import Subscription
 
 from coto_interfaces.srv import RecordingReady
-from coto_ros.node_main import init_error, unknown_parameters
-from coto_ros.parameters import declare_config, parameter_defaults
+from coto_ros.node_main import refuse_unknown_parameters, run_node, spin_until
+from coto_ros.parameters import declare_config
 
 from coto_bag.rclpy_conversions import (common_type_hash, import_message_type, qos_profile_from_record,
                                         qos_record_from_rclpy)
@@ -67,12 +65,8 @@ class RecorderNode(Node):
     def _declare_config(self) -> RecorderConfig:
         config = declare_config(self, RecorderConfig)   # raises ValueError on a bad value, with what was wrong
         # rclpy silently ignores overrides of undeclared parameters: a misspelt `-p output_dir:=...` would
-        # record to the default place. Say so (a warning, as shared params files legitimately carry more; the
-        # other nodes refuse them through coto_ros.node_main.run_node, the same check).
-        unknown = unknown_parameters(self)
-        if unknown:
-            self.get_logger().warning(f'ignoring unknown parameters {unknown}; the recorder has '
-                                      f'{sorted(parameter_defaults(RecorderConfig))}')
+        # record to the default place. Refused as run_node refuses them, but here, before the file is opened.
+        refuse_unknown_parameters(self)
         return config
 
     def discover_topics(self) -> None:
@@ -151,7 +145,7 @@ class RecorderNode(Node):
         publish_ns = info.get('source_timestamp') or receive_ns
         self.session.record(topic, data, receive_ns, publish_ns)
 
-    def drain(self, executor: SingleThreadedExecutor, quiet_s: float = 0.1, limit_s: float = 2.0) -> int:
+    def drain(self, executor: Executor, quiet_s: float = 0.1, limit_s: float = 2.0) -> int:
         """Before finalising: stop discovering, then take the messages already delivered to our subscriptions
         until none arrived for ``quiet_s`` (at most ``limit_s``). Returns how many were taken."""
         for timer in (self._discovery_timer, self._flush_timer):
@@ -167,53 +161,34 @@ class RecorderNode(Node):
                 total, quiet_since = now_total, time.monotonic()
         return total - taken_before
 
+    def finalise(self) -> None:
+        """Close the file (its summary and index) and log the message counts: through the logger while the
+        context is up, else on stderr (the logger could no longer reach /rosout)."""
+        summary = self.session.close()
+        if rclpy.ok():
+            self.get_logger().info(summary.log_line())
+        else:
+            print(f'[INFO] [{self.get_name()}]: {summary.log_line()}', file=sys.stderr, flush=True)
+
     def _on_messages_lost(self, topic: str, info: QoSMessageLostInfo) -> None:
         self.session.note_lost(topic, info.total_count_change)
         self.get_logger().warning(f'{info.total_count_change} messages lost on {topic} before reaching the '
                                   f'recorder ({info.total_count} in total)')
 
 
+def record(node: RecorderNode, executor: Executor, stop_requested: threading.Event) -> int:
+    """Record until Ctrl-C or SIGTERM, then take the messages already delivered (the context still up)."""
+    spin_until(executor, stop_requested.is_set)
+    if rclpy.ok():
+        node.drain(executor)
+    return 0
+
+
 def main(args: Optional[List[str]] = None) -> int:
-    # SIGINT (Ctrl-C, launch) and SIGTERM (docker stop, systemd, kill) only set a flag, checked between two
-    # spin_once calls: a signal can never interrupt a write, and the context stays up long enough to take the
-    # messages already delivered to our subscriptions before the file is finalised.
-    try:
-        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    except Exception as error:  # noqa: BLE001 - rclpy raises its RCLError for a params file rcl cannot parse
-        print(f'recorder: invalid configuration: {init_error(error)}', file=sys.stderr)   # one line, as every node
-        return 2
-    stop_requested = threading.Event()
-    for signum in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(signum, lambda _signum, _frame: stop_requested.set())
-    try:
-        node = RecorderNode()
-    except (ValueError, ParameterException) as error:
-        print(f'recorder: cannot start: {error}', file=sys.stderr)
-        rclpy.try_shutdown()
-        return 2
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
-    exit_code = 0
-    try:
-        while rclpy.ok() and not stop_requested.is_set():
-            executor.spin_once(timeout_sec=0.1)
-        if rclpy.ok():
-            node.drain(executor)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass   # the context was shut down from outside: nothing more to take, finalise what we have
-    except Exception as error:  # noqa: BLE001 - whatever failed, the file must still be finalised below
-        exit_code = 1
-        print(f'recorder: stopping after an error: {error!r}', file=sys.stderr)
-    finally:
-        summary = node.session.close()
-        if rclpy.ok():
-            node.get_logger().info(summary.log_line())
-        else:  # the context is gone and the logger could not reach /rosout: print the line
-            print(f'[INFO] [{node.get_name()}]: {summary.log_line()}', file=sys.stderr, flush=True)
-        executor.remove_node(node)
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return exit_code
+    # Signals only set a flag, checked between two spin_once calls: one never interrupts a write, and the
+    # context stays up to drain. After an error the file is still finalised (on_stop), with one line and exit 1.
+    return run_node('recorder', RecorderNode, args=args, stop_on_signal_flag=True, run=record,
+                    on_stop=lambda node, executor: node.finalise(), error_exit_code=1)
 
 
 if __name__ == '__main__':

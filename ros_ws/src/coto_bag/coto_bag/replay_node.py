@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import signal
 import sys
 import threading
 import time
@@ -19,11 +18,12 @@ from typing import Dict, List, Optional
 
 import rclpy
 from rclpy.duration import Duration
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import Executor, ExternalShutdownException
 from rclpy.node import Node
 from rclpy.publisher import Publisher
-from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import remove_ros_args
+
+from coto_ros.node_main import run_node
 
 from coto_bag.playback import PlaybackPlan, ReplaySummary, add_replay_arguments, config_from_arguments
 from coto_bag.rclpy_conversions import import_message_type, qos_profile_from_record
@@ -55,7 +55,7 @@ class ReplayNode(Node):
 class ReplayRunner:
     """Drives the node: optional wait for subscribers, timed publishing, acknowledgement wait."""
 
-    def __init__(self, node: ReplayNode, executor: SingleThreadedExecutor, stop_requested: threading.Event):
+    def __init__(self, node: ReplayNode, executor: Executor, stop_requested: threading.Event):
         self.node = node
         self.executor = executor
         self.stop_requested = stop_requested
@@ -133,6 +133,19 @@ class ReplayRunner:
                              subscriber_wait_s=subscriber_wait)
 
 
+def replay(node: ReplayNode, executor: Executor, stop_requested: threading.Event) -> int:
+    """Play the log, then print the count per topic and, as the last line, the summary as one JSON object."""
+    try:
+        summary = ReplayRunner(node, executor, stop_requested).play()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        print('replay: interrupted before it could publish', file=sys.stderr)
+        return 130
+    for line in summary.lines():
+        print(line)
+    print(json.dumps(summary.as_dict(), sort_keys=True), flush=True)
+    return 0
+
+
 def main(args: Optional[List[str]] = None) -> int:
     argv = sys.argv if args is None else args
     parser = argparse.ArgumentParser(prog='replay', description=__doc__.split('\n\n')[0])
@@ -144,31 +157,9 @@ def main(args: Optional[List[str]] = None) -> int:
     except (ValueError, FileNotFoundError) as error:
         print(f'replay: {error}', file=sys.stderr)
         return 2
-
     # Ctrl-C and SIGTERM set a flag checked between publications: the replay stops at the next message and
     # still prints what it published.
-    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
-    stop_requested = threading.Event()
-    for signum in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(signum, lambda _signum, _frame: stop_requested.set())
-    node = ReplayNode(plan)
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
-    try:
-        summary = ReplayRunner(node, executor, stop_requested).play()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        summary = None
-    finally:
-        executor.remove_node(node)
-        node.destroy_node()
-        rclpy.try_shutdown()
-    if summary is None:
-        print('replay: interrupted before it could publish', file=sys.stderr)
-        return 130
-    for line in summary.lines():
-        print(line)
-    print(json.dumps(summary.as_dict(), sort_keys=True), flush=True)
-    return 0
+    return run_node('replay', lambda: ReplayNode(plan), args=argv, stop_on_signal_flag=True, run=replay)
 
 
 if __name__ == '__main__':
