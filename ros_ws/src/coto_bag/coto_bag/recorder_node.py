@@ -75,7 +75,7 @@ class RecorderNode(Node):
         # sim's clock starts at 0 (its reset), which is a time, not "no clock yet"; waiting for a nonzero clock
         # lost the start of every lock-step log. A message before the first /clock is logged at time 0.
         for name, types in self.get_topic_names_and_types():
-            if name in self._recorded_topics or name in self._unrecordable or not self.session.select(name):
+            if name in self._recorded_topics or not self.records(name):
                 continue
             publishers = self.get_publishers_info_by_topic(name)
             if not publishers:
@@ -90,13 +90,18 @@ class RecorderNode(Node):
                 self._unrecordable.add(name)
                 self.get_logger().error(f'not recording {name} [{types[0]}]: {error!r}')
 
+    def records(self, topic: str) -> bool:
+        """Does the recorder record ``topic`` (its include/exclude rules select it, and it is not a topic it
+        could not subscribe to)?"""
+        return topic not in self._unrecordable and self.session.select(topic)
+
     def pending_topics(self, topics: Iterable[str]) -> tuple[List[str], List[str]]:
         """Of ``topics``: those the recorder would miss a message of now (it records them but has no subscription
         yet, or one not yet matched with every publisher the graph shows, or sees no publisher at all yet), and
         those its include/exclude rules leave out. Both sorted."""
         pending, excluded = set(), set()
         for name in topics:
-            if name in self._unrecordable or not self.session.select(name):
+            if not self.records(name):
                 excluded.add(name)
                 continue
             publishers = len(self.get_publishers_info_by_topic(name))
