@@ -30,7 +30,7 @@ from coto_ros.node_main import run_node
 from coto_ros.parameters import declare_config
 
 from coto_bag.message_definitions import MessageDefinitionSource
-from coto_bag.rclpy_conversions import import_message_type, qos_profile_from_record, qos_record_from_rclpy
+from coto_bag.rclpy_conversions import import_message_type, published_topics, qos_offers, qos_profile_from_record
 from coto_bag.recording import adapt_request_to_offers
 
 @dataclass(frozen=True)
@@ -91,12 +91,8 @@ class LiveViewNode(Node):
         return bool(self._include.search(topic)) and not (self._exclude and self._exclude.search(topic))
 
     def discover_topics(self) -> None:
-        for name, types in self.get_topic_names_and_types():
-            if name in self._served_channels or name in self._skipped or not self.selected(name):
-                continue
-            publishers = self.get_publishers_info_by_topic(name)
-            if not publishers:
-                continue       # the first publisher's QoS decides ours
+        for name, types, publishers in published_topics(self, lambda name: name not in self._served_channels
+                                                        and name not in self._skipped and self.selected(name)):
             type_name = types[0]
             definition = self._definitions.get(type_name)
             try:
@@ -109,8 +105,7 @@ class LiveViewNode(Node):
                 continue
             channel = self._foxglove.Channel(name, message_encoding='cdr', schema=self._foxglove.Schema(
                 name=type_name, encoding='ros2msg', data=definition.text.encode('utf-8')))
-            offers = [qos_record_from_rclpy(info.qos_profile) for info in publishers]
-            qos = qos_profile_from_record(adapt_request_to_offers(offers, self._depth))
+            qos = qos_profile_from_record(adapt_request_to_offers(qos_offers(publishers), self._depth))
 
             def forward(data: bytes, channel: Any = channel) -> None:
                 channel.log(data, log_time=time.time_ns())

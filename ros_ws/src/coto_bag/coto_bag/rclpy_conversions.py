@@ -1,15 +1,18 @@
-"""Conversions between rclpy objects and the pure core's records (QoS profiles, type names, type hashes).
+"""Conversions between rclpy objects and the pure core's records (QoS profiles, type names, type hashes), and
+the graph polling of the nodes that subscribe to whatever appears (the recorder, the live view).
 
-Shared by the two nodes; imports rclpy, so the core modules never import this one.
+Shared by the nodes; imports rclpy, so the core modules never import this one.
 """
 from __future__ import annotations
 
 import importlib
-from typing import Iterable, Type
+from typing import Callable, Iterable, Iterator, List, Tuple, Type
 
 from rclpy.duration import Duration
+from rclpy.node import Node
 from rclpy.qos import (QoSDurabilityPolicy, QoSHistoryPolicy, QoSLivelinessPolicy, QoSProfile,
                        QoSReliabilityPolicy)
+from rclpy.topic_endpoint_info import TopicEndpointInfo
 
 from coto_bag.message_definitions import split_type_name
 from coto_bag.qos_profiles import DURATION_INFINITE_NS, QosProfileRecord
@@ -83,3 +86,21 @@ def common_type_hash(type_hashes: Iterable[object]) -> str:
     known = {str(h) for h in type_hashes if getattr(h, 'version', 0) > 0}
     known.discard('INVALID')
     return known.pop() if len(known) == 1 else ''
+
+
+def published_topics(node: Node, wanted: Callable[[str], bool]
+                     ) -> Iterator[Tuple[str, List[str], List[TopicEndpointInfo]]]:
+    """The topics of the graph ``node`` sees that ``wanted(name)`` (not subscribed yet, selected) and that have a
+    publisher: (name, types, publishers). A topic with only subscribers so far is left for a later poll, so that
+    its first publisher's QoS decides the subscription's (see :func:`qos_offers`)."""
+    for name, types in node.get_topic_names_and_types():
+        if not wanted(name):
+            continue
+        publishers = node.get_publishers_info_by_topic(name)
+        if publishers:
+            yield name, types, publishers
+
+
+def qos_offers(publishers: Iterable[TopicEndpointInfo]) -> List[QosProfileRecord]:
+    """What ``publishers`` offer, as records: what a subscription's QoS is adapted to."""
+    return [qos_record_from_rclpy(info.qos_profile) for info in publishers]

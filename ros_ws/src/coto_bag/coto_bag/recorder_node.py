@@ -30,8 +30,8 @@ from coto_interfaces.srv import RecordingReady
 from coto_ros.node_main import refuse_unknown_parameters, run_node, spin_until
 from coto_ros.parameters import declare_config
 
-from coto_bag.rclpy_conversions import (common_type_hash, import_message_type, qos_profile_from_record,
-                                        qos_record_from_rclpy)
+from coto_bag.rclpy_conversions import (common_type_hash, import_message_type, published_topics,
+                                        qos_offers, qos_profile_from_record)
 from coto_bag.recording import RecorderConfig, RecordingSession
 
 class RecorderNode(Node):
@@ -74,12 +74,8 @@ class RecorderNode(Node):
         # With use_sim_time, receive times come from /clock, but the recorder does not wait for it: a lock-step
         # sim's clock starts at 0 (its reset), which is a time, not "no clock yet"; waiting for a nonzero clock
         # lost the start of every lock-step log. A message before the first /clock is logged at time 0.
-        for name, types in self.get_topic_names_and_types():
-            if name in self._recorded_topics or not self.records(name):
-                continue
-            publishers = self.get_publishers_info_by_topic(name)
-            if not publishers:
-                continue   # only subscribers so far: the first publisher's QoS will decide ours
+        for name, types, publishers in published_topics(
+                self, lambda name: name not in self._recorded_topics and self.records(name)):
             if len(types) > 1 and name not in self._warned_multiple_types:
                 self._warned_multiple_types.add(name)
                 self.get_logger().warning(f'topic {name} is published with several types {types}; '
@@ -128,8 +124,7 @@ class RecorderNode(Node):
             self._unrecordable.add(name)
             self.get_logger().warning(f'not recording {name}: type {type_name} is not available here ({error})')
             return
-        offers = [qos_record_from_rclpy(info.qos_profile) for info in publishers]
-        request = self.session.add_topic(name, type_name, offers,
+        request = self.session.add_topic(name, type_name, qos_offers(publishers),
                                          common_type_hash(info.topic_type_hash for info in publishers))
         events = SubscriptionEventCallbacks(
             message_lost=lambda info, topic=name: self._on_messages_lost(topic, info))
