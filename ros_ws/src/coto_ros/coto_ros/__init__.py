@@ -7,8 +7,9 @@ pure module, the option metadata of their configuration dataclasses).
 * :mod:`coto_ros.parameters` - ``declare_config(node, ConfigClass)``: every field a ROS parameter with its
   full descriptor, the configuration built from them, and run-time changes applied or refused.
 
-* :mod:`coto_ros.node_main` - one ``main()`` for a node: init (a bad params file is one line, exit 2), build,
-  refuse unknown parameter names, spin until shut down, exit cleanly.
+* :mod:`coto_ros.node_main` - one ``main()`` for every node: init (a bad params file is one line, exit 2), build,
+  refuse unknown parameter names, spin until shut down, exit cleanly; for the recorder and the replay, signals
+  that only set a stop flag, their own loop and an error that still lets them finish (one line, exit 1).
 * :mod:`coto_ros.background_node` - a node spinning in a thread of its own, in its own context: the other
   side of the graph's topics and services for tests, benchmarks and notebooks.
 """
