@@ -45,6 +45,6 @@
     # reset, wait (within startup_timeout_s) until its ~/ready says it records every topic of the group ('': start
     # without; the launcher sets /recorder when it records)
     recorder_node: ''
-    # executor of the node: 'events' (rclpy.experimental.EventsExecutor, lowest latency), 'single'
-    # (SingleThreadedExecutor) or 'auto' (events when this rclpy has it)
+    # executor of the node: 'events' (rclpy.experimental.EventsExecutor, C++: least CPU and latency per
+    # callback), 'single' (SingleThreadedExecutor) or 'auto' (events when this rclpy has it)
     executor: auto

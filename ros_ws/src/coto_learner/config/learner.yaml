@@ -19,6 +19,7 @@ learner:
     max_streams: 64            # training: arbiters whose per-stream state is kept (least recently heard evicted)
     transition_queue_depth: 10000  # training: transitions the middleware keeps waiting (oldest dropped beyond)
     service_queue_depth: 10    # act requests kept waiting while one is served (oldest dropped beyond)
+    executor: single           # events | single | auto (launch_graph.sh lock-step graphs: events)
     ppo:
       n_steps: 2048
       gamma: 0.99

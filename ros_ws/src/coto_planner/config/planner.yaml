@@ -102,3 +102,7 @@
     # plan requests the middleware keeps waiting while one is served (KEEP_LAST): beyond it the oldest waiting
     # request is dropped without an answer (range [1, 10000]; node only, read at start-up)
     service_queue_depth: 10
+    # executor of the node: 'events' (rclpy.experimental.EventsExecutor, C++: least CPU and latency per
+    # callback), 'single' (SingleThreadedExecutor) or 'auto' (events when this rclpy has it); node only, read
+    # at start-up (launch_graph.sh runs a lock-step graph's planner on events)
+    executor: single

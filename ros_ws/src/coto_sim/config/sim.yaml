@@ -12,6 +12,7 @@
     seed: 0                   # first episode's seed (-1: unseeded)
     odom_frame: odom
     base_frame: base_link
+    executor: single          # events | single | auto (launch_graph.sh lock-step graphs: events)
     env:                      # CarFlagRunConfig (design.md §1 defaults)
       physics_dt: 0.01
       physics_steps_per_control: 5
