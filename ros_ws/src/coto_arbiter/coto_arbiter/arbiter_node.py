@@ -105,23 +105,11 @@ class ArbiterNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('arbiter', **kwargs)
-        config = declare_config(self, ArbiterNodeConfig)
+        self.config = config = declare_config(self, ArbiterNodeConfig)
         self.mode = Mode.parse(config.mode)
-        self.deterministic = config.deterministic
-        self.lock_step = config.lock_step
-        self.episodes = config.episodes
-        self.first_seed = config.first_seed
-        self.planner_timeout_s = config.planner_timeout_s
-        self.learner_timeout_s = config.learner_timeout_s
-        self.simulate_timeout_s = config.simulate_timeout_s
-        self.step_timeout_s = config.step_timeout_s
-        self.startup_timeout_s = config.startup_timeout_s
-        self.control_period_s = config.control_period_s
         self.stream_id = config.stream_id or self.get_namespace()
-        self.rl_margin = config.rl_margin
-        self.odom_frame = config.odom_frame
         self.recorder_node = config.recorder_node.rstrip('/')
-        self.core = ArbiterCore(ArbiterConfig(self.mode, self.deterministic, self.rl_margin, self.odom_frame,
+        self.core = ArbiterCore(ArbiterConfig(self.mode, config.deterministic, config.rl_margin, config.odom_frame,
                                               config.look_ahead))
         self.executor_kind = config.executor
         self.executor_name = ''        # the executor actually used ('events' or 'single'), set by main()
@@ -134,7 +122,7 @@ class ArbiterNode(Node):
         self._reset = self.create_client(Reset, 'reset', callback_group=group)
         self._recorder_ready = (self.create_client(RecordingReady, f'{self.recorder_node}/ready',
                                                    callback_group=group)
-                                if self.lock_step and self.recorder_node else None)
+                                if self.config.lock_step and self.recorder_node else None)
 
         reliable = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
         self._cmd_pub = self.create_publisher(CarCommand, 'cmd', 10)
@@ -146,7 +134,7 @@ class ArbiterNode(Node):
         # Real-time inputs, heard on the executor's thread, taken up by the worker's.
         self._inputs = threading.Condition()
         self._step_inputs = ControlStepInputs()
-        if not self.lock_step:
+        if not self.config.lock_step:
             self.create_subscription(CarState, 'car_state', self._on_state, 10, callback_group=group)
             self.create_subscription(PointStamped, 'goal', self._on_goal, 10, callback_group=group)
             self.create_subscription(Observation, 'observation', self._on_observation, 10, callback_group=group)
@@ -158,8 +146,8 @@ class ArbiterNode(Node):
         self.episodes_done = 0
         self._worker = threading.Thread(target=self._run, name='arbiter-worker', daemon=True)
         self.get_logger().info(
-            f"mode={self.mode.label} deterministic={self.deterministic} "
-            f"{'lock-step' if self.lock_step else 'real-time'} stream_id={self.stream_id!r}")
+            f"mode={self.mode.label} deterministic={self.config.deterministic} "
+            f"{'lock-step' if self.config.lock_step else 'real-time'} stream_id={self.stream_id!r}")
 
     goals_refused = property(lambda self: self.core.goals_refused)
     stale_steps_dropped = property(lambda self: self.core.stale_steps_dropped)
@@ -188,7 +176,7 @@ class ArbiterNode(Node):
 
     def _run(self) -> None:
         try:
-            if self.lock_step:
+            if self.config.lock_step:
                 if self._wait_for_peers():
                     self._run_lock_step()
                 elif not self._stop.is_set():
@@ -205,10 +193,10 @@ class ArbiterNode(Node):
 
     def _wait_for_peers(self) -> bool:
         """Lock-step start: wait (bounded) for the sim, then give planner and learner the same deadline."""
-        deadline = time.monotonic() + self.startup_timeout_s
+        deadline = time.monotonic() + self.config.startup_timeout_s
         missing = self._calls.wait_ready([self._simulate, self._step, self._reset], deadline)
         if missing and not self._stop.is_set():
-            self.get_logger().error(f'sim services {missing} not available after {self.startup_timeout_s:.1f} s')
+            self.get_logger().error(f'sim services {missing} not available after {self.config.startup_timeout_s:.1f} s')
         if missing or self._stop.is_set():
             return False
         optional = ([self._plan] if self.mode.needs_planner else []) + ([self._act] if self.mode.needs_policy else [])
@@ -265,7 +253,7 @@ class ArbiterNode(Node):
                 message = call.reply.message if call.reply is not None else call.problem
             self._stop.wait(0.02)
         if not self._stop.is_set():
-            self.get_logger().warning(f'{client.service_name}: {message} after {self.startup_timeout_s:.1f} s; '
+            self.get_logger().warning(f'{client.service_name}: {message} after {self.config.startup_timeout_s:.1f} s; '
                                       f'starting anyway, the recording may miss the first steps')
 
     def _warm_up_learner(self, deadline: float) -> None:
@@ -323,13 +311,13 @@ class ArbiterNode(Node):
         them, choose (``expected_step``: real time, the step the simulation must be answered from)."""
         plan_call, act_call = calls
         answer = self._calls.answer
-        plan = None if plan_call is None else answer(plan_call, self.planner_timeout_s, available, plan_reply)
-        act = None if act_call is None else answer(act_call, self.learner_timeout_s, available, act_reply)
+        plan = None if plan_call is None else answer(plan_call, self.config.planner_timeout_s, available, plan_reply)
+        act = None if act_call is None else answer(act_call, self.config.learner_timeout_s, available, act_reply)
         proposal = self.core.propose(plan, act, input_problem)
         simulation = None
         if proposal.simulation_order is not None:
             pair = [self._command(proposal.action_of(source), source) for source in proposal.simulation_order]
-            simulation = self._call(self._simulate, Simulate.Request(candidates=pair), self.simulate_timeout_s,
+            simulation = self._call(self._simulate, Simulate.Request(candidates=pair), self.config.simulate_timeout_s,
                                     simulate_reply)
         return self.core.decide(proposal, simulation, expected_step)
 
@@ -338,7 +326,7 @@ class ArbiterNode(Node):
         return command_msg(action, source, self.get_clock().now().to_msg() if stamp is None else stamp)
 
     def _publish_decision(self, record: DecisionRecord, stamp) -> None:
-        self._decision_pub.publish(decision_msg(record, stamp, self.odom_frame, self.stream_id))
+        self._decision_pub.publish(decision_msg(record, stamp, self.config.odom_frame, self.stream_id))
 
     def _publish_transition(self, record: TransitionRecord, stamp) -> None:
         self._transition_pub.publish(transition_msg(record, stamp, self.stream_id))
@@ -353,7 +341,7 @@ class ArbiterNode(Node):
         outcomes = arbitration.outcomes
         outcomes_xy = None if outcomes is None else [(o.state.x, o.state.y) for o in outcomes]
         self._markers_pub.publish(step_markers(command.header.stamp, arbitration.verdict.winner, next_goal,
-                                               self.core.reached_flags, outcomes_xy, self.odom_frame))
+                                               self.core.reached_flags, outcomes_xy, self.config.odom_frame))
 
     def _publish_sim_absent(self, episode: int, step: int, reason: str) -> None:
         self._publish_decision(self.core.sim_absent_record(episode, step, reason), self.get_clock().now().to_msg())
@@ -363,9 +351,9 @@ class ArbiterNode(Node):
     def _run_lock_step(self) -> None:
         episode_index = 0
         last_episode = 0
-        while not self._stop.is_set() and (self.episodes == 0 or episode_index < self.episodes):
-            seed = episode_seed(self.first_seed, episode_index)
-            reset = self._call(self._reset, Reset.Request(seed=seed), self.step_timeout_s)
+        while not self._stop.is_set() and (self.config.episodes == 0 or episode_index < self.config.episodes):
+            seed = episode_seed(self.config.first_seed, episode_index)
+            reset = self._call(self._reset, Reset.Request(seed=seed), self.config.step_timeout_s)
             if reset.reply is None or not reset.reply.success:
                 problem = reset.problem or f'reset refused: {reset.reply.message}'
                 if self._stop.is_set():
@@ -378,7 +366,7 @@ class ArbiterNode(Node):
             if self._run_episode(EpisodeTally(last_episode, seed), reset.reply):
                 episode_index += 1
                 self.episodes_done = episode_index
-        if self.episodes and episode_index >= self.episodes:
+        if self.config.episodes and episode_index >= self.config.episodes:
             self.get_logger().info(f'{episode_index} episodes done')
 
     def _wait_for_service(self, client) -> None:
@@ -407,7 +395,7 @@ class ArbiterNode(Node):
             latency = time.perf_counter() - available
             # While the sim commits, planner and learner already answer for the state it will commit.
             self._look_ahead(arbitration, goal_xy)
-            result = self._calls.answer(step_call, self.step_timeout_s)
+            result = self._calls.answer(step_call, self.config.step_timeout_s)
             response = result.reply
             if response is None or not response.success:
                 self._calls.abandon(self.core.drop_lookahead())
@@ -487,7 +475,7 @@ class ArbiterNode(Node):
         return bool(why)
 
     def _run_real_time(self) -> None:
-        absent_after = SIM_ABSENT_PERIODS * self.control_period_s
+        absent_after = SIM_ABSENT_PERIODS * self.config.control_period_s
         last_episode = 0
         while not self._stop.is_set():
             inputs = self._next_inputs(absent_after)
