@@ -49,7 +49,6 @@ import math
 import os
 import re
 import shutil
-import signal
 import statistics
 import subprocess
 import sys
@@ -67,6 +66,7 @@ for _package in ('coto_sim', 'coto_planner', 'coto_learner', 'coto_arbiter'):
     sys.path.insert(0, str(REPO / 'ros_ws' / 'src' / _package))
 
 from coto_ros.background_node import BackgroundNode  # noqa: E402  (rclpy is imported when one is made)
+from coto_ros.processes import NodeProcess, interrupt_all, ros2_run_command  # noqa: E402
 
 TARGET_FLOOR_RATIO = 1.15       # CoTO step within 15% of its floor
 TARGET_GRAPH_RATIO = 0.5        # ROS lock-step >= 0.5x in-process
@@ -251,38 +251,27 @@ class RosProcesses:
         self.namespace = namespace
         self.env = dict(os.environ, ROS_DOMAIN_ID=str(domain_id), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
                         ROS_LOG_DIR=str(workdir / 'roslog'), PYTHONUNBUFFERED='1')
-        self.processes: list[tuple[str, subprocess.Popen, Any]] = []
+        self.processes: list[NodeProcess] = []
 
-    def start(self, name: str, parameters: dict[str, Any]) -> None:
-        ros_args = ['--ros-args', '-r', f'__ns:={self.namespace}']
-        for key, value in parameters.items():
-            text = ('true' if value else 'false') if isinstance(value, bool) else str(value)
-            ros_args += ['-p', f'{key}:={text}']
-        argv = ['ros2', 'run', PACKAGES[name], name, *ros_args]
-        log = open(self.workdir / f'{name}-{len(self.processes)}.log', 'w')
-        process = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, env=self.env, cwd=REPO,
-                                   start_new_session=True)
-        self.processes.append((name, process, log))
+    def start(self, name: str, parameters: dict[str, Any]) -> NodeProcess:
+        """``ros2 run`` node ``name`` in this namespace, logging to ``<name>-<i>.log``."""
+        argv = ros2_run_command(PACKAGES[name], name, namespace=self.namespace, parameters=parameters)
+        return self.add(name, argv, log_stem=f'{name}-{len(self.processes)}', cwd=REPO)
+
+    def add(self, name: str, argv: list[str], log_stem: str, cwd: Optional[Path] = None) -> NodeProcess:
+        """Any other process in this domain, stopped with the nodes."""
+        process = NodeProcess(name, argv, self.workdir, env=self.env, cwd=cwd, new_session=True, log_stem=log_stem)
+        self.processes.append(process.start())
+        return process
 
     def check_alive(self) -> None:
-        for name, process, log in self.processes:
-            if process.poll() is not None and not (name == 'arbiter' and process.returncode == 0):
-                log.flush()
-                tail = Path(log.name).read_text()[-2000:]
-                raise RuntimeError(f'{name} exited with {process.returncode}:\n{tail}')
+        for process in self.processes:
+            if not process.alive and not (process.name == 'arbiter' and process.returncode == 0):
+                raise RuntimeError(f'{process.name} exited with {process.returncode}:\n{process.log_tail(2000)}')
 
     def close(self) -> None:
-        for _name, process, _ in reversed(self.processes):
-            if process.poll() is None:
-                process.send_signal(signal.SIGINT)
-        for name, process, log in self.processes:
-            try:
-                process.wait(timeout=15)
-            except subprocess.TimeoutExpired:
-                print(f'  {name} ignored SIGINT for 15 s: SIGKILL', file=sys.stderr)
-                process.kill()
-                process.wait()
-            log.close()
+        for process in interrupt_all(reversed(self.processes), timeout=15):
+            print(f'  {process.name} ignored SIGINT for 15 s: SIGKILL', file=sys.stderr)
         self.processes = []
 
 
@@ -383,10 +372,9 @@ def bench_graph(policy_file: Path, deterministic: bool, rounds: int, first_seed:
 
     def run_arbiter(parameters: dict[str, Any], seed: int) -> tuple[int, float, list]:
         first_summary, first_decision = observer.count('episode_summary'), observer.count('decision')
-        processes.start('arbiter', {'episodes': 1, 'first_seed': seed, 'deterministic': deterministic,
-                                    'planner_timeout_s': 0.05, 'learner_timeout_s': 0.05, 'simulate_timeout_s': 0.1,
-                                    **parameters})
-        name, arbiter, _ = processes.processes[-1]
+        arbiter = processes.start('arbiter', {'episodes': 1, 'first_seed': seed, 'deterministic': deterministic,
+                                              'planner_timeout_s': 0.05, 'learner_timeout_s': 0.05,
+                                              'simulate_timeout_s': 0.1, **parameters})
         if not observer.wait_for(lambda: len(observer.raw['episode_summary']) > first_summary, timeout, processes):
             raise RuntimeError(f'an arbiter run did not finish its episode within {timeout:.0f} s')
         try:
@@ -523,10 +511,7 @@ def bench_rtt(workdir: Path, rounds: int, calls: int) -> list[dict[str, Any]]:
     clients: list[RttClient] = []
     try:
         for kind in servers:
-            log = open(workdir / f'rtt-server-{kind}.log', 'w')
-            processes.processes.append((f'rtt server {kind}', subprocess.Popen(
-                [sys.executable, '-c', RTT_SERVER, kind], stdout=log, stderr=subprocess.STDOUT, env=processes.env,
-                start_new_session=True), log))
+            processes.add(f'rtt server {kind}', [sys.executable, '-c', RTT_SERVER, kind], log_stem=f'rtt-server-{kind}')
         clients = [RttClient(mode, servers) for mode in RTT_CLIENTS]
         deadline = time.monotonic() + 60.0
         while not all(client.ready() for client in clients):

@@ -17,6 +17,7 @@ import time
 from pathlib import Path
 from typing import Any, Callable, Optional, Sequence
 
+from coto_ros import processes
 from coto_ros.background_node import BackgroundNode
 
 REPO = Path(__file__).resolve().parents[1]
@@ -107,70 +108,32 @@ def node_environment(udp_only: bool = False, **extra: str) -> dict[str, str]:
     return env
 
 
-class NodeProcess:
-    """One node executable in a subprocess; its output goes to ``log_path``. Restartable."""
+class NodeProcess(processes.NodeProcess):
+    """One node executable in a subprocess as `ros2 run` starts it (``python -m`` its module); the output of
+    start n goes to ``log_dir/<name>.<n>.log``. Restartable."""
 
     def __init__(self, name: str, executable: str, ros_args: Sequence[str], log_dir: Path,
                  env: Optional[dict[str, str]] = None) -> None:
-        self.name = name
-        self.argv = [sys.executable, '-m', NODE_MODULES[executable], '--ros-args', *ros_args]
-        self.env = env if env is not None else node_environment(udp_only=True)
-        self.log_dir = Path(log_dir)
-        self.log_dir.mkdir(parents=True, exist_ok=True)
-        self.process: Optional[subprocess.Popen] = None
-        self.starts = 0
-        self.log_path = self.log_dir / f'{name}.log'
+        super().__init__(name, [sys.executable, '-m', NODE_MODULES[executable], '--ros-args', *ros_args], log_dir,
+                         env=env if env is not None else node_environment(udp_only=True), cwd=REPO,
+                         numbered_logs=True)
 
     def start(self) -> 'NodeProcess':
         assert not self.alive, f'{self.name} is already running'
-        self.starts += 1
-        self.log_path = self.log_dir / f'{self.name}.{self.starts}.log'
-        log = open(self.log_path, 'w')
-        try:
-            self.process = subprocess.Popen(self.argv, env=self.env, stdout=log, stderr=subprocess.STDOUT,
-                                            cwd=REPO)
-        finally:
-            log.close()
-        return self
-
-    @property
-    def alive(self) -> bool:
-        return self.process is not None and self.process.poll() is None
-
-    @property
-    def pid(self) -> int:
-        assert self.process is not None
-        return self.process.pid
-
-    @property
-    def returncode(self) -> Optional[int]:
-        return None if self.process is None else self.process.poll()
+        return super().start()
 
     def kill(self) -> float:
         """SIGKILL (the node gets no chance to clean up); returns the monotonic time of the signal."""
         assert self.alive, f'{self.name} is not running:\n{self.log()}'
-        killed_at = time.monotonic()
-        self.process.kill()
-        self.process.wait(timeout=10.0)
-        return killed_at
+        return super().kill()
 
     def interrupt(self, timeout: float = 20.0) -> int:
-        """SIGINT, as Ctrl-C or a launcher sends it; SIGKILL if it has not exited within ``timeout``."""
-        if not self.alive:
-            return self.returncode
-        self.process.send_signal(signal.SIGINT)
+        """SIGINT, as Ctrl-C or a launcher sends it; SIGKILL if it has not exited within ``timeout`` (and the
+        test fails: every node must exit on SIGINT)."""
         try:
-            return self.process.wait(timeout=timeout)
-        except subprocess.TimeoutExpired:
-            self.process.kill()
-            self.process.wait(timeout=10.0)
+            return super().interrupt(timeout)
+        except processes.IgnoredSignal:
             raise AssertionError(f'{self.name} ignored SIGINT for {timeout} s:\n{self.log()}') from None
-
-    def log(self) -> str:
-        try:
-            return self.log_path.read_text(errors='replace')
-        except FileNotFoundError:
-            return ''
 
 
 class Probe(BackgroundNode):

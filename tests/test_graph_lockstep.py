@@ -93,7 +93,7 @@ def run(tmp_path_factory):
                               parameters={'policy_file': str(policy)})
         processes.append(learner)
         summaries = topics[f'{NS}/episode_summary']
-        probe.wait_until(lambda: len(summaries) >= EPISODES or not arbiter.alive(), RUN_TIMEOUT,
+        probe.wait_until(lambda: len(summaries) >= EPISODES or not arbiter.alive, RUN_TIMEOUT,
                          [sim, planner, learner, recorder])
         assert arbiter.wait(30.0) == 0, arbiter.log()
         # Everything the arbiter published before it exited is delivered (it waits for acknowledgements).

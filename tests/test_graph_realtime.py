@@ -51,7 +51,7 @@ def graph(tmp_path_factory):
         state['sim'] = start_sim(out, 0)
         processes.append(state['sim'])
         yield state
-        stop_all([p for p in processes if p.alive()])
+        stop_all([p for p in processes if p.alive])
     finally:
         for process in processes:
             process.kill()

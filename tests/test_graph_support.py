@@ -29,6 +29,7 @@ from typing import Any, Callable, Iterable, Optional
 import pytest
 
 pytest.importorskip('rclpy')
+from coto_ros import processes  # noqa: E402
 from coto_ros.background_node import BackgroundNode  # noqa: E402
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 
@@ -44,80 +45,34 @@ RELIABLE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE, histor
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
-def ros_value(value: Any) -> str:
-    if isinstance(value, bool):
-        return 'true' if value else 'false'
-    return str(value)
-
-
-def ros_args(namespace: Optional[str] = None, parameters: Optional[dict[str, Any]] = None,
-             remaps: Optional[dict[str, str]] = None) -> list[str]:
-    argv = ['--ros-args']
-    if namespace:
-        argv += ['-r', f'__ns:={namespace}']
-    for source, target in (remaps or {}).items():
-        argv += ['-r', f'{source}:={target}']
-    for key, value in (parameters or {}).items():
-        argv += ['-p', f'{key}:={ros_value(value)}']
-    return argv
-
-
-class NodeProcess:
-    """``ros2 run package executable`` with ROS arguments, output in ``log_dir/name.log``."""
+class NodeProcess(processes.NodeProcess):
+    """``ros2 run package executable`` with ROS arguments, output in ``log_dir/name.log``; started at once."""
 
     def __init__(self, name: str, package: str, executable: str, log_dir: Path, *, namespace: Optional[str] = None,
                  parameters: Optional[dict[str, Any]] = None, remaps: Optional[dict[str, str]] = None,
                  extra_args: Iterable[str] = ()) -> None:
-        self.name = name
-        self.log_path = Path(log_dir) / f'{name.replace("/", "_")}.log'
-        self.argv = [ROS2, 'run', package, executable, *extra_args, *ros_args(namespace, parameters, remaps)]
-        self._log = open(self.log_path, 'w')
-        env = dict(os.environ, PYTHONUNBUFFERED='1')
-        self.process = subprocess.Popen(self.argv, stdout=self._log, stderr=subprocess.STDOUT, env=env, cwd=REPO,
-                                        start_new_session=True)
-
-    @property
-    def pid(self) -> int:
-        return self.process.pid
-
-    def alive(self) -> bool:
-        return self.process.poll() is None
-
-    def log(self) -> str:
-        if not self._log.closed:
-            self._log.flush()
-        return self.log_path.read_text(errors='replace')
+        argv = processes.ros2_run_command(package, executable, namespace=namespace, remaps=remaps,
+                                          parameters=parameters, ros2=ROS2, extra_args=tuple(extra_args))
+        super().__init__(name, argv, log_dir, env=dict(os.environ, PYTHONUNBUFFERED='1'), cwd=REPO,
+                         new_session=True)
+        self.start()
 
     def check_alive(self) -> None:
-        if not self.alive():
-            pytest.fail(f'{self.name} exited with {self.process.returncode}:\n{self.log()[-3000:]}')
+        if not self.alive:
+            pytest.fail(f'{self.name} exited with {self.returncode}:\n{self.log_tail()}')
 
     def wait(self, timeout: float) -> int:
         try:
-            return self.process.wait(timeout=timeout)
+            return super().wait(timeout)
         except subprocess.TimeoutExpired:
-            pytest.fail(f'{self.name} did not exit within {timeout:.0f} s:\n{self.log()[-3000:]}')
+            pytest.fail(f'{self.name} did not exit within {timeout:.0f} s:\n{self.log_tail()}')
 
     def stop(self, signum: int = signal.SIGINT, timeout: float = STOP_TIMEOUT) -> int:
         """Signal the node and wait for it; a node that ignores SIGINT fails the test (after a SIGKILL)."""
-        if self.alive():
-            self.process.send_signal(signum)
-            try:
-                self.process.wait(timeout=timeout)
-            except subprocess.TimeoutExpired:
-                self.process.kill()
-                self.process.wait()
-                self._log.close()
-                pytest.fail(f'{self.name} ignored signal {signum} for {timeout:.0f} s:\n{self.log()[-3000:]}')
-        self._log.close()
-        return self.process.returncode
-
-    def kill(self) -> None:
-        """Last resort in a fixture's teardown (the test has failed already)."""
-        if self.alive():
-            self.process.kill()
-            self.process.wait()
-        self._log.close()
+        try:
+            return self.interrupt(timeout, signum)
+        except processes.IgnoredSignal:
+            pytest.fail(f'{self.name} ignored signal {signum} for {timeout:.0f} s:\n{self.log_tail()}')
 
 
 def stop_all(processes: Iterable[NodeProcess]) -> None:

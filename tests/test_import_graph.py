@@ -3,8 +3,9 @@ above it. Read from the source (ast), so it fails on the commit that breaks it, 
 
 Layers, bottom up: coto_ros (plumbing) < coto_sim < coto_planner, coto_learner (not each other) < coto_arbiter
 < coto_bag < coto_cli. ROS is for the nodes: ``*_node.py``, coto_ros, and coto_bag's message conversions. The
-one exception is ``coto_ros.config_fields``, the option metadata every configuration dataclass carries: pure
-Python, so the cores state their settings the way the nodes declare them, and checked here to stay free of rclpy.
+exceptions are ``coto_ros.config_fields``, the option metadata every configuration dataclass carries (so the
+cores state their settings the way the nodes declare them), and ``coto_ros.processes``, the argv of a node and its
+process (the graph's plan builds its command lines with it): pure Python, checked here to stay free of rclpy.
 """
 from __future__ import annotations
 
@@ -20,7 +21,7 @@ LAYER = {'coto_ros': 0, 'coto_sim': 1, 'coto_planner': 2, 'coto_learner': 2, 'co
 ROS_MODULES = {'coto_bag/rclpy_conversions.py'}
 ROS_IMPORTS = ('rclpy', 'coto_ros')
 #: Modules of coto_ros that are pure Python, which the cores may import.
-PURE_ROS_MODULES = {'coto_ros.config_fields'}
+PURE_ROS_MODULES = {'coto_ros.config_fields', 'coto_ros.processes'}
 
 
 def imports(path: Path) -> set[str]:

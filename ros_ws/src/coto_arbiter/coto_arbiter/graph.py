@@ -38,6 +38,8 @@ from typing import Any, Optional
 
 import yaml
 
+from coto_ros.processes import ros2_run_command
+
 NODE_TYPES = ('recorder', 'live_view', 'learner', 'sim', 'planner', 'arbiter')
 EXECUTABLES = {
     'sim': ('coto_sim', 'sim'),
@@ -91,22 +93,8 @@ class Process:
     remaps: dict[str, str] = field(default_factory=dict)
 
     def command(self) -> list[str]:
-        argv = ['ros2', 'run', self.package, self.executable, '--ros-args']
-        if self.namespace != '/':
-            argv += ['-r', f'__ns:={self.namespace}']
-        for source, target in self.remaps.items():
-            argv += ['-r', f'{source}:={target}']
-        if self.params_file is not None:
-            argv += ['--params-file', str(self.params_file)]
-        for key, value in self.parameters.items():
-            argv += ['-p', f'{key}:={_ros_value(value)}']
-        return argv
-
-
-def _ros_value(value: Any) -> str:
-    if isinstance(value, bool):
-        return 'true' if value else 'false'
-    return str(value)
+        return ros2_run_command(self.package, self.executable, namespace=self.namespace, remaps=self.remaps,
+                                params_file=self.params_file, parameters=self.parameters)
 
 
 def load(path: Path, overrides: Optional[dict[str, Any]] = None) -> tuple[GraphConfig, dict[str, dict]]:

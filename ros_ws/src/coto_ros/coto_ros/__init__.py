@@ -1,9 +1,12 @@
-"""The ROS 2 plumbing every coto node shares (the cores of the other packages never import it, but for its one
-pure module, the option metadata of their configuration dataclasses).
+"""The ROS 2 plumbing every coto node shares (the cores of the other packages never import it, but for its pure
+modules: the option metadata of their configuration dataclasses, and the argv and process of a node).
 
 * :mod:`coto_ros.config_fields` - pure Python: ``option(default, description, unit=, low=, high=, choices=,
   runtime=)`` for the fields of a component's configuration dataclass, their checks, and the command-line flags
   built from them (``coto train``, ``coto evaluate``).
+* :mod:`coto_ros.processes` - pure Python: the ``ros2 run`` argv of a node (namespace, remaps, params file,
+  ``-p`` values) and ``NodeProcess`` (start, interrupt then SIGKILL, kill, log, restart) for the graph's plan,
+  the tests and the benchmarks.
 * :mod:`coto_ros.parameters` - ``declare_config(node, ConfigClass)``: every field a ROS parameter with its
   full descriptor, the configuration built from them, and run-time changes applied or refused.
 
