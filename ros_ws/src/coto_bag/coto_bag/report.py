@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import argparse
 import bisect
-import json
 import math
 import sys
 from collections import Counter, defaultdict
@@ -36,6 +35,7 @@ from typing import Dict, Iterable, List, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 
+from coto_bag.command_line import module_main, print_result
 from coto_bag.rosbag2_mcap import RecordedChannel, Rosbag2McapReader
 
 STEP_FEEDBACK = 'coto_interfaces/msg/StepFeedback'
@@ -792,21 +792,12 @@ def add_report_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run_report(args: argparse.Namespace) -> int:
     """Print the report; the last line is one JSON object. 0 = done, 1 = no coto data in the log, 2 = bad log."""
-    try:
-        figures = report(args.log, args.out, plots=not args.no_plots)
-    except (FileNotFoundError, ValueError) as error:
-        print(f'report: {error}', file=sys.stderr)
-        return 2
-    for line in summary_lines(figures):
-        print(line)
-    print(json.dumps(figures, sort_keys=True), flush=True)
-    return 0 if figures['groups'] else 1
+    return print_result('report', lambda: report(args.log, args.out, plots=not args.no_plots), summary_lines,
+                        lambda figures: figures['groups'])
 
 
 def main(argv: Optional[List[str]] = None) -> int:
-    parser = argparse.ArgumentParser(prog='python -m coto_bag.report', description=__doc__.split('\n\n')[0])
-    add_report_arguments(parser)
-    return run_report(parser.parse_args(argv))
+    return module_main('python -m coto_bag.report', __doc__, add_report_arguments, run_report, argv)
 
 
 if __name__ == '__main__':

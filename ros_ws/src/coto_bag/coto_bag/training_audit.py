@@ -31,6 +31,7 @@ from collections import Counter, defaultdict
 from pathlib import Path
 from typing import Any, Dict, List, Optional
 
+from coto_bag.command_line import module_main, print_result
 from coto_bag.rosbag2_mcap import Rosbag2McapReader
 
 TRANSITION = 'coto_interfaces/msg/Transition'
@@ -230,23 +231,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    try:
+    """Print the audit; the last line is one JSON object. 0 = every check ok, 1 = one failed, 2 = bad input."""
+    def checked_audit() -> Dict[str, Any]:
         if args.update_every < 1:
             raise ValueError(f'--update-every must be >= 1, got {args.update_every}')
-        result = audit(args.log, args.learner_dir, args.update_every)
-    except (FileNotFoundError, ValueError) as error:
-        print(f'training-audit: {error}', file=sys.stderr)
-        return 2
-    for line in summary_lines(result):
-        print(line)
-    print(json.dumps(result, sort_keys=True), flush=True)
-    return 0 if result['ok'] else 1
+        return audit(args.log, args.learner_dir, args.update_every)
+    return print_result('training-audit', checked_audit, summary_lines, lambda result: result['ok'])
 
 
 def main(argv: Optional[List[str]] = None) -> int:
-    parser = argparse.ArgumentParser(prog='python -m coto_bag.training_audit', description=__doc__.split('\n\n')[0])
-    add_arguments(parser)
-    return run(parser.parse_args(argv))
+    return module_main('python -m coto_bag.training_audit', __doc__, add_arguments, run, argv)
 
 
 if __name__ == '__main__':
