@@ -75,7 +75,7 @@ class PPOConfig:
     # TO-won step (the paper), ties included.
     bc_min_gap_m: float = option(
         0.0,
-        'clone the TO only on steps it won by more than this one-step reward [m] (0: every one)', unit='m',
+        'clone the TO only on steps it won by more than this one-step reward (0: every one)', unit='m',
         low=0.0, high=1e6)
     # bc_decay 'policy_share': the BC learning rate is multiplied by (1 - the rollout's policy share), so BC
     # fades as the policy wins; 'none': constant (the paper).

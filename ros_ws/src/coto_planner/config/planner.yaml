@@ -9,44 +9,45 @@
     frame_id: odom
     # N: number of collocation intervals of the plan (range [1, 200])
     horizon_steps: 20
-    # dt: length of one collocation interval [s] (CarFlagRun control step) (range [0.005, 1.0])
+    # dt: length of one collocation interval (CarFlagRun control step) [s] (range [0.005, 1.0])
     step_s: 0.05
     # rear axle to steering hinges [m] (range [0.05, 5.0])
     wheelbase_m: 0.325
     # rear axle to the tracked point, the chassis centre of mass [m] (range [0.0, 5.0])
     rear_axle_to_com_m: 0.2
-    # |v| bound [m/s] (CarFlagRun action bound) (range [0.01, 20.0])
+    # |v| bound (CarFlagRun action bound) [m/s] (range [0.01, 20.0])
     max_velocity_mps: 3.0
-    # |delta| bound [rad] (CarFlagRun action bound) (range [0.01, 1.5])
+    # |delta| bound (CarFlagRun action bound) [rad] (range [0.01, 1.5])
     max_steering_rad: 0.7
-    # |delta_dot| bound [rad/s]; the racecar hinge covers 0.58 of a 0.7 rad step in one 0.05 s control
-    # step (about 12 rad/s on average, a first-order lag of 0.028 s), so 8 rad/s keeps the planned
-    # steering motion within what the hinge can follow (range [0.01, 100.0])
+    # |delta_dot| bound; the racecar hinge covers 0.58 of a 0.7 rad step in one 0.05 s control step
+    # (about 12 rad/s on average, a first-order lag of 0.028 s), so 8 rad/s keeps the planned steering
+    # motion within what the hinge can follow [rad/s] (range [0.01, 100.0])
     max_steering_rate_radps: 8.0
     # a_max: bound on the planned speed change, |v_0 - v_measured| <= a_max*dt and |v_{k+1} - v_k| <=
     # a_max*dt, with v_measured the car's signed forward speed (the racecar accelerates at ~5-6 m/s^2);
-    # 0 = off, the paper's kinematic model in which the speed changes instantly (range [0.0, 1000.0])
+    # 0 = off, the paper's kinematic model in which the speed changes instantly [m/s^2] (range [0.0,
+    # 1000.0])
     max_acceleration_mps2: 0.0
     # alpha: terminal weight on the x error [1/m^2] (range [0.0, 1000000.0])
     weight_x: 1.0
     # beta: terminal weight on the y error [1/m^2] (range [0.0, 1000000.0])
     weight_y: 1.0
-    # gamma: terminal weight on the heading error [1/rad^2] (0: a flag has no heading) (range [0.0,
+    # gamma: terminal weight on the heading error (0: a flag has no heading) [1/rad^2] (range [0.0,
     # 1000000.0])
     weight_heading: 0.0
     # weight of sum(v_k^2) [s^2/m^2] (range [0.0, 10.0])
     velocity_regularisation: 0.001
     # weight of sum(omega_k^2) [s^2/rad^2] (range [0.0, 10.0])
     steering_rate_regularisation: 0.001
-    # weight of the running cost dt * sum_k |p_k - g|^2 [1/(m^2 s)]; 0 = the paper's terminal-only cost
-    # (not in the paper when > 0) (range [0.0, 1000000.0])
+    # weight of the running cost dt * sum_k |p_k - g|^2; 0 = the paper's terminal-only cost (not in the
+    # paper when > 0) [1/(m^2 s)] (range [0.0, 1000000.0])
     stage_distance_weight: 0.0
-    # a goal counts as reached within this distance [m] (time-to-goal) (range [0.01, 10.0])
+    # a goal counts as reached within this distance (time-to-goal) [m] (range [0.01, 10.0])
     goal_radius_m: 0.2
     # NLP solver: fatrop (structure-exploiting) or ipopt
     solver: fatrop
-    # a solve longer than this is late: the previous plan, shifted, is returned (degraded) [s]; half the
-    # 0.05 s control period, leaving the rest for simulation and messaging (range [1e-06, 10.0])
+    # a solve longer than this is late: the previous plan, shifted, is returned (degraded); half the
+    # 0.05 s control period, leaving the rest for simulation and messaging [s] (range [1e-06, 10.0])
     time_budget_s: 0.025
     # start each solve from the previous solution shifted by one stage
     warm_start: true
@@ -65,12 +66,12 @@
     # [1e-12, 0.5])
     bound_push_warm: 1.0e-06
     # a warm start whose first stage is farther than this from the measured position is dropped and the
-    # solve starts cold, as after a reset [m]: the shifted plan is no guess for a teleported car, and from
-    # a far-off guess fatrop can iterate without end (range [0.0, 10000000.0])
+    # solve starts cold, as after a reset: the shifted plan is no guess for a teleported car, and from a
+    # far-off guess fatrop can iterate without end [m] (range [0.0, 10000000.0])
     warm_start_max_offset_m: 10.0
     # hard bound on one plan in the planner node: a solve still running after max(this, time_budget_s)
     # is abandoned, its worker process killed and replaced, and the previous plan, shifted, is returned
-    # (degraded) [s]; fatrop has no wall-time limit of its own (range [0.001, 600.0])
+    # (degraded); fatrop has no wall-time limit of its own [s] (range [0.001, 600.0])
     solve_timeout_s: 0.5
     # planner node: at most this many solves in any failed_solve_window_s may run past the hard bound (each
     # costs solve_timeout_s of solver CPU and a new worker, about a second of CPU in all); once this many
@@ -84,7 +85,7 @@
     # (the hinge reaches delta_1 at the end of the step) or mean_lag_compensated (its mean angle over the
     # step is delta_1, as backward Euler assumes)
     steering_command: mean_lag_compensated
-    # time constant of the steering hinge as a first-order lag [s] (measured on CarFlagRun) (range [0.0,
+    # time constant of the steering hinge as a first-order lag (measured on CarFlagRun) [s] (range [0.0,
     # 1.0])
     steering_lag_s: 0.028
     # plan stage whose velocity is commanded (0: this step; k > 0 looks ahead k steps) (range [0, 199])

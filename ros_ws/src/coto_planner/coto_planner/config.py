@@ -24,10 +24,11 @@ STEERING_COMMANDS = ('planned', 'end_lag_compensated', 'mean_lag_compensated')
 
 
 def _option(default: Any, description: str, low: float | None = None, high: float | None = None,
-            choices: tuple[str, ...] | None = None) -> Any:
-    """A PlannerConfig field: the shared option metadata (coto_ros.config_fields). Every field may change
-    while the planner node runs (it rebuilds its optimizer), hence ``runtime``."""
-    return option(default, description, low=low, high=high, choices=choices, runtime=True)
+            choices: tuple[str, ...] | None = None, unit: str = '') -> Any:
+    """A PlannerConfig field: the shared option metadata (coto_ros.config_fields; ``unit`` SI, shown after the
+    description as ``[unit]``). Every field may change while the planner node runs (it rebuilds its optimizer),
+    hence ``runtime``."""
+    return option(default, description, unit=unit, low=low, high=high, choices=choices, runtime=True)
 
 
 @dataclass
@@ -41,40 +42,43 @@ class PlannerConfig:
 
     # --- problem ---------------------------------------------------------------------------------
     horizon_steps: int = _option(20, 'N: number of collocation intervals of the plan', 1, 200)
-    step_s: float = _option(0.05, 'dt: length of one collocation interval [s] (CarFlagRun control step)',
-                            0.005, 1.0)
-    wheelbase_m: float = _option(RACECAR_WHEELBASE_M, 'rear axle to steering hinges [m]', 0.05, 5.0)
+    step_s: float = _option(0.05, 'dt: length of one collocation interval (CarFlagRun control step)',
+                            0.005, 1.0, unit='s')
+    wheelbase_m: float = _option(RACECAR_WHEELBASE_M, 'rear axle to steering hinges', 0.05, 5.0, unit='m')
     rear_axle_to_com_m: float = _option(RACECAR_REAR_AXLE_TO_COM_M,
-                                        'rear axle to the tracked point, the chassis centre of mass [m]',
-                                        0.0, 5.0)
-    max_velocity_mps: float = _option(3.0, '|v| bound [m/s] (CarFlagRun action bound)', 0.01, 20.0)
-    max_steering_rad: float = _option(0.7, '|delta| bound [rad] (CarFlagRun action bound)', 0.01, 1.5)
+                                        'rear axle to the tracked point, the chassis centre of mass',
+                                        0.0, 5.0, unit='m')
+    max_velocity_mps: float = _option(3.0, '|v| bound (CarFlagRun action bound)', 0.01, 20.0, unit='m/s')
+    max_steering_rad: float = _option(0.7, '|delta| bound (CarFlagRun action bound)', 0.01, 1.5, unit='rad')
     max_steering_rate_radps: float = _option(
-        8.0, '|delta_dot| bound [rad/s]; the racecar hinge covers 0.58 of a 0.7 rad step in one '
+        8.0, '|delta_dot| bound; the racecar hinge covers 0.58 of a 0.7 rad step in one '
              '0.05 s control step (about 12 rad/s on average, a first-order lag of 0.028 s), so 8 rad/s '
-             'keeps the planned steering motion within what the hinge can follow', 0.01, 100.0)
+             'keeps the planned steering motion within what the hinge can follow', 0.01, 100.0, unit='rad/s')
     max_acceleration_mps2: float = _option(
         0.0, 'a_max: bound on the planned speed change, |v_0 - v_measured| <= a_max*dt and '
              '|v_{k+1} - v_k| <= a_max*dt, with v_measured the car\'s signed forward speed (the racecar '
              'accelerates at ~5-6 m/s^2); 0 = off, the paper\'s kinematic model in which the speed '
-             'changes instantly', 0.0, 1000.0)
-    weight_x: float = _option(1.0, 'alpha: terminal weight on the x error [1/m^2]', 0.0, 1e6)
-    weight_y: float = _option(1.0, 'beta: terminal weight on the y error [1/m^2]', 0.0, 1e6)
-    weight_heading: float = _option(0.0, 'gamma: terminal weight on the heading error [1/rad^2] '
-                                         '(0: a flag has no heading)', 0.0, 1e6)
+             'changes instantly', 0.0, 1000.0, unit='m/s^2')
+    weight_x: float = _option(1.0, 'alpha: terminal weight on the x error', 0.0, 1e6, unit='1/m^2')
+    weight_y: float = _option(1.0, 'beta: terminal weight on the y error', 0.0, 1e6, unit='1/m^2')
+    weight_heading: float = _option(0.0, 'gamma: terminal weight on the heading error '
+                                         '(0: a flag has no heading)', 0.0, 1e6, unit='1/rad^2')
     stage_distance_weight: float = _option(
-        0.0, 'weight of the running cost dt * sum_k |p_k - g|^2 [1/(m^2 s)]; 0 = the paper\'s terminal-only '
-             'cost, with which a reachable goal is planned for the end of the horizon', 0.0, 1e6)
-    velocity_regularisation: float = _option(1e-3, 'weight of sum(v_k^2) [s^2/m^2]', 0.0, 10.0)
-    steering_rate_regularisation: float = _option(1e-3, 'weight of sum(omega_k^2) [s^2/rad^2]', 0.0, 10.0)
-    goal_radius_m: float = _option(0.2, 'a goal counts as reached within this distance [m] (time-to-goal)',
-                                   0.01, 10.0)
+        0.0, 'weight of the running cost dt * sum_k |p_k - g|^2; 0 = the paper\'s terminal-only '
+             'cost, with which a reachable goal is planned for the end of the horizon', 0.0, 1e6,
+        unit='1/(m^2 s)')
+    velocity_regularisation: float = _option(1e-3, 'weight of sum(v_k^2)', 0.0, 10.0, unit='s^2/m^2')
+    steering_rate_regularisation: float = _option(1e-3, 'weight of sum(omega_k^2)', 0.0, 10.0,
+                                                  unit='s^2/rad^2')
+    goal_radius_m: float = _option(0.2, 'a goal counts as reached within this distance (time-to-goal)',
+                                   0.01, 10.0, unit='m')
 
     # --- solver ----------------------------------------------------------------------------------
     solver: str = _option('fatrop', 'NLP solver: fatrop (structure-exploiting) or ipopt', choices=SOLVERS)
     time_budget_s: float = _option(
-        0.025, 'a solve longer than this is late: the previous plan, shifted, is returned (degraded) [s]; '
-               'half the 0.05 s control period, leaving the rest for simulation and messaging', 1e-6, 10.0)
+        0.025, 'a solve longer than this is late: the previous plan, shifted, is returned (degraded); '
+               'half the 0.05 s control period, leaving the rest for simulation and messaging', 1e-6, 10.0,
+        unit='s')
     warm_start: bool = _option(True, 'start each solve from the previous solution shifted by one stage')
     tolerance: float = _option(1e-6, 'solver convergence tolerance (KKT error and constraint violation)',
                                1e-12, 1e-1)
@@ -90,14 +94,14 @@ class PlannerConfig:
 
     warm_start_max_offset_m: float = _option(
         10.0, 'a warm start whose first stage is farther than this from the measured position is dropped and '
-              'the solve starts cold, as after a reset [m]: the shifted plan is no guess for a teleported car, '
+              'the solve starts cold, as after a reset: the shifted plan is no guess for a teleported car, '
               'and from a far-off guess fatrop can iterate without end (a control step moves the car by '
-              'centimetres)', 0.0, 1e7)
+              'centimetres)', 0.0, 1e7, unit='m')
     solve_timeout_s: float = _option(
         0.5, 'hard bound on one plan where the solve runs in a worker process (the planner node): a solve '
              'still running after max(this, time_budget_s) is abandoned, its worker killed and replaced, and '
-             'the previous plan, shifted, is returned (degraded) [s]; fatrop has no wall-time limit of its own. '
-             'Ignored by the in-process optimizer, which cannot interrupt its solver', 1e-3, 600.0)
+             'the previous plan, shifted, is returned (degraded); fatrop has no wall-time limit of its own. '
+             'Ignored by the in-process optimizer, which cannot interrupt its solver', 1e-3, 600.0, unit='s')
     failed_solve_limit: int = _option(
         3, 'planner node: at most this many solves in any failed_solve_window_s may run past the hard bound '
            '(each costs solve_timeout_s of solver CPU and a new worker, about a second of CPU in all); once '
@@ -106,7 +110,7 @@ class PlannerConfig:
            '0 = no limit. Late solves and requests that fail validation are not counted (they cost at most '
            'the time budget). Ignored by the in-process optimizer', 0, 1000)
     failed_solve_window_s: float = _option(
-        30.0, 'planner node: the sliding window of failed_solve_limit [s]', 0.1, 3600.0)
+        30.0, 'planner node: the sliding window of failed_solve_limit', 0.1, 3600.0, unit='s')
 
     escape_attempts: int = _option(
         2, 'when a solve fails or its plan closes less than stall_progress_ratio of the distance the '
@@ -123,8 +127,8 @@ class PlannerConfig:
         'mean_lag_compensated (its mean angle over the step is delta_1, as backward Euler assumes)',
         choices=STEERING_COMMANDS)
     steering_lag_s: float = _option(
-        0.028, 'time constant of the steering hinge as a first-order lag [s] (measured on CarFlagRun)',
-        0.0, 1.0)
+        0.028, 'time constant of the steering hinge as a first-order lag (measured on CarFlagRun)',
+        0.0, 1.0, unit='s')
     velocity_command_stage: int = _option(
         0, 'plan stage whose velocity is commanded (0: this step; k > 0 looks ahead k steps)', 0, 199)
     cold_start_on_new_goal: bool = _option(
