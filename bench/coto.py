@@ -17,7 +17,9 @@ Usage: ``.venv/bin/python bench/coto.py [--rounds 3] [--realtime-seconds 120] [-
     simulated candidate; the controller lists the previous winner last). Figures are medians over rounds.
 
 (b) **ROS graph, lock-step**: ``sim``, ``planner`` and ``learner`` as ``ros2 run`` processes in a domain of
-    their own; per round and per arbiter variant, one ``ros2 run coto_arbiter arbiter`` process drives the
+    their own (on the EventsExecutor, as ``scripts/launch_graph.sh`` runs a lock-step graph; with
+    ``--graph-variants all`` once more on the SingleThreadedExecutor, with the shipped arbiter: the two side by
+    side); per round and per arbiter variant, one ``ros2 run coto_arbiter arbiter`` process drives the
     round's episode (the seed of (a)'s round, same deterministic policy: identical work for every variant).
     Steps/s from the arrival times of its decision records; "vs in-proc" is the median over rounds of the
     ratio to (a)'s rate of the same round, which runs between the graph's rounds. Variants: the shipped
@@ -353,11 +355,17 @@ GRAPH_VARIANTS = [
     ('events executor, no look-ahead', {'executor': 'auto', 'look_ahead': False}),
     ('single-threaded executor, look-ahead', {'executor': 'single', 'look_ahead': True}),
 ]
+#: Executors of the sim, planner and learner (their ``executor`` parameter): the first is what
+#: scripts/launch_graph.sh gives a lock-step graph; the second, the nodes' default, is measured with the shipped
+#: arbiter only (``--graph-variants all``), side by side: what the EventsExecutor buys.
+SERVER_EXECUTORS = ('events', 'single')
 
 
 def bench_graph(policy_file: Path, deterministic: bool, rounds: int, first_seed: int, workdir: Path,
-                variants: list, before_round=None, timeout: float = 300.0) -> list[dict[str, Any]]:
-    """One sim, planner and learner; per round, one arbiter process per variant runs the same episode.
+                variants: list, before_round=None, timeout: float = 300.0,
+                server_executor: str = SERVER_EXECUTORS[0]) -> list[dict[str, Any]]:
+    """One sim, planner and learner (on ``server_executor``); per round, one arbiter process per variant runs
+    the same episode.
 
     The variants of a round drive identical episodes (same seed, same deterministic policy), one after the
     other on the same servers, so their rates compare pairwise; rounds use the seeds of (a)'s rounds, and
@@ -387,9 +395,10 @@ def bench_graph(policy_file: Path, deterministic: bool, rounds: int, first_seed:
         return len(received) - 1, received[-1][0] - received[0][0], [message for _, _, message in received]
 
     try:
-        processes.start('sim', {})
-        processes.start('planner', {})
-        processes.start('learner', {'policy_file': str(policy_file)})
+        servers = {'executor': server_executor}
+        processes.start('sim', dict(servers))
+        processes.start('planner', dict(servers))
+        processes.start('learner', {'policy_file': str(policy_file), **servers})
         run_arbiter(variants[0][1], first_seed)                  # warm-up: servers up, first solves
         for r in range(rounds):
             if before_round is not None:
@@ -412,7 +421,8 @@ def bench_graph(policy_file: Path, deterministic: bool, rounds: int, first_seed:
             return 1e3 * statistics.median(values) if values else math.nan
 
         results.append({
-            'variant': label, **parameters,
+            'variant': f'servers {server_executor}, arbiter {label}', 'server_executor': server_executor,
+            **parameters,
             'steps_per_s': sum(n for n, _ in runs) / sum(t for _, t in runs),
             'steps_per_s_by_round': [round(n / t, 2) for n, t in runs],
             'plan_rtt_ms': median_ms('planner_latency'), 'act_rtt_ms': median_ms('learner_latency'),
@@ -627,7 +637,8 @@ def main() -> int:
     parser.add_argument('--policy', help='policy file (default: results/coto-ppo/policy.pt, else a fresh one)')
     parser.add_argument('--stochastic', action='store_true', help='sample the policy instead of its mode')
     parser.add_argument('--graph-variants', choices=('default', 'all'), default='all',
-                        help="'all' (default): also the arbiter without look-ahead and on the SingleThreadedExecutor")
+                        help="'all' (default): also the arbiter without look-ahead and on the SingleThreadedExecutor, "
+                             "and the sim, planner and learner on the SingleThreadedExecutor")
     parser.add_argument('--skip', action='append', default=[], choices=('in-process', 'graph', 'rtt', 'realtime'))
     args = parser.parse_args()
     if args.rounds < 1 or args.realtime_seconds <= 0:
@@ -647,9 +658,18 @@ def main() -> int:
                                                                             EVALUATION_SEED_BASE)
         graph = None
         if 'graph' not in args.skip:
-            variants = GRAPH_VARIANTS if args.graph_variants == 'all' else GRAPH_VARIANTS[:1]
-            graph = bench_graph(policy_file, deterministic, args.rounds, EVALUATION_SEED_BASE, workdir, variants,
-                                before_round=inproc_bench.round if inproc_bench is not None else None)
+            runs = [(SERVER_EXECUTORS[0], GRAPH_VARIANTS if args.graph_variants == 'all' else GRAPH_VARIANTS[:1])]
+            if args.graph_variants == 'all':
+                runs += [(executor, GRAPH_VARIANTS[:1]) for executor in SERVER_EXECUTORS[1:]]
+            graph = []
+            for server_executor, variants in runs:
+                first_round = len(inproc_bench.rounds) if inproc_bench is not None else 0
+                rows = bench_graph(policy_file, deterministic, args.rounds, EVALUATION_SEED_BASE, workdir, variants,
+                                   before_round=inproc_bench.round if inproc_bench is not None else None,
+                                   server_executor=server_executor)
+                for row in rows:      # the in-process rounds run between this graph's rounds: its pairs
+                    row['in_process_rounds'] = [first_round, first_round + args.rounds]
+                graph += rows
         elif inproc_bench is not None:
             for r in range(args.rounds):
                 inproc_bench.round(r)
@@ -677,13 +697,15 @@ def main() -> int:
         if graph is not None:
             print(f'\n(b) ROS graph lock-step (sim + planner + learner + arbiter processes), {args.rounds} rounds x '
                   f'one episode per variant, same seeds as (a), interleaved with it')
-            print(f'  {"arbiter":<38} {"steps/s":>8} {"vs in-proc":>10} {"plan":>6} {"act":>6} {"sim":>6} '
+            print(f'  {"sim, planner, learner executor; arbiter":<62} {"steps/s":>8} {"vs in-proc":>10} {"plan":>6} {"act":>6} {"sim":>6} '
                   f'{"solve":>6} {"decide":>7}  [median ms]')
             for row in graph:
                 if inproc is not None:
+                    first, last = row['in_process_rounds']
                     row['vs_in_process'] = statistics.median(
-                        g / i for g, i in zip(row['steps_per_s_by_round'], inproc['coto_steps_per_s_by_round']))
-                print(f'  {row["variant"]:<38} {row["steps_per_s"]:8.1f} {row.get("vs_in_process", math.nan):10.2f} '
+                        g / i for g, i in zip(row['steps_per_s_by_round'],
+                                              inproc['coto_steps_per_s_by_round'][first:last]))
+                print(f'  {row["variant"]:<62} {row["steps_per_s"]:8.1f} {row.get("vs_in_process", math.nan):10.2f} '
                       f'{row["plan_rtt_ms"]:6.2f} {row["act_rtt_ms"]:6.2f} {row["simulate_rtt_ms"]:6.2f} '
                       f'{row["solve_ms"]:6.2f} {row["decision_ms"]:7.2f}   degraded {row["degraded_steps"]}')
             if inproc is not None:
