@@ -15,7 +15,8 @@ defaults, a fresh policy of seed 0), in this order so that the machine's state d
   in training mode and the recorder as graph-train.yaml sets it (every topic but those made for watching:
   markers, /tf, planned paths), for each K of ``--groups``; then, for K = ``--variants-groups`` (2), the same
   graph recording every topic (what graph-train.yaml did before) and not recording at all: what the recording
-  costs.
+  costs. And for the first K, the same graph with its sim, planners and learner on the SingleThreadedExecutor
+  (the nodes' default; the launcher gives a lock-step graph the EventsExecutor): what that executor buys.
 
 Throughput = transitions learned per second of wall time, from each run's own ``progress.csv`` (one row per
 update): the median of the rows after the first (the first holds the start-up). With ``--netns`` (root), two more: K = 1 with the learner
@@ -96,10 +97,18 @@ def decision_timings(mcap: Path) -> dict[str, float]:
     return {f'{name}_ms_p50': round(1e3 * statistics.median(v), 3) for name, v in values.items() if v}
 
 
-def graph(groups: int, updates: int, recording: str, directory: Path) -> dict[str, Any]:
-    """``recording``: 'training' (graph-train.yaml's recorder), 'everything' (no topic excluded) or 'none'."""
-    run = directory / f'graph-k{groups}-{recording}'
+def graph(groups: int, updates: int, recording: str, directory: Path,
+          server_executor: str | None = None) -> dict[str, Any]:
+    """``recording``: 'training' (graph-train.yaml's recorder), 'everything' (no topic excluded) or 'none';
+    ``server_executor``: the sim's, planners' and learner's executor (None: the launcher's, events)."""
+    run = directory / f'graph-k{groups}-{recording}' if server_executor is None else \
+        directory / f'graph-k{groups}-{recording}-{server_executor}'
     config = yaml.safe_load(GRAPH_TRAIN_CONFIG.read_text())
+    if server_executor is not None:
+        for node_type in ('sim', 'planner', 'learner'):
+            section = config.setdefault(node_type, {}) or {}
+            config[node_type] = section
+            section.setdefault('ros__parameters', {})['executor'] = server_executor
     transitions = UPDATE_TRANSITIONS * (updates + 1)
     record = recording != 'none'
     config['graph'].update(groups=groups, episodes=-(-transitions // (EPISODE_STEPS * groups)), record=record,
@@ -114,6 +123,8 @@ def graph(groups: int, updates: int, recording: str, directory: Path) -> dict[st
         subprocess.run(['bash', str(REPO / 'scripts' / 'launch_graph.sh'), str(run / 'graph.yaml')], check=True,
                        env=environment(), cwd=REPO, stdout=log, stderr=subprocess.STDOUT)
     what = f'graph, K = {groups}' + {'training': '', 'everything': ', every topic', 'none': ', no recorder'}[recording]
+    if server_executor is not None:
+        what += f', servers {server_executor}'
     result = {'what': what, 'recording': recording, 'wall_s': round(time.perf_counter() - started, 1),
               **throughput(run / 'learner' / 'progress.csv')}
     if record:
@@ -176,6 +187,9 @@ def main() -> int:
                         help='skip the graph recording every topic and recording none')
     parser.add_argument('--variants-groups', type=int, default=2,
                         help='K of the recording variants (default 2: the machine is busy, recording costs CPU)')
+    parser.add_argument('--no-executor-variant', action='store_true',
+                        help='skip the graph of the first K with the sim, planners and learner on the '
+                             'SingleThreadedExecutor (the nodes\' default; the launcher runs them on events)')
     parser.add_argument('--netns', action='store_true',
                         help='also K = 1 with the learner on another host (network namespaces; needs root)')
     parser.add_argument('--out', default=None, help='also write the JSON here')
@@ -194,6 +208,9 @@ def main() -> int:
             if k == args.groups[0]:
                 rows.append(in_process(2, args.updates, directory))
                 print(rows[-1], flush=True)
+                if not args.no_executor_variant:
+                    rows.append(graph(k, args.updates, 'training', directory, server_executor='single'))
+                    print(rows[-1], flush=True)
         if not args.no_recording_variants:
             for recording in ('everything', 'none'):
                 rows.append(graph(args.variants_groups, args.updates, recording, directory))

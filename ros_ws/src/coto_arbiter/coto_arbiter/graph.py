@@ -167,10 +167,14 @@ def plan(graph: GraphConfig, node_parameters: dict[str, dict], params_dir: Path,
         port = {} if graph.live_view_port is None else {'port': graph.live_view_port}
         processes.append(make('live_view', 'live_view', parameters=port))
     # A lock-step step is a chain of service calls (plan and act, simulate, step): on the C++ EventsExecutor
-    # each hop costs far less than on the SingleThreadedExecutor (docs/design.md, section 5, "Executors").
-    # Real time keeps each node's default, the executor its 20 Hz loop was soaked with.
-    executor: dict[str, Any] = {'executor': 'events'} if graph.lock_step else {}
-    learner_parameters: dict[str, Any] = {'training': graph.train, **executor}
+    # each hop costs far less than on the SingleThreadedExecutor (docs/design.md, section 5, "Executors"), so a
+    # lock-step graph's sim, planner and learner run on it unless its config names their executor. Real time
+    # keeps each node's default, the executor its 20 Hz loop was soaked with.
+    def executor(node_type: str) -> dict[str, Any]:
+        chosen = graph.lock_step and 'executor' not in node_parameters.get(node_type, {})
+        return {'executor': 'events'} if chosen else {}
+
+    learner_parameters: dict[str, Any] = {'training': graph.train, **executor('learner')}
     if shared_sim_time:
         learner_parameters['use_sim_time'] = True        # its status and diagnostics in the group's time too
     if policy_file:
@@ -181,9 +185,9 @@ def plan(graph: GraphConfig, node_parameters: dict[str, dict], params_dir: Path,
         clock: dict[str, Any] = {'use_sim_time': True} if lock_step_sim_time else {}
         clock_remap = {CLOCK_TOPIC: group_clock_topic(group)} if lock_step_sim_time and graph.groups > 1 else {}
         processes.append(make(f'g{group}/sim', 'sim', namespace,
-                              parameters={'real_time': not graph.lock_step, **clock, **executor},
+                              parameters={'real_time': not graph.lock_step, **clock, **executor('sim')},
                               remaps=dict(clock_remap)))
-        processes.append(make(f'g{group}/planner', 'planner', namespace, parameters={**clock, **executor},
+        processes.append(make(f'g{group}/planner', 'planner', namespace, parameters={**clock, **executor('planner')},
                               remaps=dict(clock_remap)))
         # A lock-step arbiter drives its group as fast as it can: it starts once the recorder records everything
         # (the handshake; nothing a group publishes goes by unrecorded, whichever discovery finishes last).

@@ -46,3 +46,20 @@ def test_a_recording_lock_step_arbiter_waits_for_the_recorder_and_only_then(tmp_
     for overrides in ({'record': False, 'lock_step': True}, {'record': True, 'lock_step': False}):
         processes = planned(tmp_path, **overrides)
         assert 'recorder_node' not in processes['g0/arbiter'].parameters, overrides
+
+
+def test_lock_step_servers_run_on_the_events_executor_unless_the_config_names_theirs(tmp_path):
+    servers = ('g0/sim', 'g0/planner', 'learner')
+    processes = planned(tmp_path, groups=1, lock_step=True)
+    assert {name: processes[name].parameters.get('executor') for name in servers} == dict.fromkeys(servers, 'events')
+    # Real time: each node's own default (the executor its 20 Hz loop was soaked with).
+    processes = planned(tmp_path, groups=1, lock_step=False)
+    assert not any('executor' in processes[name].parameters for name in servers)
+    # A config that names a node's executor keeps it (its params file carries it; no override on top).
+    config, node_parameters = graph.load(REPO / 'ros_ws' / 'src' / 'coto_arbiter' / 'config' / 'graph.yaml',
+                                         {'lock_step': True})
+    node_parameters['planner']['executor'] = 'single'
+    processes = {p.name: p for p in graph.plan(config, node_parameters, tmp_path / 'params', REPO)}
+    assert 'executor' not in processes['g0/planner'].parameters
+    assert 'executor: single' in processes['g0/planner'].params_file.read_text()
+    assert processes['g0/sim'].parameters['executor'] == 'events'
