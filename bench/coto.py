@@ -371,8 +371,8 @@ def bench_graph(policy_file: Path, deterministic: bool, rounds: int, first_seed:
     other on the same servers, so their rates compare pairwise; rounds use the seeds of (a)'s rounds, and
     ``before_round(r)`` (the in-process round r) runs between them, so (a) and (b) see the same machine.
     """
-    namespace = '/coto_bench'
-    processes = RosProcesses(workdir, _domain_id(), namespace)
+    namespace = f'/coto_bench_{server_executor}'   # one per graph of this run: no node of another answers
+    processes = RosProcesses(workdir / f'graph-{server_executor}', _domain_id(), namespace)
     os.environ['ROS_DOMAIN_ID'] = processes.env['ROS_DOMAIN_ID']
     observer = Observer(namespace, ('episode_summary', 'decision'))
     per_variant: dict[str, list] = {label: [] for label, _ in variants}
@@ -745,7 +745,10 @@ def main() -> int:
             for reason, count in rt['degraded_reasons'].items():
                 print(f'    {count:5d} x {reason}')
     finally:
-        shutil.rmtree(workdir, ignore_errors=True)
+        if os.environ.get("COTO_BENCH_KEEP"):
+            print(f"kept {workdir}", file=sys.stderr)
+        else:
+            shutil.rmtree(workdir, ignore_errors=True)
     result['load_average_end'] = round(os.getloadavg()[0], 2)
     targets = {}
     if 'in_process' in result:
