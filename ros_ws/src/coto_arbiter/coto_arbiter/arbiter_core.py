@@ -519,6 +519,17 @@ class ArbiterCore:
         return PolicyAnswer(None, latency_s=answer.latency_s, problem=problem,
                             flags=Degradation.LEARNER_LATE if answer.late else Degradation.LEARNER_FAILED)
 
+    def head_start(self, act: Answer[ActReply]) -> Optional[np.ndarray]:
+        """The policy's candidate of a step, to shadow-simulate while the plan is still awaited (None: nothing
+        to simulate ahead). Only a head start, never a decision: the sim keeps the outcome of every candidate it
+        simulated from its current state, so the proposal's simulation, asked for as before, then simulates the
+        TO's candidate alone and answers the same outcomes; when no simulation follows (no plan), the physics
+        was spent for nothing, and that is all."""
+        if self.config.mode is not Mode.COTO:
+            return None
+        candidate = self.policy_answer(act).candidate
+        return None if candidate is None else candidate.action
+
     def propose(self, plan: Optional[Answer[PlanReply]], act: Optional[Answer[ActReply]],
                 input_problem: Problem = NO_PROBLEM) -> Proposal:
         """Both candidates of a step from the answers (None: not asked) and whether, in which order, to

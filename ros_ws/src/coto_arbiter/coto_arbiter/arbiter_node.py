@@ -311,14 +311,21 @@ class ArbiterNode(Node):
         them, choose (``expected_step``: real time, the step the simulation must be answered from)."""
         plan_call, act_call = calls
         answer = self._calls.answer
-        plan = None if plan_call is None else answer(plan_call, self.config.planner_timeout_s, available, plan_reply)
+        # The policy usually answers first. In lock-step its candidate is simulated while the plan is awaited
+        # (the sim keeps that outcome: the simulation below then costs the TO's candidate only); each answer's
+        # deadline counts from ``available`` whatever the order they are waited for in.
         act = None if act_call is None else answer(act_call, self.config.learner_timeout_s, available, act_reply)
+        head_start = self.core.head_start(act) if act is not None and self.config.lock_step else None
+        early = (None if head_start is None else
+                 self._calls.send(self._simulate, Simulate.Request(candidates=[self._command(head_start, Source.RL)])))
+        plan = None if plan_call is None else answer(plan_call, self.config.planner_timeout_s, available, plan_reply)
         proposal = self.core.propose(plan, act, input_problem)
         simulation = None
         if proposal.simulation_order is not None:
             pair = [self._command(proposal.action_of(source), source) for source in proposal.simulation_order]
             simulation = self._call(self._simulate, Simulate.Request(candidates=pair), self.config.simulate_timeout_s,
                                     simulate_reply)
+        self._calls.abandon([early])     # its answer is not needed: the sim answered both candidates above
         return self.core.decide(proposal, simulation, expected_step)
 
     # ------------------------------------------------------------------ what is published

@@ -138,6 +138,19 @@ def test_no_simulation_outside_coto_or_without_a_choice():
     assert core().propose(plan_ok(), ABSENT).simulation_order is None
 
 
+def test_the_head_start_is_the_policys_candidate_in_coto_only_and_changes_nothing_decided():
+    arbiter = core()
+    assert tuple(arbiter.head_start(act_ok())) == POLICY
+    for act in (LATE, ABSENT, Answer(ActReply(False, message='bad observation'))):
+        assert arbiter.head_start(act) is None
+    assert core(Mode.POLICY_ONLY).head_start(act_ok()) is None and core(Mode.TO_ONLY).head_start(act_ok()) is None
+    # Asking for it leaves the core as it was: the same proposal, the same verdict as without it.
+    with_head_start, without = core(), core()
+    with_head_start.head_start(act_ok())
+    verdicts = [step(arbiter, plan_ok(), act_ok(), rewards=(0.10, 0.12)).verdict for arbiter in (with_head_start, without)]
+    assert [(v.winner, tuple(v.action), v.flags) for v in verdicts] == [(Source.RL, POLICY, D.NONE)] * 2
+
+
 # ------------------------------------------------------------------ planner late or failed
 def test_a_late_planner_means_the_previous_plan_shifted_then_no_to_candidate():
     arbiter = core()
