@@ -1,5 +1,6 @@
 """The `arbiter` node: Algorithm 1 over the ROS graph. What it decides is ``coto_arbiter.arbiter_core``'s (whose
-docstring has every rule: degraded paths, goal frames, look-ahead, stale steps); the node holds the parameters,
+docstring has every rule: degraded paths, goal frames, look-ahead, stale steps; its start in lock-step is
+``coto_arbiter.start_up``'s); the node holds the parameters,
 clients and publishers, converts messages, keeps time (``coto_arbiter.service_calls``) and runs one of two drivers.
 
 Every step it publishes the executed command (`cmd`), a decision record (`decision`), markers (`markers`) and,
@@ -42,12 +43,13 @@ from visualization_msgs.msg import MarkerArray
 from coto_arbiter.arbiter_core import (NO_PROBLEM, SIM_ABSENT_PERIODS, ArbiterConfig, ArbiterCore, Arbitration,
                                        CarStateValues, ControlStepInputs, DecisionRecord, EpisodeTally, Problem,
                                        TransitionRecord, episode_seed)
-from coto_arbiter.arbiter_messages import (OBSERVATION_FIELDS, act_reply, command_msg, decision_msg,
+from coto_arbiter.arbiter_messages import (act_reply, command_msg, decision_msg,
                                            observation_vector, plan_reply, simulate_reply, state_msg, state_values,
                                            summary_msg, transition_msg)
 from coto_arbiter.arbitration import MAX_TIE_BAND_M, Mode, Source
 from coto_arbiter.markers import step_markers
 from coto_arbiter.service_calls import ServiceCalls
+from coto_arbiter.start_up import LockStepStartUp
 from coto_ros.config_fields import check_options, option
 from coto_ros.executors import executor_option, node_executor
 from coto_ros.node_main import run_node
@@ -141,6 +143,12 @@ class ArbiterNode(Node):
 
         self._stop = threading.Event()
         self._calls = ServiceCalls(self._stop)
+        self._start_up = LockStepStartUp(
+            self, self._calls, self._stop, self.config.startup_timeout_s, self.mode,
+            sim=[self._simulate, self._step, self._reset], planner=self._plan, learner=self._act,
+            recorder=self._recorder_ready,
+            publishers=[self._cmd_pub, self._decision_pub, self._transition_pub, self._episode_pub,
+                        self._markers_pub])
         self.finished = threading.Event()
         self.failed = False            # the loop could not run (sim never appeared) or crashed
         self.episodes_done = 0
@@ -177,7 +185,7 @@ class ArbiterNode(Node):
     def _run(self) -> None:
         try:
             if self.config.lock_step:
-                if self._wait_for_peers():
+                if self._start_up.wait():
                     self._run_lock_step()
                 elif not self._stop.is_set():
                     self.failed = True
@@ -190,81 +198,6 @@ class ArbiterNode(Node):
                 raise
         finally:
             self.finished.set()
-
-    def _wait_for_peers(self) -> bool:
-        """Lock-step start: wait (bounded) for the sim, then give planner and learner the same deadline."""
-        deadline = time.monotonic() + self.config.startup_timeout_s
-        missing = self._calls.wait_ready([self._simulate, self._step, self._reset], deadline)
-        if missing and not self._stop.is_set():
-            self.get_logger().error(f'sim services {missing} not available after {self.config.startup_timeout_s:.1f} s')
-        if missing or self._stop.is_set():
-            return False
-        optional = ([self._plan] if self.mode.needs_planner else []) + ([self._act] if self.mode.needs_policy else [])
-        missing = self._calls.wait_ready(optional, deadline)
-        if self._stop.is_set():
-            return False
-        if missing:
-            self.get_logger().warning(f'starting without {missing}: degraded until they appear')
-        elif self.mode.needs_policy:
-            self._warm_up_learner(deadline)
-        if self._recorder_ready is not None and not self._stop.is_set():
-            self._wait_for_recorder(deadline)
-        return not self._stop.is_set()
-
-    def _own_publishers(self) -> tuple:
-        return (self._cmd_pub, self._decision_pub, self._transition_pub, self._episode_pub, self._markers_pub)
-
-    def _group_topics(self) -> list[str]:
-        """The topics this group publishes: this node's own and those of every node in its namespace (the sim's,
-        the planner's, /clock included), as the graph shows them now."""
-        namespace = self.get_namespace()
-        topics = {publisher.topic_name for publisher in self._own_publishers()}
-        for name, _types in self.get_topic_names_and_types():
-            if any(info.node_namespace == namespace for info in self.get_publishers_info_by_topic(name)):
-                topics.add(name)
-        return sorted(topics)
-
-    def _unmatched_publishers(self) -> list[str]:
-        """This node's topics whose publisher has not yet matched every subscription the graph shows."""
-        return [p.topic_name for p in self._own_publishers()
-                if p.get_subscription_count() < len(self.get_subscriptions_info_by_topic(p.topic_name))]
-
-    def _wait_for_recorder(self, deadline: float) -> None:
-        """Lock-step start: before the first reset the recorder has subscribed to every topic of this group, its
-        subscriptions matched with the publishers (its ``~/ready``), and this node's publishers have matched the
-        recorder's subscriptions in turn (a DDS match is seen on each side on its own); without it the log would
-        start at whichever step discovery finished. A recorder that never gets there (absent, or a topic it
-        cannot match) costs at most the start-up deadline, with a warning: driving is not held hostage to
-        recording."""
-        client, message = self._recorder_ready, 'not available'
-        while time.monotonic() < deadline and not self._stop.is_set():
-            if not client.service_is_ready():
-                self._stop.wait(0.02)
-                continue
-            call = self._call(client, RecordingReady.Request(topics=self._group_topics()),
-                              max(0.0, min(1.0, deadline - time.monotonic())))
-            if call.reply is not None and call.reply.ready:
-                unmatched = self._unmatched_publishers()
-                if not unmatched:
-                    self.get_logger().info(f'{client.service_name}: {call.reply.message}')
-                    return
-                message = f"recording, but not yet matched here: {', '.join(unmatched)}"
-            else:
-                message = call.reply.message if call.reply is not None else call.problem
-            self._stop.wait(0.02)
-        if not self._stop.is_set():
-            self.get_logger().warning(f'{client.service_name}: {message} after {self.config.startup_timeout_s:.1f} s; '
-                                      f'starting anyway, the recording may miss the first steps')
-
-    def _warm_up_learner(self, deadline: float) -> None:
-        """One answered act before the first step. A learner's first answer is slow (torch's first forward, the
-        first response of a service) and Fast DDS can drop it outright while the server has not yet matched our
-        response reader: either way step 1 would be decided without the policy. A deterministic act is pure (no
-        random draw, no state), so asking it again until answered changes nothing the episode sees."""
-        request = Act.Request(observation=[0.0] * len(OBSERVATION_FIELDS), deterministic=True)
-        # A learner that is just slow costs at most 5 s.
-        if not self._calls.first_answer(self._act, request, min(deadline, time.monotonic() + 5.0)):
-            self.get_logger().warning(f'{self._act.service_name} never answered a first act: step 1 may be TO only')
 
     # ------------------------------------------------------------------ one decision
     def _call(self, client, request, timeout_s: float, reply=lambda response: response):
