@@ -258,7 +258,7 @@ class ArbiterNode(Node):
             pair = [self._command(proposal.action_of(source), source) for source in proposal.simulation_order]
             simulation = self._call(self._simulate, Simulate.Request(candidates=pair), self.config.simulate_timeout_s,
                                     simulate_reply)
-        self._calls.abandon([early])     # its answer is not needed: the sim answered both candidates above
+        self._calls.abandon([early])     # never read: the simulation above answered for both (or none was due)
         return self.core.decide(proposal, simulation, expected_step)
 
     # ------------------------------------------------------------------ what is published

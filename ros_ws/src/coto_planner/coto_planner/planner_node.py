@@ -150,7 +150,8 @@ class PlannerNode(Node):
         # Plans whose path is still to be published, in order; emptied by a one-shot timer that each plan starts
         # (steady clock: sim time may stand still) and that the executor runs once the plan callback has
         # returned and its answer is sent. A timer, not a guard condition: every executor runs timers.
-        self._paths_to_publish: list[tuple[PlanResult, Time]] = []
+        # Each as (plan, stamp, path): the path already built for an answer that carries it, else None.
+        self._paths_to_publish: list[tuple[PlanResult, Time, Optional[Path]]] = []
         self._path_timer = self.create_timer(0.0, self._publish_paths, clock=Clock(clock_type=ClockType.STEADY_TIME),
                                              autostart=False)
         depth = node_config.service_queue_depth
@@ -256,7 +257,7 @@ class PlannerNode(Node):
         response.time_to_goal = float(plan.time_to_goal_s)
         response.iterations = max(int(plan.iterations), 0)
         response.status = plan.status
-        self._paths_to_publish.append((plan, stamp))
+        self._paths_to_publish.append((plan, stamp, None if request.omit_path else response.path))
         self._path_timer.reset()
         return response
 
@@ -264,8 +265,8 @@ class PlannerNode(Node):
         """Publish the planned path of every plan answered since the last call, oldest first."""
         self._path_timer.cancel()
         pending, self._paths_to_publish = self._paths_to_publish, []
-        for plan, stamp in pending:
-            self._path_publisher.publish(self._path_message(plan, stamp))
+        for plan, stamp, path in pending:
+            self._path_publisher.publish(path if path is not None else self._path_message(plan, stamp))
 
     @staticmethod
     def _command(stamp: Time, velocity: float, steering: float) -> CarCommand:
