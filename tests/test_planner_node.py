@@ -65,10 +65,20 @@ def _call(executor, client, request):
     return response
 
 
-def test_plan_request_is_answered_with_command_and_path(graph):
-    planner, client_node, client, executor = graph
+def _subscribe_paths(planner, client_node, executor) -> list:
+    """A planned_path subscription the planner has discovered (it builds paths only while someone listens)."""
     received = []
     client_node.create_subscription(PathMsg, 'planned_path', received.append, 10)
+    deadline = time.monotonic() + TIMEOUT_S
+    while planner._path_publisher.get_subscription_count() == 0:
+        assert time.monotonic() < deadline, 'the planner never saw the planned_path subscription'
+        executor.spin_once(timeout_sec=0.05)
+    return received
+
+
+def test_plan_request_is_answered_with_command_and_path(graph):
+    planner, client_node, client, executor = graph
+    received = _subscribe_paths(planner, client_node, executor)
     response = _call(executor, client, _request(goal=(3.0, 1.0)))
     assert response.success, response.message
     assert response.solver_success and not response.degraded
@@ -95,8 +105,7 @@ def test_omit_path_leaves_the_answer_without_a_path_and_every_plan_is_still_publ
     """A caller that does not read the path (the arbiter) asks for none; viewers still get every plan's path,
     in the order of the plans, each as it would have been in the answer."""
     planner, client_node, client, executor = graph
-    received = []
-    client_node.create_subscription(PathMsg, 'planned_path', received.append, 10)
+    received = _subscribe_paths(planner, client_node, executor)
     with_path = _call(executor, client, _request(goal=(3.0, 1.0), cold_start=True))
     request = _request(goal=(3.0, 1.0), cold_start=True)
     request.omit_path = True
@@ -111,6 +120,26 @@ def test_omit_path_leaves_the_answer_without_a_path_and_every_plan_is_still_publ
     assert len(received) == 2, f'{len(received)} planned paths published for 2 plans'
     for published in received:     # the same cold plan twice: the same path, that of the first answer
         assert published == with_path.path
+
+
+def test_no_path_is_built_while_nobody_subscribes_to_planned_path(graph):
+    """planned_path is volatile: a path published to nobody is lost, so none is built or queued for it."""
+    planner, client_node, client, executor = graph
+    built = []
+    build_path = planner._path_message
+    planner._path_message = lambda plan, stamp: built.append(build_path(plan, stamp)) or built[-1]
+    request = _request(cold_start=True)
+    request.omit_path = True
+    assert _call(executor, client, request).success
+    for _ in range(5):
+        executor.spin_once(timeout_sec=0.01)
+    assert built == [] and planner._after_answer.pending == 0
+    received = _subscribe_paths(planner, client_node, executor)
+    assert _call(executor, client, request).success
+    deadline = time.monotonic() + TIMEOUT_S
+    while not received and time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.1)
+    assert len(built) == 1 and received == built
 
 
 @pytest.mark.parametrize('request_kwargs, complaint', [

@@ -524,8 +524,15 @@ class ArbiterCore:
         to simulate ahead). Only a head start, never a decision: the sim keeps the outcome of every candidate it
         simulated from its current state, so the proposal's simulation, asked for as before, then simulates the
         TO's candidate alone and answers the same outcomes; when no simulation follows (no plan), the physics
-        was spent for nothing, and that is all."""
-        if self.config.mode is not Mode.COTO:
+        was spent for nothing, and that is all.
+
+        Only when the policy's candidate is simulated first anyway (:func:`simulation_order`: the previous
+        step's winner was the TO). After a policy win the policy is the likely winner and is simulated last, so
+        that the sim's world holds it and commits it for free; simulated ahead it would be first, the TO's
+        candidate would move the world on, and committing the policy's would cost one more control step and a
+        return to the real state: the same physics on the critical path as without a head start, one control
+        step more in all (measured: most of the sim's time is physics)."""
+        if self.config.mode is not Mode.COTO or simulation_order(self._memory.last_winner)[0] is not Source.RL:
             return None
         candidate = self.policy_answer(act).candidate
         return None if candidate is None else candidate.action

@@ -144,6 +144,13 @@ def test_the_head_start_is_the_policys_candidate_in_coto_only_and_changes_nothin
     for act in (LATE, ABSENT, Answer(ActReply(False, message='bad observation'))):
         assert arbiter.head_start(act) is None
     assert core(Mode.POLICY_ONLY).head_start(act_ok()) is None and core(Mode.TO_ONLY).head_start(act_ok()) is None
+    # Only while the policy's candidate is simulated first: after a policy win it is simulated last (the sim's
+    # world then holds the likely winner), and a head start would make its commit cost a control step more.
+    step(arbiter, plan_ok(), act_ok(), rewards=(0.10, 0.12))
+    assert arbiter.propose(plan_ok(), act_ok()).simulation_order == (Source.TO, Source.RL)
+    assert arbiter.head_start(act_ok()) is None
+    step(arbiter, plan_ok(), act_ok(), rewards=(0.12, 0.10))
+    assert tuple(arbiter.head_start(act_ok())) == POLICY
     # Asking for it leaves the core as it was: the same proposal, the same verdict as without it.
     with_head_start, without = core(), core()
     with_head_start.head_start(act_ok())

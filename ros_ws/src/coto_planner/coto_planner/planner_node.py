@@ -14,7 +14,8 @@
 * topic ``planned_path`` (nav_msgs/Path): every plan, for viewers (RViz/Foxglove). Published after the
   answer is sent (a one-shot timer of the node's executor), never before it: a caller's control step waits
   on the answer, and building, converting and sending a path of N + 1 poses costs more than the
-  answer without it.
+  answer without it. Only while someone subscribes (the topic is volatile: a path published to nobody is
+  lost anyway), so a graph nobody watches or records builds no paths.
 * parameters: every :class:`~coto_planner.config.PlannerConfig` field (N = ``horizon_steps``, dt =
   ``step_s``, weights, ``solver``, ``time_budget_s``, ``solve_timeout_s``, ...) declared with its description
   and range, plus ``frame_id`` and ``service_queue_depth``. Loadable from ``config/planner.yaml``; changing
@@ -66,7 +67,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 import sys
-from typing import Any, Optional
+from typing import Any, Callable, Optional
 
 import numpy as np
 from builtin_interfaces.msg import Time
@@ -74,9 +75,9 @@ from coto_interfaces.msg import CarCommand
 from coto_interfaces.srv import Plan
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Path
-from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
+from coto_ros.after_answer import AfterAnswer
 from coto_ros.config_fields import check_options, option
 from coto_ros.executors import executor_option, node_executor
 from coto_ros.node_main import run_node
@@ -147,13 +148,8 @@ class PlannerNode(Node):
             raise ValueError(f'planner cannot start its solver: {error}') from error
         self._rejections = RejectionLog(self.get_logger().warning)
         self._path_publisher = self.create_publisher(Path, 'planned_path', QoSProfile(depth=10))
-        # Plans whose path is still to be published, in order; emptied by a one-shot timer that each plan starts
-        # (steady clock: sim time may stand still) and that the executor runs once the plan callback has
-        # returned and its answer is sent. A timer, not a guard condition: every executor runs timers.
-        # Each as (plan, stamp, path): the path already built for an answer that carries it, else None.
-        self._paths_to_publish: list[tuple[PlanResult, Time, Optional[Path]]] = []
-        self._path_timer = self.create_timer(0.0, self._publish_paths, clock=Clock(clock_type=ClockType.STEADY_TIME),
-                                             autostart=False)
+        # Each plan's path is published once its answer has been sent (coto_ros.after_answer).
+        self._after_answer = AfterAnswer(self)
         depth = node_config.service_queue_depth
         self._service = self.create_service(Plan, 'plan', self._on_plan, qos_profile=QoSProfile(depth=depth))
         self.get_logger().info(
@@ -257,16 +253,14 @@ class PlannerNode(Node):
         response.time_to_goal = float(plan.time_to_goal_s)
         response.iterations = max(int(plan.iterations), 0)
         response.status = plan.status
-        self._paths_to_publish.append((plan, stamp, None if request.omit_path else response.path))
-        self._path_timer.reset()
+        if self._path_publisher.get_subscription_count() > 0:
+            # (Nobody listening: planned_path is volatile, a path published now would reach no one.)
+            self._after_answer.defer(self._path_publication(plan, stamp, None if request.omit_path else response.path))
         return response
 
-    def _publish_paths(self) -> None:
-        """Publish the planned path of every plan answered since the last call, oldest first."""
-        self._path_timer.cancel()
-        pending, self._paths_to_publish = self._paths_to_publish, []
-        for plan, stamp, path in pending:
-            self._path_publisher.publish(path if path is not None else self._path_message(plan, stamp))
+    def _path_publication(self, plan: PlanResult, stamp: Time, path: Optional[Path]) -> Callable[[], None]:
+        """Publishing ``plan``'s path: the one its answer carries, else built then."""
+        return lambda: self._path_publisher.publish(path if path is not None else self._path_message(plan, stamp))
 
     @staticmethod
     def _command(stamp: Time, velocity: float, steering: float) -> CarCommand:

@@ -23,7 +23,9 @@ Interface (names relative, so a namespace groups one sim with its planner and ar
   ``step_feedback`` (reward, return, goals, flags, executed command), ``/clock`` (lock-step only);
 * subscribes ``cmd`` (coto_interfaces/CarCommand, real-time mode);
 * serves ``reset`` (Reset), ``step`` (Step), ``simulate`` (Simulate; shadow simulation from the current
-  state, whose result ``step`` reuses for a bitwise-equal command).
+  state, whose result ``step`` reuses for a bitwise-equal command). What a ``reset`` or ``step`` publishes
+  (the messages of the state it reached, built before it answers) leaves once its answer has been sent
+  (:mod:`coto_ros.after_answer`): the caller's next request waits on the answer alone.
 
 A bad request (NaN, a command in another frame than ``base_frame``, more than ``max_candidates``
 candidates, wrong episode state, ...) gets ``success=False`` and a message; a bad ``cmd`` message is dropped
@@ -54,6 +56,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Header
 
+from coto_ros.after_answer import AfterAnswer
 from coto_ros.config_fields import check_options, option
 from coto_ros.executors import executor_option, node_executor
 from coto_ros.node_main import run_node
@@ -62,6 +65,9 @@ from coto_ros.rejection_log import MAX_FRAME_ID_LENGTH, RejectionLog, quote, sho
 from .car_flag_run import CarFlagRunConfig, CarFlagRunEnv, CarState, ShadowOutcome
 
 __all__ = ['SimNode', 'SimNodeConfig', 'main']
+
+#: (publisher, message) pairs, published in this order.
+Publications = list[tuple[Any, Any]]
 
 
 @dataclass(frozen=True)
@@ -182,6 +188,8 @@ class SimNode(Node):
         self.state_pub = self.create_publisher(CarStateMsg, 'car_state', 10)
         self.feedback_pub = self.create_publisher(StepFeedback, 'step_feedback', 10)
         self.clock_pub = None if self.real_time else self.create_publisher(Clock, '/clock', 10)
+        # What a reset or step request publishes leaves after its answer (the caller waits on the answer only).
+        self._after_answer = AfterAnswer(self, callback_group=self._group)
 
         # Requests the middleware keeps waiting while one is served (KEEP_LAST): beyond it the oldest is dropped.
         queue = QoSProfile(depth=config.service_queue_depth)
@@ -230,21 +238,32 @@ class SimNode(Node):
     def _header(self, frame: Optional[str] = None) -> Header:
         return Header(stamp=self._now_stamp(), frame_id=frame if frame is not None else self.odom_frame)
 
-    def _publish_state(self, observation: np.ndarray) -> tuple[Observation, CarStateMsg, PointStamped]:
+    def _state_messages(self, observation: np.ndarray) -> tuple[tuple[Observation, CarStateMsg, PointStamped],
+                                                                Publications]:
+        """The messages of the state just reached: (observation, car state, goal), and every publication of it."""
         header = self._header()
         state = self.env.car_state()
         observation_message = observation_msg(observation, header, self.episode, self.env.episode_step)
         state_message = car_state_msg(state, header)
         goal_message = goal_msg(self.env.goal, header)
         odometry = odometry_msg(state, header, self.base_frame)
-        self.odom_pub.publish(odometry)
-        self.tf_pub.publish(transform_msg(odometry))
-        self.state_pub.publish(state_message)
-        self.observation_pub.publish(observation_message)
-        self.goal_pub.publish(goal_message)
+        publications = [(self.odom_pub, odometry), (self.tf_pub, transform_msg(odometry)),
+                        (self.state_pub, state_message), (self.observation_pub, observation_message),
+                        (self.goal_pub, goal_message)]
         if self.clock_pub is not None:
-            self.clock_pub.publish(Clock(clock=header.stamp))
-        return observation_message, state_message, goal_message
+            publications.append((self.clock_pub, Clock(clock=header.stamp)))
+        return (observation_message, state_message, goal_message), publications
+
+    def _publish(self, publications: Publications, after_answer: bool) -> None:
+        """Publish in order: now, or (a service's work) once its answer has been sent (coto_ros.after_answer:
+        in lock-step the caller's next request waits on the answer, not on these)."""
+        def publish() -> None:
+            for publisher, message in publications:
+                publisher.publish(message)
+        if after_answer:
+            self._after_answer.defer(publish)
+        else:
+            publish()
 
     # ------------------------------------------------------------------ core operations
     def _command_action(self, command: CarCommand) -> np.ndarray:
@@ -262,27 +281,33 @@ class SimNode(Node):
                              f'({min(COMMAND_SOURCES)}-{max(COMMAND_SOURCES)})')
         return self.env.validate_action([command.velocity, command.steering_angle])
 
-    def _reset(self, seed: Optional[int]):
+    def _reset(self, seed: Optional[int], after_answer: bool = False):
+        """Start an episode; its state is published now, or after the answer of the service that asked."""
         observation, _ = self.env.reset(seed=seed)
         self.episode += 1
         self.episode_return = 0.0
-        return self._publish_state(observation)
+        messages, publications = self._state_messages(observation)
+        self._publish(publications, after_answer)
+        return messages
 
-    def _step(self, command: CarCommand) -> tuple[StepFeedback, tuple[Observation, CarStateMsg, PointStamped]]:
-        """Execute one control step (raises ValueError / RuntimeError from the core on bad input)."""
+    def _step(self, command: CarCommand, after_answer: bool = False
+              ) -> tuple[StepFeedback, tuple[Observation, CarStateMsg, PointStamped]]:
+        """Execute one control step (raises ValueError / RuntimeError from the core on bad input); its state and
+        feedback are published now, or after the answer of the service that asked."""
         action = self._command_action(command)
         observation, reward, terminated, truncated, info = self.env.step(action)
         self.control_steps_taken += 1
         self.episode_return += reward
-        published = self._publish_state(observation)
+        messages, publications = self._state_messages(observation)
         executed = CarCommand(header=command.header, velocity=float(action[0]), steering_angle=float(action[1]),
                               source=command.source)
-        feedback = StepFeedback(header=published[0].header, episode=self.episode, step=info['step'],
+        feedback = StepFeedback(header=messages[0].header, episode=self.episode, step=info['step'],
                                 reward=float(reward), episode_return=float(self.episode_return),
                                 goals_reached=info['goals_reached'], goal_reached=bool(info['goal_reached']),
                                 terminated=bool(terminated), truncated=bool(truncated), command=executed)
-        self.feedback_pub.publish(feedback)
-        return feedback, published
+        publications.append((self.feedback_pub, feedback))
+        self._publish(publications, after_answer)
+        return feedback, messages
 
     # ------------------------------------------------------------------ services
     def _guarded(self, response, operation: Callable[[], None], what: str):
@@ -310,7 +335,7 @@ class SimNode(Node):
 
     def _handle_reset(self, request: Reset.Request, response: Reset.Response) -> Reset.Response:
         def operation():
-            observation, state, goal = self._reset(request.seed if request.seed >= 0 else None)
+            observation, state, goal = self._reset(request.seed if request.seed >= 0 else None, after_answer=True)
             response.observation, response.state, response.goal = observation, state, goal
             response.message = f'episode {self.episode} started' + (
                 f' with seed {request.seed}' if request.seed >= 0 else ' (unseeded)')
@@ -321,7 +346,7 @@ class SimNode(Node):
             if self.real_time:
                 raise RuntimeError('the step service is served in lock-step mode only (real_time is true); '
                                    'publish on cmd instead')
-            feedback, (observation, state, goal) = self._step(request.command)
+            feedback, (observation, state, goal) = self._step(request.command, after_answer=True)
             response.feedback, response.observation, response.state, response.goal = feedback, observation, state, goal
         return self._guarded(response, operation, 'step')
 

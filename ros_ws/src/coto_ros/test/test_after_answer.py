@@ -1,0 +1,67 @@
+"""coto_ros.after_answer: work a callback defers runs after that callback has returned, in order, once."""
+import time
+
+import pytest
+
+rclpy = pytest.importorskip('rclpy')
+
+from coto_ros.after_answer import AfterAnswer  # noqa: E402
+from coto_ros.executors import make_executor  # noqa: E402
+
+
+@pytest.mark.parametrize('kind', ['single', 'events'])
+def test_deferred_work_runs_after_the_callback_in_order_and_once(kind):
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    executor = None
+    try:
+        node = rclpy.create_node('after_answer_test', context=context)
+        after_answer = AfterAnswer(node)
+        log: list[str] = []
+
+        def callback(round_: int) -> None:
+            after_answer.defer(lambda: log.append(f'{round_}: first'))
+            after_answer.defer(lambda: log.append(f'{round_}: second'))
+            assert after_answer.pending == 2
+            log.append(f'{round_}: callback returns')
+
+        rounds = iter(range(3))
+
+        def on_timer() -> None:
+            round_ = next(rounds, None)
+            if round_ is None:
+                timer.cancel()
+            else:
+                callback(round_)
+        timer = node.create_timer(0.01, on_timer)
+        executor, _ = make_executor(kind, context)
+        executor.add_node(node)
+        deadline = time.monotonic() + 10.0
+        while len(log) < 9 and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+        for _ in range(10):          # nothing runs twice, nothing more is left
+            executor.spin_once(timeout_sec=0.02)
+        assert log == [f'{r}: {what}' for r in range(3) for what in ('callback returns', 'first', 'second')]
+        assert after_answer.pending == 0
+    finally:
+        if executor is not None:
+            executor.shutdown()
+        rclpy.shutdown(context=context)
+
+
+def test_run_pending_flushes_now():
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    try:
+        node = rclpy.create_node('after_answer_flush', context=context)
+        after_answer = AfterAnswer(node)
+        published = []
+        publisher = type('Publisher', (), {'publish': lambda self, message: published.append(message)})()
+        after_answer.publish(publisher, 'a')
+        after_answer.publish(publisher, 'b')
+        assert published == [] and after_answer.pending == 2
+        after_answer.run_pending()
+        assert published == ['a', 'b'] and after_answer.pending == 0
+        node.destroy_node()
+    finally:
+        rclpy.shutdown(context=context)
