@@ -1,0 +1,33 @@
+"""bench/'s small tools run from a checkout: the head-start physics counts and the lock-step comparison."""
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _run(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, *args], cwd=REPO, capture_output=True, text=True, timeout=300)
+
+
+def test_the_head_start_after_a_to_win_costs_no_physics_beyond_no_head_start():
+    """Counts, not times: the same on any CPU. With winners in runs, a head start on every step costs control
+    steps (committing a policy's candidate the world no longer holds); today's rule costs none."""
+    done = _run('bench/head_start_physics.py', '--steps', '40', '--seeds', '1')
+    assert done.returncode == 0, done.stderr[-2000:]
+    cells = {(c['persistence'], c['rule']): c for c in json.loads(done.stdout.strip().splitlines()[-1])['cells']}
+    for persistence in (0.5, 0.8, 0.95):
+        never, always, rule = (cells[(persistence, r)] for r in ('never', 'always', 'after a TO win'))
+        assert rule['control_steps_per_step'] == never['control_steps_per_step']
+        assert rule['saves_per_step'] == never['saves_per_step'] == always['saves_per_step']
+    assert cells[(0.95, 'always')]['control_steps_per_step'] > cells[(0.95, 'never')]['control_steps_per_step'] + 0.3
+
+
+def test_compare_lockstep_reads_the_committed_runs_and_refuses_an_unknown_baseline():
+    runs = 'results/bench/coto-lockstep-session11-runs.jsonl'
+    done = _run('bench/compare_lockstep.py', runs, '--baseline', 'HEAD')
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert 'HEAD: 7 runs, 27 rounds' in done.stdout and 'all three changes vs HEAD: per-round ratio median' in done.stdout
+    refused = _run('bench/compare_lockstep.py', runs, '--baseline', 'nope')
+    assert refused.returncode == 2 and "no run has code 'nope'" in refused.stderr
