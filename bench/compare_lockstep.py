@@ -7,7 +7,7 @@ round; the two versions compared by the medians of those per-round ratios (and o
 bootstrap 95 % interval of the difference (10,000 resamples, seed 0) and a one-sided Mann-Whitney test (normal
 approximation). The machine is shared and noisy: only runs interleaved in one session mean anything.
 
-    python bench/compare_lockstep.py results/bench/coto-lockstep-session11-runs.jsonl --baseline HEAD
+    python bench/compare_lockstep.py [results/bench/coto-lockstep-session11-runs.jsonl] [--baseline HEAD]
 """
 from __future__ import annotations
 
@@ -33,8 +33,10 @@ def mann_whitney_greater(x: np.ndarray, y: np.ndarray) -> float:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
-    parser.add_argument('runs', help='JSON lines: bench/coto.py outputs with "run" and "code" added')
-    parser.add_argument('--baseline', required=True, help='the "code" label of the version compared against')
+    parser.add_argument('runs', nargs='?', default='results/bench/coto-lockstep-session11-runs.jsonl',
+                        help='JSON lines: bench/coto.py outputs with "run" and "code" added (default: %(default)s)')
+    parser.add_argument('--baseline', default='HEAD',
+                        help='the "code" label of the version compared against (default: %(default)s)')
     args = parser.parse_args(argv)
     groups: dict[str, dict[str, list]] = {}
     with open(args.runs) as lines:
