@@ -41,10 +41,6 @@ class AfterAnswer:
         self._pending.append(work)
         self._timer.reset()
 
-    def publish(self, publisher: Any, message: Any) -> None:
-        """Publish ``message`` (already built) on ``publisher`` after the current callback."""
-        self.defer(lambda: publisher.publish(message))
-
     def run_pending(self) -> None:
         """Run everything queued so far, oldest first (the timer's callback; a node may call it to flush)."""
         self._timer.cancel()

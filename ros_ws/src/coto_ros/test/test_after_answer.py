@@ -56,9 +56,8 @@ def test_run_pending_flushes_now():
         node = rclpy.create_node('after_answer_flush', context=context)
         after_answer = AfterAnswer(node)
         published = []
-        publisher = type('Publisher', (), {'publish': lambda self, message: published.append(message)})()
-        after_answer.publish(publisher, 'a')
-        after_answer.publish(publisher, 'b')
+        after_answer.defer(lambda: published.append('a'))
+        after_answer.defer(lambda: published.append('b'))
         assert published == [] and after_answer.pending == 2
         after_answer.run_pending()
         assert published == ['a', 'b'] and after_answer.pending == 0
