@@ -21,7 +21,7 @@ import sys
 
 import numpy as np
 
-from coto_arbiter.arbitration import Source, simulation_order
+from coto_arbiter.arbitration import Source, head_start_pays, simulation_order
 from coto_sim import racecar
 from coto_sim.car_flag_run import CarFlagRunConfig, CarFlagRunEnv
 
@@ -64,7 +64,7 @@ def episode(rule: str, persistence: float, steps: int, seed: int) -> tuple[float
             actions = {Source.TO: rng.uniform(low, high), Source.RL: rng.uniform(low, high)}
             winner = last if rng.random() < persistence else (Source.RL if last is Source.TO else Source.TO)
             order = simulation_order(last)
-            if rule == 'always' or (rule == 'after a TO win' and order[0] is Source.RL):
+            if rule == 'always' or (rule == 'after a TO win' and head_start_pays(last)):
                 env.simulate([actions[Source.RL]])
             env.simulate([actions[source] for source in order])
             env.step(actions[winner])

@@ -49,8 +49,8 @@ from typing import Any, Generic, Optional, Sequence, TypeVar
 
 import numpy as np
 
-from coto_arbiter.arbitration import (Candidate, Degradation, Mode, Source, Verdict, decide, needs_simulation,
-                                      simulation_order)
+from coto_arbiter.arbitration import (Candidate, Degradation, Mode, Source, Verdict, decide, head_start_pays,
+                                      needs_simulation, simulation_order)
 
 #: Real time: without a complete observation for this many control periods the sim counts as absent.
 SIM_ABSENT_PERIODS = 3.0
@@ -526,13 +526,13 @@ class ArbiterCore:
         TO's candidate alone and answers the same outcomes; when no simulation follows (no plan), the physics
         was spent for nothing, and that is all.
 
-        Only when the policy's candidate is simulated first anyway (:func:`simulation_order`: the previous
+        Only when the policy's candidate is simulated first anyway (:func:`head_start_pays`: the previous
         step's winner was the TO). After a policy win the policy is the likely winner and is simulated last, so
         that the sim's world holds it and commits it for free; simulated ahead it would be first, the TO's
         candidate would move the world on, and committing the policy's would cost one more control step and a
         return to the real state: the same physics on the critical path as without a head start, one control
         step more in all (measured: most of the sim's time is physics)."""
-        if self.config.mode is not Mode.COTO or simulation_order(self._memory.last_winner)[0] is not Source.RL:
+        if self.config.mode is not Mode.COTO or not head_start_pays(self._memory.last_winner):
             return None
         candidate = self.policy_answer(act).candidate
         return None if candidate is None else candidate.action

@@ -248,6 +248,14 @@ def simulation_order(likely_winner: Source) -> tuple[Source, Source]:
     return (Source.TO, Source.RL) if likely_winner is Source.RL else (Source.RL, Source.TO)
 
 
+def head_start_pays(likely_winner: Source) -> bool:
+    """Whether to shadow-simulate the policy's candidate alone while the plan is awaited: only when
+    :func:`simulation_order` lists it first anyway (the previous winner was the TO). After a policy win the policy
+    is simulated last, so that the world holds the likely winner; simulated ahead it would be first, and
+    committing it would cost a return to the real state and one more control step."""
+    return simulation_order(likely_winner)[0] is Source.RL
+
+
 def needs_simulation(mode: Mode, to: Optional[Candidate], rl: Optional[Candidate]) -> bool:
     """Shadow simulation only pays when there is a choice to make."""
     return mode is Mode.COTO and to is not None and rl is not None

@@ -4,7 +4,8 @@ import math
 import numpy as np
 import pytest
 
-from coto_arbiter.arbitration import MAX_TIE_BAND_M, BRAKE, Candidate, Mode, Source, decide, needs_simulation, rl_wins
+from coto_arbiter.arbitration import (MAX_TIE_BAND_M, BRAKE, Candidate, Mode, Source, decide, head_start_pays,
+                                      needs_simulation, rl_wins, simulation_order)
 
 TO = Candidate(np.array([1.0, 0.1]), Source.TO)
 RL = Candidate(np.array([2.5, -0.3]), Source.RL, log_prob=-1.2, value=0.4)
@@ -31,6 +32,11 @@ def test_simulation_only_when_there_is_a_choice():
     assert not needs_simulation(Mode.COTO, TO, None)
     assert not needs_simulation(Mode.TO_ONLY, TO, RL)
     assert not needs_simulation(Mode.POLICY_ONLY, TO, RL)
+
+
+def test_the_likely_winner_is_simulated_last_and_the_policy_gets_a_head_start_only_when_it_is_first():
+    assert simulation_order(Source.TO) == (Source.RL, Source.TO) and head_start_pays(Source.TO)
+    assert simulation_order(Source.RL) == (Source.TO, Source.RL) and not head_start_pays(Source.RL)
 
 
 def test_absent_learner_means_to_only_and_says_so():
