@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 
 rclpy = pytest.importorskip('rclpy')
-from coto_interfaces.msg import CarCommand, StepFeedback  # noqa: E402
+from coto_interfaces.msg import CarCommand, Observation, StepFeedback  # noqa: E402
 from coto_interfaces.srv import Reset, Simulate, Step  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
 from tf2_msgs.msg import TFMessage  # noqa: E402
@@ -201,6 +201,25 @@ def sim_command_line(namespace: str, params_file: Path, extra: list[str]) -> tup
     if shutil.which('ros2'):
         return ['ros2', 'run', 'coto_sim', 'sim', *ros_args], 'ros2 run'
     return [sys.executable, '-m', 'coto_sim.sim_node', *ros_args], 'python -m coto_sim.sim_node'
+
+
+def test_publications_left_for_after_an_answer_are_not_lost_at_shutdown():
+    """A reset answered just before the node is destroyed still publishes its state (the executor never ran the
+    after-answer timer here: the node is not spun)."""
+    graph = Graph('/sim_flush')
+    try:
+        observations = graph.subscribe(Observation, '/sim_flush/observation')
+        sim = SimNode(namespace='/sim_flush', context=graph.context)
+        assert wait_until(lambda: graph.node.count_publishers('/sim_flush/observation') == 1
+                          and sim.count_subscribers('/sim_flush/observation') == 1, timeout=10.0), 'no discovery'
+        expected = CarFlagRunEnv().reset(seed=7)[0].tolist()
+        sim._reset(7, after_answer=True)
+        assert sim._after_answer.pending == 1
+        sim.destroy_node()
+        assert wait_until(lambda: any(observation_values(message) == expected for _, message in observations),
+                          timeout=10.0), 'the answered reset\'s observation was lost'
+    finally:
+        graph.close()
 
 
 def test_lock_step_episode_with_the_node_in_a_subprocess(tmp_path):
