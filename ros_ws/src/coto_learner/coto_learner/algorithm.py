@@ -181,11 +181,15 @@ class PPOAlgorithm:
     # --- behavioural cloning ---------------------------------------------------------------------------------
     def bc_loss(self, obs: torch.Tensor, target_unit: torch.Tensor) -> torch.Tensor:
         """Paper eq. 3: MSE between the target action and the policy's mode, both on the unit box
-        (``bc_loss='mode_mse'``); or the negative log-likelihood of the target under the policy (``'nll'``)."""
+        (``bc_loss='mode_mse'``), plus ``bc_spread_weight`` times the policy's variance there (0: the paper);
+        or the negative log-likelihood of the target under the policy (``'nll'``)."""
         if self.config.bc_loss == 'nll':
             target = target_unit.clamp(BC_NLL_MARGIN, 1.0 - BC_NLL_MARGIN)
             return -self.policy.distribution(obs).log_prob(target).sum(-1).mean()
-        return nn.functional.mse_loss(self.policy.mode_unit(obs), target_unit)
+        loss = nn.functional.mse_loss(self.policy.mode_unit(obs), target_unit)
+        if self.config.bc_spread_weight > 0:
+            loss = loss + self.config.bc_spread_weight * self.policy.distribution(obs).variance.mean()
+        return loss
 
     def update_bc(self, dataset: BCDataset, policy_share: float = float('nan')) -> dict[str, float]:
         """bc_epochs of minibatch Adam on the actor with the BC loss; returns the loss before and after.

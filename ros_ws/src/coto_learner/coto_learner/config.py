@@ -99,6 +99,14 @@ class PPOConfig:
         'mode_mse',
         'behavioural cloning loss: mode_mse (the paper, eq. 3) or nll (log-likelihood of the TO '
         'action)', choices=BC_LOSSES)
+    # bc_spread_weight w: the mode-MSE loss plus w times the policy's variance on the unit box (per dimension,
+    # averaged like the MSE). At w = 1 it is about the squared error a sample would make, (mode - a_TO)^2 + Var:
+    # cloning then places the policy's samples near the TO's action, not only its peak. The mode MSE alone lets
+    # the Beta stay nearly flat around a correct mode, and flat samples rarely beat the TO (5-7 % of the training
+    # steps), which starves PPO on D_PPO. mode_mse only (the likelihood narrows the spread by itself).
+    bc_spread_weight: float = option(
+        0.0, "weight of the policy's variance on the unit box in the mode-MSE BC loss (0: the paper)",
+        low=0.0, high=1000.0)
     # --- observation normalisation (Baselines VecNormalize: eps 1e-8, clip 10) -----------------------------
     normalize_observation: bool = option(True, 'running mean/std observation normalisation (fresh policies only)')
     obs_clip: float = option(10.0, 'clip of normalised observations (fresh policies only)', low=0.001, high=1e6)
@@ -151,6 +159,9 @@ class PPOConfig:
         check(self.bc_min_gap_m >= 0, f'bc_min_gap_m must be >= 0 [m], got {self.bc_min_gap_m}')
         check(self.bc_decay in BC_DECAYS, f'bc_decay must be one of {BC_DECAYS}, got {self.bc_decay!r}')
         check(self.bc_loss in BC_LOSSES, f'bc_loss must be one of {BC_LOSSES}, got {self.bc_loss!r}')
+        check(self.bc_spread_weight >= 0, f'bc_spread_weight must be >= 0, got {self.bc_spread_weight}')
+        check(self.bc_spread_weight == 0 or self.bc_loss == 'mode_mse',
+              "bc_spread_weight needs bc_loss 'mode_mse' (the likelihood already narrows the spread)")
         check(self.ppo_samples in PPO_SAMPLES,
               f'ppo_samples must be one of {PPO_SAMPLES}, got {self.ppo_samples!r}')
         check(self.ppo_samples == 'winners' or self.advantage_baseline == 'to',

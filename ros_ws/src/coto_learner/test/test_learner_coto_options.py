@@ -171,10 +171,38 @@ def test_all_samples_need_the_to_baseline():
 
 @pytest.mark.parametrize('key,value', [('advantage_baseline', 'q'), ('bc_decay', 'linear'),
                                        ('minibatch_size', -1), ('bc_min_gap_m', -0.1), ('ppo_samples', 'some'),
-                                       ('bc_loss', 'huber')])
+                                       ('bc_loss', 'huber'), ('bc_spread_weight', -1.0)])
 def test_bad_option_values_are_refused_by_name(key, value):
     with pytest.raises(ValueError, match=key):
         PPOConfig.from_dict({key: value})
+
+
+def test_the_spread_weight_needs_the_mode_mse():
+    with pytest.raises(ValueError, match="bc_spread_weight needs bc_loss 'mode_mse'"):
+        PPOConfig(bc_loss='nll', bc_spread_weight=1.0)
+
+
+def test_the_spread_weight_places_the_samples_near_the_cloned_action():
+    """bc_spread_weight: the mode goes to the TO's action as with the mode MSE alone, and the policy's samples
+    gather around it (their mean squared distance to the action falls by far more)."""
+    obs = [[0.1 * k, -0.05 * k, 0.2] for k in range(16)]
+    target = np.array([0.6, -0.35])            # make_algo's policy acts in [-1, 1] x [-1, 1]
+    batch = torch.as_tensor(np.asarray(obs), dtype=torch.float32)
+    results = {}
+    for weight in (0.0, 1.0):
+        algo = make_algo(bc_spread_weight=weight, anneal_lr=False, bc_epochs=30, bc_minibatches=4,
+                         bc_learning_rate=3e-3)
+        dataset = BCDataset()
+        for o in obs:
+            dataset.add(o, target)
+        stats = algo.update_bc(dataset)
+        assert stats['bc_loss'] < stats['bc_loss_before']
+        with torch.no_grad():
+            mode = algo.policy.from_unit(algo.policy.mode_unit(batch)).numpy()
+            samples = algo.policy.from_unit(algo.policy.distribution(batch).sample((64,))).numpy()
+        results[weight] = (np.abs(mode - target).mean(), ((samples - target) ** 2).sum(-1).mean())
+    assert results[0.0][0] < 0.05 and results[1.0][0] < 0.05             # both clone the action
+    assert results[1.0][1] < 0.5 * results[0.0][1], results              # the samples come closer to it
 
 
 def test_the_likelihood_bc_loss_narrows_the_spread_and_moves_the_mode():
