@@ -40,6 +40,7 @@ learner:
       obs_clip: 10.0
       hidden_sizes: [64, 64]
       action_eps: 0.000001
+      min_concentration: 1.0          # alpha, beta = softplus + this; below 1 a head may be U-shaped (fresh policies)
       bc_epochs: 10
       bc_minibatches: 32
       bc_learning_rate: 0.0003

@@ -116,6 +116,12 @@ class PPOConfig:
     action_eps: float = option(
         1e-6,
         'Beta samples are clamped to [eps, 1 - eps] (fresh policies only)', low=1e-09, high=0.49)
+    # min_concentration c: alpha, beta = softplus(x) + c. 1: unimodal heads (the usual Beta policy). Below 1 a
+    # head can be U-shaped (mass at both ends: full speed forward or back, the TO's choice on 96 % of its steps)
+    # instead of averaging the two into a stop; clone with bc_loss 'nll' to fit that shape (docs/design.md).
+    min_concentration: float = option(
+        1.0, 'alpha, beta = softplus(x) + this: 1 unimodal heads, below 1 also U/J-shaped ones (fresh policies '
+        'only)', low=0.01, high=1.0)
     # --- behavioural cloning (paper eq. 3), on (state, TO action) pairs --------------------------------------
     bc_epochs: int = option(10, 'behavioural-cloning epochs per update', low=0, high=1000)
     bc_minibatches: int = option(32, 'behavioural-cloning minibatches per epoch', low=1, high=10**6)
@@ -153,6 +159,7 @@ class PPOConfig:
         check(len(self.hidden_sizes) >= 1 and all(h >= 1 for h in self.hidden_sizes),
               f'hidden_sizes must be positive layer widths, got {self.hidden_sizes}')
         check(0 < self.action_eps < 0.5, f'action_eps must be in (0, 0.5), got {self.action_eps}')
+        check(0 < self.min_concentration <= 1, f'min_concentration must be in (0, 1], got {self.min_concentration}')
         check(self.minibatch_size >= 0, f'minibatch_size must be >= 0 (0: n_minibatches parts), got {self.minibatch_size}')
         check(self.advantage_baseline in ADVANTAGE_BASELINES,
               f'advantage_baseline must be one of {ADVANTAGE_BASELINES}, got {self.advantage_baseline!r}')

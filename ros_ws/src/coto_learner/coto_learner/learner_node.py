@@ -220,9 +220,8 @@ class LearnerNode(Node):
             self.get_logger().info(f'loaded {data["kind"]} {path}')
             return policy, algo_state, trainer_state, int(data.get('policy_version', 0))
         torch.manual_seed(node_config.seed)
-        policy = BetaPolicy(node_config.obs_dim, list(node_config.action_low), list(node_config.action_high),
-                            hidden_sizes=config.hidden_sizes, obs_clip=config.obs_clip,
-                            action_eps=config.action_eps, normalize_observation=config.normalize_observation)
+        policy = BetaPolicy.from_config(node_config.obs_dim, list(node_config.action_low),
+                                        list(node_config.action_high), config)
         return policy, None, None, 0
 
     def _check_policy_fits_the_car(self, policy: BetaPolicy, path: str) -> None:

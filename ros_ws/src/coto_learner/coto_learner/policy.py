@@ -88,11 +88,17 @@ class ActResult:
 
 
 class BetaPolicy(nn.Module):
-    """Separate policy and value MLPs; Beta(alpha, beta) per action dimension with alpha, beta = softplus(x) + 1."""
+    """Separate policy and value MLPs; Beta(alpha, beta) per action dimension with alpha, beta = softplus(x) + c.
+
+    ``min_concentration`` c is 1 by default (the usual Beta policy: every head unimodal, or flat). Below 1 a head
+    may also be U-shaped, its mass at both ends of its range, or J-shaped, at one end: the TO's speed is full
+    forward or full back, a choice a unimodal head can only average. The deterministic action is then the mode
+    where the head has one inside the range, else the end holding more of the mass (:meth:`_mode_of_heads`).
+    """
 
     def __init__(self, obs_dim: int, action_low: Sequence[float], action_high: Sequence[float],
                  hidden_sizes: Sequence[int] = (64, 64), obs_clip: float = 10.0, action_eps: float = 1e-6,
-                 normalize_observation: bool = True) -> None:
+                 normalize_observation: bool = True, min_concentration: float = 1.0) -> None:
         super().__init__()
         low = np.asarray(action_low, dtype=np.float64).reshape(-1)
         high = np.asarray(action_high, dtype=np.float64).reshape(-1)
@@ -102,6 +108,9 @@ class BetaPolicy(nn.Module):
             raise ValueError(f'action bounds must be two non-empty vectors of one length, got {low} and {high}')
         if not (np.all(np.isfinite(low)) and np.all(np.isfinite(high)) and np.all(high > low)):
             raise ValueError(f'action bounds must be finite with high > low, got low={low} high={high}')
+        if not 0.0 < min_concentration <= 1.0:
+            raise ValueError(f'min_concentration must be in (0, 1], got {min_concentration}')
+        self.min_concentration = float(min_concentration)
         self.obs_dim = int(obs_dim)
         self.act_dim = int(low.size)
         self.hidden_sizes = tuple(int(h) for h in hidden_sizes)
@@ -123,13 +132,24 @@ class BetaPolicy(nn.Module):
             'obs_clip': self.obs_rms.clip,
             'action_eps': self.action_eps,
             'normalize_observation': self.normalize_observation,
+            'min_concentration': self.min_concentration,
         }
 
     @classmethod
     def from_spec(cls, spec: dict[str, Any]) -> 'BetaPolicy':
         return cls(obs_dim=int(spec['obs_dim']), action_low=spec['action_low'], action_high=spec['action_high'],
                    hidden_sizes=spec['hidden_sizes'], obs_clip=float(spec['obs_clip']),
-                   action_eps=float(spec['action_eps']), normalize_observation=bool(spec['normalize_observation']))
+                   action_eps=float(spec['action_eps']), normalize_observation=bool(spec['normalize_observation']),
+                   # files written before the option hold unimodal heads
+                   min_concentration=float(spec.get('min_concentration', 1.0)))
+
+    @classmethod
+    def from_config(cls, obs_dim: int, action_low: Sequence[float], action_high: Sequence[float],
+                    config: Any) -> 'BetaPolicy':
+        """A fresh policy with a PPOConfig's network settings (the in-process trainer's and the learner node's)."""
+        return cls(obs_dim, action_low, action_high, hidden_sizes=config.hidden_sizes, obs_clip=config.obs_clip,
+                   action_eps=config.action_eps, normalize_observation=config.normalize_observation,
+                   min_concentration=config.min_concentration)
 
     # --- action-space maps -----------------------------------------------------------------------------------
     def to_unit(self, action: torch.Tensor) -> torch.Tensor:
@@ -153,21 +173,30 @@ class BetaPolicy(nn.Module):
 
     def distribution(self, obs: torch.Tensor) -> Beta:
         """The per-dimension Beta distribution for raw observations ``obs`` (batch x obs_dim)."""
-        sa, sb = self._softplus_heads(self._features(obs))
-        return Beta(sa + 1.0, sb + 1.0, validate_args=False)
+        return self._beta(*self._softplus_heads(self._features(obs)))
+
+    def _beta(self, sa: torch.Tensor, sb: torch.Tensor) -> Beta:
+        return Beta(sa + self.min_concentration, sb + self.min_concentration, validate_args=False)
 
     def mode_unit(self, obs: torch.Tensor) -> torch.Tensor:
-        """Differentiable mode (alpha - 1) / (alpha + beta - 2) on the unit box.
-
-        Written as sp_a / (sp_a + sp_b) with sp = softplus(x) = alpha - 1 (no cancellation); tiny terms make
-        the degenerate uniform case (both softplus underflowing to 0) return 0.5 instead of NaN.
-        """
+        """Differentiable mode (alpha - 1) / (alpha + beta - 2) on the unit box (see :meth:`_mode_of_heads`)."""
         return self._mode_of_heads(*self._softplus_heads(self._features(obs)))
 
-    @staticmethod
-    def _mode_of_heads(sa: torch.Tensor, sb: torch.Tensor) -> torch.Tensor:
+    def _mode_of_heads(self, sa: torch.Tensor, sb: torch.Tensor) -> torch.Tensor:
+        """The deterministic unit action of heads sa, sb = softplus(x).
+
+        With c = 1: sp_a / (sp_a + sp_b), as sp = alpha - 1 (no cancellation); tiny terms make the degenerate
+        uniform case (both softplus underflowing to 0) return 0.5 instead of NaN. With c < 1 and alpha, beta > 1
+        the same mode; otherwise the density has no interior peak and the action is the end with more mass:
+        0 where alpha < beta, else 1 (a U-shaped head's larger end, a J-shaped head's only one)."""
         tiny = 1e-12
-        return (sa + tiny) / (sa + sb + 2 * tiny)
+        if self.min_concentration == 1.0:
+            return (sa + tiny) / (sa + sb + 2 * tiny)
+        below = 1.0 - self.min_concentration          # alpha - 1 = sa - below
+        ea, eb = sa - below, sb - below
+        inside = (ea > 0) & (eb > 0)
+        peak = ea.clamp_min(tiny) / (ea.clamp_min(tiny) + eb.clamp_min(tiny))
+        return torch.where(inside, peak, (sa >= sb).to(sa.dtype))
 
     def value(self, obs: torch.Tensor) -> torch.Tensor:
         return self.critic(self._features(obs)).squeeze(-1)
@@ -176,8 +205,7 @@ class BetaPolicy(nn.Module):
                  ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """(log_prob, entropy, value) of unit actions under the current parameters, for the PPO loss."""
         x = self._features(obs)
-        sa, sb = self._softplus_heads(x)
-        dist = Beta(sa + 1.0, sb + 1.0, validate_args=False)
+        dist = self._beta(*self._softplus_heads(x))
         return dist.log_prob(unit_actions).sum(-1), dist.entropy().sum(-1), self.critic(x).squeeze(-1)
 
     def check_spaces(self, observation_space: Any, action_space: Any) -> None:
@@ -229,7 +257,7 @@ class BetaPolicy(nn.Module):
         single = arr.ndim == 1
         x = self._features(torch.as_tensor(arr.reshape(-1, self.obs_dim)))
         sa, sb = self._softplus_heads(x)
-        dist = Beta(sa + 1.0, sb + 1.0, validate_args=False)
+        dist = self._beta(sa, sb)
         if deterministic:
             unit = self._mode_of_heads(sa, sb)
         else:

@@ -236,9 +236,7 @@ def _start_or_restore(runner: EnvRunner, settings: _RunSettings,
     if state is None:
         obs_space, act_space = runner.observation_space, runner.action_space
         torch.manual_seed(seed)
-        policy = BetaPolicy(int(np.prod(obs_space.shape)), act_space.low, act_space.high,
-                            hidden_sizes=config.hidden_sizes, obs_clip=config.obs_clip,
-                            action_eps=config.action_eps, normalize_observation=config.normalize_observation)
+        policy = BetaPolicy.from_config(int(np.prod(obs_space.shape)), act_space.low, act_space.high, config)
         algo = PPOAlgorithm(policy, config, seed=seed)
         runner.start()
         wall_before = 0.0

@@ -17,8 +17,10 @@ OBS_DIM = 3
 
 def make_algo(**config):
     torch.manual_seed(0)
-    policy = BetaPolicy(OBS_DIM, [-1.0, -1.0], [1.0, 1.0], normalize_observation=False)
-    return PPOAlgorithm(policy, PPOConfig(**config), seed=0)
+    settings = PPOConfig(**config)
+    policy = BetaPolicy(OBS_DIM, [-1.0, -1.0], [1.0, 1.0], normalize_observation=False,
+                        min_concentration=settings.min_concentration)
+    return PPOAlgorithm(policy, settings, seed=0)
 
 
 def value(algo, obs):
@@ -171,7 +173,8 @@ def test_all_samples_need_the_to_baseline():
 
 @pytest.mark.parametrize('key,value', [('advantage_baseline', 'q'), ('bc_decay', 'linear'),
                                        ('minibatch_size', -1), ('bc_min_gap_m', -0.1), ('ppo_samples', 'some'),
-                                       ('bc_loss', 'huber'), ('bc_spread_weight', -1.0)])
+                                       ('bc_loss', 'huber'), ('bc_spread_weight', -1.0),
+                                       ('min_concentration', 0.0), ('min_concentration', 1.5)])
 def test_bad_option_values_are_refused_by_name(key, value):
     with pytest.raises(ValueError, match=key):
         PPOConfig.from_dict({key: value})
@@ -227,3 +230,48 @@ def test_the_likelihood_bc_loss_narrows_the_spread_and_moves_the_mode():
         results[loss] = (np.abs(mode - target).mean(), entropy_after - entropy_before)
     assert results['nll'][0] < 0.05 and results['mode_mse'][0] < 0.05      # both clone the action
     assert results['nll'][1] < results['mode_mse'][1] - 1.0                # the likelihood narrows it, by > 1 nat
+
+
+def test_heads_below_one_clone_a_choice_of_ends_instead_of_averaging_it_into_a_stop():
+    """The TO drives full speed forward or full speed back from states the policy cannot tell apart. Unimodal
+    heads (c = 1) cloned by the mode MSE average the two into a stop; with c < 1 and the likelihood, the speed
+    head becomes U-shaped: its samples go to both ends and its deterministic action is one of them."""
+    obs = [[0.1 * k, -0.05 * k, 0.2] for k in range(16)]
+    batch = torch.as_tensor(np.asarray(obs), dtype=torch.float32)
+    speeds = {}
+    for settings in ({'bc_loss': 'mode_mse'}, {'bc_loss': 'nll', 'min_concentration': 0.2}):
+        algo = make_algo(anneal_lr=False, bc_epochs=60, bc_minibatches=4, bc_learning_rate=3e-3, **settings)
+        dataset = BCDataset()
+        for o in obs:
+            dataset.add(o, [1.0, 0.0])
+            dataset.add(o, [-1.0, 0.0])
+        algo.update_bc(dataset)
+        with torch.no_grad():
+            mode = algo.policy.from_unit(algo.policy.mode_unit(batch)).numpy()[:, 0]
+            samples = algo.policy.from_unit(algo.policy.distribution(batch).sample((64,))).numpy()[..., 0]
+        speeds[settings['bc_loss']] = (np.abs(mode).mean(), (np.abs(samples) > 0.9).mean())
+    assert speeds['mode_mse'][0] < 0.2, speeds            # a stop
+    assert speeds['nll'][0] == pytest.approx(1.0), speeds  # an end
+    assert speeds['nll'][1] > 0.3, speeds                 # samples near an end (a flat head: 10 %)
+
+
+@pytest.mark.parametrize('alpha_minus_c, beta_minus_c, expected', [
+    (0.9, 0.4, 1.0),     # J-shaped towards 1: alpha = 1.1, beta = 0.6
+    (0.1, 0.5, 0.0),     # U-shaped, alpha < beta: more mass at 0
+    (0.5, 0.1, 1.0),     # U-shaped, alpha > beta: more mass at 1
+    (0.1, 3.0, 0.0),     # J-shaped towards 0
+    (2.8, 1.8, 2.0 / 3.0),  # alpha, beta > 1: the interior mode (alpha - 1) / (alpha + beta - 2)
+])
+def test_the_deterministic_action_of_heads_below_one(alpha_minus_c, beta_minus_c, expected):
+    policy = BetaPolicy(3, [0.0], [1.0], min_concentration=0.2)
+    mode = policy._mode_of_heads(torch.tensor([alpha_minus_c]), torch.tensor([beta_minus_c]))
+    assert float(mode[0]) == pytest.approx(expected)
+
+
+def test_the_concentration_travels_with_the_policy_and_older_files_mean_unimodal():
+    policy = BetaPolicy(3, [0.0], [1.0], min_concentration=0.3)
+    assert BetaPolicy.from_spec(policy.spec()).min_concentration == 0.3
+    older = {k: v for k, v in policy.spec().items() if k != 'min_concentration'}
+    assert BetaPolicy.from_spec(older).min_concentration == 1.0
+    with pytest.raises(ValueError, match='min_concentration'):
+        BetaPolicy(3, [0.0], [1.0], min_concentration=0.0)
