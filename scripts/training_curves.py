@@ -3,11 +3,13 @@
 executed actions against environment steps, each group's seeds as a mean line with a min-max band.
 
     python scripts/training_curves.py --group "in process=runs/a-s0,runs/a-s1" \
-        --group "graph, K = 2=runs/b-s0/learner,runs/b-s1/learner" [--reference "TO alone=13.21"] --out fig.png
+        --group "graph, K = 2=runs/b-s0/learner,runs/b-s1/learner" [--reference "TO alone=13.21"] \
+        [--max-steps 60000] --out fig.png
 
 A run is a directory with a ``progress.csv`` (``coto train``'s run directory, or a learner node's ``out_dir``).
 Each group's curves are drawn on the steps every one of its runs reached (a shorter run is not padded). A
-reference is a dashed line on the return panel. Prints one JSON object: per group and run, the steps reached
+reference is a dashed line on the return panel. ``--max-steps`` cuts every run there (runs of different lengths
+compared over their common start). Prints one JSON object: per group and run, the steps reached
 and the last running-mean return and policy share.
 """
 from __future__ import annotations
@@ -22,14 +24,16 @@ from pathlib import Path
 import numpy as np
 
 
-def read_run(directory: Path) -> dict[str, np.ndarray]:
+def read_run(directory: Path, max_steps: float = math.inf) -> dict[str, np.ndarray]:
     path = directory / 'progress.csv'
     if not path.is_file():
         raise SystemExit(f'training_curves: {path}: no progress.csv (a run directory or a learner out_dir)')
     with path.open(newline='') as f:
         rows = list(csv.DictReader(f))
+    rows = [r for r in rows if float(r['env_steps']) <= max_steps]
     if not rows:
-        raise SystemExit(f'training_curves: {path} has no rows')
+        limit = f' up to {max_steps:g} steps' if math.isfinite(max_steps) else ''
+        raise SystemExit(f'training_curves: {path} has no rows{limit}')
 
     def column(name: str) -> np.ndarray:
         return np.array([float(r[name]) if r.get(name, '') != '' else math.nan for r in rows])
@@ -57,19 +61,20 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--group', type=parse_group, action='append', required=True, help='LABEL=RUN[,RUN...]')
     parser.add_argument('--reference', type=parse_reference, action='append', default=[], help='LABEL=METRES')
     parser.add_argument('--title', default='CoTO-PPO training')
+    parser.add_argument('--max-steps', type=float, default=math.inf, help='plot only the updates up to this step')
     parser.add_argument('--out', required=True, help='PNG to write')
     args = parser.parse_args(argv)
 
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(11, 4.2), layout='constrained')
+    fig = Figure(figsize=(11, 5.0), layout='constrained')
     FigureCanvasAgg(fig)
     axes = fig.subplots(1, 2)
     colours = ['tab:blue', 'tab:orange', 'tab:green', 'tab:red', 'tab:purple']
     summary = {}
     for (label, runs), colour in zip(args.group, colours):
-        data = [read_run(run) for run in runs]
+        data = [read_run(run, args.max_steps) for run in runs]
         reached = min(d['steps'][-1] for d in data)
         grid = np.linspace(max(d['steps'][0] for d in data), reached, 200)
         summary[label] = {str(run): {'steps': int(d['steps'][-1]), 'return_running_mean': float(d['return'][-1]),
@@ -88,7 +93,9 @@ def main(argv: list[str] | None = None) -> int:
     for ax in axes:
         ax.set_xlabel('environment steps')
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=8, loc='best')
+    # One legend for both panels (the same groups), below them, where it hides no curve.
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, fontsize=8, loc='outside lower center', ncol=min(3, len(labels)))
     fig.suptitle(args.title)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
