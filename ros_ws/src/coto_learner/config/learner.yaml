@@ -53,4 +53,5 @@ learner:
       bc_decay: none                  # policy_share: BC learning rate times (1 - policy share)
       ppo_samples: winners            # all: every proposal (needs the counterfactual: in-process training)
       bc_loss: mode_mse               # nll: the TO action's negative log-likelihood (also narrows the spread)
+      bc_pairs: to_wins               # every_step: the TO's action on every step (in-process training)
       bc_spread_weight: 0.0           # plus this times the policy's variance (mode_mse): samples near the TO

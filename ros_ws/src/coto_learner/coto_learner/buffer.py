@@ -208,7 +208,8 @@ def route_step(buffer: RolloutBuffer, dataset: BCDataset, stream: Hashable, chos
                action: Any, reward: float, next_obs: Any, terminated: bool, truncated: bool, *,
                log_prob: float = float('nan'), value: float = float('nan'), to_action: Any = None,
                to_reward: float = float('nan'), rl_reward: float = float('nan'), to_next_obs: Any = None,
-               rl_next_obs: Any = None, bc_min_gap_m: float = 0.0, ppo_samples: str = 'winners') -> None:
+               rl_next_obs: Any = None, bc_min_gap_m: float = 0.0, ppo_samples: str = 'winners',
+               bc_pairs: str = 'to_wins') -> None:
     """Algorithm 1's data rule for one executed step, shared by the in-process trainer and the learner node.
 
     A step the policy's action won goes to the PPO ``buffer`` with the TO's counterfactual outcome
@@ -221,10 +222,14 @@ def route_step(buffer: RolloutBuffer, dataset: BCDataset, stream: Hashable, chos
     ``to_action`` given: ``action`` is then the policy's proposal) is also a PPO sample, from its shadow step
     (``rl_reward``, ``rl_next_obs``) against the executed TO step (``reward``, ``next_obs``), when all of them,
     ``log_prob`` and ``value`` are known; otherwise (the graph's transitions) the step is routed as with 'winners'.
+
+    ``bc_pairs='every_step'``: a policy-won step with ``to_action`` known is also a BC pair ``(obs, to_action)``.
     """
     if chose_policy:
         buffer.add(obs, action, log_prob, value, reward, next_obs, terminated, truncated, stream=stream,
                    baseline_reward=to_reward, baseline_next_obs=to_next_obs)
+        if bc_pairs == 'every_step' and to_action is not None:
+            dataset.add(obs, to_action)
         return
     buffer.cut(stream)
     if ppo_samples == 'all' and to_action is not None and rl_next_obs is not None and \

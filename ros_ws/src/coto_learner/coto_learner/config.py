@@ -24,6 +24,7 @@ BC_DECAYS = ('none', 'policy_share')
 PPO_SAMPLES = ('winners', 'all')
 #: bc_loss choices: the paper's MSE of the mode, or the negative log-likelihood of the TO's action.
 BC_LOSSES = ('mode_mse', 'nll')
+BC_PAIRS = ('to_wins', 'every_step')
 
 
 @dataclass
@@ -99,6 +100,13 @@ class PPOConfig:
         'mode_mse',
         'behavioural cloning loss: mode_mse (the paper, eq. 3) or nll (log-likelihood of the TO '
         'action)', choices=BC_LOSSES)
+    # bc_pairs 'every_step': clone the TO's action on every step whose TO candidate is known, the policy's wins
+    # too, so that cloning keeps its data when the policy's samples compete (results/ushape/: with the TO's wins
+    # only, BC pairs fell from ~1400 to ~100 per update and the policy alone collapsed). 'to_wins': the paper.
+    # The graph's Transition messages carry no TO candidate on a policy-won step: there it routes as 'to_wins'.
+    bc_pairs: str = option(
+        'to_wins', "behavioural-cloning pairs: to_wins (the TO's wins, the paper) or every_step (the TO's action "
+        "on every step, the policy's wins too; in-process training)", choices=BC_PAIRS)
     # bc_spread_weight w: the mode-MSE loss plus w times the policy's variance on the unit box (per dimension,
     # averaged like the MSE). At w = 1 it is about the squared error a sample would make, (mode - a_TO)^2 + Var:
     # cloning then places the policy's samples near the TO's action, not only its peak. The mode MSE alone lets
@@ -166,6 +174,9 @@ class PPOConfig:
         check(self.bc_min_gap_m >= 0, f'bc_min_gap_m must be >= 0 [m], got {self.bc_min_gap_m}')
         check(self.bc_decay in BC_DECAYS, f'bc_decay must be one of {BC_DECAYS}, got {self.bc_decay!r}')
         check(self.bc_loss in BC_LOSSES, f'bc_loss must be one of {BC_LOSSES}, got {self.bc_loss!r}')
+        check(self.bc_pairs in BC_PAIRS, f'bc_pairs must be one of {BC_PAIRS}, got {self.bc_pairs!r}')
+        check(self.bc_pairs == 'to_wins' or self.bc_min_gap_m == 0,
+              "bc_pairs 'every_step' clones the TO whoever won: bc_min_gap_m (which TO wins to clone) must be 0")
         check(self.bc_spread_weight >= 0, f'bc_spread_weight must be >= 0, got {self.bc_spread_weight}')
         check(self.bc_spread_weight == 0 or self.bc_loss == 'mode_mse',
               "bc_spread_weight needs bc_loss 'mode_mse' (the likelihood already narrows the spread)")

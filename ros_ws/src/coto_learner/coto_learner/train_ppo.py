@@ -107,7 +107,7 @@ def collect_rollout(runner: EnvRunner, policy: BetaPolicy, config: PPOConfig,
                        rl_reward=arbitration.get('rl_reward', float('nan')),
                        to_next_obs=arbitration.get('to_next_obs'),
                        rl_next_obs=arbitration.get('rl_next_obs'), bc_min_gap_m=config.bc_min_gap_m,
-                       ppo_samples=config.ppo_samples)
+                       ppo_samples=config.ppo_samples, bc_pairs=config.bc_pairs)
             if arbitration:
                 rollout.arbitrated_steps += 1
                 rollout.policy_steps += bool(arbitration['chose_policy'])

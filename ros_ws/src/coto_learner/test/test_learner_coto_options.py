@@ -119,6 +119,25 @@ def test_route_step_sends_policy_wins_to_ppo_and_to_wins_to_bc():
     assert np.array_equal(dataset.actions, [[0.7, 0.7]])
 
 
+def test_with_every_step_pairs_a_policy_win_is_also_cloned_to_the_tos_action():
+    buffer, dataset = RolloutBuffer(), BCDataset()
+    obs = [[0.1 * k, 0.0, 0.0] for k in range(3)]
+    route_step(buffer, dataset, 0, True, obs[0], [0.2, 0.2], 0.01, obs[1], False, False, log_prob=-1.0,
+               value=0.3, to_action=[0.6, 0.6], bc_pairs='every_step')
+    route_step(buffer, dataset, 0, False, obs[1], [0.7, 0.7], 0.02, obs[2], False, False, to_action=[0.5, 0.5],
+               bc_pairs='every_step')
+    route_step(buffer, dataset, 0, True, obs[2], [0.1, 0.1], 0.01, obs[0], False, False, log_prob=-1.0,
+               value=0.3, bc_pairs='every_step')       # the graph's transitions: no TO candidate, no pair
+    assert len(buffer.as_batch()) == 2                  # PPO still learns from the two wins
+    assert np.array_equal(dataset.actions, [[0.6, 0.6], [0.5, 0.5]])
+    assert np.array_equal(dataset.obs, [obs[0], obs[1]])
+
+
+def test_every_step_pairs_refuse_a_gap_filter():
+    with pytest.raises(ValueError, match="bc_pairs 'every_step' clones the TO whoever won"):
+        PPOConfig(bc_pairs='every_step', bc_min_gap_m=0.002)
+
+
 def test_route_step_clones_only_clear_to_wins_when_asked():
     buffer, dataset = RolloutBuffer(), BCDataset()
     for to_reward, rl_reward in ((0.010, 0.009), (0.010, 0.005), (0.010, 0.010)):
@@ -174,7 +193,7 @@ def test_all_samples_need_the_to_baseline():
 @pytest.mark.parametrize('key,value', [('advantage_baseline', 'q'), ('bc_decay', 'linear'),
                                        ('minibatch_size', -1), ('bc_min_gap_m', -0.1), ('ppo_samples', 'some'),
                                        ('bc_loss', 'huber'), ('bc_spread_weight', -1.0),
-                                       ('min_concentration', 0.0), ('min_concentration', 1.5)])
+                                       ('min_concentration', 0.0), ('min_concentration', 1.5), ('bc_pairs', 'all')])
 def test_bad_option_values_are_refused_by_name(key, value):
     with pytest.raises(ValueError, match=key):
         PPOConfig.from_dict({key: value})
