@@ -212,7 +212,9 @@ def test_publications_left_for_after_an_answer_are_not_lost_at_shutdown():
         sim = SimNode(namespace='/sim_flush', context=graph.context)
         assert wait_until(lambda: graph.node.count_publishers('/sim_flush/observation') == 1
                           and sim.count_subscribers('/sim_flush/observation') == 1, timeout=10.0), 'no discovery'
-        expected = CarFlagRunEnv().reset(seed=7)[0].tolist()
+        reference = CarFlagRunEnv()
+        expected = reference.reset(seed=7)[0].tolist()
+        reference.close()
         sim._reset(7, after_answer=True)
         assert sim._after_answer.pending == 1
         sim.destroy_node()

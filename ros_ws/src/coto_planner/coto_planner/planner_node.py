@@ -290,8 +290,7 @@ class PlannerNode(Node):
 
 
     def destroy_node(self) -> None:
-        if self.context.ok():
-            self._after_answer.run_pending()  # the paths of plans already answered
+        self._after_answer.finish()  # the paths of plans already answered
         self._planner.close()
         super().destroy_node()
 

@@ -27,6 +27,7 @@ class AfterAnswer:
 
     def __init__(self, node: Any, callback_group: Optional[Any] = None) -> None:
         from rclpy.clock import Clock, ClockType
+        self._context = node.context
         self._pending: list[Callable[[], None]] = []
         self._timer = node.create_timer(0.0, self.run_pending, callback_group=callback_group,
                                         clock=Clock(clock_type=ClockType.STEADY_TIME), autostart=False)
@@ -47,3 +48,16 @@ class AfterAnswer:
         pending, self._pending = self._pending, []
         for work in pending:
             work()
+
+    def finish(self) -> None:
+        """What a node's ``destroy_node`` calls: run what is still queued, so that the work of answers already
+        sent (a step's state, a plan's path) is not lost, while the context can still publish. After a signal
+        it is shut down and nothing can be: the queue is then dropped.
+
+        The timer is not cancelled here but destroyed with the node: a multi-threaded executor may already
+        hold it as ready, and rclpy raises in its spin thread for a timer cancelled from another thread before
+        it is called (it skips one that is destroyed); fired now, it finds the queue empty."""
+        pending, self._pending = self._pending, []
+        if self._context.ok():
+            for work in pending:
+                work()

@@ -64,3 +64,18 @@ def test_run_pending_flushes_now():
         node.destroy_node()
     finally:
         rclpy.shutdown(context=context)
+
+
+def test_finish_runs_what_is_left_while_the_context_is_open_and_drops_it_after_a_shutdown():
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node('after_answer_finish', context=context)
+    after_answer = AfterAnswer(node)
+    done = []
+    after_answer.defer(lambda: done.append('answered'))
+    after_answer.finish()
+    assert done == ['answered'] and after_answer.pending == 0
+    after_answer.defer(lambda: done.append('too late'))
+    rclpy.shutdown(context=context)        # as after a signal: nothing can be published any more
+    after_answer.finish()
+    assert done == ['answered'] and after_answer.pending == 0

@@ -443,9 +443,8 @@ class SimNode(Node):
         with self._env_lock:
             self._closing = True
             # What was answered is published too: a step answered just before the shutdown keeps its odometry,
-            # tf and feedback in the log (while the context can still publish; after a signal it cannot).
-            if self.context.ok():
-                self._after_answer.run_pending()
+            # tf and feedback in the log.
+            self._after_answer.finish()
         super().destroy_node()
         with self._env_lock:
             self.env.close()
