@@ -330,7 +330,7 @@ def test_watchdog_brakes_when_commands_stop(real_time_sim):
         with sending:
             if streaming['on']:
                 cmd_pub.publish(stamped_command(2.0, 0.0))
-    timer = graph.node.create_timer(PERIOD, send)
+    graph.node.create_timer(PERIOD, send)     # ticks until the graph is closed
     # Driven at 2 m/s by the stream (reaches ~2 m/s in about a second of simulated time).
     assert wait_until(lambda: sum(f.command.velocity == 2.0 for _, f in feedback) >= 20, timeout=60.0), \
         'the sim did not execute the streamed commands'
@@ -339,7 +339,9 @@ def test_watchdog_brakes_when_commands_stop(real_time_sim):
 
     with sending:            # from here on nothing is sent
         streaming['on'] = False
-    timer.cancel()
+    # (The timer is left to tick idle: cancelled from this thread, it can be taken by the background
+    # MultiThreadedExecutor between its readiness check and its call, and rclpy then raises "timer is canceled"
+    # in the spin thread, which stops the sim's clock too.)
     # Every command sent is in the sim's queue once acknowledged (delivery goes through the transport).
     assert cmd_pub.wait_for_all_acked(Duration(seconds=30.0)), 'the sim never acknowledged the last commands'
     stopped_at_step = sim.control_steps_taken
