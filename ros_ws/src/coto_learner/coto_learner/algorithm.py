@@ -186,10 +186,11 @@ class PPOAlgorithm:
         if self.config.bc_loss == 'nll':
             target = target_unit.clamp(BC_NLL_MARGIN, 1.0 - BC_NLL_MARGIN)
             return -self.policy.distribution(obs).log_prob(target).sum(-1).mean()
-        loss = nn.functional.mse_loss(self.policy.mode_unit(obs), target_unit)
-        if self.config.bc_spread_weight > 0:
-            loss = loss + self.config.bc_spread_weight * self.policy.distribution(obs).variance.mean()
-        return loss
+        if self.config.bc_spread_weight == 0:
+            return nn.functional.mse_loss(self.policy.mode_unit(obs), target_unit)
+        mode, distribution = self.policy.mode_and_distribution(obs)     # one pass of the actor for both terms
+        return (nn.functional.mse_loss(mode, target_unit)
+                + self.config.bc_spread_weight * distribution.variance.mean())
 
     def update_bc(self, dataset: BCDataset, policy_share: float = float('nan')) -> dict[str, float]:
         """bc_epochs of minibatch Adam on the actor with the BC loss; returns the loss before and after.

@@ -182,6 +182,11 @@ class BetaPolicy(nn.Module):
         """Differentiable mode (alpha - 1) / (alpha + beta - 2) on the unit box (see :meth:`_mode_of_heads`)."""
         return self._mode_of_heads(*self._softplus_heads(self._features(obs)))
 
+    def mode_and_distribution(self, obs: torch.Tensor) -> tuple[torch.Tensor, Beta]:
+        """:meth:`mode_unit` and :meth:`distribution` of ``obs`` from one pass of the actor."""
+        sa, sb = self._softplus_heads(self._features(obs))
+        return self._mode_of_heads(sa, sb), self._beta(sa, sb)
+
     def _mode_of_heads(self, sa: torch.Tensor, sb: torch.Tensor) -> torch.Tensor:
         """The deterministic unit action of heads sa, sb = softplus(x).
 

@@ -227,6 +227,21 @@ def test_the_spread_weight_places_the_samples_near_the_cloned_action():
     assert results[1.0][1] < 0.5 * results[0.0][1], results              # the samples come closer to it
 
 
+@pytest.mark.parametrize('min_concentration', [1.0, 0.2])
+def test_the_spread_loss_is_the_mode_mse_plus_the_weighted_variance_from_one_pass(min_concentration):
+    """The spread loss reads the mode and the variance from one pass of the actor: the same numbers as
+    mode_unit and distribution, which each run it again."""
+    algo = make_algo(bc_spread_weight=0.7, min_concentration=min_concentration)
+    obs = torch.as_tensor([[0.1 * k, -0.3 * k, 0.2] for k in range(8)], dtype=torch.float32)
+    target = torch.full((8, 2), 0.3)
+    mode, distribution = algo.policy.mode_and_distribution(obs)
+    assert torch.equal(mode, algo.policy.mode_unit(obs))
+    assert torch.equal(distribution.variance, algo.policy.distribution(obs).variance)
+    expected = (torch.nn.functional.mse_loss(algo.policy.mode_unit(obs), target)
+                + 0.7 * algo.policy.distribution(obs).variance.mean())
+    assert float(algo.bc_loss(obs, target)) == pytest.approx(float(expected), rel=1e-6)
+
+
 def test_the_likelihood_bc_loss_narrows_the_spread_and_moves_the_mode():
     """bc_loss 'nll': the policy's mode moves to the TO's action, as with the mode MSE, and its entropy falls by
     much more (the mode MSE narrows it only as a side effect)."""
