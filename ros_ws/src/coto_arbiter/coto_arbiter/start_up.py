@@ -62,10 +62,12 @@ class LockStepStartUp:
 
     def group_topics(self) -> list[str]:
         """The topics this group publishes: the node's own and those of every node in its namespace (the sim's,
-        the planner's, /clock included), as the graph shows them now."""
+        the planner's, /clock included), as the graph shows them now. The sim's clock is named whether or not
+        discovery has shown its publisher yet: its first message (time 0, the first reset) is published right
+        after this start-up, and a recorder not yet subscribed to it would lose it."""
         node = self.node
         namespace = node.get_namespace()
-        topics = {publisher.topic_name for publisher in self.publishers}
+        topics = {publisher.topic_name for publisher in self.publishers} | {node.resolve_topic_name('/clock')}
         for name, _types in node.get_topic_names_and_types():
             if any(info.node_namespace == namespace for info in node.get_publishers_info_by_topic(name)):
                 topics.add(name)
