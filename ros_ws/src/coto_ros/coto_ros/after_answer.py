@@ -57,7 +57,7 @@ class AfterAnswer:
         The timer is not cancelled here but destroyed with the node: a multi-threaded executor may already
         hold it as ready, and rclpy raises in its spin thread for a timer cancelled from another thread before
         it is called (it skips one that is destroyed); fired now, it finds the queue empty."""
-        pending, self._pending = self._pending, []
         if self._context.ok():
-            for work in pending:
-                work()
+            self.run_pending()
+        else:
+            self._pending = []
