@@ -8,7 +8,8 @@ where a reward is known, the transition for the learner (`transition`).
 
 Lock-step: an episode starts with `reset(first_seed + i)`; a command is executed through the sim's `step`, whose
 response carries the next observation, state and goal; this step's records are published while the next step's
-questions are answered, and stamped with the observation they answer (the sim's time: one time base); an
+questions are answered (once its head start has left, before its plan is awaited; the last step's at once), and
+stamped with the observation they answer (the sim's time: one time base); an
 `episode_summary` follows every complete episode. Sim absent (a reset or step without an answer): the episode
 in progress is abandoned (the sim's state is unknown) and restarted with the same seed once the sim is back.
 
@@ -22,11 +23,12 @@ thread. Shutdown (Ctrl-C, SIGTERM: rclpy shuts the context down) wakes every wai
 """
 from __future__ import annotations
 
+import functools
 import sys
 import threading
 import time
 from dataclasses import dataclass
-from typing import Any, Optional
+from typing import Any, Callable, Optional
 
 import numpy as np
 import rclpy
@@ -239,9 +241,12 @@ class ArbiterNode(Node):
         return gate.goal_xy, gate.problem
 
     def _arbitrate(self, calls: tuple, available: float, expected_step: Optional[tuple[int, int]] = None,
-                   input_problem: Problem = NO_PROBLEM) -> Arbitration:
+                   input_problem: Problem = NO_PROBLEM, while_waiting: Optional[Callable[[], None]] = None
+                   ) -> Arbitration:
         """Collect both candidates (due from ``available``, when the step's observation arrived), shadow-simulate
-        them, choose (``expected_step``: real time, the step the simulation must be answered from)."""
+        them, choose (``expected_step``: real time, the step the simulation must be answered from).
+        ``while_waiting``: work that must not delay the head start (the previous step's records), run once it
+        has left and before the plan is awaited, the longest wait of a step."""
         plan_call, act_call = calls
         answer = self._calls.answer
         # The policy usually answers first. In lock-step its candidate is simulated while the plan is awaited
@@ -251,6 +256,8 @@ class ArbiterNode(Node):
         head_start = self.core.head_start(act) if act is not None and self.config.lock_step else None
         early = (None if head_start is None else
                  self._calls.send(self._simulate, Simulate.Request(candidates=[self._command(head_start, Source.RL)])))
+        if while_waiting is not None:
+            while_waiting()
         plan = None if plan_call is None else answer(plan_call, self.config.planner_timeout_s, available, plan_reply)
         proposal = self.core.propose(plan, act, input_problem)
         simulation = None
@@ -322,11 +329,15 @@ class ArbiterNode(Node):
         available = time.perf_counter()                  # this step's observation is known from here on
         calls = self._candidates_for(observation, reset.state, goal_xy)
         truncated = terminated = False
+        records = None      # the previous step's records: published while this step's plan is awaited
         while not (truncated or terminated):
             if self._stop.is_set():
+                if records is not None:
+                    records()
                 self._calls.abandon(calls)
                 return False
-            arbitration = self._arbitrate(calls, available, input_problem=goal_problem)
+            arbitration = self._arbitrate(calls, available, input_problem=goal_problem, while_waiting=records)
+            records = None
             verdict = arbitration.verdict
             step = int(observation_msg.step)
             # One time base, the sim's: the command (and its records) is stamped with the observation it answers.
@@ -358,17 +369,24 @@ class ArbiterNode(Node):
                 # The next step's questions leave (or have left) before this step's records are published.
                 goal_xy, goal_problem = self._goal_of(response.goal)
                 calls = self._candidates_for(next_observation, response.state, goal_xy)
-            self._cmd_pub.publish(command)
-            self._publish_decision(self.core.decision_record(episode, step, arbitration, latency),
-                                   command.header.stamp)
-            self._publish_markers(command, arbitration, step_goal, bool(feedback.goal_reached), goal_xy)
-            self._publish_transition(self.core.transition(episode, step, observation, arbitration, feedback.reward,
-                                                          next_observation, terminated, truncated),
-                                     command.header.stamp)
+            records = functools.partial(self._publish_step, command, self.core.decision_record(
+                episode, step, arbitration, latency), arbitration, step_goal, bool(feedback.goal_reached), goal_xy,
+                self.core.transition(episode, step, observation, arbitration, feedback.reward, next_observation,
+                                     terminated, truncated))
+            if terminated or truncated:
+                records()        # before the episode's summary
             tally.add(feedback.reward, feedback.goals_reached, verdict.winner)
             observation_msg, observation = response.observation, next_observation
         self._publish_summary(tally, observation_msg.header.stamp)   # the episode's last observation, sim time
         return True
+
+    def _publish_step(self, command: CarCommand, decision: DecisionRecord, arbitration: Arbitration, step_goal,
+                      goal_reached: bool, next_goal, transition: TransitionRecord) -> None:
+        """A lock-step step's records: the executed command, its decision, markers and transition."""
+        self._cmd_pub.publish(command)
+        self._publish_decision(decision, command.header.stamp)
+        self._publish_markers(command, arbitration, step_goal, goal_reached, next_goal)
+        self._publish_transition(transition, command.header.stamp)
 
     def _publish_summary(self, tally: EpisodeTally, stamp) -> None:
         self._episode_pub.publish(summary_msg(tally, tally.policy_share(self.mode), stamp, self.stream_id))
