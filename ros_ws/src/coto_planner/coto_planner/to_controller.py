@@ -133,9 +133,19 @@ def plan_to_actions(plan: PlanResult, measured_steering: float, config: PlannerC
     now if the car follows the plan (row 0 is :func:`plan_to_action`; later rows compensate the steering
     lag from the plan's angle at that stage). A caller whose next plan is late executes row 1, then 2, ...
     (the ``commands`` of the plan service)."""
-    rows = [_stage_action(plan, 0, measured_steering, config)]
-    rows += [_stage_action(plan, k, plan.states[k, DELTA], config) for k in range(1, plan.controls.shape[0])]
-    return np.array(rows)
+    # _stage_action for every k at once (the plan service answers every step with all N rows: a loop of N
+    # scalar numpy calls cost about as much as the rest of the answer). The same IEEE operations on the
+    # same numbers, element by element: bit for bit the rows _stage_action gives (a test holds it to that).
+    stages = plan.controls.shape[0]
+    k = np.arange(stages)
+    velocity = plan.controls[np.minimum(k + config.velocity_command_stage, stages - 1), VELOCITY]
+    planned = plan.states[k + 1, DELTA]
+    steering_now = plan.states[k, DELTA].astype(np.float64)     # a copy: row 0 starts from the measured angle
+    steering_now[0] = float(measured_steering)
+    share = steering_lag_factor(config.step_s, config.steering_lag_s, config.steering_command)
+    steering = (planned - share * steering_now) / (1.0 - share)
+    return np.column_stack([np.clip(velocity, -config.max_velocity_mps, config.max_velocity_mps),
+                            np.clip(steering, -config.max_steering_rad, config.max_steering_rad)])
 
 
 class PathTracking:

@@ -8,8 +8,8 @@ import pytest
 
 from coto_planner.config import PlannerConfig
 from coto_planner.evaluation import add_planner_arguments, make_to_controller, planner_config_from_args
-from coto_planner.to_controller import (PathTracking, TOController, plan_to_action, plan_to_actions,
-                                       steering_lag_factor)
+from coto_planner.to_controller import (PathTracking, TOController, _stage_action, plan_to_action,
+                                       plan_to_actions, steering_lag_factor)
 from coto_planner.trajectory_optimizer import PlanResult
 
 
@@ -67,6 +67,22 @@ def test_every_stage_gets_the_command_that_follows_the_plan_from_that_stage():
         assert mean == pytest.approx(plan.states[k + 1, 3], abs=1e-6)
     ahead = plan_to_actions(plan, 0.1, config.replace(velocity_command_stage=1))
     np.testing.assert_allclose(ahead[:, 0], [2.0, 2.0, 2.0])
+
+
+@pytest.mark.parametrize('command', ['planned', 'end_lag_compensated', 'mean_lag_compensated'])
+@pytest.mark.parametrize('velocity_command_stage', [0, 1])
+def test_plan_to_actions_is_every_stage_action_bit_for_bit(command, velocity_command_stage):
+    """All rows at once (what the plan service sends) are the one-row rule applied stage by stage, to the bit."""
+    config = PlannerConfig(steering_command=command, velocity_command_stage=velocity_command_stage)
+    rng = np.random.default_rng(5)
+    for _ in range(50):
+        plan = _plan(n=20)
+        plan.states[:] = rng.normal(0.0, 0.6, plan.states.shape)     # beyond the limits too: clipped
+        plan.controls[:] = rng.normal(0.0, 3.0, plan.controls.shape)
+        measured = float(rng.normal(0.0, 0.5))
+        rows = [_stage_action(plan, 0, measured, config)]
+        rows += [_stage_action(plan, k, plan.states[k, 3], config) for k in range(1, 20)]
+        np.testing.assert_array_equal(plan_to_actions(plan, measured, config), np.array(rows))
 
 
 def test_path_tracking_compares_each_plan_with_the_positions_that_followed():
