@@ -429,6 +429,7 @@ def bench_graph(policy_file: Path, deterministic: bool, rounds: int, first_seed:
             'simulate_rtt_ms': median_ms('simulate_latency'), 'solve_ms': median_ms('planner_solve_time'),
             'decision_ms': median_ms('decision_latency'),
             'degraded_steps': sum(bool(d.degraded_reason) for d in decisions),
+            'degraded_reasons': reason_counts(decisions),
             'policy_share': float(np.mean([d.winner == 1 for d in decisions])) if decisions else math.nan,
         })
     return results
@@ -707,7 +708,8 @@ def main() -> int:
                                               inproc['coto_steps_per_s_by_round'][first:last]))
                 print(f'  {row["variant"]:<62} {row["steps_per_s"]:8.1f} {row.get("vs_in_process", math.nan):10.2f} '
                       f'{row["plan_rtt_ms"]:6.2f} {row["act_rtt_ms"]:6.2f} {row["simulate_rtt_ms"]:6.2f} '
-                      f'{row["solve_ms"]:6.2f} {row["decision_ms"]:7.2f}   degraded {row["degraded_steps"]}')
+                      f'{row["solve_ms"]:6.2f} {row["decision_ms"]:7.2f}   degraded {row["degraded_steps"]}'
+                      + ''.join(f'\n      {count} x {reason}' for reason, count in row['degraded_reasons'].items()))
             if inproc is not None:
                 print(f'  in process: {inproc["coto_steps_per_s"]:.1f} steps/s; "vs in-proc" is the median over rounds '
                       f'of the ratio (target >= {TARGET_GRAPH_RATIO})')
