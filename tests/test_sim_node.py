@@ -224,45 +224,6 @@ def test_publications_left_for_after_an_answer_are_not_lost_at_shutdown():
         graph.close()
 
 
-def test_the_snapshot_of_the_next_simulation_is_taken_after_the_step_answer():
-    """After a step that followed a simulate, the sim takes the next simulation's snapshot once the answer is
-    out (CarFlagRunEnv.prepare_shadow, queued after the step's publications): the next simulate restores and
-    saves nothing. A caller that does not simulate costs no snapshot; a prepare still queued at shutdown is
-    dropped, not waited for (destroy_node runs the queue holding the env lock)."""
-    graph = Graph('/sim_prepare')
-    try:
-        sim = SimNode(namespace='/sim_prepare', context=graph.context)
-        saves = []
-        original = sim.env.world.save
-        sim.env.world.save = lambda: saves.append(1) or original()
-        sim._handle_reset(Reset.Request(seed=3), Reset.Response())
-        sim._after_answer.run_pending()
-        candidates = [command(1.0, 0.1, CarCommand.SOURCE_TO), command(2.0, -0.2, CarCommand.SOURCE_RL)]
-        for step in range(6):
-            shadow = sim._handle_simulate(Simulate.Request(candidates=candidates), Simulate.Response())
-            assert shadow.success, shadow.message
-            assert sim._handle_step(Step.Request(command=candidates[step % 2]), Step.Response()).success
-            before = len(saves)
-            sim._after_answer.run_pending()       # the publications, then the prepare
-            # With the default checkpoint interval (2) every other step's snapshot is taken here.
-            assert len(saves) - before == (1 if step % 2 == 1 else 0), f'step {step}'
-        assert len(saves) == 3
-        # No simulate before a step: nothing is prepared (a caller that does not arbitrate saves nothing).
-        for _ in range(4):
-            assert sim._handle_step(Step.Request(command=command(1.0, 0.0)), Step.Response()).success
-            sim._after_answer.run_pending()
-        assert len(saves) == 3
-        sim._handle_simulate(Simulate.Request(candidates=candidates), Simulate.Response())
-        assert len(saves) == 4                     # saved in simulate, as before: nothing prepared it
-        sim._handle_step(Step.Request(command=candidates[1]), Step.Response())
-        sim._handle_simulate(Simulate.Request(candidates=candidates), Simulate.Response())
-        sim._handle_step(Step.Request(command=candidates[1]), Step.Response())
-        assert sim._after_answer.pending >= 1     # a prepare among them, never run
-        sim.destroy_node()                         # returns: the queued prepare is dropped
-    finally:
-        graph.close()
-
-
 def test_lock_step_episode_with_the_node_in_a_subprocess(tmp_path):
     params_file = tmp_path / 'sim.yaml'
     params_file.write_text((SIM_PACKAGE_DIR / 'config' / 'sim.yaml').read_text()

@@ -35,9 +35,7 @@ process. Saves are therefore what to avoid, and the strategy is:
    the checkpoint is ``shadow_checkpoint_interval`` (default 2) or more steps old, so with the default
    every other CoTO step saves and the others replay one control step (cheaper than a save). After a
    reset the start snapshot is the checkpoint: the first step saves nothing. Plain ``step`` calls
-   never save. :meth:`CarFlagRunEnv.prepare_shadow` takes the snapshot the next ``simulate`` would take,
-   earlier (the same bits): a caller with idle time between a step and its next simulation (the sim node
-   while the arbiter awaits its plan) moves the save out of the simulation it waits for. (Optimal interval ~ sqrt(2 * save / (returns per step * control step)): 2 here; use 1
+   never save. (Optimal interval ~ sqrt(2 * save / (returns per step * control step)): 2 here; use 1
    when a control step costs more than a save, e.g. with 240 Hz physics.)
 2. Each candidate runs for one control step; the world is sent back before every candidate but the
    first, and is left holding the LAST candidate's end state.
@@ -407,7 +405,11 @@ class CarFlagRunEnv(gymnasium.Env):
         if not validated:
             return []
         if self._shadow is None:
-            self.prepare_shadow()
+            # The world holds the real state here. Keep a way back to it: a checkpoint young enough to
+            # replay, or else a snapshot of this very state.
+            if self._checkpoint is None or len(self._checkpoint.replay) >= self.config.shadow_checkpoint_interval:
+                self._discard_checkpoint()
+                self._checkpoint = _Checkpoint(snapshot=self._world.save(), owned=True)
             self._shadow = _ShadowCache()
         shadow = self._shadow
         results = []
@@ -423,23 +425,6 @@ class CarFlagRunEnv(gymnasium.Env):
                 shadow.outcomes[key] = outcome
             results.append(outcome)
         return results
-
-    def prepare_shadow(self) -> bool:
-        """Take now the snapshot the next :meth:`simulate` would begin with, if it would take one (the checkpoint
-        is missing or too old to replay): the same snapshot of the same real state, so every result of
-        ``simulate`` and ``step`` stays bit for bit what it would have been. What changes is when the save's cost
-        is paid: a caller that is idle before its next ``simulate`` (the sim node once it has answered a step,
-        while the planner solves) takes it off the time a decision waits for. Returns whether it saved; does
-        nothing between a ``simulate`` and the ``step`` after it (the world may hold a candidate) or outside an
-        episode."""
-        if not self._episode_running or self._shadow is not None:
-            return False
-        if self._checkpoint is not None and len(self._checkpoint.replay) < self.config.shadow_checkpoint_interval:
-            return False        # young enough: the way back is a restore and a replay
-        # The world holds the real state here (no candidate since the last step or reset).
-        self._discard_checkpoint()
-        self._checkpoint = _Checkpoint(snapshot=self._world.save(), owned=True)
-        return True
 
     def shadow_continuation(self, action: Any, next_action: Callable[[int, CarState, np.ndarray], Any],
                             steps: int) -> tuple[np.ndarray, CarState]:

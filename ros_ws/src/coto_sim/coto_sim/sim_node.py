@@ -25,9 +25,7 @@ Interface (names relative, so a namespace groups one sim with its planner and ar
 * serves ``reset`` (Reset), ``step`` (Step), ``simulate`` (Simulate; shadow simulation from the current
   state, whose result ``step`` reuses for a bitwise-equal command). What a ``reset`` or ``step`` publishes
   (the messages of the state it reached, built before it answers) leaves once its answer has been sent
-  (:mod:`coto_ros.after_answer`): the caller's next request waits on the answer alone. After a step that
-  followed a ``simulate`` (the caller arbitrates), the snapshot the next simulation begins with is taken then
-  too (``CarFlagRunEnv.prepare_shadow``: the same bits), while the caller awaits its planner.
+  (:mod:`coto_ros.after_answer`): the caller's next request waits on the answer alone.
 
 A bad request (NaN, a command in another frame than ``base_frame``, more than ``max_candidates``
 candidates, wrong episode state, ...) gets ``success=False`` and a message; a bad ``cmd`` message is dropped
@@ -204,8 +202,6 @@ class SimNode(Node):
         self.episode_return = 0.0
         self.control_steps_taken = 0  # over all episodes: simulated time never runs backwards at a reset
         self._latest_command: Optional[CarCommand] = None
-        # A simulate was served since the last step: the caller arbitrates, and will simulate after the next one.
-        self._simulated_since_step = False
         # Steady-clock seconds (time.monotonic) of its arrival: the node clock is the system (or simulated)
         # clock, which can jump, and a watchdog must measure elapsed time.
         self._latest_command_time: Optional[float] = None
@@ -311,26 +307,7 @@ class SimNode(Node):
                                 terminated=bool(terminated), truncated=bool(truncated), command=executed)
         publications.append((self.feedback_pub, feedback))
         self._publish(publications, after_answer)
-        if self._simulated_since_step:
-            self._simulated_since_step = False
-            self._prepare_shadow(after_answer)
         return feedback, messages
-
-    def _prepare_shadow(self, after_answer: bool) -> None:
-        """A caller that simulated before this step will simulate after it: the snapshot its simulation would
-        begin with (``CarFlagRunEnv.prepare_shadow``, the same bits) is taken now, after the publications, while
-        the caller waits for its planner, instead of inside its next ``simulate`` request."""
-        if not after_answer:
-            self.env.prepare_shadow()
-            return
-
-        def prepare() -> None:
-            if self._closing:       # destroy_node runs the queue holding the lock: nothing to prepare for
-                return
-            with self._env_lock:
-                if not self._closing:
-                    self.env.prepare_shadow()
-        self._after_answer.defer(prepare)
 
     # ------------------------------------------------------------------ services
     def _guarded(self, response, operation: Callable[[], None], what: str):
@@ -380,7 +357,6 @@ class SimNode(Node):
                                  f'{self.max_candidates}')
             actions = [self._command_action(c) for c in request.candidates]
             outcomes = self.env.simulate(actions)
-            self._simulated_since_step = True
             response.episode = self.episode
             response.step = self.env.episode_step
             header = Header(stamp=_stamp((self.control_steps_taken + 1) * self.control_period) if not self.real_time

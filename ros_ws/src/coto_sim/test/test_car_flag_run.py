@@ -148,52 +148,6 @@ def test_shadow_steps_save_only_every_checkpoint_interval(monkeypatch, checkpoin
     env.close()
 
 
-@pytest.mark.parametrize('checkpoint_interval', [1, 2, 3])
-def test_prepare_shadow_moves_the_save_out_of_simulate_and_changes_no_bit(monkeypatch, checkpoint_interval):
-    """prepare_shadow after each step (what the sim node does for a caller that simulates) takes the snapshots
-    simulate would have taken, as many, at the same real states: every outcome and step stays bit for bit the
-    same, and simulate itself never saves."""
-    prepared = CarFlagRunEnv(shadow_checkpoint_interval=checkpoint_interval)
-    reference = CarFlagRunEnv(shadow_checkpoint_interval=checkpoint_interval)
-    saves = {'prepared': [], 'reference': []}
-    for name, env in (('prepared', prepared), ('reference', reference)):
-        original = env.world.save
-        monkeypatch.setattr(env.world, 'save', lambda original=original, log=saves[name]: log.append(1) or original())
-        env.reset(seed=21)
-    in_simulate = 0
-    for step in range(60):
-        candidates = random_actions(2000 + step, 2)
-        before = len(saves['prepared'])
-        outcomes_p, outcomes_r = prepared.simulate(candidates), reference.simulate(candidates)
-        in_simulate += len(saves['prepared']) - before
-        for outcome_p, outcome_r in zip(outcomes_p, outcomes_r):
-            assert outcome_p.reward == outcome_r.reward and outcome_p.state == outcome_r.state
-            assert np.array_equal(outcome_p.observation, outcome_r.observation)
-        chosen = candidates[step % 2]        # the last one simulated, or the earlier one (re-simulated)
-        result_p, result_r = prepared.step(chosen), reference.step(chosen)
-        assert_snapshots_equal(snapshot(prepared, result_p[0], result_p[1], result_p[4]),
-                               snapshot(reference, result_r[0], result_r[1], result_r[4]), f'at step {step}')
-        prepared.prepare_shadow()
-    assert in_simulate == 0
-    assert len(saves['prepared']) == len(saves['reference']) + (1 if 60 % checkpoint_interval == 0 else 0)
-    # Between a simulate and its step the world may hold a candidate: nothing is saved then.
-    prepared.simulate(random_actions(0, 2))
-    assert prepared.prepare_shadow() is False
-    prepared.close()
-    reference.close()
-
-
-def test_prepare_shadow_outside_an_episode_does_nothing():
-    env = CarFlagRunEnv(episode_steps=2)
-    assert env.prepare_shadow() is False         # before the first reset
-    env.reset(seed=0)
-    assert env.prepare_shadow() is False         # the start snapshot is the checkpoint
-    env.step([1.0, 0.0])
-    env.step([1.0, 0.0])                         # truncated: the episode is over
-    assert env.prepare_shadow() is False
-    env.close()
-
-
 def test_executed_candidate_matches_its_shadow_prediction(env):
     env.reset(seed=4)
     for step in range(40):
