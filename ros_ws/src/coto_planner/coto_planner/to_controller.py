@@ -108,24 +108,12 @@ def steering_lag_factor(step_s: float, lag_s: float, command: str) -> float:
     raise ValueError(f'unknown steering_command {command!r}')
 
 
-def _stage_action(plan: PlanResult, k: int, steering_now: float, config: PlannerConfig) -> np.ndarray:
-    """The command of the control step k steps from now, with the hinge at ``steering_now`` then."""
-    stage = min(k + config.velocity_command_stage, plan.controls.shape[0] - 1)
-    velocity = float(plan.controls[stage, VELOCITY])
-    planned = float(plan.states[k + 1, DELTA])
-    share = steering_lag_factor(config.step_s, config.steering_lag_s, config.steering_command)
-    # Solve "matched quantity = planned" for the target: target + (measured - target) * share = planned.
-    steering = (planned - share * float(steering_now)) / (1.0 - share)
-    return np.array([float(np.clip(velocity, -config.max_velocity_mps, config.max_velocity_mps)),
-                     float(np.clip(steering, -config.max_steering_rad, config.max_steering_rad))])
-
-
 def plan_to_action(plan: PlanResult, measured_steering: float, config: PlannerConfig) -> np.ndarray:
     """CarFlagRun action ``[v, delta]`` that makes the car follow ``plan`` over the next control step.
 
     ``measured_steering`` is the steering angle now [rad] (the lag compensation starts from it).
     """
-    return _stage_action(plan, 0, measured_steering, config)
+    return plan_to_actions(plan, measured_steering, config)[0].copy()
 
 
 def plan_to_actions(plan: PlanResult, measured_steering: float, config: PlannerConfig) -> np.ndarray:
@@ -133,9 +121,9 @@ def plan_to_actions(plan: PlanResult, measured_steering: float, config: PlannerC
     now if the car follows the plan (row 0 is :func:`plan_to_action`; later rows compensate the steering
     lag from the plan's angle at that stage). A caller whose next plan is late executes row 1, then 2, ...
     (the ``commands`` of the plan service)."""
-    # _stage_action for every k at once (the plan service answers every step with all N rows: a loop of N
-    # scalar numpy calls cost about as much as the rest of the answer). The same IEEE operations on the
-    # same numbers, element by element: bit for bit the rows _stage_action gives (a test holds it to that).
+    # Every stage at once (the plan service answers every step with all N rows); element by element the same
+    # IEEE operations as one stage alone, so row 0 is bit for bit the single-stage rule (a test holds each row
+    # to a scalar reference).
     stages = plan.controls.shape[0]
     k = np.arange(stages)
     velocity = plan.controls[np.minimum(k + config.velocity_command_stage, stages - 1), VELOCITY]
@@ -143,6 +131,7 @@ def plan_to_actions(plan: PlanResult, measured_steering: float, config: PlannerC
     steering_now = plan.states[k, DELTA].astype(np.float64)     # a copy: row 0 starts from the measured angle
     steering_now[0] = float(measured_steering)
     share = steering_lag_factor(config.step_s, config.steering_lag_s, config.steering_command)
+    # Solve "matched quantity = planned" for the target: target + (measured - target) * share = planned.
     steering = (planned - share * steering_now) / (1.0 - share)
     return np.column_stack([np.clip(velocity, -config.max_velocity_mps, config.max_velocity_mps),
                             np.clip(steering, -config.max_steering_rad, config.max_steering_rad)])

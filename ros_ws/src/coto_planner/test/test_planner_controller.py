@@ -8,8 +8,9 @@ import pytest
 
 from coto_planner.config import PlannerConfig
 from coto_planner.evaluation import add_planner_arguments, make_to_controller, planner_config_from_args
-from coto_planner.to_controller import (PathTracking, TOController, _stage_action, plan_to_action,
-                                       plan_to_actions, steering_lag_factor)
+from coto_planner.car_model import DELTA, VELOCITY
+from coto_planner.to_controller import (PathTracking, TOController, plan_to_action, plan_to_actions,
+                                       steering_lag_factor)
 from coto_planner.trajectory_optimizer import PlanResult
 
 
@@ -69,6 +70,17 @@ def test_every_stage_gets_the_command_that_follows_the_plan_from_that_stage():
     np.testing.assert_allclose(ahead[:, 0], [2.0, 2.0, 2.0])
 
 
+def _stage_action(plan, k, steering_now, config):
+    """The rule for one stage, in Python floats (the reference plan_to_actions must equal row by row)."""
+    stage = min(k + config.velocity_command_stage, plan.controls.shape[0] - 1)
+    velocity = float(plan.controls[stage, VELOCITY])
+    planned = float(plan.states[k + 1, DELTA])
+    share = steering_lag_factor(config.step_s, config.steering_lag_s, config.steering_command)
+    steering = (planned - share * float(steering_now)) / (1.0 - share)
+    return np.array([float(np.clip(velocity, -config.max_velocity_mps, config.max_velocity_mps)),
+                     float(np.clip(steering, -config.max_steering_rad, config.max_steering_rad))])
+
+
 @pytest.mark.parametrize('command', ['planned', 'end_lag_compensated', 'mean_lag_compensated'])
 @pytest.mark.parametrize('velocity_command_stage', [0, 1])
 def test_plan_to_actions_is_every_stage_action_bit_for_bit(command, velocity_command_stage):
@@ -83,6 +95,7 @@ def test_plan_to_actions_is_every_stage_action_bit_for_bit(command, velocity_com
         rows = [_stage_action(plan, 0, measured, config)]
         rows += [_stage_action(plan, k, plan.states[k, 3], config) for k in range(1, 20)]
         np.testing.assert_array_equal(plan_to_actions(plan, measured, config), np.array(rows))
+        np.testing.assert_array_equal(plan_to_action(plan, measured, config), rows[0])
 
 
 def test_path_tracking_compares_each_plan_with_the_positions_that_followed():
