@@ -441,13 +441,12 @@ import sys, rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from coto_interfaces.msg import CarCommand
 from coto_interfaces.srv import Act, Plan
-from geometry_msgs.msg import PoseStamped
 kind = sys.argv[1]
 rclpy.init(args=sys.argv)
 node = rclpy.create_node('rtt_server_' + kind, namespace='/rtt_' + kind)
-plan = Plan.Response(success=True)
-plan.commands = [CarCommand(velocity=1.0, steering_angle=0.1) for _ in range(21)]
-plan.path.poses = [PoseStamped() for _ in range(21)]     # what the planner's answer carries (N = 20)
+plan = Plan.Response(success=True, command=CarCommand(velocity=1.0, steering_angle=0.1))
+plan.planned_velocities = [1.0] * 20          # what the planner's answer to the arbiter carries (N = 20; the
+plan.planned_steering_angles = [0.1] * 20     # arbiter asks with omit_path, so no path)
 def on_act(request, response):
     response.success = True
     response.action = [0.0, 0.0]

@@ -139,8 +139,10 @@ def plan_commands(request_number: int) -> list[CarCommand]:
 
 def fill_plan(request, response, request_number: int) -> None:
     response.success = True
-    response.commands = plan_commands(request_number)
-    response.command = response.commands[0]
+    commands = plan_commands(request_number)
+    response.planned_velocities = [c.velocity for c in commands]
+    response.planned_steering_angles = [c.steering_angle for c in commands]
+    response.command = commands[0]
     response.solver_success = True
     response.solve_time = 0.001
     response.time_to_goal = 1.0

@@ -121,7 +121,7 @@ def test_malformed_plan_requests_are_refused_and_planning_goes_on(planner):
         sent[0] += 1
         refused = call(probe, client, message)
         assert not refused.success and any(word in refused.message for word in words), (words, refused.message)
-        assert not refused.path.poses and not refused.commands
+        assert not refused.path.poses and not refused.planned_velocities and not refused.planned_steering_angles
         # The next valid request is planned (warm or cold), from wherever the car is.
         response = call(probe, client, request({'x': x, 'y': y, 'yaw': 0.5}, (x + 3.0, y - 1.0), cold_start=cold))
         assert_planned(response)
@@ -165,11 +165,11 @@ def test_plan_response_carries_every_stage_command(planner):
     _, probe, client = planner
     response = call(probe, client, request({'x': 0.0, 'y': 0.0, 'yaw': 0.0}, (3.0, 1.0), cold_start=True))
     assert_planned(response)
-    assert len(response.commands) == HORIZON
-    assert (response.commands[0].velocity, response.commands[0].steering_angle) == \
-        (response.command.velocity, response.command.steering_angle)
-    assert all(math.isfinite(c.velocity) and abs(c.velocity) <= 3.0 and abs(c.steering_angle) <= 0.7
-               for c in response.commands)
+    velocities, steering_angles = response.planned_velocities, response.planned_steering_angles
+    assert len(velocities) == len(steering_angles) == HORIZON
+    assert (velocities[0], steering_angles[0]) == (response.command.velocity, response.command.steering_angle)
+    assert all(math.isfinite(v) and math.isfinite(d) and abs(v) <= 3.0 and abs(d) <= 0.7
+               for v, d in zip(velocities, steering_angles))
 
 
 @pytest.fixture

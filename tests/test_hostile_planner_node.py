@@ -124,7 +124,7 @@ def test_a_solve_past_the_hard_bound_is_answered_degraded_and_the_node_serves_on
     late = planner.call(request(HOSTILE_STATES[0]))
     assert late.success and late.degraded and not late.solver_success, late.status
     assert 'hard bound' in late.message and 'previous plan shifted' in late.message, late.message
-    assert len(late.commands) == 20 and len(late.path.poses) == 21
+    assert len(late.planned_velocities) == len(late.planned_steering_angles) == 20 and len(late.path.poses) == 21
     # Served again: first (while the replacement starts) degraded, then by the solver.
     deadline = time.monotonic() + 120.0
     while True:
@@ -191,7 +191,7 @@ def test_a_flood_of_long_frame_ids_costs_one_short_line_per_period(planner_facto
     for index, length in enumerate(lengths):
         refused = planner.call(request(RESET_SEED_1_STATE, frame='x' * length))
         assert not refused.success and 'frame_id' in refused.message, refused.message[:200]
-        assert len(refused.message) <= 300 and not refused.commands, len(refused.message)
+        assert len(refused.message) <= 300 and not refused.planned_velocities, len(refused.message)
         if index % 50 == 0:
             assert_served(planner.call(request(RESET_SEED_1_STATE)))
     assert_served(planner.call(request(RESET_SEED_1_STATE)))

@@ -113,7 +113,8 @@ def test_omit_path_leaves_the_answer_without_a_path_and_every_plan_is_still_publ
     assert with_path.success and without_path.success, (with_path.message, without_path.message)
     assert len(with_path.path.poses) == planner.config.horizon_steps + 1
     assert len(without_path.path.poses) == 0 and without_path.path.header.frame_id == ''
-    assert [c.velocity for c in without_path.commands] == [c.velocity for c in with_path.commands]
+    assert list(without_path.planned_velocities) == list(with_path.planned_velocities)
+    assert list(without_path.planned_steering_angles) == list(with_path.planned_steering_angles)
     deadline = time.monotonic() + TIMEOUT_S
     while len(received) < 2 and time.monotonic() < deadline:
         executor.spin_once(timeout_sec=0.1)
@@ -196,7 +197,7 @@ def test_past_the_failure_limit_requests_are_answered_degraded_without_a_solve(g
         paused = _call(executor, client, seed_1())
         assert paused.success and paused.degraded and not paused.solver_success, paused.status
         assert paused.status.startswith('solver paused') and 'failed_solve_limit=2' in paused.message
-        assert paused.iterations == 0 and len(paused.commands) == planner.config.horizon_steps
+        assert paused.iterations == 0 and len(paused.planned_velocities) == planner.config.horizon_steps
     assert planner.paused_answers == 3 and planner.restarts == 2
     worker = planner._planner.worker_pid
     assert planner.set_parameters([Parameter('failed_solve_limit', value=0)])[0].successful

@@ -38,9 +38,11 @@ def _action(command: CarCommand) -> tuple[float, float]:
 
 
 def plan_reply(response: Plan.Response) -> PlanReply:
-    return PlanReply(response.success, response.message, _action(response.command),
-                     tuple(_action(c) for c in response.commands), response.degraded, response.solver_success,
-                     response.solve_time, response.time_to_goal)
+    # Stage k is (planned_velocities[k], planned_steering_angles[k]); arrays of unequal length (not the planner's)
+    # give the stages both have: fewer to fall back on when an answer is late, never a crash of the loop.
+    planned = tuple(zip(response.planned_velocities, response.planned_steering_angles))
+    return PlanReply(response.success, response.message, _action(response.command), planned, response.degraded,
+                     response.solver_success, response.solve_time, response.time_to_goal)
 
 
 def act_reply(response: Act.Response) -> ActReply:

@@ -37,12 +37,15 @@ def test_a_simulate_response_becomes_outcomes_with_observations_in_the_learners_
 
 
 def test_a_plan_response_carries_every_stage():
-    commands = [CarCommand(velocity=1.0, steering_angle=0.1), CarCommand(velocity=1.1, steering_angle=0.2)]
-    reply = plan_reply(Plan.Response(success=True, command=commands[0], commands=commands, solve_time=0.004,
-                                     solver_success=True, time_to_goal=2.5))
+    reply = plan_reply(Plan.Response(success=True, command=CarCommand(velocity=1.0, steering_angle=0.1),
+                                     planned_velocities=[1.0, 1.1], planned_steering_angles=[0.1, 0.2],
+                                     solve_time=0.004, solver_success=True, time_to_goal=2.5))
     assert reply.action == (1.0, 0.1) and reply.planned_actions == ((1.0, 0.1), (1.1, 0.2))
     assert (reply.solve_time_s, reply.time_to_goal_s, reply.solver_success, reply.degraded) == (0.004, 2.5, True,
                                                                                                  False)
+    # Arrays of unequal length (not what the planner sends): the stages both have, and no exception.
+    short = plan_reply(Plan.Response(success=True, planned_velocities=[1.0, 1.1, 1.2], planned_steering_angles=[0.1]))
+    assert short.planned_actions == ((1.0, 0.1),)
 
 
 def test_the_decision_message_has_every_field_of_the_record_and_its_commands():

@@ -5,8 +5,9 @@
 
 * service ``plan``: car state + goal (+ cold_start) -> the command for this control step (source TO, the
   same plan -> command mapping as the in-process TO controller), the planned command of every stage
-  (``commands``, ``commands[0] == command``: a caller whose next answer is late executes ``commands[1]``,
-  then ``commands[2]``, ...), the planned path (nav_msgs/Path in
+  (``planned_velocities`` [m/s] and ``planned_steering_angles`` [rad], stage k at index k, index 0 is
+  ``command``'s: a caller whose next answer is late executes stage 1, then stage 2, ...; two float64 arrays,
+  which cost a small fraction of N CarCommand messages to build, send and read), the planned path (nav_msgs/Path in
   ``frame_id``, one pose per stage, stamped state time + k*dt), cost, solve time [s], solver success,
   degraded flag, time-to-goal upper bound [s], iterations and solver status.
   A malformed request (NaN/inf in the state or goal, a state in another frame) gets ``success=false`` and
@@ -64,6 +65,7 @@ parameters onto it.
 
 from __future__ import annotations
 
+import array
 import math
 from dataclasses import dataclass
 import sys
@@ -242,8 +244,9 @@ class PlannerNode(Node):
         stamp = _add_seconds(state.header.stamp, 0.0)
         response.success = True
         response.message = '' if not plan.degraded else plan.status
-        response.commands = [self._command(stamp, velocity, steering) for velocity, steering in actions]
-        response.command = response.commands[0]
+        response.planned_velocities = array.array('d', np.ascontiguousarray(actions[:, 0]).tobytes())
+        response.planned_steering_angles = array.array('d', np.ascontiguousarray(actions[:, 1]).tobytes())
+        response.command = self._command(stamp, actions[0, 0], actions[0, 1])
         if not request.omit_path:
             response.path = self._path_message(plan, stamp)
         response.cost = float(plan.cost)

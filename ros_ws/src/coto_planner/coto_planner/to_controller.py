@@ -120,7 +120,7 @@ def plan_to_actions(plan: PlanResult, measured_steering: float, config: PlannerC
     """The command of every stage, shape (N, 2): row k is the action for the control step k steps from
     now if the car follows the plan (row 0 is :func:`plan_to_action`; later rows compensate the steering
     lag from the plan's angle at that stage). A caller whose next plan is late executes row 1, then 2, ...
-    (the ``commands`` of the plan service)."""
+    (the plan service's ``planned_velocities`` and ``planned_steering_angles``)."""
     # Every stage at once (the plan service answers every step with all N rows); element by element the same
     # IEEE operations as one stage alone, so row 0 is bit for bit the single-stage rule (a test holds each row
     # to a scalar reference).

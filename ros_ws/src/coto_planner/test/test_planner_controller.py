@@ -60,7 +60,7 @@ def test_every_stage_gets_the_command_that_follows_the_plan_from_that_stage():
     config = PlannerConfig()
     actions = plan_to_actions(plan, 0.1, config)
     assert actions.shape == (3, 2)
-    np.testing.assert_array_equal(actions[0], plan_to_action(plan, 0.1, config))  # bitwise: commands[0] == command
+    np.testing.assert_array_equal(actions[0], plan_to_action(plan, 0.1, config))  # bitwise: stage 0 == command
     np.testing.assert_allclose(actions[:, 0], [1.0, 2.0, 2.0])
     # From stage k on, the hinge is where the plan put it: its lagging mean angle over the step is delta_{k+1}.
     for k in (1, 2):
