@@ -178,6 +178,39 @@ def test_lock_step_episode_in_process(in_process_lock_step):
     reference.close()
 
 
+def test_a_volatile_topic_is_published_only_while_someone_subscribes_and_the_latched_goal_always(
+        in_process_lock_step):
+    """A message on a volatile topic that nobody subscribes to is lost anyway: the sim neither builds nor publishes
+    it (in lock-step those publications take CPU from the step's other nodes); goal is latched and always sent."""
+    graph, sim = in_process_lock_step
+    published: list[str] = []
+    for publisher in (sim.odom_pub, sim.tf_pub, sim.goal_pub, sim.observation_pub, sim.state_pub, sim.feedback_pub,
+                      sim.clock_pub):
+        def spy(message, publisher=publisher, publish=publisher.publish):
+            published.append(publisher.topic_name)
+            publish(message)
+        publisher.publish = spy
+    ours = ('/sim_inproc/odom', '/sim_inproc/goal', '/sim_inproc/observation', '/sim_inproc/car_state',
+            '/sim_inproc/step_feedback')       # /tf and /clock are global: another node of the domain may listen
+
+    def published_of_ours() -> list[str]:
+        return [topic for topic in published if topic in ours]
+    assert all(sim.count_subscribers(topic) == 0 for topic in ours)
+    sim._reset(3)
+    sim._step(command(1.0, 0.1))
+    assert published_of_ours() == ['/sim_inproc/goal', '/sim_inproc/goal'], published
+
+    odometry = graph.subscribe(Odometry, 'odom')
+    feedback = graph.subscribe(StepFeedback, 'step_feedback')
+    assert wait_until(lambda: sim.odom_pub.get_subscription_count() == 1 and
+                      sim.feedback_pub.get_subscription_count() == 1, timeout=10.0), 'no discovery'
+    published.clear()
+    sim._step(command(1.0, 0.1))
+    assert published_of_ours() == ['/sim_inproc/odom', '/sim_inproc/goal', '/sim_inproc/step_feedback'], published
+    assert wait_until(lambda: len(odometry) == 1 and len(feedback) == 1, timeout=10.0)
+    assert feedback[0][1].step == 2 and odometry[0][1].header.stamp == feedback[0][1].header.stamp
+
+
 def test_bad_requests_get_error_responses_and_the_node_keeps_working(in_process_lock_step):
     graph, _ = in_process_lock_step
     clients = graph.clients()

@@ -25,7 +25,10 @@ Interface (names relative, so a namespace groups one sim with its planner and ar
 * serves ``reset`` (Reset), ``step`` (Step), ``simulate`` (Simulate; shadow simulation from the current
   state, whose result ``step`` reuses for a bitwise-equal command). What a ``reset`` or ``step`` publishes
   (the messages of the state it reached, built before it answers) leaves once its answer has been sent
-  (:mod:`coto_ros.after_answer`): the caller's next request waits on the answer alone.
+  (:mod:`coto_ros.after_answer`): the caller's next request waits on the answer alone. A volatile topic
+  nobody subscribes to is not published (nor its message built): a message published to nobody is lost
+  anyway, and in lock-step those publications cost the CPU the other nodes of the step need. ``goal`` (transient
+  local: a later subscriber gets the last one) is always published.
 
 A bad request (NaN, a command in another frame than ``base_frame``, more than ``max_candidates``
 candidates, wrong episode state, ...) gets ``success=False`` and a message; a bad ``cmd`` message is dropped
@@ -246,17 +249,27 @@ class SimNode(Node):
         observation_message = observation_msg(observation, header, self.episode, self.env.episode_step)
         state_message = car_state_msg(state, header)
         goal_message = goal_msg(self.env.goal, header)
-        odometry = odometry_msg(state, header, self.base_frame)
-        publications = [(self.odom_pub, odometry), (self.tf_pub, transform_msg(odometry)),
-                        (self.state_pub, state_message), (self.observation_pub, observation_message),
-                        (self.goal_pub, goal_message)]
-        if self.clock_pub is not None:
+        publications = []
+        listened = self._listened
+        if listened(self.odom_pub) or listened(self.tf_pub):
+            odometry = odometry_msg(state, header, self.base_frame)
+            publications += [(self.odom_pub, odometry), (self.tf_pub, transform_msg(odometry))]
+        publications += [(self.state_pub, state_message), (self.observation_pub, observation_message),
+                         (self.goal_pub, goal_message)]
+        if self.clock_pub is not None and listened(self.clock_pub):
             publications.append((self.clock_pub, Clock(clock=header.stamp)))
         return (observation_message, state_message, goal_message), publications
+
+    def _listened(self, publisher) -> bool:
+        """Whether a message on ``publisher`` would reach anyone: ``goal`` is latched (a later subscriber gets the
+        last one), the other topics are volatile (a message published while nobody subscribes is lost anyway)."""
+        return publisher is self.goal_pub or publisher.get_subscription_count() > 0
 
     def _publish(self, publications: Publications, after_answer: bool) -> None:
         """Publish in order: now, or (a service's work) once its answer has been sent (coto_ros.after_answer:
         in lock-step the caller's next request waits on the answer, not on these)."""
+        publications = [(publisher, message) for publisher, message in publications if self._listened(publisher)]
+
         def publish() -> None:
             for publisher, message in publications:
                 publisher.publish(message)
