@@ -25,6 +25,9 @@ Usage: ``.venv/bin/python bench/coto.py [--rounds 3] [--realtime-seconds 120] [-
     ratio to (a)'s rate of the same round, which runs between the graph's rounds. Variants: the shipped
     arbiter (EventsExecutor, look-ahead), without look-ahead, and on the SingleThreadedExecutor. Median
     plan / act / simulate round trips, solve time and decision latency come from the decision records.
+    ``--time-base sim`` runs the nodes on the sim's /clock (``use_sim_time``), as ``scripts/launch_graph.sh``
+    runs a one-group lock-step graph, instead of the wall clock; ``both`` measures the shipped arbiter on each,
+    the wall clock first (the row ``bench/compare_lockstep.py`` compares), in one run.
 
 (d) **Service round trips**: two servers (SingleThreadedExecutor, EventsExecutor) answering a trivial
     ``Act`` and a ``Plan`` response of the planner's size at once, called by four client styles in this
@@ -363,16 +366,18 @@ SERVER_EXECUTORS = ('events', 'single')
 
 def bench_graph(policy_file: Path, deterministic: bool, rounds: int, first_seed: int, workdir: Path,
                 variants: list, before_round=None, timeout: float = 300.0,
-                server_executor: str = SERVER_EXECUTORS[0]) -> list[dict[str, Any]]:
+                server_executor: str = SERVER_EXECUTORS[0], sim_time: bool = False) -> list[dict[str, Any]]:
     """One sim, planner and learner (on ``server_executor``); per round, one arbiter process per variant runs
-    the same episode.
+    the same episode. With ``sim_time`` every node runs on the sim's /clock, as the launcher's lock-step graph.
 
     The variants of a round drive identical episodes (same seed, same deterministic policy), one after the
     other on the same servers, so their rates compare pairwise; rounds use the seeds of (a)'s rounds, and
     ``before_round(r)`` (the in-process round r) runs between them, so (a) and (b) see the same machine.
     """
-    namespace = f'/coto_bench_{server_executor}'   # one per graph of this run: no node of another answers
-    processes = RosProcesses(workdir / f'graph-{server_executor}', _domain_id(), namespace)
+    time_base = 'sim' if sim_time else 'wall'
+    namespace = f'/coto_bench_{server_executor}_{time_base}'   # one per graph of this run: no node of another answers
+    processes = RosProcesses(workdir / f'graph-{server_executor}-{time_base}', _domain_id(), namespace)
+    clock = {'use_sim_time': True} if sim_time else {}
     os.environ['ROS_DOMAIN_ID'] = processes.env['ROS_DOMAIN_ID']
     observer = Observer(namespace, ('episode_summary', 'decision'))
     per_variant: dict[str, list] = {label: [] for label, _ in variants}
@@ -382,7 +387,7 @@ def bench_graph(policy_file: Path, deterministic: bool, rounds: int, first_seed:
         first_summary, first_decision = observer.count('episode_summary'), observer.count('decision')
         arbiter = processes.start('arbiter', {'episodes': 1, 'first_seed': seed, 'deterministic': deterministic,
                                               'planner_timeout_s': 0.05, 'learner_timeout_s': 0.05,
-                                              'simulate_timeout_s': 0.1, **parameters})
+                                              'simulate_timeout_s': 0.1, **clock, **parameters})
         if not observer.wait_for(lambda: len(observer.raw['episode_summary']) > first_summary, timeout, processes):
             raise RuntimeError(f'an arbiter run did not finish its episode within {timeout:.0f} s')
         try:
@@ -395,7 +400,7 @@ def bench_graph(policy_file: Path, deterministic: bool, rounds: int, first_seed:
         return len(received) - 1, received[-1][0] - received[0][0], [message for _, _, message in received]
 
     try:
-        servers = {'executor': server_executor}
+        servers = {'executor': server_executor, **clock}
         processes.start('sim', dict(servers))
         processes.start('planner', dict(servers))
         processes.start('learner', {'policy_file': str(policy_file), **servers})
@@ -421,7 +426,8 @@ def bench_graph(policy_file: Path, deterministic: bool, rounds: int, first_seed:
             return 1e3 * statistics.median(values) if values else math.nan
 
         results.append({
-            'variant': f'servers {server_executor}, arbiter {label}', 'server_executor': server_executor,
+            'variant': f'servers {server_executor}, arbiter {label}' + (', sim time' if sim_time else ''),
+            'server_executor': server_executor, 'time_base': time_base,
             **parameters,
             'steps_per_s': sum(n for n, _ in runs) / sum(t for _, t in runs),
             'steps_per_s_by_round': [round(n / t, 2) for n, t in runs],
@@ -639,6 +645,9 @@ def main() -> int:
     parser.add_argument('--graph-variants', choices=('default', 'all'), default='all',
                         help="'all' (default): also the arbiter without look-ahead and on the SingleThreadedExecutor, "
                              "and the sim, planner and learner on the SingleThreadedExecutor")
+    parser.add_argument('--time-base', choices=('wall', 'sim', 'both'), default='wall',
+                        help="(b)'s nodes on the wall clock (default), on the sim's /clock as scripts/launch_graph.sh "
+                             "runs lock-step ('sim'), or the shipped arbiter on each ('both')")
     parser.add_argument('--skip', action='append', default=[], choices=('in-process', 'graph', 'rtt', 'realtime'))
     args = parser.parse_args()
     if args.rounds < 1 or args.realtime_seconds <= 0:
@@ -658,15 +667,18 @@ def main() -> int:
                                                                             EVALUATION_SEED_BASE)
         graph = None
         if 'graph' not in args.skip:
-            runs = [(SERVER_EXECUTORS[0], GRAPH_VARIANTS if args.graph_variants == 'all' else GRAPH_VARIANTS[:1])]
+            first_variants = GRAPH_VARIANTS if args.graph_variants == 'all' else GRAPH_VARIANTS[:1]
+            runs = [(SERVER_EXECUTORS[0], first_variants, args.time_base == 'sim')]
             if args.graph_variants == 'all':
-                runs += [(executor, GRAPH_VARIANTS[:1]) for executor in SERVER_EXECUTORS[1:]]
+                runs += [(executor, GRAPH_VARIANTS[:1], args.time_base == 'sim') for executor in SERVER_EXECUTORS[1:]]
+            if args.time_base == 'both':
+                runs.append((SERVER_EXECUTORS[0], GRAPH_VARIANTS[:1], True))
             graph = []
-            for server_executor, variants in runs:
+            for server_executor, variants, sim_time in runs:
                 first_round = len(inproc_bench.rounds) if inproc_bench is not None else 0
                 rows = bench_graph(policy_file, deterministic, args.rounds, EVALUATION_SEED_BASE, workdir, variants,
                                    before_round=inproc_bench.round if inproc_bench is not None else None,
-                                   server_executor=server_executor)
+                                   server_executor=server_executor, sim_time=sim_time)
                 for row in rows:      # the in-process rounds run between this graph's rounds: its pairs
                     row['in_process_rounds'] = [first_round, first_round + args.rounds]
                 graph += rows
@@ -697,7 +709,7 @@ def main() -> int:
         if graph is not None:
             print(f'\n(b) ROS graph lock-step (sim + planner + learner + arbiter processes), {args.rounds} rounds x '
                   f'one episode per variant, same seeds as (a), interleaved with it')
-            print(f'  {"sim, planner, learner executor; arbiter":<62} {"steps/s":>8} {"vs in-proc":>10} {"plan":>6} {"act":>6} {"sim":>6} '
+            print(f'  {"sim, planner, learner executor; arbiter; time base":<62} {"steps/s":>8} {"vs in-proc":>10} {"plan":>6} {"act":>6} {"sim":>6} '
                   f'{"solve":>6} {"decide":>7}  [median ms]')
             for row in graph:
                 if inproc is not None:
