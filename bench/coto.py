@@ -436,6 +436,8 @@ def bench_graph(policy_file: Path, deterministic: bool, rounds: int, first_seed:
             'decision_ms': median_ms('decision_latency'),
             'degraded_steps': sum(bool(d.degraded_reason) for d in decisions),
             'degraded_reasons': reason_counts(decisions),
+            # Where they happened (the episode's step; the first plan of an episode is a cold solve).
+            'degraded_at_steps': sorted(int(d.step) for d in decisions if d.degraded_reason),
             'policy_share': float(np.mean([d.winner == 1 for d in decisions])) if decisions else math.nan,
         })
     return results
@@ -720,6 +722,8 @@ def main() -> int:
                 print(f'  {row["variant"]:<62} {row["steps_per_s"]:8.1f} {row.get("vs_in_process", math.nan):10.2f} '
                       f'{row["plan_rtt_ms"]:6.2f} {row["act_rtt_ms"]:6.2f} {row["simulate_rtt_ms"]:6.2f} '
                       f'{row["solve_ms"]:6.2f} {row["decision_ms"]:7.2f}   degraded {row["degraded_steps"]}'
+                      + (f' (at steps {", ".join(map(str, row["degraded_at_steps"]))})'
+                         if row['degraded_at_steps'] else '')
                       + ''.join(f'\n      {count} x {reason}' for reason, count in row['degraded_reasons'].items()))
             if inproc is not None:
                 print(f'  in process: {inproc["coto_steps_per_s"]:.1f} steps/s; "vs in-proc" is the median over rounds '
