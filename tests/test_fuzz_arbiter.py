@@ -164,6 +164,9 @@ def malformed_steps(draw):
     return observation, state, tuple(goal), frame, goal_frame, refused
 
 
+# 2 x EXAMPLES real decisions, nearly every one after a cold solve (each example moves the goal): 205 s on this
+# machine one hour and more than 300 s (pytest.ini's default) the next. The work is fixed, its time is the CPU's.
+@pytest.mark.timeout(1200)
 def test_malformed_control_steps_are_decided_safely_and_the_next_valid_one_normally(arbiter):
     node, probe, sim, decisions, commands = arbiter
     wait_ready(node, probe, sim, decisions)
