@@ -386,7 +386,8 @@ def bench_graph(policy_file: Path, deterministic: bool, rounds: int, first_seed:
     def run_arbiter(parameters: dict[str, Any], seed: int) -> tuple[int, float, list]:
         first_summary, first_decision = observer.count('episode_summary'), observer.count('decision')
         arbiter = processes.start('arbiter', {'episodes': 1, 'first_seed': seed, 'deterministic': deterministic,
-                                              'planner_timeout_s': 0.05, 'learner_timeout_s': 0.05,
+                                              'planner_timeout_s': 0.05, 'cold_plan_timeout_s': 0.6,
+                                              'learner_timeout_s': 0.05,
                                               'simulate_timeout_s': 0.1, **clock, **parameters})
         if not observer.wait_for(lambda: len(observer.raw['episode_summary']) > first_summary, timeout, processes):
             raise RuntimeError(f'an arbiter run did not finish its episode within {timeout:.0f} s')

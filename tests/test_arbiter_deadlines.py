@@ -266,6 +266,77 @@ def test_late_planner_means_the_previous_plan_shifted_then_no_plan(peers):
     assert all(paths.values()), paths          # every path was taken at least once
 
 
+class SlowColdPlanner(BackgroundNode):
+    """A fake planner that answers a warm request at once and a cold one (``cold_start``) after ``delay_s``:
+    a cold solve that takes longer than a warm plan's deadline."""
+
+    def __init__(self, name: str, delay_s: float) -> None:
+        super().__init__('slow_cold_' + name.strip('/').replace('/', '_'), executor='multi', num_threads=4)
+        self.delay_s = delay_s
+        self.lock = threading.Lock()
+        self.requests: list[Any] = []
+        self.closing = threading.Event()
+        self.service = self.node.create_service(Plan, name, self._on_request, callback_group=ReentrantCallbackGroup())
+
+    knows_client_of = HeldAnswers.knows_client_of
+
+    def _on_request(self, request, response):
+        with self.lock:
+            number = len(self.requests)
+            self.requests.append(request)
+        fill_plan(request, response, number)
+        if request.cold_start:
+            self.closing.wait(self.delay_s)          # the slow solve (the server's behaviour under test)
+        return response
+
+    def close(self) -> None:
+        self.closing.set()
+        super().close()
+
+
+@pytest.mark.parametrize('cold_plan_timeout_s', [0.0, 5.0])
+def test_a_cold_plan_gets_its_own_deadline_in_lock_step(peers, cold_plan_timeout_s):
+    """A cold solve (an episode's first plan) can take several times a warm one, and in lock-step the sim waits:
+    with ``cold_plan_timeout_s`` the arbiter waits for it and the TO's candidate competes, as in process; without,
+    the plan is late at ``planner_timeout_s`` and the policy drives alone, as the record says."""
+    probe, topics = peers['probe'], peers['topics']
+    cold_delay_s = 1.5 * PLANNER_TIMEOUT      # late for a warm plan's deadline by 0.5 s, well within 5 s
+    planner = SlowColdPlanner(f'{NS}/slow_cold_plan', cold_delay_s)
+    start = {name: len(topic) for name, topic in topics.items()}
+    try:
+        run_arbiter(probe, {'episodes': 1, 'first_seed': EVALUATION_SEED + 3, 'deterministic': True,
+                            'planner_timeout_s': PLANNER_TIMEOUT, 'cold_plan_timeout_s': cold_plan_timeout_s,
+                            'learner_timeout_s': 5.0, 'simulate_timeout_s': 5.0, 'startup_timeout_s': 30.0},
+                    remaps={'plan': 'slow_cold_plan'}, processes=peers['processes'], fakes=(planner,))
+    finally:
+        planner.close()
+    decisions = new_records(topics['decision'], start['decision'], probe, STEPS)
+    observations = new_records(topics['observation'], start['observation'], probe, STEPS + 1)
+    index_of = {(o.episode, o.step): stamp_index(o.header.stamp) for o in observations}
+    request_of = {}        # control step -> (request number, cold?); the last request made for that state
+    for number, request in enumerate(planner.requests):
+        request_of[stamp_index(request.state.header.stamp)] = (number, request.cold_start)
+    assert request_of[index_of[(decisions[0].episode, 0)]][1], 'the first plan of the episode was not cold'
+    cold_steps = 0
+    for d in decisions:
+        where = f'step {d.step}: {d.degraded_reason!r}'
+        number, cold = request_of[index_of[(d.episode, d.step)]]
+        if cold and cold_plan_timeout_s == 0.0:
+            cold_steps += 1
+            assert f'no answer within {PLANNER_TIMEOUT * 1e3:.1f} ms' in d.degraded_reason, where
+            assert d.degraded_flags == Decision.DEGRADED_PLANNER_LATE | Decision.DEGRADED_NO_TO_ACTION, where
+            assert not d.to_available and d.winner == SOURCE_RL, where
+        else:
+            cold_steps += cold
+            assert d.degraded_reason == '' and d.degraded_flags == 0 and d.to_available, where
+            expected = plan_commands(number)[0]
+            assert (d.to_command.velocity, d.to_command.steering_angle) == \
+                (expected.velocity, expected.steering_angle), where
+            if cold:
+                assert d.planner_latency >= cold_delay_s, where
+    assert cold_steps >= 1
+
+
 @pytest.mark.parametrize('learner', ['absent', 'late'])
 def test_absent_or_late_learner_means_to_only_and_the_record_says_so(peers, learner):
     probe, topics = peers['probe'], peers['topics']

@@ -14,5 +14,6 @@ arbiter:
     mode: coto
     deterministic: true
     planner_timeout_s: 0.05
+    cold_plan_timeout_s: 0.6     # a cold first plan may take longer; in lock-step the graph waits, as in process
     learner_timeout_s: 0.05
     simulate_timeout_s: 0.1

@@ -72,6 +72,11 @@ class ArbiterNodeConfig:
                                 '(-1: unseeded)', low=-1, high=2**62)
     planner_timeout_s: float = option(0.02, 'deadline for a plan answer [s]; later -> previous plan shifted',
                                       unit='s', low=0.0005, high=10.0)
+    cold_plan_timeout_s: float = option(
+        0.0, 'lock-step: deadline for a plan that starts cold (an episode\'s first, a new flag) [s]: a cold solve '
+             'can take several times a warm one, and in lock-step the sim waits, so the graph then gets the answer '
+             'the in-process loop gets (0: planner_timeout_s, as for every plan; real time always uses that)',
+        unit='s', low=0.0, high=10.0)
     learner_timeout_s: float = option(0.02, 'deadline for an act answer [s]; later -> TO only',
                                       unit='s', low=0.0005, high=10.0)
     simulate_timeout_s: float = option(0.03, 'deadline for the shadow simulation [s]; later -> TO',
@@ -215,6 +220,8 @@ class ArbiterNode(Node):
                                                                   goal=Point(x=x, y=y, z=0.0),
                                                                   cold_start=questions.plan.cold_start,
                                                                   omit_path=True))   # never read here
+            if questions.plan.cold_start and self.config.lock_step and self.config.cold_plan_timeout_s > 0.0:
+                plan_call.timeout_s = self.config.cold_plan_timeout_s
         if questions.act is not None:
             act_call = self._calls.send(self._act, Act.Request(observation=list(questions.act.observation),
                                                                deterministic=questions.act.deterministic))
@@ -258,7 +265,8 @@ class ArbiterNode(Node):
                  self._calls.send(self._simulate, Simulate.Request(candidates=[self._command(head_start, Source.RL)])))
         if while_waiting is not None:
             while_waiting()
-        plan = None if plan_call is None else answer(plan_call, self.config.planner_timeout_s, available, plan_reply)
+        plan = None if plan_call is None else answer(plan_call, plan_call.timeout_s or self.config.planner_timeout_s,
+                                                     available, plan_reply)
         proposal = self.core.propose(plan, act, input_problem)
         simulation = None
         if proposal.simulation_order is not None:

@@ -27,6 +27,7 @@ class PendingCall:
     event: Optional[threading.Event]
     problem: str = ''                   # why nothing was sent (service absent)
     answered: float = math.nan          # perf_counter() when the answer was delivered
+    timeout_s: Optional[float] = None   # a deadline of its own (a cold plan in lock-step), else the caller's
 
 
 class ServiceCalls:
