@@ -17,6 +17,10 @@
     first_seed: 0
     # deadline for a plan answer [s]; later -> previous plan shifted (range [0.0005, 10.0])
     planner_timeout_s: 0.02
+    # lock-step: deadline for a plan that starts cold (an episode's first, a new flag) [s]: a cold solve can take
+    # several times a warm one, and in lock-step the sim waits, so the graph then gets the answer the in-process
+    # loop gets (0: planner_timeout_s, as for every plan; real time always uses that) (range [0.0, 10.0])
+    cold_plan_timeout_s: 0.0
     # deadline for an act answer [s]; later -> TO only (range [0.0005, 10.0])
     learner_timeout_s: 0.02
     # deadline for the shadow simulation [s]; later -> TO (range [0.0005, 10.0])
