@@ -56,6 +56,7 @@ from coto_ros.config_fields import check_options, option
 from coto_ros.executors import executor_option, node_executor
 from coto_ros.node_main import run_node
 from coto_ros.parameters import declare_config
+from coto_ros.publishing import reaches_anyone
 
 @dataclass(frozen=True)
 class ArbiterNodeConfig:
@@ -291,8 +292,8 @@ class ArbiterNode(Node):
         """The step for people to watch (coto_arbiter.markers): ``step_goal`` is the flag this step drove to,
         ``next_goal`` the one in force after it (None: not known yet)."""
         self.core.note_flag(step_goal, goal_reached)
-        if self._markers_pub.get_subscription_count() == 0:
-            return      # nobody watches: a message published now would reach no one (volatile), skip building it
+        if not reaches_anyone(self._markers_pub):
+            return      # nobody watches (coto_ros.publishing): skip building them
         outcomes = arbitration.outcomes
         outcomes_xy = None if outcomes is None else [(o.state.x, o.state.y) for o in outcomes]
         self._markers_pub.publish(step_markers(command.header.stamp, arbitration.verdict.winner, next_goal,

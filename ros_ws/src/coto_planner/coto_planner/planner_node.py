@@ -84,6 +84,7 @@ from coto_ros.config_fields import check_options, option
 from coto_ros.executors import executor_option, node_executor
 from coto_ros.node_main import run_node
 from coto_ros.parameters import declare_config
+from coto_ros.publishing import reaches_anyone
 from coto_ros.rejection_log import (MAX_FRAME_ID_LENGTH, MAX_LOG_CHARS, QUOTE_CHARS,  # noqa: F401
                                     REJECTION_LOG_PERIOD_S, RejectionLog, quote, shorten)
 
@@ -256,8 +257,7 @@ class PlannerNode(Node):
         response.time_to_goal = float(plan.time_to_goal_s)
         response.iterations = max(int(plan.iterations), 0)
         response.status = plan.status
-        if self._path_publisher.get_subscription_count() > 0:
-            # (Nobody listening: planned_path is volatile, a path published now would reach no one.)
+        if reaches_anyone(self._path_publisher):     # else nobody would get it (coto_ros.publishing)
             self._after_answer.defer(self._path_publication(plan, stamp, None if request.omit_path else response.path))
         return response
 

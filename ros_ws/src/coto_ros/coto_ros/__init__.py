@@ -10,6 +10,8 @@ modules: the option metadata of their configuration dataclasses, and the argv an
 * :mod:`coto_ros.parameters` - ``declare_config(node, ConfigClass)``: every field a ROS parameter with its
   full descriptor, the configuration built from them, and run-time changes applied or refused.
 
+* :mod:`coto_ros.publishing` - ``reaches_anyone(publisher)``: whether a message published now would reach
+  anyone (a latched topic always, a volatile one only while subscribed); what nobody would get is not built.
 * :mod:`coto_ros.node_main` - one ``main()`` for every node: init (a bad params file is one line, exit 2), build,
   refuse unknown parameter names, spin until shut down, exit cleanly; for the recorder and the replay, signals
   that only set a stop flag, their own loop and an error that still lets them finish (one line, exit 1).

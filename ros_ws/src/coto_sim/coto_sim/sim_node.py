@@ -64,6 +64,7 @@ from coto_ros.config_fields import check_options, option
 from coto_ros.executors import executor_option, node_executor
 from coto_ros.node_main import run_node
 from coto_ros.parameters import declare_config
+from coto_ros.publishing import reaches_anyone
 from coto_ros.rejection_log import MAX_FRAME_ID_LENGTH, RejectionLog, quote, shorten
 from .car_flag_run import CarFlagRunConfig, CarFlagRunEnv, CarState, ShadowOutcome
 
@@ -243,32 +244,32 @@ class SimNode(Node):
 
     def _state_messages(self, observation: np.ndarray) -> tuple[tuple[Observation, CarStateMsg, PointStamped],
                                                                 Publications]:
-        """The messages of the state just reached: (observation, car state, goal), and every publication of it."""
+        """The messages of the state just reached: (observation, car state, goal), and its publications: those
+        whose topic someone hears."""
         header = self._header()
         state = self.env.car_state()
         observation_message = observation_msg(observation, header, self.episode, self.env.episode_step)
         state_message = car_state_msg(state, header)
         goal_message = goal_msg(self.env.goal, header)
+        # Each publisher asked once, each message built only for a topic someone hears (coto_ros.publishing).
         publications = []
-        listened = self._listened
-        if listened(self.odom_pub) or listened(self.tf_pub):
+        odometry_heard, tf_heard = reaches_anyone(self.odom_pub), reaches_anyone(self.tf_pub)
+        if odometry_heard or tf_heard:
             odometry = odometry_msg(state, header, self.base_frame)
-            publications += [(self.odom_pub, odometry), (self.tf_pub, transform_msg(odometry))]
-        publications += [(self.state_pub, state_message), (self.observation_pub, observation_message),
-                         (self.goal_pub, goal_message)]
-        if self.clock_pub is not None and listened(self.clock_pub):
+            if odometry_heard:
+                publications.append((self.odom_pub, odometry))
+            if tf_heard:
+                publications.append((self.tf_pub, transform_msg(odometry)))
+        publications += [(publisher, message) for publisher, message in (
+            (self.state_pub, state_message), (self.observation_pub, observation_message),
+            (self.goal_pub, goal_message)) if reaches_anyone(publisher)]
+        if self.clock_pub is not None and reaches_anyone(self.clock_pub):
             publications.append((self.clock_pub, Clock(clock=header.stamp)))
         return (observation_message, state_message, goal_message), publications
-
-    def _listened(self, publisher) -> bool:
-        """Whether a message on ``publisher`` would reach anyone: ``goal`` is latched (a later subscriber gets the
-        last one), the other topics are volatile (a message published while nobody subscribes is lost anyway)."""
-        return publisher is self.goal_pub or publisher.get_subscription_count() > 0
 
     def _publish(self, publications: Publications, after_answer: bool) -> None:
         """Publish in order: now, or (a service's work) once its answer has been sent (coto_ros.after_answer:
         in lock-step the caller's next request waits on the answer, not on these)."""
-        publications = [(publisher, message) for publisher, message in publications if self._listened(publisher)]
 
         def publish() -> None:
             for publisher, message in publications:
@@ -318,7 +319,8 @@ class SimNode(Node):
                                 reward=float(reward), episode_return=float(self.episode_return),
                                 goals_reached=info['goals_reached'], goal_reached=bool(info['goal_reached']),
                                 terminated=bool(terminated), truncated=bool(truncated), command=executed)
-        publications.append((self.feedback_pub, feedback))
+        if reaches_anyone(self.feedback_pub):
+            publications.append((self.feedback_pub, feedback))
         self._publish(publications, after_answer)
         return feedback, messages
 
