@@ -8,8 +8,9 @@ on the training copy, and routes executed transitions (from one or several arbit
 
 A stretch is also cut when a stream's transitions are not consecutive steps of one episode (a lost or
 reordered message, or a new episode). After ``update_every`` transitions (RL + TO) the buffers are swapped
-for empty ones and one update (PPO, then BC, then the normaliser) runs in the background; the new weights are
-published atomically with ``policy_version + 1`` and a checkpoint is written.
+for empty ones and one update (PPO, then BC, then the normaliser) runs in the background; a checkpoint of the
+new weights is written, then they are served atomically with ``policy_version + 1``: a version that was ever
+served is on disk.
 
 With a checkpointer the learner also keeps the in-process trainer's logs in its run directory: one row per
 update in ``progress.csv`` (and TensorBoard under ``tb/``; the same columns as ``coto train`` where they mean
@@ -307,12 +308,18 @@ class OnlineLearner:
             stats = self.algorithm.update(buffer, dataset if len(dataset) else None, env_steps=n,
                                           observations=new_obs, policy_share=self.last_policy_share)
             version = self.server.version + 1
-            self.server.publish(self.policy, version)   # atomic swap: act() sees old or new weights, never a mix
             stats['policy_share'] = self.last_policy_share
             self.last_stats = stats
+            checkpoint_path = self.checkpoint_path
             if self.checkpointer is not None:
+                # On disk before it is served: every version an arbiter drove with is one a restarted learner
+                # resumes from (served first, a kill before the checkpoint would give a second, different
+                # policy the same version number after the restart).
                 self._log_update(version, stats, row, time.perf_counter() - t0)
-                self.checkpoint_path = str(self.checkpointer.checkpoint_path)
+                checkpoint_path = str(self.checkpointer.checkpoint_path)
+            with self._lock:      # status() reports the served version and its checkpoint together
+                self.checkpoint_path = checkpoint_path
+                self.server.publish(self.policy, version)   # atomic swap: act() sees old or new weights, never a mix
             self.last_error = ''
             done = (version, stats)
         except Exception as exc:  # an update must never take the node down; it is reported in the status

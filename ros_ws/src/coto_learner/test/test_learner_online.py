@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from coto_learner.checkpoint import Checkpointer, load_policy
+from coto_learner.checkpoint import Checkpointer, load_policy, read_archive
 from coto_learner.config import PPOConfig, load_yaml_overrides
 from coto_learner.online import OnlineLearner
 from coto_learner.policy import BetaPolicy
@@ -225,4 +225,29 @@ def test_a_failing_update_callback_does_not_leave_the_learner_updating_for_ever(
     assert learner.wait_for_update(timeout=60) and not learner.update_running
     feed_episode(learner, 'a', 1, 40)
     assert learner.wait_for_update(timeout=60) and learner.policy_version == 2
+    learner.close()
+
+
+def test_a_version_is_on_disk_before_it_is_served(tmp_path):
+    """Found by a status that reported a new version with no checkpoint path: the weights were served first and
+    written after. A learner killed in between would, restarted from the older checkpoint, serve a different
+    policy under the same version number. Now every served version is already in the checkpoint, and a status
+    never shows a version without it."""
+    learner = make(tmp_path, update_every=40, tensorboard=False)
+    served = []
+    publish = learner.server.publish
+
+    def spy(policy, version):
+        on_disk = read_archive(Checkpointer(tmp_path).checkpoint_path)['policy_version']
+        served.append((version, on_disk, learner.checkpoint_path))
+        publish(policy, version)
+    learner.server.publish = spy
+    assert learner.status().checkpoint_path == ''
+    for episode in range(2):
+        feed_episode(learner, 'a', episode, 40)
+        assert learner.wait_for_update(timeout=60)
+    checkpoint = str(Checkpointer(tmp_path).checkpoint_path)
+    assert served == [(1, 1, checkpoint), (2, 2, checkpoint)]
+    status = learner.status()
+    assert (status.policy_version, status.checkpoint_path) == (2, checkpoint)
     learner.close()
