@@ -1,4 +1,5 @@
-"""bench/'s small tools run from a checkout: the head-start physics counts and the lock-step comparison."""
+"""bench/'s small tools run from a checkout: the head-start physics counts, the lock-step comparison and the planner
+worker's side-by-side replay."""
 import json
 import subprocess
 import sys
@@ -31,3 +32,15 @@ def test_compare_lockstep_reads_the_committed_runs_and_refuses_an_unknown_baseli
     assert 'HEAD: 7 runs, 27 rounds' in done.stdout and 'all three changes vs HEAD: per-round ratio median' in done.stdout
     refused = _run('bench/compare_lockstep.py', runs, '--baseline', 'nope')
     assert refused.returncode == 2 and "no run has code 'nope'" in refused.stderr
+
+
+def test_the_planner_worker_replay_gives_the_in_process_plans_bit_for_bit():
+    """bench/planner_worker.py: the hard-bound worker and the in-process controller on the same recorded states.
+    Their times depend on the CPU and are only printed; that every plan is the same is asserted (exit 0)."""
+    done = _run('bench/planner_worker.py', '--episodes', '1', '--rounds', '1')
+    assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
+    result = json.loads(done.stdout.strip().splitlines()[-1])
+    assert result['identical'] and result['plans'] > 0
+    assert 'bit-identical to the in-process one: True' in done.stdout
+    refused = _run('bench/planner_worker.py', '--rounds', '0')
+    assert refused.returncode == 2 and 'at least 1' in refused.stderr
