@@ -266,8 +266,7 @@ class ArbiterNode(Node):
                  self._calls.send(self._simulate, Simulate.Request(candidates=[self._command(head_start, Source.RL)])))
         if while_waiting is not None:
             while_waiting()
-        plan = None if plan_call is None else answer(plan_call, plan_call.timeout_s or self.config.planner_timeout_s,
-                                                     available, plan_reply)
+        plan = None if plan_call is None else answer(plan_call, self.config.planner_timeout_s, available, plan_reply)
         proposal = self.core.propose(plan, act, input_problem)
         simulation = None
         if proposal.simulation_order is not None:

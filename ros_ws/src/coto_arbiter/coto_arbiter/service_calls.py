@@ -53,9 +53,12 @@ class ServiceCalls:
 
     def answer(self, call: PendingCall, timeout_s: float, step_began_s: float = -math.inf,
                reply: Callable[[Any], Any] = lambda response: response) -> Answer:
-        """The call's response (as ``reply`` of it) if it arrives by :func:`answer_deadline`; else why not."""
+        """The call's response (as ``reply`` of it) if it arrives by :func:`answer_deadline`; else why not.
+        ``timeout_s`` is the caller's deadline, for a call that has none of its own (``PendingCall.timeout_s``)."""
         if call.future is None:
             return Answer(problem=call.problem)
+        if call.timeout_s is not None:
+            timeout_s = call.timeout_s
         deadline = answer_deadline(call.started, step_began_s, timeout_s)
         with self._lock:
             self._waits.add(call.event)

@@ -66,6 +66,18 @@ def test_a_late_answer_is_given_up_and_removed_from_the_client():
     assert answer.latency_s >= 0.01
 
 
+def test_a_call_with_a_deadline_of_its_own_is_waited_for_that_long_not_the_callers():
+    client, calls = FakeClient(), ServiceCalls(threading.Event())
+    call = calls.send(client, 'request')
+    call.timeout_s = 1.0                          # e.g. a cold plan in lock-step
+    threading.Timer(0.05, client.futures[0].finish, args=('response',)).start()
+    assert calls.answer(call, 0.01).reply == 'response'    # the caller's 0.01 s would have given it up
+    late = calls.send(client, 'request')
+    late.timeout_s = 0.02
+    answer = calls.answer(late, 1.0)
+    assert answer.late and 'no answer within 20.0 ms' in answer.problem and answer.latency_s < 1.0
+
+
 def test_a_failed_call_is_not_late():
     client, calls = FakeClient(), ServiceCalls(threading.Event())
     call = calls.send(client, 'request')
