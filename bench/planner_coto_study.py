@@ -72,14 +72,15 @@ class RecordingTOController(TOController):
 
 
 def parse_changes(text: str, base: PlannerConfig) -> dict[str, Any]:
-    """``'field=value,field=value'`` -> PlannerConfig changes, each value converted to the field's type."""
-    changes: dict[str, Any] = {}
-    for assignment in filter(None, text.split(',')):
-        name, _, raw = assignment.partition('=')
-        if not hasattr(base, name):
-            raise SystemExit(f'planner_coto_study: unknown PlannerConfig field {name!r} in {text!r}')
-        kind = type(getattr(base, name))
-        changes[name] = (raw.lower() in ('1', 'true', 'yes')) if kind is bool else kind(raw)
+    """``'field=value,field=value'`` -> PlannerConfig changes (coto_config's one ``key=value`` parser; the
+    loader checks names, types and ranges)."""
+    from coto_config.loading import load_dataclass, parse_overrides
+
+    changes = parse_overrides([item for item in text.split(',') if item])
+    try:
+        load_dataclass(PlannerConfig, overrides=changes, base=base)
+    except ValueError as error:
+        raise SystemExit(f'planner_coto_study: {error}') from None
     return changes
 
 

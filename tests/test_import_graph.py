@@ -1,11 +1,11 @@
 """The architecture, checked: the cores never import rclpy (or the ROS plumbing), and no package imports one
 above it. Read from the source (ast), so it fails on the commit that breaks it, whatever the tests import.
 
-Layers, bottom up: coto_ros (plumbing) < coto_sim < coto_planner, coto_learner (not each other) < coto_arbiter
-< coto_bag < coto_cli. ROS is for the nodes: ``*_node.py``, coto_ros, and coto_bag's message conversions. The
-exceptions are ``coto_ros.config_fields``, the option metadata every configuration dataclass carries (so the
-cores state their settings the way the nodes declare them), and ``coto_ros.processes``, the argv of a node and its
-process (the graph's plan builds its command lines with it): pure Python, checked here to stay free of rclpy.
+Layers, bottom up: coto_config (the one configuration path, pure, imports no other coto package) < coto_ros
+(plumbing) < coto_sim < coto_planner, coto_learner (not each other) < coto_arbiter < coto_bag < coto_cli. ROS is
+for the nodes: ``*_node.py``, coto_ros, and coto_bag's message conversions. The exception is
+``coto_ros.processes``, the argv of a node and its process (the graph's plan builds its command lines with it):
+pure Python, checked here to stay free of rclpy.
 """
 from __future__ import annotations
 
@@ -15,13 +15,13 @@ from pathlib import Path
 import pytest
 
 SRC = Path(__file__).resolve().parents[1] / 'ros_ws' / 'src'
-LAYER = {'coto_ros': 0, 'coto_sim': 1, 'coto_planner': 2, 'coto_learner': 2, 'coto_arbiter': 3, 'coto_bag': 4,
+LAYER = {'coto_config': -1, 'coto_ros': 0, 'coto_sim': 1, 'coto_planner': 2, 'coto_learner': 2, 'coto_arbiter': 3, 'coto_bag': 4,
          'coto_cli': 5}
 #: Modules that are ROS-side although their name does not end in _node.py.
 ROS_MODULES = {'coto_bag/rclpy_conversions.py'}
 ROS_IMPORTS = ('rclpy', 'coto_ros')
 #: Modules of coto_ros that are pure Python, which the cores may import.
-PURE_ROS_MODULES = {'coto_ros.config_fields', 'coto_ros.processes'}
+PURE_ROS_MODULES = {'coto_ros.processes'}
 
 
 def imports(path: Path) -> set[str]:
@@ -70,3 +70,9 @@ def test_every_package_is_placed():
     assert packages == set(LAYER), packages ^ set(LAYER)
     assert all(modules(package) for package in LAYER)        # the checks above read real files
     assert 'rclpy' in imports(SRC / 'coto_sim' / 'coto_sim' / 'sim_node.py')   # ... and see their imports
+
+
+def test_the_configuration_package_imports_no_ros_and_no_other_coto_package():
+    offenders = [f'{path.relative_to(SRC)} imports {sorted(found)}' for path in modules('coto_config')
+                 for found in [imports(path) & ({'rclpy', 'rcl_interfaces'} | set(LAYER) - {'coto_config'})] if found]
+    assert offenders == []

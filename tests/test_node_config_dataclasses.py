@@ -11,7 +11,7 @@ import yaml
 
 pytest.importorskip('rclpy')
 
-from coto_ros.config_fields import check_value, flatten_parameters, option_fields, refuse_unknown_names  # noqa: E402
+from coto_config.options import check_value, flatten_parameters, option_fields, refuse_unknown_names  # noqa: E402
 
 SRC = Path(__file__).resolve().parents[1] / 'ros_ws' / 'src'
 #: Parameters rclpy declares on every node by itself (a params file may set them).

@@ -7,6 +7,7 @@
   <maintainer email="coto@example.com">coto developers</maintainer>
   <license>Apache-2.0</license>
 
+  <exec_depend>coto_config</exec_depend>  <!-- its configuration dataclasses: options, loader, flags -->
   <depend>rclpy</depend>
   <depend>coto_interfaces</depend>
   <depend>std_msgs</depend>

@@ -7,6 +7,7 @@
   <maintainer email="coto@example.com">coto developers</maintainer>
   <license>Apache-2.0</license>
 
+  <exec_depend>coto_config</exec_depend>  <!-- its configuration dataclasses: options, loader, flags -->
   <exec_depend>coto_sim</exec_depend>
   <exec_depend>coto_planner</exec_depend>
   <exec_depend>coto_learner</exec_depend>

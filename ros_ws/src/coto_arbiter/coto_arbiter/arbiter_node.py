@@ -52,7 +52,7 @@ from coto_arbiter.arbitration import MAX_TIE_BAND_M, Mode, Source
 from coto_arbiter.markers import step_markers
 from coto_arbiter.service_calls import ServiceCalls
 from coto_arbiter.start_up import LockStepStartUp
-from coto_ros.config_fields import check_options, option
+from coto_config.options import check_options, option
 from coto_ros.executors import executor_option, node_executor
 from coto_ros.node_main import run_node
 from coto_ros.parameters import declare_config

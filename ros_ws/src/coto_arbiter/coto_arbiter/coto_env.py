@@ -102,7 +102,7 @@ def make_coto_carflagrun(planner: Optional[dict[str, Any]] = None, rl_margin: fl
 
     from coto_arbiter.evaluation import in_process_planner_config
     from coto_sim.car_flag_run import CarFlagRunConfig, CarFlagRunEnv
-    from coto_sim.config import load_dataclass
+    from coto_config.loading import load_dataclass
 
     env = CarFlagRunEnv(load_dataclass(CarFlagRunConfig, dict(env_config)))
     # No planner settings: the in-process defaults (no wall-clock deadline, so runs depend on the seed only).

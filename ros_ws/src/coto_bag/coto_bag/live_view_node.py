@@ -25,7 +25,7 @@ from typing import Any, Dict, Optional, Set
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
-from coto_ros.config_fields import check_options, option
+from coto_config.options import check_options, option
 from coto_ros.node_main import run_node
 from coto_ros.parameters import declare_config
 

@@ -11,7 +11,7 @@ import argparse
 from dataclasses import dataclass
 from typing import Dict, Iterator, List, Optional, Sequence
 
-from coto_ros.config_fields import add_arguments, option
+from coto_config.options import add_arguments, option
 
 from coto_bag.qos_profiles import QosProfileRecord, adapt_offer_to_recorded_offers
 from coto_bag.recording import TopicSelector

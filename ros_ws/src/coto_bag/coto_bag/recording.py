@@ -12,7 +12,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Callable, Dict, Optional, Sequence
 
-from coto_ros.config_fields import option
+from coto_config.options import option
 
 from coto_bag.message_definitions import MessageDefinitionSource
 from coto_bag.qos_profiles import QosProfileRecord, adapt_request_to_offers

@@ -60,7 +60,7 @@ def sha256_of(path: Path) -> str:
 def _settings(args: argparse.Namespace) -> dict[str, Any]:
     from coto_arbiter.evaluation import in_process_planner_config
     from coto_sim.car_flag_run import CarFlagRunConfig
-    from coto_sim.config import load_dataclass
+    from coto_config.loading import load_dataclass
 
     try:
         env = load_dataclass(CarFlagRunConfig, args.env_config) if args.env_config else CarFlagRunConfig()

@@ -121,7 +121,7 @@ def write_csv(path: Path, results) -> None:
 def evaluate(args: argparse.Namespace) -> dict:
     """Run the evaluation ``args`` describe; returns the summary (raises ValueError on bad arguments)."""
     from coto_sim.car_flag_run import CarFlagRunConfig, CarFlagRunEnv
-    from coto_sim.config import load_dataclass
+    from coto_config.loading import load_dataclass
     from coto_sim.rollout import evaluation_seeds, run_episodes
 
     if args.trials < 1:

@@ -121,7 +121,7 @@ def _frame(camera: np.ndarray, canvas_image, caption: str, legend: bool):
 def render_episode(args: argparse.Namespace) -> dict:
     """Run the episode ``args`` describe and write its GIF; returns a summary (ValueError on bad arguments)."""
     from coto_sim.car_flag_run import CarFlagRunConfig, CarFlagRunEnv
-    from coto_sim.config import load_dataclass
+    from coto_config.loading import load_dataclass
     from coto_sim.rollout import evaluation_seeds, run_episodes
 
     from coto_cli.evaluate import build_controller

@@ -222,7 +222,7 @@ def resolve_ppo(where: str, overrides: Mapping[str, Any], steps: int) -> dict[st
 
 def resolve_env(where: str, overrides: Mapping[str, Any]) -> dict[str, Any]:
     from coto_sim.car_flag_run import CarFlagRunConfig
-    from coto_sim.config import load_dataclass
+    from coto_config.loading import load_dataclass
 
     check_keys(f'{where}.env', overrides, {f.name for f in dataclasses.fields(CarFlagRunConfig)})
     try:

@@ -121,7 +121,7 @@ def _normalised_env(env_kwargs: dict[str, Any]) -> tuple[dict[str, Any], Optiona
     """(resolved CarFlagRunConfig, resolved PlannerConfig or None, rl margin, comparison) of env kwargs."""
     from coto_planner.config import PlannerConfig
     from coto_sim.car_flag_run import CarFlagRunConfig
-    from coto_sim.config import load_dataclass
+    from coto_config.loading import load_dataclass
 
     env = {k: v for k, v in env_kwargs.items() if k not in ARBITER_KWARGS}
     planner = env_kwargs.get('planner')

@@ -61,7 +61,7 @@ def to_reference(run_dir: Path, episodes: int, progress: bool = False) -> dict[s
     from coto_planner.config import PlannerConfig
     from coto_planner.to_controller import TOController
     from coto_sim.car_flag_run import CarFlagRunConfig, CarFlagRunEnv
-    from coto_sim.config import load_dataclass
+    from coto_config.loading import load_dataclass
     from coto_sim.rollout import run_episodes, training_episode_seed
 
     from coto_arbiter.evaluation import in_process_planner_config

@@ -18,10 +18,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Optional
 
-from coto_ros.config_fields import add_arguments, check_arguments, option
+from coto_config.options import add_arguments, check_arguments, option
 
 from .checkpoint import CheckpointError
-from .config import PPOConfig, load_yaml_overrides, parse_overrides
+from .config import PPOConfig
 from .controller import make_policy_controller
 
 DEFAULT_STEPS = 1_000_000  # the paper's training budget
@@ -97,25 +97,17 @@ def resolve_train_args(args: argparse.Namespace) -> dict[str, Any]:
         if args.out is None:
             raise ValueError('--out DIR is required (or --resume DIR)')
         out, resume = Path(args.out), False
-    config = PPOConfig()
-    if args.config is not None:
-        config = PPOConfig.from_dict(load_yaml_overrides(args.config), base=config)
-    config = PPOConfig.from_dict(parse_overrides(args.overrides), base=config)
+    from coto_config.loading import load_dataclass
+    config = load_dataclass(PPOConfig, args.config, overrides=args.overrides, section='ppo')
     check_arguments(args, TrainRunOptions, _RUN_FLAGS)       # --steps must be >= 1, ...
     steps = args.steps
     stop_at = getattr(args, 'stop_at', None)
     snapshot_every = getattr(args, 'snapshot_every', None)
     env_kwargs: dict[str, Any] = {}
     if getattr(args, 'train_env_config', None) is not None:
-        import yaml
-        try:
-            env_kwargs = yaml.safe_load(Path(args.train_env_config).read_text()) or {}
-        except (OSError, yaml.YAMLError) as exc:
-            raise ValueError(f'cannot read {args.train_env_config}: {exc}') from None
-        if not isinstance(env_kwargs, dict):
-            raise ValueError(f'{args.train_env_config} must hold a mapping of CarFlagRunConfig fields')
+        from coto_config.loading import read_document
         from coto_sim.car_flag_run import CarFlagRunConfig
-        from coto_sim.config import load_dataclass
+        env_kwargs = dict(read_document(args.train_env_config))
         load_dataclass(CarFlagRunConfig, env_kwargs)  # validate now, not in a worker process
     return {'config': config, 'out_dir': out, 'steps': steps, 'seed': 0 if args.seed is None else args.seed,
             'resume': resume, 'num_envs': args.num_envs or 1, 'env_kwargs': env_kwargs,

@@ -1,19 +1,18 @@
 """Typed configuration of the learner: OpenAI Baselines PPO2 ``mujoco`` defaults plus behavioural cloning.
 
 Every default below is the Baselines value (``baselines/ppo2/defaults.py: mujoco()`` and ``ppo2.learn``) unless
-the comment says otherwise. Override from YAML (:func:`load_yaml_overrides`) or ``key=value`` strings.
+the comment says otherwise. Built like every coto configuration by :func:`coto_config.loading.load_dataclass`
+(a YAML file of these fields, the ``ppo`` block of a learner params file, ``key=value`` overrides).
 """
 
 from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any, Mapping
 
-import yaml
-
-from coto_ros.config_fields import option
+from coto_config.loading import load_dataclass
+from coto_config.options import option
 
 
 #: advantage_baseline choices: V(s) (PPO, the paper) or the TO's counterfactual r_TO + gamma V(s'_TO).
@@ -198,92 +197,12 @@ class PPOConfig:
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], base: 'PPOConfig | None' = None) -> 'PPOConfig':
-        """A config from ``base`` (defaults if None) with the keys of ``data`` replaced, type-checked."""
-        values = (base or cls()).to_dict()
-        types = {f.name: f for f in dataclasses.fields(cls)}
-        for key, raw in data.items():
-            if key not in types:
-                raise ValueError(f'PPOConfig: unknown key {key!r} (known: {", ".join(sorted(types))})')
-            values[key] = _coerce(key, raw, type(values[key]) if key != 'hidden_sizes' else tuple)
-        return cls(**values)
+        """A config from ``base`` (defaults if None) with the keys of ``data`` replaced, type-checked
+        (:func:`coto_config.loading.load_dataclass`)."""
+        return load_dataclass(cls, data, base=base)
 
     def replace(self, **changes: Any) -> 'PPOConfig':
         return PPOConfig.from_dict(changes, base=self)
 
 
-def _coerce(key: str, raw: Any, kind: type) -> Any:
-    try:
-        if kind is bool:
-            if isinstance(raw, bool):
-                return raw
-            if isinstance(raw, str) and raw.lower() in ('true', 'false', '1', '0', 'yes', 'no'):
-                return raw.lower() in ('true', '1', 'yes')
-            raise TypeError
-        if kind is int:
-            if isinstance(raw, bool) or (isinstance(raw, float) and not raw.is_integer()):
-                raise TypeError
-            return int(float(raw)) if isinstance(raw, str) else int(raw)
-        if kind is float:
-            if isinstance(raw, bool):
-                raise TypeError
-            return float(raw)
-        if kind is str:
-            if not isinstance(raw, str):
-                raise TypeError
-            return raw
-        if kind is tuple:
-            if isinstance(raw, str):
-                raw = [p for p in raw.replace('[', '').replace(']', '').split(',') if p.strip()]
-            return tuple(int(x) for x in raw)
-    except (TypeError, ValueError):
-        pass
-    else:
-        return raw
-    raise ValueError(f'PPOConfig: {key}={raw!r} is not a valid {kind.__name__}')
-
-
-def load_yaml_overrides(path: str | Path) -> dict[str, Any]:
-    """Read a YAML file of config overrides.
-
-    Accepts either a flat mapping of :class:`PPOConfig` keys or a ROS 2 parameter file
-    (``node_name: {ros__parameters: {...}}``), in which case only the keys that are PPOConfig fields are taken.
-    """
-    path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text())
-    except OSError as exc:
-        raise ValueError(f'cannot read config file {path}: {exc.strerror}') from None
-    except yaml.YAMLError as exc:
-        raise ValueError(f'config file {path} is not valid YAML: {exc}') from None
-    if data is None:
-        return {}
-    if not isinstance(data, dict):
-        raise ValueError(f'config file {path} must hold a mapping, got {type(data).__name__}')
-    # ROS 2 parameter file layout: {node: {ros__parameters: {ppo: {...}}}} (or dotted 'ppo.<field>' keys)
-    nested = [v['ros__parameters'] for v in data.values() if isinstance(v, dict) and 'ros__parameters' in v]
-    if nested:
-        merged: dict[str, Any] = {}
-        for params in nested:
-            block = params.get('ppo', {})
-            if not isinstance(block, dict):
-                raise ValueError(f'config file {path}: ppo must be a mapping of PPOConfig fields')
-            merged.update(block)
-            merged.update({k[4:]: v for k, v in params.items() if k.startswith('ppo.')})
-        return merged
-    if isinstance(data.get('ppo'), dict):
-        return dict(data['ppo'])
-    return data
-
-
-def parse_overrides(items: list[str] | None) -> dict[str, Any]:
-    """``['lr=1e-3', 'n_steps=64']`` -> dict (values are parsed as YAML scalars)."""
-    out: dict[str, Any] = {}
-    for item in items or []:
-        if '=' not in item:
-            raise ValueError(f'override {item!r} is not of the form key=value')
-        key, value = item.split('=', 1)
-        out[key.strip()] = yaml.safe_load(value)
-    return out
-
-
-__all__ = ['PPOConfig', 'load_yaml_overrides', 'parse_overrides']
+__all__ = ['PPOConfig']

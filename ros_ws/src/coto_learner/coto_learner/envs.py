@@ -25,7 +25,7 @@ ARBITRATION_KEY = 'arbitration'
 def make_carflagrun(**env_config: Any):
     """CarFlagRun with ``CarFlagRunConfig`` fields from ``env_config`` (module-level: picklable for workers)."""
     from coto_sim.car_flag_run import CarFlagRunConfig, CarFlagRunEnv
-    from coto_sim.config import load_dataclass
+    from coto_config.loading import load_dataclass
     return CarFlagRunEnv(load_dataclass(CarFlagRunConfig, dict(env_config)))
 
 

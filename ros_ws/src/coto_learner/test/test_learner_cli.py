@@ -36,7 +36,7 @@ def test_train_then_resume_from_the_command_line(tmp_path, capsys):
 
 @pytest.mark.parametrize('argv, complaint', [
     (['--steps', '64'], '--out'),
-    (['--out', 'x', '--set', 'n_stepz=3'], "unknown key 'n_stepz'"),
+    (['--out', 'x', '--set', 'n_stepz=3'], 'PPOConfig has no setting n_stepz (did you mean n_steps?)'),
     (['--out', 'x', '--set', 'gamma=2'], 'gamma'),
     (['--out', 'x', '--steps', '0'], '--steps'),
     (['--out', 'x', '--stop-at', '0'], '--stop-at'),

@@ -8,7 +8,8 @@ import pytest
 import torch
 
 from coto_learner.checkpoint import Checkpointer, load_policy, read_archive
-from coto_learner.config import PPOConfig, load_yaml_overrides
+from coto_config.loading import load_dataclass
+from coto_learner.config import PPOConfig
 from coto_learner.online import OnlineLearner
 from coto_learner.policy import BetaPolicy
 
@@ -120,7 +121,7 @@ def test_rejects_malformed_transitions_and_training_off():
 def test_shipped_yaml_holds_the_defaults():
     from pathlib import Path
     path = Path(__file__).resolve().parents[1] / 'config' / 'learner.yaml'
-    assert PPOConfig.from_dict(load_yaml_overrides(path)) == PPOConfig()
+    assert load_dataclass(PPOConfig, path, section='ppo') == PPOConfig()
 
 
 def feed_episode(learner, stream, episode, steps, version=None, reward=0.5, rl_every=2):

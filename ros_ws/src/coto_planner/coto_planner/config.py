@@ -12,7 +12,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping
 
-from coto_ros.config_fields import check_options, option, option_fields
+from coto_config.loading import load_dataclass
+from coto_config.options import check_options, option, option_fields
 
 from coto_planner.car_model import RACECAR_REAR_AXLE_TO_COM_M, RACECAR_WHEELBASE_M
 
@@ -25,7 +26,7 @@ STEERING_COMMANDS = ('planned', 'end_lag_compensated', 'mean_lag_compensated')
 
 def _option(default: Any, description: str, low: float | None = None, high: float | None = None,
             choices: tuple[str, ...] | None = None, unit: str = '') -> Any:
-    """A PlannerConfig field: the shared option metadata (coto_ros.config_fields; ``unit`` SI, shown after the
+    """A PlannerConfig field: the shared option metadata (coto_config.options; ``unit`` SI, shown after the
     description as ``[unit]``). Every field may change while the planner node runs (it rebuilds its optimizer),
     hence ``runtime``."""
     return option(default, description, unit=unit, low=low, high=high, choices=choices, runtime=True)
@@ -167,34 +168,20 @@ class PlannerConfig:
     @classmethod
     def from_dict(cls, values: Mapping[str, Any], base: 'PlannerConfig | None' = None) -> 'PlannerConfig':
         """Build from a mapping of field names over ``base`` (defaults if None); unknown keys are an error
-        (a typo must not pass silently)."""
-        known = {spec.name for spec in dataclasses.fields(cls)}
-        unknown = sorted(set(values) - known)
-        if unknown:
-            raise ValueError(f'unknown planner option(s) {unknown}; known: {sorted(known)}')
-        return dataclasses.replace(base, **dict(values)) if base is not None else cls(**dict(values))
+        (a typo must not pass silently). :func:`coto_config.loading.load_dataclass`."""
+        return load_dataclass(cls, values, base=base)
 
     @classmethod
     def from_yaml(cls, path: str | Path, base: 'PlannerConfig | None' = None) -> 'PlannerConfig':
         """Load from a YAML file: a flat mapping, or the ROS layout ``<node or /**>: {ros__parameters: {...}}``
-        of ``config/planner.yaml``. Only planner fields are read from the ROS layout (node-only parameters
-        such as the frame name are skipped)."""
-        import yaml
-
-        with open(path, encoding='utf-8') as stream:
-            document = yaml.safe_load(stream) or {}
-        if not isinstance(document, dict):
-            raise ValueError(f'{path}: expected a mapping at the top level')
-        for value in document.values():
-            if isinstance(value, dict) and 'ros__parameters' in value:
-                known = {spec.name for spec in dataclasses.fields(cls)}
-                return cls.from_dict({k: v for k, v in value['ros__parameters'].items() if k in known}, base)
-        return cls.from_dict(document, base)
+        of ``config/planner.yaml``, from which only planner fields are read (node-only parameters such as the
+        frame name are skipped)."""
+        return load_dataclass(cls, path, base=base)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
 
 
 def option_specs() -> list[dataclasses.Field]:
-    """The fields of :class:`PlannerConfig` with their metadata (``coto_ros.config_fields.option_of``)."""
+    """The fields of :class:`PlannerConfig` with their metadata (``coto_config.options.option_of``)."""
     return option_fields(PlannerConfig)

@@ -20,7 +20,7 @@ import dataclasses
 from pathlib import Path
 from typing import Any, Mapping, Union
 
-from coto_ros.config_fields import add_arguments, changes_from_arguments
+from coto_config.options import add_arguments, changes_from_arguments
 
 from coto_planner.config import PlannerConfig
 from coto_planner.to_controller import TOController

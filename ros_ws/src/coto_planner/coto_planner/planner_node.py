@@ -80,7 +80,7 @@ from nav_msgs.msg import Path
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from coto_ros.after_answer import AfterAnswer
-from coto_ros.config_fields import check_options, option
+from coto_config.options import check_options, option
 from coto_ros.executors import executor_option, node_executor
 from coto_ros.node_main import run_node
 from coto_ros.parameters import declare_config

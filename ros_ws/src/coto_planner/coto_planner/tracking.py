@@ -17,6 +17,8 @@ from typing import Any
 
 import numpy as np
 
+from coto_config.loading import load_dataclass
+
 from coto_planner.config import PlannerConfig
 from coto_planner.evaluation import add_planner_arguments, planner_config_from_args
 from coto_planner.to_controller import TOController
@@ -26,14 +28,8 @@ DEFAULT_VARIANTS = ('steering_command=planned', 'steering_command=end_lag_compen
 
 
 def _parse_variant(text: str, base: PlannerConfig) -> PlannerConfig:
-    changes: dict[str, Any] = {}
-    for assignment in filter(None, text.split(',')):
-        name, _, raw = assignment.partition('=')
-        if not hasattr(base, name):
-            raise ValueError(f'unknown PlannerConfig field {name!r} in variant {text!r}')
-        kind = type(getattr(base, name))
-        changes[name] = (raw.lower() in ('1', 'true', 'yes')) if kind is bool else kind(raw)
-    return base.replace(**changes)
+    """``'field=value,field=value'`` over ``base`` (coto_config's one ``key=value`` parser and loader)."""
+    return load_dataclass(PlannerConfig, overrides=[item for item in text.split(',') if item], base=base)
 
 
 def measure(config: PlannerConfig, seeds: list[int], progress: bool = False) -> dict[str, Any]:

@@ -240,7 +240,7 @@ def test_config_rejects_bad_values_and_unknown_keys():
         PlannerConfig(solver='snopt')
     with pytest.raises(ValueError, match='max_velocity_mps'):
         PlannerConfig(max_velocity_mps=float('nan'))
-    with pytest.raises(ValueError, match='unknown planner option'):
+    with pytest.raises(ValueError, match='PlannerConfig has no setting horizon'):
         PlannerConfig.from_dict({'horizon': 10})
     assert PlannerConfig.from_dict({'weight_x': 2}).weight_x == 2.0
 

@@ -1,9 +1,7 @@
 """The ROS 2 plumbing every coto node shares (the cores of the other packages never import it, but for its pure
-modules: the option metadata of their configuration dataclasses, and the argv and process of a node).
+module :mod:`coto_ros.processes`, the argv and process of a node). The configuration dataclasses it declares as
+ROS parameters are stated with :mod:`coto_config`.
 
-* :mod:`coto_ros.config_fields` - pure Python: ``option(default, description, unit=, low=, high=, choices=,
-  runtime=)`` for the fields of a component's configuration dataclass, their checks, and the command-line flags
-  built from them (``coto train``, ``coto evaluate``).
 * :mod:`coto_ros.processes` - pure Python: the ``ros2 run`` argv of a node (namespace, remaps, params file,
   ``-p`` values) and ``NodeProcess`` (start, interrupt then SIGKILL, kill, log, restart) for the graph's plan,
   the tests and the benchmarks.

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from typing import Any, Optional
 
-from coto_ros.config_fields import option
+from coto_config.options import option
 
 EXECUTORS = ('auto', 'events', 'single')
 

@@ -1,4 +1,4 @@
-"""A node's ROS parameters, declared from its configuration dataclass (:mod:`coto_ros.config_fields`).
+"""A node's ROS parameters, declared from its configuration dataclass (:mod:`coto_config.options`).
 
     self.config = declare_config(self, SimNodeConfig, on_change=self._apply)
     self.env_config = declare_config(self, CarFlagRunConfig, prefix='env.', description_prefix='CarFlagRun: ')
@@ -20,7 +20,7 @@ from typing import Any, Callable, Optional, TypeVar
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
 
-from coto_ros.config_fields import default_of, describe, option_fields, option_of, value_type
+from coto_config.options import default_of, describe, option_fields, option_of, value_type
 
 __all__ = ['declare_config', 'descriptor_of', 'parameter_defaults']
 

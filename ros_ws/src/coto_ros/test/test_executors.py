@@ -5,7 +5,7 @@ import pytest
 
 rclpy = pytest.importorskip('rclpy')
 
-from coto_ros.config_fields import check_options  # noqa: E402
+from coto_config.options import check_options  # noqa: E402
 from coto_ros.executors import EXECUTORS, executor_option, make_executor  # noqa: E402
 
 

@@ -11,7 +11,7 @@ rclpy = pytest.importorskip('rclpy')
 from rclpy.node import Node  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 
-from coto_ros.config_fields import check_options, option, option_fields  # noqa: E402
+from coto_config.options import check_options, option, option_fields  # noqa: E402
 from coto_ros.parameters import declare_config, descriptor_of, parameter_defaults  # noqa: E402
 
 

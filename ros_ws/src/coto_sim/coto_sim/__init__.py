@@ -5,7 +5,7 @@ loaded only when an environment is made). Public API::
 
     from coto_sim import CarFlagRunEnv, CarFlagRunConfig, CarState, ShadowOutcome   # car_flag_run
     from coto_sim.rollout import Controller, EpisodeResult, run_episodes, evaluation_seeds
-    from coto_sim.config import load_dataclass
+    from coto_config.loading import load_dataclass
 """
 
 from gymnasium.envs.registration import register, registry

@@ -76,9 +76,9 @@ import gymnasium
 import numpy as np
 from gymnasium import spaces
 
-from coto_ros.config_fields import option
+from coto_config.loading import load_dataclass
+from coto_config.options import option
 
-from .config import load_dataclass
 from .racecar import CarState, RacecarPhysics, RacecarWorld
 
 __all__ = ['CarFlagRunConfig', 'CarState', 'ShadowOutcome', 'CarFlagRunEnv', 'observation_from_state',
@@ -173,7 +173,7 @@ class CarFlagRunConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any], overrides: Any = None) -> 'CarFlagRunConfig':
-        """Defaults overlaid with ``data`` then ``overrides`` (see :func:`coto_sim.config.load_dataclass`)."""
+        """Defaults overlaid with ``data`` then ``overrides`` (see :func:`coto_config.loading.load_dataclass`)."""
         return load_dataclass(cls, data, overrides)
 
     @classmethod

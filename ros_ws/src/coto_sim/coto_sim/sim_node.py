@@ -60,7 +60,7 @@ from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Header
 
 from coto_ros.after_answer import AfterAnswer
-from coto_ros.config_fields import check_options, option
+from coto_config.options import check_options, option
 from coto_ros.executors import executor_option, node_executor
 from coto_ros.node_main import run_node
 from coto_ros.parameters import declare_config

@@ -2,8 +2,9 @@
 
 Each field says what it means (description), in which unit, within which range or among which choices, and
 whether a running node may take a new value (``runtime``). The ROS parameters (:mod:`coto_ros.parameters`,
-``declare_config``), the command line (:func:`add_arguments`, :func:`changes_from_arguments`) and validation
-(:func:`check_options`) all read these numbers, so they cannot drift apart::
+``declare_config``), the command line (:func:`add_arguments`, :func:`changes_from_arguments`), the loader
+(:mod:`coto_config.loading`) and validation (:func:`check_options`) all read these numbers, so they cannot
+drift apart::
 
     @dataclass
     class WatchdogConfig:

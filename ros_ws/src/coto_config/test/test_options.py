@@ -1,4 +1,4 @@
-"""coto_ros.config_fields: the option metadata, its checks and the command-line flags built from it (no ROS)."""
+"""coto_config.options: the option metadata, its checks and the command-line flags built from it (no ROS)."""
 from __future__ import annotations
 
 import argparse
@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import pytest
 
-from coto_ros.config_fields import (add_arguments, changes_from_arguments, check_arguments, check_options,
+from coto_config.options import (add_arguments, changes_from_arguments, check_arguments, check_options,
                                     check_value, describe, flatten_parameters, option, option_fields, option_of,
                                     refuse_unknown_names)
 
