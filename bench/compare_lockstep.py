@@ -5,9 +5,11 @@ Input: a JSON-lines file, one ``bench/coto.py`` output object per run, each with
 (which version it measured) added. Per round, the lock-step graph's steps/s over the in-process loop's of the same
 round; the two versions compared by the medians of those per-round ratios (and of the graph's steps/s), with a
 bootstrap 95 % interval of the difference (10,000 resamples, seed 0) and a one-sided Mann-Whitney test (normal
-approximation). The machine is shared and noisy: only runs interleaved in one session mean anything.
+approximation). The machine is shared and noisy: only runs interleaved in one sitting mean anything.
 
-    python bench/compare_lockstep.py [results/bench/coto-lockstep-session11-runs.jsonl] [--baseline HEAD]
+    python bench/compare_lockstep.py [RUNS.jsonl] [--baseline HEAD]
+
+The default input is a committed comparison, ``DEFAULT_RUNS``; ``results/archive/README.md`` lists the others.
 """
 from __future__ import annotations
 
@@ -17,6 +19,8 @@ import math
 import sys
 
 import numpy as np
+
+DEFAULT_RUNS = 'results/archive/bench-lockstep-head-start-after-a-to-win/lockstep-runs.jsonl'
 
 
 def mann_whitney_greater(x: np.ndarray, y: np.ndarray) -> float:
@@ -33,7 +37,7 @@ def mann_whitney_greater(x: np.ndarray, y: np.ndarray) -> float:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
-    parser.add_argument('runs', nargs='?', default='results/bench/coto-lockstep-session11-runs.jsonl',
+    parser.add_argument('runs', nargs='?', default=DEFAULT_RUNS,
                         help='JSON lines: bench/coto.py outputs with "run" and "code" added (default: %(default)s)')
     parser.add_argument('--baseline', default='HEAD',
                         help='the "code" label of the version compared against (default: %(default)s)')

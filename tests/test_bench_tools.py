@@ -26,7 +26,7 @@ def test_the_head_start_after_a_to_win_costs_no_physics_beyond_no_head_start():
 
 
 def test_compare_lockstep_reads_the_committed_runs_and_refuses_an_unknown_baseline():
-    runs = 'results/bench/coto-lockstep-session11-runs.jsonl'
+    runs = 'results/archive/bench-lockstep-head-start-after-a-to-win/lockstep-runs.jsonl'
     done = _run('bench/compare_lockstep.py', runs, '--baseline', 'HEAD')
     assert done.returncode == 0, done.stderr[-2000:]
     assert 'HEAD: 7 runs, 27 rounds' in done.stdout and 'all three changes vs HEAD: per-round ratio median' in done.stdout

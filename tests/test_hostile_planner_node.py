@@ -1,4 +1,4 @@
-"""Hostile input for the `planner` node (issue #16), each against a planner process of its own.
+"""Hostile input for the `planner` node, each against a planner process of its own.
 
 * The warm plan that hung the node for good (x = 1e6 m, then x = 117126.87 m with yaw_rate = -6.35e5 after a
   cold plan from the reset(seed=1) state) is answered, and so is the next request.
@@ -172,7 +172,7 @@ def test_a_killed_node_takes_its_spinning_worker_with_it(planner_factory):
     assert wait_until(lambda: not pid_alive(worker), 30.0), 'the worker outlived its SIGKILLed node'
 
 
-#: The issue's pass: 300 requests with long frame ids, 35 of them 16 MB (here 10 of 16 MB and 290 of up to
+#: The hostile pass: 300 requests with long frame ids, 35 of them 16 MB (here 10 of 16 MB and 290 of up to
 #: 256 KiB: the same per-request cost in the log, a tenth of the traffic for a loaded test machine).
 HUGE_FRAME_IDS = 10
 HUGE_FRAME_ID_LENGTH = 16 * MiB
@@ -205,9 +205,9 @@ def test_a_flood_of_long_frame_ids_costs_one_short_line_per_period(planner_facto
     assert planner.node.interrupt() == 0, planner.node.log()[-3000:]
 
 
-#: The sequence that grew the planner's memory in the 10-minute hostile soak (results/soak/README-session6.md):
-#: plan requests with 1 MiB frame ids, several in flight at once. Without them the planner's RSS stays flat
-#: under the same client (bench/hostile.py --plan-kinds, issue #16).
+#: The sequence that grew the planner's memory in the 10-minute hostile soak
+#: (results/archive/soak-hostile-planner-memory/README.md): plan requests with 1 MiB frame ids, several in flight
+#: at once. Without them the planner's RSS stays flat under the same client (bench/hostile.py --plan-kinds).
 BURST = 10                     # requests in flight at once (the default service_queue_depth)
 BURSTS = 24
 #: Stated bound: once the first half of the bursts has been answered, the second half adds at most this much
