@@ -8,7 +8,7 @@ with random candidates and a winner that repeats the previous one with probabili
 come in runs), and counts PyBullet control steps (replays included) and ``saveState`` calls per executed step:
 
 * ``never``: no head start (the in-process loop's physics);
-* ``always``: a head start on every step (the rule until session 11);
+* ``always``: a head start on every step (an earlier rule, for comparison);
 * ``after a TO win``: only when the policy's candidate is simulated first anyway (today's rule).
 
     python bench/head_start_physics.py [--steps 200] [--seeds 3]
