@@ -52,7 +52,7 @@ REPO = Path(__file__).resolve().parents[1]
 GRAPH_TRAIN_CONFIG = REPO / 'ros_ws' / 'src' / 'coto_arbiter' / 'config' / 'graph-train.yaml'
 UPDATE_TRANSITIONS = 2048
 EPISODE_STEPS = 200
-TARGET_RATIO = 0.6          # issue #15: graph lock-step training at 0.6x in process or better
+TARGET_RATIO = 0.6          # the goal: graph lock-step training at 0.6x in process or better
 
 
 def environment() -> dict[str, str]:

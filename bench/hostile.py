@@ -1,4 +1,5 @@
-"""A hostile client for a running graph: the requests and messages of issue #16, bounded in count and time.
+"""A hostile client for a running graph: malformed, oversized and pathological requests and messages, bounded in
+count and time.
 
     python bench/hostile.py --seconds 60 --count 5000                # planner and learner of a one-group graph
     python bench/hostile.py --planner /g0/plan --learner '' --rate 50
@@ -54,7 +55,7 @@ def percentile(values: list[float], q: float) -> float:
 
 
 def plan_requests(max_string: int, kinds: frozenset[str] | None = None):
-    """Endless hostile plan requests (the issue's warm sequence first, then the rest in turn); only ``kinds``
+    """Endless hostile plan requests (the warm sequence that hung the planner first, then the rest in turn); only ``kinds``
     (names of PLAN_KINDS) if given."""
     from coto_interfaces.srv import Plan
 

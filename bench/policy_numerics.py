@@ -11,10 +11,11 @@ taken, and the median over rounds is reported, so slow drifts of the load cancel
 
 Variants (``coto_learner.numerics``):
 
-* ``compatible``: coto's default since issue #10, MKL in its ``COMPATIBLE`` branch (SSE2 code, the same bits on
+* ``compatible``: coto's default, MKL in its ``COMPATIBLE`` branch (SSE2 code, the same bits on
   every x86-64 CPU);
-* ``off``:        CNR off, MKL's own kernel for this CPU (coto before issue #10): torch computes once before
-  coto_learner is imported with ``MKL_CBWR`` unset, after which MKL's branch can no longer be changed;
+* ``off``:        CNR off, MKL's own kernel for this CPU (how coto computed before its portable numerics): torch
+  computes once before coto_learner is imported with ``MKL_CBWR`` unset, after which MKL's branch can no longer
+  be changed;
 * ``auto``:       ``MKL_CBWR=AUTO``, CNR with this CPU's kernels (reproducible on this machine only).
 
 Per variant, with ``torch.set_num_threads(1)`` (``PPOConfig.torch_threads``) and the shipped policy:

@@ -1,6 +1,6 @@
 """Soak: the real-time graph (sim at 20 Hz, planner, learner, arbiter) with the recorder, for N minutes.
 
-    python bench/soak.py --minutes 30            # the soak of the reliability issue (on demand, not a CI test)
+    python bench/soak.py --minutes 30            # the long soak (on demand, not a CI test)
     python bench/soak.py --minutes 10            # the 10-minute recording: recorded == published per topic
     python bench/soak.py                         # 2 minutes (what `make bench` runs)
     python bench/soak.py --minutes 10 --hostile  # the same beside bench/hostile.py from the end of the warm-up
@@ -10,7 +10,7 @@ launcher: arbiter first, recorder last). Meanwhile a census node of this process
 and notes each message's publisher sequence number and source timestamp. Figures:
 
 * memory per node: RSS (from /proc) after the warm-up vs at the end, as growth in % (median of 3 samples
-  each; the issue's bound: under 10 %);
+  each; the reliability bound: under 10 %);
 * missed control periods: sim ticks that did not happen (gaps in the sim's 20 Hz observation stamps) plus
   control steps the arbiter left without a command; also commands later than one period, the watchdog's
   brakes, and the observation -> command latency percentiles;
@@ -204,7 +204,7 @@ def main(argv: list[str] | None = None) -> int:
                         help='launch the control loop under SCHED_FIFO (launch_graph.sh --control-rt)')
     parser.add_argument('--hostile', action='store_true',
                         help='run bench/hostile.py against the graph\'s planner and learner from the end of the '
-                             'warm-up to the end (issue #16: the figures with and without it are the comparison)')
+                             'warm-up to the end (the figures with and without it are the comparison)')
     parser.add_argument('--hostile-rate', type=float, default=50.0, help='its sends per second (default 50)')
     args = parser.parse_args(argv)
     duration = args.minutes * 60.0

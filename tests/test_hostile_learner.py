@@ -1,4 +1,4 @@
-"""Hostile input for the learner (issue #16): bounded memory whatever the senders do, and nothing dropped silently.
+"""Hostile input for the learner: bounded memory whatever the senders do, and nothing dropped silently.
 
 Core (no ROS): a stream id longer than MAX_STREAM_ID_LENGTH or holding a NUL is refused before anything is
 stored; at most ``max_streams`` streams keep per-stream state, the idle ones evicted; a wrong-sized action is
@@ -6,7 +6,7 @@ described by its size, not echoed.
 
 Node (a learner process in training mode, fed by a probe):
 
-* the issue's flood: valid transitions that each carry a new 1 MB stream id (they made the learner grow by
+* a flood of valid transitions that each carry a new 1 MB stream id (they made the learner grow by
   ~1 MB each, for good): dropped unread, counted in ``diagnostics``, the node's RSS within a stated bound;
 * transitions from thousands of streams: the per-stream state stays at ``max_streams``;
 * raw CDR that is no Transition, or whose strings hold a NUL: counted and reported, never silent, and the
@@ -177,7 +177,7 @@ def transition(stream: str, step: int, source: int = TO) -> Transition:
 
 @pytest.mark.slow
 def test_new_1_mb_stream_ids_are_dropped_unread_and_memory_stays_bounded(learner):
-    """The issue's flood: each valid transition carries a new 1 MB stream id (three passes of 200)."""
+    """A flood in which each valid transition carries a new 1 MB stream id (three passes of 200)."""
     learner.publisher.publish(transition('warm_up', 0))
     learner.wait_for(transitions_received=1)
     rss_before = rss_bytes(learner.node.pid)

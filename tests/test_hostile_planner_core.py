@@ -1,4 +1,5 @@
-"""Hostile input for the planner's core (issue #16): plans that once never returned, and the hard bound.
+"""Hostile input for the planner's core: plans that spin the solver forever without the warm-start
+rule, and the hard bound.
 
 * In process: a cold plan from the ``reset(seed=1)`` state, then a warm plan whose state differs only in
   x = 1e6 m (or x = 117126.87 m with yaw_rate = -6.35e5) spun fatrop forever. The optimizer now starts
@@ -38,7 +39,7 @@ RESET_SEED_1_STATE = dict(x=6.216799985245096e-05, y=8.314026273737577e-08, yaw=
                           steering_angle=5.10380035479745e-07, vx=0.00038668733776294465, vy=-3.504452054219326e-07,
                           yaw_rate=-1.8099588368485303e-06, steering_rate=2.7528389840523925e-06)
 RESET_SEED_1_GOAL = (0.11827842, 4.50463705)
-#: The two states of the issue: the reset(seed=1) state moved to x = 1e6 m, and to x = 117126.87 m with a
+#: The two hostile states: the reset(seed=1) state moved to x = 1e6 m, and to x = 117126.87 m with a
 #: yaw rate of -6.35e5 rad/s (the yaw rate is not used by the plan; the position is what matters).
 HOSTILE_STATES = [dict(RESET_SEED_1_STATE, x=1e6),
                   dict(RESET_SEED_1_STATE, x=117126.87, yaw_rate=-6.35e5)]

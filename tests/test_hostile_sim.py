@@ -1,4 +1,4 @@
-"""Hostile input for the sim (issue #16): bounded log and memory whatever a client sends, every field validated.
+"""Hostile input for the sim: bounded log and memory whatever a client sends, every field validated.
 
 A sim process in lock-step and one in real time, in namespaces of their own, each fed by a probe:
 

@@ -11,7 +11,7 @@ How each number is compared (results/README.md, "Reproducibility"):
   Not the stochastic CoTO cells: they were made while CoTOController sampled from torch's global generator,
   which torch seeds at random per process (it has its own seeded stream since; results/README.md says so).
 * A number that is not portable is compared statistically, with its false-failure rate stated: here the
-  evaluation with CNR off (MKL's kernel for this CPU, what coto computed before issue #10), which must not
+  evaluation with CNR off (MKL's kernel for this CPU, what coto computed before its portable numerics), which must not
   differ from the table by more than rounding noise does (an exact sign test, false failures 4.0e-4).
   Never a per-episode tolerance.
 """
@@ -183,7 +183,7 @@ def test_this_cpus_own_kernels_differ_from_table1_only_by_noise(tmp_path):
     assert p >= SIGN_TEST_ALPHA, differences
 
 
-# --- beyond the paper (issue #14): the horizon configuration, results/coto-horizon/ --------------------------------
+# --- beyond the paper: the horizon configuration, results/coto-horizon/ --------------------------------------------
 HORIZON = RESULTS / 'coto-horizon'
 
 

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
-# Issue #15's equivalence: audit the graph runs' recordings, evaluate every final policy on the same 50 held-out
-# episodes (CoTO-PPO deterministic, the paper's TO, one-step), compare them paired, draw the curves.
+# Graph against in-process training: audit the graph runs' recordings, evaluate every final policy on the same
+# 50 held-out episodes (CoTO-PPO deterministic, the paper's TO, one-step), compare them paired, draw the curves.
 # Needs the runs of run.sh in runs/graph-training/. Writes into results/graph-training/.
 set -euo pipefail
 repo=$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)

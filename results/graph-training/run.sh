@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Issue #15's equivalence runs: CoTO-PPO trained in the graph (K lock-step groups, one learner) and in process,
+# The equivalence runs: CoTO-PPO trained in the graph (K lock-step groups, one learner) and in process, the
 # same settings and seeds, 100k steps each. Resumable: a graph run whose learner checkpoint exists continues from
 # it (the arbiters then run their episodes again from the first: give --episodes the ones still to do).
 #   results/graph-training/run.sh graph SEED [K]      -> runs/graph-training/graph-k{K}-s{SEED}/

@@ -1,4 +1,5 @@
-"""Evaluation caches are keyed by the numerics a policy computed with (issue #10), and `coto table1 --policy`."""
+"""Evaluation caches are keyed by the numerics a policy computed with (coto_learner.numerics), and
+`coto table1 --policy`."""
 import json
 from pathlib import Path
 
