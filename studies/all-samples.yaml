@@ -1,5 +1,5 @@
-# Does CoTO-PPO's policy learn past its TO when every step's proposal is a PPO sample? (issue #14,
-# results/beyond-the-paper.md, section 7). Under the look-ahead the policy wins 5-9 % of its training steps: PPO
+# Does CoTO-PPO's policy learn past its TO when every step's proposal is a PPO sample?
+# (results/beyond-the-paper.md, section 7). Under the look-ahead the policy wins 5-9 % of its training steps: PPO
 # sees ~110 samples per 2048-step rollout and behavioural cloning ~1480 pairs, and the policy alone plateaus at its
 # TO's level (18.71 m at 150k, TO 18.97). With ppo_samples 'all' the TO-won steps' proposals, simulated anyway, are
 # trained too, with the one-step counterfactual advantage r_RL - r_TO + gamma (V(s'_RL) - V(s'_TO)), 2048 samples

@@ -1,5 +1,5 @@
 # Does cloning the TO by likelihood (bc_loss: nll) let CoTO-PPO's stochastic policy win more of its training
-# steps, and so learn more by PPO? (issue #14, results/beyond-the-paper.md, section 8). Under the look-ahead the
+# steps, and so learn more by PPO? (results/beyond-the-paper.md, section 8). Under the look-ahead the
 # policy wins 5-7 % of its training steps and its entropy rises to ~0 nats (results/lookahead/progress-la-cfbc-s0,
 # learning_curve.png): the mode MSE of the paper's BC places the mode, PPO would have to narrow the spread, and it
 # sees ~110 samples per rollout. The likelihood narrows it around the TO's action. Screening: seed 0, 50k steps of

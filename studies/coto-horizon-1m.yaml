@@ -1,4 +1,4 @@
-# Issue #14, item 3's last step: the beyond-the-paper configuration (studies/coto-horizon.yaml: the `progress` TO,
+# The beyond-the-paper configuration (studies/coto-horizon.yaml: the `progress` TO,
 # trained with the look-ahead comparison and the learner options of results/beyond-the-paper.md section 4,
 # deployed with the horizon comparison) taken to 1M steps, 3 seeds, the learning rate annealed over 1M.
 # Compared with pure PPO at 1M (results/ppo, one seed: 19.22 m on 100 episodes) and the `progress` TO alone.

@@ -1,4 +1,4 @@
-# The beyond-the-paper configuration of CoTO-PPO (issue #14; results/beyond-the-paper.md, section 10;
+# The beyond-the-paper configuration of CoTO-PPO (results/beyond-the-paper.md, section 10;
 # results/coto-horizon/): the `progress` TO, trained with the look-ahead comparison and the learner options
 # of section 4, deployed with the horizon comparison. 3 seeds x 300k steps, the policies evaluated on 100
 # held-out episodes, deterministic. The shipped runs are results/lookahead/progress-la-cfbc-s0 and

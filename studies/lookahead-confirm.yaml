@@ -1,5 +1,5 @@
-# Does the look-ahead comparison make CoTO-PPO's policy learn faster, with the `progress` TO? (issue #14,
-# results/beyond-the-paper.md, section 6). The same learner (all learner options), one-step vs look-ahead,
+# Does the look-ahead comparison make CoTO-PPO's policy learn faster, with the `progress` TO?
+# (results/beyond-the-paper.md, section 6). The same learner (all learner options), one-step vs look-ahead,
 # 2 seeds, 50k steps of a 300k-step schedule. Seed 0 of both variants comes from earlier studies
 # (lookahead.yaml, screen.yaml): copied into runs/lookahead-confirm/, adopted and resumed.
 # Run: coto study studies/lookahead-confirm.yaml

@@ -1,4 +1,4 @@
-# Screening study of the look-ahead arbitration (issue #14, results/beyond-the-paper.md): the one-step comparison
+# Screening study of the look-ahead arbitration (results/beyond-the-paper.md): the one-step comparison
 # vetoes any manoeuvre that pays later, so "never worse than the TO" fails at step 0 for every preset; comparing
 # reward + the TO's predicted progress from each candidate's end state does not (30 episodes, untrained policy:
 # 18.95 vs the TO's 18.97 with `progress`). Does CoTO-PPO still learn past its TO under it, and does its policy

@@ -1,5 +1,5 @@
-# Screening study of CoTO-PPO's learner options and planner presets (issue #14): one seed first, 150k steps
-# of a 300k-step schedule, a snapshot every 50k. Run: coto study studies/screen.yaml
+# Screening study of CoTO-PPO's learner options and planner presets (results/beyond-the-paper.md, section 4): one
+# seed first, 150k steps of a 300k-step schedule, a snapshot every 50k. Run: coto study studies/screen.yaml
 name: screen
 out: runs/screen
 algo: coto-ppo

@@ -1,4 +1,4 @@
-# Issue #14, after the 1M study: does cloning with the policy's spread (bc_spread_weight, docs/design.md
+# After the 1M study (results/coto-horizon-1m/): does cloning with the policy's spread (bc_spread_weight, docs/design.md
 # "CoTO-PPO's learner options") feed PPO more winning proposals than the horizon configuration's learner, and does
 # that buy return? The configuration of studies/coto-horizon.yaml plus bc_spread_weight 1: the mode MSE plus the
 # policy's variance, so that the stochastic proposals gather around the cloned action. Screened on the 300k

@@ -1,4 +1,4 @@
-# Issue #14, after results/spread/ and results/ushape/: a teacher that does not fade. Both sharper-head screens
+# After results/spread/ and results/ushape/: a teacher that does not fade. Both sharper-head screens
 # raised the training share 3-4x, and the policy alone collapsed, because cloning (the TO's wins only, faded with
 # the share) lost its pairs and PPO on look-ahead wins took over. Here the TO's action is cloned on every step,
 # the policy's wins too (bc_pairs every_step; no gap filter, no fading), beside PPO on the winners, with the

@@ -1,4 +1,4 @@
-# Issue #14, after the 1M study and the spread screen (results/spread/): heads that can choose an end. The TO drives
+# After the 1M study and the spread screen (results/spread/): heads that can choose an end. The TO drives
 # full speed forward or full speed back; a unimodal Beta head cloned to that either stays flat (its samples rarely
 # beat the TO: the policy wins ~5 % of its training steps) or, made narrow, averages the two into a stop (the policy
 # alone then stops). min_concentration 0.2 lets a head be U- or J-shaped, and the likelihood (bc_loss nll) fits it
