@@ -354,9 +354,9 @@ def _domain_id() -> int:
 # ====================================================================== (b) lock-step graph
 #: Arbiter variants: (label, parameters). The first is the shipped configuration.
 GRAPH_VARIANTS = [
-    ('events executor, look-ahead', {'executor': 'auto', 'look_ahead': True}),
-    ('events executor, no look-ahead', {'executor': 'auto', 'look_ahead': False}),
-    ('single-threaded executor, look-ahead', {'executor': 'single', 'look_ahead': True}),
+    ('events executor, early requests', {'executor': 'auto', 'pipeline_requests': True}),
+    ('events executor, no early requests', {'executor': 'auto', 'pipeline_requests': False}),
+    ('single-threaded executor, early requests', {'executor': 'single', 'pipeline_requests': True}),
 ]
 #: Executors of the sim, planner and learner (their ``executor`` parameter): the first is what
 #: scripts/launch_graph.sh gives a lock-step graph; the second, the nodes' default, is measured with the shipped

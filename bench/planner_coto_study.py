@@ -6,7 +6,7 @@
 For each planner variant, on the same evaluation seeds (``coto_sim.rollout.evaluation_seeds``):
 
 * ``TO-only``: the TO controller alone (the paper's "Trajectory Optimization" row);
-* ``CoTO, untrained``: ``CoTOController(TOController(config), policy, Mode.COTO, deterministic=False)``
+* ``CoTO, untrained``: ``CoTOController(TOController(config), policy, deterministic=False)``
   with a freshly initialised Beta policy (``torch.manual_seed(0); BetaPolicy(7, [-3, -0.7], [3, 0.7])``,
   re-seeded for every variant so each samples the same random numbers), i.e. CoTO-PPO before its first
   update. The paper claims this starts at the TO's level (Algorithm 1 executes the better of the two).
@@ -96,7 +96,6 @@ def flip_share(velocities: list[list[float]]) -> float:
 
 def run_mode(config: PlannerConfig, seeds: list[int], coto: bool) -> dict[str, Any]:
     import torch
-    from coto_arbiter.arbitration import Mode
     from coto_arbiter.in_process import CoTOController
     from coto_learner.policy import BetaPolicy
     from coto_sim.car_flag_run import CarFlagRunEnv
@@ -107,7 +106,7 @@ def run_mode(config: PlannerConfig, seeds: list[int], coto: bool) -> dict[str, A
     if coto:
         torch.manual_seed(0)
         policy = BetaPolicy(7, [-3.0, -0.7], [3.0, 0.7])
-        controller = CoTOController(planner, policy, Mode.COTO, deterministic=False)
+        controller = CoTOController(planner, policy, deterministic=False)
     env = CarFlagRunEnv()
     started = time.perf_counter()
     try:

@@ -20,7 +20,7 @@ EXIT_TIMEOUT = 15.0
 
 @pytest.mark.parametrize('name, value, message', [
     ('executor', 'bogus', 'executor must be one of'),
-    ('mode', 'greedy', "unknown arbiter mode 'greedy'"),
+    ('mode', 'greedy', "ArbitrationConfig.mode must be one of coto, to, policy, got 'greedy'"),
     ('odom_frame', '', 'odom_frame must not be empty'),
 ])
 def test_bad_parameters_are_refused_with_the_reason(name, value, message):
@@ -36,7 +36,7 @@ def test_bad_parameters_are_refused_with_the_reason(name, value, message):
 def test_the_executable_exits_2_on_a_bad_configuration(tmp_path):
     arbiter = NodeProcess('arbiter', 'coto_arbiter', 'arbiter', tmp_path, parameters={'mode': 'greedy'})
     assert arbiter.wait(EXIT_TIMEOUT * 2) == 2
-    assert "arbiter: invalid configuration: unknown arbiter mode 'greedy'" in arbiter.log()
+    assert "arbiter: invalid configuration: ArbitrationConfig.mode must be one of coto, to, policy, got 'greedy'" in arbiter.log()
 
 
 def test_a_misspelt_parameter_is_refused_with_the_closest_name(tmp_path):
@@ -47,6 +47,21 @@ def test_a_misspelt_parameter_is_refused_with_the_closest_name(tmp_path):
     assert ("arbiter: invalid configuration: node 'arbiter' has no parameter 'planer_timeout' "
             "(did you mean 'planner_timeout_s'?)") in arbiter.log()
     assert 'Traceback' not in arbiter.log()
+
+
+def test_the_renamed_pipelining_parameter_is_refused_with_its_new_name_and_old_mode_names_are_taken(tmp_path):
+    arbiter = NodeProcess('arbiter', 'coto_arbiter', 'arbiter', tmp_path, parameters={'look_ahead': False})
+    assert arbiter.wait(EXIT_TIMEOUT * 2) == 2
+    assert ("arbiter: invalid configuration: node 'arbiter' has no parameter 'look_ahead' "
+            "(renamed: it is 'pipeline_requests' now)") in arbiter.log()
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    try:
+        node = ArbiterNode(context=context, parameter_overrides=[Parameter('mode', value='to-only')])
+        assert node.mode.label == 'to' and node.arbitration.mode == 'to'
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=context)
 
 
 def test_a_parameter_change_at_run_time_is_refused_not_ignored():

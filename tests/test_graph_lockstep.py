@@ -191,7 +191,7 @@ def test_graph_episodes_equal_the_in_process_coto_episodes(run, log):
         env.close()
     # The arbiter asked planner and learner ahead from the shadow outcome, and the prediction always held
     # (only a reset or a reached flag, whose successor is unknown, need the step's answer first).
-    used, missed = map(int, re.findall(r'look-ahead used (\d+), missed (\d+)', run['arbiter_log'])[-1])
+    used, missed = map(int, re.findall(r'early requests used (\d+), missed (\d+)', run['arbiter_log'])[-1])
     assert missed == 0 and used >= 0.8 * EPISODES * STEPS, (used, missed)
 
 

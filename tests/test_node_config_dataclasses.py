@@ -23,6 +23,8 @@ NOT_NODES = {'graph'}
 def node_configs() -> dict[str, list[tuple[str, type]]]:
     """node name -> its configuration dataclasses, each with the prefix of its parameters."""
     from coto_arbiter.arbiter_node import ArbiterNodeConfig
+    from coto_arbiter.arbitration_config import ArbitrationConfig
+    from coto_arbiter.continuation_node import ContinuationNodeConfig
     from coto_bag.live_view_node import LiveViewConfig
     from coto_bag.recording import RecorderConfig
     from coto_learner.config import PPOConfig
@@ -34,7 +36,8 @@ def node_configs() -> dict[str, list[tuple[str, type]]]:
     return {'sim': [('', SimNodeConfig), ('env.', CarFlagRunConfig)],
             'planner': [('', PlannerNodeConfig), ('', PlannerConfig)],
             'learner': [('', LearnerNodeConfig), ('ppo.', PPOConfig)],
-            'arbiter': [('', ArbiterNodeConfig)],
+            'arbiter': [('', ArbitrationConfig), ('', ArbiterNodeConfig)],
+            'continuation': [('', ContinuationNodeConfig), ('', PlannerConfig), ('env.', CarFlagRunConfig)],
             'recorder': [('', RecorderConfig)],
             'live_view': [('', LiveViewConfig)]}
 
@@ -69,7 +72,7 @@ def shipped_sections() -> list[tuple[str, str]]:
 
 def test_every_node_ships_its_params_file():
     packages = {'sim': 'coto_sim', 'planner': 'coto_planner', 'learner': 'coto_learner',
-                'arbiter': 'coto_arbiter', 'recorder': 'coto_bag', 'live_view': 'coto_bag'}
+                'arbiter': 'coto_arbiter', 'continuation': 'coto_arbiter', 'recorder': 'coto_bag', 'live_view': 'coto_bag'}
     assert set(packages) == set(node_configs())
     missing = [f'{package}/config/{node}.yaml' for node, package in packages.items()
                if not (SRC / package / 'config' / f'{node}.yaml').is_file()]
@@ -95,7 +98,7 @@ def test_a_misspelt_name_or_a_bad_value_is_refused_by_name():
         load_into_configs('sim', {'env': {'physics_dtt': 0.01}})
     with pytest.raises(ValueError, match=r'CarFlagRunConfig\.physics_dt must be in \[0\.001, 0\.05\]'):
         load_into_configs('sim', {'env': {'physics_dt': 0.5}})
-    with pytest.raises(ValueError, match=r"PPOConfig\.bc_loss must be one of \('mode_mse', 'nll'\)"):
+    with pytest.raises(ValueError, match=r"PPOConfig\.bc_loss must be one of mode_mse, nll, got 'mse'"):
         load_into_configs('learner', {'ppo': {'bc_loss': 'mse'}})
 
 

@@ -37,6 +37,11 @@ def _arbiter(**kw):
     return ArbiterNode(**kw)
 
 
+def _continuation(**kw):
+    from coto_arbiter.continuation_node import ContinuationNode
+    return ContinuationNode(**kw)
+
+
 def _live_view(**kw):
     from coto_bag.live_view_node import LiveViewNode
     return LiveViewNode(**kw)
@@ -52,19 +57,23 @@ NODES = {
     'planner': (SRC / 'coto_planner' / 'config' / 'planner.yaml', _planner),
     'learner': (SRC / 'coto_learner' / 'config' / 'learner.yaml', _learner),
     'arbiter': (SRC / 'coto_arbiter' / 'config' / 'arbiter.yaml', _arbiter),
+    'continuation': (SRC / 'coto_arbiter' / 'config' / 'continuation.yaml', _continuation),
     'recorder': (SRC / 'coto_bag' / 'config' / 'recorder.yaml', _recorder),
     'live_view': (SRC / 'coto_bag' / 'config' / 'live_view.yaml', _live_view),
 }
 
 
-#: Parameters whose shipped value is a placeholder the test must replace (the recorder opens its output file).
-PER_RUN = {'output', 'port'}
+#: Parameters whose shipped value is a placeholder the test must replace (the recorder opens its output file, the
+#: continuation node loads its policy file).
+PER_RUN = {'output', 'port', 'policy_file'}
+POLICY = SRC.parents[1] / 'results' / 'ppo' / 'policy.pt'
 
 
 def _parameters(make, args, tmp_path):
     context = rclpy.Context()
     per_run = ['-p', f'output:={tmp_path / "test.mcap"}'] if make is _recorder else []
     per_run += ['-p', 'port:=0'] if make is _live_view else []       # two servers in one test: any free port
+    per_run += ['-p', f'policy_file:={POLICY}'] if make is _continuation else []
     rclpy.init(context=context, args=[*(args or ['--ros-args']), *per_run])
     try:
         node = make(context=context)

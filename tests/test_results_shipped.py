@@ -27,7 +27,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from coto_cli.eval_cache import cache_path, evaluation_args, read_cache_file, read_episodes, sha256_of
+from coto_cli.eval_cache import cache_path, read_cache_file, read_episodes, sha256_of
 
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / 'results'
@@ -79,9 +79,23 @@ def _values(tree, key):
             yield from _values(v, key)
 
 
+def evaluation(mode: str, policy, trials: int, deterministic: bool, preset: str | None = None,
+               comparison: str = 'one-step'):
+    """What `coto evaluate --mode MODE --policy POLICY --trials TRIALS [--deterministic] ...` runs."""
+    from coto_arbiter.arbitration_config import ArbitrationConfig
+    from coto_arbiter.evaluation import EvaluationConfig
+    from coto_planner.config import PlannerConfig
+    from coto_planner.evaluation import in_process_planner_config, load_preset
+    from coto_sim.rollout import EvaluationEpisodes
+
+    planner = in_process_planner_config(PlannerConfig.from_dict(load_preset(preset)) if preset else None)
+    return EvaluationConfig(ArbitrationConfig(mode=mode, comparison=comparison), EvaluationEpisodes(trials=trials),
+                            None if policy is None else str(policy), deterministic, planner)
+
+
 def _committed_cell(mode: str, algo: str | None, deterministic: bool) -> Path:
     """Table 1's per-episode CSV of a cell: the cache entry `coto table1` made (coto_cli.eval_cache)."""
-    args = evaluation_args(mode, policy=SHIPPED[algo] if algo else None, trials=100, deterministic=deterministic)
+    args = evaluation(mode, SHIPPED[algo] if algo else None, 100, deterministic)
     label = f"{mode}-{algo or 'none'}-{'det' if deterministic or mode == 'to' else 'sto'}"
     cell = cache_path(RESULTS / 'eval', args, label=label).with_suffix('') / 'episodes.csv'
     assert cell.is_file(), f'{cell.relative_to(REPO)}: the per-episode results of this Table 1 cell are missing'
@@ -104,7 +118,7 @@ def _print_side_by_side(new, old):
 def test_evaluating_again_gives_table1s_first_episodes_exactly(mode, algo, deterministic, tmp_path):
     import torch
 
-    from coto_cli.evaluate import evaluate
+    from coto_arbiter.evaluation import evaluate
     from coto_learner.numerics import ensure_portable
 
     state = ensure_portable(torch)
@@ -112,8 +126,7 @@ def test_evaluating_again_gives_table1s_first_episodes_exactly(mode, algo, deter
         f'MKL is in branch {state["branch"]}, not COMPATIBLE: something computed with torch before coto_learner ' \
         f'was imported, or MKL_CBWR was set ({state})'
     committed = read_episodes(_committed_cell(mode, algo, deterministic))[:3]
-    evaluate(evaluation_args(mode, policy=SHIPPED[algo] if algo else None, trials=3, deterministic=deterministic,
-                             out=tmp_path, no_progress=True))
+    evaluate(evaluation(mode, SHIPPED[algo] if algo else None, 3, deterministic), tmp_path, progress=False)
     again = read_episodes(tmp_path / 'episodes.csv')
     _print_side_by_side(again, committed)
     assert _as_stored(again) == _as_stored(committed)
@@ -201,11 +214,10 @@ def test_the_horizon_policy_is_the_300k_snapshot_of_seed_0_of_the_lookahead_runs
 
 
 def test_evaluating_the_horizon_configuration_again_gives_its_first_episodes_exactly(tmp_path):
-    from coto_cli.evaluate import evaluate
+    from coto_arbiter.evaluation import evaluate
 
     committed = read_episodes(HORIZON / 'episodes.csv')[:2]
-    evaluate(evaluation_args('coto', policy=HORIZON / 'policy.pt', trials=2, deterministic=True, out=tmp_path,
-                             no_progress=True, planner_preset='progress', arbitration='horizon'))
+    evaluate(evaluation('coto', HORIZON / 'policy.pt', 2, True, 'progress', 'horizon'), tmp_path, progress=False)
     again = read_episodes(tmp_path / 'episodes.csv')
     _print_side_by_side(again, committed)
     assert _as_stored(again) == _as_stored(committed)

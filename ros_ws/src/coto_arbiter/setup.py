@@ -22,6 +22,7 @@ setup(
     entry_points={
         'console_scripts': [
             'arbiter = coto_arbiter.arbiter_node:main',
+            'continuation = coto_arbiter.continuation_node:main',
         ],
     },
 )

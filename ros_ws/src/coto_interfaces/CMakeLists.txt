@@ -24,6 +24,8 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "srv/Act.srv"
   "srv/SavePolicy.srv"
   "srv/RecordingReady.srv"
+  "srv/PlanValues.srv"
+  "srv/Continue.srv"
   DEPENDENCIES std_msgs geometry_msgs nav_msgs
 )
 

@@ -5,20 +5,24 @@ came, whether one came late, the episode and step it heard) and says what to ask
 to record. It never reads a clock: when a request is due is :func:`answer_deadline` of times the node passes.
 
 Per control step the planner (``plan``) and the learner (``act``) are asked concurrently, both candidates are
-shadow-simulated in one ``simulate`` request, and :func:`coto_arbiter.arbitration.decide` (``rl_margin``,
-default 0, the rule the in-process trainer uses) picks the better one (ties to the TO). Degraded paths:
+shadow-simulated in one ``simulate`` request, the comparison (``coto_arbiter.comparisons``, chosen by the
+:class:`~coto_arbiter.arbitration_config.ArbitrationConfig`) asks the world what it needs beyond the rewards (the
+node answers through ``plan_values`` or ``continuation``, under a deadline), and
+:func:`coto_arbiter.arbitration.decide` - the rule the in-process trainer uses - picks the better one (ties to the
+TO). Degraded paths:
 
 * planner late or failed -> the previous plan's next command (shifted by one step), flagged degraded;
   with no previous plan left, no TO candidate (CoTO then executes the policy's and says so);
 * learner absent or late -> TO only;
 * simulation late, failed or stale (real time: answered from another step) -> TO (the bounded side);
+* the comparison's question not answered in time -> compared on the one-step rewards, with the comparison's flag;
 * sim absent -> no command, and a decision record (winner UNKNOWN) says so (:meth:`ArbiterCore.sim_absent_record`).
 
 Candidate ordering: the shadow simulation lists the previous step's winner last (:func:`simulation_order`, the
 rule of the in-process ``simulate_pair_outcomes``): the sim's world then already holds that candidate's end
 state and commits it without simulating it again when it wins again (winners come in runs).
 
-Look-ahead (``look_ahead``): the executed candidate's shadow outcome is exactly the state the sim commits
+Early requests (``pipeline_requests``): the executed candidate's shadow outcome is exactly the state the sim commits
 (CarFlagRun's shadow simulation is bit-exact), so as soon as a command is sent the next step's plan and act
 requests may leave for that predicted state (:meth:`ArbiterCore.prediction`). They are used only if the real
 next observation, state and goal equal the prediction bit for bit (otherwise they are dropped and asked
@@ -38,19 +42,21 @@ one's first back to back; a restarted sim starts over), checked before the step 
 its command goes out, or its shadow simulation was answered from another episode. Arrival order, not stamps:
 a clock that jumps, or one observation stamped far ahead, cannot make every later step look stale.
 
-Requests in flight are the node's (``calls``): the core keeps the look-ahead's without looking into them and
+Requests in flight are the node's (``calls``): the core keeps the early ones without looking into them and
 hands back those whose answers are no longer wanted, for the node to abandon.
 """
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any, Generic, Optional, Sequence, TypeVar
+from typing import Any, Callable, Generic, Optional, Sequence, TypeVar
 
 import numpy as np
 
 from coto_arbiter.arbitration import (Candidate, Degradation, Mode, Source, Verdict, decide, head_start_pays,
                                       needs_simulation, simulation_order)
+from coto_arbiter.arbitration_config import ArbitrationConfig
+from coto_arbiter.comparisons import WorldAnswer
 
 #: Real time: without a complete observation for this many control periods the sim counts as absent.
 SIM_ABSENT_PERIODS = 3.0
@@ -62,7 +68,7 @@ Reply = TypeVar('Reply')
 
 def answer_deadline(sent_s: float, step_began_s: float, timeout_s: float) -> float:
     """When an answer is due: ``timeout_s`` after its request left, or after its step began when that is later
-    (a look-ahead request is early; its answer is due ``timeout_s`` after its step's observation arrived)."""
+    (an early request is sent ahead; its answer is due ``timeout_s`` after its step's observation arrived)."""
     return max(sent_s, step_began_s) + timeout_s
 
 
@@ -70,11 +76,18 @@ def answer_deadline(sent_s: float, step_began_s: float, timeout_s: float) -> flo
 class ArbiterConfig:
     """What the core is told once: the node's parameters of the same names."""
 
-    mode: Mode = Mode.COTO
+    arbitration: ArbitrationConfig = field(default_factory=ArbitrationConfig)   # mode, comparison, margin
     deterministic: bool = False       # the policy's candidate is its distribution's mode
-    rl_margin: float = 0.0            # [m] see coto_arbiter.arbitration.rl_wins
     odom_frame: str = 'odom'          # the frame of car states and valid goals
-    look_ahead: bool = True
+    pipeline_requests: bool = True    # send the next step's requests early (see the module doc)
+
+    @property
+    def mode(self) -> Mode:
+        return self.arbitration.arbiter_mode
+
+    @property
+    def rl_margin(self) -> float:
+        return self.arbitration.rl_margin
 
 
 # ---------------------------------------------------------------------------------------------------- inputs
@@ -258,6 +271,7 @@ class Arbitration:
     outcomes: Optional[tuple[ShadowOutcome, ShadowOutcome]]   # [TO's, RL's], None when not simulated
     simulate_latency_s: float = math.nan
     simulated_from: Optional[Step] = None     # (episode, step) the sim answered simulate from
+    comparison: Optional[WorldAnswer] = None  # what the world answered the comparison's question (None: not asked)
 
     def executed_outcome(self) -> Optional[ShadowOutcome]:
         """The shadow outcome of the executed candidate (None when not simulated or a fallback won)."""
@@ -295,6 +309,13 @@ class DecisionRecord:
     learner_latency: float = math.nan         # [s]
     simulate_latency: float = math.nan        # [s]
     decision_latency: float = math.nan        # [s]
+    comparison: str = 'one-step'
+    to_ahead_value: float = math.nan          # [m] what the comparison added to each reward
+    rl_ahead_value: float = math.nan
+    comparison_latency: float = math.nan      # [s]
+    continuation_policy_version: int = 0
+    to_continuation_xy: tuple[float, ...] = ()
+    rl_continuation_xy: tuple[float, ...] = ()
     degraded_reason: str = ''
     degraded_flags: int = 0
 
@@ -315,6 +336,15 @@ class TransitionRecord:
     log_prob: float
     value: float
     policy_version: int
+    # What the arbitration compared (coto_interfaces/Transition): () and NaN where not known.
+    to_action: tuple[float, ...] = ()
+    to_reward: float = math.nan
+    to_next_observation: tuple[float, ...] = ()
+    rl_action: tuple[float, ...] = ()
+    rl_reward: float = math.nan
+    rl_next_observation: tuple[float, ...] = ()
+    rl_log_prob: float = math.nan
+    rl_value: float = math.nan
 
 
 @dataclass
@@ -375,7 +405,7 @@ class ControlStepInputs:
 
 # ---------------------------------------------------------------------------------------------------- the core
 @dataclass
-class _Lookahead:
+class _EarlyRequests:
     """Requests sent ahead (the node's ``calls``) and the step they were sent for."""
 
     prediction: Prediction
@@ -403,20 +433,21 @@ class ArbiterCore:
         if not config.odom_frame:
             raise ValueError('odom_frame must not be empty (the frame of the car state and goals, REP 105: odom)')
         self.config = config
+        self._rule = config.arbitration.rule()
         self._memory = _EpisodeMemory()
-        self._ahead: Optional[_Lookahead] = None
+        self._ahead: Optional[_EarlyRequests] = None
         self._heard_episode: Optional[int] = None     # real time: the episode of the observation heard last
         self._memory_episode: Optional[int] = None    # real time: the episode the memory belongs to
         self.goals_refused = 0
-        self.lookahead_hits = 0
-        self.lookahead_misses = 0
+        self.early_hits = 0
+        self.early_misses = 0
         self.stale_steps_dropped = 0
 
     # ------------------------------------------------------------------ episode memory
     def start_episode(self) -> Any:
-        """Forget the previous episode; returns the look-ahead calls to abandon (None: none)."""
+        """Forget the previous episode; returns the early calls to abandon (None: none)."""
         self._memory = _EpisodeMemory()
-        return self.drop_lookahead()
+        return self.drop_early()
 
     @property
     def reached_flags(self) -> list[GoalXY]:
@@ -444,7 +475,7 @@ class ArbiterCore:
         return GoalGate(self._memory.goal_xy, Problem(refusal + '; planning toward the previous goal',
                                                       Degradation.GOAL_REFUSED), refusal)
 
-    # ------------------------------------------------------------------ requests and the look-ahead
+    # ------------------------------------------------------------------ requests, sent early or not
     def questions_for(self, observation: Sequence[float], state: CarStateValues,
                       goal_xy: Optional[GoalXY]) -> Questions:
         """The plan and act requests of one control step; no plan request without a valid goal. A plan for a
@@ -458,32 +489,32 @@ class ArbiterCore:
         return Questions(plan, act)
 
     def prediction(self, arbitration: Arbitration, goal_xy: Optional[GoalXY]) -> Optional[Prediction]:
-        """The next step to ask about ahead (None: look-ahead off, nothing simulated, or the flag moves)."""
-        outcome = arbitration.executed_outcome() if self.config.look_ahead else None
+        """The next step to ask about early (None: early requests off, nothing simulated, or the flag moves)."""
+        outcome = arbitration.executed_outcome() if self.config.pipeline_requests else None
         if outcome is None or outcome.goal_reached:
             return None
         return Prediction(outcome.observation, outcome.state, goal_xy)
 
-    def hold_lookahead(self, prediction: Prediction, calls: Any) -> None:
+    def hold_early(self, prediction: Prediction, calls: Any) -> None:
         """Keep the requests sent for ``prediction`` until the real step is known."""
-        self._ahead = _Lookahead(prediction, calls)
+        self._ahead = _EarlyRequests(prediction, calls)
 
-    def take_lookahead(self, observation: Sequence[float], state: CarStateValues,
+    def take_early(self, observation: Sequence[float], state: CarStateValues,
                        goal_xy: Optional[GoalXY]) -> tuple[Any, Any]:
-        """(calls to use, calls to abandon) for this step: the look-ahead's if it predicted exactly this."""
+        """(calls to use, calls to abandon) for this step: the early ones if they predicted exactly this."""
         ahead, self._ahead = self._ahead, None
         if ahead is None:
             return None, None
         predicted = ahead.prediction
         if (predicted.observation == tuple(observation) and predicted.goal_xy == goal_xy
                 and same_state(predicted.state, state)):
-            self.lookahead_hits += 1
+            self.early_hits += 1
             return ahead.calls, None
-        self.lookahead_misses += 1
+        self.early_misses += 1
         return None, ahead.calls
 
-    def drop_lookahead(self) -> Any:
-        """Forget the look-ahead; returns its calls to abandon (None: none)."""
+    def drop_early(self) -> Any:
+        """Forget the early requests; returns their calls to abandon (None: none)."""
         ahead, self._ahead = self._ahead, None
         return None if ahead is None else ahead.calls
 
@@ -548,10 +579,12 @@ class ArbiterCore:
                         simulation_order(self._memory.last_winner) if simulate else None)
 
     def decide(self, proposal: Proposal, simulation: Optional[Answer[SimulateReply]] = None,
-               expected_step: Optional[Step] = None) -> Arbitration:
+               expected_step: Optional[Step] = None, goal_xy: Optional[GoalXY] = None,
+               ask: Optional[Callable[[Any], WorldAnswer]] = None) -> Arbitration:
         """The verdict of a step. ``simulation``: the answer to the shadow simulation the proposal asked for.
         ``expected_step`` (real time only): the step the candidates are for; a simulation answered from
-        another step is stale and not used."""
+        another step is stale and not used. ``ask``: the node's way to put the comparison's question (for the
+        two simulated candidates, toward ``goal_xy``) to the world and wait for its answer, within a deadline."""
         planner, policy, input_problem = proposal.planner, proposal.policy, proposal.input_problem
         reasons = [problem for problem in (input_problem.text, planner.problem, policy.problem) if problem]
         flags = input_problem.flags | planner.flags | policy.flags
@@ -575,17 +608,26 @@ class ArbiterCore:
                 by_source = dict(zip(proposal.simulation_order, reply.outcomes))
                 outcomes = (by_source[Source.TO], by_source[Source.RL])
         rewards = None if outcomes is None else [outcomes[0].reward, outcomes[1].reward]
+        values, answer = None, None
+        question = None if outcomes is None or goal_xy is None else self._rule.question(
+            [planner.candidate.action, policy.candidate.action], outcomes, proposal.simulation_order, goal_xy,
+            policy.version)
+        if question is not None:
+            answer = ask(question) if ask is not None else WorldAnswer(problem='nobody to ask')
+            values, why, rule_flags = self._rule.compared_values(answer)
+            reasons, flags = reasons + why, flags | rule_flags
         verdict = decide(self.config.mode, planner.candidate, policy.candidate, rewards, reasons,
-                         self.config.rl_margin, missing_flags=flags)
+                         self.config.rl_margin, lookahead_values=values, missing_flags=flags)
         if verdict.winner in (Source.TO, Source.RL):
             self._memory.last_winner = verdict.winner
-        return Arbitration(verdict, planner, policy, outcomes, simulate_latency_s, simulated_from)
+        return Arbitration(verdict, planner, policy, outcomes, simulate_latency_s, simulated_from, answer)
 
     # ------------------------------------------------------------------ records
     def decision_record(self, episode: int, step: int, arbitration: Arbitration,
                         decision_latency_s: float) -> DecisionRecord:
         verdict, planner, policy = arbitration.verdict, arbitration.planner, arbitration.policy
         to, rl = planner.candidate, policy.candidate
+        answer = arbitration.comparison or WorldAnswer()
         return DecisionRecord(
             episode, step, int(self.config.mode), self.config.deterministic, float(self.config.rl_margin),
             int(verdict.winner),
@@ -597,26 +639,41 @@ class ArbiterCore:
             planner_solve_time=float(planner.solve_time_s), time_to_goal=float(planner.time_to_goal_s),
             policy_version=policy.version, planner_latency=float(planner.latency_s),
             learner_latency=float(policy.latency_s), simulate_latency=float(arbitration.simulate_latency_s),
-            decision_latency=float(decision_latency_s), degraded_reason=verdict.degraded_reason,
-            degraded_flags=int(verdict.flags))
+            decision_latency=float(decision_latency_s), comparison=self.config.arbitration.comparison,
+            to_ahead_value=float(verdict.to_value), rl_ahead_value=float(verdict.rl_value),
+            comparison_latency=float(answer.latency_s), continuation_policy_version=int(answer.policy_version),
+            to_continuation_xy=tuple(answer.to_path_xy), rl_continuation_xy=tuple(answer.rl_path_xy),
+            degraded_reason=verdict.degraded_reason, degraded_flags=int(verdict.flags))
 
     def sim_absent_record(self, episode: int, step: int, reason: str) -> DecisionRecord:
         """The record of a step no command could be given for: the sim is absent."""
         return DecisionRecord(episode, step, int(self.config.mode), self.config.deterministic,
-                              float(self.config.rl_margin), int(Source.UNKNOWN), degraded_reason=reason,
+                              float(self.config.rl_margin), int(Source.UNKNOWN),
+                              comparison=self.config.arbitration.comparison, degraded_reason=reason,
                               degraded_flags=int(Degradation.SIM_ABSENT))
 
     @staticmethod
     def transition(episode: int, step: int, observation: Sequence[float], arbitration: Arbitration,
                    reward: float, next_observation: Sequence[float], terminated: bool = False,
                    truncated: bool = False) -> TransitionRecord:
-        verdict, policy = arbitration.verdict, arbitration.policy
-        by_policy = verdict.winner is Source.RL and policy.candidate is not None
-        return TransitionRecord(episode, step, int(verdict.winner), tuple(observation),
-                                tuple(float(a) for a in verdict.action), float(reward), tuple(next_observation),
-                                bool(terminated), bool(truncated),
-                                policy.candidate.log_prob if by_policy else math.nan,
-                                policy.candidate.value if by_policy else math.nan, policy.version)
+        verdict, policy, to = arbitration.verdict, arbitration.policy, arbitration.planner.candidate
+        rl = policy.candidate
+        by_policy = verdict.winner is Source.RL and rl is not None
+        outcomes = arbitration.outcomes
+
+        def floats(values: Any) -> tuple[float, ...]:
+            return () if values is None else tuple(float(v) for v in values)
+
+        return TransitionRecord(
+            episode, step, int(verdict.winner), tuple(observation), floats(verdict.action), float(reward),
+            tuple(next_observation), bool(terminated), bool(truncated), rl.log_prob if by_policy else math.nan,
+            rl.value if by_policy else math.nan, policy.version,
+            to_action=floats(None if to is None else to.action), to_reward=float(verdict.to_reward),
+            to_next_observation=floats(None if outcomes is None else outcomes[0].observation),
+            rl_action=floats(None if rl is None else rl.action), rl_reward=float(verdict.rl_reward),
+            rl_next_observation=floats(None if outcomes is None else outcomes[1].observation),
+            rl_log_prob=math.nan if rl is None else float(rl.log_prob),
+            rl_value=math.nan if rl is None else float(rl.value))
 
     # ------------------------------------------------------------------ real time: steps of an episode that is over
     def hear_observation(self, episode: int) -> None:
@@ -628,7 +685,7 @@ class ArbiterCore:
         return self._heard_episode is not None and self._heard_episode != episode
 
     def take_up(self, episode: int, step: int) -> tuple[Optional[str], Any]:
-        """Real time, before a step is decided: (why it is dropped or None, look-ahead calls to abandon). A
+        """Real time, before a step is decided: (why it is dropped or None, early calls to abandon). A
         step of a new episode starts the episode's memory: nothing planned or asked for the old one is used."""
         if self.episode_over(episode):
             return 'the sim has moved on to another episode', self.drop_step()
@@ -638,7 +695,7 @@ class ArbiterCore:
         return None, None
 
     def stale_after_deciding(self, episode: int, arbitration: Arbitration) -> tuple[Optional[str], Any]:
-        """Real time, before a decided step's command goes out: (why it is dropped or None, look-ahead calls to
+        """Real time, before a decided step's command goes out: (why it is dropped or None, early calls to
         abandon)."""
         simulated = arbitration.simulated_from
         if simulated is not None and simulated[0] != episode:
@@ -648,6 +705,6 @@ class ArbiterCore:
         return None, None
 
     def drop_step(self) -> Any:
-        """Count a dropped step; returns the look-ahead calls to abandon."""
+        """Count a dropped step; returns the early calls to abandon."""
         self.stale_steps_dropped += 1
-        return self.drop_lookahead()
+        return self.drop_early()

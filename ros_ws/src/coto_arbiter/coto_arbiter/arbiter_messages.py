@@ -5,15 +5,16 @@ node publishes. Numbers are copied, never rounded: the look-ahead compares state
 from __future__ import annotations
 
 from dataclasses import fields
-from typing import Sequence
+from typing import Any, Sequence
 
 from builtin_interfaces.msg import Time
 from coto_interfaces.msg import CarCommand, CarState, Decision, EpisodeSummary, Observation, Transition
 from coto_interfaces.srv import Act, Plan, Simulate
 
-from coto_arbiter.arbiter_core import (STATE_FIELDS, ActReply, CarStateValues, DecisionRecord, EpisodeTally,
+from coto_arbiter.arbiter_core import (STATE_FIELDS, ActReply, Answer, CarStateValues, DecisionRecord, EpisodeTally,
                                        PlanReply, ShadowOutcome, SimulateReply, TransitionRecord)
 from coto_arbiter.arbitration import Source
+from coto_arbiter.comparisons import WorldAnswer
 
 OBSERVATION_FIELDS = ('distance_to_goal', 'heading_error', 'steering_angle', 'vx', 'vy', 'yaw_rate',
                       'steering_rate')
@@ -48,6 +49,23 @@ def plan_reply(response: Plan.Response) -> PlanReply:
 def act_reply(response: Act.Response) -> ActReply:
     return ActReply(response.success, response.message, tuple(response.action), response.log_prob,
                     response.value, response.policy_version)
+
+
+def world_answer(answer: Answer, question: Any) -> WorldAnswer:
+    """The comparison's answer from the service's (``plan_values`` or ``continuation``): the two values, or why
+    not (late, absent, refused, or not two finite numbers)."""
+    name = type(question).__name__.replace('Question', '')
+    response = answer.reply
+    if response is None:
+        return WorldAnswer(problem=answer.problem or f'{name}: no answer', late=answer.late, latency_s=answer.latency_s)
+    if not response.success:
+        return WorldAnswer(problem=f'{name} refused: {response.message}', latency_s=answer.latency_s)
+    values = tuple(float(v) for v in response.values)
+    if len(values) != 2:
+        return WorldAnswer(problem=f'{name} answered {len(values)} values, not 2', latency_s=answer.latency_s)
+    return WorldAnswer(values, latency_s=answer.latency_s, policy_version=int(getattr(response, 'policy_version', 0)),
+                       to_path_xy=tuple(getattr(response, 'to_path_xy', ())),
+                       rl_path_xy=tuple(getattr(response, 'rl_path_xy', ())))
 
 
 def simulate_reply(response: Simulate.Response) -> SimulateReply:

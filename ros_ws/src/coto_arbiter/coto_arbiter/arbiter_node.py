@@ -1,5 +1,5 @@
 """The `arbiter` node: Algorithm 1 over the ROS graph. What it decides is ``coto_arbiter.arbiter_core``'s (whose
-docstring has every rule: degraded paths, goal frames, look-ahead, stale steps; its start in lock-step is
+docstring has every rule: degraded paths, goal frames, early requests, stale steps; its start in lock-step is
 ``coto_arbiter.start_up``'s); the node holds the parameters,
 clients and publishers, converts messages, keeps time (``coto_arbiter.service_calls``) and runs one of two drivers.
 
@@ -38,17 +38,19 @@ from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from coto_interfaces.msg import CarCommand, CarState, Decision, EpisodeSummary, Observation, Transition
-from coto_interfaces.srv import Act, Plan, RecordingReady, Reset, Simulate, Step
+from coto_interfaces.srv import Act, Continue, Plan, PlanValues, RecordingReady, Reset, Simulate, Step
 from geometry_msgs.msg import Point, PointStamped
 from visualization_msgs.msg import MarkerArray
 
 from coto_arbiter.arbiter_core import (NO_PROBLEM, SIM_ABSENT_PERIODS, ArbiterConfig, ArbiterCore, Arbitration,
                                        CarStateValues, ControlStepInputs, DecisionRecord, EpisodeTally, Problem,
                                        TransitionRecord, episode_seed)
-from coto_arbiter.arbiter_messages import (act_reply, command_msg, decision_msg,
-                                           observation_vector, plan_reply, simulate_reply, state_msg, state_values,
-                                           summary_msg, transition_msg)
-from coto_arbiter.arbitration import MAX_TIE_BAND_M, Mode, Source
+from coto_arbiter.arbiter_messages import (act_reply, command_msg, decision_msg, observation_vector, plan_reply,
+                                           simulate_reply, state_msg, state_values, summary_msg, transition_msg,
+                                           world_answer)
+from coto_arbiter.arbitration import Source
+from coto_arbiter.arbitration_config import ArbitrationConfig
+from coto_arbiter.comparisons import ContinuationQuestion, PlanValuesQuestion, WorldAnswer
 from coto_arbiter.markers import step_markers
 from coto_arbiter.service_calls import ServiceCalls
 from coto_arbiter.start_up import LockStepStartUp
@@ -63,7 +65,6 @@ class ArbiterNodeConfig:
     """The arbiter's parameters. All read-only: the node reads them once, at start-up, so a change at run time
     is refused (set_parameters answers successful=False) instead of being accepted and ignored."""
 
-    mode: str = option('coto', "'coto' (Algorithm 1), 'to-only' or 'policy-only'")
     deterministic: bool = option(False, "policy candidate is the Beta distribution's mode, not a sample")
     lock_step: bool = option(True, 'drive the sim through its reset/step services (true) or react to its '
                                    'observations at its own rate (false, real-time)')
@@ -93,13 +94,13 @@ class ArbiterNodeConfig:
     odom_frame: str = option('odom', 'frame of the sim\'s car state and goals (REP 105); a goal stamped in '
                                      'another frame, or in none, is refused and the previous valid goal of '
                                      'the episode stays in force')
-    rl_margin: float = option(0.0, 'the policy wins only by more than this simulated reward [m] (0: Algorithm 1; '
-                                   'negative: a tie band that weakens "never worse than the TO" by up to '
-                                   'that much per step; the in-process trainer\'s --rl-margin)',
-                              unit='m', low=-MAX_TIE_BAND_M, high=1.0)
-    look_ahead: bool = option(True, 'ask planner and learner about the next control step as soon as the '
-                                    'executed candidate\'s shadow outcome predicts it (used only when the '
-                                    'real next state equals the prediction bit for bit)')
+    comparison_timeout_s: float = option(
+        0.05, "deadline for the answer to the comparison's question (lookahead: the planner's plan_values; horizon: "
+              "the continuation node's continuation) [s]; later -> the one-step comparison, flagged", unit='s',
+        low=0.0005, high=10.0)
+    pipeline_requests: bool = option(True, 'send the next control step\'s plan and act requests as soon as the '
+                                           'executed candidate\'s shadow outcome predicts that step (used only '
+                                           'when the real next state equals the prediction bit for bit)')
     recorder_node: str = option('', "lock-step: the recorder (full node name) that must record this group from "
                                     "its first message: before the first reset, wait (within startup_timeout_s) "
                                     "until its ~/ready says it records every topic of the group ('': start "
@@ -113,14 +114,20 @@ class ArbiterNodeConfig:
 class ArbiterNode(Node):
     """Arbitrates between the planner and the learner each control step (see the module docstring)."""
 
+    #: Parameters that have another name now: a params file or ``-p`` with the old one is refused with the new.
+    renamed_parameters = {'look_ahead': 'pipeline_requests'}
+
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('arbiter', **kwargs)
+        # Who drives and how the candidates are compared: the ArbitrationConfig fields, parameters of their own
+        # names (mode, comparison, rl_margin, horizon_replan_steps), as the in-process trainer and `coto` take them.
+        self.arbitration = declare_config(self, ArbitrationConfig)
         self.config = config = declare_config(self, ArbiterNodeConfig)
-        self.mode = Mode.parse(config.mode)
+        self.mode = self.arbitration.arbiter_mode
         self.stream_id = config.stream_id or self.get_namespace()
         self.recorder_node = config.recorder_node.rstrip('/')
-        self.core = ArbiterCore(ArbiterConfig(self.mode, config.deterministic, config.rl_margin, config.odom_frame,
-                                              config.look_ahead))
+        self.core = ArbiterCore(ArbiterConfig(self.arbitration, config.deterministic, config.odom_frame,
+                                              config.pipeline_requests))
         self.executor_kind = config.executor
         self.executor_name = ''        # the executor actually used ('events' or 'single'), set by main()
 
@@ -130,6 +137,10 @@ class ArbiterNode(Node):
         self._simulate = self.create_client(Simulate, 'simulate', callback_group=group)
         self._step = self.create_client(Step, 'step', callback_group=group)
         self._reset = self.create_client(Reset, 'reset', callback_group=group)
+        self._plan_values = self.create_client(PlanValues, 'plan_values', callback_group=group)
+        self._continuation = self.create_client(Continue, 'continuation', callback_group=group)
+        self._episode_seed = -1                        # lock-step: the seed of the episode being run
+        self._executed: list[CarCommand] = []          # lock-step: the commands the sim executed since its reset
         self._recorder_ready = (self.create_client(RecordingReady, f'{self.recorder_node}/ready',
                                                    callback_group=group)
                                 if self.config.lock_step and self.recorder_node else None)
@@ -162,13 +173,14 @@ class ArbiterNode(Node):
         self.episodes_done = 0
         self._worker = threading.Thread(target=self._run, name='arbiter-worker', daemon=True)
         self.get_logger().info(
-            f"mode={self.mode.label} deterministic={self.config.deterministic} "
+            f"mode={self.mode.label} comparison={self.arbitration.comparison} "
+            f"deterministic={self.config.deterministic} "
             f"{'lock-step' if self.config.lock_step else 'real-time'} stream_id={self.stream_id!r}")
 
     goals_refused = property(lambda self: self.core.goals_refused)
     stale_steps_dropped = property(lambda self: self.core.stale_steps_dropped)
-    lookahead_hits = property(lambda self: self.core.lookahead_hits)
-    lookahead_misses = property(lambda self: self.core.lookahead_misses)
+    early_hits = property(lambda self: self.core.early_hits)
+    early_misses = property(lambda self: self.core.early_misses)
 
     # ------------------------------------------------------------------ life cycle
     def start(self) -> None:
@@ -228,16 +240,16 @@ class ArbiterNode(Node):
                                                                deterministic=questions.act.deterministic))
         return plan_call, act_call
 
-    def _look_ahead(self, arbitration: Arbitration, goal_xy) -> None:
+    def _ask_early(self, arbitration: Arbitration, goal_xy) -> None:
         prediction = self.core.prediction(arbitration, goal_xy)
         if prediction is not None:
-            self.core.hold_lookahead(prediction, self._request_candidates(prediction.observation,
+            self.core.hold_early(prediction, self._request_candidates(prediction.observation,
                                                                           prediction.state, goal_xy))
 
     def _candidates_for(self, observation, state: CarState, goal_xy) -> tuple:
         """The plan and act requests for this control step: the look-ahead's if it predicted exactly this."""
         values = state_values(state)
-        calls, abandoned = self.core.take_lookahead(observation, values, goal_xy)
+        calls, abandoned = self.core.take_early(observation, values, goal_xy)
         self._calls.abandon(abandoned)
         return calls if calls is not None else self._request_candidates(observation, values, goal_xy)
 
@@ -249,8 +261,8 @@ class ArbiterNode(Node):
         return gate.goal_xy, gate.problem
 
     def _arbitrate(self, calls: tuple, available: float, expected_step: Optional[tuple[int, int]] = None,
-                   input_problem: Problem = NO_PROBLEM, while_waiting: Optional[Callable[[], None]] = None
-                   ) -> Arbitration:
+                   input_problem: Problem = NO_PROBLEM, while_waiting: Optional[Callable[[], None]] = None,
+                   goal_xy=None) -> Arbitration:
         """Collect both candidates (due from ``available``, when the step's observation arrived), shadow-simulate
         them, choose (``expected_step``: real time, the step the simulation must be answered from).
         ``while_waiting``: work that must not delay the head start (the previous step's records), run once it
@@ -274,7 +286,33 @@ class ArbiterNode(Node):
             simulation = self._call(self._simulate, Simulate.Request(candidates=pair), self.config.simulate_timeout_s,
                                     simulate_reply)
         self._calls.abandon([early])     # never read: the simulation above answered for both (or none was due)
-        return self.core.decide(proposal, simulation, expected_step)
+        return self.core.decide(proposal, simulation, expected_step, goal_xy, self._ask_world)
+
+    # ------------------------------------------------------------------ the comparison's questions
+    def _ask_world(self, question: Any) -> WorldAnswer:
+        """Put the comparison's question to the service that answers it and wait (``comparison_timeout_s``):
+        plans from the candidates' end states (the planner's ``plan_values``) or their continuations (the
+        continuation node's ``continuation``)."""
+        if isinstance(question, PlanValuesQuestion):
+            request = PlanValues.Request(states=[state_msg(state) for state in question.states],
+                                         reached=list(question.reached),
+                                         goal=Point(x=question.goal_xy[0], y=question.goal_xy[1], z=0.0))
+            answer = self._call(self._plan_values, request, self.config.comparison_timeout_s)
+        elif isinstance(question, ContinuationQuestion):
+            if self._episode_seed < 0:
+                return WorldAnswer(problem='continuation: the episode\'s seed is not known (real time, or '
+                                           'unseeded), so no world can be put in step with the sim')
+            request = Continue.Request(
+                episode=0, seed=self._episode_seed, executed=list(self._executed),
+                candidates=[self._command(action, source) for action, source in
+                            zip(question.actions, (Source.TO, Source.RL))],
+                reached=list(question.reached), order=[int(source) for source in question.order],
+                goal=Point(x=question.goal_xy[0], y=question.goal_xy[1], z=0.0),
+                replan_steps=question.replan_steps, policy_version=question.policy_version)
+            answer = self._call(self._continuation, request, self.config.comparison_timeout_s)
+        else:
+            return WorldAnswer(problem=f'no service answers {type(question).__name__}')
+        return world_answer(answer, question)
 
     # ------------------------------------------------------------------ what is published
     def _command(self, action: np.ndarray, source: Source, stamp=None) -> CarCommand:
@@ -318,6 +356,7 @@ class ArbiterNode(Node):
                 continue
             # Records carry the sim's episode number, so the sim's and the arbiter's topics agree in a log.
             last_episode = int(reset.reply.observation.episode)
+            self._episode_seed, self._executed = seed, []
             if self._run_episode(EpisodeTally(last_episode, seed), reset.reply):
                 episode_index += 1
                 self.episodes_done = episode_index
@@ -344,7 +383,8 @@ class ArbiterNode(Node):
                     records()
                 self._calls.abandon(calls)
                 return False
-            arbitration = self._arbitrate(calls, available, input_problem=goal_problem, while_waiting=records)
+            arbitration = self._arbitrate(calls, available, input_problem=goal_problem, while_waiting=records,
+                                          goal_xy=goal_xy)
             records = None
             verdict = arbitration.verdict
             step = int(observation_msg.step)
@@ -353,11 +393,11 @@ class ArbiterNode(Node):
             step_call = self._calls.send(self._step, Step.Request(command=command))
             latency = time.perf_counter() - available
             # While the sim commits, planner and learner already answer for the state it will commit.
-            self._look_ahead(arbitration, goal_xy)
+            self._ask_early(arbitration, goal_xy)
             result = self._calls.answer(step_call, self.config.step_timeout_s)
             response = result.reply
             if response is None or not response.success:
-                self._calls.abandon(self.core.drop_lookahead())
+                self._calls.abandon(self.core.drop_early())
                 if self._stop.is_set():
                     return False
                 problem = result.problem or f'step refused: {response.message}'
@@ -368,11 +408,12 @@ class ArbiterNode(Node):
                 return False
             available = time.perf_counter()
             feedback = response.feedback
+            self._executed.append(feedback.command)      # where the sim's world is: its seed and these
             terminated, truncated = bool(feedback.terminated), bool(feedback.truncated)
             next_observation = observation_vector(response.observation)
             step_goal = goal_xy
             if terminated or truncated:
-                self._calls.abandon(self.core.drop_lookahead())
+                self._calls.abandon(self.core.drop_early())
             else:
                 # The next step's questions leave (or have left) before this step's records are published.
                 goal_xy, goal_problem = self._goal_of(response.goal)
@@ -401,7 +442,7 @@ class ArbiterNode(Node):
         self.get_logger().info(f'episode {tally.episode} (seed {tally.seed}): return {tally.episode_return:.2f}, '
                                f'{tally.goals_reached} flags, '
                                f'{100.0 * tally.policy_steps / max(tally.steps, 1):.0f}% policy actions; '
-                               f'look-ahead used {self.lookahead_hits}, missed {self.lookahead_misses} so far')
+                               f'early requests used {self.early_hits}, missed {self.early_misses} so far')
 
     # ------------------------------------------------------------------ real-time
     def _on_state(self, msg: CarState) -> None:
@@ -448,7 +489,7 @@ class ArbiterNode(Node):
             if self._stop.is_set():
                 return
             if inputs is None:
-                self._calls.abandon(self.core.drop_lookahead())
+                self._calls.abandon(self.core.drop_early())
                 self._publish_sim_absent(last_episode, 0, f'sim absent: no observation for '
                                                           f'{absent_after * 1e3:.0f} ms; no command published')
                 continue
@@ -462,7 +503,7 @@ class ArbiterNode(Node):
             observation = observation_vector(observation_msg)
             goal_xy, goal_problem = self._goal_of(goal)
             arbitration = self._arbitrate(self._candidates_for(observation, state, goal_xy), received,
-                                          (episode, step), goal_problem)
+                                          (episode, step), goal_problem, goal_xy=goal_xy)
             with self._inputs:
                 why, abandoned = self.core.stale_after_deciding(episode, arbitration)
             if self._dropped(episode, step, why, abandoned):
@@ -473,7 +514,7 @@ class ArbiterNode(Node):
             latency = time.perf_counter() - received
             # The next observation is known now unless the command comes late: plan and act for it during the
             # period instead of after it arrives.
-            self._look_ahead(arbitration, goal_xy)
+            self._ask_early(arbitration, goal_xy)
             self._publish_decision(self.core.decision_record(episode, step, arbitration, latency),
                                    command.header.stamp)
             executed = arbitration.executed_outcome()

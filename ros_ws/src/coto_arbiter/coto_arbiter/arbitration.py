@@ -18,6 +18,9 @@ from typing import Optional, Sequence
 
 import numpy as np
 
+# The look-ahead's value of a plan is the planner's to compute (its plan_values service), so the rule lives there.
+from coto_planner.plan_value import lookahead_value  # noqa: F401 (also this module's: the decision's values)
+
 
 class Source(enum.IntEnum):
     """Who produced an executed command (values equal coto_interfaces/CarCommand SOURCE_*)."""
@@ -30,33 +33,35 @@ class Source(enum.IntEnum):
 
 
 class Mode(enum.IntEnum):
-    """Arbiter modes (values equal coto_interfaces/Decision MODE_*)."""
+    """Who drives (values equal coto_interfaces/Decision MODE_*; names: ``ArbitrationConfig.mode``)."""
 
     COTO = 0          # both candidates simulated, the better one executed
-    TO_ONLY = 1       # the trajectory optimizer alone (the paper's "Trajectory Optimization" row)
-    POLICY_ONLY = 2   # the policy alone ("pure PPO" and "CoTO-PPO, policy only" rows)
+    TO = 1            # the trajectory optimizer alone (the paper's "Trajectory Optimization" row)
+    POLICY = 2        # the policy alone ("pure PPO" and "CoTO-PPO, policy only" rows)
 
     @classmethod
     def parse(cls, text: str) -> 'Mode':
-        names = {'coto': cls.COTO, 'to-only': cls.TO_ONLY, 'to': cls.TO_ONLY,
-                 'policy-only': cls.POLICY_ONLY, 'ppo': cls.POLICY_ONLY}
-        try:
-            return names[text.strip().lower()]
-        except KeyError:
-            raise ValueError(f"unknown arbiter mode {text!r}; expected one of 'coto', 'to-only', 'policy-only'") \
-                from None
+        """A mode from its name or an old one (``to-only``, ``policy-only``, ``ppo``)."""
+        from coto_arbiter.arbitration_config import MODE_ALIASES
+
+        name = str(text).strip().lower()
+        name = MODE_ALIASES.get(name, name)
+        for mode in cls:
+            if mode.label == name:
+                return mode
+        raise ValueError(f"unknown arbiter mode {text!r}; expected one of 'coto', 'to', 'policy'")
 
     @property
     def label(self) -> str:
-        return {Mode.COTO: 'coto', Mode.TO_ONLY: 'to-only', Mode.POLICY_ONLY: 'policy-only'}[self]
+        return {Mode.COTO: 'coto', Mode.TO: 'to', Mode.POLICY: 'policy'}[self]
 
     @property
     def needs_planner(self) -> bool:
-        return self is not Mode.POLICY_ONLY
+        return self is not Mode.POLICY
 
     @property
     def needs_policy(self) -> bool:
-        return self is not Mode.TO_ONLY
+        return self is not Mode.TO
 
 
 @dataclass(frozen=True)
@@ -90,6 +95,7 @@ class Degradation(enum.IntFlag):
     LOOKAHEAD_UNAVAILABLE = 1 << 12  # a look-ahead solve failed: compared on the one-step reward
     SIM_ABSENT = 1 << 13           # no step could be run: the sim is absent or did not answer
     BRAKING = 1 << 14              # nothing usable was proposed: v = 0 executed
+    CONTINUATION_UNAVAILABLE = 1 << 15   # the horizon's continuations did not come in time: one-step comparison
 
     def names(self) -> list[str]:
         """The set flags' names, lowest bit first (``[]`` for NONE)."""
@@ -151,71 +157,6 @@ def check_rl_margin(rl_margin: float) -> float:
     return float(rl_margin)
 
 
-class Comparison(enum.Enum):
-    """What the two simulated candidates are compared on.
-
-    ``ONE_STEP`` (the paper's Algorithm 1): the one-step reward. ``LOOKAHEAD``: the one-step reward plus the
-    progress the TO predicts it would make over its horizon if it took over from the candidate's end state
-    (:func:`lookahead_value`). The policy then wins only when it leaves the car where the TO itself expects
-    to do at least as well, so a manoeuvre that pays later (the TO's reversal at full lock, a forward U-turn)
-    is no longer vetoed for the millimetres it gives up in its first step. Costs one more solve per step.
-    """
-
-    ONE_STEP = 'one-step'
-    LOOKAHEAD = 'lookahead'
-    LOOKAHEAD_BEST = 'lookahead-best'   # the better of the TO's plan and the policy's rollout (continuation.py)
-    # Each candidate continued by its own controller, in the simulator, for the TO's horizon: the TO's action
-    # by the TO replanning, the policy's by the policy (in_process.horizon_values, horizon_value).
-    HORIZON = 'horizon'
-
-    @property
-    def looks_ahead(self) -> bool:
-        return self is not Comparison.ONE_STEP
-
-    @property
-    def rolls_out_policy(self) -> bool:
-        """The comparison drives the policy beyond the candidate's step, so it needs the policy itself: an
-        evaluation option (the trainer's environment only receives the policy's actions)."""
-        return self in (Comparison.LOOKAHEAD_BEST, Comparison.HORIZON)
-
-    @classmethod
-    def training_choices(cls) -> tuple[str, ...]:
-        return tuple(c.value for c in cls if not c.rolls_out_policy)
-
-    @classmethod
-    def parse(cls, text: str) -> 'Comparison':
-        try:
-            return cls(str(text).strip().lower())
-        except ValueError:
-            raise ValueError(f"unknown arbitration comparison {text!r}; expected one of "
-                             f"{', '.join(repr(c.value) for c in cls)}") from None
-
-
-def lookahead_value(path_xy: np.ndarray, goal_xy: Sequence[float], *, goal_radius_m: float, step_s: float,
-                    arrival_credit_mps: float) -> float:
-    """Progress toward the goal [m] that following a plan promises over its horizon (the arbiter's look-ahead).
-
-    ``path_xy``: the plan's centre-of-mass positions, shape (N+1, 2), row 0 where it starts. Measured as the
-    env's reward measures it: the distance given up to the goal. A plan that reaches the goal (within
-    ``goal_radius_m``) at time ``t`` (linear between stages) is credited ``arrival_credit_mps`` for the rest of
-    the horizon, the progress the time saved can buy toward the next flag (the TO's top speed: an upper
-    bound), so arriving sooner is worth more and the value is continuous at arrival on the horizon's end.
-    """
-    path_xy = np.asarray(path_xy, dtype=float)
-    distances = np.hypot(path_xy[:, 0] - float(goal_xy[0]), path_xy[:, 1] - float(goal_xy[1]))
-    horizon_s = (distances.size - 1) * step_s
-    inside = np.flatnonzero(distances <= goal_radius_m)
-    if inside.size == 0:
-        return float(distances[0] - distances[-1])
-    k = int(inside[0])
-    if k == 0:
-        arrival_s = 0.0
-    else:
-        before, after = distances[k - 1], distances[k]
-        arrival_s = (k - 1 + (before - goal_radius_m) / (before - after)) * step_s
-    return float(max(distances[0] - goal_radius_m, 0.0) + arrival_credit_mps * (horizon_s - arrival_s))
-
-
 def horizon_value(path_xy: np.ndarray, goal_xy: Sequence[float], distance_to_go_m: float, *, goal_radius_m: float,
                   step_s: float, arrival_credit_mps: float) -> float:
     """:func:`lookahead_value` of a continuation, with what is left after its horizon counted too [m].
@@ -273,9 +214,9 @@ def decide(mode: Mode, to: Optional[Candidate], rl: Optional[Candidate],
     ``missing_reasons`` are carried into the verdict (e.g. "planner: no answer within 0.02 s"), and
     ``missing_flags`` into its ``flags`` (:class:`Degradation`), to which ``decide`` adds its own.
     ``rl_margin``: see :func:`rl_wins` (default 0, Algorithm 1 as published).
-    ``lookahead_values``: ``[V_TO, V_RL]`` (:func:`lookahead_value` from each candidate's end state) for
-    :attr:`Comparison.LOOKAHEAD`: the candidates are compared on reward + value. A non-finite value (the
-    look-ahead solve failed) falls back to the one-step comparison, and the verdict says so.
+    ``lookahead_values``: ``[V_TO, V_RL]``, what a comparison that looks beyond the step (``coto_arbiter.comparisons``)
+    got from the world: the candidates are compared on reward + value. A non-finite value (the look-ahead solve
+    failed) falls back to the one-step comparison, and the verdict says so.
     """
     check_rl_margin(rl_margin)
     reasons = list(missing_reasons)
@@ -288,12 +229,12 @@ def decide(mode: Mode, to: Optional[Candidate], rl: Optional[Candidate],
         return Verdict(winner, action, reasons=tuple(reasons + ([why] if why else [])), flags=flags | flag)
 
     brake = Degradation.BRAKING
-    if mode is Mode.TO_ONLY:
+    if mode is Mode.TO:
         if to is None:
             return verdict(Source.FALLBACK, BRAKE.copy(), 'no TO action: braking', Degradation.NO_TO_ACTION | brake)
         return verdict(Source.TO, to.action)
 
-    if mode is Mode.POLICY_ONLY:
+    if mode is Mode.POLICY:
         if rl is None:
             if to is not None:
                 return verdict(Source.TO, to.action, 'no policy action: TO instead', Degradation.NO_POLICY_ACTION)

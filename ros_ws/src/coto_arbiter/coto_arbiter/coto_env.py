@@ -18,23 +18,23 @@ from typing import Any, Optional
 import gymnasium
 import numpy as np
 
-from coto_arbiter.arbitration import Candidate, Comparison, Mode, Source
+from coto_arbiter.arbitration import Candidate, Source
+from coto_arbiter.arbitration_config import ArbitrationConfig
 from coto_arbiter.in_process import arbitrate
 
 
 class CoTOEnv(gymnasium.Wrapper):
     """Wraps a CarFlagRun environment and a TO controller into the arbitrated environment of Algorithm 1."""
 
-    def __init__(self, env: gymnasium.Env, planner: Any, rl_margin: float = 0.0,
-                 comparison: Comparison = Comparison.ONE_STEP) -> None:
+    def __init__(self, env: gymnasium.Env, planner: Any, arbitration: Optional[ArbitrationConfig] = None) -> None:
         super().__init__(env)
         self.planner = planner
-        self.rl_margin = rl_margin
-        self.comparison = Comparison(comparison)
-        if self.comparison.rolls_out_policy:
-            raise ValueError(f"CoTOEnv: arbitration '{self.comparison.value}' rolls the policy out, and the "
-                             f"environment does not hold the policy; use "
-                             f"{' or '.join(repr(c) for c in Comparison.training_choices())}")
+        self.arbitration = arbitration if arbitration is not None else ArbitrationConfig()
+        if not self.arbitration.arbitrates:
+            raise ValueError(f"CoTOEnv arbitrates: mode must be 'coto', got {self.arbitration.mode!r}")
+        if self.arbitration.rule().needs_policy:
+            raise ValueError(f"CoTOEnv: comparison '{self.arbitration.comparison}' continues the policy's candidate, "
+                             "and the environment does not hold the policy; use 'one-step' or 'lookahead'")
         self._observation: Optional[np.ndarray] = None
         self._last_winner = Source.TO
         self._prepared: Optional[tuple[np.ndarray, dict[str, Any]]] = None
@@ -68,9 +68,8 @@ class CoTOEnv(gymnasium.Wrapper):
         to_action = base.validate_action(to_action)
         to = Candidate(to_action, Source.TO, degraded=bool(planner_info.get('to_degraded', False)))
         rl = Candidate(rl_action, Source.RL)
-        verdict, (to_outcome, rl_outcome) = arbitrate(base, Mode.COTO, to, rl, planner=self.planner,
-                                             comparison=self.comparison, rl_margin=self.rl_margin,
-                                             likely_winner=self._last_winner)
+        verdict, (to_outcome, rl_outcome) = arbitrate(base, self.arbitration, to, rl, planner=self.planner,
+                                                      likely_winner=self._last_winner)
         self._last_winner = verdict.winner
         observation, reward, terminated, truncated, info = self.env.step(verdict.action)
         self._observation = observation
@@ -82,7 +81,7 @@ class CoTOEnv(gymnasium.Wrapper):
             'to_reward': float(verdict.to_reward),
             'rl_reward': float(verdict.rl_reward),
             'planner_degraded': to.degraded,
-            # The TO's predicted progress from each end state (Comparison.LOOKAHEAD; NaN for one-step).
+            # The TO's predicted progress from each end state (the look-ahead comparison; NaN for one-step).
             'to_value': float(verdict.to_value),
             'rl_value': float(verdict.rl_value),
             # The TO's counterfactual next observation: the baseline of a policy-won step's advantage
@@ -95,16 +94,19 @@ class CoTOEnv(gymnasium.Wrapper):
 
 
 def make_coto_carflagrun(planner: Optional[dict[str, Any]] = None, rl_margin: float = 0.0,
-                         comparison: str = Comparison.ONE_STEP.value, **env_config: Any) -> CoTOEnv:
-    """CarFlagRun + TO controller + arbitration (module level: picklable for the trainer's worker processes)."""
+                         comparison: str = 'one-step', **env_config: Any) -> CoTOEnv:
+    """CarFlagRun + TO controller + arbitration (module level: picklable for the trainer's worker processes).
+
+    The keyword arguments are what a run's checkpoint keeps (``env_kwargs``): the planner's fields, the
+    arbitration's margin and comparison, and CarFlagRunConfig fields."""
+    from coto_config.loading import load_dataclass
     from coto_planner.config import PlannerConfig
     from coto_planner.to_controller import TOController
 
     from coto_arbiter.evaluation import in_process_planner_config
     from coto_sim.car_flag_run import CarFlagRunConfig, CarFlagRunEnv
-    from coto_config.loading import load_dataclass
 
     env = CarFlagRunEnv(load_dataclass(CarFlagRunConfig, dict(env_config)))
     # No planner settings: the in-process defaults (no wall-clock deadline, so runs depend on the seed only).
     config = load_dataclass(PlannerConfig, dict(planner)) if planner else in_process_planner_config()
-    return CoTOEnv(env, TOController(config), rl_margin=rl_margin, comparison=Comparison.parse(comparison))
+    return CoTOEnv(env, TOController(config), ArbitrationConfig(comparison=comparison, rl_margin=rl_margin))

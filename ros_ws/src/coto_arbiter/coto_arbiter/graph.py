@@ -16,10 +16,15 @@ type plus one `graph:` section::
       live_view_port: null  # its TCP port (null: the live_view node's own, 8765); setting it turns it on
     sim:      {ros__parameters: {...}}
     planner:  {ros__parameters: {...}}
+    continuation: {ros__parameters: {...}}   # its own; it also gets the planner's and the sim's env.* settings
     learner:  {ros__parameters: {...}}
     arbiter:  {ros__parameters: {...}}
     recorder: {ros__parameters: {...}}
     live_view: {ros__parameters: {...}}
+
+Each group whose arbiter compares with the horizon comparison (``comparison: horizon``) gets a ``continuation``
+node in its namespace (``coto_arbiter.continuation_node``): a world of its own with the group's planner settings,
+the sim's environment settings and the learner's policy file, so its continuations are the in-process ones.
 
 One learner in the root namespace serves every group: each arbiter's `act` and `transition` are remapped to
 `/act` and `/transition`. In lock-step each group's sim is its clock: ``/clock`` with one group (the recorder
@@ -40,12 +45,13 @@ import yaml
 
 from coto_ros.processes import ros2_run_command
 
-NODE_TYPES = ('recorder', 'live_view', 'learner', 'sim', 'planner', 'arbiter')
+NODE_TYPES = ('recorder', 'live_view', 'learner', 'sim', 'planner', 'continuation', 'arbiter')
 EXECUTABLES = {
     'sim': ('coto_sim', 'sim'),
     'planner': ('coto_planner', 'planner'),
     'learner': ('coto_learner', 'learner'),
     'arbiter': ('coto_arbiter', 'arbiter'),
+    'continuation': ('coto_arbiter', 'continuation'),
     'recorder': ('coto_bag', 'recorder'),
     'live_view': ('coto_bag', 'live_view'),
 }
@@ -129,6 +135,7 @@ def load(path: Path, overrides: Optional[dict[str, Any]] = None) -> tuple[GraphC
 def plan(graph: GraphConfig, node_parameters: dict[str, dict], params_dir: Path, repo_root: Path) -> list[Process]:
     """The processes of the graph, in start order; writes one ROS parameter file per node type."""
     params_dir.mkdir(parents=True, exist_ok=True)
+    node_parameters = {**node_parameters, 'continuation': continuation_parameters(graph, node_parameters)}
     params_files = {}
     for node_type, parameters in node_parameters.items():
         params_file = params_dir / f'{node_type}.yaml'
@@ -189,6 +196,10 @@ def plan(graph: GraphConfig, node_parameters: dict[str, dict], params_dir: Path,
                               remaps=dict(clock_remap)))
         processes.append(make(f'g{group}/planner', 'planner', namespace, parameters={**clock, **executor('planner')},
                               remaps=dict(clock_remap)))
+        if uses_continuations(node_parameters):
+            continuation = {'policy_file': policy_file} if policy_file else {}
+            processes.append(make(f'g{group}/continuation', 'continuation', namespace,
+                                  parameters={**continuation, **executor('continuation')}))
         # A lock-step arbiter drives its group as fast as it can: it starts once the recorder records everything
         # (the handshake; nothing a group publishes goes by unrecorded, whichever discovery finishes last).
         handshake = {'recorder_node': RECORDER_NODE} if graph.record and graph.lock_step else {}
@@ -198,6 +209,29 @@ def plan(graph: GraphConfig, node_parameters: dict[str, dict], params_dir: Path,
                         'first_seed': graph.first_seed + SEEDS_PER_GROUP * group, **handshake, **clock},
             remaps={'act': '/act', 'transition': '/transition', **clock_remap}))
     return processes
+
+
+def uses_continuations(node_parameters: dict[str, dict]) -> bool:
+    """Whether the arbiters compare with the horizon comparison: the groups then need continuation nodes."""
+    return (node_parameters.get('arbiter') or {}).get('comparison') == 'horizon'
+
+
+def continuation_parameters(graph: GraphConfig, node_parameters: dict[str, dict]) -> dict[str, Any]:
+    """The continuation node's parameters: its own section, the planner's PlannerConfig fields (its TO must be the
+    planner node's) and the sim's environment (``env``: its world must be the sim's)."""
+    from dataclasses import fields as dataclass_fields
+
+    from coto_planner.config import PlannerConfig
+
+    planner_fields = {spec.name for spec in dataclass_fields(PlannerConfig)}
+    parameters = {key: value for key, value in (node_parameters.get('planner') or {}).items() if key in planner_fields}
+    sim = node_parameters.get('sim') or {}
+    env = dict(sim.get('env') or {})
+    env.update({key[len('env.'):]: value for key, value in sim.items() if key.startswith('env.')})
+    if env:
+        parameters['env'] = env
+    parameters.update(node_parameters.get('continuation') or {})
+    return parameters
 
 
 def main(argv: Optional[list[str]] = None) -> int:

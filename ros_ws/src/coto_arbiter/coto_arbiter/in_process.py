@@ -6,7 +6,9 @@ benchmarks run the same code. One step:
 1. the planner (a TO ``Controller``) proposes ``a_TO`` from the real state;
 2. the policy proposes ``a_RL ~ pi(.|s)`` (or its mode when deterministic);
 3. ``env.simulate([a_TO, a_RL])`` gives both one-step rewards from the same state, leaving it untouched;
-4. :func:`coto_arbiter.arbitration.decide` picks the larger reward (ties to the TO).
+4. the comparison (``coto_arbiter.comparisons``, chosen by :class:`~coto_arbiter.arbitration_config.ArbitrationConfig`)
+   asks this module's :class:`InProcessWorld` what it needs beyond the rewards, and
+   :func:`coto_arbiter.arbitration.decide` picks the larger reward plus value (ties to the TO).
 
 The caller then executes the returned action with ``env.step``; since it is bitwise one of the simulated
 candidates, CarFlagRun commits the shadow result instead of simulating it a third time, so a CoTO step costs
@@ -21,8 +23,10 @@ from typing import Any, Optional
 
 import numpy as np
 
-from coto_arbiter.arbitration import (Candidate, Comparison, Mode, Source, Verdict, decide, horizon_value,
-                                      lookahead_value, needs_simulation, simulation_order)
+from coto_arbiter.arbitration import (Candidate, Mode, Source, Verdict, decide, horizon_value, needs_simulation,
+                                      simulation_order)
+from coto_arbiter.arbitration_config import ArbitrationConfig
+from coto_arbiter.comparisons import ContinuationQuestion, PlanValuesQuestion
 
 
 @dataclass
@@ -62,66 +66,38 @@ def simulate_pair_outcomes(env: Any, to_action: np.ndarray, rl_action: np.ndarra
     return [by_source[Source.TO], by_source[Source.RL]]
 
 
-def lookahead_values(env: Any, planner: Any, outcomes: list[Any],
-                     policy: Any = None) -> tuple[list[float], list[Any]]:
-    """``[V_TO, V_RL]`` of :func:`coto_arbiter.arbitration.lookahead_value` from each shadow end state, and the
-    plans made there (``None`` where none was needed), for ``planner.adopt`` of the winner's.
-
-    ``planner`` is a ``TOController`` (``plan_ahead``, ``config``). A candidate that reaches the flag in this
-    very step needs no plan: it is credited the whole horizon at arrival. Equal end states are planned once.
-    With ``policy`` (:attr:`Comparison.LOOKAHEAD_BEST`) each value is the better of the TO's and the policy's
-    own rollout (:func:`coto_arbiter.continuation.policy_rollout_paths`).
-    """
-    config = planner.config
-    goal = env.goal
-    value_args = dict(goal_radius_m=config.goal_radius_m, step_s=config.step_s,
-                      arrival_credit_mps=config.max_velocity_mps)
-    values: list[float] = []
-    aheads: list[Any] = []
-    for outcome in outcomes:
-        if outcome.goal_reached:
-            values.append(config.max_velocity_mps * config.horizon_s)   # lookahead_value of arriving at t = 0
-            aheads.append(None)
-            continue
-        same = next((a for a in aheads if a is not None and a.state == outcome.state), None)
-        ahead = same if same is not None else planner.plan_ahead(outcome.state, goal)
-        aheads.append(ahead)
-        values.append(math.nan if ahead.plan.degraded else
-                      lookahead_value(ahead.plan.path_xy, goal, **value_args))
-    if policy is not None:
-        from coto_arbiter.continuation import policy_rollout_paths
-
-        open_ = [i for i, outcome in enumerate(outcomes) if not outcome.goal_reached]
-        if open_:
-            paths = policy_rollout_paths(policy, [outcomes[i].state for i in open_], goal, config)
-            for i, path in zip(open_, paths):
-                own = lookahead_value(path, goal, **value_args)
-                values[i] = own if not math.isfinite(values[i]) else max(values[i], own)
-    return values, aheads
+def mode_actions(policy: Any, observations: np.ndarray) -> np.ndarray:
+    """The policy's deterministic actions for a batch of observations, shape (n, 2): ``mode_actions`` where the
+    policy has it (``coto_learner.policy.BetaPolicy``, without the log-prob and the critic), else the ``action``
+    of ``act(..., deterministic=True)``."""
+    observations = np.asarray(observations, dtype=float).reshape(-1, np.shape(observations)[-1])
+    if hasattr(policy, 'mode_actions'):
+        actions = policy.mode_actions(observations)
+    else:
+        actions = policy.act(observations, deterministic=True).action
+    return np.asarray(actions, dtype=float).reshape(len(observations), 2)
 
 
-#: The TO's continuation under :attr:`Comparison.HORIZON` re-solves from the simulated car every this many
-#: control steps, as the TO itself does every step. Its plans are kinematic with velocity as an input, so
-#: executed open loop they can be far off: a plan that reverses for one stage and then drives forward at full
-#: lock promised +2.4 m over 1 s and made -0.4 m in the car (results/beyond-the-paper.md, section 10).
-HORIZON_REPLAN_STEPS = 1
-
-
-def horizon_values(env: Any, planner: Any, policy: Any, actions: list[np.ndarray], outcomes: list[Any],
-                   likely_winner: Source, replan_steps: int = HORIZON_REPLAN_STEPS) -> list[float]:
-    """``[V_TO, V_RL]`` for :attr:`Comparison.HORIZON`: each candidate continued by its own controller in the
+def horizon_values(env: Any, planner: Any, policy: Any, question: ContinuationQuestion,
+                   paths: Optional[dict[int, np.ndarray]] = None) -> list[float]:
+    """``[V_TO, V_RL]`` for the horizon comparison: each candidate continued by its own controller in the
     simulator (``env.shadow_continuation``) and valued as :func:`coto_arbiter.arbitration.lookahead_value`
     values a plan, over the same time: the rest of the TO's horizon after the candidate's step.
 
-    The TO's action is continued by the TO, re-solving from the simulated car every ``replan_steps`` steps
+    The TO's action is continued by the TO, re-solving from the simulated car every ``question.replan_steps`` steps
     (in between: the commands of its last plan, :func:`coto_planner.to_controller.plan_to_actions`); the
     policy's by the policy's mode. So the candidates compete as the paper's do, simulated and then compared,
     only over the plan's horizon instead of one step: a manoeuvre that gives up millimetres now and pays within
     the horizon is no longer vetoed, and each controller is judged by what it would itself do next, in the car,
     not by the TO's model. The TO's warm start is left as it was. A continuation that reaches the flag is
-    credited as a plan that does (``arrival_credit_mps`` for the rest of the horizon).
+    credited as a plan that does (``arrival_credit_mps`` for the rest of the horizon). ``paths``, when given, gets
+    each continued candidate's path (index 0: the TO's, 1: the policy's), for the records.
+
+    Replanning every step (the default) is what makes the TO's continuation honest: its plans are kinematic with
+    velocity as an input, so executed open loop they can be far off (a plan that reverses for one stage and then
+    drives forward at full lock promised +2.4 m over 1 s and made -0.4 m in the car; results/beyond-the-paper.md,
+    section 10).
     """
-    from coto_arbiter.continuation import mode_actions
     from coto_planner.time_to_goal import turn_then_straight_time
     from coto_planner.to_controller import plan_to_actions
 
@@ -130,7 +106,8 @@ def horizon_values(env: Any, planner: Any, policy: Any, actions: list[np.ndarray
     if plan is None:
         raise ValueError("arbitration 'horizon' needs the TO's plan of this step (planner.last_plan)")
     optimizer = planner.optimizer
-    goal = env.goal
+    goal = np.asarray(question.goal_xy, dtype=float)
+    replan_steps = question.replan_steps
     steps = config.horizon_steps - 1
     value_args = dict(goal_radius_m=config.goal_radius_m, step_s=config.step_s,
                       arrival_credit_mps=config.max_velocity_mps)
@@ -166,58 +143,77 @@ def horizon_values(env: Any, planner: Any, policy: Any, actions: list[np.ndarray
     memory = optimizer.warm_start_memory()
     try:
         # The world holds the end state of the candidate simulated last (simulation_order): continue it first.
-        for source in reversed(simulation_order(likely_winner)):
+        for source in reversed(question.order):
             i = 0 if source is Source.TO else 1
-            if outcomes[i].goal_reached:
+            if question.reached[i]:
                 values[i] = config.max_velocity_mps * steps * config.step_s   # lookahead_value of arriving at 0
                 continue
-            path, last = env.shadow_continuation(actions[i], follow_to if source is Source.TO else follow_policy,
-                                                 steps)
+            path, last = env.shadow_continuation(np.array(question.actions[i]),
+                                                 follow_to if source is Source.TO else follow_policy, steps)
             values[i] = horizon_value(path, goal, distance_to_go_m(last), **value_args)
+            if paths is not None:
+                paths[i] = path
     finally:
         optimizer.restore_warm_start_memory(memory)
     return values
 
 
-def arbitrate(env: Any, mode: Mode, to: Optional[Candidate], rl: Optional[Candidate], *, planner: Any = None,
-              comparison: Comparison = Comparison.ONE_STEP, rl_margin: float = 0.0,
-              likely_winner: Source = Source.TO, policy: Any = None) -> tuple[Verdict, Optional[list[Any]]]:
+class InProcessWorld:
+    """The world a comparison asks (``coto_arbiter.comparisons``), in process: the env's exact shadow simulation,
+    the TO controller and the policy. The graph's arbiter asks the same questions of the planner's ``plan_values``
+    and the continuation node's ``continuation`` services."""
+
+    def __init__(self, env: Any, planner: Any = None, policy: Any = None) -> None:
+        self.env, self.planner, self.policy = env, planner, policy
+
+    def answer(self, question: Any) -> list[float]:
+        """``[V_TO, V_RL]`` for ``question``. Plans made from the end states are offered to the TO controller:
+        the next step takes the one made from the state the car lands in (the winner's)."""
+        if isinstance(question, PlanValuesQuestion):
+            return self.planner.plan_values(question.states, question.reached, question.goal_xy)
+        if isinstance(question, ContinuationQuestion):
+            if self.policy is None:
+                raise ValueError("arbitration 'horizon' needs the policy, to continue its candidate")
+            return horizon_values(self.env, self.planner, self.policy, question)
+        raise TypeError(f'no world answer for {type(question).__name__}')
+
+
+def arbitrate(env: Any, arbitration: ArbitrationConfig, to: Optional[Candidate], rl: Optional[Candidate], *,
+              planner: Any = None, likely_winner: Source = Source.TO,
+              policy: Any = None) -> tuple[Verdict, Optional[list[Any]]]:
     """Algorithm 1's choice on an in-process environment, written once for the controller and the trainer's env.
 
-    Shadow-simulates both candidates when there is a choice (:func:`needs_simulation`), adds the TO's look-ahead
-    values for :attr:`Comparison.LOOKAHEAD` (and makes the winner's look-ahead plan the planner's next one),
-    and lets :func:`coto_arbiter.arbitration.decide` pick. Returns the verdict and the shadow outcomes
-    ``[TO's, RL's]`` (``None`` when nothing was simulated); the real environment is left as it was.
+    Shadow-simulates both candidates when there is a choice (:func:`needs_simulation`), asks the world what the
+    comparison needs beyond the one-step rewards (:class:`InProcessWorld`), and lets
+    :func:`coto_arbiter.arbitration.decide` pick. Returns the verdict and the shadow outcomes ``[TO's, RL's]``
+    (``None`` when nothing was simulated); the real environment is left as it was.
     """
+    mode = arbitration.arbiter_mode
     if not needs_simulation(mode, to, rl):
-        return decide(mode, to, rl, None, rl_margin=rl_margin), None
+        return decide(mode, to, rl, None, rl_margin=arbitration.rl_margin), None
+    order = simulation_order(likely_winner)
     outcomes = simulate_pair_outcomes(env, to.action, rl.action, likely_winner)
-    values = aheads = None
-    if comparison.rolls_out_policy and policy is None:
-        raise ValueError(f"arbitration '{comparison.value}' needs the policy, to roll it out")
-    if comparison is Comparison.HORIZON:
-        values = horizon_values(env, planner, policy, [to.action, rl.action], outcomes, likely_winner)
-    elif comparison.looks_ahead:
-        values, aheads = lookahead_values(env, planner, outcomes,
-                                          policy if comparison is Comparison.LOOKAHEAD_BEST else None)
-    verdict = decide(mode, to, rl, [outcome.reward for outcome in outcomes], rl_margin=rl_margin,
+    question = arbitration.rule().question([to.action, rl.action], outcomes, order, env.goal)
+    values = None if question is None else InProcessWorld(env, planner, policy).answer(question)
+    verdict = decide(mode, to, rl, [outcome.reward for outcome in outcomes], rl_margin=arbitration.rl_margin,
                      lookahead_values=values)
-    if aheads is not None:
-        planner.adopt(aheads[1] if verdict.winner is Source.RL else aheads[0])
     return verdict, outcomes
 
 
 class CoTOController:
     """CoTO-PPO's per-step arbitration between a TO controller and a policy, as a rollout ``Controller``.
 
+    ``arbitration`` says who drives and how the candidates are compared (the mode, the comparison, the margin).
     ``policy`` is anything with ``act(observation, deterministic) -> result`` where ``result`` has
     ``action``, ``log_prob`` and ``value`` (``coto_learner.policy.BetaPolicy``). ``planner`` is a rollout
     ``Controller`` whose per-step info may carry ``to_degraded`` and ``to_solve_time_s``
     (``coto_planner.to_controller.TOController``).
     """
 
-    def __init__(self, planner: Any, policy: Any, mode: Mode = Mode.COTO, deterministic: bool = False,
-                 rl_margin: float = 0.0, seed: int = 0, comparison: Comparison = Comparison.ONE_STEP) -> None:
+    def __init__(self, planner: Any, policy: Any, arbitration: Optional[ArbitrationConfig] = None,
+                 deterministic: bool = False, seed: int = 0) -> None:
+        self.arbitration = arbitration if arbitration is not None else ArbitrationConfig()
+        mode = self.arbitration.arbiter_mode
         if mode.needs_planner and planner is None:
             raise ValueError(f'mode {mode.label} needs a planner')
         if mode.needs_policy and policy is None:
@@ -226,8 +222,6 @@ class CoTOController:
         self.policy = policy
         self.mode = mode
         self.deterministic = deterministic
-        self.rl_margin = rl_margin
-        self.comparison = Comparison(comparison)
         self.last_step: Optional[CoTOStep] = None
         self._last_winner = Source.TO
         # Samples come from the controller's own stream (seeded by ``seed``), as coto_learner's
@@ -266,9 +260,8 @@ class CoTOController:
             rl = Candidate(np.asarray(result.action, dtype=np.float64), Source.RL,
                            log_prob=float(result.log_prob), value=float(result.value))
         started = time.perf_counter()
-        verdict, outcomes = arbitrate(env, self.mode, to, rl, planner=self.planner, comparison=self.comparison,
-                                      rl_margin=self.rl_margin, likely_winner=self._last_winner,
-                                      policy=self.policy)
+        verdict, outcomes = arbitrate(env, self.arbitration, to, rl, planner=self.planner,
+                                      likely_winner=self._last_winner, policy=self.policy)
         if outcomes is not None:
             timings.simulate_s = time.perf_counter() - started
         self._last_winner = verdict.winner

@@ -1,4 +1,4 @@
-"""The older names of the policy's share of executed actions, translated on read in this one place.
+"""Older names, translated on read in this one place: the policy's share of executed actions, and the modes.
 
 The share of executed actions that were the policy's is ``policy_share`` everywhere coto writes it: the
 EpisodeSummary and LearnerStatus messages, an evaluation's episodes.csv column and summary, progress.csv,
@@ -32,3 +32,14 @@ def message_policy_share(msg: Any) -> float:
         if hasattr(msg, name):
             return float(getattr(msg, name))
     return math.nan
+
+
+#: What an evaluation cache file of a mode was called before the modes had one vocabulary
+#: (``coto_arbiter.arbitration_config``): the policy alone was ``ppo`` or ``policy-only``.
+OLD_MODE_LABELS = {'policy': ('ppo', 'policy-only')}
+
+
+def old_cache_labels(label: str) -> list[str]:
+    """Older spellings of an evaluation cache label ``<mode>-<det|sto>`` (``policy-det`` -> ``ppo-det``, ...)."""
+    mode, _, rest = label.partition('-')
+    return [f'{old}-{rest}' for old in OLD_MODE_LABELS.get(mode, ())] if rest else []

@@ -47,19 +47,24 @@ def simulated(proposal, to_reward: float, rl_reward: float, episode: int = 1, st
                                 outcomes=tuple(by_source[s] for s in proposal.simulation_order)), latency_s=0.002)
 
 
-def core(mode: Mode = Mode.COTO, **kw) -> ArbiterCore:
-    arbiter = ArbiterCore(ArbiterConfig(mode, **kw))
+def core(mode: Mode = Mode.COTO, rl_margin: float = 0.0, look_ahead: bool = True, comparison: str = 'one-step',
+         **kw) -> ArbiterCore:
+    from coto_arbiter.arbitration_config import ArbitrationConfig
+
+    arbitration = ArbitrationConfig(mode=mode.label, comparison=comparison, rl_margin=rl_margin)
+    arbiter = ArbiterCore(ArbiterConfig(arbitration, pipeline_requests=look_ahead, **kw))
     arbiter.start_episode()
     return arbiter
 
 
 def step(arbiter: ArbiterCore, plan=None, act=None, rewards=(0.10, 0.12), simulation=None, expected=None,
-         goal=None):
-    """One control step through the core; ``simulation`` overrides the simulated answer (rewards [TO, RL])."""
+         goal=None, ask=None):
+    """One control step through the core; ``simulation`` overrides the simulated answer (rewards [TO, RL]);
+    ``ask`` answers the comparison's question."""
     proposal = arbiter.propose(plan, act, goal.problem if goal is not None else NO_PROBLEM)
     if proposal.simulation_order is not None and simulation is None:
         simulation = simulated(proposal, *rewards)
-    return arbiter.decide(proposal, simulation, expected)
+    return arbiter.decide(proposal, simulation, expected, GOAL, ask)
 
 
 # ------------------------------------------------------------------ the normal path
@@ -133,8 +138,8 @@ def test_the_previous_winner_goes_last_and_a_new_episode_starts_with_the_to():
 
 
 def test_no_simulation_outside_coto_or_without_a_choice():
-    assert core(Mode.TO_ONLY).propose(plan_ok(), None).simulation_order is None
-    assert core(Mode.POLICY_ONLY).propose(None, act_ok()).simulation_order is None
+    assert core(Mode.TO).propose(plan_ok(), None).simulation_order is None
+    assert core(Mode.POLICY).propose(None, act_ok()).simulation_order is None
     assert core().propose(plan_ok(), ABSENT).simulation_order is None
 
 
@@ -143,7 +148,7 @@ def test_the_head_start_is_the_policys_candidate_in_coto_only_and_changes_nothin
     assert tuple(arbiter.head_start(act_ok())) == POLICY
     for act in (LATE, ABSENT, Answer(ActReply(False, message='bad observation'))):
         assert arbiter.head_start(act) is None
-    assert core(Mode.POLICY_ONLY).head_start(act_ok()) is None and core(Mode.TO_ONLY).head_start(act_ok()) is None
+    assert core(Mode.POLICY).head_start(act_ok()) is None and core(Mode.TO).head_start(act_ok()) is None
     # Only while the policy's candidate is simulated first: after a policy win it is simulated last (the sim's
     # world then holds the likely winner), and a head start would make its commit cost a control step more.
     step(arbiter, plan_ok(), act_ok(), rewards=(0.10, 0.12))
@@ -179,7 +184,7 @@ def test_a_late_planner_means_the_previous_plan_shifted_then_no_to_candidate():
 
 
 def test_a_new_plan_restarts_the_shift_and_a_failed_one_is_flagged_failed():
-    arbiter = core(Mode.TO_ONLY)
+    arbiter = core(Mode.TO)
     step(arbiter, plan_ok(), None)
     step(arbiter, LATE, None)
     step(arbiter, plan_ok(action=(0.5, 0.0), planned=((0.5, 0.0), (0.6, 0.05))), None)
@@ -190,7 +195,7 @@ def test_a_new_plan_restarts_the_shift_and_a_failed_one_is_flagged_failed():
 
 
 def test_a_plan_without_its_stages_stands_for_one_step_only():
-    arbiter = core(Mode.TO_ONLY)
+    arbiter = core(Mode.TO)
     step(arbiter, plan_ok(planned=()), None)
     arbitration = step(arbiter, ABSENT, None)
     assert arbitration.verdict.winner is Source.FALLBACK
@@ -199,7 +204,7 @@ def test_a_plan_without_its_stages_stands_for_one_step_only():
 
 
 def test_the_planners_own_shifted_plan_is_flagged_shifted():
-    arbitration = step(core(Mode.TO_ONLY), plan_ok(degraded=True), None)
+    arbitration = step(core(Mode.TO), plan_ok(degraded=True), None)
     assert arbitration.verdict.winner is Source.TO and arbitration.verdict.flags == D.PLANNER_SHIFTED
     assert arbitration.planner.success                       # answered in time, shifted by the planner itself
 
@@ -294,8 +299,8 @@ def test_a_new_goal_or_episode_plans_cold_the_same_goal_warm():
     assert arbiter.questions_for(OBSERVATION, STATE, (4.0, 0.0)).plan.cold_start
     arbiter.start_episode()
     assert arbiter.questions_for(OBSERVATION, STATE, (4.0, 0.0)).plan.cold_start
-    assert core(Mode.TO_ONLY).questions_for(OBSERVATION, STATE, GOAL).act is None
-    assert core(Mode.POLICY_ONLY).questions_for(OBSERVATION, STATE, GOAL).plan is None
+    assert core(Mode.TO).questions_for(OBSERVATION, STATE, GOAL).act is None
+    assert core(Mode.POLICY).questions_for(OBSERVATION, STATE, GOAL).plan is None
 
 
 # ------------------------------------------------------------------ look-ahead
@@ -306,13 +311,13 @@ def test_the_lookahead_is_used_only_for_exactly_the_predicted_step():
     executed = arbitration.executed_outcome()
     assert (prediction.observation, prediction.state, prediction.goal_xy) == (executed.observation, executed.state,
                                                                              GOAL)
-    arbiter.hold_lookahead(prediction, 'calls sent ahead')
+    arbiter.hold_early(prediction, 'calls sent ahead')
     real_state = CarStateValues(*(getattr(executed.state, n) for n in ('x', 'y', 'yaw', 'steering_angle', 'vx',
                                                                         'vy', 'yaw_rate', 'steering_rate')),
                                 stamp=(99, 0), frame_id='odom')       # another stamp: only the state counts
-    assert arbiter.take_lookahead(executed.observation, real_state, GOAL) == ('calls sent ahead', None)
-    assert (arbiter.lookahead_hits, arbiter.lookahead_misses) == (1, 0)
-    assert arbiter.take_lookahead(executed.observation, real_state, GOAL) == (None, None)     # used once
+    assert arbiter.take_early(executed.observation, real_state, GOAL) == ('calls sent ahead', None)
+    assert (arbiter.early_hits, arbiter.early_misses) == (1, 0)
+    assert arbiter.take_early(executed.observation, real_state, GOAL) == (None, None)     # used once
 
 
 @pytest.mark.parametrize('change', ['observation', 'state', 'goal'])
@@ -320,7 +325,7 @@ def test_a_lookahead_that_predicted_anything_else_is_abandoned(change):
     arbiter = core()
     arbitration = step(arbiter, plan_ok(), act_ok(), rewards=(0.1, 0.2))
     executed = arbitration.executed_outcome()
-    arbiter.hold_lookahead(arbiter.prediction(arbitration, GOAL), 'calls sent ahead')
+    arbiter.hold_early(arbiter.prediction(arbitration, GOAL), 'calls sent ahead')
     observation, state, goal = executed.observation, executed.state, GOAL
     if change == 'observation':
         observation = observation[:-1] + (np.nextafter(observation[-1], 1.0),)      # one bit off
@@ -329,8 +334,8 @@ def test_a_lookahead_that_predicted_anything_else_is_abandoned(change):
             'y', 'yaw', 'steering_angle', 'vx', 'vy', 'yaw_rate', 'steering_rate')))
     else:
         goal = (3.0, 1.5)
-    assert arbiter.take_lookahead(observation, state, goal) == (None, 'calls sent ahead')
-    assert (arbiter.lookahead_hits, arbiter.lookahead_misses) == (0, 1)
+    assert arbiter.take_early(observation, state, goal) == (None, 'calls sent ahead')
+    assert (arbiter.early_hits, arbiter.early_misses) == (0, 1)
 
 
 def test_no_lookahead_when_the_flag_moves_nothing_was_simulated_or_it_is_off():
@@ -346,9 +351,9 @@ def test_no_lookahead_when_the_flag_moves_nothing_was_simulated_or_it_is_off():
 
 def test_a_new_episode_or_a_dropped_step_hands_the_lookahead_back():
     arbiter = core()
-    arbiter.hold_lookahead(arbiter.prediction(step(arbiter, plan_ok(), act_ok()), GOAL), 'ahead')
-    assert arbiter.start_episode() == 'ahead' and arbiter.drop_lookahead() is None
-    arbiter.hold_lookahead(arbiter.prediction(step(arbiter, plan_ok(), act_ok()), GOAL), 'ahead')
+    arbiter.hold_early(arbiter.prediction(step(arbiter, plan_ok(), act_ok()), GOAL), 'ahead')
+    assert arbiter.start_episode() == 'ahead' and arbiter.drop_early() is None
+    arbiter.hold_early(arbiter.prediction(step(arbiter, plan_ok(), act_ok()), GOAL), 'ahead')
     assert arbiter.drop_step() == 'ahead' and arbiter.stale_steps_dropped == 1
 
 
@@ -399,13 +404,13 @@ def test_a_simulation_answered_from_another_episode_drops_the_step():
     proposal = arbiter.propose(plan_ok(), act_ok())
     arbitration = arbiter.decide(proposal, simulated(proposal, 0.1, 0.2, episode=1, step=0), expected_step=(2, 0))
     assert arbitration.verdict.flags == D.SIMULATE_STALE
-    arbiter.hold_lookahead(arbiter.prediction(step(arbiter, plan_ok(), act_ok()), GOAL), 'ahead')
+    arbiter.hold_early(arbiter.prediction(step(arbiter, plan_ok(), act_ok()), GOAL), 'ahead')
     why, abandoned = arbiter.stale_after_deciding(2, arbitration)
     assert why is not None and abandoned == 'ahead' and arbiter.stale_steps_dropped == 1
 
 
 def test_a_new_episode_in_real_time_starts_the_memory_afresh():
-    arbiter = core(Mode.TO_ONLY)
+    arbiter = core(Mode.TO)
     arbiter.hear_observation(1)
     arbiter.take_up(1, 0)
     arbiter.gate_goal('odom', GOAL)
@@ -424,7 +429,7 @@ def test_the_episode_tally_and_seeds():
     for reward, goals, winner in ((0.5, 0, Source.TO), (0.25, 1, Source.RL), (-0.125, 1, Source.RL)):
         tally.add(reward, goals, winner)
     assert (tally.episode_return, tally.goals_reached, tally.steps, tally.policy_steps) == (0.625, 1, 3, 2)
-    assert tally.policy_share(Mode.COTO) == 2 / 3 and math.isnan(tally.policy_share(Mode.POLICY_ONLY))
+    assert tally.policy_share(Mode.COTO) == 2 / 3 and math.isnan(tally.policy_share(Mode.POLICY))
     assert math.isnan(EpisodeTally(0, 0).policy_share(Mode.COTO))
     assert (episode_seed(100, 2), episode_seed(-1, 2)) == (102, -1)
 
@@ -442,3 +447,67 @@ def test_reached_flags_are_remembered_for_the_episode():
 def test_an_empty_odom_frame_is_refused():
     with pytest.raises(ValueError, match='odom_frame'):
         ArbiterCore(ArbiterConfig(odom_frame=''))
+
+
+# ------------------------------------------------------------------ the comparisons that ask the world
+def test_the_lookahead_asks_for_the_plans_values_from_both_end_states_and_adds_them():
+    from coto_arbiter.comparisons import PlanValuesQuestion, WorldAnswer
+
+    asked = []
+
+    def ask(question):
+        asked.append(question)
+        return WorldAnswer((0.5, 0.0), latency_s=0.004)
+
+    arbitration = step(core(comparison='lookahead'), plan_ok(), act_ok(), rewards=(0.10, 0.12), ask=ask)
+    (question,) = asked
+    assert isinstance(question, PlanValuesQuestion) and question.goal_xy == GOAL
+    assert [s.x for s in question.states] == [1.0, 2.0] and question.reached == (False, False)   # [TO's, RL's]
+    verdict = arbitration.verdict
+    assert verdict.winner is Source.TO and (verdict.to_value, verdict.rl_value) == (0.5, 0.0)   # 0.6 beats 0.12
+    assert verdict.flags == D.NONE
+    record = core(comparison='lookahead').decision_record(0, 3, arbitration, 0.01)
+    assert (record.comparison, record.to_ahead_value, record.comparison_latency) == ('lookahead', 0.5, 0.004)
+
+
+@pytest.mark.parametrize('comparison, flag', [('lookahead', D.LOOKAHEAD_UNAVAILABLE),
+                                               ('horizon', D.CONTINUATION_UNAVAILABLE)])
+def test_a_comparison_the_world_does_not_answer_in_time_falls_back_to_one_step_with_its_flag(comparison, flag):
+    from coto_arbiter.comparisons import WorldAnswer
+
+    late = step(core(comparison=comparison), plan_ok(), act_ok(), rewards=(0.10, 0.12),
+                ask=lambda question: WorldAnswer(problem='no answer within 50.0 ms', late=True))
+    assert late.verdict.winner is Source.RL and late.verdict.flags == flag      # the one-step rewards decided
+    assert f'{comparison} unavailable (no answer within 50.0 ms): one-step comparison' in late.verdict.degraded_reason
+    nobody = step(core(comparison=comparison), plan_ok(), act_ok(), rewards=(0.10, 0.12))
+    assert nobody.verdict.flags == flag and 'nobody to ask' in nobody.verdict.degraded_reason
+
+
+def test_the_horizon_asks_with_the_candidates_their_order_and_the_version_that_proposed_the_policys():
+    from coto_arbiter.comparisons import ContinuationQuestion, WorldAnswer
+
+    asked = []
+    arbiter = core(comparison='horizon')
+    arbitration = step(arbiter, plan_ok(), act_ok(), ask=lambda q: asked.append(q) or WorldAnswer(
+        (0.0, 1.0), policy_version=7, to_path_xy=(1.0, 0.0), rl_path_xy=(2.0, 0.0)))
+    (question,) = asked
+    assert isinstance(question, ContinuationQuestion)
+    assert question.actions == (PLAN, POLICY) and question.policy_version == 7 and question.replan_steps == 1
+    assert question.order == simulation_order(Source.TO)
+    record = arbiter.decision_record(0, 3, arbitration, 0.01)
+    assert (record.continuation_policy_version, record.to_continuation_xy, record.rl_continuation_xy) == \
+        (7, (1.0, 0.0), (2.0, 0.0))
+
+
+def test_the_one_step_rule_asks_nothing():
+    arbitration = step(core(), plan_ok(), act_ok(), ask=lambda question: pytest.fail('asked'))
+    assert arbitration.comparison is None and arbitration.verdict.winner is Source.RL
+
+
+def test_the_transition_carries_what_was_compared():
+    arbiter = core()
+    arbitration = step(arbiter, plan_ok(), act_ok(), rewards=(0.10, 0.12))
+    record = arbiter.transition(1, 3, OBSERVATION, arbitration, 0.12, (1.0,) * 7)
+    assert (record.to_action, record.rl_action) == (PLAN, POLICY)
+    assert (record.to_reward, record.rl_reward, record.rl_log_prob, record.rl_value) == (0.10, 0.12, -1.2, 0.4)
+    assert record.to_next_observation == record.rl_next_observation == (2.4, 0.2, 0.03, 1.6, 0.0, 0.1, 0.0)

@@ -30,8 +30,8 @@ def test_simulation_only_when_there_is_a_choice():
     assert needs_simulation(Mode.COTO, TO, RL)
     assert not needs_simulation(Mode.COTO, None, RL)
     assert not needs_simulation(Mode.COTO, TO, None)
-    assert not needs_simulation(Mode.TO_ONLY, TO, RL)
-    assert not needs_simulation(Mode.POLICY_ONLY, TO, RL)
+    assert not needs_simulation(Mode.TO, TO, RL)
+    assert not needs_simulation(Mode.POLICY, TO, RL)
 
 
 def test_the_likely_winner_is_simulated_last_and_the_policy_gets_a_head_start_only_when_it_is_first():
@@ -68,9 +68,9 @@ def test_nothing_proposed_brakes():
 
 
 def test_single_modes_ignore_the_other_side():
-    assert decide(Mode.TO_ONLY, TO, RL).winner is Source.TO
-    assert decide(Mode.POLICY_ONLY, TO, RL).winner is Source.RL
-    assert decide(Mode.POLICY_ONLY, TO, None).winner is Source.TO
+    assert decide(Mode.TO, TO, RL).winner is Source.TO
+    assert decide(Mode.POLICY, TO, RL).winner is Source.RL
+    assert decide(Mode.POLICY, TO, None).winner is Source.TO
 
 
 def test_wrong_number_of_rewards_is_an_error():
@@ -80,8 +80,8 @@ def test_wrong_number_of_rewards_is_an_error():
 
 def test_mode_parsing():
     assert Mode.parse('coto') is Mode.COTO
-    assert Mode.parse('TO-only') is Mode.TO_ONLY
-    assert Mode.parse('policy-only') is Mode.POLICY_ONLY
+    assert Mode.parse('TO-only') is Mode.TO
+    assert Mode.parse('policy-only') is Mode.POLICY
     with pytest.raises(ValueError, match="unknown arbiter mode 'greedy'"):
         Mode.parse('greedy')
 
@@ -104,8 +104,8 @@ def test_a_tie_band_lets_the_policy_win_near_ties_and_no_more():
         decide(Mode.COTO, TO, RL, [0.1, 0.2], rl_margin=-MAX_TIE_BAND_M - 1e-9)
 
 
-# --- the look-ahead comparison (Comparison.LOOKAHEAD) ------------------------------------------------------------
-from coto_arbiter.arbitration import Comparison, lookahead_value  # noqa: E402
+# --- the look-ahead comparison's value --------------------------------------------------------------------------
+from coto_arbiter.arbitration import lookahead_value  # noqa: E402
 
 VALUE = dict(goal_radius_m=0.2, step_s=0.05, arrival_credit_mps=3.0)
 
@@ -146,12 +146,23 @@ def test_a_missing_lookahead_value_falls_back_to_the_one_step_comparison_and_say
         decide(Mode.COTO, TO, RL, [0.0, 0.0], lookahead_values=[0.5])
 
 
-def test_comparison_names_parse_and_typos_are_errors():
-    assert Comparison.parse(' Lookahead ') is Comparison.LOOKAHEAD
-    assert Comparison.parse('one-step') is Comparison.ONE_STEP
-    with pytest.raises(ValueError, match="unknown arbitration comparison 'look-ahead'; expected one of 'one-step', 'lookahead', "
-                                         "'lookahead-best'"):
-        Comparison.parse('look-ahead')
+def test_the_arbitration_config_has_one_vocabulary_and_takes_the_old_names():
+    from coto_arbiter.arbitration_config import ArbitrationConfig
+    from coto_arbiter.comparisons import RULES, Horizon, Lookahead, OneStep
+
+    assert [ArbitrationConfig(mode=name).mode for name in ('coto', 'to', 'to-only', 'policy', 'policy-only', 'ppo')] \
+        == ['coto', 'to', 'to', 'policy', 'policy', 'policy']
+    assert [ArbitrationConfig(mode=name).arbiter_mode for name in ('coto', 'to', 'policy')] == list(Mode)
+    assert Mode.parse(' To-Only ') is Mode.TO and Mode.parse('ppo') is Mode.POLICY
+    assert [type(ArbitrationConfig(comparison=name).rule()) for name in RULES] == [OneStep, Lookahead, Horizon]
+    assert ArbitrationConfig(comparison='horizon', horizon_replan_steps=3).rule().replan_steps == 3
+    with pytest.raises(ValueError, match="ArbitrationConfig.comparison must be one of one-step, lookahead, horizon, "
+                                         "got 'look-ahead' \\(did you mean 'lookahead'\\?\\)"):
+        ArbitrationConfig(comparison='look-ahead')
+    with pytest.raises(ValueError, match='ArbitrationConfig.rl_margin must be in'):
+        ArbitrationConfig(rl_margin=-0.02)
+    with pytest.raises(ValueError, match="unknown arbiter mode 'too'"):
+        Mode.parse('too')
 
 
 # --- structured degradation (Degradation flags, Decision.degraded_flags) ------------------------------------
@@ -171,9 +182,9 @@ def test_each_degraded_path_has_its_flags():
     assert decide(Mode.COTO, to, rl, None, missing_flags=D.SIMULATE_LATE).flags == D.SIMULATE_LATE
     assert decide(Mode.COTO, to, rl, None).flags == D.SIMULATE_FAILED
     assert decide(Mode.COTO, to, rl, [0.1, 0.2], lookahead_values=[math.nan, 1.0]).flags == D.LOOKAHEAD_UNAVAILABLE
-    assert decide(Mode.TO_ONLY, None, None).flags == D.NO_TO_ACTION | D.BRAKING
-    assert decide(Mode.TO_ONLY, to, None).flags == D.NONE          # no policy in TO-only mode is no degradation
-    assert decide(Mode.POLICY_ONLY, to, None).flags == D.NO_POLICY_ACTION
+    assert decide(Mode.TO, None, None).flags == D.NO_TO_ACTION | D.BRAKING
+    assert decide(Mode.TO, to, None).flags == D.NONE          # no policy in TO-only mode is no degradation
+    assert decide(Mode.POLICY, to, None).flags == D.NO_POLICY_ACTION
     assert (D.PLANNER_LATE | D.NO_TO_ACTION).names() == ['planner_late', 'no_to_action'] and D.NONE.names() == []
 
 
@@ -185,7 +196,7 @@ def test_the_decision_message_carries_the_same_bits():
     assert constants == {member.name: member.value for member in Degradation if member}
 
 
-# --- the horizon comparison's value (Comparison.HORIZON) ---------------------------------------------------------
+# --- the horizon comparison's value ------------------------------------------------------------------------
 def _distance_to_go(yaw, position=(0.3, 0.0), goal=(2.0, 0.0)):
     from coto_planner.config import PlannerConfig
     from coto_planner.time_to_goal import turn_then_straight_time

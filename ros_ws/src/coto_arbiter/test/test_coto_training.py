@@ -165,7 +165,6 @@ def test_coto_training_with_every_proposal_a_ppo_sample(tmp_path):
 def test_a_stochastic_coto_evaluation_is_reproducible_and_leaves_the_global_rng_alone():
     """CoTOController samples from its own seeded stream: the same seed gives the same episode, whatever
     the global torch generator holds (it is seeded at random in every process)."""
-    from coto_arbiter.arbitration import Mode
     from coto_arbiter.in_process import CoTOController
     from coto_learner.policy import BetaPolicy
     from coto_planner.config import PlannerConfig
@@ -179,7 +178,7 @@ def test_a_stochastic_coto_evaluation_is_reproducible_and_leaves_the_global_rng_
     for global_seed in (1, 2):
         torch.manual_seed(global_seed)
         before = torch.get_rng_state()
-        controller = CoTOController(TOController(PlannerConfig(time_budget_s=10.0)), policy, Mode.COTO,
+        controller = CoTOController(TOController(PlannerConfig(time_budget_s=10.0)), policy,
                                     deterministic=False, seed=5)
         returns.append([r.episode_return for r in run_episodes(env, controller, [11, 12])])
         assert torch.equal(torch.get_rng_state(), before)

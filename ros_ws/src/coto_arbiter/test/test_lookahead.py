@@ -10,13 +10,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from coto_arbiter.arbitration import Comparison, Mode
+from coto_arbiter.arbitration_config import ArbitrationConfig
 from coto_arbiter.coto_env import make_coto_carflagrun
-from coto_arbiter.evaluation import in_process_planner_config
 from coto_arbiter.in_process import CoTOController
 from coto_learner.checkpoint import load_policy
 from coto_planner.config import PlannerConfig
-from coto_planner.evaluation import load_preset
+from coto_planner.evaluation import in_process_planner_config, load_preset
 from coto_planner.to_controller import TOController
 from coto_sim.car_flag_run import CarFlagRunConfig, CarFlagRunEnv
 from coto_sim.rollout import run_episodes
@@ -47,10 +46,10 @@ def test_the_one_step_comparison_parks_the_car_and_the_lookahead_lets_the_to_man
     policy, _ = load_policy(UNTRAINED)
     to_alone = _return(env, TOController(progress_planner())).episode_return
     # With a 5 mm margin the policy wins only the steps where the TO's reversal gives up more than that.
-    one_step = _return(env, CoTOController(TOController(progress_planner()), policy, Mode.COTO,
-                                           deterministic=True, rl_margin=0.005)).episode_return
-    lookahead = _return(env, CoTOController(TOController(progress_planner()), policy, Mode.COTO,
-                                            deterministic=True, comparison=Comparison.LOOKAHEAD))
+    one_step = _return(env, CoTOController(TOController(progress_planner()), policy,
+                                           ArbitrationConfig(rl_margin=0.005), deterministic=True)).episode_return
+    lookahead = _return(env, CoTOController(TOController(progress_planner()), policy,
+                                            ArbitrationConfig(comparison='lookahead'), deterministic=True))
     assert to_alone > 15.0
     assert one_step < to_alone - 10.0, (one_step, to_alone)                       # the veto
     assert lookahead.episode_return >= to_alone - 0.5, (lookahead.episode_return, to_alone)
@@ -82,16 +81,17 @@ def test_coto_env_reports_both_values_and_stays_a_function_of_seed_and_actions()
 
 
 def test_an_unknown_comparison_is_a_one_line_error():
-    with pytest.raises(ValueError, match="unknown arbitration comparison 'two-step'"):
+    with pytest.raises(ValueError, match="ArbitrationConfig.comparison must be one of one-step, lookahead, horizon, "
+                                         "got 'two-step'"):
         make_coto_carflagrun(comparison='two-step')
 
 
-@pytest.mark.parametrize('comparison', ['lookahead-best', 'horizon'])
-def test_comparisons_that_roll_the_policy_out_are_refused_where_there_is_no_policy(comparison):
-    with pytest.raises(ValueError, match=f"'{comparison}' rolls the policy out.*use 'one-step' or 'lookahead'"):
-        make_coto_carflagrun(comparison=comparison)
-    controller = CoTOController(TOController(progress_planner()), None, Mode.TO_ONLY, comparison=comparison)
-    assert controller.comparison is Comparison(comparison)
+def test_the_horizon_comparison_is_refused_where_there_is_no_policy():
+    with pytest.raises(ValueError, match="'horizon' continues the policy's candidate.*use 'one-step' or 'lookahead'"):
+        make_coto_carflagrun(comparison='horizon')
+    controller = CoTOController(TOController(progress_planner()), None, ArbitrationConfig(mode='to',
+                                                                                         comparison='horizon'))
+    assert controller.arbitration.comparison == 'horizon' and controller.mode.label == 'to'
 
 
 def test_the_horizon_comparison_lets_the_to_manoeuvre_and_values_each_candidate_by_its_own_continuation(env):
@@ -100,8 +100,8 @@ def test_the_horizon_comparison_lets_the_to_manoeuvre_and_values_each_candidate_
     horizon, standing still does not, so the TO wins where the one-step comparison parked the car."""
     policy, _ = load_policy(UNTRAINED)
     to_alone = _return(env, TOController(progress_planner())).episode_return
-    controller = CoTOController(TOController(progress_planner()), policy, Mode.COTO, deterministic=True,
-                                comparison=Comparison.HORIZON)
+    controller = CoTOController(TOController(progress_planner()), policy, ArbitrationConfig(comparison='horizon'),
+                                deterministic=True)
     horizon = _return(env, controller)
     assert horizon.episode_return >= to_alone - 0.5, (horizon.episode_return, to_alone)
     verdict = controller.last_step.verdict
@@ -111,7 +111,8 @@ def test_the_horizon_comparison_lets_the_to_manoeuvre_and_values_each_candidate_
 
 
 def test_the_horizon_comparisons_continuations_leave_the_real_episode_and_the_tos_warm_start_as_they_were(env):
-    from coto_arbiter.arbitration import Source
+    from coto_arbiter.arbitration import Source, simulation_order
+    from coto_arbiter.comparisons import Horizon
     from coto_arbiter.in_process import horizon_values, simulate_pair_outcomes
 
     policy, _ = load_policy(UNTRAINED)
@@ -124,7 +125,8 @@ def test_the_horizon_comparisons_continuations_leave_the_real_episode_and_the_to
     rl_action = policy.mode_actions(observation)[0]
     before_state, before_memory = env.car_state(), planner.optimizer.warm_start_memory()
     outcomes = simulate_pair_outcomes(env, to_action, rl_action, Source.TO)
-    values = horizon_values(env, planner, policy, [to_action, rl_action], outcomes, Source.TO)
+    question = Horizon().question([to_action, rl_action], outcomes, simulation_order(Source.TO), env.goal)
+    values = horizon_values(env, planner, policy, question)
     assert all(np.isfinite(values)) and values[0] != values[1]
     assert env.car_state() == before_state
     after_memory = planner.optimizer.warm_start_memory()
@@ -141,33 +143,16 @@ def test_the_horizon_comparison_needs_the_policy():
             planner = TOController(progress_planner())
             planner.reset(environment)
             to_action, _ = planner.act(environment, None)
-            arbitrate(environment, Mode.COTO, Candidate(to_action, Source.TO), Candidate(np.zeros(2), Source.RL),
-                      planner=planner, comparison=Comparison.HORIZON, policy=None)
+            arbitrate(environment, ArbitrationConfig(comparison='horizon'), Candidate(to_action, Source.TO),
+                      Candidate(np.zeros(2), Source.RL), planner=planner, policy=None)
         finally:
             environment.close()
 
 
-def test_the_policys_rollout_follows_its_commands_through_the_model_with_lag_and_bounded_acceleration():
-    from coto_arbiter.continuation import ROLLOUT_ACCELERATION_MPS2, policy_rollout_paths
-    from coto_sim.racecar import CarState
-
-    class Straight:
-        def mode_actions(self, observations):
-            return np.tile([3.0, 0.0], (len(observations), 1))
-
-    config = progress_planner()
-    at_rest = CarState(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-    paths = policy_rollout_paths(Straight(), [at_rest, at_rest], [5.0, 0.0], config)
-    assert paths.shape == (2, config.horizon_steps + 1, 2)
-    np.testing.assert_array_equal(paths[0], paths[1])
-    np.testing.assert_allclose(paths[0, :, 1], 0.0, atol=1e-12)                  # straight ahead
-    speeds = np.diff(paths[0, :, 0]) / config.step_s
-    np.testing.assert_allclose(np.diff(speeds[:5]), ROLLOUT_ACCELERATION_MPS2 * config.step_s)   # ramping up
-    assert speeds[-1] == pytest.approx(3.0)                                       # then at the commanded speed
-
-
 def test_mode_actions_are_the_deterministic_acts_bit_for_bit():
     import torch
+
+    from coto_arbiter.in_process import mode_actions
 
     from coto_learner.policy import BetaPolicy
 
@@ -176,3 +161,4 @@ def test_mode_actions_are_the_deterministic_acts_bit_for_bit():
     observations = np.random.default_rng(1).normal(size=(5, 7))
     np.testing.assert_array_equal(policy.mode_actions(observations),
                                   policy.act(observations, deterministic=True).action)
+    np.testing.assert_array_equal(mode_actions(policy, observations), policy.mode_actions(observations))

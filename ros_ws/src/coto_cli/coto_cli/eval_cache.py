@@ -1,23 +1,25 @@
-"""Evaluations cached on disk, shared by `coto table1` and `coto never-worse`.
+"""Evaluations cached on disk, shared by `coto table1`, `coto never-worse` and `coto study`.
 
-One evaluation is :func:`coto_cli.evaluate.evaluate` - the code path of `coto evaluate`, on the same
-evaluation seeds - run on a namespace built by :func:`evaluation_args`, and stored as::
+One evaluation is :func:`coto_arbiter.evaluation.evaluate` - the code path of `coto evaluate` - run on a typed
+:class:`~coto_arbiter.evaluation.EvaluationConfig`, and stored as::
 
     CACHE/<label>-<trials>-<policy sha256[:16] or 'none'>[-<settings hash>][-<numerics>].json  # summary + episodes
     CACHE/<same name without .json>/episodes.csv, summary.json                               # what `coto evaluate` writes
 
-The settings hash (8 hex digits) covers everything else that changes the numbers - the first trial, the
-resolved CarFlagRun and planner configurations, the arbitration margin - and is left out when they are all
-at their defaults, so caches written before settings were part of the key stay valid. The numerics tag
-(:func:`coto_learner.numerics.fingerprint`: ``cnr1`` for MKL's portable branch, the same on every x86-64
-CPU; otherwise the MKL branch and this CPU) is part of every evaluation that runs a policy, so results
-computed with other floating-point kernels (a CPU-specific path, or a cache file without the tag) are never reused; the
-TO alone runs no policy and is the same on every CPU, so its name has no tag. A cache file is written
-atomically after its evaluation has finished, so an interrupted command redoes only what is missing.
+The settings hash (8 hex digits) covers everything else that changes the numbers - the episode set and first
+trial, the resolved CarFlagRun and planner configurations, the arbitration's margin and comparison - and is left
+out when they are all at their defaults, so caches written before settings were part of the key stay valid (a
+setting enters the key only when it is not its default: the test set, a comparison, a replanning interval). The
+numerics tag (:func:`coto_learner.numerics.fingerprint`: ``cnr1`` for MKL's portable branch, the same on every
+x86-64 CPU; otherwise the MKL branch and this CPU) is part of every evaluation that runs a policy, so results
+computed with other floating-point kernels (a CPU-specific path, or a cache file without the tag) are never
+reused; the TO alone runs no policy and is the same on every CPU, so its name has no tag. A cache file is written
+atomically after its evaluation has finished, so an interrupted command redoes only what is missing. Files named
+with the modes' older names (``ppo-det-...`` for ``policy-det-...``) are found too
+(:mod:`coto_arbiter.legacy_names`).
 """
 from __future__ import annotations
 
-import argparse
 import csv
 import dataclasses
 import hashlib
@@ -27,68 +29,60 @@ import tempfile
 from pathlib import Path
 from typing import Any, Optional
 
-# The modes that run a policy (so whose numbers depend on the numerics); the TO alone runs no torch.
-from coto_cli.evaluate import POLICY_MODES as _POLICY_MODES
-
-#: Options that select what is evaluated or how it is shown, not the numbers it gives: the key names them
-#: separately (label, trials, policy digest) or ignores them (output, progress).
-_NOT_SETTINGS = ('mode', 'policy', 'trials', 'deterministic', 'out', 'no_progress')
-
-
-def evaluation_args(mode: str, **options: Any) -> argparse.Namespace:
-    """The namespace `coto evaluate --mode MODE` would get, with ``options`` (by destination) changed.
-
-    Raises ValueError for an option `coto evaluate` does not have, so a typo cannot be silently ignored.
-    """
-    from coto_cli.evaluate import add_arguments
-
-    parser = argparse.ArgumentParser()
-    add_arguments(parser)
-    # argparse has no public call for "the default of every option"; its action list is stable API in practice.
-    values = {action.dest: action.default for action in parser._actions if action.dest != 'help'}
-    unknown = sorted(set(options) - set(values))
-    if unknown:
-        raise ValueError(f'coto evaluate has no option(s) {", ".join(unknown)}')
-    values.update(options, mode=mode)
-    return argparse.Namespace(**values)
-
-
 def sha256_of(path: Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
-def _settings(args: argparse.Namespace) -> dict[str, Any]:
-    from coto_arbiter.evaluation import in_process_planner_config
+def _settings(config: Any) -> dict[str, Any]:
+    """What decides an evaluation's numbers besides its mode, policy, trials and sampling (see the module doc)."""
+    from coto_arbiter.arbitration import Mode
+
+    mode, arbitration = config.mode, config.arbitration
+    coto = mode is Mode.COTO
+    settings = {'first_trial': int(config.episodes.first_trial), 'env': dataclasses.asdict(config.env),
+                'planner': dataclasses.asdict(config.planner) if mode.needs_planner else None,
+                'rl_margin': float(arbitration.rl_margin) if coto else None}
+    # Only what is not at its default enters the key, so every evaluation cached before it existed stays valid.
+    if coto and arbitration.comparison != 'one-step':
+        settings['arbitration'] = arbitration.comparison
+    if coto and arbitration.comparison == 'horizon' and arbitration.horizon_replan_steps != 1:
+        settings['horizon_replan_steps'] = arbitration.horizon_replan_steps
+    if config.episodes.episode_set != 'dev':
+        settings['episode_set'] = config.episodes.episode_set
+    return settings
+
+
+def _default_settings(mode: Any) -> dict[str, Any]:
+    from coto_arbiter.arbitration import Mode
+    from coto_planner.evaluation import in_process_planner_config
     from coto_sim.car_flag_run import CarFlagRunConfig
-    from coto_config.loading import load_dataclass
 
-    try:
-        env = load_dataclass(CarFlagRunConfig, args.env_config) if args.env_config else CarFlagRunConfig()
-    except OSError as error:
-        raise ValueError(str(error)) from error
-    uses_planner = args.mode in ('to', 'coto')
-    return {'first_trial': int(args.first_trial), 'env': dataclasses.asdict(env),
-            'planner': dataclasses.asdict(in_process_planner_config(args)) if uses_planner else None,
-            'rl_margin': float(args.rl_margin) if args.mode == 'coto' else None,
-            # Only a non-default comparison enters the key, so every evaluation cached before it existed stays valid.
-            **({'arbitration': args.arbitration}
-               if args.mode == 'coto' and getattr(args, 'arbitration', 'one-step') != 'one-step' else {})}
+    return {'first_trial': 0, 'env': dataclasses.asdict(CarFlagRunConfig()),
+            'planner': dataclasses.asdict(in_process_planner_config()) if mode.needs_planner else None,
+            'rl_margin': 0.0 if mode is Mode.COTO else None}
 
 
-def cache_path(cache_dir: Path, args: argparse.Namespace, label: Optional[str] = None,
+def default_label(config: Any) -> str:
+    """``<mode>-<det|sto>``: the label of an evaluation's cache file unless its caller names one."""
+    return f"{config.arbitration.mode}-{'det' if config.is_deterministic else 'sto'}"
+
+
+def cache_path(cache_dir: Path, config: Any, label: Optional[str] = None,
                policy_digest: Optional[str] = None) -> Path:
-    """Where the evaluation ``args`` describe is cached. ``label`` defaults to ``<mode>-<det|sto>``."""
-    if label is None:
-        label = f"{args.mode}-{'det' if args.deterministic or args.mode == 'to' else 'sto'}"
+    """Where the evaluation ``config`` (an EvaluationConfig) is cached. ``label`` defaults to ``<mode>-<det|sto>``;
+    a file written under the mode's older name is returned when it exists and the current name does not."""
+    from coto_arbiter.legacy_names import old_cache_labels
+
     if policy_digest is None:
-        policy_digest = sha256_of(args.policy) if args.policy is not None else 'none'
-    settings = _settings(args)
-    defaults = _settings(evaluation_args(args.mode))
-    suffix = '' if settings == defaults else '-' + hashlib.sha256(
+        policy_digest = sha256_of(Path(config.policy)) if config.policy is not None else 'none'
+    settings = _settings(config)
+    suffix = '' if settings == _default_settings(config.mode) else '-' + hashlib.sha256(
         json.dumps(settings, sort_keys=True, default=str).encode()).hexdigest()[:8]
-    if args.mode in _POLICY_MODES:
+    if config.mode.needs_policy:
         suffix += '-' + numerics_tag()
-    return Path(cache_dir) / f'{label}-{args.trials}-{policy_digest[:16]}{suffix}.json'
+    names = [label] if label is not None else [default_label(config), *old_cache_labels(default_label(config))]
+    paths = [Path(cache_dir) / f'{name}-{config.episodes.trials}-{policy_digest[:16]}{suffix}.json' for name in names]
+    return next((path for path in paths[1:] if path.is_file() and not paths[0].is_file()), paths[0])
 
 
 def numerics_tag() -> str:
@@ -127,19 +121,18 @@ def read_cache_file(path: Path) -> dict[str, Any]:
     return summary
 
 
-def cached_evaluate(cache_dir: Path, args: argparse.Namespace, label: Optional[str] = None,
-                    need_episodes: bool = False) -> dict[str, Any]:
-    """The summary of the evaluation ``args`` describe: from the cache, or evaluated now and cached.
+def cached_evaluate(cache_dir: Path, config: Any, label: Optional[str] = None, need_episodes: bool = False,
+                    progress: bool = False) -> dict[str, Any]:
+    """The summary of the evaluation ``config`` describes: from the cache, or evaluated now and cached.
 
     The result also holds ``episodes`` (per-episode rows in seed order; None for an old cache entry whose
     episodes.csv is gone - re-evaluated instead when ``need_episodes``), ``cache`` (the JSON file) and
-    ``from_cache``. ``args.out`` is replaced by the cache's directory. Raises ValueError (as `coto evaluate`
-    does) on bad arguments.
+    ``from_cache``.
     """
-    from coto_cli.evaluate import evaluate
+    from coto_arbiter.evaluation import evaluate
 
-    digest = sha256_of(args.policy) if args.policy is not None else None
-    path = cache_path(cache_dir, args, label, digest or 'none')
+    digest = sha256_of(Path(config.policy)) if config.policy is not None else None
+    path = cache_path(cache_dir, config, label, digest or 'none')
     out_dir = path.with_suffix('')
     if path.is_file():
         summary = read_cache_file(path)
@@ -149,10 +142,10 @@ def cached_evaluate(cache_dir: Path, args: argparse.Namespace, label: Optional[s
         if summary['episodes'] is not None or not need_episodes:
             summary.update(policy_sha256=digest, cache=str(path), from_cache=True)
             return summary
-    summary = evaluate(argparse.Namespace(**{**vars(args), 'out': out_dir}))
+    summary = evaluate(config, out_dir, progress=progress)
     summary['episodes'] = read_episodes(out_dir / 'episodes.csv')
     summary['policy_sha256'] = digest
-    if args.mode in _POLICY_MODES:
+    if config.mode.needs_policy:
         summary['numerics'] = numerics_tag()
     _write_atomically(path, json.dumps(summary, indent=2) + '\n')
     summary.update(cache=str(path), from_cache=False)

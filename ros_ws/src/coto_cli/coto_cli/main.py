@@ -44,10 +44,47 @@ SUBCOMMANDS: dict[str, tuple[str, str, str, str]] = {
 }
 
 
+class CommandLineError(Exception):
+    """A command line argparse refused: the one line to print, and the exit status (2)."""
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """argparse, with what a person at the command line needs: no abbreviations (``--trial`` is not ``--trials``),
+    and a refused command line is one line naming the subcommand and, where there is one, the closest valid
+    flag or value; ``--help`` still prints everything."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        kwargs.setdefault('allow_abbrev', False)
+        super().__init__(*args, **kwargs)
+
+    def error(self, message: str):
+        raise CommandLineError(f'{self.prog}: {_with_suggestion(self, message)}')
+
+
+def _with_suggestion(parser: argparse.ArgumentParser, message: str) -> str:
+    """argparse's message, with the closest valid flag for an unknown one (``--trails`` -> ``--trials``)."""
+    import difflib
+    import re
+
+    unknown = re.match(r'unrecognized arguments: (\S+)', message)
+    if unknown and unknown.group(1).startswith('--'):
+        flag = unknown.group(1).split('=', 1)[0]
+        flags = [option for action in parser._actions for option in action.option_strings if option.startswith('--')]
+        close = difflib.get_close_matches(flag, flags, n=1, cutoff=0.6)
+        if close:
+            return f'{message} (did you mean {close[0]}?)'
+    invalid = re.match(r"argument (\S+): invalid choice: '([^']*)' \(choose from (.*)\)", message)
+    if invalid:
+        choices = [choice.strip(" '") for choice in invalid.group(3).split(',')]
+        close = difflib.get_close_matches(invalid.group(2), choices, n=1, cutoff=0.5)
+        if close:
+            return f'{message} (did you mean {close[0]!r}?)'
+    return message
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog='coto', description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    subparsers = parser.add_subparsers(dest='command', metavar='COMMAND')
+    parser = OneLineParser(prog='coto', description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    subparsers = parser.add_subparsers(dest='command', metavar='COMMAND', parser_class=OneLineParser)
     for name, (module_name, add_name, run_name, help_text) in SUBCOMMANDS.items():
         sub = subparsers.add_parser(name, help=help_text, description=help_text)
         try:
@@ -69,9 +106,31 @@ def _unavailable(name: str, module_name: str, error: ImportError) -> Callable[[a
     return run
 
 
+def _unknown_flags(parser: argparse.ArgumentParser, argv: Sequence[str]) -> None:
+    """CommandLineError for the first ``--flag`` the subcommand does not have, with the closest valid one, before
+    argparse would report a missing required flag instead (or the top-level parser, without the subcommand)."""
+    if not argv or argv[0] not in SUBCOMMANDS:
+        return
+    subparsers = next(action for action in parser._actions if isinstance(action, argparse._SubParsersAction))
+    sub = subparsers.choices[argv[0]]
+    known = {option for action in sub._actions for option in action.option_strings}
+    for token in argv[1:]:
+        if token == '--':
+            return
+        flag = token.split('=', 1)[0]
+        if flag.startswith('--') and flag not in known:
+            sub.error(f'unrecognized arguments: {token}')
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    argv = list(sys.argv[1:] if argv is None else argv)
+    try:
+        _unknown_flags(parser, argv)
+        args = parser.parse_args(argv)
+    except CommandLineError as error:
+        print(error, file=sys.stderr)
+        return 2
     if not getattr(args, 'command', None):
         parser.print_help()
         return 2

@@ -30,7 +30,7 @@ import math
 import sys
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Optional, Sequence
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -56,6 +56,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('run', type=Path, metavar='RUN', help='a CoTO-PPO training run directory')
     parser.add_argument('--trials', type=int, default=30,
                         help='evaluation episodes per point (default 30; what one costs: see above)')
+    parser.add_argument('--episode-set', choices=('dev', 'test'), default='dev',
+                        help="which evaluation episodes: dev (screen and tune; default) or test (claims)")
     parser.add_argument('--policy', action='append', default=[], metavar='FILE@STEPS',
                         help='also evaluate this policy or checkpoint file, trained for STEPS environment steps '
                              '(repeatable)')
@@ -130,7 +132,7 @@ def write_csv(path: Path, rows: Sequence[dict[str, Any]]) -> None:
             writer.writerow({key: f'{row[key]:.6f}' if isinstance(row[key], float) else row[key] for key in COLUMNS})
 
 
-def plot(path: Path, rows: Sequence[dict[str, Any]], trials: int) -> None:
+def plot(path: Path, rows: Sequence[dict[str, Any]], trials: str) -> None:
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
@@ -169,13 +171,29 @@ def report(rows: Sequence[dict[str, Any]]) -> list[str]:
     return lines
 
 
-def _evaluation(args: argparse.Namespace, mode: str, policy: Optional[Path]) -> argparse.Namespace:
-    from coto_cli.eval_cache import evaluation_args
+def base_config(args: argparse.Namespace):
+    """The evaluation every point shares (the flags, built once), as the TO alone; a point replaces the mode
+    and the policy."""
+    from coto_arbiter.arbitration_config import ArbitrationConfig
+    from coto_arbiter.evaluation import EvaluationConfig
+    from coto_config.loading import load_dataclass
+    from coto_planner.evaluation import planner_config_from_args
+    from coto_sim.car_flag_run import CarFlagRunConfig
+    from coto_sim.rollout import EvaluationEpisodes
 
-    planner = {key: value for key, value in vars(args).items() if key.startswith('planner_')}
-    return evaluation_args(mode, policy=policy, trials=args.trials, deterministic=True, env_config=args.env_config,
-                           rl_margin=args.rl_margin, arbitration=args.arbitration, no_progress=args.no_progress,
-                           **planner)
+    from coto_cli.evaluate import arbitration_from_arguments
+
+    arbitration_from_arguments(args)        # the flags check out before anything runs
+    env = load_dataclass(CarFlagRunConfig, args.env_config) if args.env_config else CarFlagRunConfig()
+    return EvaluationConfig(ArbitrationConfig(mode='to'), EvaluationEpisodes(args.episode_set, args.trials),
+                            None, True, planner_config_from_args(args, in_process=True), env)
+
+
+def point_config(base, args: argparse.Namespace, policy: Path):
+    """CoTO-PPO with ``policy``, deterministic, arbitrated as the flags say."""
+    from coto_cli.evaluate import arbitration_from_arguments
+
+    return base.replace(arbitration=arbitration_from_arguments(args), policy=str(policy))
 
 
 def never_worse(args: argparse.Namespace) -> dict[str, Any]:
@@ -186,13 +204,14 @@ def never_worse(args: argparse.Namespace) -> dict[str, Any]:
 
     if args.trials < 1:
         raise ValueError('--trials must be at least 1')
+    base = base_config(args)
     points = collect_points(args.run, args.policy)
     out = args.out if args.out is not None else args.run
     cache_dir = args.cache_dir if args.cache_dir is not None else out / 'eval'
-    to = cached_evaluate(cache_dir, _evaluation(args, 'to', None), need_episodes=True)
+    to = cached_evaluate(cache_dir, base, need_episodes=True)
     rows, evaluated = [], int(not to['from_cache'])
     for point in tqdm(points, disable=args.no_progress, unit='point', desc='snapshots'):
-        coto = cached_evaluate(cache_dir, _evaluation(args, 'coto', point.policy), need_episodes=True)
+        coto = cached_evaluate(cache_dir, point_config(base, args, point.policy), need_episodes=True)
         evaluated += int(not coto['from_cache'])
         row = {'env_steps': point.env_steps, 'policy_sha256': coto['policy_sha256'][:16], 'policy': str(point.policy),
                'source': point.source, **compare(coto, to)}
@@ -201,8 +220,9 @@ def never_worse(args: argparse.Namespace) -> dict[str, Any]:
     out.mkdir(parents=True, exist_ok=True)
     csv_path, png_path = out / CSV_NAME, out / PNG_NAME
     write_csv(csv_path, rows)
-    plot(png_path, rows, args.trials)
-    return {'rows': rows, 'csv': csv_path, 'png': png_path, 'evaluated': evaluated, 'cache_dir': cache_dir}
+    plot(png_path, rows, f'{args.trials} {args.episode_set}')
+    return {'rows': rows, 'csv': csv_path, 'png': png_path, 'evaluated': evaluated, 'cache_dir': cache_dir,
+            'seeds': base.episodes.describe()}
 
 
 def run(args: argparse.Namespace) -> int:
@@ -215,5 +235,6 @@ def run(args: argparse.Namespace) -> int:
     print('\n'.join(report(rows)))
     print(json.dumps({'csv': str(result['csv']), 'png': str(result['png']), 'points': len(rows),
                       'below_to': [row['env_steps'] for row in rows if row['below_to']],
-                      'evaluated_now': result['evaluated'], 'cache_dir': str(result['cache_dir'])}))
+                      'evaluated_now': result['evaluated'], 'cache_dir': str(result['cache_dir']),
+                      'seeds': result['seeds']}))
     return 0

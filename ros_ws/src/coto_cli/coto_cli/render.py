@@ -33,15 +33,18 @@ MAP_HALF_WIDTH_M = 6.0          # the goal square is 10 m x 10 m around the star
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from coto_planner.evaluation import add_planner_arguments
 
-    from coto_cli.evaluate import MODES, add_arbitration_arguments
+    from coto_arbiter.arbitration_config import ArbitrationConfig
+    from coto_config.options import add_arguments as add_config_arguments
 
-    parser.add_argument('--mode', required=True, choices=MODES,
-                        help='to: trajectory optimizer only; ppo / policy-only: the policy alone; coto: both, '
-                             'arbitrated step by step (Algorithm 1)')
-    parser.add_argument('--policy', type=Path, help='policy or checkpoint file (modes ppo, coto, policy-only)')
+    from coto_cli.evaluate import MODE_FLAG, add_arbitration_arguments
+
+    add_config_arguments(parser, ArbitrationConfig, MODE_FLAG, required=('mode',))
+    parser.add_argument('--policy', type=Path, help='policy or checkpoint file (modes policy and coto)')
     parser.add_argument('--deterministic', action='store_true', help="the Beta distribution's mode, not samples")
     parser.add_argument('--episode', type=int, default=0,
-                        help='which evaluation episode: seed 1_000_000_000 + EPISODE (default 0)')
+                        help='which evaluation episode of the set (default 0: seed 1_000_000_000 of dev)')
+    parser.add_argument('--episode-set', choices=('dev', 'test'), default='dev',
+                        help='dev (seeds 1_000_000_000 + EPISODE; default) or test (1_500_000_000 + EPISODE)')
     parser.add_argument('--out', type=Path, required=True, help='the GIF to write')
     parser.add_argument('--every', type=int, default=2,
                         help='keep every EVERY-th control step as a frame (default 2: 10 frames per second of '
@@ -120,11 +123,12 @@ def _frame(camera: np.ndarray, canvas_image, caption: str, legend: bool):
 
 def render_episode(args: argparse.Namespace) -> dict:
     """Run the episode ``args`` describe and write its GIF; returns a summary (ValueError on bad arguments)."""
-    from coto_sim.car_flag_run import CarFlagRunConfig, CarFlagRunEnv
-    from coto_config.loading import load_dataclass
-    from coto_sim.rollout import evaluation_seeds, run_episodes
+    from coto_arbiter.arbitration import Mode
+    from coto_arbiter.evaluation import make_controller
+    from coto_sim.car_flag_run import CarFlagRunEnv
+    from coto_sim.rollout import run_episodes
 
-    from coto_cli.evaluate import build_controller
+    from coto_cli.evaluate import config_from_arguments
 
     if args.episode < 0:
         raise ValueError('--episode must be >= 0')
@@ -134,14 +138,11 @@ def render_episode(args: argparse.Namespace) -> dict:
         raise ValueError(f'--out {args.out}: the file must end in .gif')
     if args.out.exists() and args.out.is_dir():
         raise ValueError(f'--out {args.out} is a directory, expected a .gif file to write')
-    try:
-        env_config = load_dataclass(CarFlagRunConfig, args.env_config) if args.env_config else CarFlagRunConfig()
-    except OSError as error:
-        raise ValueError(str(error)) from error
-    # Arguments coto render does not have but the controller builder reads (coto evaluate's).
-    args.first_trial, args.trials = args.episode, 1
-    controller = build_controller(args)
-    seed = evaluation_seeds(args.episode + 1)[args.episode]
+    # One episode of coto evaluate's: the same configuration, built once from the flags.
+    config = config_from_arguments(argparse.Namespace(**{**vars(args), 'trials': 1, 'first_trial': args.episode}))
+    mode, env_config = config.mode, config.env
+    controller = make_controller(config)
+    seed = config.episodes.seeds()[0]
     env = CarFlagRunEnv(env_config, render_mode='rgb_array')
     canvas = MapCanvas()
     frames = []
@@ -149,12 +150,12 @@ def render_episode(args: argparse.Namespace) -> dict:
     flags_reached: list[tuple[float, float]] = []
     totals = {'return': 0.0, 'policy_steps': 0}
     goal_before: dict[str, tuple[float, float]] = {}
-    label = {'to': 'TO alone', 'ppo': 'policy alone', 'policy-only': 'policy alone',
-             'coto': 'CoTO-PPO'}[args.mode] + (' (deterministic)' if args.deterministic and args.mode != 'to' else '')
+    label = {Mode.TO: 'TO alone', Mode.POLICY: 'policy alone', Mode.COTO: 'CoTO-PPO'}[mode] + \
+        (' (deterministic)' if args.deterministic and mode is not Mode.TO else '')
 
     def on_step(record) -> None:
         car = env.car_state()
-        by_policy = bool(record.controller_info.get('policy_share', args.mode in ('ppo', 'policy-only')))
+        by_policy = bool(record.controller_info.get('policy_share', mode is Mode.POLICY))
         totals['return'] += record.reward
         totals['policy_steps'] += by_policy
         if not path:
@@ -165,12 +166,12 @@ def render_episode(args: argparse.Namespace) -> dict:
         path.append((car.x, car.y, by_policy))
         if record.step % args.every and not (record.terminated or record.truncated):
             return
-        who = ('policy' if by_policy else 'TO') if args.mode == 'coto' else label
+        who = ('policy' if by_policy else 'TO') if mode is Mode.COTO else label
         caption = (f'{label}, episode {args.episode}   t = {(record.step + 1) * env_config.control_dt:4.1f} s   '
                    f'return {totals["return"]:5.2f} m   flags {len(flags_reached)}' +
-                   (f'   now: {who}' if args.mode == 'coto' else ''))
+                   (f'   now: {who}' if mode is Mode.COTO else ''))
         image = canvas.draw(path, flags_reached, tuple(float(g) for g in env.goal), car.yaw)
-        frames.append(_frame(env.render(), image, caption, legend=args.mode == 'coto'))
+        frames.append(_frame(env.render(), image, caption, legend=mode is Mode.COTO))
 
     class FirstGoal:
         """Notes the episode's first flag after the reset (the controller's reset comes right after it)."""
@@ -197,11 +198,11 @@ def render_episode(args: argparse.Namespace) -> dict:
     palette = [frame.convert('P', palette=1, colors=128) for frame in frames]   # 1 = Image.ADAPTIVE
     palette[0].save(args.out, save_all=True, append_images=palette[1:], duration=duration_ms, loop=0,
                     optimize=True)
-    summary = {'mode': args.mode, 'deterministic': bool(args.deterministic) if args.mode != 'to' else True,
-               'episode': args.episode, 'seed': seed, 'episode_return': result.episode_return,
+    summary = {'mode': config.arbitration.mode, 'deterministic': config.is_deterministic,
+               'episode': args.episode, 'episode_set': config.episodes.episode_set, 'seed': seed, 'episode_return': result.episode_return,
                'goals_reached': result.goals_reached, 'frames': len(frames), 'gif': str(args.out),
                'gif_bytes': args.out.stat().st_size}
-    if args.mode == 'coto':
+    if mode is Mode.COTO:
         summary['policy_share'] = totals['policy_steps'] / max(1, result.steps)
     return summary
 

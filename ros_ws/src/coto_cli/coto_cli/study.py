@@ -350,9 +350,11 @@ def evaluation_plan(study: Study, group: str):
     variant = study.variants.get(group)
     modes, trials = study.evaluation.deterministic, study.evaluation.trials
     if variant is not None and variant.algo == 'coto-ppo':
+        deploy = variant.deploy_arbitration
         return EvaluationPlan('coto', trials, modes, str(planner_file(study.state_dir, variant.planner)),
-                              variant.rl_margin, variant.deploy_arbitration)
-    return EvaluationPlan('ppo', trials, modes)
+                              deploy.rl_margin, deploy.comparison, study.evaluation.episode_set,
+                              deploy.horizon_replan_steps)
+    return EvaluationPlan('policy', trials, modes, episode_set=study.evaluation.episode_set)
 
 
 def to_job(study: Study, variant_name: str):
@@ -360,7 +362,8 @@ def to_job(study: Study, variant_name: str):
     from coto_cli.study_eval import EvalJob, planner_file
 
     planner = study.variants[variant_name].to_planner
-    return EvalJob('to', None, True, study.evaluation.trials, str(planner_file(study.state_dir, planner)))
+    return EvalJob('to', None, True, study.evaluation.trials, str(planner_file(study.state_dir, planner)),
+                   episode_set=study.evaluation.episode_set)
 
 
 def evaluation_jobs(study: Study, points: list) -> tuple[dict, dict]:
@@ -406,7 +409,7 @@ def wall_time_at(run_dir: Path, env_steps: int) -> float:
 def build_report(study: Study, points: list, policy_jobs: dict, to_jobs: dict, summaries: dict) -> dict[str, Any]:
     """Tables, never-worse and figures into <out>/report; returns the paths and the tables' rows."""
     from coto_cli.study_eval import PPO_REFERENCE, episode_returns, job_record, write_json
-    from coto_cli.study_report import (TABLE_NOTE, RunEvaluation, VariantPoint, json_safe, long_rows,
+    from coto_cli.study_report import (RunEvaluation, table_note, VariantPoint, json_safe, long_rows,
                                        markdown_table, plot_evaluated_return, plot_training_reward, point_table,
                                        write_csv)
 
@@ -445,11 +448,13 @@ def build_report(study: Study, points: list, policy_jobs: dict, to_jobs: dict, s
         rows = point_table(table_point, variant_points)
         stem = out / f'table-{table_point:09d}'
         lines = [f'## {study.name}: {table_point:,} steps', '',
-                 *markdown_table(rows, modes, ppo_group is not None, bool(to_eval)), '', TABLE_NOTE, '']
+                 *markdown_table(rows, modes, ppo_group is not None, bool(to_eval)), '',
+                 table_note(study.evaluation.episode_set, study.evaluation.trials), '']
         stem.with_suffix('.md').write_text('\n'.join(lines))
         write_csv(stem.with_suffix('.csv'), rows)
         write_json(stem.with_suffix('.json'), json_safe({'study': study.name, 'point_steps': table_point,
-                                                         'trials': study.evaluation.trials, 'rows': rows}))
+                                                         'trials': study.evaluation.trials,
+                                                         'episode_set': study.evaluation.episode_set, 'rows': rows}))
         tables[table_point] = rows
         files[f'table-{table_point}'] = str(stem.with_suffix('.md'))
 
@@ -531,14 +536,14 @@ def training_curves(study: Study) -> dict[str, list]:
 
 
 def write_index(study: Study, tables: dict, never_rows: list, points: list) -> None:
-    from coto_cli.study_report import TABLE_NOTE, markdown_table
+    from coto_cli.study_report import markdown_table, table_note
 
     modes = study.evaluation.deterministic
     has_ppo = study.references.has_ppo
     lines = [f'# Study {study.name}', '',
              f'From `{study.source}`: {len(study.variants)} variants x seeds {list(study.seeds)}, '
              f'{study.budget:,} of {study.steps:,} steps (the lr schedule), a snapshot every '
-             f'{study.snapshot_every:,}; {study.evaluation.trials} evaluation episodes per policy '
+             f'{study.snapshot_every:,}; {study.evaluation.trials} {study.evaluation.episode_set} evaluation episodes per policy '
              f'({", ".join("deterministic" if m else "stochastic" for m in modes)}). '
              'Each table has a .csv and a .json beside it.', '']
     for point, rows in tables.items():
@@ -550,7 +555,8 @@ def write_index(study: Study, tables: dict, never_rows: list, points: list) -> N
         if missing:
             lines += [f'The PPO reference runs have no policy at {", ".join(f"{m:,}" for m in missing)} steps '
                       '(train them with --snapshot-every, or give references.ppo as a variant): "-" there.', '']
-    lines += [TABLE_NOTE, '', '![training reward](training_reward.png)', '',
+    lines += [table_note(study.evaluation.episode_set, study.evaluation.trials), '',
+              '![training reward](training_reward.png)', '',
               '![evaluated return](evaluated_return.png)', '']
     (study.report_dir / 'README.md').write_text('\n'.join(lines))
 

@@ -37,38 +37,51 @@ class PolicyPoint:
 @dataclass(frozen=True)
 class EvalJob:
     """One cached evaluation: `coto evaluate --mode MODE ...` over the study's trials."""
-    mode: str                # 'coto', 'ppo' or 'to'
+    mode: str                # 'coto', 'policy' (old name: 'ppo') or 'to'
     policy: Optional[str]
     deterministic: bool
     trials: int
     planner_file: Optional[str] = None   # resolved PlannerConfig as YAML (modes coto and to)
-    rl_margin: float = 0.0
-    arbitration: str = 'one-step'        # mode coto
+    rl_margin: float = 0.0               # mode coto
+    arbitration: str = 'one-step'        # mode coto: the comparison
+    episode_set: str = 'dev'             # coto_sim.rollout.EPISODE_SETS
+    horizon_replan_steps: int = 1        # mode coto, comparison horizon
 
-    def args(self):
-        from coto_cli.eval_cache import evaluation_args
+    def config(self):
+        """The EvaluationConfig of this job (coto_arbiter.evaluation)."""
+        from coto_arbiter.arbitration_config import ArbitrationConfig
+        from coto_arbiter.evaluation import EvaluationConfig
+        from coto_config.loading import load_dataclass
+        from coto_planner.config import PlannerConfig
+        from coto_planner.evaluation import in_process_planner_config
+        from coto_sim.rollout import EvaluationEpisodes
 
-        options: dict[str, Any] = {'policy': Path(self.policy) if self.policy else None, 'trials': self.trials,
-                                   'deterministic': self.deterministic or self.mode == 'to', 'no_progress': True,
-                                   'rl_margin': self.rl_margin, 'arbitration': self.arbitration}
-        if self.planner_file is not None:
-            options['planner_config'] = Path(self.planner_file)
-        return evaluation_args(self.mode, **options)
+        arbitration = ArbitrationConfig(mode=self.mode)
+        if arbitration.arbitrates:
+            arbitration = ArbitrationConfig(mode=self.mode, comparison=self.arbitration, rl_margin=self.rl_margin,
+                                            horizon_replan_steps=self.horizon_replan_steps)
+        planner = (load_dataclass(PlannerConfig, self.planner_file) if self.planner_file is not None
+                   else in_process_planner_config())
+        return EvaluationConfig(arbitration, EvaluationEpisodes(self.episode_set, self.trials),
+                                self.policy if arbitration.arbiter_mode.needs_policy else None,
+                                self.deterministic or self.mode == 'to', planner)
 
 
 @dataclass(frozen=True)
 class EvaluationPlan:
     """How the policies of one run are evaluated: everything an EvalJob needs but the policy file."""
-    mode: str                            # 'coto' (a CoTO-PPO policy with its TO) or 'ppo' (the policy alone)
+    mode: str                            # 'coto' (a CoTO-PPO policy with its TO) or 'policy' (the policy alone)
     trials: int
     deterministic: tuple[bool, ...]
     planner_file: Optional[str] = None   # mode coto
     rl_margin: float = 0.0               # mode coto
     arbitration: str = 'one-step'        # mode coto
+    episode_set: str = 'dev'
+    horizon_replan_steps: int = 1        # mode coto, comparison horizon
 
     def jobs(self, policy: str) -> dict[bool, EvalJob]:
         return {det: EvalJob(self.mode, policy, det, self.trials, self.planner_file, self.rl_margin,
-                             self.arbitration)
+                             self.arbitration, self.episode_set, self.horizon_replan_steps)
                 for det in self.deterministic}
 
     def to_dict(self) -> dict[str, Any]:
@@ -142,13 +155,13 @@ def evaluate_job(cache_dir: str, job: EvalJob) -> dict[str, Any]:
     """One evaluation, from the cache or run now (in a Ray worker or in this process)."""
     from coto_cli.eval_cache import cached_evaluate
 
-    return cached_evaluate(Path(cache_dir), job.args(), need_episodes=True)
+    return cached_evaluate(Path(cache_dir), job.config(), need_episodes=True)
 
 
 def cache_file(cache_dir: Path, job: EvalJob) -> Path:
     from coto_cli.eval_cache import cache_path
 
-    return cache_path(Path(cache_dir), job.args())
+    return cache_path(Path(cache_dir), job.config())
 
 
 def run_evaluations(jobs: list[EvalJob], cache_dir: Path, submit: Optional[Callable[[EvalJob], Any]] = None,

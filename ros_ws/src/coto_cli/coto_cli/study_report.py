@@ -153,7 +153,7 @@ def markdown_table(rows: Sequence[dict[str, Any]], modes: Sequence[bool], has_pp
     return lines
 
 
-TABLE_NOTE = ('Returns in metres towards the flags, on the held-out evaluation episodes (seeds 1,000,000,000 + i). '
+TABLE_NOTE = ('Returns in metres towards the flags, on the {episodes} evaluation episodes. '
               'Return: mean over training seeds ± the half-width of its 95 % t interval. '
               '− PPO / − TO: paired difference on the same episodes (per episode, the variant averaged over its '
               'seeds minus the reference averaged over its runs), mean ± 95 % t interval over episodes; it does '
@@ -316,3 +316,10 @@ def long_rows(series: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
             rows.append({'series': s['series'], **mode, 'env_steps': x, 'mean': s['mean'][i], 'min': s['min'][i],
                          'max': s['max'][i], 'runs': s['runs']})
     return rows
+
+
+def table_note(episode_set: str, trials: int) -> str:
+    """The tables' note, naming the episodes every number comes from: their set and seeds."""
+    from coto_sim.rollout import evaluation_seeds, seed_range
+
+    return TABLE_NOTE.format(episodes=f"{trials} {episode_set} (seeds {seed_range(evaluation_seeds(trials, 0, episode_set)).split(' ', 1)[1]})")

@@ -9,7 +9,8 @@ A study YAML (see studies/screen.yaml)::
     budget: 150000               # stop there, resumably (default: steps)
     snapshot_every: 50000        # keep and evaluate the policy every this many steps (0: the final one only)
     seeds: [0, 1]
-    evaluation: {trials: 30, deterministic: [true, false]}    # held-out evaluation episodes per policy
+    evaluation: {trials: 30, deterministic: [true, false], episode_set: dev}   # evaluation episodes per policy
+                                 # (dev: screen and tune; test: the claims, coto_sim.rollout.EPISODE_SETS)
     references:
       ppo: [results/seeds/ppo-s1]   # pure-PPO run directories, or the name of a variant with algo: ppo
       to: true                      # the TO alone with each variant's planner settings
@@ -19,9 +20,11 @@ A study YAML (see studies/screen.yaml)::
         algo: coto-ppo           # optional, overrides the study's
         planner_preset: paper    # coto_planner/presets/NAME.yaml (coto-ppo only)
         planner: {...}           # PlannerConfig fields over the preset (coto-ppo only)
-        rl_margin: 0.0           # metres (coto-ppo only; down to -0.01, a tie band: coto_arbiter.arbitration)
-        arbitration: one-step    # or lookahead: the rule it trains with (coto-ppo only; arbitration.Comparison)
-        deploy_arbitration: horizon   # the rule its policies are evaluated with (default: arbitration)
+        arbitration: {comparison: lookahead, rl_margin: 0.0}   # the rule it trains with (coto-ppo only; the
+                                 # ArbitrationConfig fields but the mode: comparison one-step | lookahead, rl_margin)
+        deploy_arbitration: {comparison: horizon}   # the rule its policies are evaluated with (default: the
+                                 # training one; any comparison). A bare name is the comparison: `arbitration:
+                                 # lookahead`; `rl_margin: M` beside them sets the margin of both
         ppo: {...}               # PPOConfig fields
         env: {...}               # CarFlagRunConfig fields of the training environment
 
@@ -97,10 +100,22 @@ class Variant:
     planner_preset: Optional[str]           # coto-ppo only
     planner_overrides: dict[str, Any]       # PlannerConfig fields over the preset, as written
     planner: Optional[dict[str, Any]]       # resolved PlannerConfig fields (coto-ppo); None for ppo
-    rl_margin: float
     env: dict[str, Any]                     # CarFlagRunConfig overrides of the training environment
-    arbitration: str = 'one-step'           # coto_arbiter.arbitration.Comparison (coto-ppo only): training
-    deploy_arbitration: str = 'one-step'    # the comparison its policies are evaluated with (any Comparison)
+    arbitration: Any = None                 # ArbitrationConfig it trains with (coto-ppo; None: the default)
+    deploy_arbitration: Any = None          # ArbitrationConfig its policies are evaluated with (None: arbitration)
+
+    def __post_init__(self) -> None:
+        from coto_arbiter.arbitration_config import ArbitrationConfig
+
+        if self.arbitration is None:
+            object.__setattr__(self, 'arbitration', ArbitrationConfig())
+        if self.deploy_arbitration is None:
+            object.__setattr__(self, 'deploy_arbitration', self.arbitration)
+
+    @property
+    def rl_margin(self) -> float:
+        """The margin it trains with [m]."""
+        return self.arbitration.rl_margin
 
     @property
     def to_planner(self) -> dict[str, Any]:
@@ -111,9 +126,9 @@ class Variant:
         """The environment factory's keyword arguments, as `coto train` stores them in its checkpoint."""
         kwargs = dict(self.env)
         if self.algo == 'coto-ppo':
-            kwargs.update(planner=dict(self.planner), rl_margin=float(self.rl_margin))
-            if self.arbitration != 'one-step':
-                kwargs['comparison'] = self.arbitration  # as `coto train --arbitration` stores it
+            kwargs.update(planner=dict(self.planner), rl_margin=float(self.arbitration.rl_margin))
+            if self.arbitration.comparison != 'one-step':
+                kwargs['comparison'] = self.arbitration.comparison  # as `coto train --comparison` stores it
         return kwargs
 
 
@@ -121,6 +136,7 @@ class Variant:
 class Evaluation:
     trials: int
     deterministic: tuple[bool, ...]          # (True,), (False,) or (True, False)
+    episode_set: str = 'dev'                 # coto_sim.rollout.EPISODE_SETS: dev (screen, tune) or test (claims)
 
 
 @dataclass(frozen=True)
@@ -180,15 +196,15 @@ PLANNER_ONLY_KEYS = ('planner_preset', 'planner', 'rl_margin', 'arbitration', 'd
 
 def default_planner() -> dict[str, Any]:
     """The in-process planner of `coto train --algo coto-ppo` with no planner option (the paper preset)."""
-    from coto_arbiter.evaluation import in_process_planner_config
+    from coto_planner.evaluation import in_process_planner_config
 
-    return dataclasses.asdict(in_process_planner_config(None))
+    return dataclasses.asdict(in_process_planner_config())
 
 
 def resolve_planner(where: str, preset: Optional[str], overrides: Mapping[str, Any]) -> dict[str, Any]:
     """PlannerConfig defaults < preset < overrides, with the in-process rule of `coto train`: no wall-clock
-    deadline (coto_arbiter.evaluation.IN_PROCESS_TIME_BUDGET_S) unless the variant sets time_budget_s."""
-    from coto_arbiter.evaluation import IN_PROCESS_TIME_BUDGET_S
+    deadline (coto_planner.evaluation.IN_PROCESS_TIME_BUDGET_S) unless the variant sets time_budget_s."""
+    from coto_planner.evaluation import IN_PROCESS_TIME_BUDGET_S
     from coto_planner.config import PlannerConfig
     from coto_planner.evaluation import load_preset, preset_names
 
@@ -250,41 +266,58 @@ def parse_variant(name: str, raw: Any, default_algo: str, steps: int) -> Variant
     rl_margin = data.get('rl_margin', 0.0)
     if isinstance(rl_margin, bool) or not isinstance(rl_margin, (int, float)):
         raise StudyError(f'{where}.rl_margin: expected a number of metres, got {rl_margin!r}')
-    from coto_arbiter.arbitration import check_rl_margin
+    from coto_arbiter.arbitration_config import ArbitrationConfig
     try:
-        check_rl_margin(float(rl_margin))  # the arbitration's own rule (a tie band of at most 1 cm below 0)
+        base = ArbitrationConfig(rl_margin=float(rl_margin))   # the arbitration's own rule (a tie band <= 1 cm)
     except ValueError as error:
         raise StudyError(f'{where}.rl_margin: {error}') from None
-    from coto_arbiter.arbitration import Comparison
-    try:
-        arbitration = Comparison.parse(data.get('arbitration', 'one-step')).value
-    except ValueError as error:
-        raise StudyError(f'{where}.arbitration: {error}') from None
-    if Comparison(arbitration).rolls_out_policy:
-        raise StudyError(f"{where}.arbitration: '{arbitration}' is an evaluation option (the trainer's environments "
-                         f"do not hold the policy); use {' or '.join(repr(c) for c in Comparison.training_choices())}")
-    try:
-        deploy_arbitration = Comparison.parse(data.get('deploy_arbitration', arbitration)).value
-    except ValueError as error:
-        raise StudyError(f'{where}.deploy_arbitration: {error}') from None
+    arbitration = parse_arbitration(f'{where}.arbitration', data.get('arbitration'), base)
+    if arbitration.rule().needs_policy:
+        raise StudyError(f"{where}.arbitration: '{arbitration.comparison}' is a deployment option (the trainer's "
+                         "environments do not hold the policy); use 'one-step' or 'lookahead'")
+    deploy_arbitration = parse_arbitration(f'{where}.deploy_arbitration', data.get('deploy_arbitration'), arbitration)
     ppo_overrides = dict(_mapping(f'{where}.ppo', data.get('ppo')))
     return Variant(
         name=name, algo=algo, ppo=resolve_ppo(where, ppo_overrides, steps), ppo_overrides=ppo_overrides,
         planner_preset=preset if algo == 'coto-ppo' else None, planner_overrides=planner_overrides,
         planner=resolve_planner(where, preset, planner_overrides) if algo == 'coto-ppo' else None,
-        rl_margin=float(rl_margin), env=resolve_env(where, _mapping(f'{where}.env', data.get('env'))),
+        env=resolve_env(where, _mapping(f'{where}.env', data.get('env'))),
         arbitration=arbitration, deploy_arbitration=deploy_arbitration)
+
+
+#: The ArbitrationConfig fields a variant sets (the mode is the algorithm's: coto-ppo arbitrates).
+ARBITRATION_KEYS = ('comparison', 'rl_margin', 'horizon_replan_steps')
+
+
+def parse_arbitration(where: str, raw: Any, base: Any) -> Any:
+    """An ArbitrationConfig over ``base``: from a comparison's name, or a mapping of its fields."""
+    from coto_arbiter.arbitration_config import ArbitrationConfig
+    from coto_config.loading import load_dataclass
+
+    if raw is None:
+        return base
+    values = {'comparison': raw} if isinstance(raw, str) else dict(_mapping(where, raw))
+    check_keys(where, values, ARBITRATION_KEYS)
+    try:
+        return load_dataclass(ArbitrationConfig, values, base=base)
+    except ValueError as error:
+        raise StudyError(f'{where}: {error}') from None
 
 
 def parse_evaluation(raw: Any) -> Evaluation:
     data = _mapping('evaluation', raw)
-    check_keys('evaluation', data, ('trials', 'deterministic'))
+    check_keys('evaluation', data, ('trials', 'deterministic', 'episode_set'))
     trials = _integer('evaluation.trials', data.get('trials', 30), 1)
+    from coto_sim.rollout import EPISODE_SETS
+    episode_set = data.get('episode_set', 'dev')
+    if episode_set not in EPISODE_SETS:
+        raise StudyError(f'evaluation.episode_set: {episode_set!r} is not one of {", ".join(EPISODE_SETS)} '
+                         f'(closest valid: {closest_key(str(episode_set), EPISODE_SETS)!r})')
     modes = data.get('deterministic', [True, False])
     modes = [modes] if isinstance(modes, bool) else modes
     if not isinstance(modes, list) or not modes or not all(isinstance(m, bool) for m in modes):
         raise StudyError(f'evaluation.deterministic: expected true, false or a list of them, got {modes!r}')
-    return Evaluation(trials, tuple(sorted(set(modes), reverse=True)))
+    return Evaluation(trials, tuple(sorted(set(modes), reverse=True)), episode_set)
 
 
 def parse_references(raw: Any, variants: Mapping[str, Variant]) -> References:

@@ -102,11 +102,13 @@ def _train(algo: str, args: argparse.Namespace, run_dir: Path, deadline: Optiona
             return True
     kwargs = {}
     if algo == 'coto-ppo':
-        from coto_arbiter.cli import planner_settings
+        import dataclasses
+
         from coto_arbiter.coto_env import make_coto_carflagrun
+        from coto_planner.evaluation import in_process_planner_config
         # The planner defaults of design.md §2, as `coto train --algo coto-ppo` uses them.
         kwargs = {'env_factory': make_coto_carflagrun,
-                  'env_kwargs': {'planner': planner_settings(argparse.Namespace())}}
+                  'env_kwargs': {'planner': dataclasses.asdict(in_process_planner_config())}}
     minutes_left = None if deadline is None else max(0.0, (deadline - time.monotonic()) / 60.0)
     if minutes_left is not None and minutes_left <= 0.0:
         return False
@@ -117,13 +119,17 @@ def _train(algo: str, args: argparse.Namespace, run_dir: Path, deadline: Optiona
 
 
 def _evaluate(row: Row, deterministic: bool, args: argparse.Namespace, policy: Optional[Path]) -> dict:
-    from coto_cli.eval_cache import cached_evaluate, evaluation_args
+    from coto_arbiter.arbitration_config import ArbitrationConfig
+    from coto_arbiter.evaluation import EvaluationConfig
+    from coto_sim.rollout import EvaluationEpisodes
 
-    evaluation = evaluation_args(row.mode, policy=policy, trials=args.trials, deterministic=deterministic,
-                                 no_progress=args.no_progress)
+    from coto_cli.eval_cache import cached_evaluate
+
+    evaluation = EvaluationConfig(ArbitrationConfig(mode=row.mode), EvaluationEpisodes(trials=args.trials),
+                                  str(policy) if policy is not None else None, deterministic)
     # The run's name in the label keeps the cache file names this command has always written.
     label = f"{row.mode}-{row.policy_run or 'none'}-{'det' if deterministic else 'sto'}"
-    return cached_evaluate(args.runs_dir / 'eval', evaluation, label=label)
+    return cached_evaluate(args.runs_dir / 'eval', evaluation, label=label, progress=not args.no_progress)
 
 
 def _fmt(value: Optional[float], digits: int = 1) -> str:

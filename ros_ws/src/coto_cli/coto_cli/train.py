@@ -64,7 +64,7 @@ def to_reference(run_dir: Path, episodes: int, progress: bool = False) -> dict[s
     from coto_config.loading import load_dataclass
     from coto_sim.rollout import run_episodes, training_episode_seed
 
-    from coto_arbiter.evaluation import in_process_planner_config
+    from coto_planner.evaluation import in_process_planner_config
 
     trainer = Checkpointer(run_dir).load()['trainer']
     env_config = dict(trainer.get('env_kwargs') or {})
@@ -88,7 +88,8 @@ def to_reference(run_dir: Path, episodes: int, progress: bool = False) -> dict[s
     config = load_dataclass(PlannerConfig, dict(planner)) if planner else in_process_planner_config()
     env = CarFlagRunEnv(load_dataclass(CarFlagRunConfig, dict(env_config)))
     try:
-        results = run_episodes(env, TOController(config), key['seeds'], progress=progress)
+        results = run_episodes(env, TOController(config), key['seeds'], progress=progress,
+                               description='TO alone (reference line)')
     finally:
         env.close()
     returns = [float(result.episode_return) for result in results]
@@ -119,31 +120,67 @@ def draw_learning_curve(run_dir: Path, reference: dict[str, Any]) -> Path:
     return png
 
 
+def coto_request(args: argparse.Namespace):
+    """The TrainRequest of ``--algo coto-ppo``: the planner and the arbitration built from their flags, once; on a
+    resume, only a flag that differs from the run's own value is refused."""
+    from coto_arbiter.cli import coto_env_kwargs
+    from coto_learner.cli import request_from_arguments
+    from coto_planner.evaluation import planner_config_from_args, planner_flags_given
+
+    from coto_cli.evaluate import arbitration_from_arguments
+
+    arbitration = arbitration_from_arguments(args)
+    planner = planner_config_from_args(args, in_process=True)
+    extra = coto_env_kwargs(arbitration, planner)
+    if args.resume is None:
+        return request_from_arguments(args, extra_env_kwargs=extra)
+    checks = {}
+    if planner_flags_given(args):
+        checks['planner'] = (' '.join(planner_flags_given(args)), extra['planner'], None)
+    if args.rl_margin is not None:
+        checks['rl_margin'] = ('--rl-margin', arbitration.rl_margin, 0.0)
+    if args.comparison is not None:
+        checks['comparison'] = ('--comparison', arbitration.comparison, 'one-step')
+    return request_from_arguments(args, saved_env_kwargs=checks)
+
+
 def run(args: argparse.Namespace) -> int:
+    from coto_learner.checkpoint import CheckpointError
+
     if args.algo is None:
         args.algo = _algorithm_of_run(args.resume) if args.resume is not None else 'ppo'
     episodes = getattr(args, 'to_reference_episodes', None)
     if args.algo == 'ppo':
-        if episodes is not None:
-            print('coto train: --to-reference-episodes is for --algo coto-ppo (a pure-PPO run has no planner '
-                  'settings to evaluate the TO with)', file=sys.stderr)
+        from coto_planner.evaluation import planner_flags_given
+
+        coto_only = planner_flags_given(args) + [flag for flag, dest in (
+            ('--comparison', 'comparison'), ('--rl-margin', 'rl_margin'), ('--horizon-replan-steps',
+                                                                           'horizon_replan_steps'),
+            ('--to-reference-episodes', 'to_reference_episodes')) if getattr(args, dest, None) is not None]
+        if coto_only:
+            print(f'coto train: {", ".join(coto_only)} apply to --algo coto-ppo only (a pure-PPO run has no planner '
+                  'or arbitration)', file=sys.stderr)
             return 2
-        from coto_learner.cli import run_train
-        return run_train(args)
+        from coto_learner.cli import train_from_arguments
+        return train_from_arguments(args)
     episodes = DEFAULT_TO_REFERENCE_EPISODES if episodes is None else episodes
     if episodes < 0:
         print(f'coto train: --to-reference-episodes must be >= 0 (0: no reference line), got {episodes}',
               file=sys.stderr)
         return 2
+    try:
+        request = coto_request(args)
+    except (ValueError, CheckpointError) as error:
+        print(f'coto train: {error}', file=sys.stderr)
+        return 2
     from coto_arbiter.cli import run_train as run_coto_train
-    code = run_coto_train(args)
-    run_dir = Path(args.resume if args.resume is not None else args.out)
+    code = run_coto_train(request)
+    run_dir = request.out_dir
     from coto_learner.training_log import PNG_NAME
     if code != 0 or episodes == 0 or not (run_dir / PNG_NAME).exists():
         return code                   # no curve was drawn (no update yet), or no reference asked for
-    from coto_learner.checkpoint import CheckpointError
     try:
-        draw_learning_curve(run_dir, to_reference(run_dir, episodes, progress=getattr(args, 'progress', True)))
+        draw_learning_curve(run_dir, to_reference(run_dir, episodes, progress=request.progress))
     except (CheckpointError, ValueError, OSError) as error:
         print(f'coto train: learning_curve.png keeps no TO reference line: {error}', file=sys.stderr)
         return 1

@@ -13,9 +13,12 @@ def test_help_lists_every_subcommand(capsys):
         assert name in out
 
 
-def test_evaluate_needs_a_policy_for_policy_modes(capsys, tmp_path):
-    assert main(['evaluate', '--mode', 'ppo', '--trials', '1', '--out', str(tmp_path)]) == 2
-    assert '--mode ppo needs --policy FILE' in capsys.readouterr().err
+def test_evaluate_needs_a_policy_for_policy_modes_and_refuses_one_the_to_would_not_use(capsys, tmp_path):
+    assert main(['evaluate', '--mode', 'ppo', '--trials', '1', '--out', str(tmp_path)]) == 2   # the old name
+    assert '--mode policy needs --policy FILE' in capsys.readouterr().err
+    assert main(['evaluate', '--mode', 'to', '--policy', str(tmp_path / 'p.pt'), '--trials', '1']) == 2
+    err = capsys.readouterr().err.strip()
+    assert '--mode to runs no policy: drop --policy' in err and len(err.splitlines()) == 1, err
     assert main(['evaluate', '--mode', 'coto', '--policy', str(tmp_path / 'missing.pt'), '--trials', '1']) == 2
     assert 'missing.pt: no such file' in capsys.readouterr().err
 
@@ -47,7 +50,9 @@ def test_evaluate_names_what_is_wrong_with_a_policy_file(capsys, tmp_path, mode)
 
 def test_evaluate_rejects_bad_trial_counts(capsys):
     assert main(['evaluate', '--mode', 'to', '--trials', '0']) == 2
-    assert '--trials must be at least 1' in capsys.readouterr().err
+    assert '--trials must be in [1, 500000000], got 0' in capsys.readouterr().err
+    assert main(['evaluate', '--mode', 'to', '--episode-set', 'test', '--first-trial', '-1']) == 2
+    assert '--first-trial must be in [0, 499999999], got -1' in capsys.readouterr().err
 
 
 @pytest.mark.slow
@@ -64,7 +69,7 @@ def test_evaluate_to_prints_its_json_summary_last(capsys, tmp_path):
 
 def test_train_resume_of_a_missing_run_is_a_clear_error(capsys, tmp_path):
     assert main(['train', '--resume', str(tmp_path / 'nothing'), '--no-progress']) == 2
-    assert 'checkpoint.pt: no such file' in capsys.readouterr().err
+    assert 'nothing holds no checkpoint.pt to resume' in capsys.readouterr().err
 
 
 @pytest.mark.slow
@@ -99,22 +104,35 @@ def _small_ppo_init(original):
     return init
 
 
-def test_train_resume_refuses_planner_and_arbitration_flags_it_would_ignore(capsys, tmp_path):
-    for flags, named in ((['--planner-preset', 'progress'], '--planner-preset'),
-                         (['--planner-max-acceleration', '7'], '--planner-max-acceleration'),
-                         (['--rl-margin', '0.001'], '--rl-margin'),
-                         (['--arbitration', 'lookahead'], '--arbitration')):
-        assert main(['train', '--algo', 'coto-ppo', '--resume', str(tmp_path), *flags]) == 2
+@pytest.mark.slow
+def test_train_resume_refuses_only_planner_and_arbitration_values_that_differ_from_the_runs(capsys, tmp_path):
+    assert main(_tiny_coto_run(tmp_path, '--steps', '64', '--to-reference-episodes', '0')) == 0
+    capsys.readouterr()
+    run = str(tmp_path / 'run')
+    # The run's own values change nothing: taken (and the run is done: nothing to do, exit 0).
+    for flags in (['--planner-preset', 'paper'], ['--rl-margin', '0'], ['--comparison', 'one-step'],
+                  ['--seed', '5'], ['--num-envs', '1']):
+        assert main(['train', '--algo', 'coto-ppo', '--resume', run, *flags, '--no-progress']) == 0, flags
+        assert 'nothing to do' in capsys.readouterr().err
+    for flags, named in ((['--planner-preset', 'progress'], '--planner-preset: stage_distance_weight'),
+                         (['--planner-max-acceleration', '7'], '--planner-max-acceleration: max_acceleration_mps2 7.0'),
+                         (['--rl-margin', '0.001'], '--rl-margin 0.001 (the run has 0.0)'),
+                         (['--arbitration', 'lookahead'], "--comparison 'lookahead' (the run has 'one-step')")):
+        assert main(['train', '--algo', 'coto-ppo', '--resume', run, *flags, '--no-progress']) == 2
         err = capsys.readouterr().err.strip()
-        assert f'{named} cannot change a resumed run' in err and len(err.splitlines()) == 1, err
+        assert named in err and 'a resumed run keeps the settings of its checkpoint' in err, err
+        assert len(err.splitlines()) == 1, err
 
 
-def test_train_refuses_the_evaluation_only_comparison_in_one_line_before_making_a_run(capsys, tmp_path):
+def test_train_refuses_the_deployment_only_comparison_in_one_line_before_making_a_run(capsys, tmp_path):
     out = tmp_path / 'run'
-    assert main(['train', '--algo', 'coto-ppo', '--arbitration', 'lookahead-best', '--steps', '64',
+    assert main(['train', '--algo', 'coto-ppo', '--comparison', 'horizon', '--steps', '64',
                  '--out', str(out), '--no-progress']) == 2
     err = capsys.readouterr().err.strip()
-    assert "'lookahead-best' rolls the policy out" in err and len(err.splitlines()) == 1, err
+    assert "--comparison horizon continues the policy's candidate" in err and len(err.splitlines()) == 1, err
+    assert not out.exists()
+    assert main(['train', '--algo', 'coto-ppo', '--arbitration', 'lookahead-best', '--steps', '64',
+                 '--out', str(out), '--no-progress']) == 2        # a comparison there is not: argparse's line
     assert not out.exists()
 
 
@@ -134,8 +152,9 @@ def test_coto_training_draws_the_to_alone_on_the_same_footing(tmp_path, capsys):
     evaluated again only for another episode count."""
     import io
 
+    from coto_arbiter.arbitration_config import ArbitrationConfig
+    from coto_arbiter.evaluation import EvaluationConfig, make_controller
     from coto_cli import train
-    from coto_cli.evaluate import build_controller
     from coto_sim.car_flag_run import CarFlagRunConfig, CarFlagRunEnv
     from coto_sim.rollout import run_episodes, training_episode_seed
 
@@ -146,9 +165,8 @@ def test_coto_training_draws_the_to_alone_on_the_same_footing(tmp_path, capsys):
     seeds = [training_episode_seed(5, i) for i in range(2)]
     env = CarFlagRunEnv(CarFlagRunConfig(episode_steps=20))
     try:
-        import argparse
         expected = [r.episode_return for r in run_episodes(
-            env, build_controller(argparse.Namespace(mode='to')), seeds, progress=False)]
+            env, make_controller(EvaluationConfig(ArbitrationConfig(mode='to'))), seeds, progress=False)]
     finally:
         env.close()
     assert (reference['episodes'], reference['seeds'], reference['returns']) == (2, seeds, expected)
@@ -176,7 +194,7 @@ def test_the_to_reference_is_refused_where_it_cannot_be_drawn(tmp_path, capsys):
     assert main(['train', '--algo', 'ppo', '--steps', '64', '--out', str(tmp_path / 'ppo'), '--no-progress',
                  '--to-reference-episodes', '2']) == 2
     err = capsys.readouterr().err.strip()
-    assert '--to-reference-episodes is for --algo coto-ppo' in err and len(err.splitlines()) == 1, err
+    assert '--to-reference-episodes apply to --algo coto-ppo only' in err and len(err.splitlines()) == 1, err
     assert main(_tiny_coto_run(tmp_path, '--to-reference-episodes', '-1')) == 2
     err = capsys.readouterr().err.strip()
     assert 'must be >= 0' in err and len(err.splitlines()) == 1, err

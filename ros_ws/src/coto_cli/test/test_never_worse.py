@@ -70,11 +70,11 @@ def test_never_worse_evaluates_each_snapshot_once_and_names_every_point_below_th
 
     # Second call: everything comes from the cache. A TO that did 100 m better per episode (written into its
     # cache entry) puts every point below it, so the report must name all three.
-    import coto_cli.evaluate
+    import coto_arbiter.evaluation
 
-    def no_evaluation(_args):
+    def no_evaluation(*_args, **_kwargs):
         raise AssertionError('evaluated again although cached')
-    monkeypatch.setattr(coto_cli.evaluate, 'evaluate', no_evaluation)
+    monkeypatch.setattr(coto_arbiter.evaluation, 'evaluate', no_evaluation)
     (to_cache,) = (run / 'eval').glob('to-det-2-none-*.json')
     cached = json.loads(to_cache.read_text())
     cached['reward_mean'] += 100.0
@@ -100,6 +100,7 @@ def test_never_worse_refuses_bad_input_in_one_line(tiny_run, tmp_path, capsys):
         ([str(run), '--policy', f'{run}/snapshots/policy-00002048.pt@soon'], 'STEPS must be an integer'),
         ([str(run), '--policy', f'{tmp_path}/missing.pt@10'], 'no such file'),
         ([str(run), '--trials', '0'], '--trials must be at least 1'),
+        ([str(run), '--episode-set', 'tset'], "invalid choice: 'tset'"),
     ]
     for extra, message in cases:
         assert main(['never-worse', *extra, '--no-progress']) == 2
@@ -109,15 +110,18 @@ def test_never_worse_refuses_bad_input_in_one_line(tiny_run, tmp_path, capsys):
 
 
 def test_cache_names_depend_on_settings_only_when_they_differ_from_the_defaults(tmp_path):
-    from coto_cli.eval_cache import cache_path, evaluation_args
+    from coto_arbiter.arbitration_config import ArbitrationConfig
+    from coto_arbiter.evaluation import EvaluationConfig
+    from coto_cli.eval_cache import cache_path
+    from coto_sim.car_flag_run import CarFlagRunConfig
+    from coto_sim.rollout import EvaluationEpisodes
 
-    default = cache_path(tmp_path, evaluation_args('to', trials=100), label='to-none-det')
+    hundred = EvaluationEpisodes(trials=100)
+    to = EvaluationConfig(ArbitrationConfig(mode='to'), hundred)
+    default = cache_path(tmp_path, to, label='to-none-det')
     assert default.name == 'to-none-det-100-none.json'  # the name coto table1 has always used
-    env_config = tmp_path / 'env.yaml'
-    env_config.write_text('episode_steps: 10\n')
-    short = cache_path(tmp_path, evaluation_args('to', trials=100, env_config=env_config), label='to-none-det')
-    margin = cache_path(tmp_path, evaluation_args('coto', trials=100, rl_margin=0.1), policy_digest='ab' * 8)
+    short = cache_path(tmp_path, to.replace(env=CarFlagRunConfig(episode_steps=10)), label='to-none-det')
+    margin = cache_path(tmp_path, EvaluationConfig(ArbitrationConfig(rl_margin=0.1), hundred, 'p.pt'),
+                        policy_digest='ab' * 8)
     assert short.name.startswith('to-none-det-100-none-') and short != default
     assert margin.name.startswith('coto-sto-100-abababababababab-')
-    with pytest.raises(ValueError, match='no option'):
-        evaluation_args('to', trails=3)

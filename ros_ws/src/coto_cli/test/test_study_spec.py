@@ -75,20 +75,23 @@ def test_a_pure_ppo_variant_as_the_reference():
     ({'variants': {'a': {'ppo': {'n_steps': 0}}}}, 'variants.a.ppo: PPOConfig: n_steps must be >= 1'),
     ({'variants': {'a': {'ppo': {'total_steps': 5}}}}, "variants.a.ppo.total_steps: set by the study's steps"),
     ({'variants': {'a': {'planner': {'horizon_steps': 0}}}}, 'variants.a.planner: PlannerConfig.horizon_steps'),
-    ({'variants': {'a': {'rl_margin': -1}}}, 'variants.a.rl_margin: rl_margin must be a finite number >= -0.01 m'),
+    ({'variants': {'a': {'rl_margin': -1}}}, 'variants.a.rl_margin: ArbitrationConfig.rl_margin must be in [-0.01, 1.0]'),
     ({'variants': {'a': {'rl_margin': 'wide'}}}, "variants.a.rl_margin: expected a number of metres, got 'wide'"),
     ({'variants': {'a': {'arbitration': 'look-ahead'}}},
-     "variants.a.arbitration: unknown arbitration comparison 'look-ahead'; expected one of 'one-step', "
-     "'lookahead', 'lookahead-best'"),
-    ({'variants': {'a': {'arbitration': 'lookahead-best'}}},
-     "variants.a.arbitration: 'lookahead-best' is an evaluation option"),
+     "variants.a.arbitration: ArbitrationConfig.comparison must be one of one-step, lookahead, horizon, got "
+     "'look-ahead' (did you mean 'lookahead'?)"),
+    ({'variants': {'a': {'arbitration': {'comparison': 'lookahead', 'rl_margn': 0.0}}}},
+     "variants.a.arbitration: unknown key 'rl_margn' (closest valid key: 'rl_margin')"),
     ({'variants': {'a': {'arbitration': 'horizon'}}},
-     "variants.a.arbitration: 'horizon' is an evaluation option (the trainer's environments do not hold the "
+     "variants.a.arbitration: 'horizon' is a deployment option (the trainer's environments do not hold the "
      "policy); use 'one-step' or 'lookahead'"),
     ({'variants': {'a': {'algo': 'ppo', 'arbitration': 'lookahead'}}},
      'variants.a.arbitration: applies to algo coto-ppo only'),
     ({'variants': {'a': {'deploy_arbitration': 'horizn'}}},
-     "variants.a.deploy_arbitration: unknown arbitration comparison 'horizn'"),
+     "variants.a.deploy_arbitration: ArbitrationConfig.comparison must be one of one-step, lookahead, horizon, "
+     "got 'horizn' (did you mean 'horizon'?)"),
+    ({'evaluation': {'episode_set': 'tset'}}, "evaluation.episode_set: 'tset' is not one of dev, test (closest valid: "
+                                              "'test')"),
     ({'variants': {'a': {'algo': 'ppo', 'deploy_arbitration': 'horizon'}}},
      'variants.a.deploy_arbitration: applies to algo coto-ppo only'),
     ({'budget': 2000}, 'budget: 2000 is beyond steps (1000)'),
@@ -119,12 +122,19 @@ def test_a_variant_deploys_with_its_training_comparison_unless_it_names_another(
     from coto_cli.study import evaluation_plan
 
     chosen = study(variants={'a': {'arbitration': 'lookahead', 'deploy_arbitration': 'horizon'},
-                             'b': {'arbitration': 'lookahead'}})
-    a, b = chosen.variants['a'], chosen.variants['b']
-    assert (a.arbitration, a.deploy_arbitration, b.deploy_arbitration) == ('lookahead', 'horizon', 'lookahead')
+                             'b': {'arbitration': 'lookahead'},
+                             'c': {'arbitration': {'comparison': 'lookahead', 'rl_margin': 0.001},
+                                   'deploy_arbitration': {'comparison': 'horizon', 'horizon_replan_steps': 2}}})
+    a, b, c = chosen.variants['a'], chosen.variants['b'], chosen.variants['c']
+    assert (a.arbitration.comparison, a.deploy_arbitration.comparison, b.deploy_arbitration.comparison) == \
+        ('lookahead', 'horizon', 'lookahead')
     assert a.env_kwargs()['comparison'] == 'lookahead'                       # the trainer's rule is unchanged
     assert evaluation_plan(chosen, 'a').arbitration == 'horizon'
     assert evaluation_plan(chosen, 'b').arbitration == 'lookahead'
+    # The mapping form: the deployment rule starts from the training one (its margin) and changes what it names.
+    assert (c.env_kwargs()['rl_margin'], c.deploy_arbitration.rl_margin) == (0.001, 0.001)
+    assert (evaluation_plan(chosen, 'c').arbitration, evaluation_plan(chosen, 'c').horizon_replan_steps) == \
+        ('horizon', 2)
 
 
 def test_closest_key_always_names_one():

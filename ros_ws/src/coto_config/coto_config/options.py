@@ -18,12 +18,13 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import difflib
+import functools
 import math
 from dataclasses import dataclass
 from typing import Any, Iterable, Mapping, Optional, Sequence
 
 __all__ = ['Option', 'option', 'option_of', 'option_fields', 'default_of', 'value_type', 'describe', 'check_value',
-           'check_options', 'in_range', 'range_text', 'closest_name', 'refuse_unknown_names', 'flatten_parameters',
+           'check_options', 'canonical_choice', 'in_range', 'range_text', 'closest_name', 'refuse_unknown_names', 'flatten_parameters',
            'add_arguments', 'check_arguments', 'changes_from_arguments']
 
 #: The key of a field's :class:`Option` in its ``dataclasses.Field.metadata``.
@@ -41,18 +42,22 @@ class Option:
     choices: Optional[tuple[str, ...]] = None      # the only values a string setting takes
     runtime: bool = False                          # a running node applies a new value (else read-only)
     kind: Optional[type] = None                    # the value type where the default (None) does not say it
+    aliases: Optional[tuple[tuple[str, str], ...]] = None   # (old name, choice) pairs still taken for a choice
 
 
 def option(default: Any, description: str, *, unit: str = '', low: Optional[float] = None,
            high: Optional[float] = None, choices: Optional[Sequence[str]] = None, runtime: bool = False,
-           kind: Optional[type] = None) -> Any:
+           kind: Optional[type] = None, aliases: Optional[Mapping[str, str]] = None) -> Any:
     """A ``dataclasses.field`` with its :class:`Option` metadata. A list default is copied for each instance
     (as ``default_factory``), so no two configurations share one. ``kind``: the type of an option whose default
-    is None ("not given"), which then takes None or a value of that type."""
+    is None ("not given"), which then takes None or a value of that type. ``aliases``: old names of choices,
+    still taken (and turned into the choice) by :func:`check_value`, the flags and the parameters."""
     if default is None and kind is None:
         raise ValueError(f'option {description!r} defaults to None: give its kind')
+    if aliases and (choices is None or not set(aliases.values()) <= set(choices)):
+        raise ValueError(f'option {description!r}: every alias must name one of its choices')
     metadata = {METADATA_KEY: Option(description, unit, low, high, tuple(choices) if choices else None, runtime,
-                                     kind)}
+                                     kind, tuple(sorted(aliases.items())) if aliases else None)}
     if isinstance(default, (list, dict, set)):
         return dataclasses.field(default_factory=lambda: type(default)(default), metadata=metadata)
     return dataclasses.field(default=default, metadata=metadata)
@@ -103,9 +108,17 @@ def check_value(owner: str, spec: dataclasses.Field, value: Any) -> Any:
         raise ValueError(f'{owner}.{spec.name} must be {expected.__name__}, got {value!r}')
     if expected in (int, float) and not in_range(meta, value):
         raise ValueError(f'{owner}.{spec.name} must be {range_text(meta)}, got {value!r}')
+    value = canonical_choice(meta, value)
     if meta.choices is not None and value not in meta.choices:
-        raise ValueError(f'{owner}.{spec.name} must be one of {meta.choices}, got {value!r}')
+        close = closest_name(str(value), meta.choices)
+        raise ValueError(f'{owner}.{spec.name} must be one of {", ".join(meta.choices)}, got {value!r}'
+                         + (f' (did you mean {close!r}?)' if close else ''))
     return value
+
+
+def canonical_choice(meta: Option, value: Any) -> Any:
+    """The choice an old name (an alias) stands for; any other value as it is."""
+    return dict(meta.aliases).get(value, value) if meta.aliases and isinstance(value, str) else value
 
 
 def in_range(meta: Option, value: float) -> bool:
@@ -176,30 +189,34 @@ def _flag_help(spec: dataclasses.Field) -> str:
 
 
 def add_arguments(parser: Any, config_class: type, flags: Mapping[str, tuple[str | tuple[str, ...], Optional[str]]],
-                  dest_prefix: str = '', defaults: bool = False) -> None:
+                  dest_prefix: str = '', defaults: bool = False, required: Iterable[str] = ()) -> None:
     """Add one option per entry of ``flags`` (field name -> (flag or flags, metavar)) to ``parser`` (an
     ArgumentParser or an argument group): typed as the field, its help the field's description with unit,
     range or choices and default; a bool field that defaults to False is a switch (``store_true``).
 
     Each option defaults to None, "not given", so that a config file or preset below it is not overridden by a
     default (see :func:`changes_from_arguments`); with ``defaults`` to the field's default instead, for a
-    command whose options are the whole configuration."""
+    command whose options are the whole configuration. The fields named in ``required`` must be given."""
     specs = {spec.name: spec for spec in option_fields(config_class)}
+    required = set(required)
     for name, (flag, metavar) in flags.items():
         spec = specs[name]
         meta, names = option_of(spec), (flag,) if isinstance(flag, str) else tuple(flag)
         default = default_of(spec) if defaults else None
+        extra = {'required': True} if name in required else {}
         if value_type(spec) is bool:
             if default_of(spec) is not False:
                 raise ValueError(f'{config_class.__name__}.{name}: a switch must default to False')
             parser.add_argument(*names, dest=dest_prefix + name, action='store_true',
-                                default=False if defaults else None, help=describe(spec))
+                                default=False if defaults else None, help=describe(spec), **extra)
         elif meta.choices is not None:
+            # An old name is taken and stands for its choice (the help lists the choices only).
             parser.add_argument(*names, dest=dest_prefix + name, choices=meta.choices, default=default,
-                                help=_flag_help(spec))
+                                type=functools.partial(canonical_choice, meta),
+                                metavar='{' + ','.join(meta.choices) + '}', help=_flag_help(spec), **extra)
         else:
             parser.add_argument(*names, dest=dest_prefix + name, type=value_type(spec), default=default,
-                                metavar=metavar, help=_flag_help(spec))
+                                metavar=metavar, help=_flag_help(spec), **extra)
 
 
 def check_arguments(arguments: argparse.Namespace | Mapping[str, Any], config_class: type,
@@ -209,6 +226,7 @@ def check_arguments(arguments: argparse.Namespace | Mapping[str, Any], config_cl
     values = vars(arguments) if isinstance(arguments, argparse.Namespace) else dict(arguments)
     specs = {spec.name: spec for spec in option_fields(config_class)}
     for name, (flag, _) in flags.items():
+        flag = flag if isinstance(flag, str) else flag[0]
         value, meta = values.get(dest_prefix + name), option_of(specs[name])
         if isinstance(value, (int, float)) and not isinstance(value, bool) and not in_range(meta, value):
             raise ValueError(f'{flag} must be {range_text(meta)}, got {value}')

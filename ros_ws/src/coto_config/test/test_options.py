@@ -49,7 +49,7 @@ def test_out_of_range_wrong_type_and_unknown_choice_are_refused_by_name():
         WatchdogConfig(limit=2.5)
     with pytest.raises(ValueError, match=r'WatchdogConfig\.enabled must be bool, got 1'):
         WatchdogConfig(enabled=1)
-    with pytest.raises(ValueError, match=r"WatchdogConfig\.region must be one of \('square', 'ring'\), got 'disc'"):
+    with pytest.raises(ValueError, match=r"WatchdogConfig\.region must be one of square, ring, got 'disc'"):
         WatchdogConfig(region='disc')
     with pytest.raises(ValueError, match='must be in'):
         WatchdogConfig(timeout_s=float('nan'))
@@ -129,3 +129,23 @@ def test_a_command_whose_flags_are_its_whole_configuration_gets_the_defaults_and
     assert switches.parse_args([]).loop is False and switches.parse_args(['-l']).loop is True
     with pytest.raises(ValueError, match='a switch must default to False'):
         add_arguments(argparse.ArgumentParser(), Replay, {'always': ('--always', None)})
+
+
+def test_old_names_of_choices_are_taken_and_stand_for_their_choice():
+    @dataclass(frozen=True)
+    class Mode:
+        mode: str = option('coto', 'who drives', choices=('coto', 'to'), aliases={'to-only': 'to'})
+
+        def __post_init__(self):
+            check_options(self)
+
+    assert Mode(mode='to-only').mode == 'to'
+    with pytest.raises(ValueError, match="Mode.mode must be one of coto, to, got 'cotto' \\(did you mean 'coto'\\?\\)"):
+        Mode(mode='cotto')
+    parser = argparse.ArgumentParser()
+    add_arguments(parser, Mode, {'mode': ('--mode', None)}, required=('mode',))
+    assert parser.parse_args(['--mode', 'to-only']).mode == 'to'
+    with pytest.raises(SystemExit):
+        parser.parse_args([])                          # required
+    with pytest.raises(ValueError, match='every alias must name one of its choices'):
+        option('a', 'x', choices=('a',), aliases={'b': 'c'})

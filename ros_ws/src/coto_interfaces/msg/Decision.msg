@@ -1,4 +1,4 @@
-# The arbiter's record of one control step (Algorithm 1 of the paper, horizon 1).
+# The arbiter's record of one control step (Algorithm 1 of the paper; the comparison says what was compared).
 
 uint8 MODE_COTO=0         # both candidates simulated, the better one executed (ties go to TO)
 uint8 MODE_TO_ONLY=1
@@ -39,6 +39,14 @@ float64 learner_latency
 float64 simulate_latency
 float64 decision_latency    # observation received -> command published
 
+# What the candidates were compared on (coto_arbiter.comparisons): one-step, lookahead or horizon
+string comparison
+float64 to_ahead_value      # the value the comparison added to each candidate's reward [m] (NaN: one-step, or
+float64 rl_ahead_value      # the world did not answer in time)
+float64 comparison_latency  # [s] request -> answer of the comparison's question (plan_values, continuation)
+uint32 continuation_policy_version   # horizon: the policy version the policy's continuation drove with
+float64[] to_continuation_xy    # horizon: each candidate's continued path, x0, y0, x1, y1, ... [m, odom frame]
+float64[] rl_continuation_xy
 string degraded_reason      # empty when everything answered in time; otherwise what degraded and why, in words
 uint32 degraded_flags       # the same as bits, for programs (coto_arbiter.arbitration.Degradation): 0 = none
 uint32 DEGRADED_GOAL_REFUSED=1           # the sim's goal was in another frame: the episode's previous goal used
@@ -56,3 +64,4 @@ uint32 DEGRADED_SIMULATE_STALE=2048      # the shadow simulation answered from a
 uint32 DEGRADED_LOOKAHEAD_UNAVAILABLE=4096   # a look-ahead solve failed: compared on the one-step reward
 uint32 DEGRADED_SIM_ABSENT=8192          # no step could be run: the sim is absent or did not answer
 uint32 DEGRADED_BRAKING=16384            # nothing usable was proposed: v = 0 executed
+uint32 DEGRADED_CONTINUATION_UNAVAILABLE=32768   # the horizon's continuations did not come in time: one-step

@@ -15,3 +15,14 @@ bool truncated
 float64 log_prob           # of action under the policy that sampled it (RL steps)
 float64 value              # critic's value of observation under that policy (RL steps)
 uint32 policy_version      # version of the policy that produced log_prob and value
+# What the arbitration compared: the learner options of coto_learner.config need it (a TO-baselined advantage, BC
+# only where the TO won clearly, every step's proposal as a PPO sample). Empty arrays and NaN: not known (the
+# candidate was missing or not simulated, or a transition from a recording made before these fields existed).
+float64[] to_action             # the TO's candidate [v, delta]
+float64 to_reward               # its simulated one-step reward
+float64[] to_next_observation   # its simulated next observation (7 raw numbers)
+float64[] rl_action             # the policy's candidate [v, delta]
+float64 rl_reward               # its simulated one-step reward
+float64[] rl_next_observation   # its simulated next observation
+float64 rl_log_prob             # log-prob of rl_action under the policy that proposed it (policy_version)
+float64 rl_value                # critic's value of observation under that policy

@@ -62,7 +62,7 @@ from coto_ros.rejection_log import MAX_FRAME_ID_LENGTH, QUOTE_CHARS, REJECTION_L
 
 from .checkpoint import CheckpointError, Checkpointer, read_archive, policy_from_archive
 from .config import PPOConfig
-from .online import DEFAULT_MAX_STREAMS, MAX_STREAM_ID_LENGTH, OnlineLearner
+from .online import DEFAULT_MAX_STREAMS, MAX_STREAM_ID_LENGTH, Compared, OnlineLearner
 from .policy import BetaPolicy
 
 __all__ = ['LearnerNode', 'LearnerNodeConfig', 'main', 'max_transition_bytes', 'check_transition_head']
@@ -72,11 +72,12 @@ MAX_STRING_LENGTH = MAX_FRAME_ID_LENGTH
 
 
 def max_transition_bytes(obs_dim: int, act_dim: int) -> int:
-    """Upper bound on the CDR size of a valid Transition [bytes]: both strings at their limits, the two
-    observations and the action at the policy's sizes, with alignment, and 1 KiB to spare."""
+    """Upper bound on the CDR size of a valid Transition [bytes]: both strings at their limits, the four
+    observations (the step's, the next, each candidate's simulated next) and the three actions (executed, each
+    candidate) at the policy's sizes, with alignment, and 1 KiB to spare."""
     strings = (4 + MAX_STRING_LENGTH + 1 + 3) + (4 + MAX_STREAM_ID_LENGTH + 1 + 3)
-    vectors = 3 * (4 + 4) + 8 * (2 * obs_dim + act_dim)
-    return 4 + 8 + strings + 4 + 4 + 4 + vectors + 8 * 3 + 4 + 4 + 1024
+    vectors = 7 * (4 + 4) + 8 * (4 * obs_dim + 3 * act_dim)
+    return 4 + 8 + strings + 4 + 4 + 4 + vectors + 8 * 7 + 4 + 4 + 1024
 
 
 def _cdr_string(data: bytes, offset: int, little: bool, limit: int, name: str
@@ -301,7 +302,10 @@ class LearnerNode(Node):
                 observation=list(msg.observation), action=list(msg.action), reward=float(msg.reward),
                 next_observation=list(msg.next_observation), terminated=bool(msg.terminated),
                 truncated=bool(msg.truncated), log_prob=float(msg.log_prob), value=float(msg.value),
-                episode=int(msg.episode), step=int(msg.step), policy_version=int(msg.policy_version))
+                episode=int(msg.episode), step=int(msg.step), policy_version=int(msg.policy_version),
+                compared=Compared(list(msg.to_action), float(msg.to_reward), list(msg.to_next_observation),
+                                  list(msg.rl_action), float(msg.rl_reward), list(msg.rl_next_observation),
+                                  float(msg.rl_log_prob), float(msg.rl_value)))
         except ValueError as exc:
             self._rejected(f'transition from stream {quote(msg.stream_id)} rejected: {exc}')
 

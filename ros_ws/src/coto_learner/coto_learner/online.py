@@ -38,7 +38,7 @@ import time
 from collections import Counter, OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Hashable
+from typing import Any, Callable, Hashable, Sequence
 
 import numpy as np
 
@@ -50,6 +50,23 @@ from .policy import ActResult, BetaPolicy, PolicyServer
 from .training_log import EpisodeTracker, TrainingLogger
 
 log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class Compared:
+    """What the arbitration compared at a step (coto_interfaces/Transition's fields of the same names): each
+    candidate's action and simulated outcome, and the policy's log-prob and value of its own. Empty and NaN: not
+    known (a transition from before these fields existed, or a step without a candidate or a simulation); the
+    step is then routed on what the transition itself carries."""
+
+    to_action: Sequence[float] = ()
+    to_reward: float = math.nan
+    to_next_observation: Sequence[float] = ()
+    rl_action: Sequence[float] = ()
+    rl_reward: float = math.nan
+    rl_next_observation: Sequence[float] = ()
+    rl_log_prob: float = math.nan
+    rl_value: float = math.nan
 
 
 #: Largest absolute value a learned-from transition may carry (observation, reward, log-prob, value).
@@ -183,23 +200,53 @@ class OnlineLearner:
     def add_transition(self, stream: Hashable, chose_policy: bool, observation: Any, action: Any, reward: float,
                        next_observation: Any, terminated: bool, truncated: bool, log_prob: float = math.nan,
                        value: float = math.nan, episode: int | None = None, step: int | None = None,
-                       policy_version: int | None = None) -> bool:
+                       policy_version: int | None = None, compared: Compared | None = None) -> bool:
         """Route one executed transition. Returns True when it started an update. Raises ValueError on a
         malformed transition (a stream id too long or with a NUL, wrong sizes, non-finite numbers, an RL
         step without log-prob/value); a rejected transition changes nothing but ``rejected``.
         ``policy_version``: the version that produced an RL step's log-prob and value (counted as stale
-        when older than the version the update that learns from it starts from)."""
+        when older than the version the update that learns from it starts from). ``compared``: what the
+        arbitration compared, which the learner options need (the TO-baselined advantage, BC only where the TO
+        won clearly, every proposal as a PPO sample): with it a step is routed exactly as the in-process trainer
+        routes it (:func:`coto_learner.buffer.route_step` with the policy's proposal and the TO's outcome)."""
         try:
             return self._add_transition(stream, chose_policy, observation, action, reward, next_observation,
-                                        terminated, truncated, log_prob, value, episode, step, policy_version)
+                                        terminated, truncated, log_prob, value, episode, step, policy_version,
+                                        compared or Compared())
         except ValueError:
             with self._lock:
                 self.rejected += 1
             raise
 
+    def _compared(self, compared: Compared) -> dict[str, Any]:
+        """``compared`` checked as a transition's own fields are: each given vector of the right size and finite,
+        no number beyond MAX_TRANSITION_MAGNITUDE; what is empty or NaN is None or NaN (not known)."""
+        known: dict[str, Any] = {}
+        sizes = {'to_action': self.policy.act_dim, 'rl_action': self.policy.act_dim,
+                 'to_next_observation': self.policy.obs_dim, 'rl_next_observation': self.policy.obs_dim}
+        for name, size in sizes.items():
+            vector = np.asarray(getattr(compared, name), dtype=np.float64).reshape(-1)
+            if vector.size == 0:
+                known[name] = None
+                continue
+            if vector.size != size or not np.all(np.isfinite(vector)):
+                raise ValueError(f'{name} must be empty or {size} finite numbers, got {vector.tolist()[:8]}')
+            if np.max(np.abs(vector)) > MAX_TRANSITION_MAGNITUDE:
+                raise ValueError(f'{name} has a magnitude beyond the {MAX_TRANSITION_MAGNITUDE:g} a transition may '
+                                 'carry to be learned from')
+            known[name] = vector
+        for name in ('to_reward', 'rl_reward', 'rl_log_prob', 'rl_value'):
+            number = float(getattr(compared, name))
+            if math.isinf(number) or (math.isfinite(number) and abs(number) > MAX_TRANSITION_MAGNITUDE):
+                raise ValueError(f'{name} must be finite and within {MAX_TRANSITION_MAGNITUDE:g} (or NaN: not known), '
+                                 f'got {number}')
+            known[name] = number
+        return known
+
     def _add_transition(self, stream: Hashable, chose_policy: bool, observation: Any, action: Any, reward: float,
                         next_observation: Any, terminated: bool, truncated: bool, log_prob: float, value: float,
-                        episode: int | None, step: int | None, policy_version: int | None) -> bool:
+                        episode: int | None, step: int | None, policy_version: int | None,
+                        compared: Compared) -> bool:
         check_stream_id(stream)     # first: nothing of an oversized id is kept, not even in a message
         if not self.training:
             raise ValueError('the learner is not in training mode (parameter training:=true)')
@@ -226,6 +273,7 @@ class OnlineLearner:
             if magnitude > MAX_TRANSITION_MAGNITUDE:
                 raise ValueError(f'{name} has a magnitude of {magnitude:g}, beyond the {MAX_TRANSITION_MAGNITUDE:g} '
                                  'a transition may carry to be learned from')
+        known = self._compared(compared)
         started = False
         with self._lock:
             self._track_stream_locked(stream)
@@ -236,9 +284,16 @@ class OnlineLearner:
                     if prev is None or prev[0] != episode:
                         self._episode_returns[stream] = 0.0
                 self._last_step[stream] = (episode, step)
+            if known['rl_action'] is not None and math.isfinite(known['rl_log_prob']) \
+                    and math.isfinite(known['rl_value']):
+                # The policy's proposal, as the in-process trainer hands it (it executed it if it won).
+                act, log_prob, value = known['rl_action'], known['rl_log_prob'], known['rl_value']
             route_step(self._buffer, self._dataset, stream, chose_policy, obs, act, reward, next_obs, terminated,
-                       truncated, log_prob=log_prob, value=value, bc_min_gap_m=self.config.bc_min_gap_m,
-                       ppo_samples=self.config.ppo_samples)
+                       truncated, log_prob=log_prob, value=value, to_action=known['to_action'],
+                       to_reward=known['to_reward'], rl_reward=known['rl_reward'],
+                       to_next_obs=known['to_next_observation'], rl_next_obs=known['rl_next_observation'],
+                       bc_min_gap_m=self.config.bc_min_gap_m, ppo_samples=self.config.ppo_samples,
+                       bc_pairs=self.config.bc_pairs)
             self._policy_pending += bool(chose_policy)
             if chose_policy and policy_version is not None:
                 self._policy_versions[int(policy_version)] += 1

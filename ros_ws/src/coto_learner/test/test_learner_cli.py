@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from coto_learner.checkpoint import CheckpointError, save_policy_file
-from coto_learner.cli import add_train_arguments, main, resolve_train_args, run_train
+from coto_learner.cli import add_train_arguments, main, request_from_arguments, train_from_arguments
 from coto_learner.controller import make_policy_controller
 from coto_learner.policy import BetaPolicy
 from coto_learner.training_log import read_csv
@@ -42,24 +42,38 @@ def test_train_then_resume_from_the_command_line(tmp_path, capsys):
     (['--out', 'x', '--stop-at', '0'], '--stop-at'),
     (['--out', 'x', '--snapshot-every', '-5'], '--snapshot-every'),
     (['--resume', 'a', '--out', 'b'], 'different directories'),
-    (['--resume', 'a', '--set', 'gamma=0.9'], 'cannot change a resumed run'),
-    (['--resume', 'a', '--seed', '3'], '--seed cannot change a resumed run'),
-    (['--resume', 'a', '--num-envs', '2'], '--num-envs cannot change a resumed run'),
+    (['--resume', 'a'], 'a holds no checkpoint.pt to resume'),
 ])
 def test_bad_arguments_are_one_line_errors(argv, complaint, capsys, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    assert run_train(parse(argv)) == 2
+    assert train_from_arguments(parse(argv)) == 2
     err = capsys.readouterr().err.strip()
     assert complaint in err and len(err.splitlines()) == 1, err
 
 
+def test_a_resumed_run_refuses_only_values_that_differ_from_its_own(tmp_path, capsys):
+    out = tmp_path / 'run'
+    assert main(['--steps', '64', '--seed', '4', '--out', str(out), *SHORT]) == 0
+    capsys.readouterr()
+    # Its own values change nothing: accepted (and the run is done: nothing to do, exit 0).
+    assert main(['--resume', str(out), '--seed', '4', '--num-envs', '1', '--set', 'n_steps=64', '--no-progress']) == 0
+    assert 'nothing to do' in capsys.readouterr().err
+    for argv, complaint in ((['--seed', '3'], '--seed 3 (the run has 4)'),
+                            (['--num-envs', '2'], '--num-envs 2 (the run has 1)'),
+                            (['--set', 'gamma=0.9'], '--config/--set gamma 0.9 (the run has 0.99)')):
+        assert main(['--resume', str(out), *argv, '--no-progress']) == 2
+        err = capsys.readouterr().err.strip()
+        assert complaint in err and 'a resumed run keeps the settings of its checkpoint' in err, err
+        assert len(err.splitlines()) == 1, err
+
+
 def test_resume_of_nothing_and_config_file(tmp_path, capsys):
-    assert run_train(parse(['--resume', str(tmp_path / 'none')])) == 2
-    assert 'no such file' in capsys.readouterr().err
+    assert train_from_arguments(parse(['--resume', str(tmp_path / 'none')])) == 2
+    assert 'holds no checkpoint.pt' in capsys.readouterr().err
     cfg = tmp_path / 'ppo.yaml'
     cfg.write_text('n_steps: 512\nlearning_rate: 1.0e-4\n')
-    opts = resolve_train_args(parse(['--out', 'x', '--config', str(cfg), '--set', 'n_epochs=3']))
-    assert (opts['config'].n_steps, opts['config'].learning_rate, opts['config'].n_epochs) == (512, 1e-4, 3)
+    request = request_from_arguments(parse(['--out', 'x', '--config', str(cfg), '--set', 'n_epochs=3']))
+    assert (request.config.n_steps, request.config.learning_rate, request.config.n_epochs) == (512, 1e-4, 3)
 
 
 def test_policy_controller_on_carflagrun(tmp_path):

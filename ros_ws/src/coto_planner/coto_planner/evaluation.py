@@ -45,6 +45,17 @@ _FLAGS = {
 _DEST_PREFIX = 'planner_'
 
 
+#: In process nothing waits on the planner, so its solves get no wall-clock deadline (the largest budget
+#: PlannerConfig allows; iteration limits still bound them): a deadline would make results depend on how
+#: loaded the machine is, not only on the seed. The ROS planner node keeps its real-time budget.
+IN_PROCESS_TIME_BUDGET_S = 10.0
+
+
+def in_process_planner_config(config: PlannerConfig | None = None) -> PlannerConfig:
+    """``config`` (default: PlannerConfig's defaults) for in-process training and evaluation: no deadline."""
+    return (config or PlannerConfig()).replace(time_budget_s=IN_PROCESS_TIME_BUDGET_S)
+
+
 PRESET_DIR = Path(__file__).resolve().parent / 'presets'
 #: The preset the paper's results (Table 1) are made with: PlannerConfig's defaults.
 PAPER_PRESET = 'paper'
@@ -85,14 +96,23 @@ def add_planner_arguments(parser: Union[argparse.ArgumentParser, Any]) -> None:
                         help='start every solve cold (no warm start), to measure what warm-starting buys')
 
 
-def planner_config_from_args(args: Union[argparse.Namespace, Mapping[str, Any], None]) -> PlannerConfig:
-    """The PlannerConfig an argparse namespace (from :func:`add_planner_arguments`) describes.
+def planner_config_from_args(args: Union[argparse.Namespace, Mapping[str, Any], None],
+                             in_process: bool = False) -> PlannerConfig:
+    """The PlannerConfig the flags of :func:`add_planner_arguments` describe (a command's top builds it once and
+    hands it down). ``in_process``: for a command that trains or evaluates in process, without a wall-clock
+    deadline (:func:`in_process_planner_config`) unless ``--planner-time-budget`` or ``--planner-config`` sets one.
 
     Raises ``ValueError`` with a user-facing message for a bad file or value.
     """
     if args is None:
-        return PlannerConfig()
+        return in_process_planner_config() if in_process else PlannerConfig()
     values = vars(args) if isinstance(args, argparse.Namespace) else dict(args)
+    config = _flags_config(values)
+    budget_given = values.get(_dest('time_budget_s')) is not None or values.get('planner_config') is not None
+    return in_process_planner_config(config) if in_process and not budget_given else config
+
+
+def _flags_config(values: Mapping[str, Any]) -> PlannerConfig:
     path = values.get('planner_config')
     preset = values.get('planner_preset')
     base = PlannerConfig.from_dict(load_preset(preset)) if preset else PlannerConfig()

@@ -67,6 +67,7 @@ from __future__ import annotations
 
 import array
 import math
+import time
 from dataclasses import dataclass
 import sys
 from typing import Any, Callable, Optional
@@ -74,7 +75,7 @@ from typing import Any, Callable, Optional
 import numpy as np
 from builtin_interfaces.msg import Time
 from coto_interfaces.msg import CarCommand
-from coto_interfaces.srv import Plan
+from coto_interfaces.srv import Plan, PlanValues
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Path
 from rclpy.node import Node
@@ -95,6 +96,8 @@ from coto_planner.trajectory_optimizer import PlanResult
 
 #: CarState fields that must be finite for a request to be planned.
 _STATE_FIELDS = ('x', 'y', 'yaw', 'steering_angle', 'vx', 'vy', 'yaw_rate', 'steering_rate')
+#: The most end states one plan_values request may ask about (the two candidates; one solve each).
+MAX_VALUE_STATES = 4
 #: PlannerConfig fields a running planner takes without a new solver (BoundedPlanner.set_failure_limit).
 _LIMIT_FIELDS = ('failed_solve_limit', 'failed_solve_window_s')
 #: builtin_interfaces/Time: sec is int32, nanosec < 1e9.
@@ -155,6 +158,10 @@ class PlannerNode(Node):
         self._after_answer = AfterAnswer(self)
         depth = node_config.service_queue_depth
         self._service = self.create_service(Plan, 'plan', self._on_plan, qos_profile=QoSProfile(depth=depth))
+        # The look-ahead comparison's question (coto_arbiter.comparisons): the value of a plan from each candidate's
+        # end state; the plans are kept, and a following plan request from one of these states takes its own.
+        self._values_service = self.create_service(PlanValues, 'plan_values', self._on_plan_values,
+                                                   qos_profile=QoSProfile(depth=depth))
         self.get_logger().info(
             f'planner ready: solver {config.solver}, N={config.horizon_steps}, dt={config.step_s} s, '
             f'time budget {config.time_budget_s * 1e3:.1f} ms, hard bound {self._planner.bound_s:g} s, '
@@ -207,22 +214,52 @@ class PlannerNode(Node):
         response.message = message
         return response
 
-    def _on_plan(self, request: Plan.Request, response: Plan.Response) -> Plan.Response:
-        state = request.state
+    def _refusal(self, state, goal_point) -> str:
+        """Why a request's state or goal cannot be planned for ('' when it can)."""
         frame = state.header.frame_id
         if len(frame) > MAX_FRAME_ID_LENGTH:
-            return self._reject(response, f'state frame_id is {len(frame)} characters, more than '
-                                          f'{MAX_FRAME_ID_LENGTH}')
+            return f'state frame_id is {len(frame)} characters, more than {MAX_FRAME_ID_LENGTH}'
         bad = [name for name in _STATE_FIELDS if not math.isfinite(getattr(state, name))]
         if bad:
-            return self._reject(response, f'state has non-finite {", ".join(bad)}')
-        goal_point = request.goal
+            return f'state has non-finite {", ".join(bad)}'
         if not (math.isfinite(goal_point.x) and math.isfinite(goal_point.y) and math.isfinite(goal_point.z)):
-            return self._reject(response, f'goal must be finite, got ({goal_point.x}, {goal_point.y}, '
-                                          f'{goal_point.z})')
+            return f'goal must be finite, got ({goal_point.x}, {goal_point.y}, {goal_point.z})'
         if frame and frame != self._frame_id:
-            return self._reject(response, f'state is in frame {quote(frame)}, the planner plans in '
-                                          f'{quote(self._frame_id)}')
+            return f'state is in frame {quote(frame)}, the planner plans in {quote(self._frame_id)}'
+        return ''
+
+    def _on_plan_values(self, request: PlanValues.Request, response: PlanValues.Response) -> PlanValues.Response:
+        states, reached = list(request.states), list(request.reached)
+        if not states or len(states) > MAX_VALUE_STATES or len(reached) != len(states):
+            return self._reject(response, f'plan_values needs 1 to {MAX_VALUE_STATES} states and one reached flag '
+                                          f'each, got {len(states)} states and {len(reached)} flags')
+        for index, state in enumerate(states):
+            problem = self._refusal(state, request.goal)
+            if problem:
+                return self._reject(response, f'states[{index}]: {problem}')
+        started = time.perf_counter()
+        try:
+            values, why = self._planner.plan_values(states, reached, np.array([request.goal.x, request.goal.y]),
+                                                    should_stop=lambda: not self.context.ok())
+        except ValueError as error:
+            return self._reject(response, str(error))
+        except RuntimeError as error:     # a fault of the optimizer, not of the request: say so, serve on
+            self.get_logger().error(shorten(f'plan_values failed: {error}'),
+                                    throttle_duration_sec=REJECTION_LOG_PERIOD_S)
+            response.success, response.message = False, shorten(f'planner error: {error}')
+            return response
+        response.success = True
+        response.message = shorten(why)
+        response.values = [float(value) for value in values]
+        response.solve_time = time.perf_counter() - started
+        return response
+
+    def _on_plan(self, request: Plan.Request, response: Plan.Response) -> Plan.Response:
+        state = request.state
+        problem = self._refusal(state, request.goal)
+        if problem:
+            return self._reject(response, problem)
+        goal_point = request.goal
         goal = np.array([goal_point.x, goal_point.y])
         planner = self._planner
         try:

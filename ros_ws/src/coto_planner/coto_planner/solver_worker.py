@@ -86,11 +86,16 @@ def _serve(connection: Connection) -> None:
             return
         if kind == 'close':
             return
-        state, goal, cold_start = payload
         try:
-            if cold_start:
-                controller.optimizer.reset()
-            answer = ('plan', number, controller.plan(state, goal))
+            if kind == 'values':                     # the look-ahead: plans from the candidates' end states
+                states, reached, goal = payload
+                answer = ('values', number, controller.plan_values(states, reached, goal))
+            else:
+                state, goal, cold_start = payload
+                if cold_start:
+                    controller.optimizer.reset()
+                    controller.offer(())             # a cold start takes no plan made ahead
+                answer = ('plan', number, controller.plan(state, goal))
         except ValueError as error:
             answer = ('refused', number, str(error))
         except Exception as error:  # a bug, not the input's fault: the parent reports it, the worker serves on
@@ -268,45 +273,78 @@ class BoundedPlanner:
     def _solve(self, state: Any, goal: Sequence[float], q0: np.ndarray, goal_vector: np.ndarray,
                cold_start: bool, should_stop: Callable[[], bool], started: float) -> PlanResult:
         """The solve of :meth:`plan`, in the worker (started or replaced as needed)."""
-        if not self._ready(lambda: should_stop() or time.perf_counter() - started > self.bound_s):
-            return self._fallback(q0, goal_vector, started, self._start_failure)
+        kind, payload = self._ask('plan', (_plain_state(state), np.asarray(goal, dtype=float), bool(cold_start)),
+                                  self.bound_s, should_stop, started)
+        if kind == 'plan':
+            self._previous = payload
+            return payload
+        if kind == 'not ready':
+            return self._fallback(q0, goal_vector, started, payload)
+        return self._abandon(q0, goal_vector, started, payload, replace=kind != 'stopped')
+
+    def plan_values(self, states: Sequence[Any], reached: Sequence[bool], goal: Sequence[float],
+                    should_stop: Callable[[], bool] = lambda: False) -> tuple[list[float], str]:
+        """``TOController.plan_values`` in the worker (the look-ahead comparison: one solve per candidate end state
+        that did not reach the flag, each within :attr:`bound_s`, the plans kept there for the next request).
+        Returns the values and '' , or NaNs and why (late: the worker is replaced; refused: ValueError)."""
+        started = time.perf_counter()
+        for state in states:
+            plan_inputs(state, goal)                  # refused here, before any worker is involved
+        solves = max(1, sum(not arrived for arrived in reached))
+        if self.failures.reached():
+            return [float('nan')] * len(states), self.failures.pause_reason()
+        restarts = self.restarts
+        kind, payload = self._ask('values', ([_plain_state(state) for state in states], [bool(r) for r in reached],
+                                             np.asarray(goal, dtype=float)), solves * self.bound_s, should_stop,
+                                  started)
+        if kind == 'values':
+            return [float(value) for value in payload], ''
+        if kind != 'not ready':
+            self._replace(replace=kind != 'stopped')
+        if self.restarts > restarts:
+            self.failures.record()
+        return [float('nan')] * len(states), payload
+
+    def _ask(self, kind: str, payload: Any, bound_s: float, should_stop: Callable[[], bool],
+             started: float) -> tuple[str, Any]:
+        """Send one request to the worker and wait for its answer within ``bound_s`` of ``started``: (kind of the
+        answer, its payload), or ('not ready' | 'late' | 'stopped' | 'gone', why). A refusal raises ValueError,
+        a fault of the worker RuntimeError."""
+        if not self._ready(lambda: should_stop() or time.perf_counter() - started > bound_s):
+            return 'not ready', self._start_failure
         self._number += 1
         number = self._number
         worker = self._worker
         try:
-            worker.connection.send(('plan', number, (_plain_state(state), np.asarray(goal, dtype=float),
-                                                     bool(cold_start))))
+            worker.connection.send((kind, number, payload))
         except (OSError, ValueError):
-            return self._abandon(q0, goal_vector, started, 'the planner worker had exited')
+            return 'gone', 'the planner worker had exited'
         self._outstanding = True
-        deadline = started + self.bound_s
+        deadline = started + bound_s
         while True:
             remaining = deadline - time.perf_counter()
             if remaining <= 0.0:
-                return self._abandon(q0, goal_vector, started,
-                                     f'solve abandoned after {self.bound_s:g} s (hard bound), worker replaced')
+                return 'late', f'solve abandoned after {bound_s:g} s (hard bound), worker replaced'
             if should_stop():
-                return self._abandon(q0, goal_vector, started, 'solve abandoned: shutting down', replace=False)
+                return 'stopped', 'solve abandoned: shutting down'
             try:
                 if not worker.connection.poll(min(POLL_S, remaining)):
                     continue
-                kind, answered, payload = worker.connection.recv()
+                answer, answered, result = worker.connection.recv()
             except (EOFError, OSError):
-                return self._abandon(q0, goal_vector, started, 'the planner worker exited mid-solve')
+                return 'gone', 'the planner worker exited mid-solve'
             if answered != number:
                 continue    # cannot happen with one caller; never mistake another request's answer
             self._outstanding = False
-            if kind == 'plan':
-                self._previous = payload
-                return payload
-            if kind == 'refused':
-                raise ValueError(payload)
-            raise RuntimeError(f'the planner worker failed: {payload}')
+            if answer == 'refused':
+                raise ValueError(result)
+            if answer == 'error':
+                raise RuntimeError(f'the planner worker failed: {result}')
+            return answer, result
 
-    def _abandon(self, q0: np.ndarray, goal: np.ndarray, started: float, reason: str,
-                 replace: bool = True) -> PlanResult:
-        """Kill the worker (busy, or gone) and answer degraded; a replacement starts building right away,
-        so that it is likely ready for the next request."""
+    def _replace(self, replace: bool = True) -> None:
+        """Kill the worker (busy, or gone); a replacement starts building right away, so that it is likely ready
+        for the next request."""
         worker, self._worker = self._worker, None
         self._outstanding = False
         if worker is not None:
@@ -317,6 +355,11 @@ class BoundedPlanner:
                 self._worker = _Worker(self.config)
             except OSError:
                 self._worker = None     # no process to be had now: the next request tries again
+
+    def _abandon(self, q0: np.ndarray, goal: np.ndarray, started: float, reason: str,
+                 replace: bool = True) -> PlanResult:
+        """Kill the worker (busy, or gone) and answer degraded (:meth:`_replace`)."""
+        self._replace(replace)
         return self._fallback(q0, goal, started, reason)
 
     def _fallback(self, q0: np.ndarray, goal: np.ndarray, started: float, reason: str) -> PlanResult:

@@ -81,12 +81,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Optional
+from typing import Any, Optional, Sequence
 
 import numpy as np
 
 from coto_planner.car_model import DELTA, VELOCITY
 from coto_planner.config import PlannerConfig
+from coto_planner.plan_value import lookahead_value
 from coto_planner.trajectory_optimizer import PlanResult, TrajectoryOptimizer
 
 
@@ -204,8 +205,8 @@ class PathTracking:
 @dataclass(frozen=True, eq=False)
 class PlanAhead:
     """A plan made from a hypothetical state (a shadow candidate's end state), and the optimizer's warm-start
-    memory after it: if the car does land in ``state``, :meth:`TOController.adopt` makes it the next step's
-    plan without solving again (the solve would be the same one, from the same warm start)."""
+    memory after it: if the car does land in ``state``, an offered plan (:meth:`TOController.offer`) is the next
+    step's without solving again (the solve would be the same one, from the same warm start)."""
 
     state: Any
     goal: np.ndarray
@@ -234,7 +235,7 @@ class TOController:
         self._env: Any = None
         self._goal: Optional[np.ndarray] = None
         self._episode_solve_times: list[float] = []
-        self._adopted: Optional[PlanAhead] = None
+        self._offered: tuple[PlanAhead, ...] = ()
 
     def reset(self, env: Any) -> None:
         self._env = env
@@ -243,17 +244,19 @@ class TOController:
         self._goal = None
         self._episode_solve_times = []
         self.last_plan = None
-        self._adopted = None
+        self._offered = ()
 
     def plan(self, state: Any, goal: np.ndarray) -> PlanResult:
         """Solve for ``state`` (a CarState) and ``goal``, cold when the goal moved and so configured.
 
-        An adopted :class:`PlanAhead` made from exactly this state and goal is returned instead of solving."""
+        An offered :class:`PlanAhead` made from exactly this state and goal is returned instead of solving."""
         goal = np.asarray(goal, dtype=float)
         new_goal = self._goal is not None and not np.array_equal(goal, self._goal)
         self._goal = goal.copy()
-        adopted, self._adopted = self._adopted, None
-        if adopted is not None and not new_goal and adopted.state == state and np.array_equal(adopted.goal, goal):
+        offered, self._offered = self._offered, ()
+        adopted = None if new_goal else next(
+            (ahead for ahead in offered if ahead.state == state and np.array_equal(ahead.goal, goal)), None)
+        if adopted is not None:
             self.optimizer.restore_warm_start_memory(adopted.memory)
             plan = adopted.plan
         else:
@@ -271,9 +274,34 @@ class TOController:
         finally:
             self.optimizer.restore_warm_start_memory(before)
 
-    def adopt(self, ahead: Optional[PlanAhead]) -> None:
-        """Use ``ahead`` as the next step's plan if the next step starts in its state (else it is dropped)."""
-        self._adopted = ahead
+    def plan_values(self, states: Sequence[Any], reached: Sequence[bool], goal: np.ndarray) -> list[float]:
+        """The look-ahead comparison's values: for each candidate end state, the progress the plan made from there
+        promises (:func:`coto_planner.plan_value.lookahead_value`; NaN when that solve failed), and a candidate
+        that reached the flag in its step credited the whole horizon at arrival without a plan. Equal states are
+        planned once; the plans are offered to the next step (:meth:`offer`), which takes the one made from the
+        state the car lands in (the winner's). The warm start is left as it was."""
+        config = self.config
+        goal = np.asarray(goal, dtype=float)
+        value_args = dict(goal_radius_m=config.goal_radius_m, step_s=config.step_s,
+                          arrival_credit_mps=config.max_velocity_mps)
+        values: list[float] = []
+        aheads: list[Optional[PlanAhead]] = []
+        for state, arrived in zip(states, reached):
+            if arrived:
+                values.append(config.max_velocity_mps * config.horizon_s)   # lookahead_value of arriving at t = 0
+                aheads.append(None)
+                continue
+            same = next((a for a in aheads if a is not None and a.state == state), None)
+            ahead = same if same is not None else self.plan_ahead(state, goal)
+            aheads.append(ahead)
+            values.append(math.nan if ahead.plan.degraded else lookahead_value(ahead.plan.path_xy, goal, **value_args))
+        self.offer(aheads)
+        return values
+
+    def offer(self, aheads: Sequence[Optional[PlanAhead]]) -> None:
+        """The next step's plan is the one of ``aheads`` made from the state it starts in (if any; the others are
+        dropped): the look-ahead made a plan from each candidate's end state, and the car lands in the winner's."""
+        self._offered = tuple(ahead for ahead in aheads if ahead is not None)
 
     def act(self, env: Any, observation: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
         state = env.car_state()

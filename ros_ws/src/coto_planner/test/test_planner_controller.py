@@ -213,7 +213,7 @@ def test_plan_ahead_leaves_the_warm_start_alone_and_an_adopted_plan_is_the_solve
             if look_ahead:
                 controller.plan_ahead(outcomes[0].state, env.goal)      # must leave no trace
                 ahead = controller.plan_ahead(outcomes[1].state, env.goal)
-                controller.adopt(ahead)
+                controller.offer([ahead])
             env.step(action)
             second, info = controller.act(env, None)
             return controller.last_plan, second, (ahead if look_ahead else None)
@@ -238,7 +238,7 @@ def test_an_adopted_plan_is_dropped_when_the_car_lands_elsewhere():
         action, _ = controller.act(env, None)
         other = np.array([-1.0, 0.5])
         outcomes = env.simulate([other, action])
-        controller.adopt(controller.plan_ahead(outcomes[1].state, env.goal))
+        controller.offer([controller.plan_ahead(outcomes[1].state, env.goal)])
         env.step(other)                                               # the car went elsewhere
         controller.act(env, None)
         np.testing.assert_array_equal(controller.last_plan.states[0, :2], [env.car_state().x, env.car_state().y])

@@ -45,8 +45,12 @@ def refuse_unknown_parameters(node: Node) -> None:
     if not unknown:
         return
     declared = sorted(getattr(node, '_parameters', {}))
+    renamed = getattr(node, 'renamed_parameters', {})     # old name -> new name, for a one-line hint
     parts = []
     for name in unknown:
+        if name in renamed:
+            parts.append(f'{name!r} (renamed: it is {renamed[name]!r} now)')
+            continue
         close = difflib.get_close_matches(name, declared, n=1, cutoff=0.6)
         parts.append(f'{name!r}' + (f' (did you mean {close[0]!r}?)' if close else ''))
     raise ValueError(f"node '{node.get_name()}' has no parameter {', '.join(parts)}")

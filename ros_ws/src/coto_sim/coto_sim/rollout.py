@@ -13,9 +13,13 @@ API (small and stable: the TO controller, the PPO controller and the CoTO arbite
     StepRecord(seed, step, observation, action, reward, next_observation, terminated, truncated,
                env_info, controller_info)                       # what on_step receives
 
-Seeds: evaluation episodes use ``evaluation_seeds(n) = [EVALUATION_SEED_BASE + i for i < n]``;
-training episodes use ``training_episode_seed(train_seed, episode_index)``, which is always in
-``[0, EVALUATION_SEED_BASE)``, so no training episode ever replays an evaluation episode.
+Seeds: evaluation episodes come in two sets (:data:`EPISODE_SETS`). The development set ``dev`` (episode i has
+seed ``1_000_000_000 + i``) is where variants are screened, traced and tuned; the test set ``test`` (seed
+``1_500_000_000 + i``) is where claims are made, and nothing is tuned on it. ``evaluation_seeds(n, start,
+episode_set)`` gives either. Training episodes use ``training_episode_seed(train_seed, episode_index)``, which is
+always in ``[0, EVALUATION_SEED_BASE)``, so no training episode ever replays an evaluation episode; a graph group g
+evaluates from ``first_seed + 100000 g`` (``coto_arbiter.graph``), so development episodes of up to 5000 groups
+stay below the test set.
 
 ``EpisodeResult.info`` holds, for every key whose per-step controller-info values are numbers or
 booleans, their mean over the episode (e.g. an arbiter reporting ``{'chose_policy': bool}`` each step gets
@@ -31,14 +35,24 @@ from typing import TYPE_CHECKING, Any, Callable, Iterable, Optional, Protocol, r
 import numpy as np
 from tqdm.auto import tqdm
 
+from coto_config.options import check_options, option
+
 if TYPE_CHECKING:
     from .car_flag_run import CarFlagRunEnv
 
-__all__ = ['Controller', 'EpisodeResult', 'StepRecord', 'run_episodes', 'EVALUATION_SEED_BASE',
-           'evaluation_seeds', 'training_episode_seed']
+__all__ = ['Controller', 'EpisodeResult', 'StepRecord', 'run_episodes', 'EVALUATION_SEED_BASE', 'EPISODE_SETS',
+           'EvaluationEpisodes',
+           'TEST_SEED_BASE', 'evaluation_seeds', 'episode_set_of', 'seed_range', 'training_episode_seed']
 
-#: Evaluation episode i uses seed EVALUATION_SEED_BASE + i; training seeds are all below it.
+#: Development episode i uses seed EVALUATION_SEED_BASE + i; training seeds are all below it.
 EVALUATION_SEED_BASE = 1_000_000_000
+#: Test episode i uses seed TEST_SEED_BASE + i: claims are made there, nothing is tuned there.
+TEST_SEED_BASE = 1_500_000_000
+#: The evaluation episode sets: name -> the seed of its episode 0. ``dev``: screen, trace and tune here;
+#: ``test``: report here, once per configuration.
+EPISODE_SETS = {'dev': EVALUATION_SEED_BASE, 'test': TEST_SEED_BASE}
+#: Episodes a set can hold before it would reach the next one (the seeds are disjoint).
+EPISODE_SET_SIZE = TEST_SEED_BASE - EVALUATION_SEED_BASE
 
 
 @runtime_checkable
@@ -79,11 +93,65 @@ class StepRecord:
     controller_info: dict[str, Any]
 
 
-def evaluation_seeds(n: int, start: int = 0) -> list[int]:
-    """Seeds of evaluation episodes ``start .. start + n - 1``."""
-    if n < 0 or start < 0:
-        raise ValueError(f'evaluation_seeds needs n >= 0 and start >= 0, got n={n}, start={start}')
-    return [EVALUATION_SEED_BASE + i for i in range(start, start + n)]
+def evaluation_seeds(n: int, start: int = 0, episode_set: str = 'dev') -> list[int]:
+    """Seeds of the evaluation episodes ``start .. start + n - 1`` of ``episode_set`` (``dev`` or ``test``)."""
+    if episode_set not in EPISODE_SETS:
+        raise ValueError(f"unknown episode set {episode_set!r}; expected one of {', '.join(map(repr, EPISODE_SETS))}")
+    if n < 0 or start < 0 or start + n > EPISODE_SET_SIZE:
+        raise ValueError(f'evaluation_seeds needs n >= 0, start >= 0 and start + n <= {EPISODE_SET_SIZE}, got n={n}, '
+                         f'start={start}')
+    first = EPISODE_SETS[episode_set]
+    return [first + i for i in range(start, start + n)]
+
+
+@dataclass(frozen=True)
+class EvaluationEpisodes:
+    """Which evaluation episodes a controller is run on (``coto evaluate --episode-set --trials --first-trial``)."""
+
+    episode_set: str = option('dev', "which evaluation episodes: 'dev', the development set (seeds 1_000_000_000 + i): "
+                                     "screen, trace and tune there; 'test', the test set (seeds 1_500_000_000 + i): "
+                                     "claims are made there, once per configuration, and nothing is tuned there",
+                              choices=tuple(EPISODE_SETS))
+    trials: int = option(100, 'number of episodes', low=1, high=EPISODE_SET_SIZE)
+    first_trial: int = option(0, 'index of the first episode in the set (to split a long evaluation)', low=0,
+                              high=EPISODE_SET_SIZE - 1)
+
+    def __post_init__(self) -> None:
+        check_options(self)
+        if self.first_trial + self.trials > EPISODE_SET_SIZE:
+            raise ValueError(f'the {self.episode_set} set has {EPISODE_SET_SIZE} episodes: first_trial + trials must '
+                             f'not pass it, got {self.first_trial} + {self.trials}')
+
+    def seeds(self) -> list[int]:
+        return evaluation_seeds(self.trials, self.first_trial, self.episode_set)
+
+    def describe(self) -> str:
+        """``test 1500000000..1500000099``: the set and its seeds, as every output names them."""
+        return seed_range(self.seeds())
+
+
+def episode_set_of(seed: int) -> str | None:
+    """The evaluation episode set ``seed`` belongs to (None: a training or other seed)."""
+    for name, first in EPISODE_SETS.items():
+        if first <= seed < first + EPISODE_SET_SIZE:
+            return name
+    return None
+
+
+def seed_range(seeds: Iterable[int]) -> str:
+    """The seeds as people read them in every output: ``test 1500000000..1500000099`` (``+`` joins ranges that
+    are not one run of consecutive seeds)."""
+    seeds = sorted(int(seed) for seed in seeds)
+    if not seeds:
+        return 'no episodes'
+    runs, start = [], seeds[0]
+    for before, after in zip(seeds, seeds[1:] + [None]):
+        if after != before + 1:
+            runs.append(f'{start}' if start == before else f'{start}..{before}')
+            start = after
+    sets = {episode_set_of(seed) for seed in seeds}
+    label = next(iter(sets)) if len(sets) == 1 and None not in sets else None
+    return f"{label} {' + '.join(runs)}" if label else ' + '.join(runs)
 
 
 def training_episode_seed(train_seed: int, episode_index: int) -> int:
@@ -101,15 +169,16 @@ def training_episode_seed(train_seed: int, episode_index: int) -> int:
 
 
 def run_episodes(env: 'CarFlagRunEnv', controller: Controller, seeds: Iterable[int], progress: bool = True,
-                 on_step: Optional[Callable[[StepRecord], None]] = None) -> list[EpisodeResult]:
+                 on_step: Optional[Callable[[StepRecord], None]] = None,
+                 description: str = 'episodes') -> list[EpisodeResult]:
     """Run one episode per seed with ``controller`` and return their results, in order.
 
-    ``progress`` shows a tqdm bar (one tick per episode, mean return so far). ``on_step`` is called
-    after every step with its :class:`StepRecord`, e.g. to record transitions.
+    ``progress`` shows a tqdm bar labelled ``description`` (one tick per episode, mean return so far).
+    ``on_step`` is called after every step with its :class:`StepRecord`, e.g. to record transitions.
     """
     seeds = [int(seed) for seed in seeds]
     results: list[EpisodeResult] = []
-    with tqdm(total=len(seeds), disable=not progress, unit='episode', desc='episodes') as bar:
+    with tqdm(total=len(seeds), disable=not progress, unit='episode', desc=description) as bar:
         for seed in seeds:
             results.append(_run_episode(env, controller, seed, on_step))
             bar.update(1)

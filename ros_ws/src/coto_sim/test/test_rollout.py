@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from coto_sim.car_flag_run import CarFlagRunEnv
-from coto_sim.rollout import (EVALUATION_SEED_BASE, Controller, EpisodeResult, run_episodes, evaluation_seeds,
+from coto_sim.rollout import (EVALUATION_SEED_BASE, TEST_SEED_BASE, episode_set_of, seed_range, Controller, EpisodeResult, run_episodes, evaluation_seeds,
                               training_episode_seed)
 
 
@@ -70,3 +70,25 @@ def test_seed_convention_separates_training_from_evaluation():
         training_episode_seed(-1, 0)
     with pytest.raises(ValueError):
         evaluation_seeds(-1)
+
+
+def test_the_test_set_is_disjoint_from_development_training_and_graph_groups():
+    dev, test = evaluation_seeds(100), evaluation_seeds(100, episode_set='test')
+    assert test == [TEST_SEED_BASE + i for i in range(100)] and dev[0] == EVALUATION_SEED_BASE
+    assert not set(dev) & set(test)
+    assert evaluation_seeds(2, start=5, episode_set='test') == [TEST_SEED_BASE + 5, TEST_SEED_BASE + 6]
+    # Graph group g evaluates from first_seed + 100000 g: 4999 groups of 100 development episodes stay below it.
+    assert max(EVALUATION_SEED_BASE + 100_000 * 4999 + i for i in range(100)) < TEST_SEED_BASE
+    assert {episode_set_of(s) for s in dev} == {'dev'} and {episode_set_of(s) for s in test} == {'test'}
+    assert episode_set_of(training_episode_seed(0, 3)) is None
+    with pytest.raises(ValueError, match="unknown episode set 'tset'"):
+        evaluation_seeds(1, episode_set='tset')
+    with pytest.raises(ValueError, match='start \\+ n'):
+        evaluation_seeds(2, start=TEST_SEED_BASE - EVALUATION_SEED_BASE - 1)
+
+
+def test_seed_ranges_name_the_set():
+    assert seed_range(evaluation_seeds(100, episode_set='test')) == 'test 1500000000..1500000099'
+    assert seed_range([1_000_000_003]) == 'dev 1000000003'
+    assert seed_range([5, 6, 9]) == '5..6 + 9'
+    assert seed_range([]) == 'no episodes'
