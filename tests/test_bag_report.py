@@ -425,3 +425,131 @@ def test_wall_clock_stamps_count_from_the_first_stamp(tmp_path):
     figure, line = _executed_reward_line(tmp_path / 'wall.mcap')
     assert line.get_xdata() == pytest.approx([0.0, 0.05, 0.1, 0.15], abs=1e-6)
     assert figure.axes[-1].get_xlabel() == 'time since the first stamp [s] (wall clock)'
+
+
+# ------------------------------------------------------------------------------------------------------------
+# The horizon comparison's continuations
+# ------------------------------------------------------------------------------------------------------------
+
+HORIZON_FLAG = (2.0, 1.0)
+HORIZON_STEPS = 12
+
+
+def _continuation(start_x: float, bend: float, points: int = 8) -> np.ndarray:
+    """A continued path from just ahead of (start_x, 0): straight along x (bend 0) or curving toward the flag."""
+    k = np.arange(1, points + 1)
+    return np.column_stack([start_x + 0.12 * k, bend * 0.02 * k ** 2])
+
+
+def build_horizon_log(path: Path) -> dict:
+    """One group whose arbiter compared on the horizon: the car drives along x toward a flag at (2, 1); at each
+    step the TO's continuation goes straight, the policy's bends toward the flag. The policy wins every other step
+    although its one-step reward trails the TO's (the horizon overturns the one-step verdict); every fourth step's
+    continuations did not come in time (empty, values NaN: compared on the one-step rewards, the TO won)."""
+    log = LogBuilder(path)
+    for role in ('decision', 'step_feedback', 'odometry', 'goal'):
+        log.topic(G2[role], TYPES[role])
+    recorded = {}
+    episode_return = 0.0
+    for k in range(HORIZON_STEPS):
+        x = 0.15 * k
+        start_ns, end_ns = log.sim_ns, log.sim_ns + DT_NS
+        log.write(G2['goal'], _stamped(_point(*HORIZON_FLAG), start_ns))
+        if k == 0:
+            log.write(G2['odometry'], _stamped(_odometry(x, 0.0), start_ns))
+        answered = k % 4 != 3
+        to_path, rl_path = _continuation(x, 0.0), _continuation(x, 0.4)
+        policy_wins = answered and k % 2 == 0
+        winner = CarCommand.SOURCE_RL if policy_wins else CarCommand.SOURCE_TO
+        decision = Decision(stream_id='/g2', episode=0, step=k, mode=Decision.MODE_COTO, to_reward=0.150,
+                            rl_reward=0.140, to_available=True, rl_available=True, winner=winner,
+                            comparison='horizon',
+                            to_ahead_value=0.50 if answered else math.nan,
+                            rl_ahead_value=(0.62 if policy_wins else 0.45) if answered else math.nan)
+        if answered:
+            decision.to_continuation_xy = to_path.ravel().tolist()
+            decision.rl_continuation_xy = rl_path.ravel().tolist()
+            recorded[k] = (to_path, rl_path, (x, 0.0))
+        decision.executed.source = winner
+        log.write(G2['decision'], _stamped(decision, start_ns))
+        episode_return += 0.15
+        feedback = StepFeedback(episode=0, step=k, reward=0.15, episode_return=episode_return)
+        feedback.command.source = winner
+        log.write(G2['step_feedback'], _stamped(feedback, end_ns))
+        log.write(G2['odometry'], _stamped(_odometry(x + 0.15, 0.0), end_ns))
+        log.time_ns += DT_NS
+        log.sim_ns = end_ns
+    log.writer.close()
+    return recorded
+
+
+@pytest.fixture(scope='module')
+def horizon_log(tmp_path_factory):
+    root = tmp_path_factory.mktemp('horizon')
+    recorded = build_horizon_log(root / 'horizon.mcap')
+    return root, recorded, report(root / 'horizon.mcap', root / 'plots')
+
+
+def test_horizon_decisions_are_counted_and_judged_on_what_the_comparison_added(horizon_log):
+    _root, recorded, figures = horizon_log
+    group = figures['groups']['/g2']
+    assert figures['horizon_decisions'] == group['horizon_decisions'] == HORIZON_STEPS
+    assert group['horizon_decisions_with_continuations'] == len(recorded) == 9
+    # The policy won with a lower one-step reward, by the horizon's values: not the worse candidate.
+    assert group['arbitration_violations'] == 0
+
+
+def test_a_log_with_continuations_gets_a_continuations_png(horizon_log):
+    root, _recorded, figures = horizon_log
+    assert set(figures['plots']) == {'path', 'reward', 'choices', 'continuations'}
+    target = Path(figures['plots']['continuations'])
+    assert target == root / 'plots' / 'continuations.png'
+    data = target.read_bytes()
+    assert data[:8] == PNG_MAGIC and len(data) > 10_000
+
+
+def test_the_continuations_figure_draws_sampled_decisions_from_the_car(horizon_log):
+    root, recorded, _figures = horizon_log
+    figure = report_figures(root / 'horizon.mcap')['continuations']
+    panels = [axis for axis in figure.axes if axis.get_title()]
+    assert len(panels) == 6                                       # of the 9 decisions that hold continuations
+    winners = []
+    for axis in panels:
+        title = axis.get_title()
+        step = int(title.split('step ')[1].split(':')[0])
+        to_path, rl_path, car = recorded[step]
+        lines = {line.get_gid(): line for line in axis.get_lines() if line.get_gid()}
+        (to_gid,) = [gid for gid in lines if gid.startswith('continuation-to-')]
+        (rl_gid,) = [gid for gid in lines if gid.startswith('continuation-rl-')]
+        # Each continued path is drawn from the car at the decision, as recorded.
+        for gid, path in ((to_gid, to_path), (rl_gid, rl_path)):
+            drawn = np.column_stack([lines[gid].get_xdata(), lines[gid].get_ydata()])
+            assert drawn == pytest.approx(np.vstack([car, path])), (title, gid)
+        assert (lines['car'].get_xdata()[0], lines['car'].get_ydata()[0]) == pytest.approx(car)
+        assert (lines['flag'].get_xdata()[0], lines['flag'].get_ydata()[0]) == HORIZON_FLAG
+        won = 'PPO' if rl_gid.endswith('-won') else 'TO'
+        assert to_gid.endswith('-lost' if won == 'PPO' else '-won')
+        assert lines[f'continuation-{"rl" if won == "PPO" else "to"}-won'].get_linestyle() == '-'
+        assert lines[f'continuation-{"to" if won == "PPO" else "rl"}-lost'].get_linestyle() == '--'
+        assert f': {won} won' in title
+        # The one-step rewards favoured the TO: a policy win says the horizon overturned them.
+        assert ('one-step rewards alone would have picked the TO' in title) == (won == 'PPO')
+        winners.append(won)
+    assert sorted(winners) == ['PPO'] * 3 + ['TO'] * 3              # both kinds of decision are shown
+
+
+def test_the_summary_counts_the_horizon_decisions(horizon_log, tmp_path, capsys):
+    root, _recorded, _figures = horizon_log
+    parser = argparse.ArgumentParser()
+    add_report_arguments(parser)
+    assert run_report(parser.parse_args([str(root / 'horizon.mcap'), '--no-plots'])) == 0
+    out = capsys.readouterr().out
+    assert '  horizon comparison: 12 decisions, 9 with both continued paths' in out
+    assert json.loads(out.strip().splitlines()[-1])['horizon_decisions'] == 12
+
+
+def test_a_log_without_continuations_has_no_continuations_png(two_group_log):
+    root, _expected, figures = two_group_log
+    assert figures['horizon_decisions'] == 0 and 'continuations' not in figures['plots']
+    assert not (root / 'plots' / 'continuations.png').exists()
+    assert 'continuations' not in report_figures(root / 'run.mcap')

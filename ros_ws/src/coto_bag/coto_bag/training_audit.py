@@ -31,7 +31,7 @@ from collections import Counter, defaultdict
 from pathlib import Path
 from typing import Any, Dict, List, Optional
 
-from coto_bag.command_line import module_main, print_result
+from coto_bag.command_line import add_log_argument, log_heading, module_main, print_result
 from coto_bag.rosbag2_mcap import Rosbag2McapReader
 
 TRANSITION = 'coto_interfaces/msg/Transition'
@@ -195,7 +195,7 @@ def audit(path, learner_dir=None, update_every: int = 2048) -> Dict[str, Any]:
 
 
 def summary_lines(result: Dict[str, Any]) -> List[str]:
-    lines = [f"log {result['log']}" + ('' if result['finalized'] else ' (not finalised)')]
+    lines = [log_heading(result)]
     for stream, s in result['streams'].items():
         lines.append(f"stream {stream}: {s['decisions']} decisions, {s['transitions']} transitions "
                      f"({s['transitions_rl']} policy, {s['transitions_to']} TO); lost {s['lost']}, duplicated "
@@ -223,7 +223,7 @@ def summary_lines(result: Dict[str, Any]) -> List[str]:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument('log', help='the recording of a graph training run: an .mcap file or a bag directory')
+    add_log_argument(parser, 'the recording of a graph training run')
     parser.add_argument('--learner-dir', default=None,
                         help="the learner's out_dir: also check its progress.csv against the log")
     parser.add_argument('--update-every', type=int, default=2048,
