@@ -71,18 +71,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def parse_extra(text: str) -> Point:
     """``FILE@STEPS`` -> Point; ValueError with a message otherwise."""
-    file, sep, steps = text.rpartition('@')
-    if not sep or not file:
-        raise ValueError(f'--policy {text!r}: expected FILE@STEPS, e.g. old/policy.pt@300000')
-    try:
-        env_steps = int(steps.replace('_', ''))
-    except ValueError:
-        raise ValueError(f'--policy {text!r}: STEPS must be an integer, got {steps!r}') from None
-    if env_steps < 0:
-        raise ValueError(f'--policy {text!r}: STEPS must be >= 0')
-    if not Path(file).is_file():
-        raise ValueError(f'--policy {text!r}: no such file {file}')
-    return Point(env_steps, Path(file), 'extra')
+    from coto_cli.policy_at_steps import parse_file_at_steps
+
+    file, env_steps = parse_file_at_steps(text, f'--policy {text!r}', 'FILE@STEPS, e.g. old/policy.pt@300000')
+    return Point(env_steps, file, 'extra')
 
 
 def collect_points(run_dir: Path, extras: Sequence[str]) -> list[Point]:

@@ -74,19 +74,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def parse_policy(text: str) -> tuple[str, Path, int]:
     """``ALGO=FILE@STEPS`` -> (algo, file, steps); ValueError with a message otherwise."""
+    from coto_cli.policy_at_steps import parse_file_at_steps
+
+    expected = 'ppo=FILE@STEPS or coto-ppo=FILE@STEPS'
     algo, sep, rest = text.partition('=')
-    file, at, steps = rest.rpartition('@')
-    if not sep or not at or not file or algo not in ('ppo', 'coto-ppo'):
-        raise ValueError(f'--policy {text!r}: expected ppo=FILE@STEPS or coto-ppo=FILE@STEPS')
-    try:
-        env_steps = int(steps.replace('_', '').replace(',', ''))
-    except ValueError:
-        raise ValueError(f'--policy {text!r}: STEPS must be an integer, got {steps!r}') from None
-    if env_steps < 0:
-        raise ValueError(f'--policy {text!r}: STEPS must be >= 0')
-    if not Path(file).is_file():
-        raise ValueError(f'--policy {text!r}: no such file {file}')
-    return algo, Path(file), env_steps
+    if not sep or algo not in ('ppo', 'coto-ppo'):
+        raise ValueError(f'--policy {text!r}: expected {expected}')
+    file, env_steps = parse_file_at_steps(rest, f'--policy {text!r}', expected)
+    return algo, file, env_steps
 
 
 def _train(algo: str, args: argparse.Namespace, run_dir: Path, deadline: Optional[float]) -> bool:
