@@ -96,7 +96,7 @@ def is_loopback(address: str) -> bool:
 
 def session_processes(session_dir: str) -> list[int]:
     """Processes of a Ray session (its directory in their command line or among their open files)."""
-    from coto_cli.study import uses_session
+    from coto_cli.study_ray import uses_session
 
     return [int(e.name) for e in Path('/proc').iterdir()
             if e.name.isdigit() and int(e.name) != os.getpid() and uses_session(int(e.name), session_dir)]
