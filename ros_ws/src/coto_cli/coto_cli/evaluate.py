@@ -13,12 +13,11 @@ names the episode set and its seeds.
 from __future__ import annotations
 
 import argparse
-import json
-import sys
 import time
 from pathlib import Path
 from typing import Any, Mapping, Union
 
+from coto_bag.command_line import print_json_result
 from coto_config.options import add_arguments as add_config_arguments
 
 #: ArbitrationConfig field -> (flags, metavar): the mode's flag (required) and the comparison's settings.
@@ -97,20 +96,16 @@ def config_from_arguments(args: argparse.Namespace):
                             bool(args.deterministic), planner, env)
 
 
-def _fail(message: str) -> int:
-    print(f'coto evaluate: {message}', file=sys.stderr)
-    return 2
+def evaluate_from_arguments(args: argparse.Namespace) -> dict:
+    """Run the evaluation the flags describe; its summary (ValueError or OSError for what cannot be used)."""
+    from coto_arbiter.evaluation import evaluate
+
+    config = config_from_arguments(args)
+    label = f"{config.arbitration.mode}{'-det' if config.is_deterministic else ''}-{config.episodes.episode_set}"
+    out_dir = args.out or Path('runs') / 'evaluate' / f"{label}-{time.strftime('%Y%m%d-%H%M%S')}"
+    return evaluate(config, out_dir, progress=not args.no_progress)
 
 
 def run(args: argparse.Namespace) -> int:
-    from coto_arbiter.evaluation import evaluate
-
-    try:
-        config = config_from_arguments(args)
-        label = f"{config.arbitration.mode}{'-det' if config.is_deterministic else ''}-{config.episodes.episode_set}"
-        out_dir = args.out or Path('runs') / 'evaluate' / f"{label}-{time.strftime('%Y%m%d-%H%M%S')}"
-        summary = evaluate(config, out_dir, progress=not args.no_progress)
-    except (ValueError, OSError) as error:
-        return _fail(str(error))
-    print(json.dumps(summary))
-    return 0
+    """Print the summary as one JSON object: 0; 2 with one line on stderr for flags or files that cannot be used."""
+    return print_json_result('coto evaluate', lambda: evaluate_from_arguments(args))

@@ -14,12 +14,12 @@ rendering does not change the episode (the last line printed, one JSON object, h
 from __future__ import annotations
 
 import argparse
-import json
 import math
-import sys
 from pathlib import Path
 
 import numpy as np
+
+from coto_bag.command_line import print_json_result
 
 #: Colours of the map: the TO's steps, the policy's, the flags.
 TO_COLOUR = (31, 119, 180)
@@ -52,11 +52,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--env-config', type=Path, help='YAML file overriding CarFlagRunConfig fields')
     add_arbitration_arguments(parser)
     add_planner_arguments(parser)
-
-
-def _fail(message: str) -> int:
-    print(f'coto render: {message}', file=sys.stderr)
-    return 2
 
 
 class MapCanvas:
@@ -208,9 +203,5 @@ def render_episode(args: argparse.Namespace) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
-    try:
-        summary = render_episode(args)
-    except (ValueError, OSError) as error:
-        return _fail(str(error))
-    print(json.dumps(summary))
-    return 0
+    """Render; print the summary as one JSON object: 0; 2 with one line on stderr for what cannot be used."""
+    return print_json_result('coto render', lambda: render_episode(args))
