@@ -34,23 +34,14 @@ import os
 import sys
 import time
 from dataclasses import dataclass
-from pathlib import Path
 
+import casadi as ca
 import numpy as np
+from to_recording import BENCH_BUDGET_S, record_to_steps  # before coto_*: it puts them on sys.path
 
-REPO = Path(__file__).resolve().parents[1]
-for package in ('coto_planner', 'coto_sim'):
-    sys.path.insert(0, str(REPO / 'ros_ws' / 'src' / package))
-
-import casadi as ca  # noqa: E402
-
-from coto_planner.car_model import state_derivative  # noqa: E402
-from coto_planner.config import PlannerConfig  # noqa: E402
-from coto_planner.to_controller import TOController  # noqa: E402
-from coto_planner.trajectory_optimizer import TrajectoryOptimizer  # noqa: E402
-
-#: Generous budget while benchmarking: a late solve must count as a time, not as a failure.
-BENCH_BUDGET_S = 1.0
+from coto_planner.car_model import state_derivative
+from coto_planner.config import PlannerConfig
+from coto_planner.trajectory_optimizer import TrajectoryOptimizer
 
 
 @dataclass
@@ -62,27 +53,10 @@ class Recording:
 
 
 def record(episodes: int, config: PlannerConfig) -> Recording:
-    from coto_sim.car_flag_run import CarFlagRunEnv
-    from coto_sim.rollout import evaluation_seeds, run_episodes
-
-    states, speeds, goals, cold = [], [], [], []
-
-    class RecordingController(TOController):
-        def act(self, env, observation):
-            state = env.car_state()
-            action, info = super().act(env, observation)
-            states.append([state.x, state.y, state.yaw, state.steering_angle])
-            speeds.append(state.forward_speed)
-            goals.append(env.goal)
-            cold.append(info['to_cold_start'])
-            return action, info
-
-    env = CarFlagRunEnv()
-    try:
-        run_episodes(env, RecordingController(config), evaluation_seeds(episodes), progress=False)
-    finally:
-        env.close()
-    return Recording(np.array(states), np.array(speeds), np.array(goals), np.array(cold, dtype=bool))
+    steps = record_to_steps(episodes, config)
+    return Recording(np.array([[s.state.x, s.state.y, s.state.yaw, s.state.steering_angle] for s in steps]),
+                     np.array([s.state.forward_speed for s in steps]), np.array([s.goal for s in steps]),
+                     np.array([s.cold for s in steps], dtype=bool))
 
 
 class NaiveRebuildEveryStep:

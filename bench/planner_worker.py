@@ -32,43 +32,13 @@ import os
 import statistics
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
+from to_recording import BENCH_BUDGET_S, record_to_steps  # before coto_*: it puts them on sys.path
 
-REPO = Path(__file__).resolve().parents[1]
-for package in ('coto_planner', 'coto_sim'):
-    sys.path.insert(0, str(REPO / 'ros_ws' / 'src' / package))
-
-from coto_planner.config import PlannerConfig  # noqa: E402
-from coto_planner.solver_worker import BoundedPlanner  # noqa: E402
-from coto_planner.to_controller import TOController  # noqa: E402
-
-#: Generous time budget while replaying (as bench/planner.py): a late solve must count as a time, not turn into
-#: a shifted previous plan, which would make the two replays diverge on timing alone.
-BENCH_BUDGET_S = 1.0
-
-
-def record(episodes: int, config: PlannerConfig) -> list[tuple[object, np.ndarray, bool]]:
-    """(car state, goal, cold) of every control step of ``episodes`` TO-driven evaluation episodes."""
-    from coto_sim.car_flag_run import CarFlagRunEnv
-    from coto_sim.rollout import evaluation_seeds, run_episodes
-
-    steps: list[tuple[object, np.ndarray, bool]] = []
-
-    class RecordingController(TOController):
-        def act(self, env, observation):
-            state, goal = env.car_state(), np.array(env.goal, dtype=float)
-            action, info = super().act(env, observation)
-            steps.append((state, goal, bool(info['to_cold_start'])))
-            return action, info
-
-    env = CarFlagRunEnv()
-    try:
-        run_episodes(env, RecordingController(config), evaluation_seeds(episodes), progress=False)
-    finally:
-        env.close()
-    return steps
+from coto_planner.config import PlannerConfig
+from coto_planner.solver_worker import BoundedPlanner
+from coto_planner.to_controller import TOController
 
 
 def bootstrap_median(values: np.ndarray, rng: np.random.Generator, resamples: int = 2000) -> tuple[float, float]:
@@ -86,7 +56,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error('--episodes and --rounds must be at least 1')
 
     print(f'recording {args.episodes} TO-driven episodes ...', flush=True)
-    steps = record(args.episodes, PlannerConfig())
+    steps = record_to_steps(args.episodes, PlannerConfig())
     config = dataclasses.replace(PlannerConfig(), time_budget_s=BENCH_BUDGET_S)
     worker, direct = BoundedPlanner(config), TOController(config)
     times = {'worker': [], 'in process': []}
