@@ -140,6 +140,16 @@ def _mark_episodes(axis, spans: Sequence[_EpisodeSpan], name_them: bool = False)
                 axis.transData, axis.transAxes), ha='left', va='top', fontsize='small', color='dimgrey')
 
 
+def _finish_time_axis(axis, ylabel: str, spans: Sequence[_EpisodeSpan], name_them: bool = False,
+                      grid: bool = True) -> None:
+    """What every time axis gets once drawn: its label, a grid, the episodes marked, the legend outside."""
+    axis.set_ylabel(ylabel)
+    if grid:
+        axis.grid(True, alpha=0.3)
+    _mark_episodes(axis, spans, name_them=name_them)
+    axis.legend(**LEGEND_OUTSIDE)
+
+
 def _flags_by_episode(group: LogGroup, spans: Sequence[_EpisodeSpan]) -> List[List[Tuple[float, float, bool]]]:
     """Per episode (as ``spans``), its flags in order as ``(x, y, reached)``: the goals the car was steering
     for at its decisions; every flag but the last was reached, the last is pending when the episode ended (all
@@ -247,10 +257,7 @@ def _plot_reward(groups: Sequence[LogGroup]):
             if len(margins) == 1:
                 difference.axhline(1e3 * margins[0], color='C1', linestyle=':', linewidth=1.0,
                                    label=f'rl_margin {1e3 * margins[0]:g} mm (PPO wins above)')
-            difference.set_ylabel('PPO - TO [mm]')
-            difference.grid(True, alpha=0.3)
-            _mark_episodes(difference, spans, name_them=True)
-            difference.legend(**LEGEND_OUTSIDE)
+            _finish_time_axis(difference, 'PPO - TO [mm]', spans, name_them=True)
         else:
             _no_data(difference, 'no decision with both candidates simulated in this log')
         executed.set_title(f'{group.name}: executed one-step reward')
@@ -262,10 +269,7 @@ def _plot_reward(groups: Sequence[LogGroup]):
             for index, steps in sorted(by_index.items()):
                 executed.plot([s.t for s in steps], [s.reward for s in steps], color='black', linewidth=0.9,
                               label='executed step' if index == min(by_index) else None)
-            executed.set_ylabel('reward [m]')
-            executed.grid(True, alpha=0.3)
-            _mark_episodes(executed, spans)
-            executed.legend(**LEGEND_OUTSIDE)
+            _finish_time_axis(executed, 'reward [m]', spans)
         else:
             _no_data(executed, 'no step feedback in this log')
         returns.set_title(f'{group.name}: episode return so far')
@@ -273,10 +277,7 @@ def _plot_reward(groups: Sequence[LogGroup]):
             for index, steps in sorted(by_index.items()):
                 returns.plot([s.t for s in steps], [s.episode_return for s in steps], color=_episode_colour(index),
                              label=f'episode {spans[index].episode}' if index < 10 and spans else None)
-            returns.set_ylabel('return [m]')
-            returns.grid(True, alpha=0.3)
-            _mark_episodes(returns, spans)
-            returns.legend(**LEGEND_OUTSIDE)
+            _finish_time_axis(returns, 'return [m]', spans)
         else:
             _no_data(returns, 'no step feedback in this log')
         axes[-1][column].set_xlabel(group.time_label)
@@ -314,9 +315,7 @@ def _plot_choices(groups: Sequence[LogGroup], window: int = 20):
         if unknown:
             who.text(0.5, 0.5, f'{unknown} steps of unknown source', transform=who.transAxes, ha='center',
                      color='grey')
-        who.set_ylabel('executed')
-        _mark_episodes(who, spans, name_them=True)
-        who.legend(**LEGEND_OUTSIDE)
+        _finish_time_axis(who, 'executed', spans, name_them=True, grid=False)
         # Rolling policy share within each episode (a window never spans a reset), and each episode's share.
         by_index: Dict[int, List[Tuple[float, int]]] = defaultdict(list)
         span_of = _span_of_episode(spans)
@@ -333,10 +332,7 @@ def _plot_choices(groups: Sequence[LogGroup], window: int = 20):
             share.hlines(picks.mean(), members[0][0], members[-1][0], color='black', linewidth=1.8,
                          label='episode mean' if n == 0 else None)
         share.set_ylim(-0.05, 1.05)
-        share.set_ylabel('policy share [fraction]')
-        share.grid(True, alpha=0.3)
-        _mark_episodes(share, spans)
-        share.legend(**LEGEND_OUTSIDE)
+        _finish_time_axis(share, 'policy share [fraction]', spans)
         share.set_xlabel(group.time_label)
     return figure
 
