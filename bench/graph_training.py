@@ -6,7 +6,7 @@ Usage: ``.venv/bin/python bench/graph_training.py [--groups 1 2 3] [--updates 3]
 [--netns] [--out FILE.json]``
 
 Per configuration, one short training run of ``--updates`` + 1 updates of 2048 transitions, with the settings
-of ``ros_ws/src/coto_arbiter/config/graph-train.yaml`` (the paper's TO, one-step arbitration, PPOConfig's
+of ``ros_ws/src/coto_bringup/config/graph-train.yaml`` (the paper's TO, one-step arbitration, PPOConfig's
 defaults, a fresh policy of seed 0), in this order so that the machine's state drifts over all of them alike:
 
 * **in process**: ``coto train --algo coto-ppo --num-envs E`` for E = 1 and 2 (2: one worker process per
@@ -49,7 +49,7 @@ from typing import Any
 import yaml
 
 REPO = Path(__file__).resolve().parents[1]
-GRAPH_TRAIN_CONFIG = REPO / 'ros_ws' / 'src' / 'coto_arbiter' / 'config' / 'graph-train.yaml'
+GRAPH_TRAIN_CONFIG = REPO / 'ros_ws' / 'src' / 'coto_bringup' / 'config' / 'graph-train.yaml'
 UPDATE_TRANSITIONS = 2048
 EPISODE_STEPS = 200
 TARGET_RATIO = 0.6          # the goal: graph lock-step training at 0.6x in process or better

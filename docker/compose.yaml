@@ -12,7 +12,7 @@ x-coto: &coto
     ROS_AUTOMATIC_DISCOVERY_RANGE: LOCALHOST
     ROS_DOMAIN_ID: "42"
   volumes:
-    - ../ros_ws/src/coto_arbiter/config/docker.yaml:/config/graph.yaml:ro
+    - ../ros_ws/src/coto_bringup/config/docker.yaml:/config/graph.yaml:ro
     - ../runs:/coto/runs
 
 services:

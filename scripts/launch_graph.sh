@@ -16,7 +16,7 @@
 # The kernel's RT throttling (sched_rt_runtime_us) still leaves the rest of the machine 5% of each second.
 # --live-view serves every topic to Foxglove on ws://127.0.0.1:8765 (coto_bag live_view; --live-view-port: another
 # port); if it cannot start (the port is taken) the launcher says so in one line and the graph runs without it.
-# Default config: ros_ws/src/coto_arbiter/config/graph.yaml. Each process logs to RUN_DIR/logs/<name>.log.
+# Default config: ros_ws/src/coto_bringup/config/graph.yaml. Each process logs to RUN_DIR/logs/<name>.log.
 # Nothing is left behind: processes get SIGINT (arbiters first, recorder last), then SIGKILL after a grace
 # period, and Fast DDS shared-memory files that no live process holds are removed.
 # DDS discovery stays on this machine (LOCALHOST) unless COTO_DISCOVERY_RANGE=SUBNET (a graph across hosts).
@@ -54,7 +54,7 @@ case "${COTO_DISCOVERY_RANGE:-LOCALHOST}" in
   *) echo "launch_graph: COTO_DISCOVERY_RANGE must be LOCALHOST or SUBNET, not '$COTO_DISCOVERY_RANGE'" >&2; exit 2 ;;
 esac
 
-config="$repo/ros_ws/src/coto_arbiter/config/graph.yaml"
+config="$repo/ros_ws/src/coto_bringup/config/graph.yaml"
 if [ $# -gt 0 ] && [ "${1#--}" = "$1" ]; then config=$1; shift; fi
 plan_args=()
 duration=0
@@ -92,7 +92,7 @@ mkdir -p "$run_dir/logs"
 shm_before="$run_dir/shm-before"
 ls -1 /dev/shm 2>/dev/null | sort > "$shm_before"
 
-if ! plan=$(python -m coto_arbiter.graph "$config" --params-dir "$run_dir/params" --repo-root "$repo" \
+if ! plan=$(python -m coto_bringup.graph "$config" --params-dir "$run_dir/params" --repo-root "$repo" \
               "${plan_args[@]}"); then
   exit 2
 fi

@@ -98,7 +98,7 @@ def _image_paths() -> dict[str, Path]:
 
 def test_files_the_container_config_names_exist_in_the_image():
     """e.g. the learner's policy_file: an absolute path in the image, which must come from a tracked file."""
-    parameters = yaml.safe_load((DOCKER / '../ros_ws/src/coto_arbiter/config/docker.yaml').resolve().read_text())
+    parameters = yaml.safe_load((DOCKER / '../ros_ws/src/coto_bringup/config/docker.yaml').resolve().read_text())
     image = _image_paths()
     named = [(node, key, value) for node, section in parameters.items()
              for key, value in section['ros__parameters'].items()
@@ -143,7 +143,7 @@ def test_container_parameters_are_ones_the_nodes_declare():
     from coto_sim.sim_node import SimNode
 
     nodes = {'sim': SimNode, 'arbiter': ArbiterNode, 'learner': LearnerNode}
-    parameters = yaml.safe_load((REPO / 'ros_ws/src/coto_arbiter/config/docker.yaml').read_text())
+    parameters = yaml.safe_load((REPO / 'ros_ws/src/coto_bringup/config/docker.yaml').read_text())
     assert set(parameters) <= set(nodes) | {'planner', 'recorder'}, f'unknown nodes {set(parameters) - set(nodes)}'
     services = {service['command'][3] for service in compose()['services'].values()}
     assert set(parameters) <= services, 'docker.yaml configures a node no service runs'

@@ -16,7 +16,7 @@ import pytest
 
 SRC = Path(__file__).resolve().parents[1] / 'ros_ws' / 'src'
 LAYER = {'coto_config': -1, 'coto_ros': 0, 'coto_sim': 1, 'coto_planner': 2, 'coto_learner': 2, 'coto_arbiter': 3, 'coto_bag': 4,
-         'coto_cli': 5}
+         'coto_cli': 5, 'coto_bringup': 5}
 #: Modules that are ROS-side although their name does not end in _node.py.
 ROS_MODULES = {'coto_bag/rclpy_conversions.py'}
 ROS_IMPORTS = ('rclpy', 'coto_ros')

@@ -109,8 +109,8 @@ def run_with_fake_ros2(tmp_path: Path, command: list[str], expected: int, sigint
 
 def launch(tmp_path: Path, **env: str) -> tuple[dict, str]:
     command = ['bash', str(LAUNCH), '--real-time', '--groups', '2', '--record-dir', str(tmp_path / 'record')]
-    started, output = run_with_fake_ros2(tmp_path, command, 2 + 3 * 2, **env)   # recorder, learner, 2 x 3
-    assert len(started) == 5, (started, output)
+    started, output = run_with_fake_ros2(tmp_path, command, 2 + 4 * 2, **env)   # recorder, learner, 2 x 4
+    assert len(started) == 6, (started, output)   # sim, planner, continuation, arbiter, learner, recorder
     return started, output
 
 
@@ -122,7 +122,7 @@ def test_every_process_the_launcher_starts_gets_localhost(tmp_path):
 
 def test_control_nice_applies_to_the_control_loop_and_not_the_recorder(tmp_path):
     command = ['bash', str(LAUNCH), '--real-time', '--control-nice', '7', '--record-dir', str(tmp_path / 'record')]
-    run_with_fake_ros2(tmp_path, command, 5)
+    run_with_fake_ros2(tmp_path, command, 6)
     niceness = {name: int(value) for name, value in per_process(tmp_path, '.nice').items()}
     base = os.nice(0)
     assert niceness.pop('coto_bag recorder') == base, niceness
@@ -136,11 +136,11 @@ def may_use_sched_fifo() -> bool:
 @pytest.mark.skipif(not may_use_sched_fifo(), reason='this user may not use SCHED_FIFO (root or CAP_SYS_NICE)')
 def test_control_rt_runs_the_control_loop_under_sched_fifo_and_not_the_recorder(tmp_path):
     command = ['bash', str(LAUNCH), '--real-time', '--control-rt', '7', '--record-dir', str(tmp_path / 'record')]
-    run_with_fake_ros2(tmp_path, command, 5)
+    run_with_fake_ros2(tmp_path, command, 6)
     scheduling = per_process(tmp_path, '.sched')
     assert scheduling.pop('coto_bag recorder') == '0 0', scheduling
     assert scheduling.pop('coto_sim sim') == '8 1', scheduling          # the graph's clock, one above
-    assert len(scheduling) == 3 and set(scheduling.values()) == {'7 1'}, scheduling
+    assert len(scheduling) == 4 and set(scheduling.values()) == {'7 1'}, scheduling
 
 
 def test_control_rt_is_refused_before_anything_starts_where_sched_fifo_is_not_allowed():
@@ -176,10 +176,10 @@ def test_ctrl_c_stops_a_launcher_started_with_sigint_ignored(tmp_path):
     neither trap nor pass on: the launcher starts itself again with the default, so Ctrl-C still stops the
     graph in order and every node gets its SIGINT."""
     command = ['bash', str(LAUNCH), '--real-time', '--record-dir', str(tmp_path / 'record')]
-    _, output = run_with_fake_ros2(tmp_path, command, 5, sigint_ignored=True)
+    _, output = run_with_fake_ros2(tmp_path, command, 6, sigint_ignored=True)
     assert '[launch] stopping the graph' in output and 'ignored SIGINT' not in output, output
     stopped = per_process(tmp_path, '.stopped')
-    assert len(stopped) == 5 and set(stopped.values()) == {'INT'}, stopped
+    assert len(stopped) == 6 and set(stopped.values()) == {'INT'}, stopped
 
 
 def test_the_launcher_honours_the_documented_opt_in_and_warns(tmp_path):
@@ -204,8 +204,8 @@ def test_the_demo_stays_local_even_with_the_opt_in(tmp_path):
         port = probe.getsockname()[1]
     command = ['bash', str(REPO / 'scripts' / 'demo.sh'), '--out', str(tmp_path / 'demo'),
                '--live-view-port', str(port)]
-    # recorder, live view, learner, sim, planner, arbiter
-    started, output = run_with_fake_ros2(tmp_path, command, 6, COTO_DISCOVERY_RANGE='SUBNET')
+    # recorder, live view, learner, sim, planner, continuation, arbiter
+    started, output = run_with_fake_ros2(tmp_path, command, 7, COTO_DISCOVERY_RANGE='SUBNET')
     assert set(started.values()) == {'LOCALHOST'}, started
     assert 'coto_bag live_view' in started, started
     assert f'ws://127.0.0.1:{port}' in output, output

@@ -193,13 +193,13 @@ def test_each_group_node_reads_its_group_clock_with_the_launchers_arguments(tmp_
     from rclpy.node import Node
     from rosgraph_msgs.msg import Clock
 
-    from coto_arbiter import graph
+    from coto_bringup import graph
 
-    config, node_parameters = graph.load(REPO / 'ros_ws' / 'src' / 'coto_arbiter' / 'config' / 'graph.yaml',
+    config, node_parameters = graph.load(REPO / 'ros_ws' / 'src' / 'coto_bringup' / 'config' / 'graph.yaml',
                                          {'groups': GROUPS, 'record': False})
     processes = [p for p in graph.plan(config, node_parameters, tmp_path / 'params', REPO) if '/' in p.name]
     assert sorted(p.name for p in processes) == sorted(f'g{g}/{n}' for g in range(GROUPS)
-                                                       for n in ('sim', 'planner', 'arbiter'))
+                                                       for n in ('sim', 'planner', 'continuation', 'arbiter'))
     context = rclpy.Context()
     rclpy.init(context=context)
     executor = SingleThreadedExecutor(context=context)

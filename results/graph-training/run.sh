@@ -20,7 +20,7 @@ case "$what" in
     python - "$run" "$seed" "$groups" "$episodes" <<'PY'
 import sys, yaml
 run, seed, groups, episodes = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4])
-config = yaml.safe_load(open('ros_ws/src/coto_arbiter/config/graph-train.yaml'))
+config = yaml.safe_load(open('ros_ws/src/coto_bringup/config/graph-train.yaml'))
 config['graph'].update(groups=groups, episodes=episodes, record_dir=f'{run}/recording',
                        first_seed=10_000_000 * seed)      # training seeds of their own for each run seed
 config['learner']['ros__parameters'].update(out_dir=f'{run}/learner', seed=seed)

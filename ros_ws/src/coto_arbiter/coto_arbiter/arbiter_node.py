@@ -48,7 +48,7 @@ from coto_arbiter.arbiter_core import (NO_PROBLEM, SIM_ABSENT_PERIODS, ArbiterCo
 from coto_arbiter.arbiter_messages import (act_reply, command_msg, decision_msg, observation_vector, plan_reply,
                                            simulate_reply, state_msg, state_values, summary_msg, transition_msg,
                                            world_answer)
-from coto_arbiter.arbitration import Source
+from coto_arbiter.arbitration import Mode, Source
 from coto_arbiter.arbitration_config import ArbitrationConfig
 from coto_arbiter.comparisons import ContinuationQuestion, PlanValuesQuestion, WorldAnswer
 from coto_arbiter.markers import step_markers
@@ -165,7 +165,7 @@ class ArbiterNode(Node):
         self._start_up = LockStepStartUp(
             self, self._calls, self._stop, self.config.startup_timeout_s, self.mode,
             sim=[self._simulate, self._step, self._reset], planner=self._plan, learner=self._act,
-            recorder=self._recorder_ready,
+            recorder=self._recorder_ready, world=self._world_services(),
             publishers=[self._cmd_pub, self._decision_pub, self._transition_pub, self._episode_pub,
                         self._markers_pub])
         self.finished = threading.Event()
@@ -176,6 +176,12 @@ class ArbiterNode(Node):
             f"mode={self.mode.label} comparison={self.arbitration.comparison} "
             f"deterministic={self.config.deterministic} "
             f"{'lock-step' if self.config.lock_step else 'real-time'} stream_id={self.stream_id!r}")
+
+    def _world_services(self) -> list:
+        """The services the comparison asks each step (none for the one-step rule, or outside CoTO)."""
+        if self.mode is not Mode.COTO:
+            return []
+        return {'lookahead': [self._plan_values], 'horizon': [self._continuation]}.get(self.arbitration.comparison, [])
 
     goals_refused = property(lambda self: self.core.goals_refused)
     stale_steps_dropped = property(lambda self: self.core.stale_steps_dropped)
@@ -333,8 +339,11 @@ class ArbiterNode(Node):
             return      # nobody watches (coto_ros.publishing): skip building them
         outcomes = arbitration.outcomes
         outcomes_xy = None if outcomes is None else [(o.state.x, o.state.y) for o in outcomes]
+        answer = arbitration.comparison
+        continued = ((), ()) if answer is None else (answer.to_path_xy, answer.rl_path_xy)
         self._markers_pub.publish(step_markers(command.header.stamp, arbitration.verdict.winner, next_goal,
-                                               self.core.reached_flags, outcomes_xy, self.config.odom_frame))
+                                               self.core.reached_flags, outcomes_xy, self.config.odom_frame,
+                                               continuations_xy=continued))
 
     def _publish_sim_absent(self, episode: int, step: int, reason: str) -> None:
         self._publish_decision(self.core.sim_absent_record(episode, step, reason), self.get_clock().now().to_msg())

@@ -1,7 +1,8 @@
 """What a person watching the graph wants to see of one control step, as ``visualization_msgs/MarkerArray``
 (Foxglove's 3D panel and RViz draw it): the car, coloured by who drove this step; the flag it drives to; the
-flags reached in this episode; and both candidates' shadow outcomes (where each would have put the car after
-this step), the winner's solid, the loser's faded. Messages only (no rclpy): the arbiter node publishes them on
+flags reached in this episode; both candidates' shadow outcomes (where each would have put the car after
+this step), the winner's solid, the loser's faded; and, under the horizon comparison, each candidate's continued
+path (where its own controller would take the car over the TO's horizon), as a line in the candidate's colour. Messages only (no rclpy): the arbiter node publishes them on
 ``markers``, stamped with its command (the sim's time in lock-step).
 """
 from __future__ import annotations
@@ -41,9 +42,11 @@ def _marker(marker_id: int, kind: int, frame: str, stamp: Time, rgb, alpha: floa
 def step_markers(stamp: Time, winner: Source, goal_xy: Optional[tuple[float, float]],
                  reached: Sequence[tuple[float, float]], outcomes_xy: Optional[Sequence[tuple[float, float]]],
                  odom_frame: str = 'odom', base_frame: str = 'base_link',
-                 goal_radius_m: float = 0.2) -> MarkerArray:
+                 goal_radius_m: float = 0.2,
+                 continuations_xy: Sequence[Sequence[float]] = ((), ())) -> MarkerArray:
     """The markers of one step. ``outcomes_xy``: the shadow end positions of ``[TO, RL]`` (None: not simulated,
-    their markers are deleted); ``reached``: the flags reached so far in the episode."""
+    their markers are deleted); ``reached``: the flags reached so far in the episode; ``continuations_xy``: the
+    continued paths of ``[TO, RL]`` as x0, y0, x1, y1, ... (empty: none, the line is deleted)."""
     markers = []
     car = _marker(0, Marker.CUBE, base_frame, stamp, COLOURS.get(winner, COLOURS[Source.FALLBACK]),
                   scale=CAR_SIZE_M, position=(0.0, 0.0, CAR_SIZE_M[2] / 2))
@@ -65,4 +68,12 @@ def step_markers(stamp: Time, winner: Source, goal_xy: Optional[tuple[float, flo
         size = 0.12 if winner is source else 0.08
         markers.append(_marker(marker_id, Marker.SPHERE, odom_frame, stamp, COLOURS[source],
                                1.0 if winner is source else 0.35, (size, size, size), (x, y, 0.05)))
+    for marker_id, source, path in ((5, Source.TO, continuations_xy[0]), (6, Source.RL, continuations_xy[1])):
+        if len(path) < 4:
+            markers.append(Marker(ns=NAMESPACE, id=marker_id, action=Marker.DELETE))
+            continue
+        line = _marker(marker_id, Marker.LINE_STRIP, odom_frame, stamp, COLOURS[source],
+                       0.9 if winner is source else 0.35, (0.03, 0.0, 0.0))
+        line.points = [Point(x=float(path[k]), y=float(path[k + 1]), z=0.04) for k in range(0, len(path) - 1, 2)]
+        markers.append(line)
     return MarkerArray(markers=markers)

@@ -32,9 +32,10 @@ class LockStepStartUp:
 
     def __init__(self, node: Any, calls: ServiceCalls, stop: threading.Event, timeout_s: float, mode: Mode, *,
                  sim: Sequence[Any], planner: Any, learner: Any, recorder: Optional[Any],
-                 publishers: Sequence[Any]) -> None:
+                 publishers: Sequence[Any], world: Sequence[Any] = ()) -> None:
         self.node, self.calls, self.stop, self.timeout_s, self.mode = node, calls, stop, timeout_s, mode
         self.sim, self.planner, self.learner, self.recorder = list(sim), planner, learner, recorder
+        self.world = list(world)       # what the comparison asks (plan_values, continuation): as the planner
         self.publishers = list(publishers)
 
     def wait(self) -> bool:
@@ -48,7 +49,7 @@ class LockStepStartUp:
         if missing or self.stop.is_set():
             return False
         optional = ([self.planner] if self.mode.needs_planner else []) + \
-                   ([self.learner] if self.mode.needs_policy else [])
+                   ([self.learner] if self.mode.needs_policy else []) + self.world
         missing = self.calls.wait_ready(optional, deadline)
         if self.stop.is_set():
             return False

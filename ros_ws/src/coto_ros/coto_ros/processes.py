@@ -3,7 +3,7 @@
 * :func:`ros_arguments` / :func:`ros2_run_command` - the argv of one node: ``ros2 run PACKAGE EXECUTABLE
   --ros-args`` with the namespace remap (``-r __ns:=NS``, none for ``/``), the remaps, the parameter file and
   the ``-p name:=value`` overrides (bools as ``true`` / ``false``, as ROS reads them). The graph's plan
-  (coto_arbiter.graph, read by scripts/launch_graph.sh), the tests and the benchmarks build it here.
+  (coto_bringup.graph, read by scripts/launch_graph.sh), the tests and the benchmarks build it here.
 * :class:`NodeProcess` - one such argv in a subprocess, its output in a log file: start, ``alive``, ``pid``,
   ``returncode``, ``interrupt`` (SIGINT as Ctrl-C or a launcher sends it, SIGKILL after a timeout), ``kill``,
   the log's tail, restart. :func:`interrupt_all` stops several at once (every signal first, then the waits).

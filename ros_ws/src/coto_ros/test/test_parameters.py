@@ -87,7 +87,7 @@ def test_run_time_changes_are_applied_or_refused_with_the_reason(context):
         out_of_range = node.set_parameters([Parameter('toy.timeout_s', value=20.0)])[0]
         assert not out_of_range.successful
         choice = node.set_parameters([Parameter('toy.region', value='disc')])[0]
-        assert not choice.successful and "ToyConfig.region must be one of ('square', 'ring')" in choice.reason
+        assert not choice.successful and "ToyConfig.region must be one of square, ring, got 'disc'" in choice.reason
         cross_field = node.set_parameters_atomically([Parameter('toy.region', value='ring'),
                                                       Parameter('toy.timeout_s', value=8.0)])
         assert not cross_field.successful and cross_field.reason == 'a ring needs timeout_s <= 5 s'

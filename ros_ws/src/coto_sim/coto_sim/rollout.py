@@ -18,7 +18,7 @@ seed ``1_000_000_000 + i``) is where variants are screened, traced and tuned; th
 ``1_500_000_000 + i``) is where claims are made, and nothing is tuned on it. ``evaluation_seeds(n, start,
 episode_set)`` gives either. Training episodes use ``training_episode_seed(train_seed, episode_index)``, which is
 always in ``[0, EVALUATION_SEED_BASE)``, so no training episode ever replays an evaluation episode; a graph group g
-evaluates from ``first_seed + 100000 g`` (``coto_arbiter.graph``), so development episodes of up to 5000 groups
+evaluates from ``first_seed + 100000 g`` (``coto_bringup.graph``), so development episodes of up to 5000 groups
 stay below the test set.
 
 ``EpisodeResult.info`` holds, for every key whose per-step controller-info values are numbers or

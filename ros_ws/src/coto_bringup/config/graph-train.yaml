@@ -1,5 +1,5 @@
 # CoTO-PPO trained online in the graph: K lock-step groups (sim + planner + arbiter) feed one learner.
-#   scripts/launch_graph.sh ros_ws/src/coto_arbiter/config/graph-train.yaml [--groups K] [--episodes N]
+#   scripts/launch_graph.sh ros_ws/src/coto_bringup/config/graph-train.yaml [--groups K] [--episodes N]
 # The settings of `coto train --algo coto-ppo --steps 100000 --num-envs 2 --seed 0` (the paper's TO, one-step
 # arbitration, PPOConfig's defaults): 2 groups x 251 episodes x 200 steps = 100,400 transitions, 49 updates of
 # 2048, as the in-process run's 100,352 steps. Each update writes out_dir/progress.csv (the in-process trainer's

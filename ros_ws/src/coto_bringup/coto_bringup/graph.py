@@ -10,6 +10,8 @@ type plus one `graph:` section::
       episodes: 3         # lock-step: each arbiter runs this many episodes, then the graph stops
       first_seed: 0       # group g's episode i uses seed first_seed + 100000 g + i
       policy_file: results/coto-ppo/policy.pt
+      planner_preset: paper   # coto_planner/presets/NAME.yaml under the planner block (the planner and the
+                              # continuation node get both); null: the planner block alone
       train: false        # the learner collects transitions and updates the policy online
       record: true        # start the recorder (every topic to MCAP)
       live_view: false    # serve every topic to Foxglove (ws://127.0.0.1:8765; coto_bag live_view)
@@ -29,7 +31,7 @@ the sim's environment settings and the learner's policy file, so its continuatio
 One learner in the root namespace serves every group: each arbiter's `act` and `transition` are remapped to
 `/act` and `/transition`. In lock-step each group's sim is its clock: ``/clock`` with one group (the recorder
 and learner on ``use_sim_time``), ``/g<i>/clock`` per group with several (each group's nodes on it, the recorder
-and learner, shared, on the wall clock); see :func:`plan`. Run ``python -m coto_arbiter.graph CONFIG [--groups K] ...
+and learner, shared, on the wall clock); see :func:`plan`. Run ``python -m coto_bringup.graph CONFIG [--groups K] ...
 --params-dir DIR`` to print one process per line: ``<name>\\t<command>``.
 """
 from __future__ import annotations
@@ -73,6 +75,7 @@ class GraphConfig:
     episodes: int = 3
     first_seed: int = 0
     policy_file: str = ''
+    planner_preset: Optional[str] = None
     train: bool = False
     record: bool = True
     record_dir: str = 'runs/graph'
@@ -84,6 +87,11 @@ class GraphConfig:
             raise ValueError(f'graph.groups must be >= 1, got {self.groups}')
         if self.episodes < 0:
             raise ValueError(f'graph.episodes must be >= 0, got {self.episodes}')
+        if self.planner_preset is not None:
+            from coto_planner.evaluation import preset_names
+            if self.planner_preset not in preset_names():
+                raise ValueError(f'graph.planner_preset must be one of {", ".join(preset_names())}, got '
+                                 f'{self.planner_preset!r}')
         if self.live_view_port is not None and not 1 <= self.live_view_port <= 65535:
             raise ValueError(f'graph.live_view_port must be in [1, 65535], got {self.live_view_port}')
 
@@ -135,7 +143,8 @@ def load(path: Path, overrides: Optional[dict[str, Any]] = None) -> tuple[GraphC
 def plan(graph: GraphConfig, node_parameters: dict[str, dict], params_dir: Path, repo_root: Path) -> list[Process]:
     """The processes of the graph, in start order; writes one ROS parameter file per node type."""
     params_dir.mkdir(parents=True, exist_ok=True)
-    node_parameters = {**node_parameters, 'continuation': continuation_parameters(graph, node_parameters)}
+    node_parameters = {**node_parameters, 'planner': planner_parameters(graph, node_parameters)}
+    node_parameters['continuation'] = continuation_parameters(graph, node_parameters)
     params_files = {}
     for node_type, parameters in node_parameters.items():
         params_file = params_dir / f'{node_type}.yaml'
@@ -152,8 +161,8 @@ def plan(graph: GraphConfig, node_parameters: dict[str, dict], params_dir: Path,
         policy = Path(graph.policy_file)
         policy_file = str(policy if policy.is_absolute() else repo_root / policy)
 
-    # Time bases in lock-step: each group's sim is its group's clock, and the group's sim, planner and arbiter
-    # run on it (use_sim_time). With one group that clock is /clock, and the recorder logs in it and the learner
+    # Time bases in lock-step: each group's sim is its group's clock, and the group's sim, planner, continuation
+    # and arbiter run on it (use_sim_time). With one group that clock is /clock, and the recorder logs in it and the learner
     # stamps its status with it too. With several groups each sim publishes on its own /g<i>/clock (the group's
     # nodes remap /clock there, rclpy's TimeSource included), so no node sees two interleaved clocks; the
     # recorder and the learner, shared by the groups, keep the wall clock (the log times are receive times;
@@ -199,7 +208,8 @@ def plan(graph: GraphConfig, node_parameters: dict[str, dict], params_dir: Path,
         if uses_continuations(node_parameters):
             continuation = {'policy_file': policy_file} if policy_file else {}
             processes.append(make(f'g{group}/continuation', 'continuation', namespace,
-                                  parameters={**continuation, **executor('continuation')}))
+                                  parameters={**continuation, **clock, **executor('continuation')},
+                                  remaps=dict(clock_remap)))
         # A lock-step arbiter drives its group as fast as it can: it starts once the recorder records everything
         # (the handshake; nothing a group publishes goes by unrecorded, whichever discovery finishes last).
         handshake = {'recorder_node': RECORDER_NODE} if graph.record and graph.lock_step else {}
@@ -209,6 +219,14 @@ def plan(graph: GraphConfig, node_parameters: dict[str, dict], params_dir: Path,
                         'first_seed': graph.first_seed + SEEDS_PER_GROUP * group, **handshake, **clock},
             remaps={'act': '/act', 'transition': '/transition', **clock_remap}))
     return processes
+
+
+def planner_parameters(graph: GraphConfig, node_parameters: dict[str, dict]) -> dict[str, Any]:
+    """The planner's parameters: the graph's planner preset, then its own block."""
+    from coto_planner.evaluation import load_preset
+
+    preset = load_preset(graph.planner_preset) if graph.planner_preset else {}
+    return {**preset, **(node_parameters.get('planner') or {})}
 
 
 def uses_continuations(node_parameters: dict[str, dict]) -> bool:

@@ -1,16 +1,16 @@
-"""The launcher's plan (coto_arbiter.graph.plan): which node runs on which clock, and the recorder handshake."""
+"""The launcher's plan (coto_bringup.graph.plan): which node runs on which clock, and the recorder handshake."""
 from __future__ import annotations
 
 from pathlib import Path
 
-from coto_arbiter import graph
+from coto_bringup import graph
 
 REPO = Path(__file__).resolve().parents[4]
 GROUP_NODES = ('sim', 'planner', 'arbiter')
 
 
 def planned(tmp_path, **overrides) -> dict[str, graph.Process]:
-    config, node_parameters = graph.load(REPO / 'ros_ws' / 'src' / 'coto_arbiter' / 'config' / 'graph.yaml',
+    config, node_parameters = graph.load(REPO / 'ros_ws' / 'src' / 'coto_bringup' / 'config' / 'graph.yaml',
                                          overrides)
     return {p.name: p for p in graph.plan(config, node_parameters, tmp_path / 'params', REPO)}
 
@@ -56,7 +56,7 @@ def test_lock_step_servers_run_on_the_events_executor_unless_the_config_names_th
     processes = planned(tmp_path, groups=1, lock_step=False)
     assert not any('executor' in processes[name].parameters for name in servers)
     # A config that names a node's executor keeps it (its params file carries it; no override on top).
-    config, node_parameters = graph.load(REPO / 'ros_ws' / 'src' / 'coto_arbiter' / 'config' / 'graph.yaml',
+    config, node_parameters = graph.load(REPO / 'ros_ws' / 'src' / 'coto_bringup' / 'config' / 'graph.yaml',
                                          {'lock_step': True})
     node_parameters['planner']['executor'] = 'single'
     processes = {p.name: p for p in graph.plan(config, node_parameters, tmp_path / 'params', REPO)}
