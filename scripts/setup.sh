@@ -79,6 +79,11 @@ if [ "$(cat "$ws_stamp" 2>/dev/null)" != "$ws_hash" ] || [ ! -d ros_ws/install ]
       --cmake-args -DBUILD_TESTING=OFF -DPython3_EXECUTABLE="$venv/bin/python" > ros_ws/log/vendor.log 2>&1 ||
       { cat ros_ws/log/vendor.log >&2; exit 1; }
   fi
+  # A symlinked build keeps links to the sources it saw: a file moved or removed since leaves a dangling one, which
+  # colcon then fails to copy. Drop those (a fresh clone has none).
+  for tree in ros_ws/build ros_ws/install; do
+    if [ -d "$tree" ]; then find "$tree" -xtype l -delete; fi
+  done
   log "colcon: building the Python packages into ros_ws/install (symlinked: source edits are live)"
   colcon --log-base ros_ws/log build "${quiet[@]}" --base-paths ros_ws/src --packages-skip coto_interfaces \
     --build-base ros_ws/build --install-base ros_ws/install --symlink-install > ros_ws/log/packages.log 2>&1 ||
