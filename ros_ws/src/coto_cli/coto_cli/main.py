@@ -9,6 +9,7 @@ stays fast and a broken optional dependency only breaks its own sub-command:
   coto training-audit  a graph training run's log: every transition learned from, every version served
   coto table1     the paper's Table 1: train both, evaluate five rows, write results/table1.md
   coto figures    the paper's Fig. 4 and 5 (reward and policy share vs steps, over seeds) from training logs
+  coto compare    two evaluations of the same episodes, paired: the difference with its 95 % interval
   coto never-worse  CoTO-PPO's snapshots of one run against the TO on the same evaluation episodes
   coto render     one episode of any controller as an animated GIF (chase camera + top-down map)
   coto study      variants x seeds x a step budget on Ray Tune: train, evaluate, tabulate (resumable)
@@ -35,6 +36,8 @@ SUBCOMMANDS: dict[str, tuple[str, str, str, str]] = {
                "the paper's Table 1 from our own training runs and evaluations (resumable)"),
     'figures': ('coto_cli.figures', 'add_arguments', 'run',
                 "the paper's Fig. 4 and 5 from training logs: reward and policy share vs steps over seeds"),
+    'compare': ('coto_cli.compare', 'add_arguments', 'run',
+                'two evaluations of the same episodes, paired: means and the difference with its 95 %% interval'),
     'never-worse': ('coto_cli.never_worse', 'add_arguments', 'run',
                     "is CoTO-PPO never worse than the TO? every snapshot of a run against the TO (cached)"),
     'render': ('coto_cli.render', 'add_arguments', 'run',
