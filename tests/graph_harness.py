@@ -30,6 +30,7 @@ NODE_MODULES = {
     'arbiter': 'coto_arbiter.arbiter_node',
     'recorder': 'coto_bag.recorder_node',
     'live_view': 'coto_bag.live_view_node',
+    'continuation': 'coto_arbiter.continuation_node',
 }
 ROS_VARIABLES = ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_LOG_DIR')
 

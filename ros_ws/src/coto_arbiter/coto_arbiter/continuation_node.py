@@ -40,8 +40,6 @@ from coto_arbiter.arbitration import Source
 from coto_arbiter.comparisons import ContinuationQuestion
 from coto_arbiter.continuation import ContinuationWorld
 
-#: The most commands a request may carry (episodes are 200 steps; a longer episode config still fits).
-MAX_EXECUTED = 100_000
 
 
 @dataclass(frozen=True)
@@ -95,7 +93,7 @@ class ContinuationNode(Node):
         return response
 
     def _on_continue(self, request: Continue.Request, response: Continue.Response) -> Continue.Response:
-        problem = _refusal(request)
+        problem = _refusal(request, self.world.env.config.episode_steps)
         if problem:
             return self._reject(response, problem)
         question = ContinuationQuestion(
@@ -123,16 +121,18 @@ class ContinuationNode(Node):
         super().destroy_node()
 
 
-def _refusal(request: Continue.Request) -> str:
-    """Why a request cannot be answered ('' when it can): lengths, finiteness, sources, sizes."""
+def _refusal(request: Continue.Request, episode_steps: int) -> str:
+    """Why a request cannot be answered ('' when it can): lengths, finiteness, sources, sizes (an episode has
+    ``episode_steps`` steps: a history that long has no step left to decide)."""
     if len(request.candidates) != 2 or len(request.reached) != 2 or len(request.order) != 2:
         return (f'a continuation needs 2 candidates, 2 reached flags and 2 sources in order, got '
                 f'{len(request.candidates)}, {len(request.reached)} and {len(request.order)}')
     if sorted(request.order) != sorted((int(Source.TO), int(Source.RL))):
         return f'order must name the TO ({int(Source.TO)}) and the policy ({int(Source.RL)}) once each, got ' \
                f'{list(request.order)}'
-    if len(request.executed) > MAX_EXECUTED:
-        return f'{len(request.executed)} executed commands, more than {MAX_EXECUTED}'
+    if len(request.executed) >= episode_steps:
+        return (f'{len(request.executed)} executed commands: an episode has {episode_steps} steps, the last '
+                f'decided after {episode_steps - 1}')
     numbers = [request.goal.x, request.goal.y] + [value for command in [*request.candidates, *request.executed]
                                                   for value in (command.velocity, command.steering_angle)]
     if not all(math.isfinite(value) for value in numbers):
