@@ -3,13 +3,18 @@
 SHELL := /bin/bash
 IN_ENV := scripts/in-env.sh
 
-.PHONY: setup test demo bench lint clean
+.PHONY: setup test check demo bench lint clean
 
 setup:
 	@bash scripts/setup.sh
 
+# Every test: the unit tier in parallel, then the graph tier one at a time (scripts/test.sh; CONTRIBUTING.md).
 test: setup
-	@$(IN_ENV) python -m pytest
+	@bash scripts/test.sh
+
+# The cores alone (the unit tier without the slow tests), in a minute or two.
+check: setup
+	@bash scripts/test.sh --check
 
 lint: setup
 	@$(IN_ENV) ruff check .

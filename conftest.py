@@ -3,9 +3,7 @@
 DDS must never leave the machine, and concurrent test runs must not hear each other: the environment is
 fixed here, before any test module imports rclpy, and is inherited by every subprocess a test starts.
 """
-import functools
 import os
-import re
 import sys
 import tempfile
 from pathlib import Path
@@ -38,25 +36,11 @@ os.environ['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(REPO_ROOT / 'tests' / 'fastdd
 os.environ.setdefault('MPLBACKEND', 'Agg')
 
 
-# Modules whose tests start ROS nodes (in this process or as subprocesses) or a whole launched graph.
-_STARTS_ROS_NODES = re.compile(r"rclpy\.init\(|importorskip\('rclpy'\)|from (graph_harness|test_graph_support) import"
-                               r"|launch_graph")
-
-
-@functools.lru_cache(maxsize=None)
-def _starts_ros_nodes(path: Path) -> bool:
-    try:
-        return _STARTS_ROS_NODES.search(path.read_text()) is not None
-    except OSError:
-        return False
-
-
-def pytest_configure(config):
-    config.addinivalue_line('markers', 'ros_graph: starts ROS nodes; select or skip with -m (not) ros_graph')
-
-
 def pytest_collection_modifyitems(config, items):
-    """Mark the tests that start ROS nodes ``ros_graph`` (select or skip them with ``-m``).
+    """Every test is either ``graph`` (it starts ROS nodes, in this process or as processes, or a launched graph:
+    its module declares ``pytestmark = pytest.mark.graph``) or ``unit`` (pure: no node, no DDS), marked here, so
+    ``-m unit`` and ``-m graph`` select the two tiers (`make check` runs the first; `make test` the first in
+    parallel, then the second one at a time). tests/test_test_tiers.py keeps the declarations true.
 
     No test is rerun automatically: a test that fails on a loaded machine has a cause - a wait on a rate, a
     discovery not awaited, a count that depends on when a subscription matched, a timeout sized for an idle
@@ -65,8 +49,8 @@ def pytest_collection_modifyitems(config, items):
     """
     import pytest
     for item in items:
-        if _starts_ros_nodes(Path(str(item.fspath))):
-            item.add_marker(pytest.mark.ros_graph)
+        if item.get_closest_marker('graph') is None:
+            item.add_marker(pytest.mark.unit)
 
 
 _RERUN_REASONS: list[tuple[str, str]] = []

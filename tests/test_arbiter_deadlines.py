@@ -34,6 +34,8 @@ from coto_ros.background_node import BackgroundNode  # noqa: E402
 from coto_interfaces.msg import CarCommand, Decision, Observation, StepFeedback, Transition  # noqa: E402
 from coto_interfaces.srv import Act, Plan, Reset, Simulate, Step  # noqa: E402
 
+pytestmark = pytest.mark.graph
+
 NS = '/tdl'
 STEPS = 12
 SOURCE_RL, SOURCE_TO = CarCommand.SOURCE_RL, CarCommand.SOURCE_TO

@@ -27,6 +27,8 @@ from coto_interfaces.msg import CarCommand, CarState, Decision, Observation  # n
 from coto_interfaces.srv import Act  # noqa: E402
 from geometry_msgs.msg import PointStamped  # noqa: E402
 
+pytestmark = pytest.mark.graph
+
 NS = '/tee'
 WAIT = 20.0
 RELIABLE = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)

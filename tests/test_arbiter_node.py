@@ -15,6 +15,8 @@ from rclpy.parameter import Parameter  # noqa: E402
 from coto_arbiter.arbiter_node import ArbiterNode  # noqa: E402
 from coto_interfaces.msg import CarCommand, Decision  # noqa: E402
 
+pytestmark = pytest.mark.graph
+
 EXIT_TIMEOUT = 15.0
 
 

@@ -34,6 +34,8 @@ from coto_bag.message_definitions import DELIMITER_LINE, MessageDefinitionSource
 from coto_bag.qos_profiles import parse_offered_qos_profiles  # noqa: E402
 from coto_bag.rosbag2_mcap import Rosbag2McapReader  # noqa: E402
 
+pytestmark = pytest.mark.graph
+
 PACKAGE_DIR = Path(__file__).resolve().parents[1] / 'ros_ws' / 'src' / 'coto_bag'
 DISCOVERY_TIMEOUT = 20.0
 #: A Python node process from exec to publishing (rclpy and the MCAP reader import) on a loaded 2-core machine.

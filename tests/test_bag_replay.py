@@ -31,6 +31,8 @@ from coto_bag.message_definitions import MessageDefinitionSource  # noqa: E402
 from coto_bag.qos_profiles import QosProfileRecord  # noqa: E402
 from coto_bag.rosbag2_mcap import Rosbag2McapWriter, TopicMetadata  # noqa: E402
 
+pytestmark = pytest.mark.graph
+
 PACKAGE_DIR = Path(__file__).resolve().parents[1] / 'ros_ws' / 'src' / 'coto_bag'
 PERIOD_NS = 50_000_000
 COUNT = 40

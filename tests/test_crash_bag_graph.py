@@ -35,7 +35,7 @@ from coto_bag.rosbag2_mcap import Rosbag2McapReader, recover  # noqa: E402
 from graph_harness import (REPO, NodeProcess, node_environment, stamp_seconds, wait_until,  # noqa: E402
                            write_fresh_policy)
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.graph, pytest.mark.slow]
 
 LAUNCH = REPO / 'scripts' / 'launch_graph.sh'
 START_TIMEOUT = 90.0

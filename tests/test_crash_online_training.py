@@ -21,7 +21,7 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 from coto_learner.checkpoint import read_archive  # noqa: E402
 from graph_harness import NodeProcess, Probe, wait_until  # noqa: E402
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.graph, pytest.mark.slow]
 
 START_TIMEOUT = 120.0        # a node process from exec to answering (torch / CasADi imports on a loaded CI box)
 UPDATE_EVERY = 200           # transitions per update: one episode

@@ -13,7 +13,7 @@ subcommand, flag, script, entry point and node parameter, and the parameter page
   ``make T`` a Makefile target. Inputs named in them (``studies/*``, ``ros_ws/src/*``, policy files) exist.
   Nothing is run.
 * ``docs/parameters.md`` is what ``python scripts/node_parameters.py --markdown`` prints now. That script builds
-  every node to read what it declares, so this one check runs it in a subprocess (and is marked ``ros_graph``);
+  every node to read what it declares, so this one check runs it in a subprocess (and is marked ``graph``);
   this module itself never imports rclpy.
 
 Each check was seen to fail once on a planted mistake (a broken link, an unknown flag, an unknown parameter).
@@ -398,7 +398,7 @@ GENERATE = ('import functools, sys; sys.path[:0] = [sys.argv[1], sys.argv[2]]; i
             'sys.exit(node_parameters.main(["--markdown"]))')
 
 
-@pytest.mark.ros_graph          # the generator starts every node (in a subprocess) to read what it declares
+@pytest.mark.graph              # the generator starts every node (in a subprocess) to read what it declares
 @pytest.mark.slow
 def test_the_parameter_page_is_what_the_nodes_declare():
     if importlib.util.find_spec('rclpy') is None:

@@ -14,6 +14,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.graph
+
 pytest.importorskip('rclpy')
 
 PROFILE = Path(__file__).resolve().parent / 'fastdds_profile.xml'

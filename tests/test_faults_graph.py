@@ -35,7 +35,7 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 
 from graph_harness import NodeProcess, Probe, stamp_seconds, wait_until, write_fresh_policy  # noqa: E402
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.graph, pytest.mark.slow]
 
 NAMESPACE = f'/faults_{os.getpid()}'
 PERIOD = 0.05                 # the sim's control period [s]

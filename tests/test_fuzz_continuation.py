@@ -24,7 +24,7 @@ from coto_interfaces.srv import Continue  # noqa: E402
 
 from graph_harness import REPO, NodeProcess, Probe, node_environment  # noqa: E402
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.graph, pytest.mark.slow]
 
 EXAMPLES = 1000
 NAMESPACE = f'/fuzz_continuation_{os.getpid()}'

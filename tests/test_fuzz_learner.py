@@ -28,7 +28,7 @@ from coto_interfaces.srv import Act  # noqa: E402
 
 from graph_harness import NodeProcess, Probe, node_environment, wait_until, write_fresh_policy  # noqa: E402
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.graph, pytest.mark.slow]
 
 EXAMPLES = 1000
 NAMESPACE = f'/fuzz_learner_{os.getpid()}'

@@ -22,7 +22,7 @@ from coto_interfaces.srv import Plan  # noqa: E402
 
 from graph_harness import NodeProcess, Probe, node_environment  # noqa: E402
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.graph, pytest.mark.slow]
 
 EXAMPLES = 1000
 NAMESPACE = f'/fuzz_planner_{os.getpid()}'

@@ -25,6 +25,8 @@ from test_graph_support import EVALUATION_SEED, NodeProcess, Probe, stop_all
 
 from coto_interfaces.msg import Decision, EpisodeSummary, Transition  # noqa: E402
 
+pytestmark = pytest.mark.graph
+
 REPO = Path(__file__).resolve().parents[1]
 POLICY = REPO / 'results' / 'ppo' / 'policy.pt'
 EPISODES = 3

@@ -18,9 +18,12 @@ import subprocess
 import time
 from pathlib import Path
 
+import pytest
 import yaml
 
 from test_graph_support import REPO, START_TIMEOUT, make_policy_file
+
+pytestmark = pytest.mark.graph
 
 LAUNCH = REPO / 'scripts' / 'launch_graph.sh'
 GROUPS = 2

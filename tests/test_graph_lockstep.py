@@ -33,6 +33,8 @@ from geometry_msgs.msg import PointStamped  # noqa: E402
 from nav_msgs.msg import Odometry, Path as PathMsg  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
 
+pytestmark = pytest.mark.graph
+
 NS = '/tls'
 EPISODES = 3
 STEPS = 40

@@ -25,7 +25,7 @@ import pytest
 
 from graph_harness import NodeProcess, node_environment, wait_until, write_fresh_policy
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.graph, pytest.mark.slow]
 
 START_TIMEOUT = 120.0
 PID = os.getpid()

@@ -18,6 +18,8 @@ from test_graph_support import START_TIMEOUT, NodeProcess, Probe, make_policy_fi
 from coto_interfaces.msg import CarCommand, Decision, Observation, StepFeedback  # noqa: E402
 from coto_interfaces.srv import Act, Plan  # noqa: E402
 
+pytestmark = pytest.mark.graph
+
 NS = '/trt'
 STEPS = 30                   # short episodes: the sim resets on its own within the test
 SOURCE_RL, SOURCE_TO, SOURCE_FALLBACK = CarCommand.SOURCE_RL, CarCommand.SOURCE_TO, CarCommand.SOURCE_FALLBACK

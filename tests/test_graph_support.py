@@ -33,6 +33,8 @@ from coto_ros import processes  # noqa: E402
 from coto_ros.background_node import BackgroundNode  # noqa: E402
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 
+pytestmark = pytest.mark.graph
+
 REPO = Path(__file__).resolve().parents[1]
 ROS2 = shutil.which('ros2') or str(REPO / 'scripts' / 'ros2-shim' / 'ros2')
 EVALUATION_SEED = 1_000_000_000

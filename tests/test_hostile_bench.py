@@ -15,7 +15,7 @@ from coto_interfaces.srv import Act, Plan  # noqa: E402
 from graph_harness import REPO, NodeProcess, Probe, node_environment, write_fresh_policy  # noqa: E402
 from test_hostile_planner_core import RESET_SEED_1_GOAL, RESET_SEED_1_STATE  # noqa: E402
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.graph, pytest.mark.slow]
 
 HOSTILE = REPO / 'bench' / 'hostile.py'
 SECONDS = 20.0

@@ -33,6 +33,8 @@ from coto_learner.policy import BetaPolicy  # noqa: E402
 
 from graph_harness import rss_bytes, NodeProcess, Probe, node_environment, wait_until, write_fresh_policy  # noqa: E402
 
+pytestmark = pytest.mark.graph
+
 RL, TO = CarCommand.SOURCE_RL, CarCommand.SOURCE_TO
 MiB = 1024 * 1024
 WAIT_S = 120.0          # generous: a loaded 2-core machine; what is asserted is what arrives, not when

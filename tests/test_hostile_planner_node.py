@@ -29,7 +29,7 @@ from graph_harness import rss_bytes, NodeProcess, Probe, node_environment, wait_
 from test_hostile_planner_core import (HOSTILE_STATES, RESET_SEED_1_GOAL, RESET_SEED_1_STATE, cpu_ticks,  # noqa: E402
                                        pid_alive)
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.graph, pytest.mark.slow]
 
 ANSWER_TIMEOUT_S = 60.0     # generous: a loaded 2-core machine; what is asserted is that an answer comes
 EXIT_TIMEOUT_S = 15.0       # a node asked to stop mid-solve; far below the ten-minute bound it runs with

@@ -21,6 +21,8 @@ from coto_interfaces.srv import Reset, Simulate, Step  # noqa: E402
 
 from graph_harness import NodeProcess, Probe, node_environment, rss_bytes, wait_until  # noqa: E402
 
+pytestmark = pytest.mark.graph
+
 MiB = 1024 * 1024
 ANSWER_TIMEOUT_S = 60.0     # generous: a loaded 2-core machine; what is asserted is that an answer comes
 HUGE_FRAME_IDS = 10

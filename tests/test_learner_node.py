@@ -26,6 +26,8 @@ from coto_learner.learner_node import LearnerNode  # noqa: E402
 from coto_learner.policy import BetaPolicy  # noqa: E402
 from graph_harness import call_idempotent, interrupt_and_read  # noqa: E402
 
+pytestmark = pytest.mark.graph
+
 REPO = Path(__file__).resolve().parents[1]
 LEARNER_YAML = REPO / 'ros_ws' / 'src' / 'coto_learner' / 'config' / 'learner.yaml'
 TIMEOUT_S = 20.0

@@ -27,6 +27,8 @@ from tf2_msgs.msg import TFMessage  # noqa: E402
 from graph_harness import NodeProcess, node_environment  # noqa: E402
 from test_graph_support import REPO, make_policy_file  # noqa: E402
 
+pytestmark = pytest.mark.graph
+
 NAMESPACE = f'/live_{os.getpid()}'
 TIMEOUT_S = 60.0
 MESSAGE_DATA = 0x01        # Foxglove WebSocket protocol: binary opcode of a message

@@ -13,6 +13,8 @@ pytest.importorskip('rclpy')
 
 from coto_config.options import check_value, flatten_parameters, option_fields, refuse_unknown_names  # noqa: E402
 
+pytestmark = pytest.mark.graph
+
 SRC = Path(__file__).resolve().parents[1] / 'ros_ws' / 'src'
 #: Parameters rclpy declares on every node by itself (a params file may set them).
 BUILT_IN = {'use_sim_time', 'start_type_description_service'}

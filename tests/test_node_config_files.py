@@ -12,6 +12,8 @@ rclpy = pytest.importorskip('rclpy')
 
 from coto_ros.node_main import unknown_parameters  # noqa: E402
 
+pytestmark = pytest.mark.graph
+
 SRC = Path(__file__).resolve().parents[1] / 'ros_ws' / 'src'
 #: Parameters rclpy declares on every node by itself.
 BUILT_IN = {'use_sim_time', 'start_type_description_service'}

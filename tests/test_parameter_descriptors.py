@@ -16,6 +16,8 @@ pytest.importorskip('rclpy')
 
 from parameter_descriptors import DATA, describe_all  # noqa: E402
 
+pytestmark = pytest.mark.graph
+
 
 @pytest.mark.slow
 def test_every_node_declares_the_recorded_parameters():

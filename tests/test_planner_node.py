@@ -21,6 +21,8 @@ from coto_planner.planner_node import PlannerNode  # noqa: E402
 from graph_harness import call_idempotent, interrupt_and_read  # noqa: E402
 from test_hostile_planner_core import RESET_SEED_1_GOAL, RESET_SEED_1_STATE  # noqa: E402
 
+pytestmark = pytest.mark.graph
+
 REPO = Path(__file__).resolve().parents[1]
 PLANNER_YAML = REPO / 'ros_ws' / 'src' / 'coto_planner' / 'config' / 'planner.yaml'
 TIMEOUT_S = 20.0

@@ -12,6 +12,8 @@ pytest.importorskip('rclpy')
 
 from graph_harness import REPO, NodeProcess, node_environment  # noqa: E402
 
+pytestmark = pytest.mark.graph
+
 SHIM = REPO / 'scripts' / 'ros2-shim' / 'ros2'
 NAMESPACE = f'/shim_{os.getpid()}'
 

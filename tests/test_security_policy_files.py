@@ -24,7 +24,7 @@ from coto_learner.checkpoint import CheckpointError, Checkpointer, load_policy, 
 
 from graph_harness import REPO, node_environment
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.graph, pytest.mark.slow]
 
 TIMEOUT = 120.0
 

@@ -36,6 +36,8 @@ from coto_sim.sim_node import SimNode  # noqa: E402
 from coto_ros.background_node import BackgroundNode  # noqa: E402
 from graph_harness import call_idempotent, wait_on_future, wait_until  # noqa: E402
 
+pytestmark = pytest.mark.graph
+
 REPO_ROOT = Path(__file__).resolve().parents[1]
 SIM_PACKAGE_DIR = REPO_ROOT / 'ros_ws' / 'src' / 'coto_sim'
 SERVICE_TIMEOUT = 10.0

@@ -19,6 +19,8 @@ from rclpy.parameter import Parameter  # noqa: E402
 from coto_sim.car_flag_run import CarFlagRunConfig  # noqa: E402
 from coto_sim.sim_node import SimNode  # noqa: E402
 
+pytestmark = pytest.mark.graph
+
 SIM_PACKAGE_DIR = Path(__file__).resolve().parents[1] / 'ros_ws' / 'src' / 'coto_sim'
 SHIPPED_YAML = SIM_PACKAGE_DIR / 'config' / 'sim.yaml'
 

@@ -16,6 +16,8 @@ import yaml
 
 from test_graph_support import REPO, make_policy_file
 
+pytestmark = pytest.mark.graph
+
 pytest.importorskip('rclpy')
 STEPS = 40
 STEP_NS = 50_000_000         # the sim's control period, 0.05 s

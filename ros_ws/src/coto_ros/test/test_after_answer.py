@@ -8,6 +8,8 @@ rclpy = pytest.importorskip('rclpy')
 from coto_ros.after_answer import AfterAnswer  # noqa: E402
 from coto_ros.executors import make_executor  # noqa: E402
 
+pytestmark = pytest.mark.graph
+
 
 @pytest.mark.parametrize('kind', ['single', 'events'])
 def test_deferred_work_runs_after_the_callback_in_order_and_once(kind):

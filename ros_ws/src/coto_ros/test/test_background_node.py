@@ -9,6 +9,8 @@ from std_msgs.msg import String  # noqa: E402
 
 from coto_ros.background_node import BackgroundNode  # noqa: E402
 
+pytestmark = pytest.mark.graph
+
 
 @pytest.mark.parametrize('executor', ['single', 'multi', 'events'])
 def test_a_message_published_in_one_background_node_arrives_in_another(executor):

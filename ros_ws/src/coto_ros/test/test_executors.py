@@ -8,6 +8,8 @@ rclpy = pytest.importorskip('rclpy')
 from coto_config.options import check_options  # noqa: E402
 from coto_ros.executors import EXECUTORS, executor_option, make_executor  # noqa: E402
 
+pytestmark = pytest.mark.graph
+
 
 @dataclasses.dataclass(frozen=True)
 class _Config:

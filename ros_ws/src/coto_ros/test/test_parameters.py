@@ -14,6 +14,8 @@ from rclpy.parameter import Parameter  # noqa: E402
 from coto_config.options import check_options, option, option_fields  # noqa: E402
 from coto_ros.parameters import declare_config, descriptor_of, parameter_defaults  # noqa: E402
 
+pytestmark = pytest.mark.graph
+
 
 @dataclass(frozen=True)
 class ToyConfig:

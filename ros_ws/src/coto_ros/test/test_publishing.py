@@ -10,6 +10,8 @@ from std_msgs.msg import String  # noqa: E402
 
 from coto_ros.publishing import reaches_anyone  # noqa: E402
 
+pytestmark = pytest.mark.graph
+
 
 def wait_until(predicate, timeout: float) -> bool:
     deadline = time.monotonic() + timeout
