@@ -30,8 +30,11 @@ from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
-import pybullet
 import pybullet_data
+
+from coto_sim.quiet_import import import_pybullet
+
+pybullet = import_pybullet()
 
 __all__ = ['RacecarWorld', 'RacecarPhysics', 'CarState']
 
