@@ -110,6 +110,16 @@ def plan_lines(statuses: list, busy: dict[str, int]) -> list[str]:
     return lines
 
 
+def print_plan(study: Study, statuses: list) -> dict[str, int]:
+    """What each trial would do, to stderr; returns the trials another process trains now."""
+    pending = [s for s in statuses if s.state != 'finished']
+    print(f'coto study {study.name}: {len(statuses)} trials, {len(pending)} to train, '
+          f'{len(statuses) - len(pending)} finished', file=sys.stderr)
+    busy = busy_trials(statuses)
+    print('\n'.join(plan_lines(statuses, busy)), file=sys.stderr)
+    return busy
+
+
 def write_trials_file(study: Study, statuses: list) -> None:
     from coto_cli.study_eval import write_json
 
@@ -399,6 +409,12 @@ def run(args: argparse.Namespace) -> int:
         return 0
     if args.num_cpus is not None and args.num_cpus < 1:
         return _fail(f'--num-cpus must be >= 1, got {args.num_cpus}')
+    if args.plan:                      # reads the trial directories, writes nothing (no lock, no trials.json)
+        try:
+            print_plan(study, plan(study))
+        except StudyError as error:
+            return _fail(str(error))
+        return 0
     try:
         with StudyLock(study):
             return run_study(study, args)
@@ -409,13 +425,7 @@ def run(args: argparse.Namespace) -> int:
 def run_study(study: Study, args: argparse.Namespace) -> int:
     statuses = plan(study)
     write_trials_file(study, statuses)
-    pending = [s for s in statuses if s.state != 'finished']
-    print(f'coto study {study.name}: {len(statuses)} trials, {len(pending)} to train, '
-          f'{len(statuses) - len(pending)} finished', file=sys.stderr)
-    busy = busy_trials(statuses)
-    print('\n'.join(plan_lines(statuses, busy)), file=sys.stderr)
-    if args.plan:
-        return 0
+    busy = print_plan(study, statuses)
     if busy:
         name, pid = next(iter(busy.items()))
         run_dir = next(s.trial.run_dir for s in statuses if s.trial.name == name)

@@ -221,3 +221,13 @@ def test_cli_refuses_a_directory_trained_by_another_process(tmp_path, capsys):
     finally:
         stand_in.kill()
         stand_in.wait()
+
+
+def test_plan_shows_every_trial_and_writes_nothing(tmp_path, capsys):
+    from coto_cli.main import main
+
+    out = tmp_path / 'smoke'
+    assert main(['study', str(REPO / 'studies' / 'smoke.yaml'), '--out', str(out), '--plan']) == 0
+    shown = capsys.readouterr().err
+    assert '4 trials, 4 to train' in shown and 'coto-s0' in shown and 'ppo-s1' in shown
+    assert not out.exists(), sorted(p.name for p in out.rglob('*'))
