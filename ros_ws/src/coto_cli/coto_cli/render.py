@@ -49,6 +49,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--every', type=int, default=2,
                         help='keep every EVERY-th control step as a frame (default 2: 10 frames per second of '
                              'the 20 Hz episode, played in real time)')
+    parser.add_argument('--scale', type=int, default=2,
+                        help='enlarge every frame this many times (default 2: 1120 x 552 pixels)')
+    parser.add_argument('--no-progress', action='store_true', help='no progress bar')
     parser.add_argument('--env-config', type=Path, help='YAML file overriding CarFlagRunConfig fields')
     add_arbitration_arguments(parser)
     add_planner_arguments(parser)
@@ -75,9 +78,9 @@ class MapCanvas:
         for metre in range(-6, 7):
             u, _ = self.pixel(metre, 0.0)
             _, v = self.pixel(0.0, metre)
-            draw.line([(u, 0), (u, self.size_px)], fill=(232, 232, 232))
-            draw.line([(0, v), (self.size_px, v)], fill=(232, 232, 232))
-        draw.rectangle([self.pixel(-5.0, 5.0), self.pixel(5.0, -5.0)], outline=(190, 190, 190))
+            draw.line([(u, 0), (u, self.size_px)], fill=(212, 212, 212))
+            draw.line([(0, v), (self.size_px, v)], fill=(212, 212, 212))
+        draw.rectangle([self.pixel(-5.0, 5.0), self.pixel(5.0, -5.0)], outline=(150, 150, 150))
         for (x0, y0, _), (x1, y1, by_policy) in zip(path, path[1:]):
             draw.line([self.pixel(x0, y0), self.pixel(x1, y1)], fill=POLICY_COLOUR if by_policy else TO_COLOUR,
                       width=2)
@@ -129,6 +132,8 @@ def render_episode(args: argparse.Namespace) -> dict:
         raise ValueError('--episode must be >= 0')
     if args.every < 1:
         raise ValueError('--every must be >= 1')
+    if not 1 <= args.scale <= 8:
+        raise ValueError(f'--scale must be 1 to 8, got {args.scale}')
     if args.out.suffix.lower() != '.gif':
         raise ValueError(f'--out {args.out}: the file must end in .gif')
     if args.out.exists() and args.out.is_dir():
@@ -148,7 +153,13 @@ def render_episode(args: argparse.Namespace) -> dict:
     label = {Mode.TO: 'TO alone', Mode.POLICY: 'policy alone', Mode.COTO: 'CoTO-PPO'}[mode] + \
         (' (deterministic)' if args.deterministic and mode is not Mode.TO else '')
 
+    from tqdm import tqdm
+
+    bar = tqdm(total=env_config.episode_steps, unit='step', desc=f'rendering {args.out.name}',
+               disable=args.no_progress)
+
     def on_step(record) -> None:
+        bar.update(1)
         car = env.car_state()
         by_policy = bool(record.controller_info.get('policy_share', mode is Mode.POLICY))
         totals['return'] += record.reward
@@ -166,7 +177,10 @@ def render_episode(args: argparse.Namespace) -> dict:
                    f'return {totals["return"]:5.2f} m   flags {len(flags_reached)}' +
                    (f'   now: {who}' if mode is Mode.COTO else ''))
         image = canvas.draw(path, flags_reached, tuple(float(g) for g in env.goal), car.yaw)
-        frames.append(_frame(env.render(), image, caption, legend=mode is Mode.COTO))
+        frame = _frame(env.render(), image, caption, legend=mode is Mode.COTO)
+        if args.scale > 1:
+            frame = frame.resize((frame.width * args.scale, frame.height * args.scale), resample=0)  # 0: NEAREST
+        frames.append(frame)
 
     class FirstGoal:
         """Notes the episode's first flag after the reset (the controller's reset comes right after it)."""
@@ -188,6 +202,7 @@ def render_episode(args: argparse.Namespace) -> dict:
         (result,) = run_episodes(env, FirstGoal(controller), [seed], progress=False, on_step=on_step)
     finally:
         env.close()
+        bar.close()
     args.out.parent.mkdir(parents=True, exist_ok=True)
     duration_ms = round(1000.0 * env_config.control_dt * args.every)
     palette = [frame.convert('P', palette=1, colors=128) for frame in frames]   # 1 = Image.ADAPTIVE

@@ -28,7 +28,7 @@ def test_a_rendered_episode_is_the_evaluated_one(tmp_path, short_episodes, capsy
     with PIL.Image.open(gif) as image:
         # Steps 0, 3, ..., 18 and the last one (19): 8 frames of camera + map + caption.
         assert image.n_frames == rendered['frames'] == 8
-        assert image.size == (320 + 240, 240 + 36)
+        assert image.size == (2 * (320 + 240), 2 * (240 + 36))      # --scale 2 by default
         assert image.info['duration'] == 150                        # 3 control steps of 0.05 s: real time
 
 
@@ -36,6 +36,7 @@ def test_a_rendered_episode_is_the_evaluated_one(tmp_path, short_episodes, capsy
     (['--out', 'x.png'], 'must end in .gif'),
     (['--out', 'x.gif', '--every', '0'], '--every must be >= 1'),
     (['--out', 'x.gif', '--episode', '-1'], '--episode must be >= 0'),
+    (['--out', 'x.gif', '--scale', '0'], '--scale must be 1 to 8'),
 ])
 def test_bad_arguments_are_one_line(tmp_path, capsys, extra, message):
     extra = [str(tmp_path / e) if e.endswith(('.gif', '.png')) else e for e in extra]
