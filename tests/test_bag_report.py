@@ -343,17 +343,17 @@ def test_time_axes_are_sim_time_and_mark_every_episode(two_group_figures):
 
 def test_reward_plots_the_candidates_difference_in_mm_by_winner(two_group_figures):
     figure = two_group_figures['reward']
-    (difference,) = [a for a in figure.axes if a.get_title().startswith('/g1: PPO minus TO')]
-    assert difference.get_ylabel() == 'PPO - TO [mm]'
+    (difference,) = [a for a in figure.axes if a.get_title().startswith('/g1: policy minus TO')]
+    assert difference.get_ylabel() == 'policy - TO [mm]'
     dots = {line.get_label().split(' (')[0]: line for line in difference.get_lines()
             if line.get_linestyle() == 'None'}
-    assert set(dots) == {'PPO executed', 'TO executed'}
+    assert set(dots) == {'policy executed', 'TO executed'}
     # write_episode: PPO leads by 20 mm (+1 mm per episode) on every third step, else trails by 20 mm.
-    assert sorted(set(np.round(dots['PPO executed'].get_ydata(), 6))) == pytest.approx([20.0, 21.0])
+    assert sorted(set(np.round(dots['policy executed'].get_ydata(), 6))) == pytest.approx([20.0, 21.0])
     assert sorted(set(np.round(dots['TO executed'].get_ydata(), 6))) == pytest.approx([-20.0, -19.0])
-    assert dots['PPO executed'].get_color() != dots['TO executed'].get_color()
+    assert dots['policy executed'].get_color() != dots['TO executed'].get_color()
     labels = [a.get_ylabel() for a in figure.axes if a.get_title().startswith('/g1')]
-    assert labels == ['PPO - TO [mm]', 'reward [m]', 'return [m]']
+    assert labels == ['policy - TO [mm]', 'reward [m]', 'return [m]']
 
 
 def test_path_flags_take_their_episode_colour_reached_filled_pending_hollow(two_group_figures):
@@ -386,7 +386,7 @@ def test_choices_has_a_row_per_source_that_occurred_only(two_group_figures):
     figure = two_group_figures['choices']
     for axis in figure.axes:
         if 'who chose' in axis.get_title():
-            assert [t.get_text() for t in axis.get_yticklabels()] == ['TO', 'PPO']     # no empty fallback row
+            assert [t.get_text() for t in axis.get_yticklabels()] == ['TO', 'policy']     # no empty fallback row
             assert axis.get_ylabel() == 'executed'
         else:
             assert axis.get_ylabel() == 'policy share [fraction]'
@@ -527,15 +527,15 @@ def test_the_continuations_figure_draws_sampled_decisions_from_the_car(horizon_l
             assert drawn == pytest.approx(np.vstack([car, path])), (title, gid)
         assert (lines['car'].get_xdata()[0], lines['car'].get_ydata()[0]) == pytest.approx(car)
         assert (lines['flag'].get_xdata()[0], lines['flag'].get_ydata()[0]) == HORIZON_FLAG
-        won = 'PPO' if rl_gid.endswith('-won') else 'TO'
-        assert to_gid.endswith('-lost' if won == 'PPO' else '-won')
-        assert lines[f'continuation-{"rl" if won == "PPO" else "to"}-won'].get_linestyle() == '-'
-        assert lines[f'continuation-{"to" if won == "PPO" else "rl"}-lost'].get_linestyle() == '--'
+        won = 'policy' if rl_gid.endswith('-won') else 'TO'
+        assert to_gid.endswith('-lost' if won == 'policy' else '-won')
+        assert lines[f'continuation-{"rl" if won == "policy" else "to"}-won'].get_linestyle() == '-'
+        assert lines[f'continuation-{"to" if won == "policy" else "rl"}-lost'].get_linestyle() == '--'
         assert f': {won} won' in title
         # The one-step rewards favoured the TO: a policy win says the horizon overturned them.
-        assert ('one-step rewards alone would have picked the TO' in title) == (won == 'PPO')
+        assert ('one-step rewards alone would have picked the TO' in title) == (won == 'policy')
         winners.append(won)
-    assert sorted(winners) == ['PPO'] * 3 + ['TO'] * 3              # both kinds of decision are shown
+    assert sorted(winners) == ['TO'] * 3 + ['policy'] * 3              # both kinds of decision are shown
 
 
 def test_the_summary_counts_the_horizon_decisions(horizon_log, tmp_path, capsys):

@@ -4,7 +4,7 @@ One column per group (``/g1``, ``/g2``, ...), every time axis the group's own cl
 (a dashed line at each start, every other episode shaded):
 
 * ``path``: the car's path and the flags, by episode (a flag filled when reached, hollow when pending);
-* ``reward``: both candidates' one-step rewards (PPO minus TO, by who was executed), the executed reward and
+* ``reward``: both candidates' one-step rewards (policy minus TO, by who was executed), the executed reward and
   the episode return;
 * ``choices``: who chose each executed step and the rolling policy share;
 * ``continuations`` (only for a log with horizon decisions that hold continuations, one row per such group):
@@ -236,12 +236,12 @@ def _plot_path(groups: Sequence[LogGroup]):
 
 def _plot_reward(groups: Sequence[LogGroup]):
     figure, axes = _figure(len(groups), 3, width=8.0, height=2.7, sharex=True)
-    winner_style = {SOURCE_RL: ('C1', 'PPO executed'), SOURCE_TO: ('C0', 'TO executed')}
+    winner_style = {SOURCE_RL: ('C1', 'policy executed'), SOURCE_TO: ('C0', 'TO executed')}
     for column, group in enumerate(groups):
         difference, executed, returns = axes[0][column], axes[1][column], axes[2][column]
         spans = _episode_spans(group)
         compared = [d for d in group.decisions if math.isfinite(d.rl_reward) and math.isfinite(d.to_reward)]
-        difference.set_title(f'{group.name}: PPO minus TO candidate, one-step reward (simulated one step ahead)')
+        difference.set_title(f'{group.name}: policy minus TO candidate, one-step reward (simulated one step ahead)')
         if compared:
             for source, (colour, label) in winner_style.items():
                 chosen = [d for d in compared if d.winner == source]
@@ -256,8 +256,8 @@ def _plot_reward(groups: Sequence[LogGroup]):
             margins = sorted({d.rl_margin for d in compared if math.isfinite(d.rl_margin) and d.rl_margin})
             if len(margins) == 1:
                 difference.axhline(1e3 * margins[0], color='C1', linestyle=':', linewidth=1.0,
-                                   label=f'rl_margin {1e3 * margins[0]:g} mm (PPO wins above)')
-            _finish_time_axis(difference, 'PPO - TO [mm]', spans, name_them=True)
+                                   label=f'rl_margin {1e3 * margins[0]:g} mm (the policy wins above)')
+            _finish_time_axis(difference, 'policy - TO [mm]', spans, name_them=True)
         else:
             _no_data(difference, 'no decision with both candidates simulated in this log')
         executed.set_title(f'{group.name}: executed one-step reward')
@@ -286,7 +286,7 @@ def _plot_reward(groups: Sequence[LogGroup]):
 
 def _plot_choices(groups: Sequence[LogGroup], window: int = 20):
     figure, axes = _figure(len(groups), 2, width=8.0, height=2.4, sharex=True)
-    names = {SOURCE_TO: 'TO', SOURCE_RL: 'PPO', SOURCE_FALLBACK: 'fallback'}
+    names = {SOURCE_TO: 'TO', SOURCE_RL: 'policy', SOURCE_FALLBACK: 'fallback'}
     for column, group in enumerate(groups):
         who, share = axes[0][column], axes[1][column]
         spans = _episode_spans(group)
@@ -346,7 +346,7 @@ CONTINUATION_PANELS = 6
 CONTINUATION_COLUMNS = 3
 #: The candidates' colours, as the arbiter's markers draw them (coto_arbiter.markers.COLOURS: TO blue, policy
 #: orange), and the flag's.
-CANDIDATE_STYLE = {SOURCE_TO: ('C0', 'TO'), SOURCE_RL: ('C1', 'PPO')}
+CANDIDATE_STYLE = {SOURCE_TO: ('C0', 'TO'), SOURCE_RL: ('C1', 'policy')}
 FLAG_COLOUR = 'C3'
 #: The smallest view of one decision [m], and how near the continuations a flag must be to be inside it [m].
 CONTINUATION_VIEW_M = 1.5
