@@ -426,6 +426,7 @@ def run_study(study: Study, args: argparse.Namespace) -> int:
     statuses = plan(study)
     write_trials_file(study, statuses)
     busy = print_plan(study, statuses)
+    pending = [s for s in statuses if s.state != 'finished']
     if busy:
         name, pid = next(iter(busy.items()))
         run_dir = next(s.trial.run_dir for s in statuses if s.trial.name == name)
