@@ -240,3 +240,35 @@ def test_the_committed_evaluations_written_with_the_older_names_of_the_policy_sh
         steps = sum(e['steps'] for e in from_csv)
         pooled = sum(e['policy_share'] * e['steps'] for e in from_csv) / steps
         assert summary['policy_share'] == pytest.approx(pooled, abs=1e-3), cache.name
+
+
+TEST_SET = RESULTS / 'test-set'
+
+
+def test_the_main_job_is_above_pure_ppo_alone_on_the_test_set():
+    """The deployed configuration, paired with pure PPO at 1M alone on the first 50 test episodes: above it with
+    a 95 % interval that excludes 0 (results/test-set/README.md)."""
+    from coto_cli.compare import compare, read_returns
+
+    main_job = read_returns(TEST_SET / 'ppo1m-progress-horizon-det')
+    summary = yaml.safe_load((TEST_SET / 'ppo1m-progress-horizon-det' / 'summary.json').read_text())
+    assert (summary['policy'], summary['comparison'], summary['episode_set']) == \
+        ('results/ppo/policy.pt', 'horizon', 'test')
+    result = compare(main_job, read_returns(TEST_SET / 'ppo1m-alone-det'), episodes=50)
+    assert result['seeds'] == '1500000000..1500000049'
+    assert result['difference_mean'] - result['difference_ci95'] > 0, result
+
+
+def test_evaluating_the_main_job_on_the_test_set_again_gives_its_first_episode_exactly(tmp_path):
+    from dataclasses import replace
+
+    from coto_arbiter.evaluation import evaluate
+    from coto_sim.rollout import EvaluationEpisodes
+
+    config = replace(evaluation('coto', RESULTS / 'ppo' / 'policy.pt', 1, True, 'progress', 'horizon'),
+                     episodes=EvaluationEpisodes(trials=1, episode_set='test'))
+    evaluate(config, tmp_path, progress=False)
+    again = read_episodes(tmp_path / 'episodes.csv')
+    committed = read_episodes(TEST_SET / 'ppo1m-progress-horizon-det' / 'episodes.csv')[:1]
+    _print_side_by_side(again, committed)
+    assert _as_stored(again) == _as_stored(committed)
