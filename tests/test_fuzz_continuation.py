@@ -37,6 +37,8 @@ TIME_BUDGET_S = 10.0
 #: The valid requests between malformed ones replan once in their continuation (cheap); the first and the last
 #: replan at every step, as the horizon comparison does by default, and are checked against the in-process values.
 CHEAP_REPLAN = 19
+#: Every this many malformed requests, the valid one after it is continued (the others: both candidates arrived).
+CONTINUED_EVERY = 10
 FUZZ = settings(max_examples=EXAMPLES, deadline=None, database=None,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 non_finite = st.sampled_from([math.nan, -math.nan, math.inf, -math.inf])
@@ -165,6 +167,8 @@ def test_malformed_continuation_requests_are_refused_and_continuations_go_on(con
     assert reference.policy_version == VERSION and len(reference.rl_path_xy) > 0
     cheap = call(probe, client, request(replan_steps=CHEAP_REPLAN))
     assert cheap.values.tolist() == in_process_values(((1.0, 0.0), (2.0, 0.1)), CHEAP_REPLAN)
+    arrived = call(probe, client, request(reached=(True, True)))
+    assert arrived.success and arrived.values[0] == arrived.values[1] > 0, arrived
     sent = [0]
 
     @FUZZ
@@ -175,9 +179,16 @@ def test_malformed_continuation_requests_are_refused_and_continuations_go_on(con
         refused = call(probe, client, message)
         assert not refused.success and word in refused.message, (word, refused.message)
         assert len(refused.message) <= 300 and not len(refused.values)
-        answered = call(probe, client, request(((1.0, 0.0), (v, s)), replan_steps=CHEAP_REPLAN))
-        assert answered.success, answered.message
-        assert np.isfinite(answered.values).all() and answered.values[0] == cheap.values[0]
+        if sent[0] % CONTINUED_EVERY:
+            # Both candidates reached the flag: answered from the world's state alone (seed, history, goal and
+            # version checked), with no continuation to run - cheap.
+            answered = call(probe, client, request(((1.0, 0.0), (v, s)), reached=(True, True)))
+            assert answered.success, answered.message
+            assert answered.values.tolist() == arrived.values.tolist()
+        else:
+            answered = call(probe, client, request(((1.0, 0.0), (v, s)), replan_steps=CHEAP_REPLAN))
+            assert answered.success, answered.message
+            assert np.isfinite(answered.values).all() and answered.values[0] == cheap.values[0]
     fuzz()
     assert sent[0] >= EXAMPLES and node.alive
     # After all of that, the same question is answered as before, bit for bit.
