@@ -82,3 +82,20 @@ def test_interface_show_and_a_verb_it_lacks(sim):
     assert unknown.returncode == 1 and 'Unknown interface' in unknown.stderr
     lacking = ros2(sim, 'bag', 'record', check=False)
     assert lacking.returncode == 1 and 'not provided by coto' in lacking.stderr
+
+
+def test_lists_are_complete_on_the_first_try_with_the_default_discovery_wait(sim):
+    """No daemon remembers the graph: each list waits until discovery settles. The first try, with the defaults,
+    already lists the running sim's topics (with their types under -t) and services."""
+    def first_try(*args: str) -> str:
+        result = subprocess.run([sys.executable, str(SHIM), *args], env=dict(sim), capture_output=True, text=True,
+                                timeout=120)
+        assert result.returncode == 0 and 'may be incomplete' not in result.stderr, result.stdout + result.stderr
+        return result.stdout
+    topics = first_try('topic', 'list').splitlines()
+    assert {f'{NAMESPACE}/odom', f'{NAMESPACE}/observation', f'{NAMESPACE}/goal'} <= set(topics), topics
+    typed = first_try('topic', 'list', '-t').splitlines()
+    assert f'{NAMESPACE}/odom [nav_msgs/msg/Odometry]' in typed, typed
+    services = first_try('service', 'list').splitlines()
+    assert {f'{NAMESPACE}/reset', f'{NAMESPACE}/step', f'{NAMESPACE}/simulate'} <= set(services), services
+    assert f'{NAMESPACE}/sim' in first_try('node', 'list').splitlines()
