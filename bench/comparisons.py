@@ -24,7 +24,6 @@ import json
 import math
 import os
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
@@ -36,7 +35,7 @@ import numpy as np
 BENCH = Path(__file__).resolve().parent
 sys.path.insert(0, str(BENCH))
 
-from coto import REPO, Observer, RosProcesses, _domain_id, reason_counts  # noqa: E402
+from coto import REPO, Observer, RosProcesses, _domain_id, drive_one_episode, reason_counts  # noqa: E402
 
 COMPARISONS = ('one-step', 'lookahead', 'horizon')
 #: Goals of the ratio graph / in process (median over rounds).
@@ -84,21 +83,9 @@ def graph_rounds(comparison: str, policy: Path, preset: str, seeds: list[int], w
     rows = []
 
     def run_arbiter(seed: int) -> tuple[int, float, list, float]:
-        first_summary, first_decision = observer.count('episode_summary'), observer.count('decision')
-        arbiter = processes.start('arbiter', {'episodes': 1, 'first_seed': seed, 'deterministic': True,
-                                              'mode': 'coto', 'comparison': comparison, **ARBITER_DEADLINES})
-        if not observer.wait_for(lambda: observer.count('episode_summary') > first_summary, timeout, processes):
-            raise RuntimeError(f'a {comparison} arbiter did not finish its episode within {timeout:.0f} s')
-        try:
-            arbiter.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            raise RuntimeError('the arbiter did not exit after its episode') from None
-        if arbiter.returncode != 0:
-            raise RuntimeError(f'the arbiter exited with {arbiter.returncode}:\n{arbiter.log_tail(2000)}')
-        received = observer.messages('decision', first_decision)
-        episode_return = observer.messages('episode_summary', first_summary)[-1][2].episode_return
-        return (len(received) - 1, received[-1][0] - received[0][0], [message for _, _, message in received],
-                float(episode_return))
+        return drive_one_episode(processes, observer, {'episodes': 1, 'first_seed': seed, 'deterministic': True,
+                                                       'mode': 'coto', 'comparison': comparison,
+                                                       **ARBITER_DEADLINES}, timeout)
 
     try:
         processes.start('sim', {'executor': 'events'})

@@ -351,6 +351,27 @@ def _domain_id() -> int:
     return 1 + (os.getpid() + 37) % 100
 
 
+def drive_one_episode(processes: RosProcesses, observer: Observer, parameters: dict[str, Any],
+                      timeout: float) -> tuple[int, float, list, float]:
+    """One ``ros2 run coto_arbiter arbiter`` process driving one lock-step episode (``parameters`` give it
+    ``episodes: 1`` and its seed): (step intervals, their seconds from the decision records' arrivals, the
+    decision records, the episode's return)."""
+    first_summary, first_decision = observer.count('episode_summary'), observer.count('decision')
+    arbiter = processes.start('arbiter', parameters)
+    if not observer.wait_for(lambda: observer.count('episode_summary') > first_summary, timeout, processes):
+        raise RuntimeError(f'an arbiter run did not finish its episode within {timeout:.0f} s')
+    try:
+        arbiter.wait(timeout=30)
+    except subprocess.TimeoutExpired:
+        raise RuntimeError('the arbiter did not exit after its episodes') from None
+    if arbiter.returncode != 0:
+        raise RuntimeError(f'the arbiter exited with {arbiter.returncode}:\n{arbiter.log_tail(2000)}')
+    received = observer.messages('decision', first_decision)
+    episode_return = float(observer.messages('episode_summary', first_summary)[-1][2].episode_return)
+    return (len(received) - 1, received[-1][0] - received[0][0], [message for _, _, message in received],
+            episode_return)
+
+
 # ====================================================================== (b) lock-step graph
 #: Arbiter variants: (label, parameters). The first is the shipped configuration.
 GRAPH_VARIANTS = [
@@ -384,21 +405,11 @@ def bench_graph(policy_file: Path, deterministic: bool, rounds: int, first_seed:
     decisions_by_variant: dict[str, list] = {label: [] for label, _ in variants}
 
     def run_arbiter(parameters: dict[str, Any], seed: int) -> tuple[int, float, list]:
-        first_summary, first_decision = observer.count('episode_summary'), observer.count('decision')
-        arbiter = processes.start('arbiter', {'episodes': 1, 'first_seed': seed, 'deterministic': deterministic,
-                                              'planner_timeout_s': 0.05, 'cold_plan_timeout_s': 0.6,
-                                              'learner_timeout_s': 0.05,
-                                              'simulate_timeout_s': 0.1, **clock, **parameters})
-        if not observer.wait_for(lambda: len(observer.raw['episode_summary']) > first_summary, timeout, processes):
-            raise RuntimeError(f'an arbiter run did not finish its episode within {timeout:.0f} s')
-        try:
-            arbiter.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            raise RuntimeError('the arbiter did not exit after its episodes') from None
-        if arbiter.returncode != 0:
-            raise RuntimeError(f'the arbiter exited with {arbiter.returncode}')
-        received = observer.messages('decision', first_decision)
-        return len(received) - 1, received[-1][0] - received[0][0], [message for _, _, message in received]
+        intervals, seconds, decisions, _ = drive_one_episode(
+            processes, observer, {'episodes': 1, 'first_seed': seed, 'deterministic': deterministic,
+                                  'planner_timeout_s': 0.05, 'cold_plan_timeout_s': 0.6, 'learner_timeout_s': 0.05,
+                                  'simulate_timeout_s': 0.1, **clock, **parameters}, timeout)
+        return intervals, seconds, decisions
 
     try:
         servers = {'executor': server_executor, **clock}
