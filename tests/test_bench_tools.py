@@ -44,3 +44,18 @@ def test_the_planner_worker_replay_gives_the_in_process_plans_bit_for_bit():
     assert 'bit-identical to the in-process one: True' in done.stdout
     refused = _run('bench/planner_worker.py', '--rounds', '0')
     assert refused.returncode == 2 and 'at least 1' in refused.stderr
+
+
+def test_the_comparison_benchmark_takes_the_median_ratio_over_rounds_and_counts_equal_returns():
+    sys.path.insert(0, str(REPO / 'bench'))
+    from comparisons import summarise
+
+    rows = [{'seed': s, 'in_process_steps_per_s': 10.0, 'graph_steps_per_s': g, 'vs_in_process': g / 10.0,
+             'in_process_return': 5.0, 'graph_return': r, 'plan_rtt_ms': 5.0, 'act_rtt_ms': 3.0,
+             'simulate_rtt_ms': 4.0, 'comparison_ms': float('nan'), 'decision_ms': 12.0, 'degraded_steps': d,
+             'degraded_reasons': {}} for s, g, r, d in ((1, 6.0, 5.0, 0), (2, 8.0, 5.0, 0), (3, 7.0, 4.9, 2))]
+    summary = summarise('lookahead', rows)
+    assert summary['vs_in_process'] == 0.7 and summary['vs_in_process_by_round'] == [0.6, 0.8, 0.7]
+    assert summary['meets_goal'] is True and summary['goal'] == 0.6
+    assert summary['returns_equal'] == 2 and summary['degraded_steps'] == 2
+    assert summary['comparison_ms'] != summary['comparison_ms']          # NaN: no round measured one
