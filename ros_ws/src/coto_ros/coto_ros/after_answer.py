@@ -28,6 +28,7 @@ class AfterAnswer:
     def __init__(self, node: Any, callback_group: Optional[Any] = None) -> None:
         from rclpy.clock import Clock, ClockType
         self._context = node.context
+        self._node = node
         self._pending: list[Callable[[], None]] = []
         self._timer = node.create_timer(0.0, self.run_pending, callback_group=callback_group,
                                         clock=Clock(clock_type=ClockType.STEADY_TIME), autostart=False)
@@ -58,6 +59,27 @@ class AfterAnswer:
         hold it as ready, and rclpy raises in its spin thread for a timer cancelled from another thread before
         it is called (it skips one that is destroyed); fired now, it finds the queue empty."""
         if self._context.ok():
+            had_work = bool(self._pending)
             self.run_pending()
+            if had_work:
+                self._wait_until_delivered()
         else:
             self._pending = []
+
+    def _wait_until_delivered(self, budget_s: float = 1.0) -> None:
+        """Give the reliable publications just made time to reach the readers that are matched (at most
+        ``budget_s`` in all): the node's writers are destroyed right after this, and DDS drops what a destroyed
+        writer has not delivered yet."""
+        import time
+
+        from rclpy.duration import Duration
+
+        deadline = time.monotonic() + budget_s
+        for publisher in list(getattr(self._node, 'publishers', [])):
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return
+            try:
+                publisher.wait_for_all_acked(Duration(nanoseconds=int(remaining * 1e9)))
+            except Exception:      # a publisher already destroyed, a middleware without it: nothing to wait for
+                continue
