@@ -39,8 +39,9 @@ os.environ.setdefault('MPLBACKEND', 'Agg')
 def pytest_collection_modifyitems(config, items):
     """Every test is either ``graph`` (it starts ROS nodes, in this process or as processes, or a launched graph:
     its module declares ``pytestmark = pytest.mark.graph``) or ``unit`` (pure: no node, no DDS), marked here, so
-    ``-m unit`` and ``-m graph`` select the two tiers (`make check` runs the first; `make test` the first in
-    parallel, then the second one at a time). tests/test_test_tiers.py keeps the declarations true.
+    ``-m unit`` and ``-m graph`` select the two tiers (`make check` runs the first; `make test` runs both in one
+    pytest run on pytest-xdist workers, every graph test on one worker, one at a time, while the other takes the
+    unit tests). tests/test_test_tiers.py keeps the declarations true.
 
     No test is rerun automatically: a test that fails on a loaded machine has a cause - a wait on a rate, a
     discovery not awaited, a count that depends on when a subscription matched, a timeout sized for an idle
@@ -51,6 +52,10 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if item.get_closest_marker('graph') is None:
             item.add_marker(pytest.mark.unit)
+        else:
+            # Under pytest-xdist (--dist loadgroup) every graph test runs on one worker, one at a time, while
+            # the other workers take the unit tests: no two graphs ever share the machine.
+            item.add_marker(pytest.mark.xdist_group('graph'))
 
 
 _RERUN_REASONS: list[tuple[str, str]] = []

@@ -1,11 +1,13 @@
 #!/usr/bin/env bash
 # The test suite in its two tiers (pytest.ini, conftest.py):
-#   scripts/test.sh            every test: the unit tier in parallel (pytest-xdist), then the graph tier one at a time
+#   scripts/test.sh            every test, in one pytest run on pytest-xdist workers: the graph tests all on one
+#                              worker, one at a time (--dist loadgroup), the unit tests on the others
 #   scripts/test.sh --check    the unit tier alone, without the slow tests: the cores, in about a minute or two
-#   scripts/test.sh -- ARGS    extra pytest arguments for both runs (e.g. -x, -k name)
+#   scripts/test.sh -- ARGS    extra pytest arguments (e.g. -x, -k name)
 # Each run writes JUnit XML to runs/test/; at the end the 25 slowest tests of the whole run are printed and
 # written to runs/test/slowest.md (tests/slowest.md is the committed copy of an idle machine's full run).
-# Graph tests run one at a time: they start node processes with deadlines, and share the machine with nothing.
+# No two graph tests ever run at once (each starts node processes with deadlines); a graph test shares the
+# machine only with the unit tests of the other workers, as it would with any other work on the machine.
 set -eo pipefail
 repo=$(cd "$(dirname "$0")/.." && pwd)
 cd "$repo"
@@ -15,7 +17,7 @@ while [ $# -gt 0 ]; do
   case "$1" in
     --check) check=1; shift ;;
     --) shift; extra=("$@"); break ;;
-    -h|--help) sed -n '2,9p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    -h|--help) sed -n '2,10p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
     *) echo "scripts/test.sh: unknown argument '$1' (--check, or -- PYTEST ARGS)" >&2; exit 2 ;;
   esac
 done
@@ -29,11 +31,10 @@ cores=$(nproc 2>/dev/null || echo 2)
 workers=$(( cores < 2 ? 2 : (cores > 4 ? 4 : cores) ))
 status=0
 if [ "$check" = 1 ]; then
-  python -m pytest -m 'unit and not slow' -n "$workers" --dist loadscope --junitxml="$out/unit.xml" "${extra[@]}" ||
+  python -m pytest -m 'unit and not slow' -n "$workers" --dist loadgroup --junitxml="$out/unit.xml" "${extra[@]}" ||
     status=$?
 else
-  python -m pytest -m unit -n "$workers" --dist loadscope --junitxml="$out/unit.xml" "${extra[@]}" || status=$?
-  python -m pytest -m graph --junitxml="$out/graph.xml" "${extra[@]}" || status=$?
+  python -m pytest -n "$workers" --dist loadgroup --junitxml="$out/all.xml" "${extra[@]}" || status=$?
 fi
 python scripts/test_durations.py "$out"/*.xml --out "$out/slowest.md" || true
 exit "$status"

@@ -9,18 +9,32 @@ also writes it there. tests/slowest.md is this table for a full `make test` on a
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 import xml.etree.ElementTree as ElementTree
 from pathlib import Path
 
 
+REPO = Path(__file__).resolve().parents[1]
+DECLARES_GRAPH = re.compile(r'^pytestmark = .*pytest\.mark\.graph', re.M)
+
+
+def tier_of(module: str) -> str:
+    """'graph' when the test module declares the graph tier (pytestmark), else 'unit'."""
+    path = REPO / f'{module}.py'
+    try:
+        return 'graph' if DECLARES_GRAPH.search(path.read_text()) else 'unit'
+    except OSError:
+        return '?'
+
+
 def read(paths: list[Path]) -> list[tuple[float, str, str]]:
-    """(seconds, tier, test id) of every test case in the files; the tier is the file's stem (unit, graph)."""
+    """(seconds, tier, test id) of every test case in the files."""
     cases = []
     for path in paths:
         for case in ElementTree.parse(path).getroot().iter('testcase'):
             module = case.get('classname', '').replace('.', '/')
-            cases.append((float(case.get('time', 0.0)), path.stem, f'{module}.py::{case.get("name")}'))
+            cases.append((float(case.get('time', 0.0)), tier_of(module), f'{module}.py::{case.get("name")}'))
     return cases
 
 
