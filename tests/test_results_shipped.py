@@ -217,6 +217,7 @@ def test_the_horizon_policy_is_the_300k_snapshot_of_seed_0_of_the_lookahead_runs
     assert sha256_of(HORIZON / 'policy.pt') == sha256_of(snapshot)
 
 
+@pytest.mark.slow  # an evaluation under the horizon comparison
 def test_evaluating_the_horizon_configuration_again_gives_its_first_episodes_exactly(tmp_path):
     from coto_arbiter.evaluation import evaluate
 
@@ -259,6 +260,7 @@ def test_the_main_job_is_above_pure_ppo_alone_on_the_test_set():
     assert result['difference_mean'] - result['difference_ci95'] > 0, result
 
 
+@pytest.mark.slow  # an evaluation under the horizon comparison
 def test_evaluating_the_main_job_on_the_test_set_again_gives_its_first_episode_exactly(tmp_path):
     from dataclasses import replace
 

@@ -94,6 +94,7 @@ def test_the_horizon_comparison_is_refused_where_there_is_no_policy():
     assert controller.arbitration.comparison == 'horizon' and controller.mode.label == 'to'
 
 
+@pytest.mark.slow  # an evaluation under the horizon comparison
 def test_the_horizon_comparison_lets_the_to_manoeuvre_and_values_each_candidate_by_its_own_continuation(env):
     """Section 3's collapse under the horizon comparison: each candidate continued in the car by its own
     controller (the TO replanning) for the rest of the TO's horizon. The TO's reversal pays within that
