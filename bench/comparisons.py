@@ -35,7 +35,7 @@ import numpy as np
 BENCH = Path(__file__).resolve().parent
 sys.path.insert(0, str(BENCH))
 
-from coto import REPO, Observer, RosProcesses, _domain_id, drive_one_episode, reason_counts  # noqa: E402
+from ros_harness import REPO, Observer, RosProcesses, _domain_id, drive_one_episode, reason_counts  # noqa: E402
 
 COMPARISONS = ('one-step', 'lookahead', 'horizon')
 #: Goals of the ratio graph / in process (median over rounds).
