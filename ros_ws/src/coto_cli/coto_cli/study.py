@@ -442,9 +442,12 @@ def run_study(study: Study, args: argparse.Namespace) -> int:
                 for line in errors:
                     print(f'coto study: trial {line}', file=sys.stderr)
                 return 1
-            unfinished = [s.trial.name for s in plan(study) if s.state != 'finished']
+            unfinished = [s for s in plan(study) if s.state != 'finished']
             if unfinished:
-                print(f'coto study: stopped with {len(unfinished)} trials unfinished ({", ".join(unfinished)}); '
+                # What is on disk, which is what a resume starts from (a progress bar shows the last update a
+                # trial reported, which its checkpoint may not hold yet).
+                where = ', '.join(f'{s.trial.name} at {s.env_steps:,} of {s.trial.budget:,} steps' for s in unfinished)
+                print(f'coto study: stopped with {len(unfinished)} trials unfinished ({where}, as checkpointed); '
                       'run the same command again to resume them', file=sys.stderr)
                 return 130
         points = collect_points(study)
