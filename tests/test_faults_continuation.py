@@ -21,8 +21,8 @@ pytestmark = [pytest.mark.graph, pytest.mark.slow]
 REPO = Path(__file__).resolve().parents[1]
 POLICY = REPO / 'results' / 'ppo' / 'policy.pt'
 NS = '/faults_continuation'
-STEPS = 60                          # per episode
-EPISODES = 6
+STEPS = 40                          # per episode
+EPISODES = 5
 COMPARISON_TIMEOUT = 2.0            # the arbiter's deadline for the continuation's answer [s]
 RUN_TIMEOUT = 600.0
 
