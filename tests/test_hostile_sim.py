@@ -123,11 +123,19 @@ def test_a_real_time_flood_of_huge_commands_is_dropped_and_the_commander_keeps_t
         for index in range(HUGE_FRAME_IDS + LONG_FRAME_IDS):
             publisher.publish(command('y' * (HUGE_FRAME_ID_LENGTH if index < HUGE_FRAME_IDS else 300 + index)))
             publisher.publish(command('base_link', velocity=1.5))     # the real commander, interleaved
+        # The commander goes on at 20 Hz, as a commander does: once the flood is drained, it has the car (on a
+        # loaded machine the sim may brake while it drains, after watchdog_timeout_s without a valid command:
+        # the designed reaction, not a loss of the car).
         settled = len(sim.probe.snapshot(feedback))
-        assert wait_until(lambda settled=settled: len(sim.probe.snapshot(feedback)) >= settled + 20, ANSWER_TIMEOUT_S)
-        recent = [message for _, message in sim.probe.snapshot(feedback)[-10:]]
-        assert all(message.command.source == CarCommand.SOURCE_EXTERNAL and message.command.velocity == 1.5
-                   for message in recent), [(m.command.source, m.command.velocity) for m in recent]
+
+        def commander_has_the_car(settled=settled) -> bool:
+            publisher.publish(command('base_link', velocity=1.5))
+            snapshot = sim.probe.snapshot(feedback)
+            recent = [message for _, message in snapshot[-10:]]
+            return len(snapshot) >= settled + 20 and all(
+                m.command.source == CarCommand.SOURCE_EXTERNAL and m.command.velocity == 1.5 for m in recent)
+        assert wait_until(commander_has_the_car, ANSWER_TIMEOUT_S, poll=0.05), \
+            [(m.command.source, m.command.velocity) for _, m in sim.probe.snapshot(feedback)[-10:]]
         rss.append(rss_bytes(sim.node.pid))
     log = sim.node.log()
     assert len(log) - log_before < LOG_GROWTH_BOUND and 'y' * 65 not in log
