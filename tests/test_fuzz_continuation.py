@@ -10,6 +10,7 @@ that is not the episode's.
 """
 from __future__ import annotations
 
+import functools
 import math
 import os
 
@@ -46,7 +47,9 @@ velocity = st.floats(-3.0, 3.0)
 steering = st.floats(-0.7, 0.7)
 
 
-def _first_goal() -> tuple[float, float]:
+@functools.cache
+def first_goal() -> tuple[float, float]:
+    """The first flag of episode SEED (built once, when a test first needs it, not at collection)."""
     from coto_sim.car_flag_run import CarFlagRunConfig, CarFlagRunEnv
     env = CarFlagRunEnv(CarFlagRunConfig())
     try:
@@ -56,30 +59,26 @@ def _first_goal() -> tuple[float, float]:
         env.close()
 
 
-def _policy_version() -> int:
+@functools.cache
+def served_version() -> int:
+    """The version of the policy file the node serves (read once, when a test first needs it)."""
     from coto_learner.checkpoint import read_archive
     return int(read_archive(POLICY).get('policy_version', 0))
-
-
-GOAL = _first_goal() if POLICY.is_file() else (0.0, 0.0)
 
 
 def command(v: float, s: float) -> CarCommand:
     return CarCommand(velocity=float(v), steering_angle=float(s))
 
 
-def request(candidates=((1.0, 0.0), (2.0, 0.1)), executed=(), reached=(False, False), order=(2, 1), goal=GOAL,
+def request(candidates=((1.0, 0.0), (2.0, 0.1)), executed=(), reached=(False, False), order=(2, 1), goal=None,
             seed=SEED, replan_steps=1, policy_version=None) -> Continue.Request:
     message = Continue.Request(seed=int(seed), replan_steps=int(replan_steps), reached=list(reached),
-                               order=list(order), policy_version=VERSION if policy_version is None else
+                               order=list(order), policy_version=served_version() if policy_version is None else
                                int(policy_version))
     message.candidates = [command(*c) for c in candidates]
     message.executed = [command(*c) for c in executed]
-    message.goal.x, message.goal.y = goal
+    message.goal.x, message.goal.y = first_goal() if goal is None else goal
     return message
-
-
-VERSION = _policy_version() if POLICY.is_file() else 0
 
 
 @st.composite
@@ -100,7 +99,7 @@ def malformed(draw) -> tuple[Continue.Request, str]:
         where = draw(st.sampled_from(['goal', 'candidate', 'executed']))
         bad = draw(non_finite)
         if where == 'goal':
-            return request(candidates, goal=(bad, GOAL[1]) if draw(st.booleans()) else (GOAL[0], bad)), 'finite'
+            return request(candidates, goal=(bad, first_goal()[1]) if draw(st.booleans()) else (first_goal()[0], bad)), 'finite'
         if where == 'candidate':
             candidates[draw(st.integers(0, 1))] = (bad, 0.0) if draw(st.booleans()) else (1.0, bad)
             return request(candidates), 'finite'
@@ -113,10 +112,10 @@ def malformed(draw) -> tuple[Continue.Request, str]:
         return request(candidates, executed=[(0.0, 0.0)] * draw(st.sampled_from([EPISODE_STEPS, 1000]))), \
             'executed commands'
     if kind == 'version':
-        return request(candidates, policy_version=draw(st.integers(0, 2**32 - 1).filter(lambda v: v != VERSION))), \
+        return request(candidates, policy_version=draw(st.integers(0, 2**32 - 1).filter(lambda v: v != served_version()))), \
             'version'
     offset = draw(st.floats(0.01, 20.0)) * draw(st.sampled_from([-1.0, 1.0]))
-    return request(candidates, goal=(GOAL[0] + offset, GOAL[1])), 'goal'
+    return request(candidates, goal=(first_goal()[0] + offset, first_goal()[1])), 'goal'
 
 
 @pytest.fixture(scope='module')
@@ -150,10 +149,10 @@ def in_process_values(candidates, replan_steps=1) -> list[float]:
     from coto_sim.car_flag_run import CarFlagRunConfig
 
     world = ContinuationWorld(CarFlagRunConfig(), PlannerConfig(time_budget_s=TIME_BUDGET_S), policy_from_archive(read_archive(POLICY), POLICY),
-                              VERSION)
+                              served_version())
     try:
-        question = ContinuationQuestion(tuple(candidates), (False, False), (Source.TO, Source.RL), GOAL, replan_steps,
-                                        VERSION)
+        question = ContinuationQuestion(tuple(candidates), (False, False), (Source.TO, Source.RL), first_goal(), replan_steps,
+                                        served_version())
         return list(world.answer(SEED, [], question).values)
     finally:
         world.close()
@@ -164,7 +163,7 @@ def test_malformed_continuation_requests_are_refused_and_continuations_go_on(con
     reference = call(probe, client, request())
     assert reference.success, reference.message
     assert reference.values.tolist() == in_process_values(((1.0, 0.0), (2.0, 0.1)))
-    assert reference.policy_version == VERSION and len(reference.rl_path_xy) > 0
+    assert reference.policy_version == served_version() and len(reference.rl_path_xy) > 0
     cheap = call(probe, client, request(replan_steps=CHEAP_REPLAN))
     assert cheap.values.tolist() == in_process_values(((1.0, 0.0), (2.0, 0.1)), CHEAP_REPLAN)
     arrived = call(probe, client, request(reached=(True, True)))
