@@ -93,8 +93,7 @@ def graph_rounds(comparison: str, policy: Path, preset: str, seeds: list[int], w
         processes.start('learner', {'executor': 'events', 'policy_file': str(policy)})
         if comparison == 'horizon':
             parameters = {**continuation_parameters(GraphConfig(), {'planner': planner}), 'policy_file': str(policy)}
-            processes.add('continuation', _ros2_run('coto_arbiter', 'continuation', namespace, parameters),
-                          log_stem='continuation', cwd=REPO)
+            processes.start('continuation', parameters)
         run_arbiter(seeds[0] - 1)                                   # warm-up: servers up, first solves
         for index, seed in enumerate(seeds):
             in_process = between(index)
@@ -122,11 +121,6 @@ def graph_rounds(comparison: str, policy: Path, preset: str, seeds: list[int], w
         processes.close()
         observer.close()
     return rows
-
-
-def _ros2_run(package: str, executable: str, namespace: str, parameters: dict[str, Any]) -> list[str]:
-    from coto_ros.processes import ros2_run_command
-    return ros2_run_command(package, executable, namespace=namespace, parameters=parameters)
 
 
 def summarise(comparison: str, rows: list[dict[str, Any]]) -> dict[str, Any]:

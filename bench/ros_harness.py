@@ -49,7 +49,8 @@ def percentiles_ms(values_s, extra_max: bool = True) -> dict[str, float]:
 
 
 # ====================================================================== ROS process helpers
-PACKAGES = {'sim': 'coto_sim', 'planner': 'coto_planner', 'learner': 'coto_learner', 'arbiter': 'coto_arbiter'}
+PACKAGES = {'sim': 'coto_sim', 'planner': 'coto_planner', 'learner': 'coto_learner', 'arbiter': 'coto_arbiter',
+            'continuation': 'coto_arbiter'}
 
 
 class RosProcesses:
