@@ -5,15 +5,17 @@ does start nodes (a pure module there would be kept out of the parallel tier for
 from __future__ import annotations
 
 import re
+import sys
 from pathlib import Path
 
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / 'scripts'))
+from test_durations import DECLARES_GRAPH  # noqa: E402  (the one pattern that names a module's tier)
 #: What starting a node looks like in a test module's source.
 STARTS_NODES = re.compile(r"rclpy\.init\(|importorskip\('rclpy'\)|from (graph_harness|test_graph_support) import"
                           r"|BackgroundNode\(|NodeProcess\(|run_graph\(")
-DECLARES_GRAPH = re.compile(r'^pytestmark = .*pytest\.mark\.graph', re.M)
 #: Modules that match STARTS_NODES in text only: what they start has no DDS (a fake `ros2` on PATH; `coto train`;
 #: a sleeping process that tests the process handling).
 NO_NODES = {'tests/test_security_localhost.py', 'tests/test_crash_training.py', 'ros_ws/src/coto_ros/test/test_processes.py'}
